@@ -1,0 +1,281 @@
+r"""Velocity and flux of a column from its order-parameter profile (Eqs. 26-28).
+
+With the shear stress :math:`\sigma_{xz} = \cos\varphi_0\,\delta\,(h-z)` and
+pressure :math:`p = \cos\varphi_0 (h-z)` (``delta`` the local slope, equal to
+:math:`\tan\varphi_0` on a uniform chute), the fluid part of the stress
+:math:`\sigma^f = q(\rho)\sigma_{xz}` gives the fluid friction
+:math:`\mu_f = q(\rho)\,\delta` and a shear rate :math:`\dot\gamma(\mu_f, p)`
+from the fluid law:
+
+* Eq. (26), rigid grains: :math:`\dot\gamma = \mu_f\sqrt p/\mu_0`, so that
+
+  .. math:: v(z) = \frac{\sin\varphi}{\mu_0\sqrt{\cos\varphi}}
+            \int_0^z q(\rho)\sqrt{h-z'}\,dz' \qquad (27)
+
+* Eq. (19), soft grains: :math:`\dot\gamma = I\sqrt p` with :math:`I` solving
+  :math:`\mu_f = I[\mu_0 + (\alpha/S-\mu_0)e^{-\beta I/S}]`.
+
+The flux is :math:`J = \int_0^h v\,dz = \int_0^h\dot\gamma\,(h-z)\,dz` and the
+mean velocity :math:`U_f = J/h` (Eq. 28 with its missing :math:`1/h`
+restored, see ``model.md``).
+
+Integrals are taken element by element in the scaled coordinate
+:math:`s = z/h` with rules that absorb the end-point singularities: the
+:math:`\sqrt{1-s}` of Eq. (27) by Gauss-Jacobi quadrature on the top element,
+and :math:`q \sim (1-\rho)^u \sim s^u` at the bed by Gauss-Jacobi with weight
+:math:`s^u` on the bottom element (so ``u = 0.1`` is as accurate as
+``u = 2.7``).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from scipy.optimize import brentq
+from scipy.special import roots_jacobi
+
+from .laws import soft_grain_inertial_number, stress_partition
+from .material import Material, SoftGrainLaw
+
+__all__ = ["RigidGrainLaw", "SoftGrainRate", "make_fluid_law", "LineFunction", "ColumnIntegrals"]
+
+
+class RigidGrainLaw:
+    r"""Eq. (26): :math:`\sigma^f = \mu_0\sqrt p\,\dot\gamma`."""
+
+    name = "rigid"
+    sqrt_pressure = True  # shear rate = (smooth in s) * sqrt(1 - s)
+
+    def __init__(self, mu0: float):
+        self.mu0 = float(mu0)
+
+    def shear_rate(self, mu_f, p):
+        return mu_f * np.sqrt(np.maximum(p, 0.0)) / self.mu0
+
+
+class SoftGrainRate:
+    """Eq. (19): shear rate from the soft-grain law."""
+
+    name = "soft"
+    sqrt_pressure = False
+
+    def __init__(self, mu0: float, law: SoftGrainLaw):
+        self.mu0 = float(mu0)
+        self.law = law
+
+    def shear_rate(self, mu_f, p):
+        p = np.maximum(p, 0.0)
+        inertial = soft_grain_inertial_number(mu_f, p, self.mu0, self.law)
+        return inertial * np.sqrt(p)
+
+
+def make_fluid_law(material: Material, soft: SoftGrainLaw | None = None):
+    """The rigid-grain law (Eq. 26), or the soft-grain law (Eq. 19) if given."""
+    return RigidGrainLaw(material.mu0) if soft is None else SoftGrainRate(material.mu0, soft)
+
+
+@lru_cache(maxsize=64)
+def _jacobi(n: int, alpha: float, beta: float):
+    x, w = roots_jacobi(n, alpha, beta)
+    return x, w
+
+
+@lru_cache(maxsize=8)
+def _legendre(n: int):
+    return np.polynomial.legendre.leggauss(n)
+
+
+class LineFunction:
+    """Evaluation of a P1/P2 finite-element function on a 1-D mesh at any point.
+
+    ``vertices``: sorted vertex coordinates; ``element_dofs``: scikit-fem's
+    ``(nloc, ne)`` array (vertex dofs first, then the midpoint dof for P2).
+    """
+
+    def __init__(self, vertices, element_dofs, degree: int):
+        self.vertices = np.asarray(vertices, dtype=float)
+        self.dofs = np.asarray(element_dofs).T  # (ne, nloc)
+        self.degree = degree
+        self.ne = self.dofs.shape[0]
+
+    def locate(self, s):
+        s = np.asarray(s, dtype=float)
+        e = np.clip(np.searchsorted(self.vertices, s, side="right") - 1, 0, self.ne - 1)
+        a, b = self.vertices[e], self.vertices[e + 1]
+        return e, (s - a) / (b - a)
+
+    @staticmethod
+    def shape(xi, degree):
+        if degree == 1:
+            return np.stack([1.0 - xi, xi], axis=-1)
+        return np.stack([(1.0 - xi) * (1.0 - 2.0 * xi), xi * (2.0 * xi - 1.0),
+                         4.0 * xi * (1.0 - xi)], axis=-1)
+
+    def __call__(self, x, s):
+        e, xi = self.locate(s)
+        return np.sum(np.asarray(x)[self.dofs[e]] * self.shape(xi, self.degree), axis=-1)
+
+
+class ColumnIntegrals:
+    r"""Velocity, flux and static layer of one column ``0 <= z <= h``.
+
+    Works on the scaled coordinate :math:`s = z/h` of a 1-D finite-element
+    function ``rho`` (a :class:`LineFunction` and its dof values).
+
+    Parameters
+    ----------
+    line
+        :class:`LineFunction` of the mesh on ``[0, 1]``.
+    material
+        Supplies ``u`` (and ``mu0`` through ``law``).
+    law
+        :class:`RigidGrainLaw` or :class:`SoftGrainRate`.
+    n
+        Gauss points per element.
+    """
+
+    def __init__(self, line: LineFunction, material: Material, law, n: int = 8):
+        self.line = line
+        self.u = material.u
+        self.law = law
+        self.n = n
+        v = line.vertices
+        if v[0] != 0.0 or v[-1] != 1.0 or line.ne < 2:
+            raise ValueError("ColumnIntegrals needs a mesh of [0, 1] with at least 2 elements")
+        self._rules = {}
+        for kind in ("velocity", "flux"):
+            self._rules[kind] = self._element_rules(self._top_power(kind))
+
+    # -- quadrature rules ----------------------------------------------------
+    def _top_power(self, kind):
+        """Power of (1 - s) absorbed into the top element's Gauss-Jacobi weight."""
+        k = 0.0 if kind == "velocity" else 1.0
+        return k + (0.5 if self.law.sqrt_pressure else 0.0)
+
+    def _element_rules(self, top_power):
+        """Points and weights (ne, n) for each element.  The weights include
+        ``s**u`` on the bottom element and ``(1 - s)**top_power`` on the top one."""
+        n, u = self.n, self.u
+        v = self.line.vertices
+        x, w = _legendre(n)
+        a, b = v[:-1], v[1:]
+        pts = 0.5 * (a + b)[:, None] + 0.5 * (b - a)[:, None] * x[None, :]
+        wts = 0.5 * (b - a)[:, None] * w[None, :]
+        xj, wj = _jacobi(n, 0.0, u)
+        pts[0] = b[0] * (1.0 + xj) / 2.0
+        wts[0] = (b[0] / 2.0) ** (u + 1.0) * wj
+        xj, wj = _jacobi(n, top_power, 0.0)
+        A = a[-1]
+        pts[-1] = A + (1.0 - A) * (1.0 + xj) / 2.0
+        wts[-1] = ((1.0 - A) / 2.0) ** (top_power + 1.0) * wj
+        return pts, wts
+
+    def _rate_over_weight(self, r, pts, h, cos_phi, delta, k, bottom, top_power):
+        """Shear rate times (1 - s)**k divided by the element's weight function.
+
+        ``bottom``: divide by s**u (q = ((1-rho)/s)**u s**u with the first factor
+        smooth); ``top_power``: power of (1 - s) already in the weights (None for
+        an interior element)."""
+        one_minus = 1.0 - pts
+        if bottom:
+            mu_f = (np.maximum(1.0 - r, 0.0) / pts) ** self.u * delta  # mu_f / s^u
+        else:
+            mu_f = stress_partition(r, self.u) * delta
+        if self.law.sqrt_pressure:
+            rate = mu_f * math.sqrt(cos_phi * h) / self.law.mu0 * np.sqrt(one_minus)
+            power = k + 0.5
+        else:
+            if bottom:  # the law is nonlinear in mu_f: evaluate it, then divide
+                rate = self.law.shear_rate(mu_f * pts**self.u, cos_phi * h * one_minus)
+                rate = rate / pts**self.u
+            else:
+                rate = self.law.shear_rate(mu_f, cos_phi * h * one_minus)
+            power = k
+        if top_power is None:
+            return rate * one_minus**k
+        # rate carries sqrt(1-s) for the rigid law: remove what the weight holds
+        if self.law.sqrt_pressure:
+            return mu_f * math.sqrt(cos_phi * h) / self.law.mu0 * one_minus ** (power - top_power)
+        return rate * one_minus ** (power - top_power)
+
+    def _rate(self, rho_vals, s, h, cos_phi, delta):
+        """Shear rate at the scaled points s (array) with depth h."""
+        mu_f = stress_partition(rho_vals, self.u) * delta
+        return self.law.shear_rate(mu_f, cos_phi * h * (1.0 - s))
+
+    def _element_integrals(self, rho, kind, h, cos_phi, delta):
+        pts, wts = self._rules[kind]
+        k = 0 if kind == "velocity" else 1
+        tp = self._top_power(kind)
+        r = self.line(rho, pts)
+        f = self._rate_over_weight(r, pts, h, cos_phi, delta, k, False, None)
+        f[0] = self._rate_over_weight(r[0], pts[0], h, cos_phi, delta, k, True, None)
+        f[-1] = self._rate_over_weight(r[-1], pts[-1], h, cos_phi, delta, k, False, tp)
+        return np.sum(f * wts, axis=1)
+
+    # -- public --------------------------------------------------------------
+    def evaluate(self, rho, h, slope, delta=None):
+        """Velocity at the vertices and at the dofs, flux, mean and surface velocity.
+
+        Returns a dict with ``v_vertices`` (ne+1), ``flux`` J, ``mean`` U_f,
+        ``surface`` V_s.
+        """
+        cos_phi = 1.0 / math.sqrt(1.0 + slope * slope)
+        delta = slope if delta is None else delta
+        per_el = self._element_integrals(rho, "velocity", h, cos_phi, delta) * h
+        v_vert = np.concatenate([[0.0], np.cumsum(per_el)])
+        flux = float(np.sum(self._element_integrals(rho, "flux", h, cos_phi, delta))) * h * h
+        return {"v_vertices": v_vert, "flux": flux, "mean": flux / h, "surface": v_vert[-1],
+                "cos_phi": cos_phi, "delta": delta}
+
+    def velocity_at(self, rho, s, h, slope, v_vertices, delta=None):
+        """Velocity at scaled points ``s`` (vertex value plus a partial element integral)."""
+        cos_phi = 1.0 / math.sqrt(1.0 + slope * slope)
+        delta = slope if delta is None else delta
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        e, _ = self.line.locate(s)
+        a = self.line.vertices[e]
+        out = np.asarray(v_vertices)[e].astype(float)
+        n, u = self.n, self.u
+        ne = self.line.ne
+        bottom = (e == 0) & (s > 0)
+        top = (e == ne - 1) & self.law.sqrt_pressure & (s > a)
+        inner = (s > a) & ~bottom & ~top
+        if np.any(inner):
+            x, w = _legendre(n)
+            sa, sb = a[inner][:, None], s[inner][:, None]
+            pts = sa + (sb - sa) * (1.0 + x) / 2.0
+            rate = self._rate(self.line(rho, pts), pts, h, cos_phi, delta)
+            out[inner] += np.sum((sb - sa) / 2.0 * w * rate, axis=1) * h
+        if np.any(bottom):
+            xj, wj = _jacobi(n, 0.0, u)
+            sb = s[bottom][:, None]
+            pts = sb * (1.0 + xj) / 2.0
+            f = self._rate_over_weight(self.line(rho, pts), pts, h, cos_phi, delta, 0, True, None)
+            out[bottom] = np.sum((sb / 2.0) ** (u + 1.0) * wj * f, axis=1) * h
+        if np.any(top):
+            # int_a^s = int_a^1 - int_s^1, the latter with weight (1 - s)^(1/2)
+            xj, wj = _jacobi(n, 0.5, 0.0)
+            sa = s[top][:, None]
+            pts = sa + (1.0 - sa) * (1.0 + xj) / 2.0
+            f = self._rate_over_weight(self.line(rho, pts), pts, h, cos_phi, delta, 0, False, 0.5)
+            out[top] = v_vertices[-1] - np.sum(((1.0 - sa) / 2.0) ** 1.5 * wj * f, axis=1) * h
+        return out
+
+    def static_layer(self, rho, h, slope, v_vertices, fraction=0.1, delta=None):
+        r"""Depth :math:`z_{stat}` where :math:`v = \mathrm{fraction}\cdot v(h)` (Sec. IV.B)."""
+        target = fraction * v_vertices[-1]
+        if not target > 0:
+            return math.nan
+        k = int(np.searchsorted(v_vertices, target))  # v is non-decreasing
+        v = self.line.vertices
+        lo, hi = v[max(k - 1, 0)], v[min(k, self.line.ne)]
+
+        def g(s):
+            return self.velocity_at(rho, s, h, slope, v_vertices, delta)[0] - target
+
+        if g(lo) >= 0:
+            return lo * h
+        return brentq(g, lo, hi, xtol=1e-14, rtol=1e-13) * h
