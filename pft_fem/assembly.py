@@ -83,7 +83,8 @@ class Assembler:
         """
         loc = np.zeros((self.ne, self.nloc))
         if value is not None:
-            loc += np.einsum("eq,eiq->ei", np.broadcast_to(value, self.dx.shape) * self.dx, self.phi)
+            c = np.broadcast_to(value, self.dx.shape) * self.dx
+            loc += np.einsum("eq,eiq->ei", c, self.phi)
         if grad is not None:
             g = np.asarray(grad) * self.dx[None]
             loc += np.einsum("deq,deiq->ei", g, self.dphi)

@@ -82,7 +82,7 @@ def _start_deep(problem: ChuteProblem, h0: float):
     r1, _ = roots(problem.slope, problem.material)
     lam = problem.scales.l_over_d
     while h0 < 1e4 * lam:
-        x0 = problem.dof_values_from(lambda s: r1 + (1 - r1) * np.exp(-s * h0 / (2 * lam)))
+        x0 = problem.dof_values_from(lambda s, h0=h0: r1 + (1 - r1) * np.exp(-s * h0 / (2 * lam)))
         try:
             res = problem.solve(h0, x0)
             if float(np.max(np.abs(res.x - 1.0))) > 1e-6:
@@ -119,7 +119,8 @@ def trace_branch(problem: ChuteProblem, rho0, h0: float, direction: float = -1.0
         rp, hp = rho + ds * t_r, h + ds * t_h
         x, y = rp.copy(), hp
         ok = False
-        for it in range(1, 16):
+        it = 0
+        for it in range(1, 16):  # noqa: B007 (it is read after the loop)
             R = problem.residual(x, y)
             Nn = wr * float(t_r @ (x - rp)) + t_h * (y - hp) / hscale**2
             if max(float(np.max(np.abs(R))), abs(Nn)) < 1e-11:

@@ -168,7 +168,8 @@ def soft_grain_inertial_number(mu_f, pressure, mu0: float, law: SoftGrainLaw,
     :math:`\mu_f/I` is a convex combination of :math:`\alpha/S` and
     :math:`\mu_0`, so the root lies in
     :math:`[\mu_f/\max(\alpha/S,\mu_0),\ \mu_f/\min(\alpha/S,\mu_0)]`; it is
-    found by vectorised bisection to relative width ``tol``.  Where Eq. (19) is not monotone in :math:`I`
+    found by vectorised bisection to relative width ``tol``.  Where Eq. (19)
+    is not monotone in :math:`I`
     (:math:`\alpha/S > \mu_0(1+e^2)`) the smallest root is not guaranteed;
     the one found lies in the bracket and satisfies Eq. (19) to ``tol``.
     """

@@ -246,7 +246,8 @@ class FirstIntegral:
         ``rho_bar`` (Eq. 24 without the minimum), in grains."""
         rb = float(rho_bar)
         self._check_rho_bar(rb)
-        total = sum(float(np.sum(pc.integrand * pc.weights)) for pc in self._pieces(rb, self.panel_width))
+        pieces = self._pieces(rb, self.panel_width)
+        total = sum(float(np.sum(pc.integrand * pc.weights)) for pc in pieces)
         return self.lam * total
 
     def _sigma_to_rho(self, sigma):

@@ -33,7 +33,6 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from scipy.optimize import brentq
 from scipy.special import roots_jacobi
 
 from .laws import soft_grain_inertial_number, stress_partition
@@ -265,17 +264,32 @@ class ColumnIntegrals:
         return out
 
     def static_layer(self, rho, h, slope, v_vertices, fraction=0.1, delta=None):
-        r"""Depth :math:`z_{stat}` where :math:`v = \mathrm{fraction}\cdot v(h)` (Sec. IV.B)."""
+        r"""Depth :math:`z_{stat}` where :math:`v = \mathrm{fraction}\cdot v(h)` (Sec. IV.B).
+
+        Safeguarded Newton iteration in the element where the crossing lies
+        (:math:`dv/ds = h\dot\gamma`), falling back to bisection."""
         target = fraction * v_vertices[-1]
         if not target > 0:
             return math.nan
+        cos_phi = 1.0 / math.sqrt(1.0 + slope * slope)
+        delta_ = slope if delta is None else delta
         k = int(np.searchsorted(v_vertices, target))  # v is non-decreasing
         v = self.line.vertices
         lo, hi = v[max(k - 1, 0)], v[min(k, self.line.ne)]
-
-        def g(s):
-            return self.velocity_at(rho, s, h, slope, v_vertices, delta)[0] - target
-
-        if g(lo) >= 0:
+        vlo, vhi = v_vertices[max(k - 1, 0)], v_vertices[min(k, self.line.ne)]
+        if vlo >= target:
             return lo * h
-        return brentq(g, lo, hi, xtol=1e-14, rtol=1e-13) * h
+        x = lo + (target - vlo) / (vhi - vlo) * (hi - lo) if vhi > vlo else 0.5 * (lo + hi)
+        for _ in range(60):
+            r = self.velocity_at(rho, x, h, slope, v_vertices, delta)[0] - target
+            if r > 0:
+                hi = x
+            else:
+                lo = x
+            if abs(r) <= 1e-14 * target or hi - lo <= 1e-15:
+                break
+            d = h * float(self._rate(self.line(rho, np.array([x])), np.array([x]), h,
+                                     cos_phi, delta_)[0])
+            xn = x - r / d if d > 0 else 0.5 * (lo + hi)
+            x = xn if lo < xn < hi else 0.5 * (lo + hi)
+        return x * h

@@ -1,0 +1,499 @@
+"""Case files: TOML, validated against a schema with clear errors.
+
+A case file has a top-level ``kind`` and sections.  Every problem is
+reported as one :class:`CaseError` whose message names the file, the key and
+what is valid (unknown keys get a suggestion), never a traceback.
+
+Common sections: ``[material]`` (:class:`~pft_fem.material.Material` fields),
+``[scales]`` (``l_over_d``, ``tau``) and ``[fluid_law]`` (``kind = "rigid"``
+or ``"soft"`` with ``alpha``, ``beta``, ``xi``).  A top-level
+``include = ["other.toml"]`` merges other files first (paths relative to the
+including file); keys of the including file win.
+
+Overrides ``section.key=value`` (the CLI's ``--set``) are applied after
+loading and validated the same way; values are parsed as TOML.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = ["CaseError", "Key", "Case", "load_case", "SCHEMAS", "parse_override", "register_kind"]
+
+
+class CaseError(ValueError):
+    """An invalid case file or override."""
+
+
+_REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of a section: its type, default, range and documentation."""
+
+    type: str  # float, int, bool, str, choice, floats, range, path, table, any
+    default: Any = _REQUIRED
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple = ()
+    doc: str = ""
+
+    @property
+    def required(self):
+        return self.default is _REQUIRED
+
+
+def _fl(default=_REQUIRED, low=-math.inf, high=math.inf, low_open=False, high_open=False, doc=""):
+    return Key("float", default, low, high, low_open, high_open, doc=doc)
+
+
+def _pos(default=_REQUIRED, doc=""):
+    return Key("float", default, 0.0, math.inf, True, True, doc=doc)
+
+
+MATERIAL = {
+    "rho_star": Key("float", 0.6, 0.0, 1.0, True, True, doc="scale of the roots of f"),
+    "A": _pos(5.5, "stiffness of zeta"),
+    "delta0": Key("float", 0.6, 0.0, math.inf, False, True, doc="slope where zeta = 0"),
+    "u": _pos(2.7, "exponent of q(rho) = (1 - rho)^u"),
+    "mu0": _pos(2.0, "fluid friction coefficient"),
+}
+SCALES = {
+    "l_over_d": _pos(1.0, "order-parameter length over grain diameter"),
+    "tau": _pos(1.0, "relaxation time tau * sqrt(g/d)"),
+}
+FLUID_LAW = {
+    "kind": Key("choice", "rigid", choices=("rigid", "soft"), doc="Eq. 26 or Eq. 19"),
+    "alpha": _pos(1.05),
+    "beta": _pos(2.25),
+    "xi": _pos(1e-4, "inverse grain stiffness 1/k_n"),
+}
+COMMON = {"material": MATERIAL, "scales": SCALES, "fluid_law": FLUID_LAW}
+
+TOP = {
+    "kind": Key("str", doc="case kind"),
+    "name": Key("str", "", doc="label for plots and summaries"),
+    "output": Key("str", "", doc="output folder (default out/<case file stem>)"),
+    "include": Key("any", [], doc="files merged before this one"),
+    "description": Key("str", ""),
+}
+
+SCHEMAS: dict[str, dict[str, dict[str, Key]]] = {}
+
+
+def register_kind(kind: str, sections: dict[str, dict[str, Key]]):
+    """Register the sections (besides the common ones) of a case kind."""
+    SCHEMAS[kind] = {**COMMON, **sections}
+
+
+register_kind("steady", {
+    "steady": {
+        "slope": _pos(None, "tan(phi); or give angle_deg"),
+        "angle_deg": Key("float", None, 0.0, 90.0, True, True, doc="inclination in degrees"),
+        "h": _pos(None, "depth in grains; or give h_over_h_stop"),
+        "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True),
+        "branch": Key("choice", "fluidized", choices=("fluidized", "weak")),
+        "degree": Key("int", 2, 1, 2),
+        "n_elements": Key("int", 0, 0, 1_000_000, doc="0: automatic"),
+        "eigenvalue": Key("bool", True, doc="compute the leading eigenvalue"),
+    },
+})
+register_kind("stability", {
+    "stability": {
+        "angles_deg": Key("range", None, doc="list or {start, stop, num}"),
+        "slopes": Key("range", None),
+        "method": Key("choice", "quadrature", choices=("quadrature", "continuation")),
+        "check_continuation": Key("int", 0, 0, 10_000,
+                                  doc="also compute the FEM fold at this many angles"),
+        "n_elements": Key("int", 400, 4, 1_000_000),
+        "data": Key("path", "", doc="optional CSV of measurements to overlay"),
+    },
+})
+register_kind("flow_rule", {
+    "flow_rule": {
+        "angles_deg": Key("range", None),
+        "slopes": Key("range", None),
+        "h_over_h_stop": Key("range", None, doc="depths as multiples of h_stop"),
+        "degree": Key("int", 2, 1, 2),
+        "n_elements": Key("int", 0, 0, 1_000_000),
+        "variants": Key("any", [], doc="list of material overrides, one curve set each"),
+        "profiles_angle_deg": Key("float", None, 0.0, 90.0, True, True,
+                                  doc="angle of the velocity-profile plot (Fig. 8)"),
+        "profiles_slope": _pos(None, "slope of the velocity-profile plot (Fig. 8)"),
+        "profiles_h_over_h_stop": Key("range", None),
+        "reference_line": Key("float", 0.8, doc="slope of the dashed Fr = a (h/h_stop - 1)"),
+    },
+})
+
+
+@dataclass
+class Case:
+    """A validated case: ``kind``, resolved sections and where it came from."""
+
+    kind: str
+    data: dict
+    path: Path | None = None
+    overrides: list = field(default_factory=list)
+
+    def section(self, name) -> dict:
+        return self.data.get(name, {})
+
+    @property
+    def name(self):
+        return self.data.get("name") or (self.path.stem if self.path else self.kind)
+
+    def output_dir(self, override: str | None = None) -> Path:
+        if override:
+            return Path(override)
+        out = self.data.get("output")
+        if out:
+            p = Path(out)
+            return p if p.is_absolute() or self.path is None else Path.cwd() / p
+        stem = self.path.stem if self.path else self.kind
+        return Path("out") / stem
+
+    def material(self):
+        from .material import Material
+
+        return Material(**self.section("material"))
+
+    def scales(self):
+        from .material import Scales
+
+        return Scales(**self.section("scales"))
+
+    def fluid_law(self):
+        from .material import SoftGrainLaw
+
+        fl = self.section("fluid_law")
+        if fl.get("kind", "rigid") == "rigid":
+            return None
+        return SoftGrainLaw(alpha=fl["alpha"], beta=fl["beta"], xi=fl["xi"])
+
+    def resolved(self) -> dict:
+        """Plain dict of the case with numpy arrays as lists (for hashing, TOML)."""
+
+        def conv(v):
+            if isinstance(v, np.ndarray):
+                return [float(x) for x in v]
+            if isinstance(v, dict):
+                return {k: conv(x) for k, x in v.items() if x is not None}
+            if isinstance(v, list):
+                return [conv(x) for x in v]
+            return v
+
+        return conv({"kind": self.kind, **self.data})
+
+
+def _suggest(name, valid):
+    close = difflib.get_close_matches(name, list(valid), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _where(src, section, key):
+    loc = f"{section}.{key}" if section else key
+    return f"{src}: [{section}] {key}" if section else f"{src}: {loc}"
+
+
+def _convert(src, section, key, spec: Key, value, base_dir: Path | None):
+    where = _where(src, section, key)
+    t = spec.type
+    if t == "any":
+        return value
+    if t in ("float", "int"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise CaseError(f"{where} must be a number, got {value!r}")
+        if t == "int":
+            if isinstance(value, float) and not value.is_integer():
+                raise CaseError(f"{where} must be an integer, got {value!r}")
+            value = int(value)
+        else:
+            value = float(value)
+        if not math.isfinite(value):
+            raise CaseError(f"{where} = {value!r} must be finite")
+        lo_bad = value < spec.low or (spec.low_open and value == spec.low)
+        hi_bad = value > spec.high or (spec.high_open and value == spec.high)
+        if lo_bad or hi_bad:
+            lb = "(" if spec.low_open else "["
+            hb = ")" if spec.high_open else "]"
+            raise CaseError(f"{where} = {value!r} is out of range: valid range is "
+                            f"{lb}{spec.low:g}, {spec.high:g}{hb}")
+        return value
+    if t == "bool":
+        if not isinstance(value, bool):
+            raise CaseError(f"{where} must be true or false, got {value!r}")
+        return value
+    if t == "str":
+        if not isinstance(value, str):
+            raise CaseError(f"{where} must be a string, got {value!r}")
+        return value
+    if t == "choice":
+        if value not in spec.choices:
+            raise CaseError(f"{where} = {value!r} is not valid; valid values: "
+                            f"{', '.join(map(repr, spec.choices))}")
+        return value
+    if t == "path":
+        if not isinstance(value, str):
+            raise CaseError(f"{where} must be a file path string, got {value!r}")
+        if not value:
+            return ""
+        p = Path(value)
+        if not p.is_absolute() and base_dir is not None:
+            p = base_dir / p
+        if not p.exists():
+            raise CaseError(f"{where}: file not found: {p}")
+        return str(p)
+    if t in ("range", "floats"):
+        return _parse_range(where, value)
+    raise AssertionError(t)
+
+
+def _parse_range(where, value):
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return np.array([float(value)])
+    if isinstance(value, list):
+        if not value or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                for x in value):
+            raise CaseError(f"{where} must be a non-empty list of numbers, got {value!r}")
+        return np.array(value, dtype=float)
+    if isinstance(value, dict):
+        allowed = {"start", "stop", "num", "step"}
+        extra = set(value) - allowed
+        if extra:
+            k = sorted(extra)[0]
+            raise CaseError(f"{where}: unknown key {k!r}{_suggest(k, allowed)}; valid keys: "
+                            f"start, stop, num (or step)")
+        for k in ("start", "stop"):
+            if k not in value:
+                raise CaseError(f"{where}: missing {k!r} (a range is {{start, stop, num}})")
+        a, b = value["start"], value["stop"]
+        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (a, b)):
+            raise CaseError(f"{where}: start and stop must be numbers")
+        if "num" in value:
+            n = value["num"]
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise CaseError(f"{where}: num must be an integer >= 1, got {n!r}")
+            return np.linspace(float(a), float(b), n)
+        if "step" in value:
+            s = value["step"]
+            if isinstance(s, bool) or not isinstance(s, (int, float)) or s <= 0:
+                raise CaseError(f"{where}: step must be a positive number, got {s!r}")
+            return np.arange(float(a), float(b) + 0.5 * s, float(s))
+        raise CaseError(f"{where}: give num or step")
+    raise CaseError(f"{where} must be a number, a list of numbers or {{start, stop, num}}, "
+                    f"got {value!r}")
+
+
+def _merge(base: dict, top: dict) -> dict:
+    out = dict(base)
+    for k, v in top.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _read_toml(path: Path, seen=()) -> dict:
+    if not path.exists():
+        raise CaseError(f"case file not found: {path}")
+    try:
+        with open(path, "rb") as fh:
+            raw = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as e:
+        raise CaseError(f"{path}: not valid TOML: {e}") from None
+    inc = raw.pop("include", [])
+    if isinstance(inc, str):
+        inc = [inc]
+    if not isinstance(inc, list) or not all(isinstance(x, str) for x in inc):
+        raise CaseError(f"{path}: include must be a file path or a list of paths")
+    merged: dict = {}
+    for name in inc:
+        p = (path.parent / name).resolve()
+        if p in seen:
+            raise CaseError(f"{path}: include cycle through {p}")
+        if not p.exists():
+            raise CaseError(f"{path}: included file not found: {p}")
+        merged = _merge(merged, _read_toml(p, seen + (p,)))
+    return _merge(merged, raw)
+
+
+def parse_override(text: str):
+    """Parse ``section.key=value`` (value in TOML syntax) into ``(path, value)``."""
+    if "=" not in text:
+        raise CaseError(f"override {text!r} must look like section.key=value")
+    k, v = text.split("=", 1)
+    k = k.strip()
+    try:
+        val = tomllib.loads(f"x = {v.strip()}")["x"]
+    except tomllib.TOMLDecodeError:
+        val = v.strip()  # bare string
+    parts = k.split(".")
+    if not all(parts):
+        raise CaseError(f"override {text!r}: empty key")
+    return parts, val
+
+
+def _apply_override(data: dict, parts, value):
+    d = data
+    for p in parts[:-1]:
+        nxt = d.get(p)
+        if nxt is None:
+            nxt = d[p] = {}
+        elif not isinstance(nxt, dict):
+            raise CaseError(f"override {'.'.join(parts)}: {p!r} is not a section")
+        d = nxt
+    d[parts[-1]] = value
+
+
+def validate(raw: dict, src: str = "<case>", base_dir: Path | None = None) -> tuple[str, dict]:
+    """Validate a raw case dict; return ``(kind, data)`` with defaults filled in."""
+    kind = raw.get("kind")
+    if kind is None:
+        raise CaseError(f"{src}: missing top-level key 'kind'; valid kinds: "
+                        f"{', '.join(sorted(SCHEMAS))}")
+    if kind not in SCHEMAS:
+        raise CaseError(f"{src}: kind = {kind!r} is not valid{_suggest(str(kind), SCHEMAS)}; "
+                        f"valid kinds: {', '.join(sorted(SCHEMAS))}")
+    schema = SCHEMAS[kind]
+    data: dict = {}
+    for key, value in raw.items():
+        if key in TOP:
+            if key not in ("kind", "include"):
+                data[key] = _convert(src, "", key, TOP[key], value, base_dir)
+            continue
+        if key not in schema:
+            valid = sorted(set(TOP) | set(schema))
+            raise CaseError(f"{src}: unknown key {key!r}{_suggest(key, valid)}; valid top-level "
+                            f"keys and sections for kind {kind!r}: {', '.join(valid)}")
+        if not isinstance(value, dict):
+            raise CaseError(f"{src}: {key!r} must be a section [{key}], got {value!r}")
+    for sec, keys in schema.items():
+        given = raw.get(sec, {})
+        out = {}
+        for k, v in given.items():
+            if k not in keys:
+                raise CaseError(f"{src}: unknown key {k!r} in [{sec}]{_suggest(k, keys)}; "
+                                f"valid keys: {', '.join(sorted(keys))}")
+            if v is None:
+                continue
+            out[k] = _convert(src, sec, k, keys[k], v, base_dir)
+        for k, spec in keys.items():
+            if k not in out:
+                if spec.required:
+                    raise CaseError(f"{src}: missing required key {k!r} in [{sec}]")
+                out[k] = spec.default
+        data[sec] = out
+    return kind, data
+
+
+def load_case(path, overrides=(), validate_parameters: bool = True) -> Case:
+    """Read, merge includes, apply ``overrides`` and validate a case file."""
+    path = Path(path)
+    raw = _read_toml(path)
+    parsed = [parse_override(o) if isinstance(o, str) else o for o in overrides]
+    for parts, val in parsed:
+        _apply_override(raw, parts, val)
+    kind, data = validate(raw, str(path), path.parent)
+    case = Case(kind, data, path, list(overrides))
+    if validate_parameters:
+        check_parameters(case)
+    return case
+
+
+def check_parameters(case: Case):
+    """Build the parameter objects once so that their range errors surface as CaseErrors."""
+    try:
+        case.material()
+        case.scales()
+        case.fluid_law()
+    except ValueError as e:
+        raise CaseError(f"{case.path}: {e}") from None
+    hook = _KIND_CHECKS.get(case.kind)
+    if hook is not None:
+        hook(case)
+
+
+def one_of(case: Case, section: str, *names, required=True):
+    """Return ``(name, value)`` of exactly one of ``names`` given in ``section``."""
+    sec = case.section(section)
+    given = [n for n in names if sec.get(n) is not None]
+    if len(given) > 1:
+        raise CaseError(f"{case.path}: [{section}] give only one of {', '.join(names)}")
+    if not given:
+        if required:
+            raise CaseError(f"{case.path}: [{section}] needs one of {', '.join(names)}")
+        return None, None
+    return given[0], sec[given[0]]
+
+
+def slopes_of(case: Case, section: str, angle_key="angles_deg", slope_key="slopes"):
+    from .material import slope_from_angle
+
+    name, val = one_of(case, section, angle_key, slope_key)
+    if name == angle_key:
+        if np.any(val <= 0) or np.any(val >= 90):
+            raise CaseError(f"{case.path}: [{section}] {angle_key} must lie in (0, 90) degrees")
+        return np.atleast_1d(slope_from_angle(val))
+    if np.any(val <= 0):
+        raise CaseError(f"{case.path}: [{section}] {slope_key} must be > 0")
+    return np.atleast_1d(val)
+
+
+def _check_steady(case):
+    one_of(case, "steady", "slope", "angle_deg")
+    one_of(case, "steady", "h", "h_over_h_stop")
+
+
+def _check_stability(case):
+    slopes_of(case, "stability")
+
+
+def _check_flow_rule(case):
+    slopes_of(case, "flow_rule")
+    one_of(case, "flow_rule", "profiles_angle_deg", "profiles_slope", required=False)
+    hs = case.section("flow_rule").get("h_over_h_stop")
+    if hs is None:
+        raise CaseError(f"{case.path}: [flow_rule] needs h_over_h_stop")
+    if np.any(hs < 1.0):
+        raise CaseError(f"{case.path}: [flow_rule] h_over_h_stop values must be >= 1")
+    variants = case.section("flow_rule").get("variants") or []
+    if not isinstance(variants, list):
+        raise CaseError(f"{case.path}: [flow_rule] variants must be a list of tables")
+    for i, v in enumerate(variants):
+        if not isinstance(v, dict):
+            raise CaseError(f"{case.path}: [flow_rule] variants[{i}] must be a table")
+        for k, x in v.items():
+            if k == "label":
+                continue
+            if k not in MATERIAL:
+                raise CaseError(f"{case.path}: [flow_rule] variants[{i}]: unknown key {k!r}"
+                                f"{_suggest(k, MATERIAL)}; valid keys: label, "
+                                f"{', '.join(sorted(MATERIAL))}")
+            _convert(str(case.path), "flow_rule", f"variants[{i}].{k}", MATERIAL[k], x, None)
+        try:
+            case.material().replace(**{k: x for k, x in v.items() if k != "label"})
+        except ValueError as e:
+            raise CaseError(f"{case.path}: [flow_rule] variants[{i}]: {e}") from None
+
+
+_KIND_CHECKS = {"steady": _check_steady, "stability": _check_stability,
+                "flow_rule": _check_flow_rule}
+
+
+def register_check(kind: str, func):
+    _KIND_CHECKS[kind] = func

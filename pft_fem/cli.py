@@ -1,0 +1,126 @@
+"""Command-line interface: ``pft run CASE.toml`` and friends.
+
+Only this module prints or exits.  Bad input (case-file errors, parameters out
+of range, depths below ``h_stop``) exits with code 2 and one clear message;
+a failed solve exits with code 1 and its diagnosis.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import __version__
+
+__all__ = ["main"]
+
+
+class _Bar:
+    """tqdm progress bar driven by ``progress(done, total, note)`` callbacks."""
+
+    def __init__(self, enabled: bool, unit: str = "item"):
+        self.enabled = enabled
+        self.bar = None
+        self.unit = unit
+
+    def __call__(self, done, total, note="", **extra):
+        if not self.enabled:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit=self.unit, file=sys.stderr, dynamic_ncols=True,
+                            leave=True)
+        self.bar.total = total
+        self.bar.n = done
+        if note:
+            self.bar.set_postfix_str(str(note), refresh=False)
+        self.bar.refresh()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _cmd_run(args) -> int:
+    from .cases import load_case
+    from .drivers import run_case
+
+    case = load_case(args.case, overrides=args.set or [])
+    bar = _Bar(not args.quiet)
+    options = {}
+    if args.resume:
+        options["resume"] = True
+    try:
+        res = run_case(case, Path(args.out) if args.out else None, progress=bar, **options)
+    finally:
+        bar.close()
+    for line in res.lines:
+        print(line)
+    print(f"outputs in {res.output_dir}:")
+    for f in res.files:
+        print(f"  {f}")
+    return 0
+
+
+def _cmd_cases(args) -> int:
+    from .cases import SCHEMAS
+
+    for kind, sections in sorted(SCHEMAS.items()):
+        print(f"kind = {kind!r}")
+        for sec, keys in sections.items():
+            print(f"  [{sec}]")
+            for k, spec in keys.items():
+                d = "" if spec.required else f" = {spec.default!r}"
+                print(f"    {k} ({spec.type}){d}  {spec.doc}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pft", description="pft_fem: partial fluidization theory "
+                                "of dense granular flows, by finite elements")
+    p.add_argument("--version", action="version", version=f"pft_fem {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a case file")
+    r.add_argument("case", help="case file (TOML)")
+    r.add_argument("--out", help="output folder (default: the case's 'output' or out/<stem>)")
+    r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                   help="override a case parameter (value in TOML syntax); repeatable")
+    r.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_cmd_run)
+    c = sub.add_parser("keys", help="list the case-file kinds, sections and keys")
+    c.set_defaults(func=_cmd_cases)
+    return p
+
+
+def main(argv=None) -> int:
+    import os
+
+    from .cases import CaseError
+    from .newton import ConvergenceError
+    from .stability import NoFlowError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if os.environ.get("PFT_DEBUG"):
+        return args.func(args)
+    try:
+        return args.func(args)
+    except (CaseError, NoFlowError) as e:
+        print(f"pft: error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # parameter out of range
+        print(f"pft: error: {e}", file=sys.stderr)
+        return 2
+    except ConvergenceError as e:
+        print(f"pft: solver failed: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("pft: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
