@@ -38,7 +38,7 @@ class Assembler:
         self.dim = basis.mesh.dim()
         self.dx = np.asarray(basis.dx)  # (ne, nq) quadrature weights incl. |det J|
         self.nq = self.dx.shape[1]
-        self.phi = np.stack([basis.basis[i][0].value for i in range(self.nloc)], axis=1)
+        self.phi = np.stack([np.asarray(basis.basis[i][0]) for i in range(self.nloc)], axis=1)
         grads = np.stack([basis.basis[i][0].grad for i in range(self.nloc)], axis=2)
         self.dphi = np.ascontiguousarray(grads)  # (dim, ne, nloc, nq)
         self.phi_t = np.ascontiguousarray(self.phi.transpose(0, 2, 1))  # (ne, nq, nloc)

@@ -161,27 +161,46 @@ def soft_grain_friction(inertial_number, pressure, mu0: float, law: SoftGrainLaw
     return inertial * (mu0 + (law.alpha / S - mu0) * np.exp(-law.beta * inertial / S))
 
 
+def _bisect(func, lo, hi, tol, maxiter=200):
+    """Vectorised bisection for a sign change of ``func`` on [lo, hi]."""
+    flo = func(lo)
+    for _ in range(maxiter):
+        mid = 0.5 * (lo + hi)
+        fm = func(mid)
+        left = np.sign(fm) == np.sign(flo)
+        lo = np.where(left, mid, lo)
+        flo = np.where(left, fm, flo)
+        hi = np.where(left, hi, mid)
+        if np.all(hi - lo <= tol * np.maximum(np.abs(hi), 1e-300)):
+            break
+    return 0.5 * (lo + hi)
+
+
 def soft_grain_inertial_number(mu_f, pressure, mu0: float, law: SoftGrainLaw,
-                               tol: float = 1e-13, maxiter: int = 200):
+                               tol: float = 1e-14):
     r"""Invert Eq. (19) for the inertial number :math:`I` given :math:`\mu_f`.
 
     :math:`\mu_f/I` is a convex combination of :math:`\alpha/S` and
     :math:`\mu_0`, so the root lies in
-    :math:`[\mu_f/\max(\alpha/S,\mu_0),\ \mu_f/\min(\alpha/S,\mu_0)]`; it is
-    found by vectorised bisection to relative width ``tol``.  Where Eq. (19)
-    is not monotone in :math:`I`
-    (:math:`\alpha/S > \mu_0(1+e^2)`) the smallest root is not guaranteed;
-    the one found lies in the bracket and satisfies Eq. (19) to ``tol``.
+    :math:`[\mu_f/\max(\alpha/S,\mu_0),\ \mu_f/\min(\alpha/S,\mu_0)]`.
+    Where Eq. (19) is not monotone in :math:`I`
+    (:math:`\alpha/S > \mu_0(1+e^2)`: a local maximum and minimum of
+    :math:`\mu_f(I)` at :math:`x = \beta I/S` solving
+    :math:`(1-x)e^{-x} = -\mu_0/(\alpha/S-\mu_0)`), up to three roots exist
+    and the largest is returned: the branch that continues Eq. (16) at large
+    :math:`I`, so that stiff grains (:math:`\xi\to0`) recover Eq. (16) as the
+    paper states.  Vectorised bisection to relative width ``tol``.
     """
     mu_f = np.asarray(mu_f, dtype=float)
-    p = np.broadcast_to(np.asarray(pressure, dtype=float), mu_f.shape)
-    out = np.zeros(np.broadcast(mu_f, p).shape)
+    shape = np.broadcast(mu_f, np.asarray(pressure)).shape
+    mu_f = np.broadcast_to(mu_f, shape)
+    p = np.broadcast_to(np.asarray(pressure, dtype=float), shape)
+    out = np.zeros(shape)
     pos = (mu_f > 0) & (p > 0)
     if not np.any(pos):
         return out
-    mf = np.broadcast_to(mu_f, out.shape)[pos]
-    pp = p[pos]
-    S = np.sqrt(law.xi * pp)
+    mf = mu_f[pos]
+    S = np.sqrt(law.xi * p[pos])
     a_s = law.alpha / S
     lo = mf / np.maximum(a_s, mu0)
     hi = mf / np.minimum(a_s, mu0)
@@ -189,15 +208,20 @@ def soft_grain_inertial_number(mu_f, pressure, mu0: float, law: SoftGrainLaw,
     def g(inertial):
         return inertial * (mu0 + (a_s - mu0) * np.exp(-law.beta * inertial / S)) - mf
 
-    glo = g(lo)
-    for _ in range(maxiter):
-        mid = 0.5 * (lo + hi)
-        gm = g(mid)
-        left = np.sign(gm) == np.sign(glo)
-        lo = np.where(left, mid, lo)
-        glo = np.where(left, gm, glo)
-        hi = np.where(left, hi, mid)
-        if np.all(hi - lo <= tol * np.maximum(hi, 1e-300)):
-            break
-    out[pos] = 0.5 * (lo + hi)
+    k = mu0 / np.where(a_s > mu0, a_s - mu0, np.inf)
+    bumpy = k < np.exp(-2.0)
+    if np.any(bumpy):
+        kk = np.where(bumpy, k, 0.1)
+
+        def crit(x):
+            return (1.0 - x) * np.exp(-x) + kk
+
+        one = np.ones_like(kk)
+        xa = _bisect(crit, one, 2.0 * one, tol)  # local maximum of mu_f(I)
+        xb = _bisect(crit, 2.0 * one, 2.0 + 60.0 * one, tol)  # local minimum
+        Ia, Ib = xa * S / law.beta, xb * S / law.beta
+        above_min = g(Ib) <= 0.0  # a root beyond the local minimum exists
+        lo = np.where(bumpy & above_min, np.maximum(lo, Ib), lo)
+        hi = np.where(bumpy & ~above_min, np.minimum(hi, Ia), hi)
+    out[pos] = _bisect(g, lo, hi, tol)
     return out

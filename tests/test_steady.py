@@ -1,0 +1,262 @@
+"""1-D steady finite-element solver: forms, convergence, profiles, velocities."""
+
+import math
+
+import numpy as np
+import pytest
+import skfem as fem
+from scipy.integrate import quad, solve_bvp
+from skfem.helpers import dot, grad
+
+from pft_fem import (
+    ConvergenceError,
+    FirstIntegral,
+    Material,
+    NoFlowError,
+    Scales,
+    SoftGrainLaw,
+    laws,
+    steady_profile,
+)
+from pft_fem.assembly import Assembler
+from pft_fem.chute import flow_rule, h_stop
+from pft_fem.steady import ChuteProblem
+
+M = Material()
+
+
+def test_assembler_matches_scikit_fem_forms():
+    """Every kind of term of the pattern-reusing assembler against skfem asm."""
+    for mesh, elem in [(fem.MeshLine(np.linspace(0, 1, 9)), fem.ElementLineP2()),
+                       (fem.MeshTri.init_tensor(np.linspace(0, 2, 5), np.linspace(0, 1, 4)),
+                        fem.ElementTriP2()),
+                       (fem.MeshQuad.init_tensor(np.linspace(0, 2, 4), np.linspace(0, 1, 3)),
+                        fem.ElementQuad2())]:
+        b = fem.Basis(mesh, elem)
+        A = Assembler(b)
+        rng = np.random.default_rng(0)
+        x = rng.normal(size=b.N)
+        c = 1.0 + np.asarray(b.global_coordinates())[0] ** 2
+        dim = mesh.dim()
+        bvec = np.stack([np.sin(np.asarray(b.global_coordinates())[i]) for i in range(dim)])
+        D = np.zeros((dim, dim) + c.shape)
+        for i in range(dim):
+            D[i, i] = 1.0 + i + c
+        if dim == 2:
+            D[0, 1] = D[1, 0] = 0.3 * c
+
+        @fem.BilinearForm
+        def ref(u, v, w):
+            out = w["c"] * u * v
+            for i in range(dim):
+                out = out + v * w["b"][i] * u.grad[i]
+                for j in range(dim):
+                    out = out + w["D"][i, j] * u.grad[j] * v.grad[i]
+            return out
+
+        @fem.LinearForm
+        def refv(v, w):
+            return w["c"] * w["x"] * v + dot(w["b"], grad(v))
+
+        Kref = ref.assemble(b, c=c, b=bvec, D=D).toarray()
+        K = A.matrix(mass=c, advection=bvec, diffusion=D).toarray()
+        assert np.max(np.abs(K - Kref)) < 1e-12 * np.max(np.abs(Kref))
+        xq = A.values(x)
+        assert np.allclose(xq, np.asarray(b.interpolate(x)))
+        assert np.allclose(A.gradients(x), b.interpolate(x).grad)
+        vref = refv.assemble(b, c=c, x=b.interpolate(x), b=bvec)
+        assert np.allclose(A.vector(value=c * xq, grad=bvec), vref, atol=1e-12)
+        assert np.allclose(A.value_operator() @ x, xq.ravel())
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_jacobian_taylor(degree):
+    """|R(x + e v) - R(x) - e J v| = O(e^2); also dR/dh."""
+    prob = ChuteProblem(0.7, M, degree=degree, n_elements=20)
+    rng = np.random.default_rng(1)
+    x = 0.5 + 0.3 * rng.random(prob.N)
+    x[prob.bed] = 1.0
+    v = rng.normal(size=prob.N)
+    v[prob.bed] = 0.0
+    h = 4.0
+    R0, J = prob.residual(x, h), prob.jacobian(x, h)
+    errs = []
+    for e in (1e-2, 5e-3, 2.5e-3, 1.25e-3):
+        errs.append(np.linalg.norm(prob.residual(x + e * v, h) - R0 - e * (J @ v)))
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(np.abs(rates - 2) < 0.05), rates
+    errs = [np.linalg.norm(prob.residual(x, h + e) - R0 - e * prob.dresidual_dh(x, h))
+            for e in (1e-2, 5e-3, 2.5e-3)]
+    assert np.all(np.abs(np.log2(np.array(errs[:-1]) / np.array(errs[1:])) - 2) < 0.05)
+
+
+@pytest.mark.parametrize("degree,rate", [(1, 2.0), (2, 3.0)])
+def test_manufactured_solution_rates(degree, rate):
+    r"""rho_e = 1 - a sin(pi z / 2h) solves the problem with the source
+    S = (rho_e - 1) f(rho_e) - lam^2 rho_e''; L2 error rate P1 ~ 2, P2 ~ 3."""
+    a, h, slope, lam = 0.6, 5.0, 0.7, 1.3
+    k = math.pi / (2 * h)
+    exact = lambda z: 1 - a * np.sin(k * z)
+    d2 = lambda z: a * k * k * np.sin(k * z)  # rho_e''
+
+    def source(z, h_):
+        r = exact(z)
+        return laws.reaction(r, slope, M) - lam**2 * d2(z)  # S = g - lam^2 rho_e''
+
+    errs, sizes = [], []
+    for n in (8, 16, 32, 64):
+        prob = ChuteProblem(slope, M, degree=degree, n_elements=n, scales=Scales(lam),
+                            source=source, intorder=8)
+        # start near the exact solution: the problem has several solutions
+        res = prob.solve(h, exact(prob.s * h) + 0.05 * prob.s * (1 - prob.s))
+        rq = prob.asm.values(res.x)
+        e2 = np.sum((rq - exact(prob.s_q * h)) ** 2 * prob.asm.dx) * h
+        errs.append(math.sqrt(e2))
+        sizes.append(h / n)
+    fitted = np.polyfit(np.log(sizes), np.log(errs), 1)[0]
+    assert fitted == pytest.approx(rate, abs=0.1), (fitted, errs)
+
+
+def _bvp_profile(h, slope, m=M, guess=None, lam=1.0):
+    """Independent solution of Eq. (21) with scipy.integrate.solve_bvp."""
+    z = np.linspace(0, h, 400)
+    y0 = np.vstack([guess(z), np.gradient(guess(z), z)])
+
+    def rhs(z, y):
+        return np.vstack([y[1], laws.reaction(y[0], slope, m) / lam**2])
+
+    def bc(ya, yb):
+        return np.array([ya[0] - 1.0, yb[1]])
+
+    sol = solve_bvp(rhs, bc, z, y0, tol=1e-10, max_nodes=200000)
+    assert sol.success
+    return sol
+
+
+@pytest.mark.parametrize("slope,ratio", [(0.633, 1.5), (0.7, 2.5), (0.9, 1.2)])
+def test_profile_matches_solve_bvp(slope, ratio):
+    hs = h_stop(slope, M)
+    h = ratio * hs
+    p = steady_profile(h, slope, M, n_elements=400)
+    sol = _bvp_profile(h, slope, guess=lambda z: p.rho_at(z))
+    z = np.linspace(0, h, 57)
+    # P2 pointwise error ~ dz^3: 1.4e-9 at 400 elements on h = 8.7
+    assert np.max(np.abs(sol.sol(z)[0] - p.rho_at(z))) < 1e-8
+    # velocity and flux from the BVP profile by adaptive quadrature (Eqs. 27, 28)
+    C = math.sin(math.atan(slope)) / (M.mu0 * math.sqrt(math.cos(math.atan(slope))))
+    q = lambda zz: laws.stress_partition(sol.sol(zz)[0], M.u)
+    J = C * quad(lambda zz: q(zz) * (h - zz) ** 1.5, 0, h, limit=400, epsabs=1e-13)[0]
+    Vs = C * quad(lambda zz: q(zz) * math.sqrt(h - zz), 0, h, limit=400, epsabs=1e-13)[0]
+    assert p.flux == pytest.approx(J, rel=1e-8)
+    assert p.mean_velocity == pytest.approx(J / h, rel=1e-8)
+    assert p.surface_velocity == pytest.approx(Vs, rel=1e-8)
+    zm = 0.37 * h
+    vm = C * quad(lambda zz: q(zz) * math.sqrt(h - zz), 0, zm, limit=400, epsabs=1e-13)[0]
+    assert p.velocity_at(zm)[0] == pytest.approx(vm, rel=1e-8)
+    # the static layer: v(z_stat) = 0.1 V_s
+    assert p.velocity_at(p.static_layer)[0] == pytest.approx(0.1 * p.surface_velocity, rel=1e-9)
+    assert p.froude == pytest.approx(J / h / math.sqrt(h * math.cos(math.atan(slope))))
+
+
+def test_fluidized_branch_is_stable_weak_branch_is_not():
+    for slope in (0.62, 0.633, 0.7, 0.8):
+        hs = h_stop(slope, M)
+        for r in (1.05, 1.5):
+            f = steady_profile(r * hs, slope, M, n_elements=120)
+            assert f.branch == "fluidized" and f.stable and f.eigenvalue < 0
+            try:
+                w = steady_profile(r * hs, slope, M, n_elements=120, branch="weak")
+            except NoFlowError:  # above delta_start the weak branch ends at h_start
+                assert r * hs >= FirstIntegral(slope, M).height(1 - 1e-12)
+                continue
+            assert not w.stable and w.eigenvalue > 0
+            assert w.surface_value > f.surface_value
+
+
+def test_errors_below_h_stop_and_below_delta_stop():
+    hs = h_stop(0.633, M)
+    with pytest.raises(NoFlowError, match=r"h = 5 is below h_stop = 5\.78171") as e:
+        steady_profile(5.0, 0.633, M)
+    assert e.value.h_stop == pytest.approx(hs)
+    with pytest.raises(NoFlowError, match="delta_stop"):
+        steady_profile(10.0, 0.6, M)
+    with pytest.raises(ValueError, match="branch"):
+        steady_profile(10.0, 0.633, M, branch="stable")
+    with pytest.raises(ValueError, match="h = -1"):
+        steady_profile(-1.0, 0.633, M)
+
+
+def test_newton_failure_reports_history():
+    prob = ChuteProblem(0.7, M, n_elements=30)
+    with pytest.raises(ConvergenceError, match="residual history") as e:
+        prob.solve(5.0, np.full(prob.N, 50.0), maxiter=2, line_search=False)
+    assert len(e.value.residuals) >= 2
+
+
+def test_trivial_state_never_returned():
+    prob = ChuteProblem(0.7, M, n_elements=30)
+    # Newton from rho = 1 stays there; steady_profile refuses it
+    res = prob.solve(5.0, np.ones(prob.N))
+    assert np.max(np.abs(res.x - 1)) < 1e-12
+    from pft_fem.steady import _solve_checked
+
+    with pytest.raises(ConvergenceError, match="jammed state"):
+        _solve_checked(prob, 5.0, np.ones(prob.N), "fluidized", None, FirstIntegral(0.7, M))
+
+
+def test_velocity_ratio_statements_of_the_paper():
+    """r ~ 0.3 near h_stop rising towards 0.45 (u = 2.7), higher for u = 0.1."""
+    depths = [1.02, 1.5, 2.0, 3.0]
+    for slope in (0.63, 0.7):
+        a = flow_rule([slope], depths, M)
+        r = a["velocity_ratio"]
+        assert 0.28 <= r[0] <= 0.36
+        assert 0.42 <= r[-1] <= 0.5
+        assert np.all(np.diff(r) > 0)
+        b = flow_rule([slope], depths, M.replace(u=0.1))
+        assert np.all(b["velocity_ratio"] > r + 0.1)
+
+
+def test_flow_rule_path_equals_independent_solves():
+    fr = flow_rule([0.65], [1.05, 1.6, 2.4], M, n_elements=150)
+    hs = h_stop(0.65, M)
+    for i, ratio in enumerate([1.05, 1.6, 2.4]):
+        p = steady_profile(ratio * hs, 0.65, M, n_elements=150)
+        assert fr["mean_velocity"][i] == pytest.approx(p.mean_velocity, rel=1e-10)
+        assert fr["static_layer"][i] == pytest.approx(p.static_layer, rel=1e-8)
+    assert fr["froude"][0] < fr["froude"][1] < fr["froude"][2]
+    # Fr scales as 1/mu0 (Eq. 27)
+    fr2 = flow_rule([0.65], [1.05, 1.6, 2.4], M.replace(mu0=0.5), n_elements=150)
+    assert np.allclose(fr2["froude"], 4 * fr["froude"], rtol=1e-12)
+
+
+def test_l_over_d_scales_lengths():
+    s = 0.7
+    lam = 1.7
+    p1 = steady_profile(2 * h_stop(s, M), s, M)
+    p2 = steady_profile(2 * h_stop(s, M, Scales(lam)), s, M, scales=Scales(lam))
+    assert p2.h == pytest.approx(lam * p1.h, rel=1e-12)
+    assert p2.static_layer == pytest.approx(lam * p1.static_layer, rel=1e-7)
+    assert p2.velocity_ratio == pytest.approx(p1.velocity_ratio, rel=1e-7)
+    assert p2.froude == pytest.approx(lam * p1.froude, rel=1e-7)
+
+
+def test_soft_grain_law_velocity():
+    """Eq. (19): stiff grains recover Eq. (26); soft grains flow slower; and the
+    soft-law velocity matches a direct quadrature of the shear rate."""
+    s, h = 0.7, 8.0
+    rigid = steady_profile(h, s, M)
+    stiff = steady_profile(h, s, M, fluid_law=SoftGrainLaw(xi=1e-12))
+    assert stiff.mean_velocity == pytest.approx(rigid.mean_velocity, rel=1e-4)
+    law = SoftGrainLaw(xi=0.05)
+    soft = steady_profile(h, s, M, fluid_law=law)
+    assert soft.mean_velocity < rigid.mean_velocity
+    cphi = math.cos(math.atan(s))
+
+    def rate(z):
+        mu_f = laws.stress_partition(rigid.rho_at(np.atleast_1d(z)), M.u) * s
+        inertial = laws.soft_grain_inertial_number(mu_f, cphi * (h - z), M.mu0, law)
+        return float(inertial[0] * math.sqrt(cphi * (h - z)))
+
+    Vs = quad(rate, 0, h, limit=400, epsabs=1e-12)[0]
+    assert soft.surface_velocity == pytest.approx(Vs, rel=1e-5)
