@@ -65,7 +65,10 @@ def newton(residual, jacobian, x0, *, atol=1e-11, rtol=0.0, xtol=1e-12, maxiter=
 
     Converged when :math:`\|r\| \le \mathrm{atol} + \mathrm{rtol}\|r_0\|`, or
     when a full step is smaller than ``xtol`` (max-norm, relative to
-    :math:`1 + \|x\|_\infty`) and the residual did not grow.  With
+    :math:`1 + \|x\|_\infty`) and the residual did not grow, or at the
+    round-off floor (residual stalled while steps are below ``1e3 xtol``), or
+    when two undamped steps show quadratic convergence whose next step
+    (estimated as :math:`s_k^3/s_{k-1}^2`) would be below ``xtol``.  With
     ``line_search`` the step is halved until the residual norm decreases
     (Armijo condition), down to ``min_damping``.
 
@@ -112,6 +115,14 @@ def newton(residual, jacobian, x0, *, atol=1e-11, rtol=0.0, xtol=1e-12, maxiter=
             raise ConvergenceError(f"{what}: non-finite residual at iteration {it}", hist, steps, x)
         scale = 1.0 + float(np.max(np.abs(x)))
         if alpha == 1.0 and step <= xtol * scale and rn <= max(hist[-2], target):
+            return NewtonResult(x, it, hist, steps, damp)
+        # quadratic convergence: the next step would be ~ step^3 / previous^2
+        if (alpha == 1.0 and len(steps) >= 2 and damp[-2] == 1.0 and steps[-2] > 0
+                and step <= 1e-4 * scale and rn <= 1e3 * max(target, 1e-300)
+                and step**3 <= xtol * scale * steps[-2] ** 2):
+            return NewtonResult(x, it, hist, steps, damp)
+        # round-off floor: the residual no longer decreases and the steps are tiny
+        if len(hist) >= 3 and rn >= 0.5 * hist[-2] and step <= 1e3 * xtol * scale:
             return NewtonResult(x, it, hist, steps, damp)
     if rn <= target:
         return NewtonResult(x, maxiter, hist, steps, damp)

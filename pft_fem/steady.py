@@ -39,10 +39,11 @@ BRANCHES = ("fluidized", "weak")
 def default_elements(h: float, degree: int = 2, l_over_d: float = 1.0) -> int:
     """Number of elements for a profile of depth ``h`` (grains).
 
-    P2: element size 0.1 l (``U_f`` within about 4e-9 of a 4x finer mesh, see
+    P2: element size 0.06 l (``U_f`` within 1e-8 of a 4x finer mesh over the
+    Fig. 7 family, see
     ``benchmarks/steady.py``); P1: 0.05 l.  At least 16 elements.
     """
-    dz = (0.1 if degree == 2 else 0.05) * l_over_d
+    dz = (0.06 if degree == 2 else 0.05) * l_over_d
     return max(16, int(math.ceil(h / dz)))
 
 
@@ -114,8 +115,17 @@ class ChuteProblem:
         self._inv = inv
         rows = np.repeat(np.arange(self.N), np.diff(self.asm._indptr))
         pi, pj = inv[rows], inv[self.asm._indices]
-        self._band = int(np.max(np.abs(pi - pj)))
-        self._band_index = (self._band + pi - pj) * self.N + pj
+        self._band = u = int(np.max(np.abs(pi - pj)))
+        self._band_index = (u + pi - pj) * self.N + pj
+        # element matrices scattered straight into banded storage
+        d = inv[self.asm.dofs]  # (ne, nloc) natural indices
+        ei = np.broadcast_to(d[:, :, None], d.shape + (d.shape[1],))
+        ej = np.broadcast_to(d[:, None, :], d.shape + (d.shape[1],))
+        self._band_local = ((u + ei - ej) * self.N + ej).ravel()
+        ib = inv[self.bed]
+        self._band_bed_row = np.array([(u + ib - j) * self.N + j
+                                       for j in range(max(0, ib - u), min(self.N, ib + u + 1))])
+        self._band_bed_diag = u * self.N + ib
 
     # -- residual and Jacobian -----------------------------------------------
     def _source_q(self, h):
@@ -166,18 +176,34 @@ class ChuteProblem:
                              overwrite_ab=True, check_finite=False)
         return x[self._inv]
 
+    def banded_jacobian(self, rho, h):
+        """The Jacobian in LAPACK banded storage of the natural ordering."""
+        rq = self.asm.values(rho)
+        mass, _ = steady_jacobian_terms(rq, h, self.slope, self.material, self.lam2)
+        loc = self._loc_K + self.asm.local_matrices(mass=mass)
+        u = self._band
+        ab = np.bincount(self._band_local, loc.ravel(), minlength=(2 * u + 1) * self.N)
+        ab[self._band_bed_row] = 0.0
+        ab[self._band_bed_diag] = 1.0
+        return ab.reshape(2 * u + 1, self.N)
+
+    def _banded_solve(self, ab, rhs):
+        x = sla.solve_banded((self._band, self._band), ab, rhs[self.order],
+                             overwrite_ab=True, check_finite=False)
+        return x[self._inv]
+
     def solve(self, h, guess, **newton_options) -> NewtonResult:
         """Newton solve at depth ``h`` from the dof vector ``guess``."""
         x0 = np.array(guess, dtype=float)
         x0[self.bed] = 1.0
-        opts = {"atol": 1e-12, "xtol": 1e-13, "maxiter": 40, "solve": self.linear_solve}
+        opts = {"atol": 1e-12, "xtol": 1e-13, "maxiter": 40, "solve": self._banded_solve}
         opts.update(newton_options)
-        return newton(lambda x: self.residual(x, h), lambda x: self.jacobian(x, h), x0,
+        return newton(lambda x: self.residual(x, h), lambda x: self.banded_jacobian(x, h), x0,
                       what=f"steady profile (slope {self.slope:g}, h = {h:g})", **opts)
 
     def tangent(self, rho, h):
         r""":math:`d\rho/dh` along the branch through ``(rho, h)``."""
-        return self.linear_solve(self.jacobian(rho, h), -self.dresidual_dh(rho, h))
+        return self._banded_solve(self.banded_jacobian(rho, h), -self.dresidual_dh(rho, h))
 
     # -- analysis --------------------------------------------------------------
     def mass_matrix(self):
@@ -208,7 +234,7 @@ class ChuteProblem:
         cols = self.columns.evaluate(rho, h, self.slope)
         vv = cols["v_vertices"]
         sd = self.s[self.order]
-        vel = self.columns.velocity_at(rho, sd, h, self.slope, vv)
+        vel = self.columns.velocity_at(rho, sd, h, self.slope, vv, cache_key="dofs")
         Vs = float(vv[-1])
         Uf = float(cols["mean"])
         z_stat = self.columns.static_layer(rho, h, self.slope, vv, static_fraction)
@@ -397,22 +423,29 @@ def profiles_along(problem: ChuteProblem, depths, first: SteadyProfile, branch: 
                    fi: FirstIntegral | None = None):
     """Continue a profile through increasing or decreasing ``depths``.
 
-    Each profile seeds the next with a secant predictor in ``h`` (the mesh is
-    scaled with ``h``, so dof vectors of different depths are comparable).
+    Each profile seeds the next: a tangent predictor from the first profile,
+    then Lagrange extrapolation in ``h`` through the last two or three (the
+    mesh is scaled with ``h``, so dof vectors of different depths compare).
     Yields :class:`SteadyProfile` objects in the order of ``depths``.
     """
-    prev2 = None
-    prev = (first.h, first._dofs)
+    hist = [(first.h, first._dofs)]  # the last three solutions
     fi = fi or FirstIntegral(problem.slope, problem.material, problem.scales)
     for h in depths:
         h = float(h)
-        if prev2 is not None and prev[0] != prev2[0]:
-            t = (h - prev[0]) / (prev[0] - prev2[0])
-            x0 = prev[1] + t * (prev[1] - prev2[1])
-        elif h != prev[0]:
-            x0 = prev[1] + (h - prev[0]) * problem.tangent(prev[1], prev[0])
+        hs = [p[0] for p in hist]
+        if len(hist) >= 2 and len(set(hs)) == len(hs):
+            # Lagrange extrapolation through the last two or three solutions
+            x0 = np.zeros_like(hist[-1][1])
+            for i, (hi, xi) in enumerate(hist):
+                w = 1.0
+                for j, hj in enumerate(hs):
+                    if j != i:
+                        w *= (h - hj) / (hi - hj)
+                x0 += w * xi
+        elif h != hist[-1][0]:
+            x0 = hist[-1][1] + (h - hist[-1][0]) * problem.tangent(hist[-1][1], hist[-1][0])
         else:
-            x0 = prev[1]
+            x0 = hist[-1][1]
         try:
             prof = _solve_checked(problem, h, x0, branch, True, fi)
         except ConvergenceError:
@@ -421,7 +454,7 @@ def profiles_along(problem: ChuteProblem, depths, first: SteadyProfile, branch: 
             _, pr = fi.profile(rb)
             x0 = problem.dof_values_from(lambda s, pr=pr, h=h: pr(np.clip(s * h, 0.0, h)))
             prof = _solve_checked(problem, h, x0, branch, rb, fi)
-        prev2, prev = prev, (h, prof._dofs)
+        hist = (hist + [(h, prof._dofs)])[-3:]
         yield prof
 
 

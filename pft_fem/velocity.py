@@ -112,9 +112,14 @@ class LineFunction:
         return np.stack([(1.0 - xi) * (1.0 - 2.0 * xi), xi * (2.0 * xi - 1.0),
                          4.0 * xi * (1.0 - xi)], axis=-1)
 
-    def __call__(self, x, s):
+    def evaluator(self, s):
+        """``(dof indices, shape values)`` for repeated evaluation at fixed points."""
         e, xi = self.locate(s)
-        return np.sum(np.asarray(x)[self.dofs[e]] * self.shape(xi, self.degree), axis=-1)
+        return self.dofs[e], self.shape(xi, self.degree)
+
+    def __call__(self, x, s):
+        idx, w = self.evaluator(s)
+        return np.sum(np.asarray(x)[idx] * w, axis=-1)
 
 
 class ColumnIntegrals:
@@ -144,8 +149,11 @@ class ColumnIntegrals:
         if v[0] != 0.0 or v[-1] != 1.0 or line.ne < 2:
             raise ValueError("ColumnIntegrals needs a mesh of [0, 1] with at least 2 elements")
         self._rules = {}
+        self._evals = {}
         for kind in ("velocity", "flux"):
             self._rules[kind] = self._element_rules(self._top_power(kind))
+            self._evals[kind] = line.evaluator(self._rules[kind][0])
+        self._partial_cache = {}
 
     # -- quadrature rules ----------------------------------------------------
     def _top_power(self, kind):
@@ -208,7 +216,8 @@ class ColumnIntegrals:
         pts, wts = self._rules[kind]
         k = 0 if kind == "velocity" else 1
         tp = self._top_power(kind)
-        r = self.line(rho, pts)
+        idx, w = self._evals[kind]
+        r = np.sum(np.asarray(rho)[idx] * w, axis=-1)
         f = self._rate_over_weight(r, pts, h, cos_phi, delta, k, False, None)
         f[0] = self._rate_over_weight(r[0], pts[0], h, cos_phi, delta, k, True, None)
         f[-1] = self._rate_over_weight(r[-1], pts[-1], h, cos_phi, delta, k, False, tp)
@@ -229,38 +238,62 @@ class ColumnIntegrals:
         return {"v_vertices": v_vert, "flux": flux, "mean": flux / h, "surface": v_vert[-1],
                 "cos_phi": cos_phi, "delta": delta}
 
-    def velocity_at(self, rho, s, h, slope, v_vertices, delta=None):
-        """Velocity at scaled points ``s`` (vertex value plus a partial element integral)."""
-        cos_phi = 1.0 / math.sqrt(1.0 + slope * slope)
-        delta = slope if delta is None else delta
-        s = np.atleast_1d(np.asarray(s, dtype=float))
+    def _partial_rules(self, s):
+        """Quadrature groups for the partial integrals from each point's element
+        start (bottom element: weight s^u from 0; top element: 1 minus a tail
+        with weight (1-s)^(1/2); interior: Gauss-Legendre)."""
+        n, u = self.n, self.u
         e, _ = self.line.locate(s)
         a = self.line.vertices[e]
-        out = np.asarray(v_vertices)[e].astype(float)
-        n, u = self.n, self.u
-        ne = self.line.ne
         bottom = (e == 0) & (s > 0)
-        top = (e == ne - 1) & self.law.sqrt_pressure & (s > a)
+        top = (e == self.line.ne - 1) & self.law.sqrt_pressure & (s > a)
         inner = (s > a) & ~bottom & ~top
+        groups = []
         if np.any(inner):
             x, w = _legendre(n)
             sa, sb = a[inner][:, None], s[inner][:, None]
             pts = sa + (sb - sa) * (1.0 + x) / 2.0
-            rate = self._rate(self.line(rho, pts), pts, h, cos_phi, delta)
-            out[inner] += np.sum((sb - sa) / 2.0 * w * rate, axis=1) * h
+            groups.append(("inner", inner, pts, (sb - sa) / 2.0 * w, self.line.evaluator(pts)))
         if np.any(bottom):
             xj, wj = _jacobi(n, 0.0, u)
             sb = s[bottom][:, None]
             pts = sb * (1.0 + xj) / 2.0
-            f = self._rate_over_weight(self.line(rho, pts), pts, h, cos_phi, delta, 0, True, None)
-            out[bottom] = np.sum((sb / 2.0) ** (u + 1.0) * wj * f, axis=1) * h
+            groups.append(("bottom", bottom, pts, (sb / 2.0) ** (u + 1.0) * wj,
+                           self.line.evaluator(pts)))
         if np.any(top):
-            # int_a^s = int_a^1 - int_s^1, the latter with weight (1 - s)^(1/2)
             xj, wj = _jacobi(n, 0.5, 0.0)
             sa = s[top][:, None]
             pts = sa + (1.0 - sa) * (1.0 + xj) / 2.0
-            f = self._rate_over_weight(self.line(rho, pts), pts, h, cos_phi, delta, 0, False, 0.5)
-            out[top] = v_vertices[-1] - np.sum(((1.0 - sa) / 2.0) ** 1.5 * wj * f, axis=1) * h
+            groups.append(("top", top, pts, ((1.0 - sa) / 2.0) ** 1.5 * wj,
+                           self.line.evaluator(pts)))
+        return e, groups
+
+    def velocity_at(self, rho, s, h, slope, v_vertices, delta=None, cache_key=None):
+        """Velocity at scaled points ``s`` (vertex value plus a partial element integral).
+
+        ``cache_key``: reuse the quadrature set-up for the same points."""
+        cos_phi = 1.0 / math.sqrt(1.0 + slope * slope)
+        delta = slope if delta is None else delta
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        if cache_key is not None and cache_key in self._partial_cache:
+            e, groups = self._partial_cache[cache_key]
+        else:
+            e, groups = self._partial_rules(s)
+            if cache_key is not None:
+                self._partial_cache[cache_key] = (e, groups)
+        out = np.asarray(v_vertices)[e].astype(float)
+        rho = np.asarray(rho)
+        for kind, mask, pts, wts, (idx, shp) in groups:
+            r = np.sum(rho[idx] * shp, axis=-1)
+            if kind == "inner":
+                f = self._rate(r, pts, h, cos_phi, delta)
+                out[mask] += np.sum(wts * f, axis=1) * h
+            elif kind == "bottom":
+                f = self._rate_over_weight(r, pts, h, cos_phi, delta, 0, True, None)
+                out[mask] = np.sum(wts * f, axis=1) * h
+            else:
+                f = self._rate_over_weight(r, pts, h, cos_phi, delta, 0, False, 0.5)
+                out[mask] = v_vertices[-1] - np.sum(wts * f, axis=1) * h
         return out
 
     def static_layer(self, rho, h, slope, v_vertices, fraction=0.1, delta=None):
