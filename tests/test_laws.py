@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from pft_fem import Material, SoftGrainLaw, slope_from_angle
-from pft_fem import laws
+from pft_fem import Material, SoftGrainLaw, laws, slope_from_angle
 
 M = Material()
 
