@@ -14,8 +14,9 @@ quadrature points (shape ``(nelems, nqp)``):
     C_{ij} = \int \phi_i\,(\mathbf b\cdot\nabla\phi_j), \qquad
     K_{ij} = \int \nabla\phi_i^{\mathsf T} D\,\nabla\phi_j,
 
-and the vectors :math:`\int c\,\phi_i + \mathbf g\cdot\nabla\phi_i`.  The
-tests check every kind against scikit-fem's ``BilinearForm``/``LinearForm``.
+the transposed kind :math:`\int(\mathbf g\cdot\nabla\phi_i)\,\phi_j`, and the
+vectors :math:`\int c\,\phi_i + \mathbf g\cdot\nabla\phi_i`.  The tests
+check every kind against scikit-fem's ``BilinearForm``/``LinearForm``.
 """
 
 from __future__ import annotations
@@ -29,10 +30,17 @@ __all__ = ["Assembler"]
 class Assembler:
     """Pattern-reusing assembler built from a scikit-fem ``CellBasis``."""
 
-    def __init__(self, basis):
+    def __init__(self, basis, dof_map=None):
+        """``dof_map`` renumbers the basis dofs (e.g. periodic identification:
+        several dofs mapped to one); the assembled system lives on the new numbers."""
         self.basis = basis
-        self.N = int(basis.N)
         dofs = np.asarray(basis.element_dofs)  # (nloc, ne)
+        if dof_map is not None:
+            dof_map = np.asarray(dof_map)
+            dofs = dof_map[dofs]
+            self.N = int(dof_map.max()) + 1
+        else:
+            self.N = int(basis.N)
         self.nloc, self.ne = dofs.shape
         self.dofs = dofs.T.copy()  # (ne, nloc)
         self.dim = basis.mesh.dim()
@@ -55,25 +63,45 @@ class Assembler:
         self._indptr = np.concatenate(
             [[0], np.cumsum(np.bincount(urows, minlength=self.N))]).astype(np.int32)
         self._vec_index = self.dofs.ravel()
+        self._V = None
+        self._G = None
+        self._T = None
+        self._tables = {}
 
     # -- interpolation at quadrature points --------------------------------
-    def values(self, x):
-        """Values of the finite-element function with dofs ``x`` at the
-        quadrature points, shape ``(ne, nq)``."""
-        return np.einsum("ei,eiq->eq", x[self.dofs], self.phi)
-
-    def gradients(self, x):
-        """Gradients at the quadrature points, shape ``(dim, ne, nq)``."""
-        return np.einsum("ei,deiq->deq", x[self.dofs], self.dphi)
-
-    def value_operator(self):
-        """Sparse matrix mapping dofs to values at the quadrature points
-        (row ``e * nq + q``)."""
+    def _operator(self, table):
         rows = (np.arange(self.ne)[:, None, None] * self.nq
                 + np.arange(self.nq)[None, None, :])
         rows = np.broadcast_to(rows, (self.ne, self.nloc, self.nq)).ravel()
         cols = np.broadcast_to(self.dofs[:, :, None], (self.ne, self.nloc, self.nq)).ravel()
-        return sp.csr_matrix((self.phi.ravel(), (rows, cols)), shape=(self.ne * self.nq, self.N))
+        return sp.csr_matrix((table.ravel(), (rows, cols)), shape=(self.ne * self.nq, self.N))
+
+    def value_operator(self):
+        """Sparse matrix mapping dofs to values at the quadrature points
+        (row ``e * nq + q``)."""
+        if self._V is None:
+            self._V = self._operator(self.phi)
+        return self._V
+
+    def gradient_operators(self):
+        """Sparse matrices mapping dofs to each gradient component at the
+        quadrature points."""
+        if self._G is None:
+            self._G = [self._operator(self.dphi[d]) for d in range(self.dim)]
+        return self._G
+
+    def values(self, x):
+        """Values of the finite-element function with dofs ``x`` at the
+        quadrature points, shape ``(ne, nq)``."""
+        if self.ne * self.nq * self.nloc < 4096:
+            return np.einsum("ei,eiq->eq", x[self.dofs], self.phi)
+        return (self.value_operator() @ x).reshape(self.ne, self.nq)
+
+    def gradients(self, x):
+        """Gradients at the quadrature points, shape ``(dim, ne, nq)``."""
+        if self.ne * self.nq * self.nloc < 4096:
+            return np.einsum("ei,deiq->deq", x[self.dofs], self.dphi)
+        return np.stack([(G @ x).reshape(self.ne, self.nq) for G in self.gradient_operators()])
 
     # -- assembly ------------------------------------------------------------
     def vector(self, value=None, grad=None):
@@ -81,6 +109,16 @@ class Assembler:
 
         ``value``: ``(ne, nq)`` coefficient ``c``; ``grad``: ``(dim, ne, nq)``.
         """
+        if self.ne * self.nq * self.nloc >= 4096:  # transposed sparse operators
+            out = np.zeros(self.N)
+            if value is not None:
+                c = np.broadcast_to(value, self.dx.shape) * self.dx
+                out += self._transposed()[0] @ c.ravel()
+            if grad is not None:
+                g = np.asarray(grad) * self.dx[None]
+                for d, GT in enumerate(self._transposed()[1:]):
+                    out += GT @ g[d].ravel()
+            return out
         loc = np.zeros((self.ne, self.nloc))
         if value is not None:
             c = np.broadcast_to(value, self.dx.shape) * self.dx
@@ -90,36 +128,80 @@ class Assembler:
             loc += np.einsum("deq,deiq->ei", g, self.dphi)
         return np.bincount(self._vec_index, loc.ravel(), minlength=self.N)
 
-    def local_matrices(self, mass=None, advection=None, diffusion=None):
-        """Element matrices ``(ne, nloc, nloc)`` (test index first)."""
+    def _transposed(self):
+        if self._T is None:
+            self._T = [self.value_operator().T.tocsr()] + [
+                G.T.tocsr() for G in self.gradient_operators()]
+        return self._T
+
+    # memory cap of the cached products basis_i * basis_j * dx per element (bytes)
+    TABLE_BYTES = 256 * 2**20
+
+    def _table(self, a, b):
+        """Cached ``A_a[e,i,q] B_b[e,j,q] dx[e,q]`` as ``(ne, nloc*nloc, nq)``, a, b in
+        {-1 (value), 0..dim-1 (derivative)}; ``None`` above the memory cap."""
+        key = (a, b)
+        if key not in self._tables:
+            used = sum(t.nbytes for t in self._tables.values() if t is not None)
+            need = self.ne * self.nloc * self.nloc * self.nq * 8
+            if used + need > self.TABLE_BYTES:
+                self._tables[key] = None
+            else:
+                A = self.phi if a < 0 else self.dphi[a]
+                B = self.phi if b < 0 else self.dphi[b]
+                t = A[:, :, None, :] * B[:, None, :, :] * self.dx[:, None, None, :]
+                self._tables[key] = t.reshape(self.ne, self.nloc * self.nloc, self.nq)
+        return self._tables[key]
+
+    def _term(self, a, b, coef):
+        """Element matrices of one term with coefficient ``coef`` (ne, nq)."""
+        t = self._table(a, b)
+        c = np.broadcast_to(coef, self.dx.shape)
+        if t is not None:
+            return np.einsum("ekq,eq->ek", t, c).reshape(self.ne, self.nloc, self.nloc)
+        A = self.phi if a < 0 else self.dphi[a]
+        Bt = self.phi_t if b < 0 else self.dphi_t[b]
+        return (A * (c * self.dx)[:, None, :]) @ Bt
+
+    def local_matrices(self, mass=None, advection=None, diffusion=None, test_gradient=None):
+        r"""Element matrices ``(ne, nloc, nloc)`` (test index first).
+
+        ``test_gradient``: ``(dim, ne, nq)`` coefficient ``g`` of
+        :math:`\int (\mathbf g\cdot\nabla\phi_i)\,\phi_j` (test gradient, trial value).
+        """
         loc = np.zeros((self.ne, self.nloc, self.nloc))
+        if test_gradient is not None:
+            for d in range(self.dim):
+                if np.any(test_gradient[d]):
+                    loc += self._term(d, -1, test_gradient[d])
         if mass is not None:
-            c = np.broadcast_to(mass, self.dx.shape) * self.dx
-            loc += (self.phi * c[:, None, :]) @ self.phi_t
+            loc += self._term(-1, -1, mass)
         if advection is not None:
-            b = np.asarray(advection) * self.dx[None]
-            bg = np.einsum("deq,deqj->eqj", b, self.dphi_t)
-            loc += self.phi @ bg
+            for d in range(self.dim):
+                if np.any(advection[d]):
+                    loc += self._term(-1, d, advection[d])
         if diffusion is not None:
             D = np.asarray(diffusion)
             if D.ndim <= 2:  # scalar or (ne, nq): isotropic
-                c = np.broadcast_to(D, self.dx.shape) * self.dx
                 for d in range(self.dim):
-                    loc += (self.dphi[d] * c[:, None, :]) @ self.dphi_t[d]
-            else:  # (dim, dim, ne, nq)
+                    loc += self._term(d, d, D)
+            else:  # (dim, dim, ne, nq); identically zero entries are skipped
                 for a in range(self.dim):
                     for b_ in range(self.dim):
-                        c = D[a, b_] * self.dx
-                        loc += (self.dphi[a] * c[:, None, :]) @ self.dphi_t[b_]
+                        if np.any(D[a, b_]):
+                            loc += self._term(a, b_, D[a, b_])
         return loc
 
-    def matrix(self, mass=None, advection=None, diffusion=None) -> sp.csr_matrix:
+    def matrix(self, mass=None, advection=None, diffusion=None,
+               test_gradient=None) -> sp.csr_matrix:
         r"""Assemble :math:`M + C + K` (see the module docstring) as CSR.
 
         ``mass``: ``(ne, nq)`` or scalar; ``advection``: ``(dim, ne, nq)``;
-        ``diffusion``: scalar, ``(ne, nq)`` (isotropic) or ``(dim, dim, ne, nq)``.
+        ``diffusion``: scalar, ``(ne, nq)`` (isotropic) or ``(dim, dim, ne, nq)``;
+        ``test_gradient``: ``(dim, ne, nq)``, the term
+        :math:`\int (\mathbf g\cdot\nabla\phi_i)\phi_j`.
         """
-        loc = self.local_matrices(mass, advection, diffusion)
+        loc = self.local_matrices(mass, advection, diffusion, test_gradient)
         return self.from_local(loc)
 
     def from_local(self, loc) -> sp.csr_matrix:

@@ -87,7 +87,7 @@ COMMON = {"material": MATERIAL, "scales": SCALES, "fluid_law": FLUID_LAW}
 TOP = {
     "kind": Key("str", doc="case kind"),
     "name": Key("str", "", doc="label for plots and summaries"),
-    "output": Key("str", "", doc="output folder (default out/<case file stem>)"),
+    "output_dir": Key("str", "", doc="output folder (default out/<case file stem>)"),
     "include": Key("any", [], doc="files merged before this one"),
     "description": Key("str", ""),
 }
@@ -159,7 +159,7 @@ class Case:
     def output_dir(self, override: str | None = None) -> Path:
         if override:
             return Path(override)
-        out = self.data.get("output")
+        out = self.data.get("output_dir")
         if out:
             p = Path(out)
             return p if p.is_absolute() or self.path is None else Path.cwd() / p
@@ -403,6 +403,8 @@ def validate(raw: dict, src: str = "<case>", base_dir: Path | None = None) -> tu
 
 def load_case(path, overrides=(), validate_parameters: bool = True) -> Case:
     """Read, merge includes, apply ``overrides`` and validate a case file."""
+    from . import drivers  # noqa: F401  (imports every case kind's schema)
+
     path = Path(path)
     raw = _read_toml(path)
     parsed = [parse_override(o) if isinstance(o, str) else o for o in overrides]

@@ -98,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     import os
 
+    from .avalanche.stepper import SolverStop
     from .cases import CaseError
     from .newton import ConvergenceError
     from .stability import NoFlowError
@@ -114,7 +115,11 @@ def main(argv=None) -> int:
     except ValueError as e:  # parameter out of range
         print(f"pft: error: {e}", file=sys.stderr)
         return 2
-    except ConvergenceError as e:
+    except (ConvergenceError, SolverStop) as e:
+        res = getattr(e, "result", None)
+        if res is not None:
+            for line in res.lines:
+                print(line)
         print(f"pft: solver failed: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

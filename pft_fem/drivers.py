@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .avalanche import run as _avalanche_kind  # noqa: F401  (registers the case kind)
 from .cases import Case, CaseError, one_of, slopes_of
 from .chute import FlowRule, flow_rule
 from .io import atomic_write
@@ -227,7 +228,16 @@ def run_flow_rule(case: Case, out: Path, progress=None) -> RunResult:
     return RunResult("flow_rule", out, files, lines, summ, tables)
 
 
-DRIVERS = {"steady": run_steady, "stability": run_stability, "flow_rule": run_flow_rule}
+def run_avalanche_case(case: Case, out: Path, progress=None, resume: bool = False) -> RunResult:
+    """The ``avalanche`` kind (see :mod:`pft_fem.avalanche.run`)."""
+    from .avalanche.run import run_avalanche
+
+    return run_avalanche(case, out, progress, resume)
+
+
+DRIVERS = {"steady": run_steady, "stability": run_stability, "flow_rule": run_flow_rule,
+           "avalanche": run_avalanche_case}
+RESUMABLE = {"avalanche"}
 
 
 def register_driver(kind: str, func):
@@ -240,4 +250,6 @@ def run_case(case: Case, out: Path | None = None, progress=None, **options) -> R
         raise CaseError(f"no driver for kind {case.kind!r}; valid kinds: "
                         f"{', '.join(sorted(DRIVERS))}")
     out = Path(out) if out else case.output_dir()
+    if case.kind not in RESUMABLE:
+        options.pop("resume", None)
     return DRIVERS[case.kind](case, out, progress, **options)

@@ -32,6 +32,7 @@ __all__ = [
     "f_coefficients",
     "transition_f",
     "transition_df",
+    "transition_ddelta",
     "roots",
     "free_energy",
     "reaction",
@@ -66,6 +67,19 @@ def transition_f(rho, delta, m: Material):
     p, c = f_coefficients(delta, m)
     r = np.asarray(rho, dtype=float)
     return r * r - p * r + c
+
+
+def transition_ddelta(rho, delta, m: Material):
+    r""":math:`\partial f/\partial\delta` of Eq. (20), one-sided (from above) at
+    :math:`\zeta = 1`, where it jumps."""
+    d = np.asarray(delta, dtype=float)
+    z = zeta(d, m)
+    dz = 2.0 * m.A * d
+    rs = m.rho_star
+    high = z >= 1.0
+    sq = np.sqrt(np.where(high, z, 1.0))
+    r = np.asarray(rho, dtype=float)
+    return np.where(high, -r * rs * dz / (2.0 * sq), -rs * rs * dz)
 
 
 def transition_df(rho, delta, m: Material):

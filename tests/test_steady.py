@@ -49,7 +49,7 @@ def test_assembler_matches_scikit_fem_forms():
         def ref(u, v, w):
             out = w["c"] * u * v
             for i in range(dim):
-                out = out + v * w["b"][i] * u.grad[i]
+                out = out + v * w["b"][i] * u.grad[i] + u * w["g"][i] * v.grad[i]
                 for j in range(dim):
                     out = out + w["D"][i, j] * u.grad[j] * v.grad[i]
             return out
@@ -58,8 +58,9 @@ def test_assembler_matches_scikit_fem_forms():
         def refv(v, w):
             return w["c"] * w["x"] * v + dot(w["b"], grad(v))
 
-        Kref = ref.assemble(b, c=c, b=bvec, D=D).toarray()
-        K = A.matrix(mass=c, advection=bvec, diffusion=D).toarray()
+        gvec = np.stack([np.cos(np.asarray(b.global_coordinates())[i]) + i for i in range(dim)])
+        Kref = ref.assemble(b, c=c, b=bvec, D=D, g=gvec).toarray()
+        K = A.matrix(mass=c, advection=bvec, diffusion=D, test_gradient=gvec).toarray()
         assert np.max(np.abs(K - Kref)) < 1e-12 * np.max(np.abs(Kref))
         xq = A.values(x)
         assert np.allclose(xq, np.asarray(b.interpolate(x)))

@@ -1,0 +1,249 @@
+r"""Diagnostics of a solitary avalanche: positions, speeds, shape, stationarity.
+
+Per output (:class:`WaveSnapshot`):
+
+* ``mass`` :math:`\int h\,dx` and its drift from the initial mass;
+* ``x_peak`` (maximum of ``h``), ``h_max``;
+* ``x_front``: first point ahead of the peak where ``h`` falls to
+  ``h_ahead + threshold`` (linear interpolation between columns), with
+  ``h_ahead`` the lowest thickness within half a domain ahead of the peak
+  (the bed, or a deposit that the front meets on the periodic domain);
+* ``x_tail``: first point behind the peak where the surface velocity falls
+  below ``velocity_fraction`` of its maximum (the end of the moving layer);
+* ``x_tail_thin``: first point behind the peak where ``h`` falls to within one
+  grain of ``h_stop`` (Fig. 11's curve 2 removes the thin flowing tail behind
+  it), but not behind ``x_tail``;
+* ``width`` = front - tail, ``width_no_tail`` = front - tail_thin;
+* ``deposit``: mean thickness over ``deposit_window`` grains behind the tail;
+* ``excess_mass`` :math:`\int_{tail}^{front}(h - h_{bed})\,dx`;
+* ``fluidized_fraction``
+  :math:`\int_{wave}(h - z_{stat})\,dx / \int_{wave}h\,dx`.
+
+Positions are unwrapped across the periodic boundary between outputs.
+:class:`WaveTracker` keeps the time series, computes speeds, and decides when
+the wave is stationary in its own frame: over the last ``window`` time units
+the front speed (from the two half-windows) and ``h_max``, ``width`` and
+``excess_mass`` change by less than ``tolerance`` (relative).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+__all__ = ["WaveSnapshot", "WaveTracker", "column_profiles_of", "SNAPSHOT_FIELDS"]
+
+
+@dataclass
+class WaveSnapshot:
+    t: float
+    mass: float
+    mass_drift: float
+    h_max: float
+    x_peak: float
+    x_front: float
+    x_tail: float
+    x_tail_thin: float
+    width: float
+    width_no_tail: float
+    deposit: float
+    excess_mass: float
+    fluidized_fraction: float
+    surface_velocity_max: float
+    front_speed: float = math.nan
+    tail_speed: float = math.nan
+    exists: bool = True
+
+
+SNAPSHOT_FIELDS = [f for f in WaveSnapshot.__dataclass_fields__]
+
+
+def column_profiles_of(problem, state):
+    """Per column: thickness, surface velocity, static-layer depth, flux."""
+    h = state.h
+    vx, J, delta, _ = problem.column_velocity(state.rho, h)
+    vs = vx[:, -1]
+    s = problem.ref.s_lev
+    target = 0.1 * vs
+    zst = np.full(len(h), np.nan)
+    for c in np.nonzero(vs > 0)[0]:
+        k = int(np.searchsorted(vx[c], target[c]))
+        k = min(max(k, 1), len(s) - 1)
+        v0, v1 = vx[c, k - 1], vx[c, k]
+        frac = 0.0 if v1 == v0 else (target[c] - v0) / (v1 - v0)
+        zst[c] = (s[k - 1] + frac * (s[k] - s[k - 1])) * h[c]
+    return {"h": h, "surface_velocity": vs, "static_layer": zst, "flux": J, "delta": delta,
+            "vx": vx}
+
+
+def _crossing(x, y, level, start, step, L, ncol):
+    """Walk from column ``start`` in direction ``step`` (periodic) until ``y``
+    drops to ``level``; return the interpolated position (not wrapped)."""
+    i = start
+    pos = x[start]
+    if y[start] <= level:
+        return pos, 0
+    for n in range(ncol):
+        j = (i + step) % ncol
+        if y[j] <= level:
+            yi, yj = y[i], y[j]
+            frac = 0.0 if yi == yj else min(max((yi - level) / (yi - yj), 0.0), 1.0)
+            dx = (x[j] - x[i]) % L if step > 0 else -((x[i] - x[j]) % L)
+            return pos + frac * dx, n
+        dx = (x[j] - x[i]) % L if step > 0 else -((x[i] - x[j]) % L)
+        pos += dx
+        i = j
+    return pos, ncol
+
+
+class WaveTracker:
+    """Accumulates :class:`WaveSnapshot` objects of a run."""
+
+    def __init__(self, problem, h_bed, h_stop, threshold=0.1, velocity_fraction=0.01,
+                 deposit_window=10.0, window=100.0, tolerance=0.02, mass0=None):
+        self.problem = problem
+        self.L = problem.ref.L
+        self.h_bed = float(h_bed)
+        self.h_stop = float(h_stop)
+        self.threshold = threshold
+        self.velocity_fraction = velocity_fraction
+        self.deposit_window = deposit_window
+        self.window = window
+        self.tolerance = tolerance
+        self.mass0 = mass0
+        self.snapshots: list[WaveSnapshot] = []
+        self._unwrap = {}
+
+    def _unwrapped(self, key, x):
+        prev = self._unwrap.get(key)
+        if prev is None or not math.isfinite(prev):
+            self._unwrap[key] = x
+            return x
+        d = (x - prev + 0.5 * self.L) % self.L - 0.5 * self.L
+        self._unwrap[key] = prev + d
+        return prev + d
+
+    def observe(self, state, cols=None) -> WaveSnapshot:
+        p = self.problem
+        cols = cols or column_profiles_of(p, state)
+        x = p.ref.x_col
+        n = len(x)
+        h, vs, zst = cols["h"], cols["surface_velocity"], cols["static_layer"]
+        mass = p.mass(h)
+        if self.mass0 is None:
+            self.mass0 = mass
+        drift = (mass - self.mass0) / self.mass0
+        ip = int(np.argmax(h))
+        vmax = float(np.max(vs))
+        exists = h[ip] > self.h_bed + self.threshold and vmax > 1e-8
+        nan = math.nan
+        if not exists:
+            snap = WaveSnapshot(state.t, mass, drift, float(h[ip]), float(x[ip]), nan, nan, nan,
+                                nan, nan, nan, 0.0, 0.0, vmax, exists=False)
+            self.snapshots.append(snap)
+            return snap
+        # the layer ahead: the lowest thickness within half a domain ahead of the peak
+        # (the initial bed, or a deposit the front runs into on a periodic domain)
+        ahead_d = (x - x[ip]) % self.L
+        h_ahead = float(np.min(h[(ahead_d > 0) & (ahead_d <= 0.5 * self.L)]))
+        xf, _ = _crossing(x, h, h_ahead + self.threshold, ip, +1, self.L, n)
+        moving = np.where(vs > self.velocity_fraction * vmax, vs, 0.0)
+        xt, _ = _crossing(x, moving, 0.0, ip, -1, self.L, n)
+        xt2, _ = _crossing(x, h, self.h_stop + 1.0, ip, -1, self.L, n)
+        xt2 = max(xt2, xt)
+        width = xf - xt
+        # deposit: mean h over the window behind the tail
+        behind = (x[ip] - x) % self.L
+        tail_d = x[ip] - xt
+        sel = (behind > tail_d) & (behind <= tail_d + self.deposit_window)
+        deposit = float(np.mean(h[sel])) if np.any(sel) else nan
+        # excess mass and fluidized fraction over the wave
+        ahead = (x - x[ip] + 0.5 * self.L) % self.L - 0.5 * self.L  # signed distance from peak
+        wave = (ahead >= xt - x[ip]) & (ahead <= xf - x[ip])
+        dx = self.L / n
+        excess = float(np.sum(h[wave] - self.h_bed) * dx)
+        fl = np.nan_to_num(h[wave] - zst[wave], nan=0.0)
+        frac = float(np.sum(np.maximum(fl, 0.0)) / np.sum(h[wave])) if np.any(wave) else 0.0
+        xf_u = self._unwrapped("front", xf % self.L)
+        xt_u = self._unwrapped("tail", xt % self.L)
+        xp_u = self._unwrapped("peak", float(x[ip]))
+        snap = WaveSnapshot(state.t, mass, drift, float(h[ip]), xp_u, xf_u, xt_u,
+                            xt_u + (xt2 - xt), width, xf - xt2, deposit, excess, frac, vmax)
+        if self.snapshots:
+            last = self.snapshots[-1]
+            dt = snap.t - last.t
+            if dt > 0 and last.exists:
+                snap.front_speed = (snap.x_front - last.x_front) / dt
+                snap.tail_speed = (snap.x_tail - last.x_tail) / dt
+        self.snapshots.append(snap)
+        return snap
+
+    # -- time-series analysis ---------------------------------------------------
+    def series(self, name):
+        return np.array([getattr(s, name) for s in self.snapshots], dtype=float)
+
+    def _window(self):
+        t = self.series("t")
+        if len(t) < 6 or t[-1] - t[0] < self.window:
+            return None
+        sel = t >= t[-1] - self.window
+        return sel if np.count_nonzero(sel) >= 6 else None
+
+    def rates(self) -> dict:
+        """Linear-fit rates over the last window: speed, its change, and the
+        rates of change of h_max, width, excess mass, deposit."""
+        t = self.series("t")
+        sel = t >= t[-1] - self.window if len(t) else t
+        out = {}
+        if len(t) < 4 or np.count_nonzero(sel) < 4 or not self.snapshots[-1].exists:
+            return out
+        tw = t[sel]
+        xf = self.series("x_front")[sel]
+        if np.all(np.isfinite(xf)):
+            c2 = np.polyfit(tw - tw[-1], xf, 2)
+            out["front_speed"] = float(c2[1])
+            out["front_acceleration"] = float(2 * c2[0])
+        xt = self.series("x_tail")[sel]
+        if np.all(np.isfinite(xt)):
+            out["tail_speed"] = float(np.polyfit(tw, xt, 1)[0])
+        for name in ("h_max", "width", "width_no_tail", "excess_mass", "deposit"):
+            y = self.series(name)[sel]
+            if np.all(np.isfinite(y)):
+                out[f"d{name}_dt"] = float(np.polyfit(tw, y, 1)[0])
+        return out
+
+    def stationary(self) -> bool:
+        """Speed and shape steady over the last window (relative ``tolerance``)."""
+        sel = self._window()
+        if sel is None or not all(s.exists for s in np.array(self.snapshots)[sel]):
+            return False
+        t = self.series("t")[sel]
+        xf = self.series("x_front")[sel]
+        half = t >= t[0] + 0.5 * (t[-1] - t[0])
+        if np.count_nonzero(half) < 3 or np.count_nonzero(~half) < 3:
+            return False
+        c1 = np.polyfit(t[~half], xf[~half], 1)[0]
+        c2 = np.polyfit(t[half], xf[half], 1)[0]
+        if not (abs(c2) > 1e-6 and abs(c2 - c1) <= self.tolerance * abs(c2)):
+            return False
+        span = t[-1] - t[0]
+        for name in ("h_max", "width", "excess_mass"):
+            y = self.series(name)[sel]
+            rate = np.polyfit(t, y, 1)[0]
+            scale = max(abs(float(np.mean(y))), 1e-12)
+            if abs(rate) * span > self.tolerance * scale:
+                return False
+        return True
+
+    def rows(self):
+        return [asdict(s) for s in self.snapshots]
+
+    def state_dict(self):
+        return {"rows": self.rows(), "unwrap": dict(self._unwrap), "mass0": self.mass0}
+
+    def load_state(self, d):
+        self.snapshots = [WaveSnapshot(**r) for r in d["rows"]]
+        self._unwrap = dict(d["unwrap"])
+        self.mass0 = d["mass0"]

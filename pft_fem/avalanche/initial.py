@@ -1,0 +1,93 @@
+r"""Initial states: a jammed bed plus a localized bump of flowing material.
+
+``h(x) = h_bed + H\,b((x - x_0)/w)`` with the bump shape ``b`` one of
+:data:`BUMP_SHAPES`; every column deeper than ``h_stop`` (by a relative
+margin) starts from the steady flowing profile of its depth on the stable
+branch (the 1-D solver, continued through the sorted depths), the others
+from the jammed state :math:`\rho = 1`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..stability import FirstIntegral
+from ..steady import ChuteProblem, _solve_checked, default_elements, profiles_along
+from .problem import AvalancheProblem, AvalancheState
+
+__all__ = ["BUMP_SHAPES", "bump_profile", "initial_state", "column_profiles"]
+
+
+def _gauss(xi):
+    return np.exp(-(xi**2))
+
+
+def _cosine(xi):
+    return np.where(np.abs(xi) < 1, 0.5 * (1 + np.cos(np.pi * xi)), 0.0)
+
+
+def _parabola(xi):
+    return np.maximum(1 - xi**2, 0.0)
+
+
+def _triangle(xi):
+    return np.maximum(1 - np.abs(xi), 0.0)
+
+
+BUMP_SHAPES = {"gaussian": _gauss, "cosine": _cosine, "parabola": _parabola,
+               "triangle": _triangle}
+
+
+def bump_profile(x, L, h_bed, height, width, center, shape="gaussian"):
+    """Thickness of bed plus bump, periodic in ``x`` (distance taken modulo ``L``)."""
+    if shape not in BUMP_SHAPES:
+        raise ValueError(f"unknown bump shape {shape!r}; valid shapes: "
+                         f"{', '.join(BUMP_SHAPES)}")
+    d = (np.asarray(x) - center + 0.5 * L) % L - 0.5 * L
+    return h_bed + height * BUMP_SHAPES[shape](d / width)
+
+
+def column_profiles(h_cols, s_lev, slope, material, scales, margin=1e-3, degree=2):
+    """rho on the levels of each column: steady flowing profile where
+    ``h > (1 + margin) h_stop``, jammed (1) elsewhere."""
+    fi = FirstIntegral(slope, material, scales)
+    hs, _ = fi.fold()
+    rho = np.ones((len(h_cols), len(s_lev)))
+    flowing = np.nonzero(h_cols > (1 + margin) * hs)[0]
+    if flowing.size == 0:
+        return rho, hs
+    depths, inverse = np.unique(h_cols[flowing], return_inverse=True)
+    n = default_elements(float(depths[-1]), degree, scales.l_over_d)
+    prob = ChuteProblem(slope, material, degree, n, scales)
+    rb = fi.rho_bar_for_height(float(depths[0]), "fluidized")
+    _, pr = fi.profile(rb)
+    h0 = float(depths[0])
+    first = _solve_checked(prob, h0, prob.dof_values_from(lambda s: pr(np.clip(s * h0, 0, h0))),
+                           "fluidized", rb, fi)
+    profs = [first] + list(profiles_along(prob, depths[1:], first, "fluidized", fi))
+    values = np.array([p.rho_at(s_lev * p.h) for p in profs])
+    rho[flowing] = values[inverse]
+    return rho, hs
+
+
+def initial_state(problem: AvalancheProblem, h_bed=None, height=5.0, width=20.0, center=None,
+                  shape="gaussian", rho="profile", t0=0.0):
+    """The bed-plus-bump state on ``problem``'s mesh.
+
+    ``h_bed`` defaults to ``h_stop`` of the slope; ``center`` to ``L/4``;
+    ``rho`` is ``"profile"`` (steady profiles of the local depth) or
+    ``"jammed"`` (rho = 1 everywhere).
+    """
+    ref = problem.ref
+    fi = FirstIntegral(problem.slope, problem.material, problem.scales)
+    hs, _ = fi.fold()
+    h_bed = hs if h_bed is None else float(h_bed)
+    center = 0.25 * ref.L if center is None else float(center)
+    h = bump_profile(ref.x_col, ref.L, h_bed, height, width, center, shape)
+    if rho == "profile":
+        r, _ = column_profiles(h, ref.s_lev, problem.slope, problem.material, problem.scales)
+    elif rho == "jammed":
+        r = np.ones((ref.ncol, ref.nlev))
+    else:
+        raise ValueError(f"unknown initial rho {rho!r}; valid: 'profile', 'jammed'")
+    return AvalancheState(t0, r.ravel(), h)

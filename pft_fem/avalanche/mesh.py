@@ -1,0 +1,228 @@
+r"""The reference domain :math:`(x, s)\in[0, L]\times[0, 1]` and its meshes.
+
+The physical domain :math:`0 < z < h(x, t)` is the image of the reference
+domain under :math:`z = s\,h(x, t)`: the mesh follows the free surface and the
+solver works on the fixed reference mesh (so bases and sparsity patterns are
+built once).  The mesh must be *columnar*: its nodes lie on vertical lines
+shared by all levels, every cell spans one interval between neighbouring
+vertex lines, and every vertex line carries the same set of ``s`` levels (a
+tensor product of an ``x`` and an ``s`` distribution, possibly graded).  Then
+the degrees of freedom of P1/P2 (triangles) or Q1/Q2 (quadrilaterals) form a
+tensor grid of columns x levels, on which the velocity column integrals of
+Eq. (27) are taken.
+
+Periodicity in ``x`` is imposed by renumbering: the dofs on ``x = L`` are the
+dofs on ``x = 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import skfem as fem
+
+from ..assembly import Assembler
+
+__all__ = ["ReferenceMesh", "structured_mesh", "load_reference_mesh", "MeshError", "ThicknessMesh"]
+
+
+class MeshError(ValueError):
+    """A reference mesh that the solver cannot use."""
+
+
+def _cluster(values, tol):
+    """Sorted distinct values of ``values`` (within ``tol``) and the index of each."""
+    order = np.argsort(values, kind="stable")
+    v = values[order]
+    new = np.concatenate([[True], np.diff(v) > tol])
+    ids_sorted = np.cumsum(new) - 1
+    ids = np.empty_like(ids_sorted)
+    ids[order] = ids_sorted
+    centers = np.array([v[ids_sorted == k].mean() for k in range(ids_sorted[-1] + 1)])
+    return centers, ids
+
+
+def _elements(kind: str, degree: int):
+    if degree not in (1, 2):
+        raise MeshError(f"degree must be 1 or 2, got {degree!r}")
+    if kind == "tri":
+        return fem.ElementTriP1() if degree == 1 else fem.ElementTriP2()
+    if kind == "quad":
+        return fem.ElementQuad1() if degree == 1 else fem.ElementQuad2()
+    raise MeshError(f"unknown cell kind {kind!r}; valid kinds: 'tri', 'quad'")
+
+
+@dataclass
+class ThicknessMesh:
+    """Periodic 1-D mesh of ``[0, L)`` carrying ``h`` (same degree as rho)."""
+
+    basis: object
+    asm: Assembler
+    dof_map: np.ndarray
+    x: np.ndarray  # positions of the reduced dofs
+    N: int
+
+
+class ReferenceMesh:
+    """A columnar mesh of the reference domain with its periodic dof structure.
+
+    Attributes
+    ----------
+    mesh, basis, asm
+        scikit-fem mesh and basis on ``(x, s)``, and the periodic
+        :class:`~pft_fem.assembly.Assembler`.
+    N
+        Number of (periodic) dofs.
+    grid
+        ``(ncol, nlev)`` array: reduced dof index of column ``c``, level ``k``.
+    x_col, s_lev
+        Column positions in ``[0, L)`` and level values in ``[0, 1]``.
+    col, lev
+        Column and level of each reduced dof.
+    bed, surface
+        Reduced dofs on ``s = 0`` and ``s = 1``.
+    thickness
+        :class:`ThicknessMesh` whose dofs coincide with the columns.
+    """
+
+    def __init__(self, mesh, L: float, degree: int = 1, intorder: int | None = None,
+                 source: str = "structured"):
+        self.L = float(L)
+        self.degree = degree
+        self.source = source
+        kind = "tri" if isinstance(mesh, fem.MeshTri) else (
+            "quad" if isinstance(mesh, fem.MeshQuad) else None)
+        if kind is None:
+            raise MeshError(f"reference mesh must be triangles or quadrilaterals, got "
+                            f"{type(mesh).__name__}")
+        self.kind = kind
+        p = mesh.p
+        tol = 1e-9 * max(self.L, 1.0)
+        if abs(p[0].min()) > tol or abs(p[0].max() - self.L) > tol:
+            raise MeshError(f"reference mesh must span 0 <= x <= L = {self.L:g}; it spans "
+                            f"[{p[0].min():g}, {p[0].max():g}]")
+        if abs(p[1].min()) > 1e-9 or abs(p[1].max() - 1.0) > 1e-9:
+            raise MeshError(f"reference mesh must span 0 <= s <= 1 in its second coordinate; "
+                            f"it spans [{p[1].min():g}, {p[1].max():g}]")
+        # vertex columns and levels; every cell within one column interval
+        xv, vcol = _cluster(p[0], tol)
+        sv, vlev = _cluster(p[1], 1e-9)
+        if len(xv) * len(sv) != p.shape[1] or len(np.unique(vcol * len(sv) + vlev)) != p.shape[1]:
+            raise MeshError("reference mesh is not columnar: its vertices do not form a tensor "
+                            f"grid of vertical lines x levels ({len(xv)} x-positions, "
+                            f"{len(sv)} s-levels, {p.shape[1]} vertices)")
+        cc = vcol[mesh.t]
+        if np.any(cc.max(axis=0) - cc.min(axis=0) != 1):
+            raise MeshError("reference mesh is not columnar: some cells do not span exactly one "
+                            "interval between neighbouring vertical lines")
+        self.mesh = mesh.with_boundaries({"bed": lambda x: x[1] < 1e-9,
+                                          "surface": lambda x: x[1] > 1 - 1e-9})
+        self.x_vertices = xv
+        self.s_vertices = sv
+        self.Nx, self.Nz = len(xv) - 1, len(sv) - 1
+        elem = _elements(kind, degree)
+        self.basis = fem.Basis(self.mesh, elem, intorder=intorder or 2 * degree)
+        X = np.asarray(self.basis.doflocs)
+        xc, dcol = _cluster(X[0], tol)
+        sl, dlev = _cluster(X[1], 1e-9)
+        if len(xc) * len(sl) != X.shape[1]:
+            raise MeshError("the degrees of freedom of this mesh do not form a tensor grid")
+        # periodic identification of the last column with the first
+        ncol = len(xc) - 1
+        dcol = np.where(dcol == ncol, 0, dcol)
+        red = dcol * len(sl) + dlev  # reduced index ordered column-major
+        self.dof_map = red
+        self.N = ncol * len(sl)
+        self.ncol, self.nlev = ncol, len(sl)
+        self.x_col = xc[:-1]
+        self.s_lev = sl
+        self.grid = np.arange(self.N).reshape(ncol, len(sl))
+        self.col = np.repeat(np.arange(ncol), len(sl))
+        self.lev = np.tile(np.arange(len(sl)), ncol)
+        self.asm = Assembler(self.basis, dof_map=red)
+        self.bed = self.grid[:, 0].copy()
+        self.surface = self.grid[:, -1].copy()
+        self.s_dof = self.s_lev[self.lev]
+        self.x_dof = self.x_col[self.col]
+        X_q = np.asarray(self.basis.global_coordinates())  # (2, ne, nq), not wrapped
+        self.x_q = X_q[0]
+        self.s_q = X_q[1]
+        self.thickness = self._thickness_mesh()
+
+    def _thickness_mesh(self) -> ThicknessMesh:
+        m = fem.MeshLine(self.x_vertices)
+        elem = fem.ElementLineP1() if self.degree == 1 else fem.ElementLineP2()
+        b = fem.Basis(m, elem, intorder=2 * self.degree + 2)
+        X = np.asarray(b.doflocs[0])
+        tol = 1e-9 * max(self.L, 1.0)
+        # map each 1-D dof to the column at the same x (x = L -> column 0)
+        idx = np.searchsorted(self.x_col, X - tol)
+        idx = np.where(np.abs(X - self.L) < tol, 0, idx)
+        if np.any(np.abs(self.x_col[idx] - np.where(np.abs(X - self.L) < tol, 0.0, X)) > tol):
+            raise MeshError("thickness dofs do not coincide with the mesh columns")
+        asm = Assembler(b, dof_map=idx)
+        return ThicknessMesh(b, asm, idx, self.x_col.copy(), self.ncol)
+
+    @property
+    def dx(self):
+        return self.L / self.Nx
+
+    def physical_points(self, h_col):
+        """Physical (x, z) of every reduced dof for column thicknesses ``h_col``."""
+        return self.x_dof, self.s_dof * h_col[self.col]
+
+    def describe(self) -> str:
+        el = {("tri", 1): "P1", ("tri", 2): "P2", ("quad", 1): "Q1", ("quad", 2): "Q2"}
+        return (f"{self.Nx} x {self.Nz} {self.kind} cells, {el[(self.kind, self.degree)]}, "
+                f"{self.N} dofs ({self.ncol} columns x {self.nlev} levels), {self.source}")
+
+
+def structured_mesh(L: float, Nx: int, Nz: int, kind: str = "tri", degree: int = 1,
+                    s_levels=None, intorder=None) -> ReferenceMesh:
+    """Structured ``Nx x Nz`` reference mesh; ``s_levels`` (increasing, 0 to 1) grades it."""
+    if Nx < 2 or Nz < 1:
+        raise MeshError(f"need Nx >= 2 and Nz >= 1, got Nx = {Nx}, Nz = {Nz}")
+    xs = np.linspace(0.0, L, Nx + 1)
+    ss = np.linspace(0.0, 1.0, Nz + 1) if s_levels is None else np.asarray(s_levels, float)
+    if ss[0] != 0.0 or ss[-1] != 1.0 or np.any(np.diff(ss) <= 0):
+        raise MeshError("s_levels must increase from 0 to 1")
+    if kind == "tri":
+        m = fem.MeshTri.init_tensor(xs, ss)
+    elif kind == "quad":
+        m = fem.MeshQuad.init_tensor(xs, ss)
+    else:
+        raise MeshError(f"unknown cell kind {kind!r}; valid kinds: 'tri', 'quad'")
+    return ReferenceMesh(m, L, degree, intorder, source=f"structured {kind}")
+
+
+def load_reference_mesh(path, L: float, degree: int = 1, intorder=None) -> ReferenceMesh:
+    """Read a reference mesh file with meshio (triangles or quads).
+
+    The file's first coordinate may span ``[0, 1]`` (scaled to ``[0, L]``) or
+    ``[0, L]``; the second coordinate is ``s`` in ``[0, 1]``.
+    """
+    import meshio
+    from skfem.io.meshio import from_meshio
+
+    path = Path(path)
+    if not path.exists():
+        raise MeshError(f"mesh file not found: {path}")
+    try:
+        mio = meshio.read(path)
+    except Exception as e:  # meshio raises many kinds
+        raise MeshError(f"cannot read mesh file {path}: {e}") from None
+    pts = np.asarray(mio.points, float)[:, :2]
+    xmax = pts[:, 0].max()
+    if abs(xmax - 1.0) < 1e-9 and abs(L - 1.0) > 1e-9:
+        pts[:, 0] *= L
+    cells = [c for c in mio.cells if c.type in ("triangle", "quad")]
+    if not cells:
+        raise MeshError(f"{path}: no triangle or quad cells")
+    mio = meshio.Mesh(pts, [(cells[0].type, cells[0].data)])
+    try:
+        m = from_meshio(mio)
+    except Exception as e:
+        raise MeshError(f"{path}: cannot convert to a scikit-fem mesh: {e}") from None
+    return ReferenceMesh(m, L, degree, intorder, source=f"file {path.name}")

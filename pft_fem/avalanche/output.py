@@ -1,0 +1,168 @@
+"""Observers of an avalanche run: VTU/PVD series, checkpoints, time series.
+
+The solver never writes files; these classes are handed states by the driver.
+Every file is written whole (temporary file in the same folder, then rename),
+so a killed run leaves valid files behind.
+
+VTU files hold the deformed mesh at the resolution of the degrees of
+freedom (the tensor grid of columns x levels, the periodic column repeated at
+``x = L``), as quadrilaterals with point data ``rho``, ``velocity``
+(``v_x``, ``v_z``), ``q``, ``delta`` (local slope), ``h``, ``J``; a second
+series holds the surface line ``z = h(x)`` with ``h``, ``J``,
+``surface_velocity``, ``static_layer``.  The PVD index files list them with
+their times, so ParaView (and pyvista) read the series with the moving
+geometry.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from ..io import atomic_path, atomic_write
+from ..laws import stress_partition
+from .diagnostics import column_profiles_of
+
+__all__ = ["VTUSeries", "Checkpoint", "write_timeseries", "grid_fields"]
+
+
+def grid_fields(problem, state, cols=None):
+    """Point coordinates, quad cells and point data on the dof grid."""
+    ref = problem.ref
+    cols = cols or column_profiles_of(problem, state)
+    nc, nl = ref.ncol, ref.nlev
+    h = state.h
+    idx = np.concatenate([np.arange(nc), [0]])  # repeat column 0 at x = L
+    xc = np.concatenate([ref.x_col, [ref.L]])
+    X = np.repeat(xc, nl)
+    hh = h[idx]
+    S = np.tile(ref.s_lev, nc + 1)
+    Z = S * np.repeat(hh, nl)
+    rho = state.rho.reshape(nc, nl)[idx].ravel()
+    vx = cols["vx"][idx].ravel()
+    # v_z = -d(psi)/dx|_z from the stream function on the grid (for display)
+    _, _, _, Psi = problem.column_velocity(state.rho, h)
+    fac = problem.C * cols["delta"] / problem.slope
+    psi = (fac * h**2.5)[:, None] * Psi
+    dxp = np.diff(np.concatenate([ref.x_col, [ref.L]]))
+    dxm = np.roll(dxp, 1)
+    psi_x = ((np.roll(psi, -1, 0) - psi) / dxp[:, None] * dxm[:, None]
+             + (psi - np.roll(psi, 1, 0)) / dxm[:, None] * dxp[:, None]) / (dxp + dxm)[:, None]
+    psi_s = np.gradient(psi, ref.s_lev, axis=1)
+    hx = ((np.roll(h, -1) - h) / dxp * dxm + (h - np.roll(h, 1)) / dxm * dxp) / (dxp + dxm)
+    vz = -(psi_x - (ref.s_lev[None, :] * hx[:, None] / h[:, None]) * psi_s)
+    vz = vz[idx].ravel()
+    pts = np.column_stack([X, Z, np.zeros_like(X)])
+    g = np.arange((nc + 1) * nl).reshape(nc + 1, nl)
+    quads = np.column_stack([g[:-1, :-1].ravel(), g[1:, :-1].ravel(), g[1:, 1:].ravel(),
+                             g[:-1, 1:].ravel()])
+    data = {
+        "rho": rho,
+        "velocity": np.column_stack([vx, vz, np.zeros_like(vx)]),
+        "q": stress_partition(rho, problem.material.u),
+        "delta": np.repeat(cols["delta"][idx], nl),
+        "h": np.repeat(hh, nl),
+        "J": np.repeat(cols["flux"][idx], nl),
+    }
+    line_pts = np.column_stack([xc, hh, np.zeros_like(xc)])
+    lines = np.column_stack([np.arange(nc), np.arange(1, nc + 1)])
+    line_data = {"h": hh, "J": cols["flux"][idx], "surface_velocity": cols["surface_velocity"][idx],
+                 "static_layer": cols["static_layer"][idx]}
+    return pts, quads, data, line_pts, lines, line_data
+
+
+def _write_pvd(path, entries):
+    root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
+    coll = ET.SubElement(root, "Collection")
+    for t, f in entries:
+        ET.SubElement(coll, "DataSet", timestep=repr(float(t)), group="", part="0", file=f)
+    with atomic_write(path, "w") as fh:
+        fh.write(ET.tostring(root, encoding="unicode"))
+
+
+class VTUSeries:
+    """PVD/VTU writer for the fields and the surface line."""
+
+    def __init__(self, folder, prefix="avalanche"):
+        self.folder = Path(folder)
+        self.prefix = prefix
+        self.entries: list[tuple[float, str, str]] = []
+
+    def write(self, problem, state, cols=None):
+        import meshio
+
+        self.folder.mkdir(parents=True, exist_ok=True)
+        pts, quads, data, lp, lines, ld = grid_fields(problem, state, cols)
+        k = len(self.entries)
+        f2 = f"{self.prefix}_{k:05d}.vtu"
+        f1 = f"{self.prefix}_surface_{k:05d}.vtu"
+        with atomic_path(self.folder / f2) as tmp:
+            meshio.write(tmp, meshio.Mesh(pts, [("quad", quads)], point_data=data),
+                         file_format="vtu")
+        with atomic_path(self.folder / f1) as tmp:
+            meshio.write(tmp, meshio.Mesh(lp, [("line", lines)], point_data=ld),
+                         file_format="vtu")
+        self.entries.append((float(state.t), f2, f1))
+        self._index()
+        return self.folder / f2
+
+    def _index(self):
+        _write_pvd(self.folder / f"{self.prefix}.pvd", [(t, f) for t, f, _ in self.entries])
+        _write_pvd(self.folder / f"{self.prefix}_surface.pvd",
+                   [(t, f) for t, _, f in self.entries])
+
+    def restore(self, entries):
+        """Continue a series after a resume (drops files written after the checkpoint)."""
+        self.entries = [tuple(e) for e in entries]
+        keep = {f for _, a, b in self.entries for f in (a, b)}
+        for p in self.folder.glob(f"{self.prefix}_*.vtu"):
+            if p.name not in keep:
+                p.unlink()
+        self._index()
+
+    @property
+    def pvd(self):
+        return self.folder / f"{self.prefix}.pvd"
+
+
+class Checkpoint:
+    """Checkpoint file (``.npz``): stepper state, tracker state, outputs, metadata."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def save(self, stepper, extra: dict):
+        data = {k: np.asarray(v) for k, v in stepper.checkpoint_data().items()}
+        data["extra"] = np.array(json.dumps(extra, default=float))
+        with atomic_path(self.path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **data)
+                fh.flush()
+                os.fsync(fh.fileno())
+
+    def load(self):
+        with np.load(self.path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        extra = json.loads(str(d.pop("extra")))
+        return d, extra
+
+    def exists(self):
+        return self.path.exists()
+
+
+def write_timeseries(path, rows, extra_columns=None):
+    import csv
+
+    if not rows:
+        return path
+    cols = list(rows[0])
+    with atomic_write(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for r in rows:
+            w.writerow([f"{r[c]:.10g}" if isinstance(r[c], float) else r[c] for c in cols])
+    return path

@@ -1,0 +1,96 @@
+"""Figures of an avalanche run: Fig. 10b-style profiles, time series, and an
+off-screen pyvista rendering of rho on the deformed domain."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..io import atomic_path
+from ..plots import new_figure, save
+
+__all__ = ["plot_wave", "plot_timeseries", "render_rho", "wave_frame"]
+
+
+def wave_frame(prob, tracker):
+    """Shift ``x`` so that the front sits at 0 and the wave (behind it) is in view."""
+    L = prob.ref.L
+    last = tracker.snapshots[-1] if tracker.snapshots else None
+    xf = last.x_front % L if last is not None and last.exists else 0.75 * L
+    x = (prob.ref.x_col - xf + 0.25 * L) % L - 0.75 * L
+    order = np.argsort(x)
+    return x, order
+
+
+def plot_wave(prob, state, cols, tracker, path, title=""):
+    """h(x), z_stat(x) and the surface velocity v(x) of a state (Fig. 10b)."""
+    x, o = wave_frame(prob, tracker)
+    fig, ax = new_figure(size=(8, 4.2))
+    a = ax[0, 0]
+    a.plot(x[o], cols["h"][o], "k-", label="h(x)")
+    a.plot(x[o], cols["static_layer"][o], "C0--", label=r"$z_{stat}(x)$")
+    a.axhline(tracker.h_stop, color="0.6", lw=0.8, ls=":", label=r"$h_{stop}$")
+    a.set_xlabel("x - x_front (grains)")
+    a.set_ylabel("h, z (grains)")
+    b = a.twinx()
+    b.plot(x[o], cols["surface_velocity"][o], "C3-", label="v(x) surface")
+    b.set_ylabel(r"surface velocity $v/\sqrt{gd}$", color="C3")
+    last = tracker.snapshots[-1]
+    if last.exists:
+        lo = max(-(last.width * 1.6 + 20), -0.75 * prob.ref.L)
+        a.set_xlim(lo, 0.15 * last.width + 10)
+    h1, l1 = a.get_legend_handles_labels()
+    h2, l2 = b.get_legend_handles_labels()
+    a.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
+    a.grid(alpha=0.3)
+    a.set_title(title or f"t = {state.t:.5g}")
+    return save(fig, path)
+
+
+def plot_timeseries(tracker, path):
+    t = tracker.series("t")
+    fig, ax = new_figure(2, 2, size=(5.0, 3.2))
+    panels = [("x_front", "front position"), ("front_speed", "front speed"),
+              ("h_max", "h_max"), ("width", "width")]
+    for a, (k, lab) in zip(ax.ravel(), panels, strict=True):
+        a.plot(t, tracker.series(k), "C0-")
+        if k == "width":
+            a.plot(t, tracker.series("width_no_tail"), "C1--", label="without thin tail")
+            a.legend(fontsize=7)
+        a.set_xlabel("t")
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+    drift = tracker.series("mass_drift")
+    fig.suptitle(f"max relative mass drift {np.nanmax(np.abs(drift)):.1e}")
+    return save(fig, path)
+
+
+def render_rho(prob, state, path, tracker=None, zscale=None):
+    """Off-screen pyvista rendering of rho on the deformed mesh (PNG)."""
+    os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+    import pyvista as pv
+
+    from .output import grid_fields
+
+    pts, quads, data, *_ = grid_fields(prob, state)
+    cells = np.hstack([np.full((len(quads), 1), 4), quads]).ravel()
+    grid = pv.UnstructuredGrid(cells, np.full(len(quads), pv.CellType.QUAD), pts)
+    grid.point_data["rho"] = data["rho"]
+    L = prob.ref.L
+    hmax = float(np.max(state.h))
+    zscale = zscale or max(1.0, 0.15 * L / hmax)
+    pl = pv.Plotter(off_screen=True, window_size=(1600, 500))
+    pl.add_mesh(grid, scalars="rho", cmap="viridis", clim=(0.0, 1.0),
+                scalar_bar_args={"title": "rho"})
+    pl.set_scale(zscale=1.0, yscale=zscale)
+    pl.view_xy()
+    pl.camera.zoom(1.4)
+    pl.add_text(f"order parameter, t = {state.t:.5g} (z exaggerated x{zscale:.3g})",
+                font_size=10)
+    with atomic_path(path) as tmp:
+        pl.screenshot(str(tmp) if str(tmp).endswith(".png") else str(tmp) + ".png")
+        if not str(tmp).endswith(".png"):
+            os.replace(str(tmp) + ".png", tmp)
+    pl.close()
+    return path

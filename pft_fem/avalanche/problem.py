@@ -1,0 +1,393 @@
+r"""The coupled (rho, h) avalanche problem on the moving domain (Sec. V).
+
+Unknowns :math:`\rho(x, z, t)` on :math:`0 < z < h(x, t)`, periodic in ``x``,
+and :math:`h(x, t)`.  In units of the grain (lengths ``d``, times
+:math:`\sqrt{d/g}`), with :math:`T = \tau\sqrt{g/d}` and
+:math:`\lambda = l/d` (:class:`~pft_fem.material.Scales`):
+
+.. math::
+    T(\partial_t\rho + \mathbf v\cdot\nabla\rho) = \lambda^2\nabla^2\rho
+        - (\rho-1) f(\rho, \delta), \qquad \delta = \delta_0 - \partial_x h
+    \tag{29}
+
+    \partial_t h = -\partial_x J, \qquad
+    J = C\,\frac{\delta}{\delta_0}\int_0^h q(\rho)(h-z)^{3/2}dz,\quad
+    C = \frac{\sin\varphi_0}{\mu_0\sqrt{\cos\varphi_0}}      \tag{30, 31}
+
+(:math:`\delta_0 = \tan\varphi_0` is the chute ``slope`` here), with
+:math:`\rho = 1` on the bed, zero normal flux :math:`\partial_n\rho = 0` on the
+free surface (the natural condition of the weak form; the paper writes
+:math:`\partial_z\rho = 0`, which differs by :math:`O(\partial_x h)`).
+
+**Velocity.**  :math:`v_x` is Eq. (27) column by column with the local ``h``
+and local slope, :math:`v_x = C(\delta/\delta_0)\int_0^z q\sqrt{h-z'}dz'`, and
+:math:`v_z` follows from incompressibility with :math:`v_z(x, 0) = 0`, through
+the stream function :math:`\psi = \int_0^z v_x dz'`,
+:math:`v_z = -\partial_x\psi|_z`.  Then the kinematic condition at the
+surface is Eq. (30).  The "material derivative" of the paper is taken as
+:math:`\partial_t + \mathbf v\cdot\nabla` with this velocity.
+
+**Moving mesh (ALE).**  The mesh follows the surface, :math:`z = s\,h(x,t)`,
+and the equations are written on the fixed reference domain
+:math:`(x, s)\in[0, L]\times[0, 1]`.  With
+:math:`\partial_z = h^{-1}\partial_s`,
+:math:`\partial_x|_z = \partial_x|_s - (s h_x/h)\partial_s` and the mesh
+velocity :math:`w = (0, s\,\partial_t h)`, the material derivative is
+:math:`\partial_t\rho|_s + v_x\rho_x + W\rho_s` with the contravariant
+velocity
+
+.. math:: W = \frac{v_z - s h_x v_x - s\,\partial_t h}{h}
+            = -\frac{\partial_x\psi|_s + s\,\partial_t h}{h},
+
+which vanishes on the bed and (by Eq. 30) on the surface.  The weak form,
+multiplied by the Jacobian ``h`` of the map, is
+
+.. math::
+    \int \big[T(\dot\rho + v_x\rho_x + W\rho_s) + (\rho-1)f\big]\phi\,h
+    + \lambda^2\,\hat\nabla\phi^{\mathsf T} A\,\hat\nabla\rho = 0, \quad
+    A = \begin{pmatrix} h & -s h_x\\ -s h_x & (1 + s^2h_x^2)/h\end{pmatrix},
+
+and for ``h`` on the periodic 1-D mesh,
+:math:`\int \dot h\,\phi - J\,\phi_x\,dx = 0`, which conserves
+:math:`\int h\,dx` exactly.
+
+**Coupled Jacobian.**  :meth:`AvalancheProblem.coupled_jacobian` is the
+Jacobian of both residuals with respect to (rho, h) except for the
+dependence of the velocity on rho (a column integral, which would fill the
+matrix column-wise): that part is lagged, so Newton converges linearly but
+fast.  Everything through which ``h`` acts (the geometry, the mesh velocity,
+the local slope in ``f``, the ``h``-factors of the velocity) and the
+dependence of the flux on rho are exact.
+
+**Discrete velocity.**  :math:`v_x` and :math:`\psi` are computed at the dof
+grid (columns x levels) by the exact column integrals of
+:mod:`~pft_fem.avalanche.columns`, with the local slope at the columns taken
+from the lumped :math:`L^2` projection of :math:`\partial_x h` onto the
+continuous space (``delta_tilde``, a local weighted average of the element
+slopes; the same smooth slope enters ``f``), and interpolated as
+finite-element fields; ``W`` uses the gradient of the :math:`\psi` field.
+The flux of the thickness equation uses the exact :math:`\partial_x h` of the
+finite-element ``h`` at its quadrature points and
+:math:`\hat I = \int_0^1 q(1-s)^{3/2}ds` interpolated from the columns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..laws import (
+    reaction,
+    reaction_derivative,
+    stress_partition,
+    stress_partition_derivative,
+    transition_ddelta,
+)
+from ..material import Material, Scales, check_slope
+from .columns import ColumnWeights
+from .mesh import ReferenceMesh
+
+__all__ = ["AvalancheState", "AvalancheProblem", "StepContext", "Prescribed"]
+
+
+@dataclass
+class AvalancheState:
+    """Time ``t``, order parameter ``rho`` (reduced dofs) and thickness ``h`` (columns)."""
+
+    t: float
+    rho: np.ndarray
+    h: np.ndarray
+
+    def copy(self):
+        return AvalancheState(self.t, self.rho.copy(), self.h.copy())
+
+
+@dataclass
+class StepContext:
+    r"""One implicit step: :math:`\dot y = (a_0 y + b)/\Delta t`."""
+
+    t: float  # new time
+    dt: float
+    a0: float
+    b_rho: np.ndarray
+    b_h: np.ndarray
+
+
+@dataclass
+class Prescribed:
+    """Prescribed thickness and/or velocity (manufactured solutions).
+
+    ``thickness(x, t) -> (h, h_x, h_t)`` replaces the thickness equation;
+    ``velocity(x, z, t) -> (v_x, v_z)`` replaces the model velocity;
+    ``source(x, z, t)`` is added to the right-hand side of Eq. (29).
+    """
+
+    thickness: object = None
+    velocity: object = None
+    source: object = None
+
+
+@dataclass
+class Fields:
+    """Everything the rho equation needs at the quadrature points."""
+
+    h: np.ndarray
+    hx: np.ndarray
+    hdot: np.ndarray
+    delta: np.ndarray
+    vx: np.ndarray
+    W: np.ndarray
+    rho_hist: np.ndarray  # b_rho at the quadrature points
+    source: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+class AvalancheProblem:
+    """Spatial discretization of Eqs. (29)-(31) on a :class:`ReferenceMesh`."""
+
+    def __init__(self, ref: ReferenceMesh, slope: float, material: Material | None = None,
+                 scales: Scales | None = None, prescribed: Prescribed | None = None,
+                 velocity_jacobian: bool = False):
+        self.ref = ref
+        self.slope = check_slope(slope)
+        self.material = material or Material()
+        self.scales = scales or Scales()
+        self.T = self.scales.tau
+        self.lam2 = self.scales.l_over_d ** 2
+        phi = math.atan(self.slope)
+        self.cos_phi = math.cos(phi)
+        self.C = math.sin(phi) / (self.material.mu0 * math.sqrt(self.cos_phi))
+        self.prescribed = prescribed or Prescribed()
+        self.weights = ColumnWeights(ref.s_lev, ref.degree)
+        self.velocity_jacobian = velocity_jacobian
+        # sparsity of the per-column velocity blocks (dof = c * nlev + k)
+        Qm, Pm = self.weights.Q, self.weights.Psi
+        kk, kp = np.nonzero((Qm != 0) | (Pm != 0))
+        nl = ref.nlev
+        cc = np.repeat(np.arange(ref.ncol), len(kk))
+        self._vb_rows = cc * nl + np.tile(kk, ref.ncol)
+        self._vb_cols = cc * nl + np.tile(kp, ref.ncol)
+        self._vb_Q = np.tile(Qm[kk, kp], ref.ncol)
+        self._vb_P = np.tile(Pm[kk, kp], ref.ncol)
+        self._vb_c = cc
+        asm = ref.asm
+        self.asm = asm
+        # Dirichlet rows (bed) in the CSR pattern
+        pos = []
+        diag = []
+        for r in ref.bed:
+            a, b = asm._indptr[r], asm._indptr[r + 1]
+            pos.append(np.arange(a, b))
+            diag.append(a + int(np.nonzero(asm._indices[a:b] == r)[0][0]))
+        self._bed_pos = np.concatenate(pos)
+        self._bed_diag = np.array(diag)
+        # thickness mesh
+        th = ref.thickness
+        self.th = th
+        self.hasm = th.asm
+        self.Mh = self.hasm.matrix(mass=1.0).tocsc()
+        lumped = np.asarray(self.Mh.sum(axis=1)).ravel()
+        B = self.hasm.matrix(advection=np.ones((1,) + self.hasm.dx.shape))  # int phi_i dphi_j
+        self.slope_op = sp.diags(1.0 / lumped) @ B  # h -> nodal slope dh/dx (lumped L2)
+        self.slope_op = self.slope_op.tocsr()
+        N, nc = ref.N, ref.ncol
+        self.S = sp.csr_matrix((np.ones(N), (np.arange(N), ref.col)), shape=(N, nc))
+        mask = np.ones(N)
+        mask[ref.bed] = 0.0
+        self._interior_rows = sp.diags(mask)
+        self.col_of_dof = ref.col
+        self.s_q = ref.s_q
+        self.x_hq = np.asarray(self.hasm.basis.global_coordinates())[0]
+
+    # -- thickness-related fields --------------------------------------------
+    def to_dofs(self, col_values):
+        """Broadcast column values to every dof of the column."""
+        return np.asarray(col_values)[self.col_of_dof]
+
+    def recovered_slope(self, h):
+        r"""Local slope at the columns, :math:`\tilde\delta = \delta_0 - \Pi\,\partial_x h`
+        with :math:`\Pi` the lumped :math:`L^2` projection onto the periodic space."""
+        return self.slope - self.slope_op @ h
+
+    def column_integrals(self, rho):
+        """``(Q, Psi, I)`` of every column: arrays ``(ncol, nlev)`` twice and ``(ncol,)``."""
+        q = stress_partition(rho[self.ref.grid], self.material.u)
+        return self.weights.apply(q)
+
+    def velocity_dofs(self, Q, Psi, h, delta_col):
+        """Nodal ``v_x`` and stream function ``psi`` on the dof grid (reduced dofs)."""
+        fac = self.C * delta_col / self.slope
+        vx = (fac * h**1.5)[:, None] * Q
+        psi = (fac * h**2.5)[:, None] * Psi
+        return vx.ravel(), psi.ravel()  # grid is column-major: dof = c * nlev + k
+
+    def flux_at_quadrature(self, h, Ihat_col):
+        """``J``, ``dJ/dh``, ``dJ/dh_x`` at the quadrature points of the thickness mesh."""
+        hq = self.hasm.values(h)
+        hxq = self.hasm.gradients(h)[0]
+        Iq = self.hasm.values(Ihat_col)
+        hq_pos = np.maximum(hq, 0.0)
+        delta = self.slope - hxq
+        base = self.C / self.slope * Iq
+        J = base * delta * hq_pos**2.5
+        dJ_dh = base * delta * 2.5 * hq_pos**1.5
+        dJ_dhx = -base * hq_pos**2.5
+        return J, dJ_dh, dJ_dhx
+
+    # -- the thickness equation ------------------------------------------------
+    def h_residual(self, h, ctx: StepContext, Ihat_col):
+        J, _, _ = self.flux_at_quadrature(h, Ihat_col)
+        hdot = (ctx.a0 * self.hasm.values(h) + self.hasm.values(ctx.b_h)) / ctx.dt
+        return self.hasm.vector(value=hdot, grad=-J[None])
+
+    def h_jacobian(self, h, ctx: StepContext, Ihat_col):
+        _, dJh, dJhx = self.flux_at_quadrature(h, Ihat_col)
+        # d/dh of -int J phi_x:  -int (dJ/dh) psi_j phi_i,x  - int (dJ/dhx) psi_j,x phi_i,x
+        adv_T = self.hasm.matrix(advection=-dJh[None]).T  # int phi_j (-dJh) dphi_i
+        return (self.hasm.matrix(mass=ctx.a0 / ctx.dt, diffusion=-dJhx) + adv_T).tocsc()
+
+    # -- fields at the 2-D quadrature points ----------------------------------
+    def fields(self, rho_cols, h, ctx: StepContext, Q=None, Psi=None) -> Fields:
+        """Coefficients of the rho equation for the current (rho, h) iterate.
+
+        ``Q``, ``Psi`` are the column integrals of the current rho (for the
+        model velocity); ``h`` the thickness at the columns."""
+        asm = self.asm
+        pre = self.prescribed
+        sq = self.s_q
+        if pre.thickness is not None:
+            hq, hxq, htq = pre.thickness(self.ref.x_q, ctx.t)
+            hq = np.broadcast_to(hq, sq.shape)
+            hxq = np.broadcast_to(hxq, sq.shape)
+            htq = np.broadcast_to(htq, sq.shape)
+            delta_q = self.slope - hxq
+            h_dof = None
+        else:
+            h_dof = self.to_dofs(h)
+            hq = asm.values(h_dof)
+            hxq = asm.gradients(h_dof)[0]
+            hb = self.to_dofs(ctx.b_h)
+            htq = (ctx.a0 * hq + asm.values(hb)) / ctx.dt
+            delta_col = self.recovered_slope(h)
+            delta_q = asm.values(self.to_dofs(delta_col))
+        if pre.velocity is not None:
+            vxq, vzq = pre.velocity(self.ref.x_q, sq * hq, ctx.t)
+            W = (vzq - sq * hxq * vxq - sq * htq) / hq
+            extra = {}
+        else:
+            vx_dofs, psi_dofs = self.velocity_dofs(Q, Psi, h, delta_col)
+            vxq = asm.values(vx_dofs)
+            psix = asm.gradients(psi_dofs)[0]
+            W = -(psix + sq * htq) / hq
+            extra = {"vx_dofs": vx_dofs, "psi_dofs": psi_dofs, "delta_col": delta_col}
+        src = None
+        if pre.source is not None:
+            src = pre.source(self.ref.x_q, sq * hq, ctx.t)
+        return Fields(hq, hxq, htq, delta_q, vxq, W, asm.values(ctx.b_rho), src, extra)
+
+    # -- the rho equation ---------------------------------------------------------
+    def _diffusion(self, F: Fields):
+        s = self.s_q
+        A11 = F.h
+        A12 = -s * F.hx
+        A22 = (1.0 + (s * F.hx) ** 2) / F.h
+        return A11, A12, A22
+
+    def rho_residual(self, rho, F: Fields, ctx: StepContext):
+        asm = self.asm
+        r = asm.values(rho)
+        gr = asm.gradients(rho)
+        rdot = (ctx.a0 * r + F.rho_hist) / ctx.dt
+        g = reaction(r, F.delta, self.material)
+        val = F.h * (self.T * (rdot + F.vx * gr[0] + F.W * gr[1]) + g)
+        if F.source is not None:
+            val = val - F.h * F.source
+        A11, A12, A22 = self._diffusion(F)
+        g0 = self.lam2 * (A11 * gr[0] + A12 * gr[1])
+        g1 = self.lam2 * (A12 * gr[0] + A22 * gr[1])
+        R = asm.vector(value=val, grad=np.stack([g0, g1]))
+        R[self.ref.bed] = rho[self.ref.bed] - 1.0
+        return R
+
+    def rho_jacobian(self, rho, F: Fields, ctx: StepContext) -> sp.csr_matrix:
+        r = self.asm.values(rho)
+        mass = F.h * (self.T * ctx.a0 / ctx.dt + reaction_derivative(r, F.delta, self.material))
+        adv = self.T * F.h * np.stack([F.vx, F.W])
+        A11, A12, A22 = self._diffusion(F)
+        D = self.lam2 * np.array([[A11, A12], [A12, A22]])
+        J = self.asm.matrix(mass=mass, advection=adv, diffusion=D)
+        J.data[self._bed_pos] = 0.0
+        J.data[self._bed_diag] = 1.0
+        return J
+
+    def coupled_jacobian(self, rho, h, F: Fields, ctx: StepContext, Ihat) -> sp.csc_matrix:
+        """Jacobian of ``[R_rho; R_h]`` with respect to ``[rho; h]`` (velocity's
+        dependence on rho lagged; see the module docstring)."""
+        asm, m = self.asm, self.material
+        T, lam2, s = self.T, self.lam2, self.s_q
+        r = asm.values(rho)
+        rx, rs = asm.gradients(rho)
+        hq, hx = F.h, F.hx
+        Jrr = self.rho_jacobian(rho, F, ctx)
+        rdot = (ctx.a0 * r + F.rho_hist) / ctx.dt
+        # the h field (value and x-derivative) and the mesh velocity
+        c_h = T * (rdot + F.vx * rx) + reaction(r, F.delta, m) - T * s * rs * ctx.a0 / ctx.dt
+        g_h = lam2 * np.stack([rx, -(1.0 + (s * hx) ** 2) / hq**2 * rs])
+        D_hx = np.zeros((2, 2) + s.shape)
+        D_hx[0, 0] = -lam2 * s * rs
+        D_hx[1, 0] = lam2 * (-s * rx + 2.0 * s * s * hx * rs / hq)
+        K_h = asm.matrix(mass=c_h, test_gradient=g_h, diffusion=D_hx)
+        S, Dop = self.S, self.slope_op
+        SD = S @ Dop
+        Jrh = K_h @ S
+        # local slope in f
+        K_d = asm.matrix(mass=hq * (r - 1.0) * transition_ddelta(r, F.delta, m))
+        Jrh = Jrh - K_d @ SD
+        if "vx_dofs" in F.extra:
+            vx_d, psi_d = F.extra["vx_dofs"], F.extra["psi_dofs"]
+            dcol = F.extra["delta_col"]
+            hd, dd = self.to_dofs(h), self.to_dofs(dcol)
+            K_v = asm.matrix(mass=T * hq * rx)
+            K_p = asm.matrix(advection=np.stack([-T * rs, np.zeros_like(rs)]))
+            dv = sp.diags(1.5 * vx_d / hd) @ S - sp.diags(vx_d / dd) @ SD
+            dp = sp.diags(2.5 * psi_d / hd) @ S - sp.diags(psi_d / dd) @ SD
+            Jrh = Jrh + K_v @ dv + K_p @ dp
+            if self.velocity_jacobian:
+                # d(velocity)/d(rho): per-column blocks of the column integrals
+                qd = stress_partition_derivative(rho, m.u)
+                fac = self.C * dcol / self.slope
+                fv = (fac * h**1.5)[self._vb_c] * self._vb_Q * qd[self._vb_cols]
+                fp = (fac * h**2.5)[self._vb_c] * self._vb_P * qd[self._vb_cols]
+                N = self.ref.N
+                Bv = sp.csr_matrix((fv, (self._vb_rows, self._vb_cols)), shape=(N, N))
+                Bp = sp.csr_matrix((fp, (self._vb_rows, self._vb_cols)), shape=(N, N))
+                Jrr = Jrr + self._interior_rows @ (K_v @ Bv + K_p @ Bp)
+        Jrh = self._interior_rows @ Jrh  # the bed rows (rho = 1) do not depend on h
+        # thickness equation: through I-hat on rho, and on h itself
+        hq1 = np.maximum(self.hasm.values(h), 0.0)
+        delta1 = self.slope - self.hasm.gradients(h)[0]
+        dJdI = self.C / self.slope * delta1 * hq1**2.5
+        G = self.hasm.matrix(test_gradient=dJdI[None])  # int dJ/dI phi_c dphi_i
+        qp = stress_partition_derivative(rho, m.u) * self.weights.I[self.ref.lev]
+        Sw = sp.csr_matrix((qp, (self.ref.col, np.arange(self.ref.N))),
+                           shape=(self.ref.ncol, self.ref.N))
+        Jhr = -(G @ Sw)
+        Jhh = self.h_jacobian(h, ctx, Ihat)
+        return sp.bmat([[Jrr, Jrh], [Jhr, Jhh]], format="csc")
+
+    # -- outputs ---------------------------------------------------------------------
+    def mass(self, h) -> float:
+        r""":math:`\int_0^L h\,dx`."""
+        return float(np.sum(self.hasm.values(h) * self.hasm.dx))
+
+    def column_velocity(self, rho, h):
+        """Nodal ``v_x`` (ncol, nlev), flux ``J`` and slope at the columns."""
+        Q, Psi, Ihat = self.column_integrals(rho)
+        delta = self.recovered_slope(h)
+        fac = self.C * delta / self.slope
+        vx = (fac * h**1.5)[:, None] * Q
+        J = fac * h**2.5 * Ihat
+        return vx, J, delta, Psi
