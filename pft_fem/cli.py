@@ -30,8 +30,10 @@ class _Bar:
         if self.bar is None:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, unit=self.unit, file=sys.stderr, dynamic_ncols=True,
-                            leave=True)
+            fmt = ("{l_bar}{bar}| {n:.5g}/{total:.5g} " + self.unit
+                   + " [{elapsed}<{remaining}{postfix}]")
+            self.bar = tqdm(total=total, file=sys.stderr, dynamic_ncols=True, leave=True,
+                            bar_format=fmt)
         self.bar.total = total
         self.bar.n = done
         if note:
@@ -48,7 +50,7 @@ def _cmd_run(args) -> int:
     from .drivers import run_case
 
     case = load_case(args.case, overrides=args.set or [])
-    bar = _Bar(not args.quiet)
+    bar = _Bar(not args.quiet, unit="time units" if case.kind == "avalanche" else "items")
     options = {}
     if args.resume:
         options["resume"] = True

@@ -14,6 +14,9 @@ CASES = sorted((ROOT / "cases").rglob("*.toml"))
 # Shortening of long cases by case parameters (never by detecting CI).
 SHORTEN = {
     "stability": ["stability.check_continuation=2"],
+    # the paper's avalanche runs take an hour: run them on a small domain, briefly
+    "avalanche": ["avalanche.L=30", "avalanche.Nx=60", "avalanche.Nz=8", "bump.center=8",
+                  "bump.width=4", "bump.height=4", "time.t_end=2", "output.interval=1"],
 }
 
 
@@ -31,7 +34,8 @@ def short_args(path):
     return SHORTEN.get(_kind(path), []) + EXTRA_SHORTEN.get(path.name, [])
 
 
-EXTRA_SHORTEN: dict = {}
+EXTRA_SHORTEN: dict = {
+                       "solitary_small.toml": ["time.t_end=4"]}
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda p: str(p.relative_to(ROOT / "cases")))
