@@ -66,6 +66,17 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _cmd_calibrate(args) -> int:
+    from .cases import CaseError, load_case
+
+    case = load_case(args.case, overrides=args.set or [])
+    if case.kind != "calibrate":
+        raise CaseError(f"{args.case}: pft calibrate needs a case of kind 'calibrate', this one "
+                        f"is {case.kind!r} (use pft run)")
+    args.resume = False
+    return _cmd_run(args)
+
+
 def _cmd_cases(args) -> int:
     from .cases import SCHEMAS
 
@@ -92,6 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)
+    cal = sub.add_parser("calibrate", help="fit material parameters (a case of kind 'calibrate')")
+    cal.add_argument("case", help="calibration case file (TOML)")
+    cal.add_argument("--out", help="output folder")
+    cal.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
+    cal.add_argument("-q", "--quiet", action="store_true")
+    cal.set_defaults(func=_cmd_calibrate)
     c = sub.add_parser("keys", help="list the case-file kinds, sections and keys")
     c.set_defaults(func=_cmd_cases)
     return p

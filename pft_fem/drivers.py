@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import calibrate as _calibrate_kind  # noqa: F401  (registers the case kind)
 from .avalanche import run as _avalanche_kind  # noqa: F401  (registers the case kind)
 from .cases import Case, CaseError, one_of, slopes_of
 from .chute import FlowRule, flow_rule
@@ -235,8 +236,15 @@ def run_avalanche_case(case: Case, out: Path, progress=None, resume: bool = Fals
     return run_avalanche(case, out, progress, resume)
 
 
+def run_calibrate_case(case: Case, out: Path, progress=None) -> RunResult:
+    """The ``calibrate`` kind (see :mod:`pft_fem.calibrate`)."""
+    from .calibrate import run_calibration_case
+
+    return run_calibration_case(case, out, progress)
+
+
 DRIVERS = {"steady": run_steady, "stability": run_stability, "flow_rule": run_flow_rule,
-           "avalanche": run_avalanche_case}
+           "avalanche": run_avalanche_case, "calibrate": run_calibrate_case}
 RESUMABLE = {"avalanche"}
 
 

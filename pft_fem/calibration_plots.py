@@ -1,0 +1,88 @@
+"""Figures of a calibration: each data set against the fitted and the starting model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .material import angle_from_slope, slope_from_angle
+from .plots import new_figure, save
+from .stability import FirstIntegral, h_start
+
+__all__ = ["plot_fits"]
+
+
+def _stability(res, d, path):
+    fig, ax = new_figure(size=(6, 4.5))
+    a = ax[0, 0]
+    ang = d.angle_deg
+    for name, mk in (("h_stop", "s"), ("h_start", "o")):
+        y = d.columns[name]
+        ok = np.isfinite(y)
+        if np.any(ok):
+            err = d.columns.get(f"sigma_{name}")
+            a.errorbar(ang[ok], y[ok], yerr=None if err is None else err[ok], fmt="k" + mk, ms=4,
+                       capsize=2, label=f"{name} data")
+    grid = np.linspace(max(angle_from_slope(np.min(d.slope)) - 1.0, 1.0),
+                       angle_from_slope(np.max(d.slope)) + 1.0, 200)
+    s = slope_from_angle(grid)
+    for m, style, lab in ((res.material, "-", "fit"), (res.start, ":", "start")):
+        hs = np.array([FirstIntegral(x, m).fold()[0] for x in s])
+        a.plot(grid, hs, "C0" + style, label=f"h_stop, {lab}")
+        a.plot(grid, np.atleast_1d(h_start(s, m)), "C3" + style, label=f"h_start, {lab}")
+    finite = np.concatenate([v[np.isfinite(v)] for v in (d.columns["h_stop"],
+                                                         d.columns["h_start"])])
+    a.set_ylim(0, 1.4 * float(np.max(finite)))
+    a.set_xlabel(r"$\varphi$ (degrees)")
+    a.set_ylabel("h / d")
+    a.grid(alpha=0.3)
+    a.legend(fontsize=8)
+    a.set_title(f"stability data: {Path(d.source).name}")
+    return save(fig, path)
+
+
+def _curves(res, d, path, key, ylabel):
+    from .chute import flow_rule
+
+    fig, ax = new_figure(size=(6, 4.5))
+    a = ax[0, 0]
+    slopes = np.unique(d.slope)
+    ratios = d.columns.get("h_over_h_stop", np.full(len(d), 1.5))
+    for i, s in enumerate(slopes):
+        sel = d.slope == s
+        c = f"C{i % 10}"
+        y = d.columns[key][sel]
+        err = d.columns.get("sigma")
+        a.errorbar(ratios[sel], y, yerr=None if err is None else err[sel], fmt="o", color=c,
+                   ms=4, capsize=2, label=f"{angle_from_slope(s):.1f} deg")
+        lo, hi = 1.0 + 1e-3, max(float(np.max(ratios[sel])) * 1.05, 1.1)
+        xs = np.linspace(lo, hi, 30)
+        for m, style in ((res.material, "-"), (res.start, ":")):
+            if FirstIntegral(s, m).flows:
+                fr = flow_rule([s], xs, m, keep_profiles=False)
+                a.plot(fr["h_over_h_stop"], fr[key], style, color=c)
+    a.plot([], [], "k-", label="fit")
+    a.plot([], [], "k:", label="start")
+    a.set_xlabel(r"$h/h_{stop}$")
+    a.set_ylabel(ylabel)
+    a.grid(alpha=0.3)
+    a.legend(fontsize=8)
+    a.set_title(f"{d.kind} data: {Path(d.source).name}")
+    return save(fig, path)
+
+
+def plot_fits(res, out):
+    out = Path(out)
+    files = []
+    for k, d in enumerate(res.datasets):
+        stem = f"fit_{k}_{d.kind}.png"
+        if d.kind == "stability":
+            files.append(_stability(res, d, out / stem))
+        elif d.kind == "flow_rule":
+            files.append(_curves(res, d, out / stem, "froude", r"Fr = $U_f/\sqrt{gh\cos\varphi}$"))
+        elif d.kind == "velocity_ratio":
+            files.append(_curves(res, d, out / stem, "velocity_ratio", r"$r = U_f/V_s$"))
+        else:
+            files.append(_curves(res, d, out / stem, "static_layer", r"$z_{stat}/d$"))
+    return files

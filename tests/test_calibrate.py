@@ -1,0 +1,139 @@
+"""Calibration: recovery of known parameters, identifiability, bad input."""
+
+import numpy as np
+import pytest
+
+from pft_fem import Material, h_start, slope_from_angle
+from pft_fem.calibrate import DataError, Dataset, calibrate, load_dataset
+from pft_fem.chute import flow_rule, h_stop
+from pft_fem.cli import main
+
+
+def _stability_data(m, angles, noise=0.0, rng=None):
+    s = slope_from_angle(np.asarray(angles, float))
+    hs = h_stop(s, m) * (1 + noise * (rng.standard_normal(len(s)) if noise else 0))
+    hst = np.atleast_1d(h_start(s, m))
+    hst = hst * (1 + noise * (rng.standard_normal(len(s)) if noise else 0))
+    cols = {"h_stop": hs, "h_start": np.where(np.isfinite(hst), hst, np.nan)}
+    if noise:
+        cols["sigma_h_stop"] = noise * h_stop(s, m)
+        cols["sigma_h_start"] = noise * np.where(np.isfinite(hst), hst, 1.0)
+    return Dataset("stability", np.atleast_1d(s), cols, "synthetic")
+
+
+SETS = [
+    Material(rho_star=0.6, A=5.5, delta0=0.6),  # the paper's sand on velvet
+    Material(rho_star=0.5, A=8.0, delta0=0.5),
+    Material(rho_star=0.7, A=3.0, delta0=0.65),
+]
+
+
+@pytest.mark.parametrize("true", SETS, ids=["paper", "set2", "set3"])
+def test_noise_free_recovery(true):
+    from pft_fem.stability import delta_start, delta_stop
+
+    a0 = np.degrees(np.arctan(delta_stop(true))) + 0.3
+    a1 = np.degrees(np.arctan(delta_start(true))) + 6.0
+    d = _stability_data(true, np.linspace(a0, a1, 15))
+    start = true.replace(rho_star=true.rho_star * 0.9, A=true.A * 1.3, delta0=true.delta0 * 0.95)
+    r = calibrate(d, free=("rho_star", "A", "delta0"), material=start)
+    assert r.success
+    for p in ("rho_star", "A", "delta0"):
+        assert r.values[p] == pytest.approx(getattr(true, p), rel=1e-6), p
+    assert not r.undetermined
+
+
+def test_noisy_recovery_within_reported_uncertainty():
+    rng = np.random.default_rng(11)
+    true = SETS[0]
+    d = _stability_data(true, np.linspace(31.8, 40.0, 15), noise=0.03, rng=rng)
+    r = calibrate(d, free=("rho_star", "A", "delta0"),
+                  material=true.replace(rho_star=0.5, A=4.0, delta0=0.55))
+    for p in ("rho_star", "A", "delta0"):
+        z = abs(r.values[p] - getattr(true, p)) / r.stderr[p]
+        assert z < 3.0, (p, r.values[p], r.stderr[p])
+    assert abs(r.correlation[0, 1]) <= 1.0
+
+
+def test_flow_rule_fixes_mu0_and_the_ratio_fixes_u():
+    true = SETS[0]
+    ratios = np.array([1.2, 1.6, 2.2])
+    rows = []
+    for a in (33.0, 36.0):
+        fr = flow_rule([slope_from_angle(a)], ratios, true, keep_profiles=False)
+        rows.append((a, fr))
+    s = np.concatenate([np.full(3, slope_from_angle(a)) for a, _ in rows])
+    fr_data = Dataset("flow_rule", s, {"h_over_h_stop": np.tile(ratios, 2),
+                                       "froude": np.concatenate([f["froude"] for _, f in rows])})
+    r_data = Dataset("velocity_ratio", s, {"h_over_h_stop": np.tile(ratios, 2),
+                                           "velocity_ratio": np.concatenate(
+                                               [f["velocity_ratio"] for _, f in rows])})
+    res = calibrate([fr_data, r_data], free=("mu0", "u"), material=true.replace(mu0=1.0, u=1.5))
+    assert res.values["mu0"] == pytest.approx(2.0, rel=1e-6)
+    assert res.values["u"] == pytest.approx(2.7, rel=1e-6)
+
+
+def test_unconstrained_parameter_is_reported():
+    """h_stop and h_start do not depend on u or mu0: fitting them to stability
+    data alone must flag them, not print error bars."""
+    d = _stability_data(SETS[0], np.linspace(32, 40, 10))
+    r = calibrate(d, free=("A", "u"), material=SETS[0].replace(A=5.0))
+    assert "u" in r.undetermined and "A" not in r.undetermined
+    assert np.isnan(r.stderr["u"]) and np.isfinite(r.stderr["A"])
+    assert any("NOT DETERMINED" in line for line in r.report())
+    assert r.values["A"] == pytest.approx(5.5, rel=1e-6)
+
+
+BAD = [
+    ("angle_deg,h_stp\n33,5\n", "stability", "line 1", "missing column 'h_stop' or 'h_start'"),
+    ("angle_deg,h_stop\n33,five\n", "stability", "line 2", "column 'h_stop': 'five' is not"),
+    ("angle_deg,h_stop\n33,5\n30,8\n", "stability", "line 3", "below delta_stop"),
+    ("angle_deg,h_stop\n33,-5\n", "stability", "line 2", "column 'h_stop': -5 must be positive"),
+    ("slope,h_over_h_stop,froude\n0.7,1.5\n", "flow_rule", "line 2", "2 fields"),
+    ("angle_deg,froude\n33,0.1\n", "flow_rule", "line 1", "missing column 'h_over_h_stop'"),
+    ("angle_deg,h_over_h_stop,froude\n33,0.5,0.1\n", "flow_rule", "line 2", "below 1"),
+    ("angle_deg,h_stop,colour\n33,5,red\n", "stability", "line 1", "unknown column 'colour'"),
+]
+
+
+@pytest.mark.parametrize("text,kind,where,what", BAD)
+def test_bad_data_names_file_line_column(text, kind, where, what, tmp_path):
+    p = tmp_path / "data.csv"
+    p.write_text("# a comment line\n" + text)
+    with pytest.raises(DataError) as e:
+        load_dataset(p, kind, Material())
+    msg = str(e.value)
+    assert str(p) in msg
+    # the comment line counts: report the file's own line numbers
+    n = int(where.split()[1]) + 1
+    assert f"line {n}" in msg, msg
+    assert what in msg, msg
+
+
+def test_calibrate_cli_bad_data_is_one_clear_error(tmp_path, capsys):
+    (tmp_path / "d.csv").write_text("angle_deg,h_stop\n33,abc\n")
+    (tmp_path / "c.toml").write_text(
+        'kind = "calibrate"\n[calibrate]\nfree = ["A"]\n[[calibrate.data]]\nfile = "d.csv"\n'
+        'kind = "stability"\n')
+    assert main(["calibrate", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "line 2, column 'h_stop'" in err and "Traceback" not in err
+    (tmp_path / "c.toml").write_text(
+        'kind = "calibrate"\n[calibrate]\nfree = ["Alpha"]\n[[calibrate.data]]\nfile = "d.csv"\n'
+        'kind = "stability"\n')
+    assert main(["calibrate", str(tmp_path / "c.toml")]) == 2
+    assert "unknown parameter 'Alpha'" in capsys.readouterr().err
+
+
+def test_fitted_material_toml_is_includable(tmp_path):
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    out = tmp_path / "cal"
+    assert main(["calibrate", str(root / "cases" / "calibration" / "fig6_fit.toml"), "--out",
+                 str(out), "-q"]) == 0
+    (tmp_path / "case.toml").write_text(
+        f'include = ["{out / "fitted_material.toml"}"]\nkind = "steady"\n[steady]\n'
+        'slope = 0.7\nh_over_h_stop = 1.5\n')
+    from pft_fem.cases import load_case
+
+    case = load_case(tmp_path / "case.toml")
+    assert case.material().A == pytest.approx(5.39, abs=0.05)
