@@ -50,10 +50,15 @@ def _cmd_run(args) -> int:
     from .drivers import run_case
 
     case = load_case(args.case, overrides=args.set or [])
-    bar = _Bar(not args.quiet, unit="time units" if case.kind == "avalanche" else "items")
+    unit = {"avalanche": "time units", "sweep": "points"}.get(case.kind, "items")
+    bar = _Bar(not args.quiet, unit=unit)
     options = {}
-    if args.resume:
+    if getattr(args, "resume", False):
         options["resume"] = True
+    if getattr(args, "scheduler", None):
+        options["scheduler"] = args.scheduler
+    if getattr(args, "workers", None):
+        options["workers"] = args.workers
     try:
         res = run_case(case, Path(args.out) if args.out else None, progress=bar, **options)
     finally:
@@ -101,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a case parameter (value in TOML syntax); repeatable")
     r.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    r.add_argument("--scheduler", metavar="ADDRESS",
+                   help="sweeps: run the points on this Dask distributed scheduler")
+    r.add_argument("--workers", type=int, help="sweeps: local worker processes (default: cores)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)
     cal = sub.add_parser("calibrate", help="fit material parameters (a case of kind 'calibrate')")

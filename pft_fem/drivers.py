@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import calibrate as _calibrate_kind  # noqa: F401  (registers the case kind)
+from . import sweep as _sweep_kind  # noqa: F401  (registers the case kind)
 from .avalanche import run as _avalanche_kind  # noqa: F401  (registers the case kind)
 from .cases import Case, CaseError, one_of, slopes_of
 from .chute import FlowRule, flow_rule
@@ -243,9 +244,19 @@ def run_calibrate_case(case: Case, out: Path, progress=None) -> RunResult:
     return run_calibration_case(case, out, progress)
 
 
+def run_sweep_case(case: Case, out: Path, progress=None, scheduler=None,
+                   workers=None) -> RunResult:
+    """The ``sweep`` kind (see :mod:`pft_fem.sweep`)."""
+    from .sweep import run_sweep
+
+    return run_sweep(case, out, progress, scheduler=scheduler, workers=workers)
+
+
 DRIVERS = {"steady": run_steady, "stability": run_stability, "flow_rule": run_flow_rule,
-           "avalanche": run_avalanche_case, "calibrate": run_calibrate_case}
+           "avalanche": run_avalanche_case, "calibrate": run_calibrate_case,
+           "sweep": run_sweep_case}
 RESUMABLE = {"avalanche"}
+PARALLEL = {"sweep"}
 
 
 def register_driver(kind: str, func):
@@ -260,4 +271,7 @@ def run_case(case: Case, out: Path | None = None, progress=None, **options) -> R
     out = Path(out) if out else case.output_dir()
     if case.kind not in RESUMABLE:
         options.pop("resume", None)
+    if case.kind not in PARALLEL:
+        options.pop("scheduler", None)
+        options.pop("workers", None)
     return DRIVERS[case.kind](case, out, progress, **options)

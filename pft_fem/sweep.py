@@ -1,0 +1,306 @@
+"""Parameter sweeps: a base case plus axes, run in parallel, cached and resumable.
+
+A ``sweep`` case names a base case file (any kind) and axes of case
+parameters (``section.key``), combined as a grid (every combination) or a
+list (one point per index).  Every point is a complete case: its resolved
+parameters are hashed and it runs in ``points/<hash>/``; when it finishes,
+``result.json`` is written there (whole), so a re-run skips finished points and
+a killed sweep resumes where it stopped (an avalanche point also resumes from
+its own checkpoint).  A point that fails records its error in its row and the
+sweep goes on.  The rows are aggregated into ``sweep.csv`` and the chosen
+outputs are plotted against an axis.
+
+Points run on the local cores (a process pool, ``workers`` processes, default
+all cores), or on a Dask distributed cluster with ``--scheduler ADDRESS`` (or
+the ``scheduler`` key).
+
+.. code-block:: toml
+
+    kind = "sweep"
+    [sweep]
+    base = "../solitary_32deg.toml"
+    mode = "grid"
+    axes = { "avalanche.angle_deg" = [31.5, 32.3, 33.0], "material.mu0" = [0.5, 2.0] }
+    outputs = ["front_speed", "width", "h_max"]
+    plot_x = "avalanche.angle_deg"
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from .cases import Case, CaseError, Key, _read_toml, _suggest, register_check, register_kind
+from .cases import validate as validate_case
+from .io import atomic_write
+
+__all__ = ["sweep_points", "run_point", "run_sweep", "point_hash"]
+
+register_kind("sweep", {
+    "sweep": {
+        "base": Key("path", doc="base case file"),
+        "mode": Key("choice", "grid", choices=("grid", "list")),
+        "axes": Key("any", {}, doc="{ 'section.key' = [values] }"),
+        "outputs": Key("any", [], doc="summary keys to collect (default: all numbers)"),
+        "plot_x": Key("str", "", doc="axis of the plot (default: the first axis)"),
+        "plot_y": Key("any", [], doc="outputs to plot (default: outputs)"),
+        "workers": Key("int", 0, 0, 4096, doc="local processes (0: all cores)"),
+        "scheduler": Key("str", "", doc="Dask scheduler address (tcp://host:port)"),
+        "retry_failed": Key("bool", False),
+    },
+})
+
+
+def _check(case: Case):
+    sec = case.section("sweep")
+    axes = sec["axes"]
+    if not isinstance(axes, dict) or not axes:
+        raise CaseError(f"{case.path}: [sweep] axes must be a non-empty table "
+                        "{ 'section.key' = [values] }")
+    n = None
+    for k, v in axes.items():
+        if "." not in k:
+            raise CaseError(f"{case.path}: [sweep] axis {k!r} must be 'section.key'")
+        if not isinstance(v, list) or not v:
+            raise CaseError(f"{case.path}: [sweep] axis {k!r} must be a non-empty list")
+        if sec["mode"] == "list":
+            if n is not None and len(v) != n:
+                raise CaseError(f"{case.path}: [sweep] mode 'list' needs axes of equal length")
+            n = len(v)
+    if not isinstance(sec["outputs"], list):
+        raise CaseError(f"{case.path}: [sweep] outputs must be a list of names")
+    if sec["plot_x"] and sec["plot_x"] not in axes:
+        raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
+                        f"{_suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
+    # every point must be a valid case: check them all now (cheap)
+    for _, raw in sweep_points(case):
+        _point_case(raw, case)
+
+
+register_check("sweep", _check)
+
+
+def _set(d, dotted, value):
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        d = d.setdefault(p, {})
+        if not isinstance(d, dict):
+            raise CaseError(f"sweep axis {dotted!r}: {p!r} is not a section")
+    d[parts[-1]] = value
+
+
+def sweep_points(case: Case):
+    """``[(axis values dict, raw base-case dict with the values set)]``."""
+    sec = case.section("sweep")
+    base_path = Path(sec["base"])
+    base = _read_toml(base_path)
+    names = list(sec["axes"])
+    if sec["mode"] == "grid":
+        combos = list(itertools.product(*[sec["axes"][k] for k in names]))
+    else:
+        combos = list(zip(*[sec["axes"][k] for k in names], strict=True))
+    out = []
+    for c in combos:
+        raw = copy.deepcopy(base)
+        vals = dict(zip(names, c, strict=True))
+        for k, v in vals.items():
+            _set(raw, k, v)
+        out.append((vals, raw))
+    return out
+
+
+def _point_case(raw, sweep_case: Case) -> Case:
+    base_path = Path(sweep_case.section("sweep")["base"])
+    kind, data = validate_case(copy.deepcopy(raw), f"{base_path} (sweep point)", base_path.parent)
+    c = Case(kind, data, base_path)
+    from .cases import check_parameters
+
+    check_parameters(c)
+    return c
+
+
+def point_hash(raw) -> str:
+    """Hash of a point's resolved case (output-only settings excluded)."""
+    d = copy.deepcopy(raw)
+    for k in ("name", "output_dir", "description"):
+        d.pop(k, None)
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _flatten(summary, prefix=""):
+    out = {}
+    for k, v in summary.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        elif isinstance(v, (bool, np.bool_)):
+            out[key] = bool(v)
+        elif isinstance(v, (int, float, np.integer, np.floating)):
+            out[key] = float(v)
+        elif isinstance(v, str):
+            out[key] = v
+    return out
+
+
+def run_point(raw: dict, base_path: str, folder: str) -> dict:
+    """Run one sweep point (in a worker process); returns its result row.
+
+    Never raises: a failure is returned as ``{"error": ...}``."""
+    from .cases import check_parameters
+    from .drivers import run_case
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    try:
+        kind, data = validate_case(copy.deepcopy(raw), f"{base_path} (sweep point)",
+                                   Path(base_path).parent)
+        case = Case(kind, data, Path(base_path))
+        check_parameters(case)
+        opts = {"resume": True} if kind == "avalanche" else {}
+        res = run_case(case, folder, None, **opts)
+        row = {"status": "ok", "error": "", **_flatten(res.summary)}
+    except Exception as e:  # the sweep goes on; the row says what happened
+        row = {"status": "failed", "error": f"{type(e).__name__}: {e}",
+               "traceback": traceback.format_exc(limit=5)}
+    row["wall_seconds_point"] = time.perf_counter() - t0
+    with atomic_write(folder / "result.json", "w") as fh:
+        json.dump(row, fh, default=float)
+    return row
+
+
+def run_sweep(case: Case, out: Path, progress=None, scheduler: str | None = None,
+              workers: int | None = None):
+    """Run (or resume) a sweep case; returns a :class:`~pft_fem.drivers.RunResult`."""
+    from .drivers import RunResult, write_csv
+
+    sec = case.section("sweep")
+    out = Path(out)
+    (out / "points").mkdir(parents=True, exist_ok=True)
+    points = sweep_points(case)
+    base_path = str(Path(sec["base"]))
+    jobs, rows = [], [None] * len(points)
+    cached = 0
+    for i, (vals, raw) in enumerate(points):
+        h = point_hash(raw)
+        folder = out / "points" / h
+        res_file = folder / "result.json"
+        if res_file.exists():
+            row = json.loads(res_file.read_text())
+            if row.get("status") == "ok" or not sec["retry_failed"]:
+                rows[i] = (vals, h, row)
+                cached += 1
+                continue
+        jobs.append((i, vals, raw, h, str(folder)))
+    total = len(points)
+    done = cached
+    failed = sum(1 for r in rows if r is not None and r[2].get("status") != "ok")
+    t0 = time.perf_counter()
+
+    def tick():
+        if progress:
+            el = time.perf_counter() - t0
+            ran = done - cached
+            eta = el / ran * (total - done) if ran else math.nan
+            progress(done, total, f"failed={failed} eta={eta:.0f}s" if ran else f"failed={failed}")
+
+    tick()
+    scheduler = scheduler or sec["scheduler"] or None
+    if jobs:
+        if scheduler:
+            from dask.distributed import Client, as_completed
+
+            with Client(scheduler) as client:
+                futs = {client.submit(run_point, raw, base_path, folder, pure=False): (i, vals, h)
+                        for i, vals, raw, h, folder in jobs}
+                for fut in as_completed(futs):
+                    i, vals, h = futs[fut]
+                    row = fut.result()
+                    rows[i] = (vals, h, row)
+                    done += 1
+                    failed += row.get("status") != "ok"
+                    tick()
+        else:
+            nw = workers or sec["workers"] or os.cpu_count() or 1
+            nw = min(nw, len(jobs))
+            if nw <= 1:
+                for i, vals, raw, h, folder in jobs:
+                    row = run_point(raw, base_path, folder)
+                    rows[i] = (vals, h, row)
+                    done += 1
+                    failed += row.get("status") != "ok"
+                    tick()
+            else:
+                import multiprocessing as mp
+                from concurrent.futures import ProcessPoolExecutor, as_completed
+
+                ctx = mp.get_context("spawn")
+                with ProcessPoolExecutor(max_workers=nw, mp_context=ctx) as ex:
+                    futs = {ex.submit(run_point, raw, base_path, folder): (i, vals, h)
+                            for i, vals, raw, h, folder in jobs}
+                    for fut in as_completed(futs):
+                        i, vals, h = futs[fut]
+                        row = fut.result()
+                        rows[i] = (vals, h, row)
+                        done += 1
+                        failed += row.get("status") != "ok"
+                        tick()
+    wall = time.perf_counter() - t0
+    axes = list(sec["axes"])
+    outputs = sec["outputs"] or sorted({k for _, _, r in rows for k, v in r.items()
+                                        if isinstance(v, float)})
+    header = ["point", "hash", *axes, "status", *outputs, "error"]
+    table = []
+    for i, (vals, h, row) in enumerate(rows):
+        table.append([i, h, *[vals[a] for a in axes], row.get("status", "?"),
+                      *[row.get(o, math.nan) for o in outputs], row.get("error", "")])
+    files = [write_csv(out / "sweep.csv", header, table)]
+    px = sec["plot_x"] or axes[0]
+    py = sec["plot_y"] or outputs
+    png = _plot(out / "sweep.png", axes, px, py, rows, case.data.get("name", ""))
+    if png:
+        files.append(png)
+    nf = sum(1 for _, _, r in rows if r.get("status") != "ok")
+    lines = [f"sweep: {total} points ({cached} cached, {len(jobs)} run, {nf} failed) in "
+             f"{wall:.1f} s on {'Dask at ' + scheduler if scheduler else 'local processes'}"]
+    for _, _, r in rows:
+        if r.get("status") != "ok":
+            lines.append(f"  failed: {r.get('error', '')[:200]}")
+    summary = {"points": total, "cached": cached, "run": len(jobs), "failed": nf,
+               "wall_seconds": wall}
+    return RunResult("sweep", out, files, lines, summary, rows)
+
+
+def _plot(path, axes, px, py, rows, title):
+    from .plots import new_figure, save
+
+    numeric = [o for o in py if any(isinstance(r.get(o), float) for _, _, r in rows)]
+    if not numeric:
+        return None
+    others = [a for a in axes if a != px]
+    fig, ax = new_figure(len(numeric), 1, size=(4.5, 3.6))
+    for a, o in zip(ax[0], numeric, strict=True):
+        groups = {}
+        for vals, _, r in rows:
+            key = tuple(vals[k] for k in others)
+            groups.setdefault(key, []).append((vals[px], r.get(o, math.nan)))
+        for key, pts in groups.items():
+            pts = sorted(pts, key=lambda t: t[0])
+            lab = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(others, key, strict=True))
+            a.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=lab or None)
+        a.set_xlabel(px)
+        a.set_ylabel(o)
+        a.grid(alpha=0.3)
+        if others:
+            a.legend(fontsize=7)
+    fig.suptitle(title or "sweep")
+    return save(fig, path)

@@ -1,0 +1,113 @@
+"""Sweeps: grid/list points, caching, failures, resume, local pool and Dask."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pft_fem.cases import load_case
+from pft_fem.cli import main
+from pft_fem.sweep import run_sweep, sweep_points
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _sweep_file(tmp_path, axes, mode="grid", base="steady_32deg.toml", extra=""):
+    p = tmp_path / "sweep.toml"
+    ax = ", ".join(f'"{k}" = {json.dumps(v)}' for k, v in axes.items())
+    p.write_text(f'kind = "sweep"\n[sweep]\nbase = "{ROOT / "cases" / base}"\nmode = "{mode}"\n'
+                 f"axes = {{ {ax} }}\noutputs = [\"velocity_ratio\", \"froude\"]\n{extra}")
+    return p
+
+
+def test_grid_points_cache_and_partial_rerun(tmp_path):
+    p = _sweep_file(tmp_path, {"material.u": [0.5, 2.7], "steady.h_over_h_stop": [1.5, 2.0]})
+    case = load_case(p)
+    assert len(sweep_points(case)) == 4
+    out = tmp_path / "out"
+    r1 = run_sweep(case, out, workers=2)
+    assert r1.summary == {**r1.summary, "points": 4, "run": 4, "failed": 0, "cached": 0}
+    rows = np.genfromtxt(out / "sweep.csv", delimiter=",", names=True, dtype=None,
+                         encoding=None)
+    assert len(rows) == 4 and set(rows["status"]) == {"ok"}
+    # u = 0.5 gives a larger velocity ratio than u = 2.7 at the same depth (Fig. 9)
+    r = {(a, b): c for a, b, c in zip(rows["materialu"], rows["steadyh_over_h_stop"],
+                                      rows["velocity_ratio"], strict=True)}
+    assert r[(0.5, 1.5)] > r[(2.7, 1.5)]
+    r2 = run_sweep(case, out)
+    assert r2.summary["cached"] == 4 and r2.summary["run"] == 0
+    # remove one finished point: only it runs again
+    victim = next((out / "points").iterdir())
+    (victim / "result.json").unlink()
+    r3 = run_sweep(case, out, workers=1)
+    assert r3.summary["run"] == 1 and r3.summary["cached"] == 3
+
+
+def test_failed_point_is_recorded_and_the_sweep_goes_on(tmp_path, capsys):
+    p = tmp_path / "sweep.toml"
+    p.write_text(f'kind = "sweep"\n[sweep]\nbase = "{ROOT / "cases" / "steady_32deg.toml"}"\n'
+                 'mode = "list"\naxes = { "steady.slope" = [0.55, 0.7], "steady.h" = [20.0, 8.0],'
+                 ' "steady.h_over_h_stop" = [false, false] }\n')
+    # (h_over_h_stop = false is not a number: the case check refuses it clearly)
+    assert main(["run", str(p), "--out", str(tmp_path / "o"), "-q"]) == 2
+    assert "h_over_h_stop must be a number" in capsys.readouterr().err
+    base = tmp_path / "base.toml"
+    base.write_text('kind = "steady"\n[steady]\nslope = 0.7\nh = 10.0\n')
+    p.write_text(f'kind = "sweep"\n[sweep]\nbase = "{base}"\nmode = "list"\n'
+                 'axes = { "steady.slope" = [0.55, 0.7] }\noutputs = ["froude"]\n')
+    assert main(["run", str(p), "--out", str(tmp_path / "o2"), "-q"]) == 0
+    text = (tmp_path / "o2" / "sweep.csv").read_text()
+    assert "failed" in text and "NoFlowError" in text and "delta_stop" in text
+    assert text.count(",ok,") == 1
+
+
+def test_sweep_bad_axis_is_a_clear_error(tmp_path, capsys):
+    p = _sweep_file(tmp_path, {"material.mu": [1.0, 2.0]})
+    assert main(["run", str(p), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown key 'mu'" in err and "did you mean 'mu0'" in err
+
+
+def test_killed_sweep_resumes(tmp_path):
+    p = _sweep_file(tmp_path, {"steady.h_over_h_stop": [1.2, 1.4, 1.6, 1.8, 2.0, 2.2, 2.4, 2.6]},
+                    mode="list")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "pft_fem", "run", str(p), "--out", str(out),
+                             "-q", "--workers", "1"], start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    t0 = time.time()
+    while time.time() - t0 < 120:
+        n = len(list((out / "points").glob("*/result.json"))) if (out / "points").exists() else 0
+        if n >= 2 or proc.poll() is not None:
+            break
+        time.sleep(0.02)
+    import os
+
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    n_done = len(list((out / "points").glob("*/result.json")))
+    assert n_done >= 1
+    r = run_sweep(load_case(p), out, workers=1)
+    assert r.summary["cached"] == n_done and r.summary["cached"] + r.summary["run"] == 8
+    assert r.summary["failed"] == 0
+
+
+def test_sweep_on_a_dask_local_cluster_matches_the_local_pool(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    p = _sweep_file(tmp_path, {"material.mu0": [0.5, 2.0], "steady.h_over_h_stop": [1.5, 2.5]})
+    case = load_case(p)
+    local = run_sweep(case, tmp_path / "local", workers=2)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        assert main(["run", str(p), "--out", str(tmp_path / "dask"), "-q", "--scheduler",
+                     cluster.scheduler_address]) == 0
+    a = (tmp_path / "local" / "sweep.csv").read_text()
+    b = (tmp_path / "dask" / "sweep.csv").read_text()
+    assert a == b
+    assert local.summary["failed"] == 0
