@@ -82,6 +82,21 @@ def _cmd_calibrate(args) -> int:
     return _cmd_run(args)
 
 
+def _cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    bar = _Bar(not args.quiet)
+    try:
+        results, summary = reproduce(args.out, quick=args.quick, only=args.only, progress=bar,
+                                     log=lambda m: print(m, flush=True))
+    finally:
+        bar.close()
+    for f, res, _ in results:
+        print(f"{f['id']}: outputs in {res.output_dir}")
+    print(f"summary: {summary}")
+    return 0
+
+
 def _cmd_cases(args) -> int:
     from .cases import SCHEMAS
 
@@ -117,6 +132,13 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
     cal.add_argument("-q", "--quiet", action="store_true")
     cal.set_defaults(func=_cmd_calibrate)
+    rp = sub.add_parser("reproduce", help="regenerate the paper's figures (cases/paper)")
+    rp.add_argument("--out", default="out/reproduction", help="output folder")
+    rp.add_argument("--quick", action="store_true",
+                    help="short smoke-test settings instead of the full cases")
+    rp.add_argument("--only", nargs="+", metavar="ID", help="only these figure ids")
+    rp.add_argument("-q", "--quiet", action="store_true")
+    rp.set_defaults(func=_cmd_reproduce)
     c = sub.add_parser("keys", help="list the case-file kinds, sections and keys")
     c.set_defaults(func=_cmd_cases)
     return p

@@ -208,13 +208,18 @@ def run_flow_rule(case: Case, out: Path, progress=None) -> RunResult:
         ratios = sec["profiles_h_over_h_stop"]
         if ratios is None:
             ratios = np.array([1.05, 1.5, 2.0, 3.0])
-        mat0 = m.replace(**{k: x for k, x in variants[0].items() if k != "label"})
-        fr = flow_rule([s_prof], ratios, mat0, sc, degree=sec["degree"], fluid_law=law)
-        files.append(plots.plot_velocity_profiles(fr.profiles, out / "velocity_profiles.png"))
-        prow = []
-        for p in fr.profiles:
-            prow.extend([[p.h, float(z), float(v)] for z, v in zip(p.z, p.velocity, strict=True)])
-        files.append(write_csv(out / "velocity_profiles.csv", ["h", "z", "velocity"], prow))
+        sets, prow = [], []
+        for v in variants:
+            mat = m.replace(**{k: x for k, x in v.items() if k != "label"})
+            label = v.get("label") or ", ".join(f"{k}={x:g}" for k, x in v.items()) or "base"
+            fr = flow_rule([s_prof], ratios, mat, sc, degree=sec["degree"], fluid_law=law)
+            sets.append((label, fr.profiles))
+            for p in fr.profiles:
+                prow.extend([[label, p.h, float(z), float(vv)]
+                             for z, vv in zip(p.z, p.velocity, strict=True)])
+        files.append(plots.plot_velocity_profiles(sets, out / "velocity_profiles.png"))
+        files.append(write_csv(out / "velocity_profiles.csv", ["variant", "h", "z", "velocity"],
+                               prow))
     for label, t in tables:
         # least-squares slope of Fr vs (h/h_stop - 1) through the origin
         x = t["h_over_h_stop"] - 1.0

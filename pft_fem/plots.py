@@ -160,17 +160,26 @@ def plot_static_layer(tables, path, title=""):
     return save(fig, path)
 
 
-def plot_velocity_profiles(profiles, path, title=""):
-    """Fig. 8: v(z) for several depths at one slope."""
+def plot_velocity_profiles(sets, path, title=""):
+    """Fig. 8: v(z) for several depths at one slope; ``sets`` is a list of
+    ``(label, profiles)`` drawn with one line style each."""
     fig, ax = new_figure(size=(5.5, 4.5))
     a = ax[0, 0]
-    for i, p in enumerate(profiles):
-        a.plot(p.velocity, p.z, color=f"C{i % 10}", label=f"h = {p.h:.3g}")
-        a.plot([0, p.surface_velocity], [p.static_layer] * 2, ":", color=f"C{i % 10}", lw=0.8)
+    styles = ["-", "--", ":", "-."]
+    angle = None
+    for k, (label, profiles) in enumerate(sets):
+        for i, p in enumerate(profiles):
+            a.plot(p.velocity, p.z, styles[k % 4], color=f"C{i % 10}",
+                   label=f"h = {p.h:.3g}" if k == 0 else None)
+            a.plot([0, p.surface_velocity], [p.static_layer] * 2, ":", color=f"C{i % 10}",
+                   lw=0.6)
+            angle = p.angle
+        if len(sets) > 1:
+            a.plot([], [], styles[k % 4], color="k", label=label)
     a.set_xlabel(r"$v_x/\sqrt{gd}$")
     a.set_ylabel("z / d")
     a.grid(alpha=0.3)
     a.legend(fontsize=8)
-    if profiles:
-        a.set_title(title or fr"velocity profiles, $\varphi$ = {profiles[0].angle:.2f}°")
+    if angle is not None:
+        a.set_title(title or fr"velocity profiles, $\varphi$ = {angle:.2f}°")
     return save(fig, path)

@@ -71,6 +71,13 @@ def render_rho(prob, state, path, tracker=None, zscale=None):
     os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
     import pyvista as pv
 
+    try:  # no display here: VTK warns once about the X server, then renders with EGL
+        from vtkmodules.vtkCommonCore import vtkLogger
+
+        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
+    except ImportError:  # pragma: no cover
+        pass
+
     from .output import grid_fields
 
     pts, quads, data, *_ = grid_fields(prob, state)

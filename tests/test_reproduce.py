@@ -1,0 +1,27 @@
+"""pft reproduce: every figure of the manifest regenerates on its short setting."""
+
+from pathlib import Path
+
+from pft_fem.cli import main
+from pft_fem.reproduce import read_manifest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_manifest_lists_every_paper_figure():
+    ids = {f["id"] for f in read_manifest()}
+    assert {"fig6", "fig7", "fig8", "fig9", "fig10b_mu2", "fig10b_mu05", "fig11"} <= ids
+    for f in read_manifest():
+        assert f["case_path"].exists(), f["case"]
+
+
+def test_reproduce_quick_regenerates_every_figure(tmp_path, capsys):
+    assert main(["reproduce", "--quick", "--out", str(tmp_path), "-q"]) == 0
+    for f in read_manifest():
+        folder = tmp_path / f["id"]
+        assert list(folder.glob("*.png")), f["id"]
+        assert list(folder.glob("*.csv")), f["id"]
+    text = (tmp_path / "reproduction_summary.md").read_text()
+    assert "Fig. 11" in text and "smoke-test" in text
+    assert main(["reproduce", "--quick", "--only", "fig99", "--out", str(tmp_path)]) == 2
+    assert "unknown figure id" in capsys.readouterr().err
