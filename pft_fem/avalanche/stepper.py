@@ -31,7 +31,9 @@ max norm, ``error_norm = "max"``), the larger of the two.  Steps with error
 above one are rejected; the next step is
 :math:`\Delta t\,\min(2, \max(0.2, 0.9\,\mathrm{err}^{-1/(p+1)}))`, kept
 unchanged for growth factors below 1.25.  A step whose Newton iteration fails
-is cut by 4.  Both are logged.  Below ``dt_min`` the run stops with
+(no convergence in ``max_sub`` iterations, or less than a tenfold residual
+reduction in six) is cut by 4, and the step is then capped at 0.7 of the
+failed one, the cap growing by 10 % per accepted step.  Both are logged.  Below ``dt_min`` the run stops with
 :class:`SolverStop` naming the time and the place of the largest residual.
 """
 
@@ -158,6 +160,7 @@ class TimeStepper:
         self.jacobian_age = jacobian_age
         self.refresh_contraction = refresh_contraction
         self.refresh_on_step_change = True
+        self.dt_cap = math.inf  # step cap after a Newton failure
         self.h_min = h_min
         if error_norm not in ("rms", "max"):
             raise ValueError(f"unknown error norm {error_norm!r}; valid: 'rms', 'max'")
@@ -187,7 +190,8 @@ class TimeStepper:
         self._lu_key = None
 
     def checkpoint_data(self) -> dict:
-        d = {"nstep": self.nstep, "dt": self.dt, "nhist": len(self.history)}
+        d = {"nstep": self.nstep, "dt": self.dt, "nhist": len(self.history),
+             "dt_cap": self.dt_cap}
         for i, (t, r, h) in enumerate(self.history):
             d[f"t{i}"] = t
             d[f"rho{i}"] = r
@@ -199,6 +203,7 @@ class TimeStepper:
     def restore(self, d: dict):
         self.nstep = int(d["nstep"])
         self.dt = float(d["dt"])
+        self.dt_cap = float(d.get("dt_cap", math.inf))
         self.history = [(float(d[f"t{i}"]), np.array(d[f"rho{i}"]), np.array(d[f"h{i}"]))
                         for i in range(int(d["nhist"]))]
         for k in self.stats:
@@ -232,6 +237,9 @@ class TimeStepper:
         h = sum(wpred[j] * self.history[j][2] for j in range(npred))
         rho_pred, h_pred = rho.copy(), h.copy()
         h = np.maximum(h, 0.5 * self.history[0][2])  # keep the Newton start admissible
+        # extrapolation overshoots the jammed state rho = 1 (bed, static zones): clip the
+        # start (the error estimate uses the unclipped predictor)
+        rho = np.minimum(rho, np.maximum(1.0, self.history[0][1]))
         prescribed_h = p.prescribed.thickness is not None
         model_velocity = p.prescribed.velocity is None
         key = (round(dt, 12), float(a[0]))
@@ -336,6 +344,11 @@ class TimeStepper:
                 self._theta_fresh = contraction
             elif contraction > max(self.refresh_contraction, 2.0 * self._theta_fresh):
                 self.lu = None  # slower than a fresh Jacobian was: refresh it next iteration
+            if it == 1:
+                rn_first = rn
+            if it >= 6 and rn > 0.1 * rn_first:
+                raise _Fail(f"Newton makes no progress in {it} iterations (residual {rn:.2e})",
+                            t_new, self._where(R[:N]))
             if alpha < 0.1 and fresh and contraction > 0.95:
                 raise _Fail(f"Newton stalls (residual {rn:.2e}, damping {alpha:.3g})", t_new,
                             self._where(R[:N]))
@@ -383,6 +396,7 @@ class TimeStepper:
                     messages.append(msg)
                     self.stats["cuts"] += 1
                     self.dt = new
+                    self.dt_cap = 0.7 * dt  # do not grow straight back into the failure
                     continue
                 err = 0.0
                 if self.adaptive and npred == order + 1:
@@ -411,7 +425,9 @@ class TimeStepper:
                     fac = 1.0  # hysteresis: keep the step (and the factorization)
                 proposed = dt * fac
                 landed = dt < self.dt * (1 - 1e-12)  # shortened to land on a stop time
-                self.dt = min(max(proposed, self.dt) if landed else proposed, self.dt_max)
+                self.dt = min(max(proposed, self.dt) if landed else proposed, self.dt_max,
+                              self.dt_cap)
+                self.dt_cap *= 1.1  # the cap after a Newton failure relaxes step by step
             yield StepInfo(self.nstep, ctx.t, dt, order, its, hits, jacs, err, rejected,
                            self.dt, messages)
 
