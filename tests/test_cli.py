@@ -35,13 +35,19 @@ def short_args(path):
 
 
 EXTRA_SHORTEN: dict = {
-                       "solitary_small.toml": ["time.t_end=4"]}
+    "solitary_small.toml": ["time.t_end=4"],
+    "fig11_point.toml": ["output.plots=true", "avalanche.slope=0.633"],
+    "fig11_width_vs_angle.toml": [
+        'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0], "avalanche.L" = [30.0],'
+        ' "avalanche.Nx" = [60], "avalanche.Nz" = [6], "bump.center" = [8.0],'
+        ' "bump.width" = [4.0], "time.t_end" = [2.0]}'],
+}
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda p: str(p.relative_to(ROOT / "cases")))
 def test_every_case_runs(case, tmp_path, capsys):
     if _kind(case) is None:
-        pytest.skip("include-only fragment")
+        pytest.skip("not a case file (no kind): the figure manifest")
     args = ["run", str(case), "--out", str(tmp_path), "-q"]
     for s in short_args(case):
         args += ["--set", s]
