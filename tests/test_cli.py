@@ -37,6 +37,10 @@ def short_args(path):
 EXTRA_SHORTEN: dict = {
     "solitary_small.toml": ["time.t_end=4"],
     "fig11_point.toml": ["output.plots=true", "avalanche.slope=0.633"],
+    "solitary_neighbours.toml": [
+        'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0], "avalanche.L" = [30.0],'
+        ' "avalanche.Nx" = [60], "avalanche.Nz" = [6], "bump.center" = [8.0],'
+        ' "bump.width" = [4.0], "time.t_end" = [2.0]}'],
     "fig11_width_vs_angle.toml": [
         'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0], "avalanche.L" = [30.0],'
         ' "avalanche.Nx" = [60], "avalanche.Nz" = [6], "bump.center" = [8.0],'
