@@ -174,6 +174,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("pft: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into a closed reader (e.g. head)
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -83,28 +83,32 @@ def _colors(n):
     return [cmap(x) for x in np.linspace(0.0, 0.9, max(n, 1))]
 
 
-def plot_flow_rule(tables, path, reference=0.8, title=""):
-    """Fig. 7: Fr vs h/h_stop for every slope, and the line Fr = a (x - 1)."""
-    fig, ax = new_figure(size=(6.5, 4.8))
-    a = ax[0, 0]
+def _family(ax, tables, ykey, label_fn):
+    """Curves of ``ykey`` vs h/h_stop, one colour per slope, one style per table."""
     styles = ["-", "--", ":", "-."]
     for k, (label, table) in enumerate(tables):
         slopes = np.unique(table["slope"])
         colors = _colors(len(slopes))
         for i, s in enumerate(slopes):
             m = table.for_slope(s)
-            a.plot(table["h_over_h_stop"][m], table["froude"][m], styles[k % 4],
-                   color=colors[i],
-                   label=(f"{table['angle_deg'][m][0]:.1f}°" if k == 0 and len(slopes) <= 16
-                          else None))
-        if len(tables) > 1:
-            a.plot([], [], styles[k % 4], color="k", label=label)
+            ax.plot(table["h_over_h_stop"][m], table[ykey][m], styles[k % 4], color=colors[i],
+                    label=label_fn(k, label, table["angle_deg"][m][0], len(slopes)))
+        if len(tables) > 1 and label_fn(k, label, 0.0, 0) is None:
+            ax.plot([], [], styles[k % 4], color="k", label=label)
+    ax.set_xlabel(r"$h/h_{stop}$")
+    ax.grid(alpha=0.3)
+
+
+def plot_flow_rule(tables, path, reference=0.8, title=""):
+    """Fig. 7: Fr vs h/h_stop for every slope, and the line Fr = a (x - 1)."""
+    fig, ax = new_figure(size=(6.5, 4.8))
+    a = ax[0, 0]
+    _family(a, tables, "froude",
+            lambda k, lab, ang, n: f"{ang:.1f}°" if k == 0 and 0 < n <= 16 else None)
     x = np.linspace(1, max(float(np.max(t["h_over_h_stop"])) for _, t in tables), 50)
     if reference:
         a.plot(x, reference * (x - 1), "k--", lw=1.2, label=f"{reference:g} (h/h_stop - 1)")
-    a.set_xlabel(r"$h/h_{stop}$")
     a.set_ylabel(r"Fr = $U_f/\sqrt{g h \cos\varphi}$")
-    a.grid(alpha=0.3)
     a.legend(fontsize=7, ncol=2)
     a.set_title(title or "flow rule")
     return save(fig, path)
@@ -114,17 +118,8 @@ def plot_ratio(tables, path, title=""):
     """Fig. 9: r = U_f/V_s vs h/h_stop."""
     fig, ax = new_figure(size=(6, 4.5))
     a = ax[0, 0]
-    styles = ["-", "--", ":", "-."]
-    for k, (label, table) in enumerate(tables):
-        slopes = np.unique(table["slope"])
-        colors = _colors(len(slopes))
-        for i, s in enumerate(slopes):
-            m = table.for_slope(s)
-            a.plot(table["h_over_h_stop"][m], table["velocity_ratio"][m], styles[k % 4],
-                   color=colors[i], label=f"{label}, {table['angle_deg'][m][0]:.1f}°")
-    a.set_xlabel(r"$h/h_{stop}$")
+    _family(a, tables, "velocity_ratio", lambda k, lab, ang, n: f"{lab}, {ang:.1f}°" if n else "")
     a.set_ylabel(r"$r = U_f/V_s$")
-    a.grid(alpha=0.3)
     a.legend(fontsize=7)
     a.set_title(title or "velocity ratio")
     return save(fig, path)

@@ -178,6 +178,34 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
     return row
 
 
+def _execute(jobs, base_path, scheduler, workers):
+    """Run ``jobs`` and yield ``(index, axis values, hash, row)`` as they finish: on a
+    Dask scheduler, in a local process pool, or in this process (one worker)."""
+    if not jobs:
+        return
+    if scheduler:
+        from dask.distributed import Client, as_completed
+
+        with Client(scheduler) as client:
+            futs = {client.submit(run_point, raw, base_path, folder, pure=False): (i, vals, h)
+                    for i, vals, raw, h, folder in jobs}
+            for fut in as_completed(futs):
+                yield (*futs[fut][:2], futs[fut][2], fut.result())
+        return
+    if workers <= 1:
+        for i, vals, raw, h, folder in jobs:
+            yield i, vals, h, run_point(raw, base_path, folder)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        futs = {ex.submit(run_point, raw, base_path, folder): (i, vals, h)
+                for i, vals, raw, h, folder in jobs}
+        for fut in as_completed(futs):
+            yield (*futs[fut][:2], futs[fut][2], fut.result())
+
+
 def run_sweep(case: Case, out: Path, progress=None, scheduler: str | None = None,
               workers: int | None = None):
     """Run (or resume) a sweep case; returns a :class:`~pft_fem.drivers.RunResult`."""
@@ -215,45 +243,12 @@ def run_sweep(case: Case, out: Path, progress=None, scheduler: str | None = None
 
     tick()
     scheduler = scheduler or sec["scheduler"] or None
-    if jobs:
-        if scheduler:
-            from dask.distributed import Client, as_completed
-
-            with Client(scheduler) as client:
-                futs = {client.submit(run_point, raw, base_path, folder, pure=False): (i, vals, h)
-                        for i, vals, raw, h, folder in jobs}
-                for fut in as_completed(futs):
-                    i, vals, h = futs[fut]
-                    row = fut.result()
-                    rows[i] = (vals, h, row)
-                    done += 1
-                    failed += row.get("status") != "ok"
-                    tick()
-        else:
-            nw = workers or sec["workers"] or os.cpu_count() or 1
-            nw = min(nw, len(jobs))
-            if nw <= 1:
-                for i, vals, raw, h, folder in jobs:
-                    row = run_point(raw, base_path, folder)
-                    rows[i] = (vals, h, row)
-                    done += 1
-                    failed += row.get("status") != "ok"
-                    tick()
-            else:
-                import multiprocessing as mp
-                from concurrent.futures import ProcessPoolExecutor, as_completed
-
-                ctx = mp.get_context("spawn")
-                with ProcessPoolExecutor(max_workers=nw, mp_context=ctx) as ex:
-                    futs = {ex.submit(run_point, raw, base_path, folder): (i, vals, h)
-                            for i, vals, raw, h, folder in jobs}
-                    for fut in as_completed(futs):
-                        i, vals, h = futs[fut]
-                        row = fut.result()
-                        rows[i] = (vals, h, row)
-                        done += 1
-                        failed += row.get("status") != "ok"
-                        tick()
+    nw = min(workers or sec["workers"] or os.cpu_count() or 1, max(len(jobs), 1))
+    for i, vals, h, row in _execute(jobs, base_path, scheduler, nw):
+        rows[i] = (vals, h, row)
+        done += 1
+        failed += row.get("status") != "ok"
+        tick()
     wall = time.perf_counter() - t0
     axes = list(sec["axes"])
     outputs = sec["outputs"] or sorted({k for _, _, r in rows for k, v in r.items()

@@ -33,8 +33,9 @@ above one are rejected; the next step is
 unchanged for growth factors below 1.25.  A step whose Newton iteration fails
 (no convergence in ``max_sub`` iterations, or less than a tenfold residual
 reduction in six) is cut by 4, and the step is then capped at 0.7 of the
-failed one, the cap growing by 10 % per accepted step.  Both are logged.  Below ``dt_min`` the run stops with
-:class:`SolverStop` naming the time and the place of the largest residual.
+failed one, the cap growing by 10 % per accepted step.  Both are logged.
+Below ``dt_min`` the run stops with :class:`SolverStop` naming the time and
+the place of the largest residual.
 """
 
 from __future__ import annotations
