@@ -6,8 +6,9 @@ Per output (:class:`WaveSnapshot`):
 * ``x_peak`` (maximum of ``h``), ``h_max``;
 * ``x_front``: first point ahead of the peak where ``h`` falls to
   ``h_ahead + threshold`` (linear interpolation between columns), with
-  ``h_ahead`` the lowest thickness within half a domain ahead of the peak
-  (the bed, or a deposit that the front meets on the periodic domain);
+  ``h_ahead`` the median thickness 2 to 12 grains ahead of the steepest descent
+  within half a domain ahead of the peak (the bed, or a deposit that the front
+  meets on the periodic domain);
 * ``x_tail``: first point behind the peak where the surface velocity falls
   below ``velocity_fraction`` of its maximum (the end of the moving layer);
 * ``x_tail_thin``: first point behind the peak where ``h`` falls to within one
@@ -144,10 +145,16 @@ class WaveTracker:
                                 nan, nan, nan, 0.0, 0.0, vmax, exists=False)
             self.snapshots.append(snap)
             return snap
-        # the layer ahead: the lowest thickness within half a domain ahead of the peak
-        # (the initial bed, or a deposit the front runs into on a periodic domain)
-        ahead_d = (x - x[ip]) % self.L
-        h_ahead = float(np.min(h[(ahead_d > 0) & (ahead_d <= 0.5 * self.L)]))
+        # the front: the steepest descent within half a domain ahead of the peak; the
+        # layer ahead is the median thickness 2 to 12 grains beyond it (the bed, or a
+        # deposit that the front meets on the periodic domain)
+        fwd = np.nonzero(((x - x[ip]) % self.L) <= 0.5 * self.L)[0]
+        fwd = fwd[np.argsort((x[fwd] - x[ip]) % self.L)]
+        drops = h[fwd] - h[(fwd + 1) % n]
+        i_s = int(fwd[int(np.argmax(drops))])
+        dist = (x - x[i_s]) % self.L
+        sel = (dist >= 2.0) & (dist <= 12.0)
+        h_ahead = float(np.median(h[sel])) if np.any(sel) else self.h_bed
         xf, _ = _crossing(x, h, h_ahead + self.threshold, ip, +1, self.L, n)
         moving = np.where(vs > self.velocity_fraction * vmax, vs, 0.0)
         xt, _ = _crossing(x, moving, 0.0, ip, -1, self.L, n)

@@ -10,7 +10,7 @@ import numpy as np
 from ..io import atomic_path
 from ..plots import new_figure, save
 
-__all__ = ["plot_wave", "plot_timeseries", "render_rho", "wave_frame"]
+__all__ = ["plot_wave", "plot_timeseries", "plot_spacetime", "render_rho", "wave_frame"]
 
 
 def wave_frame(prob, tracker):
@@ -63,6 +63,23 @@ def plot_timeseries(tracker, path):
         a.grid(alpha=0.3)
     drift = tracker.series("mass_drift")
     fig.suptitle(f"max relative mass drift {np.nanmax(np.abs(drift)):.1e}")
+    return save(fig, path)
+
+
+def plot_spacetime(profiles_npz, path, title=""):
+    """x-t diagram of the thickness above the bed and of the surface velocity."""
+    with np.load(profiles_npz) as z:
+        x, t, h, vs = z["x"], z["t"], z["h"], z["surface_velocity"]
+    fig, ax = new_figure(2, 1, size=(5.0, 4.5))
+    extent = (x[0], x[-1] + (x[1] - x[0]), t[0], t[-1] if len(t) > 1 else t[0] + 1)
+    for a, data, lab, cmap in ((ax[0, 0], h - h[0].min(), "h - h_bed (grains)", "magma"),
+                               (ax[0, 1], vs, r"surface velocity $v/\sqrt{gd}$", "viridis")):
+        im = a.imshow(data, origin="lower", aspect="auto", extent=extent, cmap=cmap,
+                      interpolation="nearest")
+        fig.colorbar(im, ax=a, label=lab)
+        a.set_xlabel("x (grains)")
+        a.set_ylabel("t")
+    fig.suptitle(title or "space-time diagram")
     return save(fig, path)
 
 

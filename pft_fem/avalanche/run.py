@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cases import Case, CaseError, Key, one_of, register_check, register_kind
+from ..io import atomic_path
 from ..material import angle_from_slope, slope_from_angle
 from ..stability import FirstIntegral
 from .diagnostics import WaveTracker, column_profiles_of
@@ -203,10 +204,24 @@ def run_avalanche(case: Case, out: Path, progress=None, resume: bool = False):
     status = "end time reached"
     error = None
 
+    profiles = {"t": [], "h": [], "surface_velocity": [], "static_layer": []}
+    if resumed_from is not None and (out / "profiles.npz").exists():
+        with np.load(out / "profiles.npz") as z:
+            keep = z["t"] <= stepper.t + 1e-9
+            profiles = {k: list(z[k][keep]) for k in profiles}
+
     def observe(st):
         cols = column_profiles_of(prob, st)
         snap = tracker.observe(st, cols)
+        profiles["t"].append(st.t)
+        for k in ("h", "surface_velocity", "static_layer"):
+            profiles[k].append(np.asarray(cols[k], float))
         return cols, snap
+
+    def save_profiles():
+        with atomic_path(out / "profiles.npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, x=prob.ref.x_col, **{k: np.asarray(v) for k, v in profiles.items()})
 
     if resumed_from is None:
         cols, snap = observe(stepper.state)
@@ -232,6 +247,7 @@ def run_avalanche(case: Case, out: Path, progress=None, resume: bool = False):
                     stationary and w["stop_when_stationary"]):
                 vtu.write(prob, stepper.state, cols)
             write_timeseries(out / "timeseries.csv", tracker.rows())
+            save_profiles()
             if n_out % case.section("checkpoint")["every"] == 0 or final:
                 stepper.invalidate_jacobian()  # so that a resumed run is identical
                 ck.save(stepper, {"case_hash": h, "tracker": tracker.state_dict(),
@@ -253,18 +269,22 @@ def run_avalanche(case: Case, out: Path, progress=None, resume: bool = False):
         fh.write("\n".join(log_lines) + ("\n" if log_lines else ""))
     final_state = stepper.state
     np.savez(out / "final_state.npz", t=final_state.t, rho=final_state.rho, h=final_state.h)
-    files = [vtu.pvd, out / "timeseries.csv", out / "final_state.npz", logfile]
+    save_profiles()
+    files = [vtu.pvd, out / "timeseries.csv", out / "profiles.npz", out / "final_state.npz",
+             logfile]
     summary = _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_from)
     from ..drivers import write_csv
 
     files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
     if o["plots"]:
-        from .plots import plot_timeseries, plot_wave, render_rho
+        from .plots import plot_spacetime, plot_timeseries, plot_wave, render_rho
 
         cols = column_profiles_of(prob, final_state)
         files.append(plot_wave(prob, final_state, cols, tracker, out / "wave.png",
                                title=case.data.get("name", "")))
         files.append(plot_timeseries(tracker, out / "timeseries.png"))
+        files.append(plot_spacetime(out / "profiles.npz", out / "spacetime.png",
+                                    title=case.data.get("name", "")))
         try:
             files.append(render_rho(prob, final_state, out / "rho.png", tracker))
         except Exception as e:  # no rendering back end: say so, keep the run
