@@ -127,12 +127,12 @@ def main():
         tr, tj, tl, tsolve, fill = kernels(prob, st)
         ts, wall = window(prob, st, args.window)
         s = ts.stats
-        its = max(s["sub_iterations"], 1)
+        its = max(s["newton_iterations"], 1)
         results[label] = wall / args.window
         print(f"{label}: {prob.ref.N + prob.ref.ncol} unknowns")
         print(f"  residual {tr * 1e3:.1f} ms, Jacobian assembly {tj * 1e3:.1f} ms, "
               f"LU {tl * 1e3:.1f} ms (fill {fill:.1f}x), back-substitution {tsolve * 1e3:.1f} ms")
-        print(f"  window t = 0..{args.window:g}: {ts.nstep} steps, {s['sub_iterations']} Newton "
+        print(f"  window t = 0..{args.window:g}: {ts.nstep} steps, {s['newton_iterations']} Newton "
               f"iterations, {s['jacobians']} Jacobians, {s['rejected']} rejected, {s['cuts']} cuts")
         print(f"  time per Newton iteration (all work / iterations) {wall / its:.3f} s; per step "
               f"{wall / ts.nstep:.3f} s; steps per time unit {ts.nstep / args.window:.2f}; wall "
@@ -146,7 +146,7 @@ def main():
         prob, st = setup(400.0, 800, 50, 1, 100.0)
         ts, wall = window(prob, st, 1000.0)
         print(f"whole paper case to t = 1000 (P1 800 x 50): {wall:.0f} s, {ts.nstep} steps, "
-              f"{ts.stats['sub_iterations']} Newton iterations")
+              f"{ts.stats['newton_iterations']} Newton iterations")
     else:
         est = results["P1 800 x 50"] * 1000.0
         print(f"whole paper case to t = 1000, EXTRAPOLATED from the transient window: <= {est:.0f}"

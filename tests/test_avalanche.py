@@ -36,7 +36,7 @@ def test_uniform_layer_relaxes_to_the_1d_profile(kind, degree, nz):
     r, _ = column_profiles(np.full(ref.ncol, h0), ref.s_lev, SLOPE, M, prob.scales)
     r = np.clip(r + 0.05 * (ref.s_lev > 0), 0, 1)  # start away from it
     ts = TimeStepper(prob, AvalancheState(0.0, r.ravel(), np.full(ref.ncol, h0)), "bdf2",
-                     dt=0.1, sub_tol=1e-10)
+                     dt=0.1, newton_tol=1e-10)
     for _ in ts.advance(600.0):
         pass
     rr = ts.state.rho.reshape(ref.ncol, ref.nlev)
@@ -81,7 +81,7 @@ def test_periodicity_wave_crossing_x_equals_L():
     b_prob, b = _bump_problem(L, nx, center=10.0)
     outs = []
     for prob, st in ((a_prob, a), (b_prob, b)):
-        ts = TimeStepper(prob, st, "bdf2", dt=0.05, adaptive=False, sub_tol=1e-11, max_sub=40)
+        ts = TimeStepper(prob, st, "bdf2", dt=0.05, adaptive=False, newton_tol=1e-11, newton_max=40)
         for _ in ts.advance(6.0):
             pass
         outs.append(ts.state)
@@ -105,7 +105,7 @@ def test_time_order_of_the_coupled_scheme(scheme, order):
     dts = [0.04, 0.02, 0.01, 0.005]
     res = []
     for dt in dts:
-        ts = TimeStepper(prob, st, scheme, dt=dt, adaptive=False, sub_tol=1e-12, max_sub=40)
+        ts = TimeStepper(prob, st, scheme, dt=dt, adaptive=False, newton_tol=1e-12, newton_max=40)
         for _ in ts.advance(1.0):
             pass
         res.append(ts.state)

@@ -77,7 +77,7 @@ def _solve(nx, nz, kind, degree, scheme="bdf2", dt=0.01, t_end=0.2, sol=SLOW):
     h0 = FH["h"](ref.x_col, 0.0)
     rho0 = FN["rho"](ref.x_dof, ref.s_dof * h0[ref.col], 0.0)
     st = AvalancheState(0.0, np.asarray(rho0, float), np.asarray(h0, float))
-    ts = TimeStepper(prob, st, scheme, dt=dt, adaptive=False, sub_tol=1e-12, max_sub=30)
+    ts = TimeStepper(prob, st, scheme, dt=dt, adaptive=False, newton_tol=1e-12, newton_max=30)
     # the first step of BDF2 is backward Euler: start from the exact previous value
     if scheme == "bdf2":
         hm = FH["h"](ref.x_col, -dt)

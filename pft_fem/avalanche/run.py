@@ -160,7 +160,7 @@ def _stepper(case, prob, state, log):
     t = case.section("time")
     return TimeStepper(prob, state, t["scheme"], dt=t["dt"], adaptive=t["adaptive"],
                        rtol=t["rtol"], atol=t["atol"], dt_min=t["dt_min"], dt_max=t["dt_max"],
-                       sub_tol=t["newton_tol"], max_sub=t["newton_max"],
+                       newton_tol=t["newton_tol"], newton_max=t["newton_max"],
                        jacobian_age=t["jacobian_age"], error_norm=t["error_norm"], log=log)
 
 
@@ -314,7 +314,7 @@ def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_
     mass = tracker.series("mass")
     rates = tracker.rates()
     st = stepper.stats
-    ncalls = max(st["sub_iterations"], 1)
+    ncalls = max(st["newton_iterations"], 1)
     s = {
         "status": status,
         "t": float(stepper.t),
@@ -341,7 +341,7 @@ def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_
         "dwidth_dt": rates.get("dwidth_dt", math.nan),
         "dexcess_mass_dt": rates.get("dexcess_mass_dt", math.nan),
         "steps": stepper.nstep,
-        "newton_iterations": st["sub_iterations"],
+        "newton_iterations": st["newton_iterations"],
         "jacobians": st["jacobians"],
         "rejected_steps": st["rejected"],
         "step_cuts": st["cuts"],

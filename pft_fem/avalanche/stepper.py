@@ -19,7 +19,7 @@ per update; its LU (SuperLU, MMD ordering of A^T + A) is kept across
 iterations and steps and refreshed when the contraction is worse than right
 after the last refresh, when :math:`a_0/\Delta t` changed by more than 20 %,
 or when it is ``jacobian_age`` steps old.  It ends when the max-norm update
-of rho and the relative update of ``h`` are below ``sub_tol``; ``h`` is then
+of rho and the relative update of ``h`` are below ``newton_tol``; ``h`` is then
 shifted uniformly by the (tolerance-sized) mass defect so that
 :math:`\int h\,dx` is conserved to round-off.
 
@@ -31,7 +31,7 @@ max norm, ``error_norm = "max"``), the larger of the two.  Steps with error
 above one are rejected; the next step is
 :math:`\Delta t\,\min(2, \max(0.2, 0.9\,\mathrm{err}^{-1/(p+1)}))`, kept
 unchanged for growth factors below 1.25.  A step whose Newton iteration fails
-(no convergence in ``max_sub`` iterations, or less than a tenfold residual
+(no convergence in ``newton_max`` iterations, or less than a tenfold residual
 reduction in six) is cut by 4, and the step is then capped at 0.7 of the
 failed one, the cap growing by 10 % per accepted step.  Both are logged.
 Below ``dt_min`` the run stops with :class:`SolverStop` naming the time and
@@ -46,7 +46,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from ..newton import ConvergenceError
 from .problem import AvalancheProblem, AvalancheState, StepContext
 
 __all__ = ["SCHEMES", "Scheme", "TimeStepper", "StepInfo", "SolverStop", "scheme_by_name"]
@@ -119,7 +118,6 @@ class StepInfo:
     dt: float
     order: int
     iterations: int
-    h_iterations: int
     jacobians: int
     error: float
     rejected: int
@@ -140,15 +138,16 @@ class TimeStepper:
         Error control on (default) or fixed steps.
     rtol, atol
         Error tolerances of the controller.
-    sub_tol, max_sub
-        Tolerance (max-norm change of rho and h) and cap of the sub-iterations.
+    newton_tol, newton_max
+        Tolerance (max-norm update of rho, relative update of h) and cap of the
+        Newton iterations of a step.
     log
         Callable receiving the log messages (step cuts, rejections).
     """
 
     def __init__(self, problem: AvalancheProblem, state: AvalancheState, scheme="bdf2",
                  dt=0.1, adaptive=True, rtol=1e-3, atol=1e-3, dt_min=1e-6, dt_max=math.inf,
-                 sub_tol=1e-4, max_sub=15, jacobian_age=25, h_min=1e-3, error_norm="rms",
+                 newton_tol=1e-4, newton_max=15, jacobian_age=25, h_min=1e-3, error_norm="rms",
                  refresh_contraction=0.3, log=None):
         self.problem = problem
         self.scheme = scheme_by_name(scheme) if isinstance(scheme, str) else scheme
@@ -157,7 +156,7 @@ class TimeStepper:
         self.adaptive = adaptive
         self.rtol, self.atol = rtol, atol
         self.dt_min, self.dt_max = dt_min, dt_max
-        self.sub_tol, self.max_sub = sub_tol, max_sub
+        self.newton_tol, self.newton_max = newton_tol, newton_max
         self.jacobian_age = jacobian_age
         self.refresh_contraction = refresh_contraction
         self.refresh_on_step_change = True
@@ -172,8 +171,7 @@ class TimeStepper:
         self._lu_key = None
         self._lu_step = -10**9
         self._theta_fresh = 0.0  # contraction observed right after the last refresh
-        self.stats = {"jacobians": 0, "sub_iterations": 0, "h_iterations": 0,
-                      "rejected": 0, "cuts": 0}
+        self.stats = {"jacobians": 0, "newton_iterations": 0, "rejected": 0, "cuts": 0}
 
     # -- state ----------------------------------------------------------------
     @property
@@ -282,7 +280,7 @@ class TimeStepper:
         rn = float(np.linalg.norm(R))
         jacs = 0
         dr = math.inf
-        for it in range(1, self.max_sub + 1):
+        for it in range(1, self.newton_max + 1):
             fresh = False
             if self.lu is None:
                 factorize(rho, h, aux)
@@ -297,15 +295,15 @@ class TimeStepper:
                     dec = d[N:] < -0.5 * h
                     if np.any(dec):
                         d = d * float(np.min(0.5 * h[dec] / -d[N:][dec]))
-                small = float(np.max(np.abs(d[:N]))) <= self.sub_tol and (
+                small = float(np.max(np.abs(d[:N]))) <= self.newton_tol and (
                     prescribed_h or float(np.max(np.abs(d[N:])))
-                    <= self.sub_tol * (1.0 + float(np.max(np.abs(h)))))
+                    <= self.newton_tol * (1.0 + float(np.max(np.abs(h)))))
                 if small and it > 1:  # converged: the update is below the tolerance
                     rho = rho + d[:N]
                     if not prescribed_h:
                         h = h + d[N:]
                         h = h + (mass0 - p.mass(h)) / p.ref.L  # mass to round-off
-                    return rho, h, rho_pred, h_pred, order, npred, it, 0, jacs, ctx
+                    return rho, h, rho_pred, h_pred, order, npred, it, jacs, ctx
                 # backtracking line search on the residual norm
                 alpha = 1.0
                 for _ in range(5):
@@ -335,12 +333,12 @@ class TimeStepper:
                     i = int(np.argmin(h))
                     raise _Fail(f"collapsing mesh: h = {hmin:.3g} <= h_min = {self.h_min:g}",
                                 t_new, (float(p.ref.x_col[i]), 0.0), fatal_if_small=True)
-            if alpha == 1.0 and it > 1 and max(dr, dh) <= self.sub_tol:
+            if alpha == 1.0 and it > 1 and max(dr, dh) <= self.newton_tol:
                 if not prescribed_h:
                     # restore the mass to round-off (the Newton tolerance would leave
                     # an error of its size): a uniform shift of h
                     h = h + (mass0 - p.mass(h)) / p.ref.L
-                return rho, h, rho_pred, h_pred, order, npred, it, 0, jacs, ctx
+                return rho, h, rho_pred, h_pred, order, npred, it, jacs, ctx
             if fresh:
                 self._theta_fresh = contraction
             elif contraction > max(self.refresh_contraction, 2.0 * self._theta_fresh):
@@ -353,7 +351,7 @@ class TimeStepper:
             if alpha < 0.1 and fresh and contraction > 0.95:
                 raise _Fail(f"Newton stalls (residual {rn:.2e}, damping {alpha:.3g})", t_new,
                             self._where(R[:N]))
-        raise _Fail(f"Newton did not converge in {self.max_sub} iterations (last update "
+        raise _Fail(f"Newton did not converge in {self.newton_max} iterations (last update "
                     f"{dr:.2e}, residual {rn:.2e})", t_new, self._where(R[:N]))
 
     # -- the loop -----------------------------------------------------------------------
@@ -377,7 +375,7 @@ class TimeStepper:
                 if target - self.t - dt < 1e-9 * dt:
                     dt = target - self.t
                 try:
-                    (rho, h, rho_p, h_p, order, npred, its, hits, jacs,
+                    (rho, h, rho_p, h_p, order, npred, its, jacs,
                      ctx) = self._attempt(dt)
                 except _Fail as f:
                     self.lu = None
@@ -417,8 +415,7 @@ class TimeStepper:
             self.history.insert(0, (ctx.t, rho, h))
             del self.history[self.scheme.order + 1:]
             self.nstep += 1
-            self.stats["sub_iterations"] += its
-            self.stats["h_iterations"] += hits
+            self.stats["newton_iterations"] += its
             self.stats["jacobians"] += jacs
             if self.adaptive:
                 fac = 2.0 if err == 0.0 else min(2.0, max(0.2, 0.9 * err ** (-1.0 / (order + 1))))
@@ -429,7 +426,7 @@ class TimeStepper:
                 self.dt = min(max(proposed, self.dt) if landed else proposed, self.dt_max,
                               self.dt_cap)
                 self.dt_cap *= 1.1  # the cap after a Newton failure relaxes step by step
-            yield StepInfo(self.nstep, ctx.t, dt, order, its, hits, jacs, err, rejected,
+            yield StepInfo(self.nstep, ctx.t, dt, order, its, jacs, err, rejected,
                            self.dt, messages)
 
     def _error(self, rho, h, rho_p, h_p, order, ctx):
@@ -458,5 +455,3 @@ class _Fail(Exception):
         self.place = place
         self.fatal_if_small = fatal_if_small
 
-
-__all__ += ["ConvergenceError"]
