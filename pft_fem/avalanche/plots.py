@@ -108,8 +108,13 @@ def render_rho(prob, state, path, tracker=None, zscale=None):
     pl.add_mesh(grid, scalars="rho", cmap="viridis", clim=(0.0, 1.0),
                 scalar_bar_args={"title": "rho"})
     pl.set_scale(zscale=1.0, yscale=zscale)
+    pl.enable_parallel_projection()
     pl.view_xy()
-    pl.camera.zoom(1.4)
+    # fit the domain's width to the window (the scalar bar sits below it)
+    w, hgt = pl.window_size
+    pl.camera.parallel_scale = 0.5 * L / (w / hgt) * 1.08
+    pl.camera.focal_point = (0.5 * L, 0.5 * zscale * hmax - 0.1 * L / (w / hgt), 0.0)
+    pl.camera.position = (0.5 * L, 0.5 * zscale * hmax - 0.1 * L / (w / hgt), 10.0 * L)
     pl.add_text(f"order parameter, t = {state.t:.5g} (z exaggerated x{zscale:.3g})",
                 font_size=10)
     with atomic_path(path) as tmp:
