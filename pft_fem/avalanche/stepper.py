@@ -171,6 +171,7 @@ class TimeStepper:
         self._lu_key = None
         self._lu_step = -10**9
         self._theta_fresh = 0.0  # contraction observed right after the last refresh
+        # all work, failed and rejected attempts included
         self.stats = {"jacobians": 0, "newton_iterations": 0, "rejected": 0, "cuts": 0}
 
     # -- state ----------------------------------------------------------------
@@ -273,6 +274,7 @@ class TimeStepper:
                 raise _Fail(f"singular Jacobian ({e})", t_new, None) from None
             self._lu_key = key
             self._lu_step = self.nstep
+            self.stats["jacobians"] += 1
 
         R, aux = evaluate(rho, h)
         if not np.all(np.isfinite(R)):
@@ -281,6 +283,7 @@ class TimeStepper:
         jacs = 0
         dr = math.inf
         for it in range(1, self.newton_max + 1):
+            self.stats["newton_iterations"] += 1
             fresh = False
             if self.lu is None:
                 factorize(rho, h, aux)
@@ -415,8 +418,6 @@ class TimeStepper:
             self.history.insert(0, (ctx.t, rho, h))
             del self.history[self.scheme.order + 1:]
             self.nstep += 1
-            self.stats["newton_iterations"] += its
-            self.stats["jacobians"] += jacs
             if self.adaptive:
                 fac = 2.0 if err == 0.0 else min(2.0, max(0.2, 0.9 * err ** (-1.0 / (order + 1))))
                 if 1.0 <= fac < 1.25:
