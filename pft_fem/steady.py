@@ -113,12 +113,9 @@ class ChuteProblem:
         inv = np.empty(self.N, dtype=np.int64)
         inv[self.order] = np.arange(self.N)
         self._inv = inv
-        rows = np.repeat(np.arange(self.N), np.diff(self.asm._indptr))
-        pi, pj = inv[rows], inv[self.asm._indices]
-        self._band = u = int(np.max(np.abs(pi - pj)))
-        self._band_index = (u + pi - pj) * self.N + pj
         # element matrices scattered straight into banded storage
         d = inv[self.asm.dofs]  # (ne, nloc) natural indices
+        self._band = u = int(np.max(d.max(axis=1) - d.min(axis=1)))
         ei = np.broadcast_to(d[:, :, None], d.shape + (d.shape[1],))
         ej = np.broadcast_to(d[:, None, :], d.shape + (d.shape[1],))
         self._band_local = ((u + ei - ej) * self.N + ej).ravel()
@@ -166,15 +163,6 @@ class ChuteProblem:
             R = (self.residual(rho, h + e) - self.residual(rho, h - e)) / (2 * e)
         R[self.bed] = 0.0
         return R
-
-    def linear_solve(self, J, rhs):
-        """Solve with a Jacobian from :meth:`jacobian` (banded LAPACK solver)."""
-        u = self._band
-        ab = np.zeros((2 * u + 1) * self.N)
-        ab[self._band_index] = J.data
-        x = sla.solve_banded((u, u), ab.reshape(2 * u + 1, self.N), rhs[self.order],
-                             overwrite_ab=True, check_finite=False)
-        return x[self._inv]
 
     def banded_jacobian(self, rho, h):
         """The Jacobian in LAPACK banded storage of the natural ordering."""
