@@ -98,6 +98,7 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_cases(args) -> int:
+    from . import drivers  # noqa: F401  (registers every case kind)
     from .cases import SCHEMAS
 
     for kind, sections in sorted(SCHEMAS.items()):

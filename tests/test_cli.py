@@ -130,3 +130,11 @@ def test_module_entry_point_and_script(tmp_path):
                         "steady.h_over_h_stop=0.5"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2
     assert "h_over_h_stop = 0.5 is out of range" in r.stderr
+
+
+def test_keys_lists_every_kind(capsys):
+    assert main(["keys"]) == 0
+    out = capsys.readouterr().out
+    for kind in ("steady", "stability", "flow_rule", "avalanche", "calibrate", "sweep"):
+        assert f"kind = '{kind}'" in out
+    assert "newton_tol" in out and "stop_when_stationary" in out
