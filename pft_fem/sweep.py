@@ -10,6 +10,10 @@ its own checkpoint).  A point that fails records its error in its row and the
 sweep goes on.  The rows are aggregated into ``sweep.csv`` and the chosen
 outputs are plotted against an axis.
 
+The row of a point has ``status`` ``ok`` or ``failed`` (with ``error``); a
+run's own status (an avalanche's "stationary", "end time reached", ...) is
+the output ``run_status``.
+
 Points run on the local cores (a process pool, ``workers`` processes, default
 all cores), or on a Dask distributed cluster with ``--scheduler ADDRESS`` (or
 the ``scheduler`` key).
@@ -168,7 +172,10 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
         check_parameters(case)
         opts = {"resume": True} if kind == "avalanche" else {}
         res = run_case(case, folder, None, **opts)
-        row = {"status": "ok", "error": "", **_flatten(res.summary)}
+        summary = _flatten(res.summary)
+        if "status" in summary:  # a run's own status (e.g. "stationary") is an output
+            summary["run_status"] = summary.pop("status")
+        row = {**summary, "status": "ok", "error": ""}
     except Exception as e:  # the sweep goes on; the row says what happened
         row = {"status": "failed", "error": f"{type(e).__name__}: {e}",
                "traceback": traceback.format_exc(limit=5)}

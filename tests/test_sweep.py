@@ -111,3 +111,14 @@ def test_sweep_on_a_dask_local_cluster_matches_the_local_pool(tmp_path):
     b = (tmp_path / "dask" / "sweep.csv").read_text()
     assert a == b
     assert local.summary["failed"] == 0
+
+
+def test_avalanche_point_status_is_kept_as_run_status(tmp_path):
+    p = tmp_path / "sweep.toml"
+    p.write_text(f'kind = "sweep"\n[sweep]\nbase = "{ROOT / "cases" / "solitary_small.toml"}"\n'
+                 'mode = "list"\naxes = { "time.t_end" = [1.0], "output.plots" = [false] }\n'
+                 'outputs = ["run_status", "front_speed"]\n')
+    r = run_sweep(load_case(p), tmp_path / "o", workers=1)
+    assert r.summary["failed"] == 0
+    text = (tmp_path / "o" / "sweep.csv").read_text()
+    assert ",ok,end time reached," in text

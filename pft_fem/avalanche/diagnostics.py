@@ -158,6 +158,7 @@ class WaveTracker:
         xf, _ = _crossing(x, h, h_ahead + self.threshold, ip, +1, self.L, n)
         moving = np.where(vs > self.velocity_fraction * vmax, vs, 0.0)
         xt, _ = _crossing(x, moving, 0.0, ip, -1, self.L, n)
+        xt = max(xt, xf - self.L)  # the moving layer is at most the whole domain
         xt2, _ = _crossing(x, h, self.h_stop + 1.0, ip, -1, self.L, n)
         xt2 = max(xt2, xt)
         width = xf - xt

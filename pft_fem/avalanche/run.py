@@ -258,7 +258,12 @@ def run_avalanche(case: Case, out: Path, progress=None, resume: bool = False):
                 status = "arrested: no moving layer left"
                 break
             if stationary and w["stop_when_stationary"]:
-                status = "stationary"
+                # a wave as long as the domain is a uniformly flowing layer, not a
+                # solitary wave
+                if not math.isfinite(snap.width) or snap.width >= 0.95 * prob.ref.L:
+                    status = "stationary: the whole layer flows (no solitary wave)"
+                else:
+                    status = "stationary solitary wave"
                 break
     except SolverStop as e:
         status = "stopped by the solver"
