@@ -93,7 +93,7 @@ def accuracy(nx_p1=120, nz_p1=12):
 
     e1 = err(*run(nx_p1, nz_p1, 1))
     res = {}
-    for f in (2, 3, 4):
+    for f in (1, 2, 3, 4):
         nx, nz = nx_p1 // f, max(nz_p1 // f, 2)
         res[(nx, nz)] = err(*run(nx, nz, 2))
     return e1, res
@@ -113,30 +113,33 @@ def main():
         print(f"  P2 {nx} x {nz}: {e:.3e}")
         if e <= e1 and (best is None or nx < best[0]):
             best = (nx, nz)
-    factor = 120 // best[0] if best else 1
-    print(f"  -> P2 with {factor}x fewer cells per direction has at most the P1 error"
-          if best else "  -> no coarser P2 mesh matched the P1 error")
+    factor = 120 // best[0] if best else None
+    if best:
+        print(f"  -> P2 with {factor}x fewer cells per direction has at most the P1 error")
+    else:
+        print("  -> no P2 mesh up to the same cells matched the P1 error (the erosion front is "
+              "a discontinuity of h: its error is first order for both)")
 
-    rows = [("P1 800 x 50", 800, 50, 1)]
+    rows = [("P1 800 x 50", 800, 50, 1, args.window)]
     if best:
         rows.append((f"P2 {800 // factor} x {max(50 // factor, 2)}", 800 // factor,
-                     max(50 // factor, 2), 2))
+                     max(50 // factor, 2), 2, args.window if factor > 1 else args.window / 4))
     results = {}
-    for label, nx, nz, deg in rows:
+    for label, nx, nz, deg, win in rows:
         prob, st = setup(400.0, nx, nz, deg, 100.0)
         tr, tj, tl, tsolve, fill = kernels(prob, st)
-        ts, wall = window(prob, st, args.window)
+        ts, wall = window(prob, st, win)
         s = ts.stats
         its = max(s["newton_iterations"], 1)
-        results[label] = wall / args.window
+        results[label] = wall / win
         print(f"{label}: {prob.ref.N + prob.ref.ncol} unknowns")
         print(f"  residual {tr * 1e3:.1f} ms, Jacobian assembly {tj * 1e3:.1f} ms, "
               f"LU {tl * 1e3:.1f} ms (fill {fill:.1f}x), back-substitution {tsolve * 1e3:.1f} ms")
-        print(f"  window t = 0..{args.window:g}: {ts.nstep} steps, {s['newton_iterations']} Newton "
+        print(f"  window t = 0..{win:g}: {ts.nstep} steps, {s['newton_iterations']} Newton "
               f"iterations, {s['jacobians']} Jacobians, {s['rejected']} rejected, {s['cuts']} cuts")
         print(f"  time per Newton iteration (all work / iterations) {wall / its:.3f} s; per step "
-              f"{wall / ts.nstep:.3f} s; steps per time unit {ts.nstep / args.window:.2f}; wall "
-              f"per time unit {wall / args.window:.2f} s")
+              f"{wall / ts.nstep:.3f} s; steps per time unit {ts.nstep / win:.2f}; wall "
+              f"per time unit {wall / win:.2f} s")
     if len(results) == 2:
         a, b = list(results.values())
         print(f"P2 / P1 wall per time unit at equal accuracy: {b / a:.2f}")
