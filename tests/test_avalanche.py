@@ -242,7 +242,8 @@ def test_small_case_through_the_cli_and_outputs_read_back(tmp_path, capsys):
     assert mesh.points[:, 1].max() == pytest.approx(fin["h"].max(), rel=1e-12)
     m = meshio.read(out / sorted(p.name for p in out.glob("avalanche_surface_*.vtu"))[-1])
     assert {"h", "J", "surface_velocity", "static_layer"} <= set(m.point_data)
-    for name in ("wave.png", "timeseries.png", "rho.png", "summary.csv", "timeseries.csv"):
+    for name in ("wave.png", "wave_history.png", "spacetime.png", "timeseries.png", "rho.png",
+                 "summary.csv", "timeseries.csv"):
         assert (out / name).exists(), name
     ts = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
     assert np.max(np.abs(ts["mass_drift"])) < 1e-13

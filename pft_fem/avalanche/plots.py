@@ -10,7 +10,8 @@ import numpy as np
 from ..io import atomic_path
 from ..plots import new_figure, save
 
-__all__ = ["plot_wave", "plot_timeseries", "plot_spacetime", "render_rho", "wave_frame"]
+__all__ = ["plot_wave", "plot_wave_history", "plot_timeseries", "plot_spacetime", "render_rho",
+           "wave_frame"]
 
 
 def wave_frame(prob, tracker):
@@ -23,13 +24,23 @@ def wave_frame(prob, tracker):
     return x, order
 
 
+def _moving_only(z_stat, v_surface, fraction=0.01):
+    """z_stat where the column moves (surface velocity above ``fraction`` of the
+    largest), NaN elsewhere: in a jammed column v = 0.1 V_s has no meaning."""
+    z = np.array(z_stat, float)
+    v = np.asarray(v_surface, float)
+    z[~(v > fraction * max(float(np.nanmax(v)), 1e-300))] = np.nan
+    return z
+
+
 def plot_wave(prob, state, cols, tracker, path, title=""):
     """h(x), z_stat(x) and the surface velocity v(x) of a state (Fig. 10b)."""
     x, o = wave_frame(prob, tracker)
     fig, ax = new_figure(size=(8, 4.2))
     a = ax[0, 0]
     a.plot(x[o], cols["h"][o], "k-", label="h(x)")
-    a.plot(x[o], cols["static_layer"][o], "C0--", label=r"$z_{stat}(x)$")
+    a.plot(x[o], _moving_only(cols["static_layer"], cols["surface_velocity"])[o], "C0--",
+           label=r"$z_{stat}(x)$")
     a.axhline(tracker.h_stop, color="0.6", lw=0.8, ls=":", label=r"$h_{stop}$")
     a.set_xlabel("x - x_front (grains)")
     a.set_ylabel("h, z (grains)")
@@ -45,6 +56,43 @@ def plot_wave(prob, state, cols, tracker, path, title=""):
     a.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
     a.grid(alpha=0.3)
     a.set_title(title or f"t = {state.t:.5g}")
+    return save(fig, path)
+
+
+def plot_wave_history(profiles_npz, path, h_stop, n=5, title=""):
+    """Fig. 10b-style panels at ``n`` times spread over the run.
+
+    Each panel shows h(x), z_stat(x) and the surface velocity v(x) in the frame
+    of the highest point (x - x_peak), so that a wave that is still changing, or
+    dies, is seen through its life and not only in its final state.
+    """
+    with np.load(profiles_npz) as z:
+        x, t, h = z["x"], z["t"], z["h"]
+        vs, zs = z["surface_velocity"], z["static_layer"]
+    L = x[-1] + (x[1] - x[0]) - x[0]
+    idx = sorted(set(np.linspace(0, len(t) - 1, min(n, len(t))).round().astype(int)))
+    fig, ax = new_figure(1, len(idx), size=(8, 1.9))
+    vmax = max(float(np.nanmax(vs[idx])), 1e-12)
+    for a, i in zip(ax[:, 0], idx, strict=True):
+        ip = int(np.argmax(h[i]))
+        xs = (x - x[ip] + 0.75 * L) % L - 0.75 * L
+        o = np.argsort(xs)
+        a.plot(xs[o], h[i][o], "k-", label="h(x)")
+        a.plot(xs[o], _moving_only(zs[i], vs[i])[o], "C0--", label=r"$z_{stat}(x)$")
+        a.axhline(h_stop, color="0.6", lw=0.8, ls=":", label=r"$h_{stop}$")
+        a.set_ylabel("h, z")
+        a.set_ylim(0, 1.08 * float(np.nanmax(h[idx])))
+        a.grid(alpha=0.3)
+        b = a.twinx()
+        b.plot(xs[o], vs[i][o], "C3-", lw=0.9, label="v(x) surface")
+        b.set_ylim(0, 1.1 * vmax)
+        b.set_ylabel(r"$v/\sqrt{gd}$", color="C3")
+        a.text(0.01, 0.92, f"t = {t[i]:.4g}", transform=a.transAxes, va="top", fontsize=8)
+    h1, l1 = ax[0, 0].get_legend_handles_labels()
+    fig.legend(h1 + [b.get_lines()[0]], l1 + ["v(x) surface"], loc="outside lower center",
+               ncol=4, fontsize=8)
+    ax[-1, 0].set_xlabel("x - x_peak (grains)")
+    ax[0, 0].set_title(title or "wave history")
     return save(fig, path)
 
 

@@ -282,7 +282,7 @@ def run_avalanche(case: Case, out: Path, progress=None, resume: bool = False):
 
     files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
     if o["plots"]:
-        from .plots import plot_spacetime, plot_timeseries, plot_wave, render_rho
+        from .plots import plot_spacetime, plot_timeseries, plot_wave, plot_wave_history, render_rho
 
         cols = column_profiles_of(prob, final_state)
         files.append(plot_wave(prob, final_state, cols, tracker, out / "wave.png",
@@ -290,6 +290,8 @@ def run_avalanche(case: Case, out: Path, progress=None, resume: bool = False):
         files.append(plot_timeseries(tracker, out / "timeseries.png"))
         files.append(plot_spacetime(out / "profiles.npz", out / "spacetime.png",
                                     title=case.data.get("name", "")))
+        files.append(plot_wave_history(out / "profiles.npz", out / "wave_history.png",
+                                       tracker.h_stop, title=case.data.get("name", "")))
         try:
             files.append(render_rho(prob, final_state, out / "rho.png", tracker))
         except Exception as e:  # no rendering back end: say so, keep the run
