@@ -1,0 +1,23 @@
+"""The public names of the issue are importable from the package itself."""
+
+import pft_fem
+
+PUBLIC = ["Material", "Scales", "delta_stop", "delta_start", "h_start", "h_stop",
+          "h_stop_quadrature", "h_stop_continuation", "steady_profile", "SteadyProfile",
+          "flow_rule", "FlowRule", "ConvergenceError", "NoFlowError", "calibrate",
+          "CalibrationResult", "load_dataset", "DataError", "slope_from_angle",
+          "angle_from_slope", "laws"]
+
+
+def test_public_names_are_exported():
+    for name in PUBLIC:
+        assert hasattr(pft_fem, name), name
+        assert name in pft_fem.__all__, name
+
+
+def test_top_level_h_stop_is_the_quadrature_and_the_continuation():
+    m = pft_fem.Material()
+    a = pft_fem.h_stop(0.7, m)
+    b = pft_fem.h_stop(0.7, m, method="continuation")
+    assert abs(a / b - 1) < 1e-6
+    assert a == pft_fem.h_stop_quadrature(0.7, m)
