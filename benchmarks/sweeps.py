@@ -4,7 +4,7 @@
 
 1. The Fig. 7 sweep (cases/sweeps/fig7_slopes.toml, 15 flow-rule points):
    wall time with 1 process and with ``--workers`` processes, and the ratio.
-2. The Fig. 11 sweep (cases/paper/fig11_width_vs_angle.toml, 12 avalanche
+2. The Fig. 11 sweep (cases/paper/fig11_width_vs_angle.toml, 18 avalanche
    points) shortened to ``t_end = --fig11-t-end`` so that it fits in a
    benchmark: serial vs parallel.
 3. The Fig. 7 sweep on a Dask LocalCluster with the same number of workers:
@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from pft_fem.cases import load_case
-from pft_fem.sweep import run_sweep
+from pft_fem.sweep import run_sweep, sweep_points
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,9 +53,10 @@ def main():
     short = Path(tempfile.mkdtemp()) / "fig11_point_short.toml"
     short.write_text(f'include = ["{base}"]\n[time]\nt_end = {args.fig11_t_end}\n')
     fig11.data["sweep"]["base"] = str(short)
+    n = len(sweep_points(fig11))
     s = timed(fig11, workers=1)
     p = timed(fig11, workers=w)
-    print(f"Fig. 11 sweep (12 avalanche points to t = {args.fig11_t_end:g}): serial {s:.1f} s, "
+    print(f"Fig. 11 sweep ({n} avalanche points to t = {args.fig11_t_end:g}): serial {s:.1f} s, "
           f"{w} workers {p:.1f} s, speed-up {s / p:.2f}x")
 
     from dask.distributed import LocalCluster

@@ -67,6 +67,24 @@ class Assembler:
         self._G = None
         self._T = None
         self._tables = {}
+        # Factorized element matrices.  Lagrange basis values at the quadrature
+        # points do not depend on the element (phi(x_q) = phi_ref(xi_q)); on affine
+        # cells with P1 the gradients are constant within each element.  Where these
+        # hold, a term reduces to small dense products instead of a contraction of
+        # an (ne, nloc^2, nq) table (checked against the tables in the tests).
+        scale = max(float(np.max(np.abs(self.phi))), 1e-300)
+        self._phi0 = (self.phi[0].copy() if np.allclose(self.phi, self.phi[:1], rtol=0,
+                                                        atol=1e-13 * scale) else None)
+        gscale = max(float(np.max(np.abs(self.dphi))), 1e-300)
+        self._dphi0 = (np.ascontiguousarray(self.dphi[..., 0])
+                       if np.allclose(self.dphi, self.dphi[..., :1], rtol=0, atol=1e-12 * gscale)
+                       else None)  # (dim, ne, nloc)
+        if self._phi0 is not None:
+            P = self._phi0  # (nloc, nq)
+            self._PP = np.ascontiguousarray(
+                (P[:, None, :] * P[None, :, :]).reshape(self.nloc * self.nloc, self.nq).T)
+            self._PT = np.ascontiguousarray(P.T)  # (nq, nloc)
+        self.factorized = True  # set False to force the table path (tests)
 
     # -- interpolation at quadrature points --------------------------------
     def _operator(self, table):
@@ -153,10 +171,33 @@ class Assembler:
                 self._tables[key] = t.reshape(self.ne, self.nloc * self.nloc, self.nq)
         return self._tables[key]
 
+    def _factorized_term(self, a, b, c):
+        """The term from the factorized basis, or None where it does not factorize."""
+        if not self.factorized:
+            return None
+        va, vb = a < 0, b < 0
+        if (va or vb) and self._phi0 is None:
+            return None
+        if (not va or not vb) and self._dphi0 is None:
+            return None
+        cw = c * self.dx  # (ne, nq)
+        n = self.nloc
+        if va and vb:
+            return (cw @ self._PP).reshape(self.ne, n, n)
+        if va:  # value test, gradient trial
+            return (cw @ self._PT)[:, :, None] * self._dphi0[b][:, None, :]
+        if vb:  # gradient test, value trial
+            return self._dphi0[a][:, :, None] * (cw @ self._PT)[:, None, :]
+        w = cw.sum(axis=1)
+        return (self._dphi0[a] * w[:, None])[:, :, None] * self._dphi0[b][:, None, :]
+
     def _term(self, a, b, coef):
         """Element matrices of one term with coefficient ``coef`` (ne, nq)."""
-        t = self._table(a, b)
         c = np.broadcast_to(coef, self.dx.shape)
+        fast = self._factorized_term(a, b, c)
+        if fast is not None:
+            return fast
+        t = self._table(a, b)
         if t is not None:
             return np.einsum("ekq,eq->ek", t, c).reshape(self.ne, self.nloc, self.nloc)
         A = self.phi if a < 0 else self.dphi[a]

@@ -26,8 +26,14 @@ M = Material()
 
 
 def test_assembler_matches_scikit_fem_forms():
-    """Every kind of term of the pattern-reusing assembler against skfem asm."""
+    """Every kind of term of the pattern-reusing assembler against skfem asm, on the
+    factorized path (P1: constant gradients; all: element-independent values) and on
+    the table path."""
+    skew = fem.MeshTri.init_tensor(np.linspace(0, 2, 5), np.linspace(0, 1, 4))
+    skew = fem.MeshTri(skew.p + 0.05 * np.sin(3 * skew.p[::-1]), skew.t)  # non-uniform cells
     for mesh, elem in [(fem.MeshLine(np.linspace(0, 1, 9)), fem.ElementLineP2()),
+                       (fem.MeshLine(np.linspace(0, 1, 9) ** 1.5), fem.ElementLineP1()),
+                       (skew, fem.ElementTriP1()),
                        (fem.MeshTri.init_tensor(np.linspace(0, 2, 5), np.linspace(0, 1, 4)),
                         fem.ElementTriP2()),
                        (fem.MeshQuad.init_tensor(np.linspace(0, 2, 4), np.linspace(0, 1, 3)),
@@ -62,6 +68,13 @@ def test_assembler_matches_scikit_fem_forms():
         Kref = ref.assemble(b, c=c, b=bvec, D=D, g=gvec).toarray()
         K = A.matrix(mass=c, advection=bvec, diffusion=D, test_gradient=gvec).toarray()
         assert np.max(np.abs(K - Kref)) < 1e-12 * np.max(np.abs(Kref))
+        A.factorized = False
+        Kt = A.matrix(mass=c, advection=bvec, diffusion=D, test_gradient=gvec).toarray()
+        A.factorized = True
+        assert np.max(np.abs(Kt - Kref)) < 1e-12 * np.max(np.abs(Kref))
+        assert A._phi0 is not None  # Lagrange values never depend on the element
+        assert (A._dphi0 is not None) == (elem.maxdeg == 1 and not isinstance(
+            elem, fem.ElementQuad1))
         xq = A.values(x)
         assert np.allclose(xq, np.asarray(b.interpolate(x)))
         assert np.allclose(A.gradients(x), b.interpolate(x).grad)
