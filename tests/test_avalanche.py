@@ -1,6 +1,7 @@
 """The 2-D avalanche solver: consistency with 1-D, conservation, periodicity,
 time order, diagnostics, meshes, outputs, resume and bad input."""
 
+import dataclasses
 import math
 import os
 import signal
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from pft_fem import Material, steady_profile
-from pft_fem.avalanche.diagnostics import WaveSnapshot, WaveTracker
+from pft_fem.avalanche.diagnostics import WaveSnapshot, WaveTracker, stationary_status
 from pft_fem.avalanche.initial import column_profiles, initial_state
 from pft_fem.avalanche.mesh import MeshError, load_reference_mesh, structured_mesh
 from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState, StepContext
@@ -189,6 +190,13 @@ def test_wave_tracker_on_a_synthetic_travelling_wave():
     assert not tr2.stationary()
     assert tr2.rates()["front_acceleration"] == pytest.approx(0.04, rel=0.1)  # grid-limited
     assert isinstance(tr.snapshots[0], WaveSnapshot)
+    # what a stationary wave is: solitary, riding its own deposit, or a flowing layer
+    solitary = dataclasses.replace(snap, deposit=5.05, width=25.0)
+    assert stationary_status(solitary, 100.0, 5.0, 0.1) == "stationary solitary wave"
+    own = stationary_status(dataclasses.replace(solitary, deposit=5.3), 100.0, 5.0, 0.1)
+    assert own.startswith("stationary on its own deposit (deposit - bed = +0.3)")
+    layer = stationary_status(dataclasses.replace(solitary, width=100.0), 100.0, 5.0, 0.1)
+    assert "whole layer flows" in layer
 
 
 def test_mesh_file_equals_structured_graded_mesh(tmp_path):

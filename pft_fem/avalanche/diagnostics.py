@@ -34,7 +34,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["WaveSnapshot", "WaveTracker", "column_profiles_of", "SNAPSHOT_FIELDS"]
+__all__ = ["WaveSnapshot", "WaveTracker", "column_profiles_of", "SNAPSHOT_FIELDS",
+           "stationary_status"]
 
 
 @dataclass
@@ -255,3 +256,21 @@ class WaveTracker:
         self.snapshots = [WaveSnapshot(**r) for r in d["rows"]]
         self._unwrap = dict(d["unwrap"])
         self.mass0 = d["mass0"]
+
+
+def stationary_status(snap: WaveSnapshot, L: float, h_bed: float, threshold: float) -> str:
+    """What a wave found stationary in its own frame is.
+
+    * moving layer as long as the domain: a uniformly flowing layer;
+    * deposit behind the tail differing from the bed by more than ``threshold``:
+      steady only because, on the periodic domain, the front runs on the deposit
+      that the tail left a lap before (on an unbounded bed its excess mass would
+      change at ``-v_tail (deposit - bed)``);
+    * otherwise a stationary solitary wave on the bed.
+    """
+    if not math.isfinite(snap.width) or snap.width >= 0.95 * L:
+        return "stationary: the whole layer flows (no solitary wave)"
+    if math.isfinite(snap.deposit) and abs(snap.deposit - h_bed) > threshold:
+        return (f"stationary on its own deposit (deposit - bed = {snap.deposit - h_bed:+.3g}): "
+                "a wave of the periodic domain, not a solitary wave on the bed")
+    return "stationary solitary wave"

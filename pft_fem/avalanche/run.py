@@ -39,7 +39,7 @@ from ..cases import Case, CaseError, Key, one_of, register_check, register_kind
 from ..io import atomic_path
 from ..material import angle_from_slope, slope_from_angle
 from ..stability import FirstIntegral
-from .diagnostics import WaveTracker, column_profiles_of
+from .diagnostics import WaveTracker, column_profiles_of, stationary_status
 from .initial import BUMP_SHAPES, initial_state
 from .mesh import MeshError, load_reference_mesh, structured_mesh
 from .output import Checkpoint, VTUSeries, write_timeseries
@@ -258,12 +258,7 @@ def run_avalanche(case: Case, out: Path, progress=None, resume: bool = False):
                 status = "arrested: no moving layer left"
                 break
             if stationary and w["stop_when_stationary"]:
-                # a wave as long as the domain is a uniformly flowing layer, not a
-                # solitary wave
-                if not math.isfinite(snap.width) or snap.width >= 0.95 * prob.ref.L:
-                    status = "stationary: the whole layer flows (no solitary wave)"
-                else:
-                    status = "stationary solitary wave"
+                status = stationary_status(snap, prob.ref.L, info["h_bed"], w["threshold"])
                 break
     except SolverStop as e:
         status = "stopped by the solver"
