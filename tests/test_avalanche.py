@@ -17,6 +17,7 @@ from pft_fem import Material, steady_profile
 from pft_fem.avalanche.diagnostics import WaveSnapshot, WaveTracker, stationary_status
 from pft_fem.avalanche.initial import column_profiles, initial_state
 from pft_fem.avalanche.mesh import MeshError, load_reference_mesh, structured_mesh
+from pft_fem.avalanche.plots import wave_frame
 from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState, StepContext
 from pft_fem.avalanche.stepper import SolverStop, TimeStepper
 from pft_fem.chute import h_stop
@@ -190,6 +191,11 @@ def test_wave_tracker_on_a_synthetic_travelling_wave():
     assert not tr2.stationary()
     assert tr2.rates()["front_acceleration"] == pytest.approx(0.04, rel=0.1)  # grid-limited
     assert isinstance(tr.snapshots[0], WaveSnapshot)
+    # the Fig. 10b plots put the front at 0 with the wave behind it
+    xs, _ = wave_frame(prob, tr)
+    i = int(np.argmin(np.abs((x - snap.x_front % 100.0 + 50.0) % 100.0 - 50.0)))
+    assert abs(xs[i]) <= 0.5 * (x[1] - x[0]) + 1e-12
+    assert xs.min() >= -75.0 and xs.max() < 25.0
     # what a stationary wave is: solitary, riding its own deposit, or a flowing layer
     solitary = dataclasses.replace(snap, deposit=5.05, width=25.0)
     assert stationary_status(solitary, 100.0, 5.0, 0.1) == "stationary solitary wave"

@@ -19,7 +19,7 @@ def wave_frame(prob, tracker):
     L = prob.ref.L
     last = tracker.snapshots[-1] if tracker.snapshots else None
     xf = last.x_front % L if last is not None and last.exists else 0.75 * L
-    x = (prob.ref.x_col - xf + 0.25 * L) % L - 0.75 * L
+    x = (prob.ref.x_col - xf + 0.75 * L) % L - 0.75 * L  # front at 0, in [-0.75 L, 0.25 L)
     order = np.argsort(x)
     return x, order
 
