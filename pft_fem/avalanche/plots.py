@@ -44,6 +44,7 @@ def plot_wave(prob, state, cols, tracker, path, title=""):
     a.axhline(tracker.h_stop, color="0.6", lw=0.8, ls=":", label=r"$h_{stop}$")
     a.set_xlabel("x - x_front (grains)")
     a.set_ylabel("h, z (grains)")
+    a.set_ylim(0, 1.08 * float(np.nanmax(cols["h"])))
     b = a.twinx()
     b.plot(x[o], cols["surface_velocity"][o], "C3-", label="v(x) surface")
     b.set_ylabel(r"surface velocity $v/\sqrt{gd}$", color="C3")
