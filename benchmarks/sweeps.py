@@ -4,7 +4,7 @@
 
 1. The Fig. 7 sweep (cases/sweeps/fig7_slopes.toml, 15 flow-rule points):
    wall time with 1 process and with ``--workers`` processes, and the ratio.
-2. The Fig. 11 sweep (cases/paper/fig11_width_vs_angle.toml, 26 avalanche
+2. The Fig. 11 sweep (cases/paper/fig11_width_vs_angle.toml, 30 avalanche
    points) shortened to ``t_end = --fig11-t-end`` so that it fits in a
    benchmark: serial vs parallel.
 3. The Fig. 7 sweep on a Dask LocalCluster with the same number of workers:

@@ -302,6 +302,10 @@ def _plot(path, axes, px, py, rows, title):
         a.set_xlabel(px)
         a.set_ylabel(o)
         a.grid(alpha=0.3)
+        if px.endswith(".slope"):  # the paper's figures are in degrees
+            top = a.secondary_xaxis("top", functions=(
+                lambda t: np.degrees(np.arctan(t)), lambda d: np.tan(np.radians(d))))
+            top.set_xlabel("angle (deg)")
         if others:
             a.legend(fontsize=7)
     fig.suptitle(title or "sweep")
