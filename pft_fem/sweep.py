@@ -185,6 +185,17 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
     return row
 
 
+def _upgrade_row(row: dict) -> dict:
+    """Read a cached row written by an earlier version: there ``status`` was the
+    run's own status (e.g. "end time reached"); now it is ``ok`` or ``failed`` and
+    the run's status is ``run_status``."""
+    if row.get("status") not in ("ok", "failed"):
+        row = dict(row)
+        row["run_status"] = row.pop("status", "")
+        row["status"] = "failed" if row.get("error") else "ok"
+    return row
+
+
 def _execute(jobs, base_path, scheduler, workers):
     """Run ``jobs`` and yield ``(index, axis values, hash, row)`` as they finish: on a
     Dask scheduler, in a local process pool, or in this process (one worker)."""
@@ -230,7 +241,7 @@ def run_sweep(case: Case, out: Path, progress=None, scheduler: str | None = None
         folder = out / "points" / h
         res_file = folder / "result.json"
         if res_file.exists():
-            row = json.loads(res_file.read_text())
+            row = _upgrade_row(json.loads(res_file.read_text()))
             if row.get("status") == "ok" or not sec["retry_failed"]:
                 rows[i] = (vals, h, row)
                 cached += 1

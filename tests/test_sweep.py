@@ -122,3 +122,11 @@ def test_avalanche_point_status_is_kept_as_run_status(tmp_path):
     assert r.summary["failed"] == 0
     text = (tmp_path / "o" / "sweep.csv").read_text()
     assert ",ok,end time reached," in text
+    # a row cached by an earlier version (status = the run's status) is read as ok
+    res = next((tmp_path / "o" / "points").glob("*/result.json"))
+    row = json.loads(res.read_text())
+    row["status"] = row.pop("run_status")
+    res.write_text(json.dumps(row))
+    r2 = run_sweep(load_case(p), tmp_path / "o", workers=1)
+    assert r2.summary["cached"] == 1 and r2.summary["failed"] == 0
+    assert ",ok,end time reached," in (tmp_path / "o" / "sweep.csv").read_text()
