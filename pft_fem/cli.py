@@ -152,9 +152,11 @@ def main(argv=None) -> int:
     from .cases import CaseError
     from .newton import ConvergenceError
     from .stability import NoFlowError
+    from .threads import limit_blas_threads
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    limit_blas_threads()
     if os.environ.get("PFT_DEBUG"):
         return args.func(args)
     try:

@@ -161,7 +161,9 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
     Never raises: a failure is returned as ``{"error": ...}``."""
     from .cases import check_parameters
     from .drivers import run_case
+    from .threads import limit_blas_threads
 
+    limiter = limit_blas_threads()  # one BLAS thread per point (see pft_fem.threads)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -179,6 +181,9 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
     except Exception as e:  # the sweep goes on; the row says what happened
         row = {"status": "failed", "error": f"{type(e).__name__}: {e}",
                "traceback": traceback.format_exc(limit=5)}
+    finally:
+        if limiter is not None:  # a point run in the caller's process leaves it as it was
+            limiter.restore_original_limits()
     row["wall_seconds_point"] = time.perf_counter() - t0
     with atomic_write(folder / "result.json", "w") as fh:
         json.dump(row, fh, default=float)

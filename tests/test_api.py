@@ -21,3 +21,20 @@ def test_top_level_h_stop_is_the_quadrature_and_the_continuation():
     b = pft_fem.h_stop(0.7, m, method="continuation")
     assert abs(a / b - 1) < 1e-6
     assert a == pft_fem.h_stop_quadrature(0.7, m)
+
+
+def test_blas_threads_limited_and_restored(monkeypatch):
+    from threadpoolctl import threadpool_info
+
+    from pft_fem.threads import limit_blas_threads
+
+    def blas():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    before = blas()
+    lim = limit_blas_threads()
+    assert all(n == 1 for n in blas())
+    lim.restore_original_limits()
+    assert blas() == before
+    monkeypatch.setenv("PFT_BLAS_THREADS", "0")
+    assert limit_blas_threads() is None and blas() == before
