@@ -100,6 +100,9 @@ def accuracy(nx_p1=120, nz_p1=12):
 
 
 def main():
+    from pft_fem.threads import limit_blas_threads
+
+    limit_blas_threads()  # as `pft run` does (PFT_BLAS_THREADS, default 1)
     ap = argparse.ArgumentParser()
     ap.add_argument("--window", type=float, default=20.0)
     ap.add_argument("--full", action="store_true")
