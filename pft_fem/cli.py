@@ -156,11 +156,15 @@ def main(argv=None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
-    limit_blas_threads()
+
+    def run():
+        limit_blas_threads()
+        return args.func(args)
+
     if os.environ.get("PFT_DEBUG"):
-        return args.func(args)
+        return run()
     try:
-        return args.func(args)
+        return run()
     except (CaseError, NoFlowError) as e:
         print(f"pft: error: {e}", file=sys.stderr)
         return 2

@@ -20,14 +20,18 @@ def limit_blas_threads():
     """Limit BLAS to ``PFT_BLAS_THREADS`` (default 1) threads in this process.
 
     Returns the ``threadpoolctl`` limiter (which can restore the previous
-    setting), or None when the variable is ``0`` (no limit) or invalid."""
+    setting), or None when the variable is ``0`` (no limit).  A value that is not
+    a whole number >= 0 raises ``ValueError`` naming the variable."""
     from threadpoolctl import threadpool_limits
 
     raw = os.environ.get("PFT_BLAS_THREADS", "1")
     try:
         n = int(raw)
     except ValueError:
-        return None
-    if n <= 0:
+        n = -1
+    if n < 0:
+        raise ValueError(f"PFT_BLAS_THREADS = {raw!r}: expected a whole number >= 0 "
+                         "(0 = no limit)")
+    if n == 0:
         return None
     return threadpool_limits(limits=n, user_api="blas")

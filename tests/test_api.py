@@ -1,5 +1,7 @@
 """The public names of the issue are importable from the package itself."""
 
+import pytest
+
 import pft_fem
 
 PUBLIC = ["Material", "Scales", "delta_stop", "delta_start", "h_start", "h_stop",
@@ -38,3 +40,14 @@ def test_blas_threads_limited_and_restored(monkeypatch):
     assert blas() == before
     monkeypatch.setenv("PFT_BLAS_THREADS", "0")
     assert limit_blas_threads() is None and blas() == before
+    monkeypatch.setenv("PFT_BLAS_THREADS", "two")
+    with pytest.raises(ValueError, match="PFT_BLAS_THREADS"):
+        limit_blas_threads()
+
+
+def test_bad_blas_threads_variable_is_a_clear_cli_error(monkeypatch, capsys):
+    from pft_fem.cli import main
+
+    monkeypatch.setenv("PFT_BLAS_THREADS", "two")
+    assert main(["keys"]) == 2
+    assert "PFT_BLAS_THREADS" in capsys.readouterr().err

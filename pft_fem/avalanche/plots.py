@@ -19,9 +19,14 @@ def wave_frame(prob, tracker):
     L = prob.ref.L
     last = tracker.snapshots[-1] if tracker.snapshots else None
     xf = last.x_front % L if last is not None and last.exists else 0.75 * L
-    x = (prob.ref.x_col - xf + 0.75 * L) % L - 0.75 * L  # front at 0, in [-0.75 L, 0.25 L)
-    order = np.argsort(x)
-    return x, order
+    x = _shifted(prob.ref.x_col, xf, L)
+    return x, np.argsort(x)
+
+
+def _shifted(x, x0, L):
+    """Periodic ``x`` relative to ``x0``, in ``[-0.75 L, 0.25 L)``: the wave, which
+    lies behind ``x0``, is in view."""
+    return (x - x0 + 0.75 * L) % L - 0.75 * L
 
 
 def _moving_only(z_stat, v_surface, fraction=0.01):
@@ -33,20 +38,29 @@ def _moving_only(z_stat, v_surface, fraction=0.01):
     return z
 
 
+def _draw_wave(a, x, h, z_stat, v_surface, h_stop, top):
+    """h, z_stat (under moving columns), h_stop on ``a`` and the surface velocity on
+    a twin axis, which is returned."""
+    a.plot(x, h, "k-", label="h(x)")
+    a.plot(x, _moving_only(z_stat, v_surface), "C0--", label=r"$z_{stat}(x)$")
+    a.axhline(h_stop, color="0.6", lw=0.8, ls=":", label=r"$h_{stop}$")
+    a.set_ylim(0, top)
+    a.grid(alpha=0.3)
+    b = a.twinx()
+    b.plot(x, v_surface, "C3-", lw=0.9, label="v(x) surface")
+    return b
+
+
 def plot_wave(prob, state, cols, tracker, path, title=""):
     """h(x), z_stat(x) and the surface velocity v(x) of a state (Fig. 10b)."""
     x, o = wave_frame(prob, tracker)
     fig, ax = new_figure(size=(8, 4.2))
     a = ax[0, 0]
-    a.plot(x[o], cols["h"][o], "k-", label="h(x)")
-    a.plot(x[o], _moving_only(cols["static_layer"], cols["surface_velocity"])[o], "C0--",
-           label=r"$z_{stat}(x)$")
-    a.axhline(tracker.h_stop, color="0.6", lw=0.8, ls=":", label=r"$h_{stop}$")
+    b = _draw_wave(a, x[o], cols["h"][o], cols["static_layer"][o],
+                   cols["surface_velocity"][o], tracker.h_stop,
+                   1.08 * float(np.nanmax(cols["h"])))
     a.set_xlabel("x - x_front (grains)")
     a.set_ylabel("h, z (grains)")
-    a.set_ylim(0, 1.08 * float(np.nanmax(cols["h"])))
-    b = a.twinx()
-    b.plot(x[o], cols["surface_velocity"][o], "C3-", label="v(x) surface")
     b.set_ylabel(r"surface velocity $v/\sqrt{gd}$", color="C3")
     last = tracker.snapshots[-1]
     if last.exists:
@@ -55,7 +69,6 @@ def plot_wave(prob, state, cols, tracker, path, title=""):
     h1, l1 = a.get_legend_handles_labels()
     h2, l2 = b.get_legend_handles_labels()
     a.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
-    a.grid(alpha=0.3)
     a.set_title(title or f"t = {state.t:.5g}")
     return save(fig, path)
 
@@ -75,17 +88,11 @@ def plot_wave_history(profiles_npz, path, h_stop, n=5, title=""):
     fig, ax = new_figure(1, len(idx), size=(8, 1.9))
     vmax = max(float(np.nanmax(vs[idx])), 1e-12)
     for a, i in zip(ax[:, 0], idx, strict=True):
-        ip = int(np.argmax(h[i]))
-        xs = (x - x[ip] + 0.75 * L) % L - 0.75 * L
+        xs = _shifted(x, x[int(np.argmax(h[i]))], L)
         o = np.argsort(xs)
-        a.plot(xs[o], h[i][o], "k-", label="h(x)")
-        a.plot(xs[o], _moving_only(zs[i], vs[i])[o], "C0--", label=r"$z_{stat}(x)$")
-        a.axhline(h_stop, color="0.6", lw=0.8, ls=":", label=r"$h_{stop}$")
+        b = _draw_wave(a, xs[o], h[i][o], zs[i][o], vs[i][o], h_stop,
+                       1.08 * float(np.nanmax(h[idx])))
         a.set_ylabel("h, z")
-        a.set_ylim(0, 1.08 * float(np.nanmax(h[idx])))
-        a.grid(alpha=0.3)
-        b = a.twinx()
-        b.plot(xs[o], vs[i][o], "C3-", lw=0.9, label="v(x) surface")
         b.set_ylim(0, 1.1 * vmax)
         b.set_ylabel(r"$v/\sqrt{gd}$", color="C3")
         a.text(0.01, 0.92, f"t = {t[i]:.4g}", transform=a.transAxes, va="top", fontsize=8)
