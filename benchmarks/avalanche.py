@@ -3,18 +3,22 @@
     python benchmarks/avalanche.py [--window 20] [--full]
 
 1. Paper case, 800 x 50 P1 triangles (slope 0.633, mu0 = 2, bump on the bed
-   at h_stop): a window of ``--window`` time units from t = 0 (the transient,
-   the most expensive part) -- time per Newton iteration (all Newton work
-   divided by the iterations), per time step, steps and wall time per
-   simulated time unit; the cost of one residual, one Jacobian assembly and
-   one LU factorization measured separately; peak memory.
+   at h_stop; the time settings of cases/solitary_32deg.toml): a window of
+   ``--window`` time units from t = 0 (the transient, the most expensive
+   part) -- time per Newton iteration (all Newton work divided by the
+   iterations), per time step, steps and wall time per simulated time unit;
+   the cost of one residual, one Jacobian assembly and one LU factorization
+   measured separately; peak memory.
 2. The P2 equivalent at equal accuracy: on a short domain (L = 60) the error
    of h at t = 10 against a fine P2 reference picks the coarsest P2 mesh whose
    error is at most that of P1 at the paper's cell size; that mesh is then
    timed at the paper's scale the same way, and the ratio printed.
-3. ``--full`` runs the whole paper case to t = 1000 (about an hour) and
-   prints its wall time; without it the whole-case time is extrapolated from
-   the window and labelled as such.
+3. Baseline in the same process: the same window with the Newton start by
+   extrapolation only and no Anderson acceleration (the solver before both),
+   and the ratio of wall times.
+4. ``--full`` runs the whole paper case to t = 1000 (a few minutes; no
+   stop at stationarity) and prints its wall time; without it the whole-case
+   time is extrapolated from the window and labelled as such.
 """
 
 from __future__ import annotations
@@ -69,8 +73,24 @@ def kernels(prob, st, repeat=5):
     return tr, tj, tl, ts, lu.nnz / J.nnz
 
 
+def case_time_settings():
+    """The ``[time]`` settings of the paper's case file (tolerances, dt_max, Newton)."""
+    from pathlib import Path
+
+    from pft_fem.cases import load_case
+
+    t = load_case(Path(__file__).resolve().parents[1] / "cases" / "solitary_32deg.toml")
+    t = t.section("time")
+    keys = ("rtol", "atol", "dt_max", "dt_min", "newton_tol", "newton_max", "jacobian_age",
+            "error_norm", "anderson", "front_cfl")
+    out = {k: t[k] for k in keys}
+    out["start"] = t["newton_start"]
+    return t["scheme"], t["dt"], out
+
+
 def window(prob, st, t_end, **kw):
-    ts = TimeStepper(prob, st, "bdf2", dt=0.05, **kw)
+    scheme, dt, settings = case_time_settings()
+    ts = TimeStepper(prob, st, scheme, dt=dt, **{**settings, **kw})
     t = time.perf_counter()
     for _ in ts.advance(t_end):
         pass
@@ -146,13 +166,26 @@ def main():
     if len(results) == 2:
         a, b = list(results.values())
         print(f"P2 / P1 wall per time unit at equal accuracy: {b / a:.2f}")
+    # baseline in the same process: the Newton of release 0.x (extrapolated start, no
+    # Anderson acceleration) on the same window
+    prob, st = setup(400.0, 800, 50, 1, 100.0)
+    base, wb = window(prob, st, args.window, anderson=0, start="extrapolation")
+    new, wn = window(prob, st, args.window)
+    for label, ts, wall in (("baseline (extrapolated start, no Anderson)", base, wb),
+                            ("default (auto start, Anderson 5)", new, wn)):
+        s = ts.stats
+        print(f"  {label}: {wall:.1f} s, {ts.nstep} steps, {s['newton_iterations']} iterations, "
+              f"{s['jacobians']} Jacobians, {s['cuts']} cuts, {s['travelling_starts']} "
+              "travelling starts")
+    print(f"  window t = 0..{args.window:g}, P1 800 x 50: default / baseline wall = {wn / wb:.2f}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(f"peak memory (this process): {peak:.0f} MB")
     if args.full:
         prob, st = setup(400.0, 800, 50, 1, 100.0)
         ts, wall = window(prob, st, 1000.0)
-        print(f"whole paper case to t = 1000 (P1 800 x 50): {wall:.0f} s, {ts.nstep} steps, "
-              f"{ts.stats['newton_iterations']} Newton iterations")
+        print(f"whole paper case to t = 1000 (P1 800 x 50, no stationarity stop): {wall:.0f} s, "
+              f"{ts.nstep} steps, {ts.stats['newton_iterations']} Newton iterations, "
+              f"{ts.stats['cuts']} cuts")
     else:
         est = results["P1 800 x 50"] * 1000.0
         print(f"whole paper case to t = 1000, EXTRAPOLATED from the transient window: <= {est:.0f}"

@@ -121,6 +121,12 @@ class Assembler:
             return np.einsum("ei,deiq->deq", x[self.dofs], self.dphi)
         return np.stack([(G @ x).reshape(self.ne, self.nq) for G in self.gradient_operators()])
 
+    def gradient(self, x, d):
+        """Component ``d`` of the gradient at the quadrature points, ``(ne, nq)``."""
+        if self.ne * self.nq * self.nloc < 4096:
+            return np.einsum("ei,eiq->eq", x[self.dofs], self.dphi[d])
+        return (self.gradient_operators()[d] @ x).reshape(self.ne, self.nq)
+
     # -- assembly ------------------------------------------------------------
     def vector(self, value=None, grad=None):
         r"""Assemble :math:`\int c\,\phi_i + \mathbf g\cdot\nabla\phi_i`.

@@ -321,6 +321,7 @@ def test_newton_failure_at_the_smallest_step(tmp_path, capsys):
     assert rc == 1
     err = capsys.readouterr().err
     assert "at the smallest time step" in err and "t = " in err and "x = " in err
+    assert "residual history: [" in err
 
 
 def test_nan_stops_the_run_and_leaves_valid_outputs(tmp_path, monkeypatch):

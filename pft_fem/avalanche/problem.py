@@ -114,6 +114,13 @@ class StepContext:
     a0: float
     b_rho: np.ndarray
     b_h: np.ndarray
+    cache: dict = field(default_factory=dict, repr=False)  # fixed within the step
+
+    def at_quadrature(self, name, asm, dofs):
+        """``asm.values(dofs)`` of a history term, computed once per step."""
+        if name not in self.cache:
+            self.cache[name] = asm.values(dofs)
+        return self.cache[name]
 
 
 @dataclass
@@ -227,7 +234,7 @@ class AvalancheProblem:
     def flux_at_quadrature(self, h, Ihat_col):
         """``J``, ``dJ/dh``, ``dJ/dh_x`` at the quadrature points of the thickness mesh."""
         hq = self.hasm.values(h)
-        hxq = self.hasm.gradients(h)[0]
+        hxq = self.hasm.gradient(h, 0)
         Iq = self.hasm.values(Ihat_col)
         hq_pos = np.maximum(hq, 0.0)
         delta = self.slope - hxq
@@ -240,7 +247,8 @@ class AvalancheProblem:
     # -- the thickness equation ------------------------------------------------
     def h_residual(self, h, ctx: StepContext, Ihat_col):
         J, _, _ = self.flux_at_quadrature(h, Ihat_col)
-        hdot = (ctx.a0 * self.hasm.values(h) + self.hasm.values(ctx.b_h)) / ctx.dt
+        hbq = ctx.at_quadrature("b_h_1d", self.hasm, ctx.b_h)
+        hdot = (ctx.a0 * self.hasm.values(h) + hbq) / ctx.dt
         return self.hasm.vector(value=hdot, grad=-J[None])
 
     def h_jacobian(self, h, ctx: StepContext, Ihat_col):
@@ -268,9 +276,9 @@ class AvalancheProblem:
         else:
             h_dof = self.to_dofs(h)
             hq = asm.values(h_dof)
-            hxq = asm.gradients(h_dof)[0]
-            hb = self.to_dofs(ctx.b_h)
-            htq = (ctx.a0 * hq + asm.values(hb)) / ctx.dt
+            hxq = asm.gradient(h_dof, 0)
+            hbq = ctx.at_quadrature("b_h", asm, self.to_dofs(ctx.b_h))
+            htq = (ctx.a0 * hq + hbq) / ctx.dt
             delta_col = self.recovered_slope(h)
             delta_q = asm.values(self.to_dofs(delta_col))
         if pre.velocity is not None:
@@ -280,13 +288,14 @@ class AvalancheProblem:
         else:
             vx_dofs, psi_dofs = self.velocity_dofs(Q, Psi, h, delta_col)
             vxq = asm.values(vx_dofs)
-            psix = asm.gradients(psi_dofs)[0]
+            psix = asm.gradient(psi_dofs, 0)
             W = -(psix + sq * htq) / hq
             extra = {"vx_dofs": vx_dofs, "psi_dofs": psi_dofs, "delta_col": delta_col}
         src = None
         if pre.source is not None:
             src = pre.source(self.ref.x_q, sq * hq, ctx.t)
-        return Fields(hq, hxq, htq, delta_q, vxq, W, asm.values(ctx.b_rho), src, extra)
+        return Fields(hq, hxq, htq, delta_q, vxq, W, ctx.at_quadrature("b_rho", asm, ctx.b_rho),
+                      src, extra)
 
     # -- the rho equation ---------------------------------------------------------
     def _diffusion(self, F: Fields):
@@ -368,7 +377,7 @@ class AvalancheProblem:
         Jrh = self._interior_rows @ Jrh  # the bed rows (rho = 1) do not depend on h
         # thickness equation: through I-hat on rho, and on h itself
         hq1 = np.maximum(self.hasm.values(h), 0.0)
-        delta1 = self.slope - self.hasm.gradients(h)[0]
+        delta1 = self.slope - self.hasm.gradient(h, 0)
         dJdI = self.C / self.slope * delta1 * hq1**2.5
         G = self.hasm.matrix(test_gradient=dJdI[None])  # int dJ/dI phi_c dphi_i
         qp = stress_partition_derivative(rho, m.u) * self.weights.I[self.ref.lev]

@@ -14,7 +14,12 @@ Case sections (all keys have defaults except the slope):
 
 ``[time]`` ``t_end``, ``dt``, ``scheme``, ``adaptive``, ``rtol``, ``atol``,
 ``error_norm``, ``dt_min``, ``dt_max``, ``newton_tol``, ``newton_max``,
-``jacobian_age``.
+``jacobian_age``, ``anderson`` (acceleration depth of the kept-LU Newton, 0 =
+off), ``newton_start`` (``"auto"``: the better, by residual, of the
+extrapolation in time and the newest state translated by its measured speed;
+``"extrapolation"``; ``"travelling"``), ``front_cfl`` (the step is capped so that
+the measured translation of the wave moves at most this many column spacings;
+0 = off).
 
 ``[output]`` ``interval`` (time between diagnostics), ``vtu_every`` (a VTU
 every so many diagnostics, 0 = initial and final only), ``plots``.
@@ -44,7 +49,7 @@ from .initial import BUMP_SHAPES, initial_state
 from .mesh import MeshError, load_reference_mesh, structured_mesh
 from .output import Checkpoint, VTUSeries, write_timeseries
 from .problem import AvalancheProblem
-from .stepper import SCHEMES, SolverStop, TimeStepper
+from .stepper import SCHEMES, STARTS, SolverStop, TimeStepper
 
 __all__ = ["run_avalanche", "build_problem", "case_hash"]
 
@@ -89,6 +94,13 @@ register_kind("avalanche", {
                          "max-norm Newton update at convergence (rho, relative h)"),
         "newton_max": _k("int", 15, 2, 1000),
         "jacobian_age": _k("int", 25, 1, 10**6),
+        "anderson": _k("int", 5, 0, 50, doc="Anderson acceleration depth of Newton (0: off)"),
+        "front_cfl": _k("float", 2.0, 0, INF, False, True,
+                        doc="max column spacings the measured translation moves per step "
+                            "(0: off)"),
+        "newton_start": _k("choice", "auto", choices=STARTS,
+                           doc="Newton's first iterate: auto = the better of extrapolation "
+                               "and the translated state"),
     },
     "output": {
         "interval": _k("float", 10.0, 0, INF, True, True, "time between diagnostics"),
@@ -161,7 +173,9 @@ def _stepper(case, prob, state, log):
     return TimeStepper(prob, state, t["scheme"], dt=t["dt"], adaptive=t["adaptive"],
                        rtol=t["rtol"], atol=t["atol"], dt_min=t["dt_min"], dt_max=t["dt_max"],
                        newton_tol=t["newton_tol"], newton_max=t["newton_max"],
-                       jacobian_age=t["jacobian_age"], error_norm=t["error_norm"], log=log)
+                       jacobian_age=t["jacobian_age"], error_norm=t["error_norm"],
+                       anderson=t["anderson"], start=t["newton_start"],
+                       front_cfl=t["front_cfl"], log=log)
 
 
 def run_avalanche(case: Case, out: Path, progress=None, resume: bool = False):
@@ -347,6 +361,7 @@ def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_
         "jacobians": st["jacobians"],
         "rejected_steps": st["rejected"],
         "step_cuts": st["cuts"],
+        "travelling_starts": st["travelling_starts"],
         "last_dt": last_dt,
         "wall_seconds": wall,
         "seconds_per_newton_iteration": wall / ncalls,
@@ -369,7 +384,7 @@ def _summary_lines(s):
         f"dwidth/dt {f('dwidth_dt')}, d(excess mass)/dt {f('dexcess_mass_dt')}",
         f"  mass conserved to {s['max_relative_mass_error']:.2e} (relative)",
         f"  {s['steps']} steps, {s['newton_iterations']} Newton iterations, {s['jacobians']} "
-        f"Jacobians, {s['rejected_steps']} rejected, {s['step_cuts']} cuts; wall "
-        f"{s['wall_seconds']:.1f} s",
+        f"Jacobians, {s['rejected_steps']} rejected, {s['step_cuts']} cuts, "
+        f"{s['travelling_starts']} travelling starts; wall {s['wall_seconds']:.1f} s",
     ]
     return lines

@@ -17,11 +17,32 @@ slope is in the Jacobian.  The Newton iteration has a backtracking line
 search on the residual norm and limits the thinning of any column to a half
 per update; its LU (SuperLU, MMD ordering of A^T + A) is kept across
 iterations and steps and refreshed when the contraction is worse than right
-after the last refresh, when :math:`a_0/\Delta t` changed by more than 20 %,
-or when it is ``jacobian_age`` steps old.  It ends when the max-norm update
-of rho and the relative update of ``h`` are below ``newton_tol``; ``h`` is then
-shifted uniformly by the (tolerance-sized) mass defect so that
-:math:`\int h\,dx` is conserved to round-off.
+after the last refresh, when :math:`a_0/\Delta t` changed by more than 50 %,
+or when it is ``jacobian_age`` steps old.  Between refreshes the iteration
+with the kept LU converges linearly; Anderson acceleration (depth ``anderson``, default 5,
+:class:`_Anderson`) of it removes most of that loss.  It ends when the
+max-norm update of rho and the relative update of ``h`` are below
+``newton_tol``; ``h`` is then shifted uniformly by the (tolerance-sized) mass
+defect so that :math:`\int h\,dx` is conserved to round-off.
+
+**Newton start.**  The predictor (extrapolation through the last steps) is
+the natural first iterate, but where a steep front travels it puts the front
+where it is not: on the paper's case its residual was ~3 against ~0.05 for
+the newest state translated in ``x`` by the wave's own measured speed, and
+Newton needed 7-15 iterations and failed one step in five, against 4 and
+none.  With ``start = "auto"`` (default) both are evaluated and the one with
+the smaller residual is the first iterate (``"extrapolation"`` and
+``"travelling"`` force one).  The start changes only the iterations, not the
+discrete equations, and the error estimate always uses the predictor.
+
+**The kept LU moves with the wave.**  On a mesh invariant under a shift by
+whole columns (period 1 for P1/Q1, 2 for P2/Q2, :func:`_column_period`), the
+Jacobian of a state translated by ``m`` periods is the permuted Jacobian
+:math:`S_m J S_m^T`, so a factorization of an earlier state is applied as
+:math:`S_m\,(LU)^{-1} S_m^T` with ``m`` the whole columns the wave moved since
+(measured speed times elapsed time).  Without it every step of the wave phase
+refactorized (the front had moved two cells); with it one factorization
+serves up to ``jacobian_age`` steps.
 
 **Adaptive step.**  The local error is estimated from the difference between
 the converged solution and the extrapolation of the previous steps (Milne's
@@ -34,6 +55,12 @@ unchanged for growth factors below 1.25.  A step whose Newton iteration fails
 (no convergence in ``newton_max`` iterations, or less than a tenfold residual
 reduction in six) is cut by 4, and the step is then capped at 0.7 of the
 failed one, the cap growing by 10 % per accepted step.  Both are logged.
+The error norm averages over all dofs, so it barely sees a steep front that
+moves several cells per step: the step is also capped so that the measured
+translation of the wave (see *Newton start*) moves at most ``front_cfl``
+column spacings (default 2).  On the paper's case the front position at
+``t = 800`` moved by 0.2 % between steps capped at 1 and at 0.5, and by 3.1 %
+with steps of 5 (which the RMS estimate allowed).
 Below ``dt_min`` the run stops with :class:`SolverStop` naming the time and
 the place of the largest residual.
 """
@@ -48,7 +75,9 @@ import scipy.sparse.linalg as spla
 
 from .problem import AvalancheProblem, AvalancheState, StepContext
 
-__all__ = ["SCHEMES", "Scheme", "TimeStepper", "StepInfo", "SolverStop", "scheme_by_name"]
+STARTS = ("auto", "extrapolation", "travelling")
+
+__all__ = ["SCHEMES", "STARTS", "Scheme", "TimeStepper", "StepInfo", "SolverStop", "scheme_by_name"]
 
 
 class SolverStop(RuntimeError):
@@ -148,7 +177,8 @@ class TimeStepper:
     def __init__(self, problem: AvalancheProblem, state: AvalancheState, scheme="bdf2",
                  dt=0.1, adaptive=True, rtol=1e-3, atol=1e-3, dt_min=1e-6, dt_max=math.inf,
                  newton_tol=1e-4, newton_max=15, jacobian_age=25, h_min=1e-3, error_norm="rms",
-                 refresh_contraction=0.3, log=None):
+                 refresh_contraction=0.3, anderson=5, start="auto", front_cfl=2.0,
+                 log=None):
         self.problem = problem
         self.scheme = scheme_by_name(scheme) if isinstance(scheme, str) else scheme
         self.history = [(state.t, state.rho.copy(), state.h.copy())]
@@ -159,6 +189,19 @@ class TimeStepper:
         self.newton_tol, self.newton_max = newton_tol, newton_max
         self.jacobian_age = jacobian_age
         self.refresh_contraction = refresh_contraction
+        self.anderson = int(anderson)
+        if start not in STARTS:
+            raise ValueError(f"unknown Newton start {start!r}; valid: {', '.join(STARTS)}")
+        self.start = start
+        self.last_start = None
+        self.front_cfl = float(front_cfl)
+        self._speed_cache = (None, None)
+        xc = problem.ref.x_col
+        self._dx = problem.ref.L / len(xc)
+        self._uniform_columns = bool(np.allclose(np.diff(np.append(xc, problem.ref.L)),
+                                                 self._dx, rtol=1e-9, atol=0.0))
+        self._period = _column_period(problem.ref) if self._uniform_columns else None
+        self._lu_t = None  # time of the state whose Jacobian is factorized
         self.refresh_on_step_change = True
         self.dt_cap = math.inf  # step cap after a Newton failure
         self.h_min = h_min
@@ -172,7 +215,8 @@ class TimeStepper:
         self._lu_step = -10**9
         self._theta_fresh = 0.0  # contraction observed right after the last refresh
         # all work, failed and rejected attempts included
-        self.stats = {"jacobians": 0, "newton_iterations": 0, "rejected": 0, "cuts": 0}
+        self.stats = {"jacobians": 0, "newton_iterations": 0, "rejected": 0, "cuts": 0,
+                      "travelling_starts": 0, "translated_factorizations": 0}
 
     # -- state ----------------------------------------------------------------
     @property
@@ -210,6 +254,52 @@ class TimeStepper:
             if f"stat_{k}" in d:
                 self.stats[k] = int(d[f"stat_{k}"])
         self.invalidate_jacobian()
+
+    def _speed(self):
+        """Speed of the translation that maps the oldest kept thickness onto the
+        newest (None without two states, uniform columns or a varying ``h``)."""
+        if (len(self.history) < 2 or not self._uniform_columns
+                or self.problem.prescribed.thickness is not None):
+            return None
+        key = (self.history[0][0], self.history[-1][0])
+        if self._speed_cache[0] != key:
+            (t1, _, h1), (t0, _, h0) = self.history[0], self.history[-1]
+            sigma = _translation(h1, h0, self._dx)
+            self._speed_cache = (key, None if sigma is None else sigma / (t1 - t0))
+        return self._speed_cache[1]
+
+    def _cfl_cap(self):
+        """Largest step with which the measured translation moves at most
+        ``front_cfl`` column spacings (inf when off or nothing moves)."""
+        c = self._speed() if self.front_cfl > 0 else None
+        return self.front_cfl * self._dx / abs(c) if c else math.inf
+
+    def _lu_columns(self, t_new):
+        """Whole columns (a multiple of the mesh's period) that the wave moved
+        between the factorized state and ``t_new``; 0 if unknown."""
+        c = self._speed() if self._period and self._lu_t is not None else None
+        if not c:
+            return 0
+        k = c * (t_new - self._lu_t) / self._dx
+        return int(self._period * round(k / self._period)) % self.problem.ref.ncol
+
+    def _travelling_start(self, t_new):
+        """The newest state translated in x by its own measured speed, or None.
+
+        The speed is the shift that best maps the oldest kept thickness onto
+        the newest (periodic cross-correlation of ``h``, refined to a fraction
+        of a column by a parabola through the peak), over their time
+        interval; ``rho`` and ``h`` are then shifted by ``speed * dt`` with
+        linear interpolation along ``x`` (which keeps the mean of ``h`` and the
+        bounds of ``rho``).  Needs uniformly spaced columns and a varying ``h``."""
+        speed = self._speed()
+        if not speed:
+            return None
+        t1, r1, h1 = self.history[0]
+        shift = speed * (t_new - t1)
+        ref = self.problem.ref
+        rho = _periodic_shift(r1.reshape(ref.ncol, ref.nlev), shift, self._dx).ravel()
+        return rho, _periodic_shift(h1, shift, self._dx)
 
     # -- one attempt -----------------------------------------------------------------
     def _where(self, vec):
@@ -271,17 +361,74 @@ class TimeStepper:
                 self.lu = spla.splu(J.tocsc(), permc_spec="MMD_AT_PLUS_A",
                                     diag_pivot_thresh=0.1, options={"SymmetricMode": True})
             except RuntimeError as e:
-                raise _Fail(f"singular Jacobian ({e})", t_new, None) from None
+                raise fail(f"singular Jacobian ({e})", None) from None
             self._lu_key = key
             self._lu_step = self.nstep
+            self._lu_t = t_new
+            shift[0] = 0
             self.stats["jacobians"] += 1
+            aa.clear()  # the preconditioned map changed
+
+        # a kept factorization of an earlier state of a travelling wave is used in
+        # the wave's frame: translated by the whole columns the wave moved since
+        shift = [self._lu_columns(t_new) if self.lu is not None else 0]
+        if shift[0]:
+            self.stats["translated_factorizations"] += 1
+
+        def solve(r):
+            m = shift[0]
+            if m == 0:
+                return self.lu.solve(r)
+            nl = p.ref.nlev  # rho dofs are column-major: c * nlev + k
+            y = self.lu.solve(np.concatenate([np.roll(r[:N], -m * nl), np.roll(r[N:], -m)]))
+            return np.concatenate([np.roll(y[:N], m * nl), np.roll(y[N:], m)])
 
         R, aux = evaluate(rho, h)
+        moved = self._travelling_start(t_new) if self.start != "extrapolation" else None
+        self.last_start = "extrapolation"
+        if moved is not None:
+            # the same state carried along by the wave's own translation: far better
+            # than extrapolation in time where a steep front moves (one residual more)
+            R_m, aux_m = evaluate(*moved)
+            if np.all(np.isfinite(R_m)) and (
+                    self.start == "travelling" or not np.all(np.isfinite(R))
+                    or np.linalg.norm(R_m) < np.linalg.norm(R)):
+                (rho, h), R, aux = moved, R_m, aux_m
+                self.last_start = "travelling"
+                self.stats["travelling_starts"] += 1
         if not np.all(np.isfinite(R)):
             raise _Fail("non-finite residual (NaN)", t_new, self._where(R[:N]))
         rn = float(np.linalg.norm(R))
         jacs = 0
         dr = math.inf
+        hist = self.residual_history = [rn]  # residual norm after each iteration
+
+        def fail(what, place, **kw):
+            trail = " ".join(f"{v:.2e}" for v in hist[-12:])
+            return _Fail(f"{what}; residual history: [{'... ' if len(hist) > 12 else ''}"
+                         f"{trail}]", t_new, place, **kw)
+
+        def thin(d, h):
+            """Damping: no column loses more than half its thickness in one update."""
+            if not prescribed_h:
+                dec = d[N:] < -0.5 * h
+                if np.any(dec):
+                    d = d * float(np.min(0.5 * h[dec] / -d[N:][dec]))
+            return d
+
+        def small(d, h):
+            return float(np.max(np.abs(d[:N]))) <= self.newton_tol and (
+                prescribed_h or float(np.max(np.abs(d[N:])))
+                <= self.newton_tol * (1.0 + float(np.max(np.abs(h)))))
+
+        def finish(rho, h, d, it):
+            rho = rho + d[:N]
+            if not prescribed_h:
+                h = h + d[N:]
+                h = h + (mass0 - p.mass(h)) / p.ref.L  # mass to round-off
+            return rho, h, rho_pred, h_pred, order, npred, it, jacs, ctx
+
+        aa = _Anderson(self.anderson, N, prescribed_h)
         for it in range(1, self.newton_max + 1):
             self.stats["newton_iterations"] += 1
             fresh = False
@@ -290,32 +437,30 @@ class TimeStepper:
                 jacs += 1
                 fresh = True
             while True:
-                d = self.lu.solve(-R)
+                d = solve(-R)
                 if not np.all(np.isfinite(d)):
-                    raise _Fail("non-finite Newton update (NaN)", t_new, self._where(d[:N]))
-                if not prescribed_h:
-                    # damping: no column loses more than half its thickness in one update
-                    dec = d[N:] < -0.5 * h
-                    if np.any(dec):
-                        d = d * float(np.min(0.5 * h[dec] / -d[N:][dec]))
-                small = float(np.max(np.abs(d[:N]))) <= self.newton_tol and (
-                    prescribed_h or float(np.max(np.abs(d[N:])))
-                    <= self.newton_tol * (1.0 + float(np.max(np.abs(h)))))
-                if small and it > 1:  # converged: the update is below the tolerance
-                    rho = rho + d[:N]
-                    if not prescribed_h:
-                        h = h + d[N:]
-                        h = h + (mass0 - p.mass(h)) / p.ref.L  # mass to round-off
-                    return rho, h, rho_pred, h_pred, order, npred, it, jacs, ctx
-                # backtracking line search on the residual norm
+                    raise fail("non-finite Newton update (NaN)", self._where(d[:N]))
+                d = thin(d, h)
+                if it > 1 and small(d, h):  # converged: the update is below the tolerance
+                    return finish(rho, h, d, it)
+                step = d
+                if aa.active:
+                    step = thin(aa.step(np.concatenate([rho, h]) if not prescribed_h else rho,
+                                        d, h), h)
+                # backtracking line search on the residual norm (an accelerated step
+                # that does not decrease it is replaced by the plain one first)
                 alpha = 1.0
-                for _ in range(5):
-                    rho_t = rho + alpha * d[:N]
-                    h_t = h + alpha * d[N:] if not prescribed_h else h
+                for _ in range(6):
+                    rho_t = rho + alpha * step[:N]
+                    h_t = h + alpha * step[N:] if not prescribed_h else h
                     R_t, aux_t = evaluate(rho_t, h_t)
                     rn_t = float(np.linalg.norm(R_t)) if np.all(np.isfinite(R_t)) else math.inf
                     if rn_t <= (1.0 - 1e-4 * alpha) * rn or rn_t < 1e-13:
                         break
+                    if step is not d:
+                        aa.clear()
+                        step = d
+                        continue
                     alpha *= 0.5
                 if rn_t <= (1.0 - 1e-4 * alpha) * rn or rn_t < 1e-13 or fresh:
                     break
@@ -323,10 +468,12 @@ class TimeStepper:
                 factorize(rho, h, aux)
                 jacs += 1
                 fresh = True
+            aa.record(np.concatenate([rho, h]) if not prescribed_h else rho, d)
             if not math.isfinite(rn_t):
-                raise _Fail("non-finite residual (NaN)", t_new, self._where(R_t[:N]))
+                raise fail("non-finite residual (NaN)", self._where(R_t[:N]))
             contraction = rn_t / rn if rn > 0 else 0.0
             rho, h, R, aux, rn = rho_t, h_t, R_t, aux_t, rn_t
+            hist.append(rn)
             dr = alpha * float(np.max(np.abs(d[:N])))
             dh = 0.0
             if not prescribed_h:
@@ -334,8 +481,8 @@ class TimeStepper:
                 hmin = float(np.min(h))
                 if hmin <= self.h_min:
                     i = int(np.argmin(h))
-                    raise _Fail(f"collapsing mesh: h = {hmin:.3g} <= h_min = {self.h_min:g}",
-                                t_new, (float(p.ref.x_col[i]), 0.0), fatal_if_small=True)
+                    raise fail(f"collapsing mesh: h = {hmin:.3g} <= h_min = {self.h_min:g}",
+                               (float(p.ref.x_col[i]), 0.0), fatal_if_small=True)
             if alpha == 1.0 and it > 1 and max(dr, dh) <= self.newton_tol:
                 if not prescribed_h:
                     # restore the mass to round-off (the Newton tolerance would leave
@@ -349,13 +496,16 @@ class TimeStepper:
             if it == 1:
                 rn_first = rn
             if it >= 6 and rn > 0.1 * rn_first:
-                raise _Fail(f"Newton makes no progress in {it} iterations (residual {rn:.2e})",
-                            t_new, self._where(R[:N]))
+                raise fail(f"Newton makes no progress in {it} iterations (residual {rn:.2e})",
+                           self._where(R[:N]))
             if alpha < 0.1 and fresh and contraction > 0.95:
-                raise _Fail(f"Newton stalls (residual {rn:.2e}, damping {alpha:.3g})", t_new,
-                            self._where(R[:N]))
-        raise _Fail(f"Newton did not converge in {self.newton_max} iterations (last update "
-                    f"{dr:.2e}, residual {rn:.2e})", t_new, self._where(R[:N]))
+                raise fail(f"Newton stalls (residual {rn:.2e}, damping {alpha:.3g})",
+                           self._where(R[:N]))
+        d = thin(solve(-R), h)  # the last iterate may have converged
+        if np.all(np.isfinite(d)) and small(d, h):
+            return finish(rho, h, d, self.newton_max)
+        raise fail(f"Newton did not converge in {self.newton_max} iterations (last update "
+                   f"{dr:.2e}, residual {rn:.2e})", self._where(R[:N]))
 
     # -- the loop -----------------------------------------------------------------------
     def advance(self, t_end, stop_times=()):
@@ -374,9 +524,12 @@ class TimeStepper:
             messages = []
             rejected = 0
             while True:
-                dt = min(self.dt, self.dt_max, target - self.t)
-                if target - self.t - dt < 1e-9 * dt:
-                    dt = target - self.t
+                limit = min(self.dt, self.dt_max, self._cfl_cap())
+                rest = target - self.t
+                # land on the stop time without a sliver of a step: the last two
+                # steps before it share what is left
+                dt = rest if rest <= limit * (1 + 1e-9) else (
+                    0.5 * rest if rest < 2.0 * limit else limit)
                 try:
                     (rho, h, rho_p, h_p, order, npred, its, jacs,
                      ctx) = self._attempt(dt)
@@ -423,7 +576,7 @@ class TimeStepper:
                 if 1.0 <= fac < 1.25:
                     fac = 1.0  # hysteresis: keep the step (and the factorization)
                 proposed = dt * fac
-                landed = dt < self.dt * (1 - 1e-12)  # shortened to land on a stop time
+                landed = dt < limit * (1 - 1e-12)  # shortened to land on a stop time
                 self.dt = min(max(proposed, self.dt) if landed else proposed, self.dt_max,
                               self.dt_cap)
                 self.dt_cap *= 1.1  # the cap after a Newton failure relaxes step by step
@@ -446,6 +599,97 @@ class TimeStepper:
         if self.error_norm == "max":
             return fac * float(max(np.max(er), np.max(eh)))
         return fac * float(max(np.sqrt(np.mean(er**2)), np.sqrt(np.mean(eh**2))))
+
+
+def _column_period(ref):
+    """Smallest shift by whole columns (1 or 2) that maps the mesh onto itself
+    (element dof sets), or None."""
+    e = ref.asm.dofs
+    col, lev = ref.col[e], ref.lev[e]
+
+    def canon(c):
+        key = np.sort(c * ref.nlev + lev, axis=1)
+        return key[np.lexsort(key.T[::-1])]
+
+    base = canon(col)
+    for p in (1, 2):
+        if ref.ncol % p == 0 and np.array_equal(canon((col + p) % ref.ncol), base):
+            return p
+    return None
+
+
+def _periodic_shift(a, shift, dx):
+    """Column data ``a`` (first axis along x, periodic, spacing ``dx``) moved by
+    ``shift`` towards +x: ``b(x) = a(x - shift)``, linear interpolation."""
+    k = shift / dx
+    k0 = math.floor(k)
+    f = k - k0
+    return (1.0 - f) * np.roll(a, k0, axis=0) + f * np.roll(a, k0 + 1, axis=0)
+
+
+def _translation(h1, h0, dx):
+    """Shift ``sigma`` with ``h1(x) ~ h0(x - sigma)`` on the periodic grid (None if
+    ``h`` is uniform), ``|sigma| <= L/2``."""
+    a, b = h1 - h1.mean(), h0 - h0.mean()
+    if not (np.any(a) and np.any(b)):
+        return None
+    n = len(a)
+    cc = np.fft.irfft(np.fft.rfft(a) * np.conj(np.fft.rfft(b)), n=n)
+    j = int(np.argmax(cc))
+    y0, y1, y2 = cc[(j - 1) % n], cc[j], cc[(j + 1) % n]
+    den = y0 - 2.0 * y1 + y2
+    k = j + (0.5 * (y0 - y2) / den if den < 0 else 0.0)
+    if k > n / 2:
+        k -= n
+    return k * dx
+
+
+class _Anderson:
+    r"""Anderson acceleration (type II, depth ``m``) of the kept-factorization
+    iteration :math:`u \mapsto u + d(u)`, :math:`d = -P^{-1}R(u)`.
+
+    With a factorization ``P`` older than the iterate the iteration converges
+    linearly (a contraction of 0.3-0.6 per iteration was measured on the
+    paper's case); the step :math:`d_k - (\Delta U + \Delta D)\gamma`, with
+    :math:`\gamma` the least-squares fit of :math:`d_k` by the last ``m``
+    differences :math:`\Delta D` of the updates, removes the part of the error
+    that the past iterations have exposed (for a linear problem it is GMRES).
+    The history is dropped when ``P`` changes and when a step is refused by the
+    line search; ``h`` enters the fit scaled as in the convergence test."""
+
+    def __init__(self, depth, N, rho_only):
+        self.m = int(depth)
+        self.N = N
+        self.rho_only = rho_only
+        self.clear()
+
+    def clear(self):
+        self.prev = None
+        self.dU, self.dD = [], []
+
+    @property
+    def active(self):
+        return self.m > 0 and self.prev is not None
+
+    def record(self, u, d):
+        if self.m > 0:
+            self.prev = (u.copy(), d.copy())
+
+    def step(self, u, d, h):
+        pu, pd = self.prev
+        self.dU.append(u - pu)
+        self.dD.append(d - pd)
+        del self.dU[:-self.m], self.dD[:-self.m]
+        w = np.ones(len(d))
+        if not self.rho_only:
+            w[self.N:] = 1.0 / (1.0 + float(np.max(np.abs(h))))
+        D = np.stack(self.dD, axis=1)
+        gamma = np.linalg.lstsq(D * w[:, None], w * d, rcond=1e-10)[0]
+        s = d - (np.stack(self.dU, axis=1) + D) @ gamma
+        if not np.all(np.isfinite(s)) or np.linalg.norm(w * s) > 10.0 * np.linalg.norm(w * d):
+            self.clear()  # an ill-conditioned fit: take the plain step
+            return d
+        return s
 
 
 class _Fail(Exception):
