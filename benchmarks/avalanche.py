@@ -120,9 +120,10 @@ def accuracy(nx_p1=120, nz_p1=12):
 
 
 def main():
-    from pft_fem.threads import limit_blas_threads
+    from pft_fem.threads import keep_freed_memory, limit_blas_threads
 
     limit_blas_threads()  # as `pft run` does (PFT_BLAS_THREADS, default 1)
+    keep_freed_memory()  # as `pft run` does (PFT_MALLOC_TUNE, default 1)
     ap = argparse.ArgumentParser()
     ap.add_argument("--window", type=float, default=20.0)
     ap.add_argument("--full", action="store_true")

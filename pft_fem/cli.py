@@ -152,13 +152,14 @@ def main(argv=None) -> int:
     from .cases import CaseError
     from .newton import ConvergenceError
     from .stability import NoFlowError
-    from .threads import limit_blas_threads
+    from .threads import keep_freed_memory, limit_blas_threads
 
     parser = build_parser()
     args = parser.parse_args(argv)
 
     def run():
         limit_blas_threads()
+        keep_freed_memory()
         return args.func(args)
 
     if os.environ.get("PFT_DEBUG"):

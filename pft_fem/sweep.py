@@ -161,9 +161,10 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
     Never raises: a failure is returned as ``{"error": ...}``."""
     from .cases import check_parameters
     from .drivers import run_case
-    from .threads import limit_blas_threads
+    from .threads import keep_freed_memory, limit_blas_threads
 
     limiter = limit_blas_threads()  # one BLAS thread per point (see pft_fem.threads)
+    keep_freed_memory()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -45,6 +45,20 @@ def test_blas_threads_limited_and_restored(monkeypatch):
         limit_blas_threads()
 
 
+def test_allocator_setting(monkeypatch):
+    import platform
+
+    from pft_fem.threads import keep_freed_memory
+
+    glibc = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+    assert keep_freed_memory() is glibc
+    monkeypatch.setenv("PFT_MALLOC_TUNE", "0")
+    assert keep_freed_memory() is False
+    monkeypatch.setenv("PFT_MALLOC_TUNE", "yes")
+    with pytest.raises(ValueError, match="PFT_MALLOC_TUNE = 'yes'"):
+        keep_freed_memory()
+
+
 def test_bad_blas_threads_variable_is_a_clear_cli_error(monkeypatch, capsys):
     from pft_fem.cli import main
 
