@@ -31,7 +31,9 @@ where it is not: on the paper's case its residual was ~3 against ~0.05 for
 the newest state translated in ``x`` by the wave's own measured speed, and
 Newton needed 7-15 iterations and failed one step in five, against 4 and
 none.  With ``start = "auto"`` (default) both are evaluated and the one with
-the smaller residual is the first iterate (``"extrapolation"`` and
+the smaller residual is the first iterate; after the translation wins it is
+taken for the next 9 steps without the comparison unless its residual grows
+4x over the last step's, or a step fails (``"extrapolation"`` and
 ``"travelling"`` force one).  The start changes only the iterations, not the
 discrete equations, and the error estimate always uses the predictor.
 
@@ -202,6 +204,8 @@ class TimeStepper:
                                                  self._dx, rtol=1e-9, atol=0.0))
         self._period = _column_period(problem.ref) if self._uniform_columns else None
         self._lu_t = None  # time of the state whose Jacobian is factorized
+        self._trust = 0  # steps the translated start is taken without comparing
+        self._rn_start = math.inf  # residual of the last step's first iterate
         self.refresh_on_step_change = True
         self.dt_cap = math.inf  # step cap after a Newton failure
         self.h_min = h_min
@@ -229,9 +233,12 @@ class TimeStepper:
         return self.history[0][0]
 
     def invalidate_jacobian(self):
-        """Drop the kept factorization (the next step refactors)."""
+        """Drop the kept factorization (the next step refactors) and what the
+        Newton start learnt (the next step compares both starts again)."""
         self.lu = None
         self._lu_key = None
+        self._trust = 0
+        self._rn_start = math.inf
 
     def checkpoint_data(self) -> dict:
         d = {"nstep": self.nstep, "dt": self.dt, "nhist": len(self.history),
@@ -383,22 +390,36 @@ class TimeStepper:
             y = self.lu.solve(np.concatenate([np.roll(r[:N], -m * nl), np.roll(r[N:], -m)]))
             return np.concatenate([np.roll(y[:N], m * nl), np.roll(y[N:], m)])
 
-        R, aux = evaluate(rho, h)
         moved = self._travelling_start(t_new) if self.start != "extrapolation" else None
         self.last_start = "extrapolation"
+        R = None
         if moved is not None:
             # the same state carried along by the wave's own translation: far better
-            # than extrapolation in time where a steep front moves (one residual more)
+            # than extrapolation in time where a steep front moves
             R_m, aux_m = evaluate(*moved)
-            if np.all(np.isfinite(R_m)) and (
-                    self.start == "travelling" or not np.all(np.isfinite(R))
-                    or np.linalg.norm(R_m) < np.linalg.norm(R)):
+            rn_m = float(np.linalg.norm(R_m)) if np.all(np.isfinite(R_m)) else math.inf
+            # "auto" compares with the extrapolation, and after a win trusts the
+            # translation for the next 9 steps unless its residual jumps
+            trusted = self.start == "travelling" or (
+                self._trust > 0 and rn_m <= 4.0 * self._rn_start)
+            if not trusted:
+                R, aux = evaluate(rho, h)
+            if math.isfinite(rn_m) and (
+                    trusted or not np.all(np.isfinite(R)) or rn_m < np.linalg.norm(R)):
+                if not trusted:
+                    self._trust = 10
                 (rho, h), R, aux = moved, R_m, aux_m
                 self.last_start = "travelling"
                 self.stats["travelling_starts"] += 1
+                self._trust -= 1
+            else:
+                self._trust = 0
+        if R is None:
+            R, aux = evaluate(rho, h)
         if not np.all(np.isfinite(R)):
             raise _Fail("non-finite residual (NaN)", t_new, self._where(R[:N]))
         rn = float(np.linalg.norm(R))
+        self._rn_start = rn
         jacs = 0
         dr = math.inf
         hist = self.residual_history = [rn]  # residual norm after each iteration
@@ -535,6 +556,7 @@ class TimeStepper:
                      ctx) = self._attempt(dt)
                 except _Fail as f:
                     self.lu = None
+                    self._trust = 0  # compare both starts again
                     where = (f" at x = {f.place[0]:.4g}, z = {f.place[1]:.4g}"
                              if f.place else "")
                     if f.fatal_if_small and dt <= self.dt_min * 4:
