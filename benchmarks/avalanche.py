@@ -1,6 +1,6 @@
 """Benchmark of the avalanche solver on the paper's case (prints figures; not a test).
 
-    python benchmarks/avalanche.py [--window 20] [--full]
+    python benchmarks/avalanche.py [--window 20] [--no-full]
 
 1. Paper case, 800 x 50 P1 triangles (slope 0.633, mu0 = 2, bump on the bed
    at h_stop; the time settings of cases/solitary_32deg.toml): a window of
@@ -8,17 +8,17 @@
    part) -- time per Newton iteration (all Newton work divided by the
    iterations), per time step, steps and wall time per simulated time unit;
    the cost of one residual, one Jacobian assembly and one LU factorization
-   measured separately; peak memory.
+   measured separately; peak memory (each configuration runs in its own
+   process).
 2. The P2 equivalent at equal accuracy: on a short domain (L = 60) the error
    of h at t = 10 against a fine P2 reference picks the coarsest P2 mesh whose
    error is at most that of P1 at the paper's cell size; that mesh is then
-   timed at the paper's scale the same way, and the ratio printed.
-3. Baseline in the same process: the same window with the Newton start by
-   extrapolation only and no Anderson acceleration (the solver before both),
-   and the ratio of wall times.
-4. ``--full`` runs the whole paper case to t = 1000 (a few minutes; no
-   stop at stationarity) and prints its wall time; without it the whole-case
-   time is extrapolated from the window and labelled as such.
+   timed at the paper's scale on the same window, and the ratio printed.
+3. Baseline in the same run: the same window with the Newton of the first
+   release (start by extrapolation, no Anderson acceleration, no front CFL
+   cap, factorization not translated), and the ratio of wall times.
+4. The whole paper case to t = 1000 without the stop at stationarity (a few
+   minutes; ``--no-full`` skips it).
 """
 
 from __future__ import annotations
@@ -119,14 +119,55 @@ def accuracy(nx_p1=120, nz_p1=12):
     return e1, res
 
 
-def main():
+BASELINE = {"start": "extrapolation", "anderson": 0, "front_cfl": 0.0, "translate_lu": False}
+
+
+def _measure(label, nx, nz, degree, t_end, overrides):
+    """One configuration in its own process (so that its peak memory is its own)."""
     from pft_fem.threads import keep_freed_memory, limit_blas_threads
 
     limit_blas_threads()  # as `pft run` does (PFT_BLAS_THREADS, default 1)
     keep_freed_memory()  # as `pft run` does (PFT_MALLOC_TUNE, default 1)
+    prob, st = setup(400.0, nx, nz, degree, 100.0)
+    out = {"label": label, "unknowns": prob.ref.N + prob.ref.ncol, "t_end": t_end}
+    if not overrides:
+        out["kernels"] = kernels(prob, st)
+    ts, wall = window(prob, st, t_end, **overrides)
+    out.update(wall=wall, steps=ts.nstep, **ts.stats,
+               peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+    return out
+
+
+def _report(r):
+    its = max(r["newton_iterations"], 1)
+    lines = [f"{r['label']}: {r['unknowns']} unknowns, t = 0..{r['t_end']:g}"]
+    if "kernels" in r:
+        tr, tj, tl, tsolve, fill = r["kernels"]
+        lines.append(f"  residual {tr * 1e3:.1f} ms, Jacobian assembly {tj * 1e3:.1f} ms, LU "
+                     f"{tl * 1e3:.1f} ms (fill {fill:.1f}x), back-substitution "
+                     f"{tsolve * 1e3:.1f} ms")
+    lines.append(f"  {r['wall']:.1f} s: {r['steps']} steps, {r['newton_iterations']} Newton "
+                 f"iterations, {r['jacobians']} factorizations "
+                 f"({r['translated_factorizations']} steps on a translated one), "
+                 f"{r['rejected']} rejected, {r['cuts']} cuts, {r['travelling_starts']} "
+                 "travelling starts")
+    lines.append(f"  per Newton iteration (all work / iterations) {r['wall'] / its:.3f} s; per "
+                 f"step {r['wall'] / r['steps']:.3f} s; steps per time unit "
+                 f"{r['steps'] / r['t_end']:.2f}; wall per time unit "
+                 f"{r['wall'] / r['t_end']:.3f} s; peak memory {r['peak_mb']:.0f} MB")
+    print("\n".join(lines), flush=True)
+
+
+def main():
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from pft_fem.threads import limit_blas_threads
+
+    limit_blas_threads()
     ap = argparse.ArgumentParser()
     ap.add_argument("--window", type=float, default=20.0)
-    ap.add_argument("--full", action="store_true")
+    ap.add_argument("--no-full", action="store_true", help="skip the whole paper case")
     args = ap.parse_args()
 
     print("accuracy calibration (L = 60, h at t = 10 vs P2 reference at 4x resolution):")
@@ -144,53 +185,30 @@ def main():
         print("  -> no P2 mesh up to the same cells matched the P1 error (the erosion front is "
               "a discontinuity of h: its error is first order for both)")
 
-    rows = [("P1 800 x 50", 800, 50, 1, args.window)]
+    win = args.window
+    jobs = [("P1 800 x 50", 800, 50, 1, win, {})]
     if best:
-        rows.append((f"P2 {800 // factor} x {max(50 // factor, 2)}", 800 // factor,
-                     max(50 // factor, 2), 2, args.window if factor > 1 else args.window / 4))
-    results = {}
-    for label, nx, nz, deg, win in rows:
-        prob, st = setup(400.0, nx, nz, deg, 100.0)
-        tr, tj, tl, tsolve, fill = kernels(prob, st)
-        ts, wall = window(prob, st, win)
-        s = ts.stats
-        its = max(s["newton_iterations"], 1)
-        results[label] = wall / win
-        print(f"{label}: {prob.ref.N + prob.ref.ncol} unknowns")
-        print(f"  residual {tr * 1e3:.1f} ms, Jacobian assembly {tj * 1e3:.1f} ms, "
-              f"LU {tl * 1e3:.1f} ms (fill {fill:.1f}x), back-substitution {tsolve * 1e3:.1f} ms")
-        print(f"  window t = 0..{win:g}: {ts.nstep} steps, {s['newton_iterations']} Newton "
-              f"iterations, {s['jacobians']} Jacobians, {s['rejected']} rejected, {s['cuts']} cuts")
-        print(f"  time per Newton iteration (all work / iterations) {wall / its:.3f} s; per step "
-              f"{wall / ts.nstep:.3f} s; steps per time unit {ts.nstep / win:.2f}; wall "
-              f"per time unit {wall / win:.2f} s")
-    if len(results) == 2:
-        a, b = list(results.values())
-        print(f"P2 / P1 wall per time unit at equal accuracy: {b / a:.2f}")
-    # baseline in the same process: the Newton of release 0.x (extrapolated start, no
-    # Anderson acceleration) on the same window
-    prob, st = setup(400.0, 800, 50, 1, 100.0)
-    base, wb = window(prob, st, args.window, anderson=0, start="extrapolation")
-    new, wn = window(prob, st, args.window)
-    for label, ts, wall in (("baseline (extrapolated start, no Anderson)", base, wb),
-                            ("default (auto start, Anderson 5)", new, wn)):
-        s = ts.stats
-        print(f"  {label}: {wall:.1f} s, {ts.nstep} steps, {s['newton_iterations']} iterations, "
-              f"{s['jacobians']} Jacobians, {s['cuts']} cuts, {s['travelling_starts']} "
-              "travelling starts")
-    print(f"  window t = 0..{args.window:g}, P1 800 x 50: default / baseline wall = {wn / wb:.2f}")
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    print(f"peak memory (this process): {peak:.0f} MB")
-    if args.full:
-        prob, st = setup(400.0, 800, 50, 1, 100.0)
-        ts, wall = window(prob, st, 1000.0)
-        print(f"whole paper case to t = 1000 (P1 800 x 50, no stationarity stop): {wall:.0f} s, "
-              f"{ts.nstep} steps, {ts.stats['newton_iterations']} Newton iterations, "
-              f"{ts.stats['cuts']} cuts")
-    else:
-        est = results["P1 800 x 50"] * 1000.0
-        print(f"whole paper case to t = 1000, EXTRAPOLATED from the transient window: <= {est:.0f}"
-              " s (the wave phase takes larger steps; run with --full to measure)")
+        nx, nz = 800 // factor, max(50 // factor, 2)
+        jobs.append((f"P2 {nx} x {nz}", nx, nz, 2, win, {}))
+    jobs.append(("P1 800 x 50, baseline Newton (extrapolated start, no Anderson, no front "
+                 "CFL cap, LU not translated)", 800, 50, 1, win, BASELINE))
+    if not args.no_full:
+        jobs.append(("P1 800 x 50, whole paper case (no stop at stationarity)", 800, 50, 1,
+                     1000.0, {}))
+    res = {}
+    for job in jobs:  # a fresh process each, so that each peak memory is its own
+        with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            res[job[0]] = r = pool.submit(_measure, *job).result()
+        _report(r)
+    p1 = res["P1 800 x 50"]
+    if best:
+        p2 = res[jobs[1][0]]
+        print(f"P2 / P1 wall per time unit at equal accuracy (t = 0..{win:g}): "
+              f"{p2['wall'] / p1['wall']:.2f}")
+    base = res[jobs[2 if best else 1][0]]
+    print(f"P1 800 x 50, t = 0..{win:g}: default / baseline wall = {p1['wall'] / base['wall']:.2f}")
+    if args.no_full:
+        print("whole paper case skipped (--no-full)")
 
 
 if __name__ == "__main__":

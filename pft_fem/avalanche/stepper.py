@@ -172,6 +172,14 @@ class TimeStepper:
     newton_tol, newton_max
         Tolerance (max-norm update of rho, relative update of h) and cap of the
         Newton iterations of a step.
+    anderson
+        Depth of the Anderson acceleration of the kept-LU iteration (0: off).
+    start
+        Newton's first iterate, a name of :data:`STARTS` (see the module docs).
+    front_cfl
+        Column spacings the measured translation may move per step (0: no cap).
+    translate_lu
+        Apply a kept factorization in the wave's frame (see the module docs).
     log
         Callable receiving the log messages (step cuts, rejections).
     """
@@ -180,7 +188,7 @@ class TimeStepper:
                  dt=0.1, adaptive=True, rtol=1e-3, atol=1e-3, dt_min=1e-6, dt_max=math.inf,
                  newton_tol=1e-4, newton_max=15, jacobian_age=25, h_min=1e-3, error_norm="rms",
                  refresh_contraction=0.3, anderson=5, start="auto", front_cfl=2.0,
-                 log=None):
+                 translate_lu=True, log=None):
         self.problem = problem
         self.scheme = scheme_by_name(scheme) if isinstance(scheme, str) else scheme
         self.history = [(state.t, state.rho.copy(), state.h.copy())]
@@ -198,6 +206,7 @@ class TimeStepper:
         self.last_start = None
         self.front_cfl = float(front_cfl)
         self._speed_cache = (None, None)
+        self.translate_lu = bool(translate_lu)
         xc = problem.ref.x_col
         self._dx = problem.ref.L / len(xc)
         self._uniform_columns = bool(np.allclose(np.diff(np.append(xc, problem.ref.L)),
@@ -284,7 +293,8 @@ class TimeStepper:
     def _lu_columns(self, t_new):
         """Whole columns (a multiple of the mesh's period) that the wave moved
         between the factorized state and ``t_new``; 0 if unknown."""
-        c = self._speed() if self._period and self._lu_t is not None else None
+        c = (self._speed() if self.translate_lu and self._period and self._lu_t is not None
+             else None)
         if not c:
             return 0
         k = c * (t_new - self._lu_t) / self._dx
@@ -522,9 +532,10 @@ class TimeStepper:
             if alpha < 0.1 and fresh and contraction > 0.95:
                 raise fail(f"Newton stalls (residual {rn:.2e}, damping {alpha:.3g})",
                            self._where(R[:N]))
-        d = thin(solve(-R), h)  # the last iterate may have converged
-        if np.all(np.isfinite(d)) and small(d, h):
-            return finish(rho, h, d, self.newton_max)
+        if self.lu is not None:  # the last iterate may have converged
+            d = thin(solve(-R), h)
+            if np.all(np.isfinite(d)) and small(d, h):
+                return finish(rho, h, d, self.newton_max)
         raise fail(f"Newton did not converge in {self.newton_max} iterations (last update "
                    f"{dr:.2e}, residual {rn:.2e})", self._where(R[:N]))
 
