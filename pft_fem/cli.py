@@ -16,13 +16,22 @@ from . import __version__
 __all__ = ["main"]
 
 
+_UNITS = {"avalanche": "time units", "sweep": "points"}  # progress units by case kind
+
+
 class _Bar:
     """tqdm progress bar driven by ``progress(done, total, note)`` callbacks."""
 
-    def __init__(self, enabled: bool, unit: str = "item"):
+    def __init__(self, enabled: bool, unit: str = "items"):
         self.enabled = enabled
         self.bar = None
         self.unit = unit
+
+    def restart(self, kind):
+        """Close the current bar; the next one counts in the units of ``kind``."""
+        self.close()
+        self.bar = None
+        self.unit = _UNITS.get(kind, "items")
 
     def __call__(self, done, total, note="", **extra):
         if not self.enabled:
@@ -50,8 +59,7 @@ def _cmd_run(args) -> int:
     from .drivers import run_case
 
     case = load_case(args.case, overrides=args.set or [])
-    unit = {"avalanche": "time units", "sweep": "points"}.get(case.kind, "items")
-    bar = _Bar(not args.quiet, unit=unit)
+    bar = _Bar(not args.quiet, unit=_UNITS.get(case.kind, "items"))
     options = {}
     if getattr(args, "resume", False):
         options["resume"] = True

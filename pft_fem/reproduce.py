@@ -58,6 +58,8 @@ def reproduce(out="out/reproduction", quick=False, only=None, manifest=DEFAULT_M
         case = load_case(f["case_path"], over)
         t0 = time.perf_counter()
         opts = {"resume": True} if case.kind == "avalanche" else {}
+        if hasattr(progress, "restart"):
+            progress.restart(case.kind)  # a bar per figure, in the units of its kind
         res = run_case(case, out / f["id"], progress, **opts)
         results.append((f, res, time.perf_counter() - t0))
         if log:
