@@ -29,11 +29,20 @@ class ConvergenceError(RuntimeError):
     """
 
     def __init__(self, message: str, residuals=(), steps=(), x=None):
-        hist = ", ".join(f"{r:.3e}" for r in residuals)
-        super().__init__(f"{message}; residual history: [{hist}]")
+        super().__init__(f"{message}; {residual_history_text(residuals)}")
         self.residuals = list(residuals)
         self.steps = list(steps)
         self.x = x
+
+
+def residual_history_text(residuals, last=None) -> str:
+    """``"residual history: [r0, r1, ...]"``, the form every failed Newton solve
+    reports; with ``last``, only the last ones after an ellipsis."""
+    rs = list(residuals)
+    head = ""
+    if last is not None and len(rs) > last:
+        rs, head = rs[-last:], "..., "
+    return "residual history: [" + head + ", ".join(f"{r:.3e}" for r in rs) + "]"
 
 
 @dataclass

@@ -75,6 +75,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from ..newton import residual_history_text
 from .problem import AvalancheProblem, AvalancheState, StepContext
 
 STARTS = ("auto", "extrapolation", "travelling")
@@ -371,6 +372,7 @@ class TimeStepper:
             return R, (F, Ihat)
 
         def factorize(rho, h, aux):
+            nonlocal shift
             F, Ihat = aux
             J = (p.rho_jacobian(rho, F, ctx) if prescribed_h
                  else p.coupled_jacobian(rho, h, F, ctx, Ihat))
@@ -382,18 +384,18 @@ class TimeStepper:
             self._lu_key = key
             self._lu_step = self.nstep
             self._lu_t = t_new
-            shift[0] = 0
+            shift = 0  # the new factorization is of the current state
             self.stats["jacobians"] += 1
             aa.clear()  # the preconditioned map changed
 
         # a kept factorization of an earlier state of a travelling wave is used in
         # the wave's frame: translated by the whole columns the wave moved since
-        shift = [self._lu_columns(t_new) if self.lu is not None else 0]
-        if shift[0]:
+        shift = self._lu_columns(t_new) if self.lu is not None else 0
+        if shift:
             self.stats["translated_factorizations"] += 1
 
         def solve(r):
-            m = shift[0]
+            m = shift
             if m == 0:
                 return self.lu.solve(r)
             nl = p.ref.nlev  # rho dofs are column-major: c * nlev + k
@@ -435,9 +437,7 @@ class TimeStepper:
         hist = self.residual_history = [rn]  # residual norm after each iteration
 
         def fail(what, place, **kw):
-            trail = " ".join(f"{v:.2e}" for v in hist[-12:])
-            return _Fail(f"{what}; residual history: [{'... ' if len(hist) > 12 else ''}"
-                         f"{trail}]", t_new, place, **kw)
+            return _Fail(f"{what}; {residual_history_text(hist, last=12)}", t_new, place, **kw)
 
         def thin(d, h):
             """Damping: no column loses more than half its thickness in one update."""
@@ -459,6 +459,9 @@ class TimeStepper:
                 h = h + (mass0 - p.mass(h)) / p.ref.L  # mass to round-off
             return rho, h, rho_pred, h_pred, order, npred, it, jacs, ctx
 
+        def unknowns(rho, h):
+            return rho if prescribed_h else np.concatenate([rho, h])
+
         aa = _Anderson(self.anderson, N, prescribed_h)
         for it in range(1, self.newton_max + 1):
             self.stats["newton_iterations"] += 1
@@ -476,8 +479,7 @@ class TimeStepper:
                     return finish(rho, h, d, it)
                 step = d
                 if aa.active:
-                    step = thin(aa.step(np.concatenate([rho, h]) if not prescribed_h else rho,
-                                        d, h), h)
+                    step = thin(aa.step(unknowns(rho, h), d, h), h)
                 # backtracking line search on the residual norm (an accelerated step
                 # that does not decrease it is replaced by the plain one first)
                 alpha = 1.0
@@ -499,7 +501,7 @@ class TimeStepper:
                 factorize(rho, h, aux)
                 jacs += 1
                 fresh = True
-            aa.record(np.concatenate([rho, h]) if not prescribed_h else rho, d)
+            aa.record(unknowns(rho, h), d)
             if not math.isfinite(rn_t):
                 raise fail("non-finite residual (NaN)", self._where(R_t[:N]))
             contraction = rn_t / rn if rn > 0 else 0.0
