@@ -77,7 +77,7 @@ def case_time_settings():
     """The ``[time]`` settings of the paper's case file (tolerances, dt_max, Newton)."""
     from pathlib import Path
 
-    from pft_fem.cases import load_case
+    from pft_fem.app.runner import load_case
 
     t = load_case(Path(__file__).resolve().parents[1] / "cases" / "solitary_32deg.toml")
     t = t.section("time")

@@ -21,10 +21,17 @@ import time
 import numpy as np
 from scipy.integrate import quad, solve_bvp
 
-from pft_fem import Material, laws
-from pft_fem.chute import flow_rule
-from pft_fem.stability import FirstIntegral
-from pft_fem.steady import ChuteProblem, _solve_checked, default_elements, profiles_along
+from pft_fem import Material, laws, steady_profile
+from pft_fem.fem.line import line_space
+from pft_fem.steady import (
+    ChuteProblem,
+    default_elements,
+    profiles_along,
+    solve_on_branch,
+    stability,
+)
+from pft_fem.steady.chute import flow_rule
+from pft_fem.steady.stability import FirstIntegral
 
 M = Material()
 SLOPES = np.linspace(0.61, 0.93, 15)
@@ -39,7 +46,7 @@ def fem_path(slope, n=None, degree=2):
     prob = ChuteProblem(slope, M, degree, n)
     rb = fi.rho_bar_for_height(hh[0], "fluidized")
     _, pr = fi.profile(rb)
-    first = _solve_checked(prob, hh[0], prob.dof_values_from(lambda s: pr(s * hh[0])),
+    first = solve_on_branch(prob, hh[0], prob.dof_values_from(lambda s: pr(s * hh[0])),
                            "fluidized", rb, fi)
     times, profs = [], [first]
     gen = profiles_along(prob, hh[1:], first, "fluidized", fi)
@@ -137,6 +144,25 @@ def main():
     print(f"solve_bvp (tol {tol:g}, U_f within {err:.1e} of the fine FEM reference): "
           f"median {bvp_ms:.2f} ms per profile")
     print(f"ratio solve_bvp / FEM per profile: {bvp_ms / fem_ms:.1f}x")
+
+    # 5. independent calls
+    points = [(s, r * FirstIntegral(s, M).fold()[0]) for s in SLOPES for r in DEPTHS]
+
+    def cold(clear):
+        t = time.perf_counter()
+        for s, h in points:
+            if clear:
+                line_space.cache_clear()
+                stability._cached_first_integral.cache_clear()
+            steady_profile(h, s, M)
+        return (time.perf_counter() - t) / len(points) * 1e3
+
+    cold(False)
+    warm = min(cold(False) for _ in range(args.repeat))
+    clear = min(cold(True) for _ in range(args.repeat))
+    print(f"independent steady_profile calls over the Fig. 7 family (300): {warm:.3f} ms per "
+          f"call with the package's caches ({warm / fem_ms:.2f}x the continuation path), "
+          f"{clear:.3f} ms with every cache cleared before each call ({clear / fem_ms:.2f}x)")
 
 
 if __name__ == "__main__":

@@ -27,9 +27,9 @@ def steady():
     from test_steady import _bvp_profile
 
     from pft_fem import FirstIntegral, Material, delta_stop, h_start, laws, steady_profile
-    from pft_fem.chute import h_stop
-    from pft_fem.material import Scales
+    from pft_fem.params import Scales
     from pft_fem.steady import ChuteProblem
+    from pft_fem.steady.chute import h_stop
 
     m = Material()
     a, h, slope, lam = 0.6, 5.0, 0.7, 1.3
@@ -100,7 +100,7 @@ def avalanche():
         print(f"time order, MMS, {scheme}: {np.polyfit(np.log(dts[:-1]), np.log(diffs), 1)[0]:.3f}")
     from pft_fem import Material
     from pft_fem.avalanche.stepper import TimeStepper
-    from pft_fem.chute import h_stop
+    from pft_fem.steady.chute import h_stop
 
     hs = h_stop(0.633, Material())
     for scheme in ("backward_euler", "bdf2"):

@@ -1,27 +1,45 @@
-"""pft_fem: finite elements for the partial fluidization theory of dense granular flows."""
+"""pft_fem: finite elements for the partial fluidization theory of dense granular flows.
+
+``import pft_fem`` loads the physics and the solvers only: no plotting, no case
+files, no command line (see ``docs/architecture.md``).
+"""
 
 from . import laws
-from .calibrate import CalibrationResult, DataError, calibrate, load_dataset
-from .chute import FlowRule, flow_rule, h_stop
-from .continuation import h_stop_continuation
-from .material import Material, Scales, SoftGrainLaw, angle_from_slope, slope_from_angle
-from .newton import ConvergenceError, NewtonResult
-from .stability import (
+from .calibration import CalibrationResult, DataError, calibrate, load_dataset
+from .nonlinear import ConvergenceError, NewtonResult
+from .params import (
+    Material,
+    ParameterError,
+    Scales,
+    SoftGrainLaw,
+    StepperOptions,
+    angle_from_slope,
+    slope_from_angle,
+)
+from .steady import (
+    ChuteProblem,
     FirstIntegral,
+    FlowRule,
     NoFlowError,
+    SteadyProfile,
     delta_start,
     delta_stop,
+    flow_rule,
     h_start,
+    h_stop,
+    h_stop_continuation,
     h_stop_quadrature,
+    steady_profile,
 )
-from .steady import ChuteProblem, SteadyProfile, steady_profile
 
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"
 
 __all__ = [
     "Material",
     "Scales",
     "SoftGrainLaw",
+    "StepperOptions",
+    "ParameterError",
     "slope_from_angle",
     "angle_from_slope",
     "ConvergenceError",

@@ -1,8 +1,9 @@
 """Command-line interface: ``pft run CASE.toml`` and friends.
 
-Only this module prints or exits.  Bad input (case-file errors, parameters out
-of range, depths below ``h_stop``) exits with code 2 and one clear message;
-a failed solve exits with code 1 and its diagnosis.
+Only this module prints or exits.  Exit codes: 0 done; 2 bad input (case-file
+errors, parameters out of range, bad data files, depths below ``h_stop``: one
+clear message); 1 a solver that stopped (a Newton failure, NaN, a collapsing
+mesh: its diagnosis); anything else is a bug and shows its traceback.
 """
 
 from __future__ import annotations
@@ -55,8 +56,7 @@ class _Bar:
 
 
 def _cmd_run(args) -> int:
-    from .cases import load_case
-    from .drivers import run_case
+    from .app.runner import load_case, run_case
 
     case = load_case(args.case, overrides=args.set or [])
     bar = _Bar(not args.quiet, unit=_UNITS.get(case.kind, "items"))
@@ -80,7 +80,8 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from .cases import CaseError, load_case
+    from .app.runner import load_case
+    from .app.schema import CaseError
 
     case = load_case(args.case, overrides=args.set or [])
     if case.kind != "calibrate":
@@ -91,7 +92,7 @@ def _cmd_calibrate(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
+    from .app.reproduce import reproduce
 
     bar = _Bar(not args.quiet)
     try:
@@ -106,8 +107,7 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_cases(args) -> int:
-    from . import drivers  # noqa: F401  (registers every case kind)
-    from .cases import SCHEMAS
+    from .app.registry import SCHEMAS
 
     for kind, sections in sorted(SCHEMAS.items()):
         print(f"kind = {kind!r}")
@@ -156,10 +156,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     import os
 
+    from .app.schema import CaseError
     from .avalanche.stepper import SolverStop
-    from .cases import CaseError
-    from .newton import ConvergenceError
-    from .stability import NoFlowError
+    from .calibration import DataError
+    from .nonlinear import ConvergenceError
+    from .params import ParameterError
+    from .steady.stability import NoFlowError
     from .threads import keep_freed_memory, limit_blas_threads
 
     parser = build_parser()
@@ -174,10 +176,7 @@ def main(argv=None) -> int:
         return run()
     try:
         return run()
-    except (CaseError, NoFlowError) as e:
-        print(f"pft: error: {e}", file=sys.stderr)
-        return 2
-    except ValueError as e:  # parameter out of range
+    except (CaseError, NoFlowError, ParameterError, DataError) as e:  # the user's input
         print(f"pft: error: {e}", file=sys.stderr)
         return 2
     except (ConvergenceError, SolverStop) as e:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .material import Material, SoftGrainLaw
+from .params import Material, SoftGrainLaw
 
 __all__ = [
     "zeta",

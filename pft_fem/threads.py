@@ -23,6 +23,8 @@ import ctypes
 import ctypes.util
 import os
 
+from .params import ParameterError
+
 __all__ = ["limit_blas_threads", "keep_freed_memory"]
 
 
@@ -40,7 +42,7 @@ def limit_blas_threads():
     except ValueError:
         n = -1
     if n < 0:
-        raise ValueError(f"PFT_BLAS_THREADS = {raw!r}: expected a whole number >= 0 "
+        raise ParameterError(f"PFT_BLAS_THREADS = {raw!r}: expected a whole number >= 0 "
                          "(0 = no limit)")
     if n == 0:
         return None
@@ -54,7 +56,7 @@ def keep_freed_memory():
     other value of the variable raises ``ValueError``."""
     raw = os.environ.get("PFT_MALLOC_TUNE", "1")
     if raw not in ("0", "1"):
-        raise ValueError(f"PFT_MALLOC_TUNE = {raw!r}: expected 1 (keep freed memory) or 0")
+        raise ParameterError(f"PFT_MALLOC_TUNE = {raw!r}: expected 1 (keep freed memory) or 0")
     if raw == "0":
         return False
     try:

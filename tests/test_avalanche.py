@@ -17,11 +17,11 @@ from pft_fem import Material, steady_profile
 from pft_fem.avalanche.diagnostics import WaveSnapshot, WaveTracker, stationary_status
 from pft_fem.avalanche.initial import column_profiles, initial_state
 from pft_fem.avalanche.mesh import MeshError, load_reference_mesh, structured_mesh
-from pft_fem.avalanche.plots import wave_frame
 from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState, StepContext
 from pft_fem.avalanche.stepper import SolverStop, TimeStepper
-from pft_fem.chute import h_stop
 from pft_fem.cli import main
+from pft_fem.plots.avalanche import wave_frame
+from pft_fem.steady.chute import h_stop
 
 ROOT = Path(__file__).resolve().parents[1]
 M = Material()
@@ -327,10 +327,9 @@ def test_newton_failure_at_the_smallest_step(tmp_path, capsys):
 def test_nan_stops_the_run_and_leaves_valid_outputs(tmp_path, monkeypatch):
     import pyvista as pv
 
+    from pft_fem.app.runner import load_case, run_case
     from pft_fem.avalanche import problem as P
-    from pft_fem.avalanche.output import Checkpoint
-    from pft_fem.avalanche.run import run_avalanche
-    from pft_fem.cases import load_case
+    from pft_fem.avalanche.observers import Checkpoint
 
     orig = P.AvalancheProblem.rho_residual
 
@@ -344,7 +343,7 @@ def test_nan_stops_the_run_and_leaves_valid_outputs(tmp_path, monkeypatch):
     case = load_case(ROOT / "cases" / "solitary_small.toml", ["checkpoint.every=1",
                                                               "output.plots=false"])
     with pytest.raises(SolverStop, match=r"NaN.*x = ") as e:
-        run_avalanche(case, tmp_path)
+        run_case(case, tmp_path)
     assert e.value.time > 5.0
     d, extra = Checkpoint(tmp_path / "checkpoint.npz").load()
     assert float(d["t0"]) <= 5.0 + 1e-9
@@ -355,6 +354,6 @@ def test_nan_stops_the_run_and_leaves_valid_outputs(tmp_path, monkeypatch):
 
 def test_stepper_rejects_unknown_scheme():
     prob, st = _bump_problem(L=10.0, nx=10, nz=2)
-    with pytest.raises(ValueError, match="valid schemes: backward_euler, bdf2"):
+    with pytest.raises(ValueError, match="valid values: 'backward_euler', 'bdf2'"):
         TimeStepper(prob, st, "rk4")
     assert math.isfinite(prob.mass(st.h))

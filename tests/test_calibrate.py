@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from pft_fem import Material, h_start, slope_from_angle
-from pft_fem.calibrate import DataError, Dataset, calibrate, load_dataset
-from pft_fem.chute import flow_rule, h_stop
+from pft_fem.calibration import DataError, Dataset, calibrate, load_dataset
 from pft_fem.cli import main
+from pft_fem.steady.chute import flow_rule, h_stop
 
 
 def _stability_data(m, angles, noise=0.0, rng=None):
@@ -30,7 +30,7 @@ SETS = [
 
 @pytest.mark.parametrize("true", SETS, ids=["paper", "set2", "set3"])
 def test_noise_free_recovery(true):
-    from pft_fem.stability import delta_start, delta_stop
+    from pft_fem.steady.stability import delta_start, delta_stop
 
     a0 = np.degrees(np.arctan(delta_stop(true))) + 0.3
     a1 = np.degrees(np.arctan(delta_start(true))) + 6.0
@@ -133,7 +133,7 @@ def test_fitted_material_toml_is_includable(tmp_path):
     (tmp_path / "case.toml").write_text(
         f'include = ["{out / "fitted_material.toml"}"]\nkind = "steady"\n[steady]\n'
         'slope = 0.7\nh_over_h_stop = 1.5\n')
-    from pft_fem.cases import load_case
+    from pft_fem.app.runner import load_case
 
     case = load_case(tmp_path / "case.toml")
     assert case.material().A == pytest.approx(5.39, abs=0.05)

@@ -9,13 +9,11 @@ from pft_fem import Material
 from pft_fem.avalanche.initial import initial_state
 from pft_fem.avalanche.mesh import structured_mesh
 from pft_fem.avalanche.problem import AvalancheProblem, StepContext
-from pft_fem.avalanche.stepper import (
-    TimeStepper,
-    _Anderson,
-    _column_period,
-    _periodic_shift,
-    _translation,
-)
+from pft_fem.avalanche.stepper import TimeStepper
+from pft_fem.avalanche.travelling import column_period as _column_period
+from pft_fem.avalanche.travelling import periodic_shift as _periodic_shift
+from pft_fem.avalanche.travelling import translation as _translation
+from pft_fem.nonlinear import Anderson
 
 SLOPE = 0.633
 
@@ -63,11 +61,11 @@ def test_anderson_on_a_linear_problem_terminates_like_gmres():
     exact = np.linalg.solve(A, b)
 
     def run(depth, iters):
-        aa = _Anderson(depth, n, rho_only=True)
+        aa = Anderson(depth)
         u = np.zeros(n)
         for _ in range(iters):
             d = np.linalg.solve(P, b - A @ u)
-            step = aa.step(u, d, None) if aa.active else d
+            step = aa.step(u, d) if aa.active else d
             aa.record(u, d)
             u = u + step
         return np.max(np.abs(u - exact))
@@ -87,7 +85,7 @@ def test_newton_start_changes_iterations_not_the_solution():
     out = {}
     for start in ("extrapolation", "auto", "travelling"):
         ts = TimeStepper(prob, st, "bdf2", dt=0.25, adaptive=False, newton_tol=1e-10,
-                         newton_max=40, start=start)
+                         newton_max=40, newton_start=start)
         for _ in ts.advance(8.0):
             pass
         out[start] = ts
@@ -107,8 +105,8 @@ def test_unknown_newton_start_is_refused():
     ref = structured_mesh(10.0, 10, 2, "tri", 1)
     prob = AvalancheProblem(ref, SLOPE, Material())
     st = initial_state(prob, None, 1.0, 2.0, 5.0)
-    with pytest.raises(ValueError, match="valid: auto, extrapolation, travelling"):
-        TimeStepper(prob, st, start="shifted")
+    with pytest.raises(ValueError, match="valid values: 'auto', 'extrapolation', 'travelling'"):
+        TimeStepper(prob, st, newton_start="shifted")
 
 
 @pytest.mark.parametrize("cells,degree,period", [("tri", 1, 1), ("tri", 2, 2), ("quad", 1, 1),

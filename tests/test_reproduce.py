@@ -2,8 +2,8 @@
 
 from pathlib import Path
 
+from pft_fem.app.reproduce import read_manifest
 from pft_fem.cli import main
-from pft_fem.reproduce import read_manifest
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -18,9 +18,9 @@ from pft_fem import (
     laws,
     steady_profile,
 )
-from pft_fem.assembly import Assembler
-from pft_fem.chute import flow_rule, h_stop
+from pft_fem.fem.assembly import Assembler
 from pft_fem.steady import ChuteProblem
+from pft_fem.steady.chute import flow_rule, h_stop
 
 M = Material()
 
@@ -212,10 +212,10 @@ def test_trivial_state_never_returned():
     # Newton from rho = 1 stays there; steady_profile refuses it
     res = prob.solve(5.0, np.ones(prob.N))
     assert np.max(np.abs(res.x - 1)) < 1e-12
-    from pft_fem.steady import _solve_checked
+    from pft_fem.steady import solve_on_branch
 
     with pytest.raises(ConvergenceError, match="jammed state"):
-        _solve_checked(prob, 5.0, np.ones(prob.N), "fluidized", None, FirstIntegral(0.7, M))
+        solve_on_branch(prob, 5.0, np.ones(prob.N), "fluidized", None, FirstIntegral(0.7, M))
 
 
 def test_velocity_ratio_statements_of_the_paper():

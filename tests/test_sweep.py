@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pft_fem.cases import load_case
+from pft_fem.app.runner import load_case
+from pft_fem.app.runner import run_case as run_sweep
+from pft_fem.app.sweep import sweep_points
 from pft_fem.cli import main
-from pft_fem.sweep import run_sweep, sweep_points
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pft_fem import Material, h_start, slope_from_angle
-from pft_fem.chute import flow_rule, h_stop
+from pft_fem.steady.chute import flow_rule, h_stop
 
 TRUE = Material(rho_star=0.6, A=5.5, delta0=0.6, u=2.7, mu0=2.0)
 HERE = Path(__file__).resolve().parent

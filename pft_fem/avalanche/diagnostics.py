@@ -34,8 +34,31 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["WaveSnapshot", "WaveTracker", "column_profiles_of", "SNAPSHOT_FIELDS",
-           "stationary_status"]
+from ..params import Parameters, param
+
+__all__ = ["WaveSnapshot", "WaveTracker", "WaveOptions", "column_profiles_of",
+           "SNAPSHOT_FIELDS", "stationary_status"]
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class WaveOptions(Parameters):
+    """How the wave is measured and when it counts as stationary (the ``[wave]``
+    section of an avalanche case)."""
+
+    threshold: float = param(0.1, 0.0, INF, low_open=True, high_open=True,
+                             doc="front: h = h_ahead + threshold (grains)")
+    velocity_fraction: float = param(0.01, 0.0, 1.0, low_open=True, high_open=True,
+                                     doc="tail: surface velocity below this fraction of "
+                                         "its maximum")
+    deposit_window: float = param(10.0, 0.0, INF, low_open=True, high_open=True,
+                                  doc="grains behind the tail averaged for the deposit")
+    window: float = param(100.0, 0.0, INF, low_open=True, high_open=True,
+                          doc="stationarity window (time)")
+    tolerance: float = param(0.02, 0.0, INF, low_open=True, high_open=True,
+                             doc="stationarity tolerance (relative)")
+    stop_when_stationary: bool = param(True, doc="stop the run once stationary")
 
 
 @dataclass
@@ -103,17 +126,19 @@ def _crossing(x, y, level, start, step, L, ncol):
 class WaveTracker:
     """Accumulates :class:`WaveSnapshot` objects of a run."""
 
-    def __init__(self, problem, h_bed, h_stop, threshold=0.1, velocity_fraction=0.01,
-                 deposit_window=10.0, window=100.0, tolerance=0.02, mass0=None):
+    def __init__(self, problem, h_bed, h_stop, options: WaveOptions | None = None, mass0=None,
+                 **overrides):
         self.problem = problem
         self.L = problem.ref.L
         self.h_bed = float(h_bed)
         self.h_stop = float(h_stop)
-        self.threshold = threshold
-        self.velocity_fraction = velocity_fraction
-        self.deposit_window = deposit_window
-        self.window = window
-        self.tolerance = tolerance
+        o = options or WaveOptions()
+        self.options = o = o.replace(**overrides) if overrides else o
+        self.threshold = o.threshold
+        self.velocity_fraction = o.velocity_fraction
+        self.deposit_window = o.deposit_window
+        self.window = o.window
+        self.tolerance = o.tolerance
         self.mass0 = mass0
         self.snapshots: list[WaveSnapshot] = []
         self._unwrap = {}

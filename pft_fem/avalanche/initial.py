@@ -9,13 +9,18 @@ from the jammed state :math:`\rho = 1`.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
-from ..stability import FirstIntegral
-from ..steady import ChuteProblem, _solve_checked, default_elements, profiles_along
+from ..params import ParameterError, Parameters, param
+from ..steady.problem import ChuteProblem, default_elements
+from ..steady.profile import SEED_XTOL, profiles_along, solve_on_branch
+from ..steady.stability import first_integral
 from .problem import AvalancheProblem, AvalancheState
 
-__all__ = ["BUMP_SHAPES", "bump_profile", "initial_state", "column_profiles"]
+__all__ = ["BUMP_SHAPES", "Bump", "bump_profile", "initial_state", "column_profiles"]
 
 
 def _gauss(xi):
@@ -38,10 +43,22 @@ BUMP_SHAPES = {"gaussian": _gauss, "cosine": _cosine, "parabola": _parabola,
                "triangle": _triangle}
 
 
+@dataclass(frozen=True)
+class Bump(Parameters):
+    """The bump of flowing material on the bed (``[bump]`` of an avalanche case)."""
+
+    shape: str = param("gaussian", choices=tuple(BUMP_SHAPES), doc="profile of the bump")
+    height: float = param(6.0, 0.0, math.inf, high_open=True, doc="height (grains)")
+    width: float = param(20.0, 0.0, math.inf, low_open=True, high_open=True,
+                         doc="half width (grains)")
+    center: float | None = param(None, -math.inf, math.inf, kind="float", none_ok=True,
+                                 doc="position (default L/4)")
+
+
 def bump_profile(x, L, h_bed, height, width, center, shape="gaussian"):
     """Thickness of bed plus bump, periodic in ``x`` (distance taken modulo ``L``)."""
     if shape not in BUMP_SHAPES:
-        raise ValueError(f"unknown bump shape {shape!r}; valid shapes: "
+        raise ParameterError(f"unknown bump shape {shape!r}; valid shapes: "
                          f"{', '.join(BUMP_SHAPES)}")
     d = (np.asarray(x) - center + 0.5 * L) % L - 0.5 * L
     return h_bed + height * BUMP_SHAPES[shape](d / width)
@@ -50,7 +67,7 @@ def bump_profile(x, L, h_bed, height, width, center, shape="gaussian"):
 def column_profiles(h_cols, s_lev, slope, material, scales, margin=1e-3, degree=2):
     """rho on the levels of each column: steady flowing profile where
     ``h > (1 + margin) h_stop``, jammed (1) elsewhere."""
-    fi = FirstIntegral(slope, material, scales)
+    fi = first_integral(slope, material, scales)
     hs, _ = fi.fold()
     rho = np.ones((len(h_cols), len(s_lev)))
     flowing = np.nonzero(h_cols > (1 + margin) * hs)[0]
@@ -59,10 +76,10 @@ def column_profiles(h_cols, s_lev, slope, material, scales, margin=1e-3, degree=
     depths, inverse = np.unique(h_cols[flowing], return_inverse=True)
     n = default_elements(float(depths[-1]), degree, scales.l_over_d)
     prob = ChuteProblem(slope, material, degree, n, scales)
-    rb = fi.rho_bar_for_height(float(depths[0]), "fluidized")
+    rb = fi.rho_bar_for_height(float(depths[0]), "fluidized", SEED_XTOL)
     _, pr = fi.profile(rb)
     h0 = float(depths[0])
-    first = _solve_checked(prob, h0, prob.dof_values_from(lambda s: pr(np.clip(s * h0, 0, h0))),
+    first = solve_on_branch(prob, h0, prob.dof_values_from(lambda s: pr(np.clip(s * h0, 0, h0))),
                            "fluidized", rb, fi)
     profs = [first] + list(profiles_along(prob, depths[1:], first, "fluidized", fi))
     values = np.array([p.rho_at(s_lev * p.h) for p in profs])
@@ -79,7 +96,7 @@ def initial_state(problem: AvalancheProblem, h_bed=None, height=5.0, width=20.0,
     ``"jammed"`` (rho = 1 everywhere).
     """
     ref = problem.ref
-    fi = FirstIntegral(problem.slope, problem.material, problem.scales)
+    fi = first_integral(problem.slope, problem.material, problem.scales)
     hs, _ = fi.fold()
     h_bed = hs if h_bed is None else float(h_bed)
     center = 0.25 * ref.L if center is None else float(center)
@@ -89,5 +106,5 @@ def initial_state(problem: AvalancheProblem, h_bed=None, height=5.0, width=20.0,
     elif rho == "jammed":
         r = np.ones((ref.ncol, ref.nlev))
     else:
-        raise ValueError(f"unknown initial rho {rho!r}; valid: 'profile', 'jammed'")
+        raise ParameterError(f"unknown initial rho {rho!r}; valid: 'profile', 'jammed'")
     return AvalancheState(t0, r.ravel(), h)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import skfem as fem
 
-from ..assembly import Assembler
+from ..fem.assembly import Assembler
 
 __all__ = ["ReferenceMesh", "structured_mesh", "load_reference_mesh", "MeshError", "ThicknessMesh"]
 

@@ -3,7 +3,7 @@ r"""The coupled (rho, h) avalanche problem on the moving domain (Sec. V).
 Unknowns :math:`\rho(x, z, t)` on :math:`0 < z < h(x, t)`, periodic in ``x``,
 and :math:`h(x, t)`.  In units of the grain (lengths ``d``, times
 :math:`\sqrt{d/g}`), with :math:`T = \tau\sqrt{g/d}` and
-:math:`\lambda = l/d` (:class:`~pft_fem.material.Scales`):
+:math:`\lambda = l/d` (:class:`~pft_fem.params.Scales`):
 
 .. math::
     T(\partial_t\rho + \mathbf v\cdot\nabla\rho) = \lambda^2\nabla^2\rho
@@ -51,6 +51,10 @@ and for ``h`` on the periodic 1-D mesh,
 :math:`\int \dot h\,\phi - J\,\phi_x\,dx = 0`, which conserves
 :math:`\int h\,dx` exactly.
 
+The pointwise terms of both weak forms and of their Jacobians are the pure
+functions of :mod:`pft_fem.fem.forms.avalanche`; this module supplies the
+geometry, the column velocity and the assembly.
+
 **Coupled Jacobian.**  :meth:`AvalancheProblem.coupled_jacobian` is the
 Jacobian of both residuals with respect to (rho, h) except for the
 dependence of the velocity on rho (a column integral, which would fill the
@@ -79,18 +83,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..laws import (
-    reaction,
-    reaction_derivative,
-    stress_partition,
-    stress_partition_derivative,
-    transition_ddelta,
-)
-from ..material import Material, Scales, check_slope
+from ..fem import set_dirichlet_rows
+from ..fem.forms import avalanche as forms
+from ..fem.forms.avalanche import Fields
+from ..laws import stress_partition, stress_partition_derivative
+from ..params import Material, Scales, check_slope
 from .columns import ColumnWeights
 from .mesh import ReferenceMesh
 
-__all__ = ["AvalancheState", "AvalancheProblem", "StepContext", "Prescribed"]
+__all__ = ["AvalancheState", "AvalancheProblem", "StepContext", "Prescribed", "Fields"]
 
 
 @dataclass
@@ -116,6 +117,10 @@ class StepContext:
     b_h: np.ndarray
     cache: dict = field(default_factory=dict, repr=False)  # fixed within the step
 
+    @property
+    def rate(self) -> float:
+        return self.a0 / self.dt
+
     def at_quadrature(self, name, asm, dofs):
         """``asm.values(dofs)`` of a history term, computed once per step."""
         if name not in self.cache:
@@ -137,21 +142,6 @@ class Prescribed:
     source: object = None
 
 
-@dataclass
-class Fields:
-    """Everything the rho equation needs at the quadrature points."""
-
-    h: np.ndarray
-    hx: np.ndarray
-    hdot: np.ndarray
-    delta: np.ndarray
-    vx: np.ndarray
-    W: np.ndarray
-    rho_hist: np.ndarray  # b_rho at the quadrature points
-    source: np.ndarray | None = None
-    extra: dict = field(default_factory=dict)
-
-
 class AvalancheProblem:
     """Spatial discretization of Eqs. (29)-(31) on a :class:`ReferenceMesh`."""
 
@@ -170,7 +160,30 @@ class AvalancheProblem:
         self.prescribed = prescribed or Prescribed()
         self.weights = ColumnWeights(ref.s_lev, ref.degree)
         self.velocity_jacobian = velocity_jacobian
-        # sparsity of the per-column velocity blocks (dof = c * nlev + k)
+        self._velocity_blocks()
+        asm = ref.asm
+        self.asm = asm
+        self._bed_rows = asm.row_positions(ref.bed)
+        # thickness mesh
+        th = ref.thickness
+        self.th = th
+        self.hasm = th.asm
+        self.Mh = self.hasm.matrix(mass=1.0).tocsc()
+        lumped = np.asarray(self.Mh.sum(axis=1)).ravel()
+        B = self.hasm.matrix(advection=np.ones((1,) + self.hasm.dx.shape))  # int phi_i dphi_j
+        self.slope_op = (sp.diags(1.0 / lumped) @ B).tocsr()  # h -> nodal dh/dx (lumped L2)
+        N, nc = ref.N, ref.ncol
+        self.S = sp.csr_matrix((np.ones(N), (np.arange(N), ref.col)), shape=(N, nc))
+        mask = np.ones(N)
+        mask[ref.bed] = 0.0
+        self._interior_rows = sp.diags(mask)
+        self.col_of_dof = ref.col
+        self.s_q = ref.s_q
+        self.x_hq = np.asarray(self.hasm.basis.global_coordinates())[0]
+
+    def _velocity_blocks(self):
+        """Sparsity of the per-column velocity blocks (dof = c * nlev + k)."""
+        ref = self.ref
         Qm, Pm = self.weights.Q, self.weights.Psi
         kk, kp = np.nonzero((Qm != 0) | (Pm != 0))
         nl = ref.nlev
@@ -180,34 +193,6 @@ class AvalancheProblem:
         self._vb_Q = np.tile(Qm[kk, kp], ref.ncol)
         self._vb_P = np.tile(Pm[kk, kp], ref.ncol)
         self._vb_c = cc
-        asm = ref.asm
-        self.asm = asm
-        # Dirichlet rows (bed) in the CSR pattern
-        pos = []
-        diag = []
-        for r in ref.bed:
-            a, b = asm._indptr[r], asm._indptr[r + 1]
-            pos.append(np.arange(a, b))
-            diag.append(a + int(np.nonzero(asm._indices[a:b] == r)[0][0]))
-        self._bed_pos = np.concatenate(pos)
-        self._bed_diag = np.array(diag)
-        # thickness mesh
-        th = ref.thickness
-        self.th = th
-        self.hasm = th.asm
-        self.Mh = self.hasm.matrix(mass=1.0).tocsc()
-        lumped = np.asarray(self.Mh.sum(axis=1)).ravel()
-        B = self.hasm.matrix(advection=np.ones((1,) + self.hasm.dx.shape))  # int phi_i dphi_j
-        self.slope_op = sp.diags(1.0 / lumped) @ B  # h -> nodal slope dh/dx (lumped L2)
-        self.slope_op = self.slope_op.tocsr()
-        N, nc = ref.N, ref.ncol
-        self.S = sp.csr_matrix((np.ones(N), (np.arange(N), ref.col)), shape=(N, nc))
-        mask = np.ones(N)
-        mask[ref.bed] = 0.0
-        self._interior_rows = sp.diags(mask)
-        self.col_of_dof = ref.col
-        self.s_q = ref.s_q
-        self.x_hq = np.asarray(self.hasm.basis.global_coordinates())[0]
 
     # -- thickness-related fields --------------------------------------------
     def to_dofs(self, col_values):
@@ -232,30 +217,22 @@ class AvalancheProblem:
         return vx.ravel(), psi.ravel()  # grid is column-major: dof = c * nlev + k
 
     def flux_at_quadrature(self, h, Ihat_col):
-        """``J``, ``dJ/dh``, ``dJ/dh_x`` at the quadrature points of the thickness mesh."""
-        hq = self.hasm.values(h)
-        hxq = self.hasm.gradient(h, 0)
-        Iq = self.hasm.values(Ihat_col)
-        hq_pos = np.maximum(hq, 0.0)
-        delta = self.slope - hxq
-        base = self.C / self.slope * Iq
-        J = base * delta * hq_pos**2.5
-        dJ_dh = base * delta * 2.5 * hq_pos**1.5
-        dJ_dhx = -base * hq_pos**2.5
-        return J, dJ_dh, dJ_dhx
+        """``J``, ``dJ/dh``, ``dJ/dh_x``, ``dJ/dI`` at the quadrature points of the
+        thickness mesh."""
+        return forms.flux(self.hasm.values(h), self.hasm.gradient(h, 0),
+                          self.hasm.values(Ihat_col), self.C, self.slope)
 
     # -- the thickness equation ------------------------------------------------
     def h_residual(self, h, ctx: StepContext, Ihat_col):
-        J, _, _ = self.flux_at_quadrature(h, Ihat_col)
+        J = self.flux_at_quadrature(h, Ihat_col)[0]
         hbq = ctx.at_quadrature("b_h_1d", self.hasm, ctx.b_h)
         hdot = (ctx.a0 * self.hasm.values(h) + hbq) / ctx.dt
-        return self.hasm.vector(value=hdot, grad=-J[None])
+        val, grd = forms.h_residual(hdot, J, None)
+        return self.hasm.vector(value=val, grad=grd[None])
 
     def h_jacobian(self, h, ctx: StepContext, Ihat_col):
-        _, dJh, dJhx = self.flux_at_quadrature(h, Ihat_col)
-        # d/dh of -int J phi_x:  -int (dJ/dh) psi_j phi_i,x  - int (dJ/dhx) psi_j,x phi_i,x
-        adv_T = self.hasm.matrix(advection=-dJh[None]).T  # int phi_j (-dJh) dphi_i
-        return (self.hasm.matrix(mass=ctx.a0 / ctx.dt, diffusion=-dJhx) + adv_T).tocsc()
+        _, dJh, dJhx, _ = self.flux_at_quadrature(h, Ihat_col)
+        return self.hasm.matrix(**forms.h_jacobian(ctx.rate, dJh, dJhx)).tocsc()
 
     # -- fields at the 2-D quadrature points ----------------------------------
     def fields(self, rho_cols, h, ctx: StepContext, Q=None, Psi=None) -> Fields:
@@ -267,12 +244,9 @@ class AvalancheProblem:
         pre = self.prescribed
         sq = self.s_q
         if pre.thickness is not None:
-            hq, hxq, htq = pre.thickness(self.ref.x_q, ctx.t)
-            hq = np.broadcast_to(hq, sq.shape)
-            hxq = np.broadcast_to(hxq, sq.shape)
-            htq = np.broadcast_to(htq, sq.shape)
+            hq, hxq, htq = (np.broadcast_to(a, sq.shape)
+                            for a in pre.thickness(self.ref.x_q, ctx.t))
             delta_q = self.slope - hxq
-            h_dof = None
         else:
             h_dof = self.to_dofs(h)
             hq = asm.values(h_dof)
@@ -288,102 +262,81 @@ class AvalancheProblem:
         else:
             vx_dofs, psi_dofs = self.velocity_dofs(Q, Psi, h, delta_col)
             vxq = asm.values(vx_dofs)
-            psix = asm.gradient(psi_dofs, 0)
-            W = -(psix + sq * htq) / hq
+            W = forms.contravariant_velocity(asm.gradient(psi_dofs, 0), sq, htq, hxq, hq)
             extra = {"vx_dofs": vx_dofs, "psi_dofs": psi_dofs, "delta_col": delta_col}
         src = None
         if pre.source is not None:
             src = pre.source(self.ref.x_q, sq * hq, ctx.t)
-        return Fields(hq, hxq, htq, delta_q, vxq, W, ctx.at_quadrature("b_rho", asm, ctx.b_rho),
-                      src, extra)
+        rest = ctx.at_quadrature("b_rho", asm, ctx.b_rho) / ctx.dt
+        return Fields(hq, hxq, htq, delta_q, vxq, W, sq, ctx.rate, rest, 0.0, src, extra)
 
     # -- the rho equation ---------------------------------------------------------
-    def _diffusion(self, F: Fields):
-        s = self.s_q
-        A11 = F.h
-        A12 = -s * F.hx
-        A22 = (1.0 + (s * F.hx) ** 2) / F.h
-        return A11, A12, A22
-
     def rho_residual(self, rho, F: Fields, ctx: StepContext):
         asm = self.asm
         r = asm.values(rho)
-        gr = asm.gradients(rho)
-        rdot = (ctx.a0 * r + F.rho_hist) / ctx.dt
-        g = reaction(r, F.delta, self.material)
-        val = F.h * (self.T * (rdot + F.vx * gr[0] + F.W * gr[1]) + g)
-        if F.source is not None:
-            val = val - F.h * F.source
-        A11, A12, A22 = self._diffusion(F)
-        g0 = self.lam2 * (A11 * gr[0] + A12 * gr[1])
-        g1 = self.lam2 * (A12 * gr[0] + A22 * gr[1])
-        R = asm.vector(value=val, grad=np.stack([g0, g1]))
+        rx, rs = asm.gradients(rho)
+        val, grd = forms.rho_residual(r, rx, rs, F, self.material, self.T, self.lam2)
+        R = asm.vector(value=val, grad=np.stack(grd))
         R[self.ref.bed] = rho[self.ref.bed] - 1.0
         return R
 
     def rho_jacobian(self, rho, F: Fields, ctx: StepContext) -> sp.csr_matrix:
-        r = self.asm.values(rho)
-        mass = F.h * (self.T * ctx.a0 / ctx.dt + reaction_derivative(r, F.delta, self.material))
-        adv = self.T * F.h * np.stack([F.vx, F.W])
-        A11, A12, A22 = self._diffusion(F)
-        D = self.lam2 * np.array([[A11, A12], [A12, A22]])
-        J = self.asm.matrix(mass=mass, advection=adv, diffusion=D)
-        J.data[self._bed_pos] = 0.0
-        J.data[self._bed_diag] = 1.0
-        return J
+        terms = forms.rho_jacobian_rho(self.asm.values(rho), F, self.material, self.T, self.lam2)
+        return set_dirichlet_rows(self.asm.matrix(**terms), self._bed_rows)
 
-    def coupled_jacobian(self, rho, h, F: Fields, ctx: StepContext, Ihat) -> sp.csc_matrix:
-        """Jacobian of ``[R_rho; R_h]`` with respect to ``[rho; h]`` (velocity's
-        dependence on rho lagged; see the module docstring)."""
-        asm, m = self.asm, self.material
-        T, lam2, s = self.T, self.lam2, self.s_q
+    def _velocity_rho_blocks(self, rho, h, dcol):
+        """``d(v_x)/d(rho)`` and ``d(psi)/d(rho)``: per-column blocks of the column
+        integrals (sparse ``N x N``)."""
+        qd = stress_partition_derivative(rho, self.material.u)
+        fac = self.C * dcol / self.slope
+        fv = (fac * h**1.5)[self._vb_c] * self._vb_Q * qd[self._vb_cols]
+        fp = (fac * h**2.5)[self._vb_c] * self._vb_P * qd[self._vb_cols]
+        N = self.ref.N
+        Bv = sp.csr_matrix((fv, (self._vb_rows, self._vb_cols)), shape=(N, N))
+        Bp = sp.csr_matrix((fp, (self._vb_rows, self._vb_cols)), shape=(N, N))
+        return Bv, Bp
+
+    def _rho_h_block(self, rho, h, F: Fields, Jrr):
+        """``dR_rho/dh`` (and ``Jrr`` with the velocity's rho-dependence if exact)."""
+        asm, m, T = self.asm, self.material, self.T
         r = asm.values(rho)
         rx, rs = asm.gradients(rho)
-        hq, hx = F.h, F.hx
-        Jrr = self.rho_jacobian(rho, F, ctx)
-        rdot = (ctx.a0 * r + F.rho_hist) / ctx.dt
-        # the h field (value and x-derivative) and the mesh velocity
-        c_h = T * (rdot + F.vx * rx) + reaction(r, F.delta, m) - T * s * rs * ctx.a0 / ctx.dt
-        g_h = lam2 * np.stack([rx, -(1.0 + (s * hx) ** 2) / hq**2 * rs])
-        D_hx = np.zeros((2, 2) + s.shape)
-        D_hx[0, 0] = -lam2 * s * rs
-        D_hx[1, 0] = lam2 * (-s * rx + 2.0 * s * s * hx * rs / hq)
-        K_h = asm.matrix(mass=c_h, test_gradient=g_h, diffusion=D_hx)
-        S, Dop = self.S, self.slope_op
-        SD = S @ Dop
-        Jrh = K_h @ S
-        # local slope in f
-        K_d = asm.matrix(mass=hq * (r - 1.0) * transition_ddelta(r, F.delta, m))
-        Jrh = Jrh - K_d @ SD
+        K_h = asm.matrix(**forms.rho_jacobian_h(r, rx, rs, F, m, T, self.lam2))
+        S = self.S
+        SD = S @ self.slope_op
+        Jrh = K_h @ S - asm.matrix(mass=forms.rho_jacobian_delta(r, F, m)) @ SD
         if "vx_dofs" in F.extra:
             vx_d, psi_d = F.extra["vx_dofs"], F.extra["psi_dofs"]
             dcol = F.extra["delta_col"]
             hd, dd = self.to_dofs(h), self.to_dofs(dcol)
-            K_v = asm.matrix(mass=T * hq * rx)
-            K_p = asm.matrix(advection=np.stack([-T * rs, np.zeros_like(rs)]))
+            kv, kp = forms.rho_jacobian_velocity(rx, rs, F, T)
+            K_v, K_p = asm.matrix(mass=kv), asm.matrix(advection=kp)
             dv = sp.diags(1.5 * vx_d / hd) @ S - sp.diags(vx_d / dd) @ SD
             dp = sp.diags(2.5 * psi_d / hd) @ S - sp.diags(psi_d / dd) @ SD
             Jrh = Jrh + K_v @ dv + K_p @ dp
             if self.velocity_jacobian:
-                # d(velocity)/d(rho): per-column blocks of the column integrals
-                qd = stress_partition_derivative(rho, m.u)
-                fac = self.C * dcol / self.slope
-                fv = (fac * h**1.5)[self._vb_c] * self._vb_Q * qd[self._vb_cols]
-                fp = (fac * h**2.5)[self._vb_c] * self._vb_P * qd[self._vb_cols]
-                N = self.ref.N
-                Bv = sp.csr_matrix((fv, (self._vb_rows, self._vb_cols)), shape=(N, N))
-                Bp = sp.csr_matrix((fp, (self._vb_rows, self._vb_cols)), shape=(N, N))
+                Bv, Bp = self._velocity_rho_blocks(rho, h, dcol)
                 Jrr = Jrr + self._interior_rows @ (K_v @ Bv + K_p @ Bp)
-        Jrh = self._interior_rows @ Jrh  # the bed rows (rho = 1) do not depend on h
-        # thickness equation: through I-hat on rho, and on h itself
+        return self._interior_rows @ Jrh, Jrr  # the bed rows (rho = 1) do not depend on h
+
+    def _h_rho_block(self, rho, h):
+        """``dR_h/drho``: through I-hat of the columns."""
         hq1 = np.maximum(self.hasm.values(h), 0.0)
         delta1 = self.slope - self.hasm.gradient(h, 0)
         dJdI = self.C / self.slope * delta1 * hq1**2.5
         G = self.hasm.matrix(test_gradient=dJdI[None])  # int dJ/dI phi_c dphi_i
-        qp = stress_partition_derivative(rho, m.u) * self.weights.I[self.ref.lev]
+        qp = stress_partition_derivative(rho, self.material.u) * self.weights.I[self.ref.lev]
         Sw = sp.csr_matrix((qp, (self.ref.col, np.arange(self.ref.N))),
                            shape=(self.ref.ncol, self.ref.N))
-        Jhr = -(G @ Sw)
+        return -(G @ Sw)
+
+    def coupled_jacobian(self, rho, h, F: Fields, ctx: StepContext, Ihat) -> sp.csc_matrix:
+        """Jacobian of ``[R_rho; R_h]`` with respect to ``[rho; h]`` (velocity's
+        dependence on rho lagged unless ``velocity_jacobian``; see the module
+        docstring)."""
+        Jrr = self.rho_jacobian(rho, F, ctx)
+        Jrh, Jrr = self._rho_h_block(rho, h, F, Jrr)
+        Jhr = self._h_rho_block(rho, h)
         Jhh = self.h_jacobian(h, ctx, Ihat)
         return sp.bmat([[Jrr, Jrh], [Jhr, Jhh]], format="csc")
 

@@ -38,60 +38,14 @@ import json
 import math
 import os
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 
-from .cases import Case, CaseError, Key, _read_toml, _suggest, register_check, register_kind
-from .cases import validate as validate_case
-from .io import atomic_write
+from .results import RunContext, RunResult, write_csv
+from .schema import Case, CaseError, read_toml
 
-__all__ = ["sweep_points", "run_point", "run_sweep", "point_hash"]
-
-register_kind("sweep", {
-    "sweep": {
-        "base": Key("path", doc="base case file"),
-        "mode": Key("choice", "grid", choices=("grid", "list")),
-        "axes": Key("any", {}, doc="{ 'section.key' = [values] }"),
-        "outputs": Key("any", [], doc="summary keys to collect (default: all numbers)"),
-        "plot_x": Key("str", "", doc="axis of the plot (default: the first axis)"),
-        "plot_y": Key("any", [], doc="outputs to plot (default: outputs)"),
-        "workers": Key("int", 0, 0, 4096, doc="local processes (0: all cores)"),
-        "scheduler": Key("str", "", doc="Dask scheduler address (tcp://host:port)"),
-        "retry_failed": Key("bool", False),
-    },
-})
-
-
-def _check(case: Case):
-    sec = case.section("sweep")
-    axes = sec["axes"]
-    if not isinstance(axes, dict) or not axes:
-        raise CaseError(f"{case.path}: [sweep] axes must be a non-empty table "
-                        "{ 'section.key' = [values] }")
-    n = None
-    for k, v in axes.items():
-        if "." not in k:
-            raise CaseError(f"{case.path}: [sweep] axis {k!r} must be 'section.key'")
-        if not isinstance(v, list) or not v:
-            raise CaseError(f"{case.path}: [sweep] axis {k!r} must be a non-empty list")
-        if sec["mode"] == "list":
-            if n is not None and len(v) != n:
-                raise CaseError(f"{case.path}: [sweep] mode 'list' needs axes of equal length")
-            n = len(v)
-    if not isinstance(sec["outputs"], list):
-        raise CaseError(f"{case.path}: [sweep] outputs must be a list of names")
-    if sec["plot_x"] and sec["plot_x"] not in axes:
-        raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
-                        f"{_suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
-    # every point must be a valid case: check them all now (cheap)
-    for _, raw in sweep_points(case):
-        _point_case(raw, case)
-
-
-register_check("sweep", _check)
-
+__all__ = ["sweep_points", "run_sweep", "point_hash", "flatten_summary"]
 
 def _set(d, dotted, value):
     parts = dotted.split(".")
@@ -106,7 +60,7 @@ def sweep_points(case: Case):
     """``[(axis values dict, raw base-case dict with the values set)]``."""
     sec = case.section("sweep")
     base_path = Path(sec["base"])
-    base = _read_toml(base_path)
+    base = read_toml(base_path)
     names = list(sec["axes"])
     if sec["mode"] == "grid":
         combos = list(itertools.product(*[sec["axes"][k] for k in names]))
@@ -122,16 +76,6 @@ def sweep_points(case: Case):
     return out
 
 
-def _point_case(raw, sweep_case: Case) -> Case:
-    base_path = Path(sweep_case.section("sweep")["base"])
-    kind, data = validate_case(copy.deepcopy(raw), f"{base_path} (sweep point)", base_path.parent)
-    c = Case(kind, data, base_path)
-    from .cases import check_parameters
-
-    check_parameters(c)
-    return c
-
-
 def point_hash(raw) -> str:
     """Hash of a point's resolved case (output-only settings excluded)."""
     d = copy.deepcopy(raw)
@@ -140,12 +84,12 @@ def point_hash(raw) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _flatten(summary, prefix=""):
+def flatten_summary(summary, prefix=""):
     out = {}
     for k, v in summary.items():
         key = f"{prefix}{k}"
         if isinstance(v, dict):
-            out.update(_flatten(v, key + "."))
+            out.update(flatten_summary(v, key + "."))
         elif isinstance(v, (bool, np.bool_)):
             out[key] = bool(v)
         elif isinstance(v, (int, float, np.integer, np.floating)):
@@ -153,42 +97,6 @@ def _flatten(summary, prefix=""):
         elif isinstance(v, str):
             out[key] = v
     return out
-
-
-def run_point(raw: dict, base_path: str, folder: str) -> dict:
-    """Run one sweep point (in a worker process); returns its result row.
-
-    Never raises: a failure is returned as ``{"error": ...}``."""
-    from .cases import check_parameters
-    from .drivers import run_case
-    from .threads import keep_freed_memory, limit_blas_threads
-
-    limiter = limit_blas_threads()  # one BLAS thread per point (see pft_fem.threads)
-    keep_freed_memory()
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    try:
-        kind, data = validate_case(copy.deepcopy(raw), f"{base_path} (sweep point)",
-                                   Path(base_path).parent)
-        case = Case(kind, data, Path(base_path))
-        check_parameters(case)
-        opts = {"resume": True} if kind == "avalanche" else {}
-        res = run_case(case, folder, None, **opts)
-        summary = _flatten(res.summary)
-        if "status" in summary:  # a run's own status (e.g. "stationary") is an output
-            summary["run_status"] = summary.pop("status")
-        row = {**summary, "status": "ok", "error": ""}
-    except Exception as e:  # the sweep goes on; the row says what happened
-        row = {"status": "failed", "error": f"{type(e).__name__}: {e}",
-               "traceback": traceback.format_exc(limit=5)}
-    finally:
-        if limiter is not None:  # a point run in the caller's process leaves it as it was
-            limiter.restore_original_limits()
-    row["wall_seconds_point"] = time.perf_counter() - t0
-    with atomic_write(folder / "result.json", "w") as fh:
-        json.dump(row, fh, default=float)
-    return row
 
 
 def _upgrade_row(row: dict) -> dict:
@@ -202,7 +110,7 @@ def _upgrade_row(row: dict) -> dict:
     return row
 
 
-def _execute(jobs, base_path, scheduler, workers):
+def _execute(jobs, base_path, scheduler, workers, run_point):
     """Run ``jobs`` and yield ``(index, axis values, hash, row)`` as they finish: on a
     Dask scheduler, in a local process pool, or in this process (one worker)."""
     if not jobs:
@@ -230,10 +138,10 @@ def _execute(jobs, base_path, scheduler, workers):
             yield (*futs[fut][:2], futs[fut][2], fut.result())
 
 
-def run_sweep(case: Case, out: Path, progress=None, scheduler: str | None = None,
-              workers: int | None = None):
-    """Run (or resume) a sweep case; returns a :class:`~pft_fem.drivers.RunResult`."""
-    from .drivers import RunResult, write_csv
+def run_sweep(case: Case, out: Path, context: RunContext) -> RunResult:
+    """Run (or resume) a sweep case; ``context.run_point`` runs one point."""
+    progress = context.progress
+    scheduler, workers = context.scheduler, context.workers
 
     sec = case.section("sweep")
     out = Path(out)
@@ -268,7 +176,7 @@ def run_sweep(case: Case, out: Path, progress=None, scheduler: str | None = None
     tick()
     scheduler = scheduler or sec["scheduler"] or None
     nw = min(workers or sec["workers"] or os.cpu_count() or 1, max(len(jobs), 1))
-    for i, vals, h, row in _execute(jobs, base_path, scheduler, nw):
+    for i, vals, h, row in _execute(jobs, base_path, scheduler, nw, context.run_point):
         rows[i] = (vals, h, row)
         done += 1
         failed += row.get("status") != "ok"
@@ -300,7 +208,7 @@ def run_sweep(case: Case, out: Path, progress=None, scheduler: str | None = None
 
 
 def _plot(path, axes, px, py, rows, title):
-    from .plots import new_figure, save
+    from ..plots.common import new_figure, save
 
     numeric = [o for o in py if any(isinstance(r.get(o), float) for _, _, r in rows)]
     if not numeric:

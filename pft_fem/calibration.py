@@ -45,15 +45,15 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from .material import Material, angle_from_slope, slope_from_angle
-from .stability import FirstIntegral, delta_stop, h_start
+from .params import Material, ParameterError, angle_from_slope, slope_from_angle
+from .steady.stability import delta_stop, first_integral, h_start
 
 __all__ = ["DataError", "Dataset", "load_dataset", "calibrate", "CalibrationResult",
-           "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS"]
+           "dataset_residuals", "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS"]
 
-PARAMETERS = ("rho_star", "A", "delta0", "u", "mu0")
-DEFAULT_BOUNDS = {"rho_star": (0.05, 0.95), "A": (0.1, 100.0), "delta0": (0.0, 2.0),
-                  "u": (0.02, 10.0), "mu0": (0.01, 50.0)}
+PARAMETERS = tuple(Material.specs())
+#: the search interval of each parameter, declared with the parameter (:mod:`pft_fem.params`)
+DEFAULT_BOUNDS = {name: spec.fit for name, (spec, _) in Material.specs().items()}
 DATA_KINDS = {
     "stability": ({"h_stop", "h_start"}, {"sigma_h_stop", "sigma_h_start"}),
     "flow_rule": ({"h_over_h_stop", "froude"}, {"sigma"}),
@@ -99,17 +99,8 @@ def _parse_float(path, line, col, text, allow_empty):
     return v
 
 
-def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
-    """Read and validate one measurement CSV of ``kind`` (see the module docstring).
-
-    ``material`` (the starting parameters) is used to refuse ``h_stop`` data
-    below its :math:`\\delta_{stop}`."""
-    path = Path(path)
-    if kind not in DATA_KINDS:
-        raise DataError(f"{path}: unknown data kind {kind!r}; valid kinds: "
-                        f"{', '.join(DATA_KINDS)}")
-    if not path.exists():
-        raise DataError(f"data file not found: {path}")
+def _read_rows(path: Path, kind: str):
+    """Header and data rows of a measurement CSV, with their line numbers."""
     with open(path, newline="") as fh:
         rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh))
                 if r and not r[0].lstrip().startswith("#") and any(x.strip() for x in r)]
@@ -135,9 +126,15 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
     if extra:
         raise DataError(f"{path}, line {hline}: unknown column {extra[0]!r}; valid columns for "
                         f"{kind!r}: {', '.join(sorted(allowed))}")
+    return header, rows[1:]
+
+
+def _columns(path, kind, header, rows):
+    """Numeric columns (NaN for empty optional stability entries) and line numbers."""
+    need, optional = DATA_KINDS[kind]
     cols = {h: [] for h in header}
     lines = []
-    for ln, r in rows[1:]:
+    for ln, r in rows:
         if len(r) != len(header):
             raise DataError(f"{path}, line {ln}: {len(r)} fields, the header has {len(header)}")
         for h, x in zip(header, r, strict=True):
@@ -146,25 +143,28 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
         lines.append(ln)
     if not lines:
         raise DataError(f"{path}: no data rows")
-    cols = {h: np.array(v) for h, v in cols.items()}
-    lines = np.array(lines)
-    # slopes, and their checks
+    return {h: np.array(v) for h, v in cols.items()}, np.array(lines)
+
+
+def _slopes(path, cols, lines):
+    """The slope of every row (from ``angle_deg`` or ``slope``) and the column it came from."""
     if "angle_deg" in cols:
         a = cols.pop("angle_deg")
         bad = np.nonzero((a <= 0) | (a >= 90))[0]
         if bad.size:
             raise DataError(f"{path}, line {lines[bad[0]]}, column 'angle_deg': {a[bad[0]]:g} is "
                             "out of range (0, 90)")
-        slope = np.atleast_1d(slope_from_angle(a))
         cols.pop("slope", None)
-        scol = "angle_deg"
-    else:
-        slope = cols.pop("slope")
-        bad = np.nonzero(slope <= 0)[0]
-        if bad.size:
-            raise DataError(f"{path}, line {lines[bad[0]]}, column 'slope': {slope[bad[0]]:g} must "
-                            "be > 0")
-        scol = "slope"
+        return np.atleast_1d(slope_from_angle(a)), "angle_deg"
+    slope = cols.pop("slope")
+    bad = np.nonzero(slope <= 0)[0]
+    if bad.size:
+        raise DataError(f"{path}, line {lines[bad[0]]}, column 'slope': {slope[bad[0]]:g} must "
+                        "be > 0")
+    return slope, "slope"
+
+
+def _check_values(path, kind, cols, lines, slope, scol, material):
     for name in ("h_stop", "h_start", "static_layer", "sigma", "sigma_h_stop",
                  "sigma_h_start", "froude", "velocity_ratio"):
         if name in cols:
@@ -190,6 +190,23 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
                 f"{angle_from_slope(slope[i]):.4g} deg, below delta_stop = "
                 f"{angle_from_slope(ds):.4g} deg of the starting parameters, where no steady "
                 "flow exists; choose starting values with a smaller delta_stop or drop the row")
+
+
+def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
+    """Read and validate one measurement CSV of ``kind`` (see the module docstring).
+
+    ``material`` (the starting parameters) is used to refuse ``h_stop`` data
+    below its :math:`\\delta_{stop}`."""
+    path = Path(path)
+    if kind not in DATA_KINDS:
+        raise DataError(f"{path}: unknown data kind {kind!r}; valid kinds: "
+                        f"{', '.join(DATA_KINDS)}")
+    if not path.exists():
+        raise DataError(f"data file not found: {path}")
+    header, rows = _read_rows(path, kind)
+    cols, lines = _columns(path, kind, header, rows)
+    slope, scol = _slopes(path, cols, lines)
+    _check_values(path, kind, cols, lines, slope, scol, material)
     if kind == "stability":
         for name in ("h_stop", "h_start"):
             if name not in cols:
@@ -202,10 +219,10 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
 def _model(ds: Dataset, m: Material):
     """Model values (same layout as the data) for one data set."""
     if ds.kind == "stability":
-        inv_stop = np.array([1.0 / FirstIntegral(s, m).fold()[0] for s in ds.slope])
+        inv_stop = np.array([1.0 / first_integral(s, m).fold()[0] for s in ds.slope])
         inv_start = 1.0 / np.atleast_1d(h_start(ds.slope, m))
         return {"inv_h_stop": inv_stop, "inv_h_start": inv_start}
-    from .chute import flow_rule
+    from .steady.chute import flow_rule
 
     out = np.full(len(ds), np.nan)
     ratios = ds.columns.get("h_over_h_stop", np.full(len(ds), 1.5))
@@ -213,7 +230,7 @@ def _model(ds: Dataset, m: Material):
            "static_layer": "static_layer"}[ds.kind]
     for s in np.unique(ds.slope):
         idx = np.nonzero(ds.slope == s)[0]
-        if not FirstIntegral(s, m).flows:
+        if not first_integral(s, m).flows:
             out[idx] = 0.0 if key != "static_layer" else 0.0
             continue
         fr = flow_rule([s], ratios[idx], m, keep_profiles=False)
@@ -224,7 +241,7 @@ def _model(ds: Dataset, m: Material):
     return {key: out}
 
 
-def _residuals(ds: Dataset, m: Material):
+def dataset_residuals(ds: Dataset, m: Material):
     mod = _model(ds, m)
     if ds.kind == "stability":
         res = []
@@ -308,36 +325,23 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     """
     datasets = [data] if isinstance(data, Dataset) else list(data)
     if not datasets:
-        raise ValueError("no data to calibrate against")
+        raise ParameterError("no data to calibrate against")
     m0 = material or Material()
     free = tuple(free)
-    unknown = [p for p in free if p not in PARAMETERS]
-    if unknown or not free or len(set(free)) != len(free):
-        raise ValueError(f"free parameters must be distinct names among {', '.join(PARAMETERS)}; "
-                         f"got {list(free)}")
-    b = dict(DEFAULT_BOUNDS)
-    b.update(bounds or {})
-    lo = np.array([b[p][0] for p in free], float)
-    hi = np.array([b[p][1] for p in free], float)
-    x0 = np.array([getattr(m0, p) for p in free], float)
-    if np.any(x0 < lo) or np.any(x0 > hi):
-        raise ValueError("starting values lie outside the bounds: "
-                         + ", ".join(f"{p} = {v:g} not in [{a:g}, {c:g}]" for p, v, a, c in
-                                     zip(free, x0, lo, hi, strict=True) if not a <= v <= c))
+    lo, hi, x0 = _search_box(free, m0, bounds)
     scale = np.maximum(np.abs(x0), 1e-3)
 
     def mat(x):
         return m0.replace(**{p: float(v) for p, v in zip(free, x, strict=True)})
 
     def fun(y):
-        x = y * scale
         try:
-            m = mat(x)
+            m = mat(y * scale)
         except ValueError:
             return np.full(nres, 1e6)
-        return np.concatenate([_residuals(d, m) for d in datasets])
+        return np.concatenate([dataset_residuals(d, m) for d in datasets])
 
-    nres = len(np.concatenate([_residuals(d, m0) for d in datasets]))
+    nres = len(np.concatenate([dataset_residuals(d, m0) for d in datasets]))
     res = least_squares(fun, x0 / scale, bounds=(lo / scale, hi / scale), loss=loss,
                         f_scale=f_scale, xtol=tol, ftol=tol, gtol=tol, max_nfev=max_nfev,
                         x_scale="jac", diff_step=1e-7)
@@ -345,31 +349,13 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     J = res.jac / scale[None, :]  # d r / d x
     dof = max(nres - len(free), 1)
     s2 = 1.0 if absolute_sigma else float(2.0 * res.cost / dof)
-    # identifiability from the singular values of the column-scaled Jacobian
-    Js = J * np.maximum(np.abs(x), 1e-3)[None, :]
-    U, sv, Vt = np.linalg.svd(Js, full_matrices=False)
-    rel = sv / sv[0] if sv[0] > 0 else np.zeros_like(sv)
-    undetermined = []
-    for k in np.nonzero(rel < 1e-6)[0]:
-        v = np.abs(Vt[k])
-        for i in np.nonzero(v > 0.3)[0]:
-            if free[i] not in undetermined:
-                undetermined.append(free[i])
-    ok = [i for i, p in enumerate(free) if p not in undetermined]
-    cov = np.full((len(free), len(free)), np.nan)
-    if ok:
-        Jo = J[:, ok]
-        cov_ok = np.linalg.pinv(Jo.T @ Jo) * s2
-        for a, i in enumerate(ok):
-            for c, j in enumerate(ok):
-                cov[i, j] = cov_ok[a, c]
-    err = np.sqrt(np.abs(np.diag(cov)))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = cov / np.outer(err, err)
+    undetermined, sv = _undetermined(J, x, free)
+    cov, err, corr = _covariance(J, [i for i, p in enumerate(free) if p not in undetermined],
+                                 s2, len(free))
     m = mat(x)
     resid, rms = {}, {}
     for d in datasets:
-        r = _residuals(d, m)
+        r = dataset_residuals(d, m)
         key = f"{d.kind}: {Path(d.source).name}"
         resid[key] = r
         rms[key] = float(np.sqrt(np.mean(r**2)))
@@ -382,127 +368,51 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
         success=bool(res.success), message=str(res.message), start=m0, datasets=datasets)
 
 
-# -- the ``calibrate`` case kind --------------------------------------------------------
-
-def _register():
-    from .cases import Key, register_check, register_kind
-
-    register_kind("calibrate", {
-        "calibrate": {
-            "free": Key("any", ["A", "delta0"], doc="parameters to fit"),
-            "bounds": Key("any", {}, doc="{name = [low, high]}"),
-            "loss": Key("choice", "linear", choices=("linear", "soft_l1", "huber", "cauchy",
-                                                     "arctan")),
-            "f_scale": Key("float", 1.0, 0.0, math.inf, True, True),
-            "absolute_sigma": Key("bool", False),
-            "data": Key("any", [], doc="[[calibrate.data]] tables: file, kind"),
-        },
-    })
-    register_check("calibrate", _check_case)
-
-
-def _check_case(case):
-    from .cases import CaseError, _suggest
-
-    sec = case.section("calibrate")
-    free = sec["free"]
-    if not isinstance(free, list) or not free or not all(isinstance(p, str) for p in free):
-        raise CaseError(f"{case.path}: [calibrate] free must be a list of parameter names")
-    for p in free:
-        if p not in PARAMETERS:
-            raise CaseError(f"{case.path}: [calibrate] free: unknown parameter {p!r}"
-                            f"{_suggest(p, PARAMETERS)}; valid: {', '.join(PARAMETERS)}")
-    bounds = sec["bounds"]
-    if not isinstance(bounds, dict):
-        raise CaseError(f"{case.path}: [calibrate] bounds must be a table {{name = [low, high]}}")
-    for p, v in bounds.items():
-        if p not in PARAMETERS:
-            raise CaseError(f"{case.path}: [calibrate.bounds] unknown parameter {p!r}"
-                            f"{_suggest(p, PARAMETERS)}; valid: {', '.join(PARAMETERS)}")
-        if (not isinstance(v, list) or len(v) != 2 or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
-                or not v[0] < v[1]):
-            raise CaseError(f"{case.path}: [calibrate.bounds] {p} must be [low, high] with "
-                            f"low < high, got {v!r}")
-    data = sec["data"]
-    if not isinstance(data, list) or not data:
-        raise CaseError(f"{case.path}: [calibrate] needs at least one [[calibrate.data]] table "
-                        "with 'file' and 'kind'")
-    for i, d in enumerate(data):
-        if not isinstance(d, dict):
-            raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1} must be a table")
-        for k in d:
-            if k not in ("file", "kind"):
-                raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: unknown key {k!r}"
-                                f"{_suggest(k, ('file', 'kind'))}; valid keys: file, kind")
-        if "file" not in d or "kind" not in d:
-            raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1} needs 'file' and 'kind'")
-        if d["kind"] not in DATA_KINDS:
-            raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: kind {d['kind']!r} is not "
-                            f"valid{_suggest(str(d['kind']), DATA_KINDS)}; valid kinds: "
-                            f"{', '.join(DATA_KINDS)}")
-        p = Path(d["file"])
-        if not p.is_absolute() and case.path is not None:
-            p = case.path.parent / p
-        if not p.exists():
-            raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: file not found: {p}")
+def _search_box(free, m0: Material, bounds):
+    """Bounds and start of the free parameters (validated)."""
+    unknown = [p for p in free if p not in PARAMETERS]
+    if unknown or not free or len(set(free)) != len(free):
+        raise ParameterError(f"free parameters must be distinct names among "
+                             f"{', '.join(PARAMETERS)}; got {list(free)}")
+    b = dict(DEFAULT_BOUNDS)
+    b.update(bounds or {})
+    lo = np.array([b[p][0] for p in free], float)
+    hi = np.array([b[p][1] for p in free], float)
+    x0 = np.array([getattr(m0, p) for p in free], float)
+    if np.any(x0 < lo) or np.any(x0 > hi):
+        raise ParameterError("starting values lie outside the bounds: " + ", ".join(
+            f"{p} = {v:g} not in [{a:g}, {c:g}]"
+            for p, v, a, c in zip(free, x0, lo, hi, strict=True) if not a <= v <= c))
+    return lo, hi, x0
 
 
-def run_calibration_case(case, out, progress=None):
-    """Driver of the ``calibrate`` kind: fit, report, fitted TOML, plots."""
-    import tomli_w
-
-    from .cases import CaseError
-    from .drivers import RunResult, write_csv
-    from .io import atomic_write
-
-    sec = case.section("calibrate")
-    m0 = case.material()
-    datasets = []
-    for d in sec["data"]:
-        p = Path(d["file"])
-        if not p.is_absolute() and case.path is not None:
-            p = case.path.parent / p
-        try:
-            datasets.append(load_dataset(p, d["kind"], m0))
-        except DataError as e:
-            raise CaseError(str(e)) from None
-    bounds = {k: tuple(v) for k, v in sec["bounds"].items()}
-    try:
-        res = calibrate(datasets, free=sec["free"], material=m0, bounds=bounds, loss=sec["loss"],
-                        f_scale=sec["f_scale"], absolute_sigma=sec["absolute_sigma"])
-    except ValueError as e:
-        raise CaseError(f"{case.path}: {e}") from None
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    files = [write_csv(out / "calibration.csv", ["parameter", "value", "stderr", "determined",
-                                                 "start"],
-                       [[p, res.values[p], res.stderr[p], p not in res.undetermined,
-                         getattr(m0, p)] for p in res.free])]
-    files.append(write_csv(out / "correlation.csv", ["parameter", *res.free],
-                           [[p, *map(float, res.correlation[i])] for i, p in
-                            enumerate(res.free)]))
-    rows = []
-    for d in datasets:
-        r = _residuals(d, res.material)
-        lines = d.lines if d.kind != "stability" else np.concatenate(
-            [d.lines[np.isfinite(d.columns["h_stop"])], d.lines[np.isfinite(d.columns["h_start"])]])
-        for ln, x in zip(lines, r, strict=True):
-            rows.append([Path(d.source).name, d.kind, int(ln), float(x)])
-    files.append(write_csv(out / "residuals.csv", ["file", "kind", "line", "residual"], rows))
-    toml_path = out / "fitted_material.toml"
-    with atomic_write(toml_path, "w") as fh:
-        fh.write(f"# fitted by pft calibrate from {case.path}\n")
-        fh.write("# include it in a case file:  include = [\"" + toml_path.name + "\"]\n")
-        fh.write(tomli_w.dumps({"material": res.material.as_dict()}))
-    files.append(toml_path)
-    from .calibration_plots import plot_fits
-
-    files.extend(plot_fits(res, out))
-    lines = res.report() + [f"  fitted [material] block written to {toml_path}"]
-    summary = {"values": res.values, "stderr": res.stderr, "undetermined": res.undetermined,
-               "cost": res.cost}
-    return RunResult("calibrate", out, files, lines, summary, res)
+def _undetermined(J, x, free):
+    """Parameters along directions with relative singular values below 1e-6 of the
+    column-scaled Jacobian (all of them when there are fewer residuals than
+    parameters)."""
+    Js = J * np.maximum(np.abs(x), 1e-3)[None, :]
+    _, sv, Vt = np.linalg.svd(Js, full_matrices=True)
+    rel = np.zeros(len(free))
+    rel[: len(sv)] = sv / sv[0] if sv.size and sv[0] > 0 else 0.0
+    undetermined = []
+    for k in np.nonzero(rel < 1e-6)[0]:
+        v = np.abs(Vt[k])
+        for i in np.nonzero(v > 0.3)[0]:
+            if free[i] not in undetermined:
+                undetermined.append(free[i])
+    return undetermined, sv
 
 
-_register()
+def _covariance(J, ok, s2, n):
+    """Covariance, standard errors and correlations of the determined parameters."""
+    cov = np.full((n, n), np.nan)
+    if ok:
+        Jo = J[:, ok]
+        cov_ok = np.linalg.pinv(Jo.T @ Jo) * s2
+        for a, i in enumerate(ok):
+            for c, j in enumerate(ok):
+                cov[i, j] = cov_ok[a, c]
+    err = np.sqrt(np.abs(np.diag(cov)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(err, err)
+    return cov, err, corr

@@ -4,11 +4,16 @@ A case file has a top-level ``kind`` and sections.  Every problem is
 reported as one :class:`CaseError` whose message names the file, the key and
 what is valid (unknown keys get a suggestion), never a traceback.
 
-Common sections: ``[material]`` (:class:`~pft_fem.material.Material` fields),
-``[scales]`` (``l_over_d``, ``tau``) and ``[fluid_law]`` (``kind = "rigid"``
-or ``"soft"`` with ``alpha``, ``beta``, ``xi``).  A top-level
-``include = ["other.toml"]`` merges other files first (paths relative to the
-including file); keys of the including file win.
+The sections of a kind are declared by its module in :mod:`pft_fem.app.kinds`;
+sections that hold a parameter group of the solvers are *derived* from its
+dataclass (:func:`section_from`): ``[material]`` from
+:class:`~pft_fem.params.Material`, ``[scales]`` from
+:class:`~pft_fem.params.Scales`, ``[fluid_law]`` from
+:class:`~pft_fem.params.SoftGrainLaw` (with ``kind = "rigid"`` or ``"soft"``),
+an avalanche's ``[time]`` from :class:`~pft_fem.params.StepperOptions`, so
+defaults and ranges are written once.  A top-level ``include = ["other.toml"]``
+merges other files first (paths relative to the including file); keys of the
+including file win.
 
 Overrides ``section.key=value`` (the CLI's ``--set``) are applied after
 loading and validated the same way; values are parsed as TOML.
@@ -24,12 +29,16 @@ from typing import Any
 
 import numpy as np
 
+from ..params import Material, ParameterError, Scales, SoftGrainLaw, slope_from_angle
+
 try:  # Python >= 3.11
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["CaseError", "Key", "Case", "load_case", "SCHEMAS", "parse_override", "register_kind"]
+__all__ = ["CaseError", "Key", "Case", "section_from", "COMMON", "TOP", "validate",
+           "read_toml", "parse_override", "apply_override", "one_of", "slope_of", "slopes_of",
+           "suggest"]
 
 
 class CaseError(ValueError):
@@ -57,32 +66,24 @@ class Key:
         return self.default is _REQUIRED
 
 
-def _fl(default=_REQUIRED, low=-math.inf, high=math.inf, low_open=False, high_open=False, doc=""):
-    return Key("float", default, low, high, low_open, high_open, doc=doc)
+def section_from(cls, exclude=(), **extra) -> dict:
+    """The keys of a section derived from a :class:`~pft_fem.params.Parameters`
+    dataclass (its defaults, ranges, choices and docs), plus ``extra`` keys."""
+    out = {}
+    for name, (spec, default) in cls.specs().items():
+        if name in exclude:
+            continue
+        out[name] = Key(spec.kind, default, spec.low, spec.high, spec.low_open,
+                        spec.high_open, spec.choices, spec.doc)
+    out.update(extra)
+    return out
 
 
-def _pos(default=_REQUIRED, doc=""):
-    return Key("float", default, 0.0, math.inf, True, True, doc=doc)
-
-
-MATERIAL = {
-    "rho_star": Key("float", 0.6, 0.0, 1.0, True, True, doc="scale of the roots of f"),
-    "A": _pos(5.5, "stiffness of zeta"),
-    "delta0": Key("float", 0.6, 0.0, math.inf, False, True, doc="slope where zeta = 0"),
-    "u": _pos(2.7, "exponent of q(rho) = (1 - rho)^u"),
-    "mu0": _pos(2.0, "fluid friction coefficient"),
-}
-SCALES = {
-    "l_over_d": _pos(1.0, "order-parameter length over grain diameter"),
-    "tau": _pos(1.0, "relaxation time tau * sqrt(g/d)"),
-}
-FLUID_LAW = {
-    "kind": Key("choice", "rigid", choices=("rigid", "soft"), doc="Eq. 26 or Eq. 19"),
-    "alpha": _pos(1.05),
-    "beta": _pos(2.25),
-    "xi": _pos(1e-4, "inverse grain stiffness 1/k_n"),
-}
-COMMON = {"material": MATERIAL, "scales": SCALES, "fluid_law": FLUID_LAW}
+FLUID_LAW = {"kind": Key("choice", "rigid", choices=("rigid", "soft"),
+                         doc="Eq. 26 (rigid grains) or Eq. 19 (soft grains)"),
+             **section_from(SoftGrainLaw)}
+COMMON = {"material": section_from(Material), "scales": section_from(Scales),
+          "fluid_law": FLUID_LAW}
 
 TOP = {
     "kind": Key("str", doc="case kind"),
@@ -91,53 +92,6 @@ TOP = {
     "include": Key("any", [], doc="files merged before this one"),
     "description": Key("str", ""),
 }
-
-SCHEMAS: dict[str, dict[str, dict[str, Key]]] = {}
-
-
-def register_kind(kind: str, sections: dict[str, dict[str, Key]]):
-    """Register the sections (besides the common ones) of a case kind."""
-    SCHEMAS[kind] = {**COMMON, **sections}
-
-
-register_kind("steady", {
-    "steady": {
-        "slope": _pos(None, "tan(phi); or give angle_deg"),
-        "angle_deg": Key("float", None, 0.0, 90.0, True, True, doc="inclination in degrees"),
-        "h": _pos(None, "depth in grains; or give h_over_h_stop"),
-        "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True),
-        "branch": Key("choice", "fluidized", choices=("fluidized", "weak")),
-        "degree": Key("int", 2, 1, 2),
-        "n_elements": Key("int", 0, 0, 1_000_000, doc="0: automatic"),
-        "eigenvalue": Key("bool", True, doc="compute the leading eigenvalue"),
-    },
-})
-register_kind("stability", {
-    "stability": {
-        "angles_deg": Key("range", None, doc="list or {start, stop, num}"),
-        "slopes": Key("range", None),
-        "method": Key("choice", "quadrature", choices=("quadrature", "continuation")),
-        "check_continuation": Key("int", 0, 0, 10_000,
-                                  doc="also compute the FEM fold at this many angles"),
-        "n_elements": Key("int", 400, 4, 1_000_000),
-        "data": Key("path", "", doc="optional CSV of measurements to overlay"),
-    },
-})
-register_kind("flow_rule", {
-    "flow_rule": {
-        "angles_deg": Key("range", None),
-        "slopes": Key("range", None),
-        "h_over_h_stop": Key("range", None, doc="depths as multiples of h_stop"),
-        "degree": Key("int", 2, 1, 2),
-        "n_elements": Key("int", 0, 0, 1_000_000),
-        "variants": Key("any", [], doc="list of material overrides, one curve set each"),
-        "profiles_angle_deg": Key("float", None, 0.0, 90.0, True, True,
-                                  doc="angle of the velocity-profile plot (Fig. 8)"),
-        "profiles_slope": _pos(None, "slope of the velocity-profile plot (Fig. 8)"),
-        "profiles_h_over_h_stop": Key("range", None),
-        "reference_line": Key("float", 0.8, doc="slope of the dashed Fr = a (h/h_stop - 1)"),
-    },
-})
 
 
 @dataclass
@@ -166,19 +120,13 @@ class Case:
         stem = self.path.stem if self.path else self.kind
         return Path("out") / stem
 
-    def material(self):
-        from .material import Material
-
+    def material(self) -> Material:
         return Material(**self.section("material"))
 
-    def scales(self):
-        from .material import Scales
-
+    def scales(self) -> Scales:
         return Scales(**self.section("scales"))
 
-    def fluid_law(self):
-        from .material import SoftGrainLaw
-
+    def fluid_law(self) -> SoftGrainLaw | None:
         fl = self.section("fluid_law")
         if fl.get("kind", "rigid") == "rigid":
             return None
@@ -199,7 +147,7 @@ class Case:
         return conv({"kind": self.kind, **self.data})
 
 
-def _suggest(name, valid):
+def suggest(name, valid):
     close = difflib.get_close_matches(name, list(valid), n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
@@ -275,7 +223,7 @@ def _parse_range(where, value):
         extra = set(value) - allowed
         if extra:
             k = sorted(extra)[0]
-            raise CaseError(f"{where}: unknown key {k!r}{_suggest(k, allowed)}; valid keys: "
+            raise CaseError(f"{where}: unknown key {k!r}{suggest(k, allowed)}; valid keys: "
                             f"start, stop, num (or step)")
         for k in ("start", "stop"):
             if k not in value:
@@ -308,7 +256,7 @@ def _merge(base: dict, top: dict) -> dict:
     return out
 
 
-def _read_toml(path: Path, seen=()) -> dict:
+def read_toml(path: Path, seen=()) -> dict:
     if not path.exists():
         raise CaseError(f"case file not found: {path}")
     try:
@@ -328,7 +276,7 @@ def _read_toml(path: Path, seen=()) -> dict:
             raise CaseError(f"{path}: include cycle through {p}")
         if not p.exists():
             raise CaseError(f"{path}: included file not found: {p}")
-        merged = _merge(merged, _read_toml(p, seen + (p,)))
+        merged = _merge(merged, read_toml(p, seen + (p,)))
     return _merge(merged, raw)
 
 
@@ -348,7 +296,7 @@ def parse_override(text: str):
     return parts, val
 
 
-def _apply_override(data: dict, parts, value):
+def apply_override(data: dict, parts, value):
     d = data
     for p in parts[:-1]:
         nxt = d.get(p)
@@ -360,14 +308,17 @@ def _apply_override(data: dict, parts, value):
     d[parts[-1]] = value
 
 
-def validate(raw: dict, src: str = "<case>", base_dir: Path | None = None) -> tuple[str, dict]:
-    """Validate a raw case dict; return ``(kind, data)`` with defaults filled in."""
+def validate(raw: dict, schemas: dict, src: str = "<case>",
+             base_dir: Path | None = None) -> tuple[str, dict]:
+    """Validate a raw case dict against ``schemas`` (``{kind: {section: {key: Key}}}``);
+    return ``(kind, data)`` with defaults filled in."""
+    SCHEMAS = schemas
     kind = raw.get("kind")
     if kind is None:
         raise CaseError(f"{src}: missing top-level key 'kind'; valid kinds: "
                         f"{', '.join(sorted(SCHEMAS))}")
     if kind not in SCHEMAS:
-        raise CaseError(f"{src}: kind = {kind!r} is not valid{_suggest(str(kind), SCHEMAS)}; "
+        raise CaseError(f"{src}: kind = {kind!r} is not valid{suggest(str(kind), SCHEMAS)}; "
                         f"valid kinds: {', '.join(sorted(SCHEMAS))}")
     schema = SCHEMAS[kind]
     data: dict = {}
@@ -378,7 +329,7 @@ def validate(raw: dict, src: str = "<case>", base_dir: Path | None = None) -> tu
             continue
         if key not in schema:
             valid = sorted(set(TOP) | set(schema))
-            raise CaseError(f"{src}: unknown key {key!r}{_suggest(key, valid)}; valid top-level "
+            raise CaseError(f"{src}: unknown key {key!r}{suggest(key, valid)}; valid top-level "
                             f"keys and sections for kind {kind!r}: {', '.join(valid)}")
         if not isinstance(value, dict):
             raise CaseError(f"{src}: {key!r} must be a section [{key}], got {value!r}")
@@ -387,7 +338,7 @@ def validate(raw: dict, src: str = "<case>", base_dir: Path | None = None) -> tu
         out = {}
         for k, v in given.items():
             if k not in keys:
-                raise CaseError(f"{src}: unknown key {k!r} in [{sec}]{_suggest(k, keys)}; "
+                raise CaseError(f"{src}: unknown key {k!r} in [{sec}]{suggest(k, keys)}; "
                                 f"valid keys: {', '.join(sorted(keys))}")
             if v is None:
                 continue
@@ -399,35 +350,6 @@ def validate(raw: dict, src: str = "<case>", base_dir: Path | None = None) -> tu
                 out[k] = spec.default
         data[sec] = out
     return kind, data
-
-
-def load_case(path, overrides=(), validate_parameters: bool = True) -> Case:
-    """Read, merge includes, apply ``overrides`` and validate a case file."""
-    from . import drivers  # noqa: F401  (imports every case kind's schema)
-
-    path = Path(path)
-    raw = _read_toml(path)
-    parsed = [parse_override(o) if isinstance(o, str) else o for o in overrides]
-    for parts, val in parsed:
-        _apply_override(raw, parts, val)
-    kind, data = validate(raw, str(path), path.parent)
-    case = Case(kind, data, path, list(overrides))
-    if validate_parameters:
-        check_parameters(case)
-    return case
-
-
-def check_parameters(case: Case):
-    """Build the parameter objects once so that their range errors surface as CaseErrors."""
-    try:
-        case.material()
-        case.scales()
-        case.fluid_law()
-    except ValueError as e:
-        raise CaseError(f"{case.path}: {e}") from None
-    hook = _KIND_CHECKS.get(case.kind)
-    if hook is not None:
-        hook(case)
 
 
 def one_of(case: Case, section: str, *names, required=True):
@@ -443,9 +365,17 @@ def one_of(case: Case, section: str, *names, required=True):
     return given[0], sec[given[0]]
 
 
-def slopes_of(case: Case, section: str, angle_key="angles_deg", slope_key="slopes"):
-    from .material import slope_from_angle
+def slope_of(case: Case, section: str, slope_key="slope", angle_key="angle_deg") -> float:
+    """The chute slope of ``section``, given as ``slope`` (tan phi) or ``angle_deg``."""
+    name, val = one_of(case, section, slope_key, angle_key)
+    try:
+        return float(val) if name == slope_key else slope_from_angle(val)
+    except ParameterError as e:
+        raise CaseError(f"{case.path}: [{section}] {e}") from None
 
+
+def slopes_of(case: Case, section: str, angle_key="angles_deg", slope_key="slopes"):
+    """The slopes of ``section``, given as ``slopes`` or ``angles_deg`` (lists or ranges)."""
     name, val = one_of(case, section, angle_key, slope_key)
     if name == angle_key:
         if np.any(val <= 0) or np.any(val >= 90):
@@ -454,48 +384,3 @@ def slopes_of(case: Case, section: str, angle_key="angles_deg", slope_key="slope
     if np.any(val <= 0):
         raise CaseError(f"{case.path}: [{section}] {slope_key} must be > 0")
     return np.atleast_1d(val)
-
-
-def _check_steady(case):
-    one_of(case, "steady", "slope", "angle_deg")
-    one_of(case, "steady", "h", "h_over_h_stop")
-
-
-def _check_stability(case):
-    slopes_of(case, "stability")
-
-
-def _check_flow_rule(case):
-    slopes_of(case, "flow_rule")
-    one_of(case, "flow_rule", "profiles_angle_deg", "profiles_slope", required=False)
-    hs = case.section("flow_rule").get("h_over_h_stop")
-    if hs is None:
-        raise CaseError(f"{case.path}: [flow_rule] needs h_over_h_stop")
-    if np.any(hs < 1.0):
-        raise CaseError(f"{case.path}: [flow_rule] h_over_h_stop values must be >= 1")
-    variants = case.section("flow_rule").get("variants") or []
-    if not isinstance(variants, list):
-        raise CaseError(f"{case.path}: [flow_rule] variants must be a list of tables")
-    for i, v in enumerate(variants):
-        if not isinstance(v, dict):
-            raise CaseError(f"{case.path}: [flow_rule] variants[{i}] must be a table")
-        for k, x in v.items():
-            if k == "label":
-                continue
-            if k not in MATERIAL:
-                raise CaseError(f"{case.path}: [flow_rule] variants[{i}]: unknown key {k!r}"
-                                f"{_suggest(k, MATERIAL)}; valid keys: label, "
-                                f"{', '.join(sorted(MATERIAL))}")
-            _convert(str(case.path), "flow_rule", f"variants[{i}].{k}", MATERIAL[k], x, None)
-        try:
-            case.material().replace(**{k: x for k, x in v.items() if k != "label"})
-        except ValueError as e:
-            raise CaseError(f"{case.path}: [flow_rule] variants[{i}]: {e}") from None
-
-
-_KIND_CHECKS = {"steady": _check_steady, "stability": _check_stability,
-                "flow_rule": _check_flow_rule}
-
-
-def register_check(kind: str, func):
-    _KIND_CHECKS[kind] = func

@@ -11,8 +11,9 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .cases import CaseError, load_case
-from .io import atomic_write
+from ..io import atomic_write
+from .runner import load_case, run_case
+from .schema import CaseError
 
 try:  # Python >= 3.11
     import tomllib
@@ -21,7 +22,7 @@ except ModuleNotFoundError:  # pragma: no cover
 
 __all__ = ["read_manifest", "reproduce", "DEFAULT_MANIFEST"]
 
-DEFAULT_MANIFEST = Path(__file__).resolve().parents[1] / "cases" / "paper" / "manifest.toml"
+DEFAULT_MANIFEST = Path(__file__).resolve().parents[2] / "cases" / "paper" / "manifest.toml"
 
 
 def read_manifest(path=DEFAULT_MANIFEST):
@@ -42,7 +43,6 @@ def read_manifest(path=DEFAULT_MANIFEST):
 def reproduce(out="out/reproduction", quick=False, only=None, manifest=DEFAULT_MANIFEST,
               progress=None, log=None):
     """Run the figures of ``manifest`` (all, or the ids in ``only``)."""
-    from .drivers import run_case
 
     out = Path(out)
     figs = read_manifest(manifest)
@@ -57,7 +57,7 @@ def reproduce(out="out/reproduction", quick=False, only=None, manifest=DEFAULT_M
         over = list(f.get("quick", [])) if quick else []
         case = load_case(f["case_path"], over)
         t0 = time.perf_counter()
-        opts = {"resume": True} if case.kind == "avalanche" else {}
+        opts = {"resume": True}
         if hasattr(progress, "restart"):
             progress.restart(case.kind)  # a bar per figure, in the units of its kind
         res = run_case(case, out / f["id"], progress, **opts)

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .material import angle_from_slope, slope_from_angle
-from .plots import new_figure, save
-from .stability import FirstIntegral, h_start
+from ..params import angle_from_slope, slope_from_angle
+from ..steady.stability import first_integral, h_start
+from .common import new_figure, save
 
 __all__ = ["plot_fits"]
 
@@ -28,7 +28,7 @@ def _stability(res, d, path):
                        angle_from_slope(np.max(d.slope)) + 1.0, 200)
     s = slope_from_angle(grid)
     for m, style, lab in ((res.material, "-", "fit"), (res.start, ":", "start")):
-        hs = np.array([FirstIntegral(x, m).fold()[0] for x in s])
+        hs = np.array([first_integral(x, m).fold()[0] for x in s])
         a.plot(grid, hs, "C0" + style, label=f"h_stop, {lab}")
         a.plot(grid, np.atleast_1d(h_start(s, m)), "C3" + style, label=f"h_start, {lab}")
     finite = np.concatenate([v[np.isfinite(v)] for v in (d.columns["h_stop"],
@@ -43,7 +43,7 @@ def _stability(res, d, path):
 
 
 def _curves(res, d, path, key, ylabel):
-    from .chute import flow_rule
+    from ..steady.chute import flow_rule
 
     fig, ax = new_figure(size=(6, 4.5))
     a = ax[0, 0]
@@ -59,7 +59,7 @@ def _curves(res, d, path, key, ylabel):
         lo, hi = 1.0 + 1e-3, max(float(np.max(ratios[sel])) * 1.05, 1.1)
         xs = np.linspace(lo, hi, 30)
         for m, style in ((res.material, "-"), (res.start, ":")):
-            if FirstIntegral(s, m).flows:
+            if first_integral(s, m).flows:
                 fr = flow_rule([s], xs, m, keep_profiles=False)
                 a.plot(fr["h_over_h_stop"], fr[key], style, color=c)
     a.plot([], [], "k-", label="fit")

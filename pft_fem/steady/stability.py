@@ -29,11 +29,10 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 from scipy.optimize import brentq, minimize_scalar
 
-from .laws import f_coefficients, free_energy, roots
-from .material import Material, Scales, check_slope
+from ..laws import f_coefficients, free_energy, roots
+from ..params import Material, ParameterError, Scales, check_slope
 
 __all__ = [
     "zeta_stop",
@@ -42,6 +41,7 @@ __all__ = [
     "delta_start",
     "h_start",
     "FirstIntegral",
+    "first_integral",
     "h_stop_quadrature",
     "NoFlowError",
 ]
@@ -102,7 +102,7 @@ def h_start(slope, material: Material | None = None, scales: Scales | None = Non
     lam = (scales or Scales()).l_over_d
     s = np.asarray(slope, dtype=float)
     if np.any(~np.isfinite(s)) or np.any(s <= 0):
-        raise ValueError(f"slope = {slope!r} is out of range: valid range is (0, inf)")
+        raise ParameterError(f"slope = {slope!r} is out of range: valid range is (0, inf)")
     p, c = f_coefficients(s, m)
     f1 = 1.0 - p + c
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -136,6 +136,23 @@ class _Piece:
     integrand: np.ndarray
     weights: np.ndarray
     rho_edges: np.ndarray
+
+
+class _Hermite:
+    """Piecewise cubic Hermite interpolant through ``(z, r)`` with slopes ``dr``."""
+
+    def __init__(self, z, r, dr):
+        self.z, self.r, self.dr = z, r, dr
+
+    def __call__(self, x):
+        x = np.asarray(x, dtype=float)
+        z = self.z
+        i = np.clip(np.searchsorted(z, x, side="right") - 1, 0, len(z) - 2)
+        w = z[i + 1] - z[i]
+        t = (x - z[i]) / w
+        t2, t3 = t * t, t * t * t
+        return ((2 * t3 - 3 * t2 + 1) * self.r[i] + (t3 - 2 * t2 + t) * w * self.dr[i]
+                + (-2 * t3 + 3 * t2) * self.r[i + 1] + (t3 - t2) * w * self.dr[i + 1])
 
 
 class FirstIntegral:
@@ -200,7 +217,7 @@ class FirstIntegral:
                 f"no flowing solution at slope {self.slope:g}: it is below delta_stop = "
                 f"{delta_stop(self.material):.6g}", math.inf)
         if not (self.rho1 < rb < self.rho_bar_max):
-            raise ValueError(
+            raise ParameterError(
                 f"surface value {rb!r} is outside the range of flowing solutions "
                 f"({self.rho1:.12g}, {self.rho_bar_max:.12g})")
 
@@ -280,10 +297,11 @@ class FirstIntegral:
                 return hs, 1.0
         return float(res.fun), float(self._sigma_to_rho(sig))
 
-    def rho_bar_for_height(self, h: float, branch: str):
+    def rho_bar_for_height(self, h: float, branch: str, xtol: float = 1e-15):
         r"""Surface value :math:`\bar\rho` of the steady profile of depth ``h`` on
         ``branch`` (``"fluidized"``: :math:`\bar\rho` below the fold value,
-        ``"weak"``: above it).  Raises :class:`NoFlowError` below ``h_stop``."""
+        ``"weak"``: above it), to ``xtol`` in the branch parameter (a looser value
+        is enough to seed Newton).  Raises :class:`NoFlowError` below ``h_stop``."""
         hs, rb_s = self.fold()
         if not math.isfinite(hs):
             raise NoFlowError(
@@ -301,28 +319,43 @@ class FirstIntegral:
             return self.height(self._sigma_to_rho(sig)) - h
 
         if branch == "fluidized":
-            lo = s_fold
-            step = s_fold
-            while True:
-                step *= 0.5
-                if g(step) > 0 or step < 1e-300:
-                    break
-            return float(self._sigma_to_rho(brentq(g, step, lo, xtol=1e-15, rtol=1e-15)))
+            # in u = ln(sigma) the depth grows nearly linearly for deep flows, at the
+            # rate l / sqrt(F''(rho_1)) (the trajectory lingers near rho_1)
+            kappa2 = (self.rho1 - 1.0) * (2.0 * self.rho1 - self.p)
+            rate = self.lam / math.sqrt(kappa2) if kappa2 > 0 else self.lam
+            b = math.log(s_fold)
+            a = b - max((h - hs) / rate, 0.5)
+
+            def gu(u):
+                return g(math.exp(u))
+
+            floor = math.log(1e-15)  # below, rho_bar = rho_1 in floating point
+            while a > floor and gu(a) <= 0:
+                a = max(b - 2.0 * (b - a), floor)
+            if gu(a) <= 0:
+                raise NoFlowError(f"h = {h:g} is too deep for the first-integral profile at slope "
+                                  f"{self.slope:g} (its surface value is within 1e-15 of "
+                                  f"rho_1 = {self.rho1:.12g})", hs)
+            u = brentq(gu, a, b, xtol=xtol, rtol=max(xtol, 1e-15))
+            return float(self._sigma_to_rho(math.exp(u)))
         if branch == "weak":
             hi = 1.0 - 1e-15
             if g(hi) < 0:  # the branch ends at h_start (delta > delta_start)
                 raise NoFlowError(
                     f"the weak branch at slope {self.slope:g} exists only for h_stop <= h < "
                     f"h_start = {self.height(self._sigma_to_rho(hi)):.8g}; got h = {h:g}", hs)
-            return float(self._sigma_to_rho(brentq(g, s_fold, hi, xtol=1e-15, rtol=1e-15)))
-        raise ValueError(f"unknown branch {branch!r}; valid branches: 'fluidized', 'weak'")
+            sig = brentq(g, s_fold, hi, xtol=xtol, rtol=max(xtol, 1e-15))
+            return float(self._sigma_to_rho(sig))
+        raise ParameterError(f"unknown branch {branch!r}; valid branches: 'fluidized', 'weak'")
 
     def profile(self, rho_bar, width: float = 0.1):
         r"""Semi-analytic profile :math:`\rho(z)` with surface value ``rho_bar``.
 
-        Returns ``(h, rho_of_z)`` with ``rho_of_z`` a monotone cubic interpolant
-        on ``[0, h]`` built from the cumulative quadrature of (23) at the panel
-        edges (used to seed Newton and as an independent check).
+        Returns ``(h, rho_of_z)`` with ``rho_of_z`` the cubic Hermite interpolant
+        on ``[0, h]`` of the cumulative quadrature of (23) at the panel edges,
+        with the exact slopes :math:`\rho' = -\sqrt{2(F(\rho)-F(\bar\rho))}/\lambda`
+        of the first integral there (used to seed Newton and as an independent
+        check).
         """
         rb = float(rho_bar)
         self._check_rho_bar(rb)
@@ -347,13 +380,29 @@ class FirstIntegral:
         order = np.argsort(z, kind="stable")
         z, r = z[order], r[order]
         keep = np.concatenate([[True], np.diff(z) > 1e-14 * h])
-        return h, PchipInterpolator(z[keep], r[keep])
+        z, r = z[keep], r[keep]
+        c1, c2, c3 = self._coeffs(rb)
+        d = np.maximum(r - rb, 0.0)
+        slope = -np.sqrt(np.maximum(2.0 * d * (c1 + d * (c2 + d * (c3 + 0.25 * d))), 0.0))
+        return h, _Hermite(z, r, slope / self.lam)
+
+
+@lru_cache(maxsize=256)
+def _cached_first_integral(slope: float, material: Material, scales: Scales) -> FirstIntegral:
+    return FirstIntegral(slope, material, scales)
+
+
+def first_integral(slope, material: Material | None = None,
+                   scales: Scales | None = None) -> FirstIntegral:
+    """The :class:`FirstIntegral` of a slope, kept for reuse (its fold, i.e.
+    ``h_stop``, is computed once per slope, material and scales)."""
+    return _cached_first_integral(check_slope(slope), material or Material(), scales or Scales())
 
 
 def h_stop_quadrature(slope, material: Material | None = None, scales: Scales | None = None):
     """``h_stop`` from the first-integral quadrature, Eq. (24); ``inf`` below
     ``delta_stop``.  Accepts a scalar or an array of slopes."""
     s = np.asarray(slope, dtype=float)
-    out = np.array([FirstIntegral(x, material, scales).fold()[0] for x in s.ravel()])
+    out = np.array([first_integral(x, material, scales).fold()[0] for x in s.ravel()])
     out = out.reshape(s.shape)
     return float(out) if out.ndim == 0 else out

@@ -16,16 +16,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .material import Material, Scales, SoftGrainLaw, angle_from_slope, check_slope
-from .stability import FirstIntegral, NoFlowError, h_stop_quadrature
-from .steady import (
-    BRANCHES,
-    ChuteProblem,
-    SteadyProfile,
-    _solve_checked,
-    default_elements,
-    profiles_along,
-)
+from ..io import atomic_write
+from ..params import Material, ParameterError, Scales, SoftGrainLaw, angle_from_slope, check_slope
+from .problem import ChuteProblem, default_elements
+from .profile import BRANCHES, SEED_XTOL, SteadyProfile, profiles_along, solve_on_branch
+from .stability import NoFlowError, first_integral, h_stop_quadrature
 
 __all__ = ["h_stop", "FlowRule", "flow_rule", "FLOW_RULE_COLUMNS"]
 
@@ -45,14 +40,14 @@ def h_stop(slope, material: Material | None = None, scales: Scales | None = None
     if method == "quadrature":
         return h_stop_quadrature(slope, material, scales)
     if method != "continuation":
-        raise ValueError(f"unknown h_stop method {method!r}; valid methods: "
+        raise ParameterError(f"unknown h_stop method {method!r}; valid methods: "
                          f"{', '.join(H_STOP_METHODS)}")
     from .continuation import h_stop_continuation
 
     s = np.asarray(slope, dtype=float)
     out = []
     for x in s.ravel():
-        if not FirstIntegral(x, material, scales).flows:
+        if not first_integral(x, material, scales).flows:
             out.append(math.inf)
         else:
             out.append(h_stop_continuation(x, material, scales, degree, n_elements).h)
@@ -88,8 +83,6 @@ class FlowRule:
         return np.isclose(self.columns["slope"], slope, rtol=0, atol=1e-12)
 
     def to_csv(self, path):
-        from .io import atomic_write
-
         with atomic_write(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(FLOW_RULE_COLUMNS)
@@ -121,15 +114,15 @@ def flow_rule(slopes, depths, material: Material | None = None, scales: Scales |
     material = material or Material()
     scales = scales or Scales()
     if branch not in BRANCHES:
-        raise ValueError(f"unknown branch {branch!r}; valid branches: {', '.join(BRANCHES)}")
+        raise ParameterError(f"unknown branch {branch!r}; valid branches: {', '.join(BRANCHES)}")
     depths = np.sort(np.atleast_1d(np.asarray(depths, dtype=float)))
     if relative and np.any(depths < 1.0):
-        raise ValueError("relative depths h/h_stop must be >= 1")
+        raise ParameterError("relative depths h/h_stop must be >= 1")
     cols = {c: [] for c in FLOW_RULE_COLUMNS}
     profiles: list[SteadyProfile] = []
     for slope in np.atleast_1d(np.asarray(slopes, dtype=float)):
         slope = check_slope(slope)
-        fi = FirstIntegral(slope, material, scales)
+        fi = first_integral(slope, material, scales)
         hs, _ = fi.fold()
         if not math.isfinite(hs):
             raise NoFlowError(f"slope {slope:g} is below delta_stop: no steady flow", hs)
@@ -138,11 +131,11 @@ def flow_rule(slopes, depths, material: Material | None = None, scales: Scales |
             raise NoFlowError(f"depths below h_stop = {hs:.8g} at slope {slope:g}", hs)
         n = n_elements or default_elements(float(hh[-1]), degree, scales.l_over_d)
         problem = ChuteProblem(slope, material, degree, n, scales, fluid_law)
-        rb = fi.rho_bar_for_height(float(hh[0]), branch)
+        rb = fi.rho_bar_for_height(float(hh[0]), branch, SEED_XTOL)
         _, pr = fi.profile(rb)
         h0 = float(hh[0])
         x0 = problem.dof_values_from(lambda s, pr=pr, h0=h0: pr(np.clip(s * h0, 0, h0)))
-        first = _solve_checked(problem, h0, x0, branch, rb, fi)
+        first = solve_on_branch(problem, h0, x0, branch, rb, fi)
         path = [first] + list(profiles_along(problem, hh[1:], first, branch, fi))
         for p in path:
             row = p.summary()

@@ -1,6 +1,7 @@
-"""Observers of an avalanche run: VTU/PVD series, checkpoints, time series.
+"""Observers of an avalanche run: VTU/PVD series, checkpoints, time series, profiles.
 
-The solver never writes files; these classes are handed states by the driver.
+The solver never writes files; these :class:`~pft_fem.avalanche.run.Observer`
+classes are handed the outputs by :class:`~pft_fem.avalanche.run.AvalancheRun`.
 Every file is written whole (temporary file in the same folder, then rename),
 so a killed run leaves valid files behind.
 
@@ -26,8 +27,20 @@ import numpy as np
 from ..io import atomic_path, atomic_write
 from ..laws import stress_partition
 from .diagnostics import column_profiles_of
+from .run import Observer
 
-__all__ = ["VTUSeries", "Checkpoint", "write_timeseries", "grid_fields"]
+__all__ = ["VTUSeries", "Checkpoint", "Checkpointer", "TimeSeriesWriter", "ProfileRecorder",
+           "FinalState", "write_timeseries", "grid_fields", "save_npz"]
+
+
+def save_npz(path, **arrays):
+    """``np.savez`` written whole (temporary file, then rename)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+    return Path(path)
 
 
 def grid_fields(problem, state, cols=None):
@@ -84,13 +97,29 @@ def _write_pvd(path, entries):
         fh.write(ET.tostring(root, encoding="unicode"))
 
 
-class VTUSeries:
-    """PVD/VTU writer for the fields and the surface line."""
+class VTUSeries(Observer):
+    """PVD/VTU writer for the fields and the surface line: the initial state,
+    every ``every``-th output (0: none between), the last one, and the state a
+    run stops at."""
 
-    def __init__(self, folder, prefix="avalanche"):
+    def __init__(self, folder, prefix="avalanche", every: int = 1):
         self.folder = Path(folder)
         self.prefix = prefix
+        self.every = int(every)
         self.entries: list[tuple[float, str, str]] = []
+
+    def initial(self, run, out):
+        self.write(run.problem, out.state, out.columns)
+
+    def output(self, run, out):
+        if (self.every and out.index % self.every == 0) or out.final or out.stopping:
+            self.write(run.problem, out.state, out.columns)
+
+    def state_dict(self):
+        return {"vtu": [list(e) for e in self.entries]}
+
+    def load_state(self, d, t):
+        self.restore(d["vtu"])
 
     def write(self, problem, state, cols=None):
         import meshio
@@ -130,7 +159,7 @@ class VTUSeries:
 
 
 class Checkpoint:
-    """Checkpoint file (``.npz``): stepper state, tracker state, outputs, metadata."""
+    """Checkpoint file (``.npz``): stepper state, run and observer state, metadata."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -138,11 +167,7 @@ class Checkpoint:
     def save(self, stepper, extra: dict):
         data = {k: np.asarray(v) for k, v in stepper.checkpoint_data().items()}
         data["extra"] = np.array(json.dumps(extra, default=float))
-        with atomic_path(self.path) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **data)
-                fh.flush()
-                os.fsync(fh.fileno())
+        save_npz(self.path, **data)
 
     def load(self):
         with np.load(self.path, allow_pickle=False) as z:
@@ -152,6 +177,84 @@ class Checkpoint:
 
     def exists(self):
         return self.path.exists()
+
+
+class Checkpointer(Observer):
+    """Writes a checkpoint every ``every`` outputs and at the last one; ``meta``
+    is stored with it (e.g. the hash of the case, checked on resume).  Attach it
+    after the observers whose state it saves."""
+
+    def __init__(self, path, every: int = 5, meta: dict | None = None):
+        self.file = Checkpoint(path)
+        self.every = int(every)
+        self.meta = dict(meta or {})
+
+    def output(self, run, out):
+        if out.index % self.every == 0 or out.final:
+            run.stepper.invalidate_jacobian()  # so that a resumed run is identical
+            self.file.save(run.stepper, {**self.meta, **run.checkpoint_state()})
+
+
+class TimeSeriesWriter(Observer):
+    """``timeseries.csv``: the tracker's snapshots, rewritten whole at each output."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def output(self, run, out):
+        write_timeseries(self.path, run.tracker.rows())
+
+    def finish(self, run, outcome):
+        write_timeseries(self.path, run.tracker.rows())
+
+
+class ProfileRecorder(Observer):
+    """``profiles.npz``: h, surface velocity and static layer of every column at
+    every output (for the space-time and history plots)."""
+
+    KEYS = ("h", "surface_velocity", "static_layer")
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.data = {"t": [], **{k: [] for k in self.KEYS}}
+        self.x = None
+
+    def _add(self, run, out):
+        self.x = run.problem.ref.x_col
+        self.data["t"].append(out.state.t)
+        for k in self.KEYS:
+            self.data[k].append(np.asarray(out.columns[k], float))
+
+    def initial(self, run, out):
+        self._add(run, out)
+
+    def output(self, run, out):
+        self._add(run, out)
+        self.save()
+
+    def finish(self, run, outcome):
+        self.x = run.problem.ref.x_col
+        self.save()
+
+    def save(self):
+        save_npz(self.path, x=self.x, **{k: np.asarray(v) for k, v in self.data.items()})
+
+    def load_state(self, d, t):
+        if self.path.exists():
+            with np.load(self.path) as z:
+                keep = z["t"] <= t + 1e-9
+                self.data = {k: list(z[k][keep]) for k in self.data}
+
+
+class FinalState(Observer):
+    """``final_state.npz`` (t, rho, h) when the run ends."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def finish(self, run, outcome):
+        s = run.stepper.state
+        save_npz(self.path, t=s.t, rho=s.rho, h=s.h)
 
 
 def write_timeseries(path, rows, extra_columns=None):

@@ -10,7 +10,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .io import atomic_path
+from ..io import atomic_path
 
 __all__ = ["save", "plot_profile", "plot_stability", "plot_flow_rule", "plot_ratio",
            "plot_static_layer", "plot_velocity_profiles", "new_figure"]

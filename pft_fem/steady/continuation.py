@@ -28,14 +28,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from scipy.optimize import brentq
 
-from .laws import roots
-from .material import Material, Scales
-from .newton import ConvergenceError
-from .steady import ChuteProblem
+from ..laws import roots
+from ..nonlinear import ConvergenceError, bordered_solve, newton_direct
+from ..params import Material, Scales
+from .problem import ChuteProblem
 
 __all__ = ["BranchPoint", "Branch", "trace_branch", "locate_fold", "Fold", "h_stop_continuation"]
 
@@ -69,28 +67,45 @@ class Fold:
     bisections: int
 
 
-def _bordered_solve(J, b, c, d, rhs_top, rhs_bottom):
-    """Solve [[J, b], [c^T, d]] [x; y] = [rhs_top; rhs_bottom] (J sparse)."""
-    n = J.shape[0]
-    A = sp.bmat([[J, sp.csr_matrix(b.reshape(-1, 1))],
-                 [sp.csr_matrix(c.reshape(1, -1)), sp.csr_matrix([[d]])]], format="csc")
-    sol = spla.spsolve(A, np.concatenate([rhs_top, [rhs_bottom]]))
-    return sol[:n], float(sol[n])
-
-
 def _start_deep(problem: ChuteProblem, h0: float):
     r1, _ = roots(problem.slope, problem.material)
     lam = problem.scales.l_over_d
+    history = []
     while h0 < 1e4 * lam:
         x0 = problem.dof_values_from(lambda s, h0=h0: r1 + (1 - r1) * np.exp(-s * h0 / (2 * lam)))
         try:
             res = problem.solve(h0, x0)
             if float(np.max(np.abs(res.x - 1.0))) > 1e-6:
                 return res.x, h0
-        except ConvergenceError:
-            pass
+            history = res.residuals
+        except ConvergenceError as e:
+            history = e.residuals
         h0 *= 2.0
-    raise ConvergenceError(f"no flowing solution found at slope {problem.slope:g} up to h = {h0:g}")
+    raise ConvergenceError(f"no flowing solution found at slope {problem.slope:g} up to "
+                           f"h = {h0:g} (last attempt shown)", history)
+
+
+def _corrector(problem: ChuteProblem, rp, hp, t_r, t_h, wr, hscale):
+    """Newton on the bordered system: ``R(rho, h) = 0`` and the arclength
+    condition through the predicted point ``(rp, hp)``."""
+    n = problem.N
+
+    def residual(X):
+        x, y = X[:n], X[n]
+        N_ = wr * float(t_r @ (x - rp)) + t_h * (y - hp) / hscale**2
+        return np.concatenate([problem.residual(x, y), [N_]])
+
+    def jacobian(X):
+        return problem.jacobian(X[:n], X[n]), problem.dresidual_dh(X[:n], X[n])
+
+    def solve(JR, r):
+        dx, dy = bordered_solve(JR[0], JR[1], wr * t_r, t_h / hscale**2, r[:n], r[n])
+        return np.concatenate([dx, [dy]])
+
+    res = newton_direct(residual, jacobian, np.concatenate([rp, [hp]]), atol=1e-11,
+                        xtol=1e-13, maxiter=15, line_search=False, solve=solve,
+                        what=f"arclength corrector near h = {hp:g}")
+    return res.x[:n], float(res.x[n]), res.iterations
 
 
 def trace_branch(problem: ChuteProblem, rho0, h0: float, direction: float = -1.0,
@@ -117,31 +132,24 @@ def trace_branch(problem: ChuteProblem, rho0, h0: float, direction: float = -1.0
     while steps < max_steps:
         steps += 1
         rp, hp = rho + ds * t_r, h + ds * t_h
-        x, y = rp.copy(), hp
-        ok = False
-        it = 0
-        for it in range(1, 16):  # noqa: B007 (it is read after the loop)
-            R = problem.residual(x, y)
-            Nn = wr * float(t_r @ (x - rp)) + t_h * (y - hp) / hscale**2
-            if max(float(np.max(np.abs(R))), abs(Nn)) < 1e-11:
-                ok = True
-                break
-            J = problem.jacobian(x, y)
-            Rh = problem.dresidual_dh(x, y)
-            dx, dy = _bordered_solve(J, Rh, wr * t_r, t_h / hscale**2, -R, -Nn)
-            x, y = x + dx, y + dy
-            if max(float(np.max(np.abs(dx))), abs(dy) / hscale) < 1e-13:
-                ok = True
-                break
-        if not ok or float(np.max(np.abs(x - 1.0))) < 1e-6:
+        failure = None
+        try:
+            x, y, it = _corrector(problem, rp, hp, t_r, t_h, wr, hscale)
+        except ConvergenceError as e:
+            x, failure = None, e
+        if x is None or float(np.max(np.abs(x - 1.0))) < 1e-6:
             ds *= 0.5
             if ds < 1e-8:
-                raise ConvergenceError(f"arclength continuation stalled at h = {h:g}")
+                why = failure.what if failure else "the corrector fell onto the jammed state"
+                raise ConvergenceError(
+                    f"arclength continuation stalled at h = {h:g} (step {ds:.2g}): {why}",
+                    failure.residuals if failure else [], failure.steps if failure else [],
+                    rho) from None
             continue
         # new tangent: [J Rh; t_old^T W] t = [0; 1]
         J = problem.jacobian(x, y)
         Rh = problem.dresidual_dh(x, y)
-        nr, nh = _bordered_solve(J, Rh, wr * t_r, t_h / hscale**2, np.zeros(N), 1.0)
+        nr, nh = bordered_solve(J, Rh, wr * t_r, t_h / hscale**2, np.zeros(N), 1.0)
         nrm = weighted(nr, nh)
         nr, nh = nr / nrm, nh / nrm
         folded = np.sign(nh) != np.sign(t_h)
@@ -164,26 +172,28 @@ def trace_branch(problem: ChuteProblem, rho0, h0: float, direction: float = -1.0
 
 def _solve_fixed_surface(problem: ChuteProblem, rb: float, x0, h0):
     """Solve R(rho, h) = 0 with rho(1) = rb for (rho, h); return rho, h, dh/drb."""
-    x, y = np.array(x0, float), float(h0)
-    top = problem.top
-    x[top] = rb
-    e = np.zeros(problem.N)
+    n, top = problem.N, problem.top
+    e = np.zeros(n)
     e[top] = 1.0
-    for _ in range(30):
-        R = problem.residual(x, y)
-        if float(np.max(np.abs(R))) < 1e-12:
-            break
-        J = problem.jacobian(x, y)
-        Rh = problem.dresidual_dh(x, y)
-        dx, dy = _bordered_solve(J, Rh, e, 0.0, -R, 0.0)
-        x, y = x + dx, y + dy
-        if max(float(np.max(np.abs(dx))), abs(dy)) < 1e-14 * (1 + y):
-            break
-    else:
-        raise ConvergenceError(f"fixed-surface solve failed at surface value {rb:g}")
-    J = problem.jacobian(x, y)
-    Rh = problem.dresidual_dh(x, y)
-    _, dh = _bordered_solve(J, Rh, e, 0.0, np.zeros(problem.N), 1.0)
+
+    def residual(X):
+        return np.concatenate([problem.residual(X[:n], X[n]), [X[top] - rb]])
+
+    def jacobian(X):
+        return problem.jacobian(X[:n], X[n]), problem.dresidual_dh(X[:n], X[n])
+
+    def solve(JR, r):
+        dx, dy = bordered_solve(JR[0], JR[1], e, 0.0, r[:n], r[n])
+        return np.concatenate([dx, [dy]])
+
+    X0 = np.concatenate([np.array(x0, float), [float(h0)]])
+    X0[top] = rb
+    res = newton_direct(residual, jacobian, X0, atol=1e-12, xtol=1e-14, maxiter=30,
+                        line_search=False, solve=solve,
+                        what=f"fixed-surface solve at surface value {rb:.12g}")
+    x, y = res.x[:n], float(res.x[n])
+    _, dh = bordered_solve(problem.jacobian(x, y), problem.dresidual_dh(x, y), e, 0.0,
+                           np.zeros(n), 1.0)
     return x, y, dh
 
 

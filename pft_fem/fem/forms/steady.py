@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .laws import reaction, reaction_derivative
-from .material import Material
+from ...laws import reaction, reaction_derivative
+from ...params import Material
 
 __all__ = ["steady_residual_terms", "steady_jacobian_terms", "steady_dh_terms"]
 

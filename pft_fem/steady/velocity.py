@@ -35,10 +35,11 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import roots_jacobi
 
-from .laws import soft_grain_inertial_number, stress_partition
-from .material import Material, SoftGrainLaw
+from ..fem.line import LineSpace
+from ..laws import soft_grain_inertial_number, stress_partition
+from ..params import Material, SoftGrainLaw
 
-__all__ = ["RigidGrainLaw", "SoftGrainRate", "make_fluid_law", "LineFunction", "ColumnIntegrals"]
+__all__ = ["RigidGrainLaw", "SoftGrainRate", "make_fluid_law", "ColumnIntegrals"]
 
 
 class RigidGrainLaw:
@@ -86,52 +87,16 @@ def _legendre(n: int):
     return np.polynomial.legendre.leggauss(n)
 
 
-class LineFunction:
-    """Evaluation of a P1/P2 finite-element function on a 1-D mesh at any point.
-
-    ``vertices``: sorted vertex coordinates; ``element_dofs``: scikit-fem's
-    ``(nloc, ne)`` array (vertex dofs first, then the midpoint dof for P2).
-    """
-
-    def __init__(self, vertices, element_dofs, degree: int):
-        self.vertices = np.asarray(vertices, dtype=float)
-        self.dofs = np.asarray(element_dofs).T  # (ne, nloc)
-        self.degree = degree
-        self.ne = self.dofs.shape[0]
-
-    def locate(self, s):
-        s = np.asarray(s, dtype=float)
-        e = np.clip(np.searchsorted(self.vertices, s, side="right") - 1, 0, self.ne - 1)
-        a, b = self.vertices[e], self.vertices[e + 1]
-        return e, (s - a) / (b - a)
-
-    @staticmethod
-    def shape(xi, degree):
-        if degree == 1:
-            return np.stack([1.0 - xi, xi], axis=-1)
-        return np.stack([(1.0 - xi) * (1.0 - 2.0 * xi), xi * (2.0 * xi - 1.0),
-                         4.0 * xi * (1.0 - xi)], axis=-1)
-
-    def evaluator(self, s):
-        """``(dof indices, shape values)`` for repeated evaluation at fixed points."""
-        e, xi = self.locate(s)
-        return self.dofs[e], self.shape(xi, self.degree)
-
-    def __call__(self, x, s):
-        idx, w = self.evaluator(s)
-        return np.sum(np.asarray(x)[idx] * w, axis=-1)
-
-
 class ColumnIntegrals:
     r"""Velocity, flux and static layer of one column ``0 <= z <= h``.
 
     Works on the scaled coordinate :math:`s = z/h` of a 1-D finite-element
-    function ``rho`` (a :class:`LineFunction` and its dof values).
+    function ``rho`` (dof values on a :class:`~pft_fem.fem.line.LineSpace`).
 
     Parameters
     ----------
     line
-        :class:`LineFunction` of the mesh on ``[0, 1]``.
+        The :class:`~pft_fem.fem.line.LineSpace` of the mesh on ``[0, 1]``.
     material
         Supplies ``u`` (and ``mu0`` through ``law``).
     law
@@ -140,20 +105,22 @@ class ColumnIntegrals:
         Gauss points per element.
     """
 
-    def __init__(self, line: LineFunction, material: Material, law, n: int = 8):
+    def __init__(self, line: LineSpace, material: Material, law, n: int = 8):
         self.line = line
         self.u = material.u
         self.law = law
         self.n = n
         v = line.vertices
-        if v[0] != 0.0 or v[-1] != 1.0 or line.ne < 2:
+        if v[0] != 0.0 or v[-1] != 1.0 or line.n_elements < 2:
             raise ValueError("ColumnIntegrals needs a mesh of [0, 1] with at least 2 elements")
-        self._rules = {}
-        self._evals = {}
-        for kind in ("velocity", "flux"):
-            self._rules[kind] = self._element_rules(self._top_power(kind))
-            self._evals[kind] = line.evaluator(self._rules[kind][0])
-        self._partial_cache = {}
+        # the rules depend on the space, u and the law's kind only: kept with the space
+        key = ("column_rules", self.u, bool(law.sqrt_pressure), n)
+        if key not in line.cache:
+            rules = {kind: self._element_rules(self._top_power(kind))
+                     for kind in ("velocity", "flux")}
+            evals = {kind: line.evaluator(rules[kind][0]) for kind in rules}
+            line.cache[key] = (rules, evals, {})
+        self._rules, self._evals, self._partial_cache = line.cache[key]
 
     # -- quadrature rules ----------------------------------------------------
     def _top_power(self, kind):
@@ -216,8 +183,7 @@ class ColumnIntegrals:
         pts, wts = self._rules[kind]
         k = 0 if kind == "velocity" else 1
         tp = self._top_power(kind)
-        idx, w = self._evals[kind]
-        r = np.sum(np.asarray(rho)[idx] * w, axis=-1)
+        r = self._evals[kind](rho)
         f = self._rate_over_weight(r, pts, h, cos_phi, delta, k, False, None)
         f[0] = self._rate_over_weight(r[0], pts[0], h, cos_phi, delta, k, True, None)
         f[-1] = self._rate_over_weight(r[-1], pts[-1], h, cos_phi, delta, k, False, tp)
@@ -243,10 +209,11 @@ class ColumnIntegrals:
         start (bottom element: weight s^u from 0; top element: 1 minus a tail
         with weight (1-s)^(1/2); interior: Gauss-Legendre)."""
         n, u = self.n, self.u
-        e, _ = self.line.locate(s)
-        a = self.line.vertices[e]
+        v = self.line.vertices
+        e = np.clip(np.searchsorted(v, s, side="right") - 1, 0, self.line.n_elements - 1)
+        a = v[e]
         bottom = (e == 0) & (s > 0)
-        top = (e == self.line.ne - 1) & self.law.sqrt_pressure & (s > a)
+        top = (e == self.line.n_elements - 1) & self.law.sqrt_pressure & (s > a)
         inner = (s > a) & ~bottom & ~top
         groups = []
         if np.any(inner):
@@ -283,8 +250,8 @@ class ColumnIntegrals:
                 self._partial_cache[cache_key] = (e, groups)
         out = np.asarray(v_vertices)[e].astype(float)
         rho = np.asarray(rho)
-        for kind, mask, pts, wts, (idx, shp) in groups:
-            r = np.sum(rho[idx] * shp, axis=-1)
+        for kind, mask, pts, wts, ev in groups:
+            r = ev(rho)
             if kind == "inner":
                 f = self._rate(r, pts, h, cos_phi, delta)
                 out[mask] += np.sum(wts * f, axis=1) * h
@@ -296,11 +263,27 @@ class ColumnIntegrals:
                 out[mask] = v_vertices[-1] - np.sum(wts * f, axis=1) * h
         return out
 
+    def _hermite_crossing(self, rho, h, cos_phi, delta, lo, hi, vlo, vhi, target):
+        """Where the cubic Hermite interpolant of ``v`` on ``[lo, hi]`` (values and
+        slopes ``h * rate`` at both ends) reaches ``target``; linear if that fails."""
+        lin = lo + (target - vlo) / (vhi - vlo) * (hi - lo) if vhi > vlo else 0.5 * (lo + hi)
+        ends = np.array([lo, hi])
+        d0, d1 = h * self._rate(self.line(rho, ends), ends, h, cos_phi, delta) * (hi - lo)
+        if not (np.isfinite(d0) and np.isfinite(d1)):
+            return lin
+        # v(t) = vlo H00 + d0 H10 + vhi H01 + d1 H11, t in [0, 1]: a cubic in t
+        c3 = 2 * vlo + d0 - 2 * vhi + d1
+        c2 = -3 * vlo - 2 * d0 + 3 * vhi - d1
+        roots = np.roots([c3, c2, d0, vlo - target])
+        t = [r.real for r in roots if abs(r.imag) < 1e-12 and -1e-12 <= r.real <= 1 + 1e-12]
+        return lo + min(max(t[0], 0.0), 1.0) * (hi - lo) if len(t) == 1 else lin
+
     def static_layer(self, rho, h, slope, v_vertices, fraction=0.1, delta=None):
         r"""Depth :math:`z_{stat}` where :math:`v = \mathrm{fraction}\cdot v(h)` (Sec. IV.B).
 
         Safeguarded Newton iteration in the element where the crossing lies
-        (:math:`dv/ds = h\dot\gamma`), falling back to bisection."""
+        (:math:`dv/ds = h\dot\gamma`), falling back to bisection, started from
+        the crossing of the cubic Hermite interpolant of ``v`` on that element."""
         target = fraction * v_vertices[-1]
         if not target > 0:
             return math.nan
@@ -308,11 +291,12 @@ class ColumnIntegrals:
         delta_ = slope if delta is None else delta
         k = int(np.searchsorted(v_vertices, target))  # v is non-decreasing
         v = self.line.vertices
-        lo, hi = v[max(k - 1, 0)], v[min(k, self.line.ne)]
-        vlo, vhi = v_vertices[max(k - 1, 0)], v_vertices[min(k, self.line.ne)]
+        ne = self.line.n_elements
+        lo, hi = v[max(k - 1, 0)], v[min(k, ne)]
+        vlo, vhi = v_vertices[max(k - 1, 0)], v_vertices[min(k, ne)]
         if vlo >= target:
             return lo * h
-        x = lo + (target - vlo) / (vhi - vlo) * (hi - lo) if vhi > vlo else 0.5 * (lo + hi)
+        x = self._hermite_crossing(rho, h, cos_phi, delta_, lo, hi, vlo, vhi, target)
         for _ in range(60):
             r = self.velocity_at(rho, x, h, slope, v_vertices, delta)[0] - target
             if r > 0:

@@ -24,7 +24,16 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["Assembler"]
+__all__ = ["Assembler", "set_dirichlet_rows"]
+
+
+def set_dirichlet_rows(matrix, positions):
+    """Make the rows whose CSR positions are ``positions = (entries, diagonals)``
+    (from :meth:`Assembler.row_positions`) rows of the identity, in place."""
+    entries, diagonals = positions
+    matrix.data[entries] = 0.0
+    matrix.data[diagonals] = 1.0
+    return matrix
 
 
 class Assembler:
@@ -85,6 +94,25 @@ class Assembler:
                 (P[:, None, :] * P[None, :, :]).reshape(self.nloc * self.nloc, self.nq).T)
             self._PT = np.ascontiguousarray(P.T)  # (nq, nloc)
         self.factorized = True  # set False to force the table path (tests)
+
+    # -- the sparsity pattern ------------------------------------------------
+    @property
+    def pattern(self):
+        """``(indptr, indices)`` of the CSR pattern every assembled matrix shares."""
+        return self._indptr, self._indices
+
+    def row_positions(self, rows):
+        """Positions in the CSR data array of every entry of ``rows`` and of their
+        diagonal entries: ``(entries, diagonals)``.  With them a Dirichlet row is
+        set in place (:func:`set_dirichlet_rows`)."""
+        pos, diag = [], []
+        for r in np.atleast_1d(rows):
+            a, b = self._indptr[r], self._indptr[r + 1]
+            pos.append(np.arange(a, b))
+            diag.append(a + int(np.nonzero(self._indices[a:b] == r)[0][0]))
+        if not pos:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return np.concatenate(pos), np.array(diag)
 
     # -- interpolation at quadrature points --------------------------------
     def _operator(self, table):

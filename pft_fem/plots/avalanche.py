@@ -8,7 +8,7 @@ import os
 import numpy as np
 
 from ..io import atomic_path
-from ..plots import new_figure, save
+from .common import new_figure, save
 
 __all__ = ["plot_wave", "plot_wave_history", "plot_timeseries", "plot_spacetime", "render_rho",
            "wave_frame"]
@@ -151,7 +151,7 @@ def render_rho(prob, state, path, tracker=None, zscale=None):
     except ImportError:  # pragma: no cover
         pass
 
-    from .output import grid_fields
+    from ..avalanche.observers import grid_fields
 
     pts, quads, data, *_ = grid_fields(prob, state)
     cells = np.hstack([np.full((len(quads), 1), 4), quads]).ravel()

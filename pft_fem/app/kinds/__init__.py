@@ -1,0 +1,1 @@
+"""Case kinds, one module each (see :mod:`pft_fem.app.registry`)."""

@@ -1,0 +1,302 @@
+"""The ``avalanche`` case kind: build, run (with checkpoints and resume), report.
+
+Case sections (all keys have defaults except the slope):
+
+``[avalanche]``  ``slope`` or ``angle_deg``; ``L``, ``Nx``, ``Nz``, ``cells``
+(``"tri"``/``"quad"``), ``degree`` (1/2), ``mesh`` (reference-mesh file in
+``meshes/``, replaces the structured mesh), ``grading`` (``s`` levels
+``s = (k/Nz)^grading``, 1 = uniform; > 1 refines towards the bed).
+
+``[bed]`` ``thickness`` (default ``h_stop`` of the slope).
+
+``[bump]`` ``shape``, ``height``, ``width``, ``center`` (default ``L/4``);
+``[initial]`` ``rho = "profile" | "jammed"``.
+
+``[time]`` ``t_end`` and the fields of :class:`~pft_fem.params.StepperOptions`:
+``dt``, ``scheme``, ``adaptive``, ``rtol``, ``atol``,
+``error_norm``, ``dt_min``, ``dt_max``, ``newton_tol``, ``newton_max``,
+``jacobian_age``, ``anderson`` (acceleration depth of the kept-LU Newton, 0 =
+off), ``newton_start`` (``"auto"``: the better, by residual, of the
+extrapolation in time and the newest state translated by its measured speed;
+``"extrapolation"``; ``"travelling"``), ``front_cfl`` (the step is capped so that
+the measured translation of the wave moves at most this many column spacings;
+0 = off).
+
+``[output]`` ``interval`` (time between diagnostics), ``vtu_every`` (a VTU
+every so many diagnostics, 0 = initial and final only), ``plots``.
+
+``[checkpoint]`` ``every`` (diagnostics between checkpoints).
+
+``[wave]`` ``threshold``, ``velocity_fraction``, ``deposit_window``, ``window``,
+``tolerance``, ``stop_when_stationary``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ...avalanche.diagnostics import WaveOptions, WaveTracker, column_profiles_of
+from ...avalanche.initial import Bump, initial_state
+from ...avalanche.mesh import MeshError, load_reference_mesh, structured_mesh
+from ...avalanche.observers import (
+    Checkpoint,
+    Checkpointer,
+    FinalState,
+    ProfileRecorder,
+    TimeSeriesWriter,
+    VTUSeries,
+)
+from ...avalanche.problem import AvalancheProblem
+from ...avalanche.run import AvalancheRun
+from ...avalanche.stepper import SolverStop, TimeStepper
+from ...io import atomic_write
+from ...params import ParameterError, StepperOptions, angle_from_slope
+from ...steady.stability import first_integral
+from ..results import RunContext, RunResult, write_csv
+from ..schema import Case, CaseError, Key, section_from, slope_of
+
+__all__ = ["run", "build_problem", "case_hash", "KIND", "SECTIONS"]
+
+INF = math.inf
+KIND = "avalanche"
+RESUMABLE = True
+
+
+def _k(t, default, low=-INF, high=INF, lo_open=False, hi_open=False, doc="", choices=()):
+    return Key(t, default, low, high, lo_open, hi_open, choices, doc)
+
+
+SECTIONS = {
+    "avalanche": {
+        "slope": _k("float", None, 0, INF, True, True, "chute slope tan(phi)"),
+        "angle_deg": _k("float", None, 0, 90, True, True, "chute angle in degrees"),
+        "L": _k("float", 400.0, 0, 1e7, True, False, "domain length (grains)"),
+        "Nx": _k("int", 800, 2, 10**6, doc="cells along x"),
+        "Nz": _k("int", 50, 1, 10**5, doc="cells across the depth"),
+        "cells": _k("choice", "tri", choices=("tri", "quad")),
+        "degree": _k("int", 1, 1, 2),
+        "mesh": _k("path", "", doc="reference-mesh file (meshio), replaces Nx, Nz"),
+        "grading": _k("float", 1.0, 0, INF, True, True, "s = (k/Nz)^grading"),
+    },
+    "bed": {"thickness": _k("float", None, 0, INF, True, True, "default: h_stop")},
+    "bump": section_from(Bump),
+    "initial": {"rho": _k("choice", "profile", choices=("profile", "jammed"))},
+    "time": section_from(StepperOptions, t_end=_k("float", 1000.0, 0, INF, True, True,
+                                                  "end time")),
+    "output": {
+        "interval": _k("float", 10.0, 0, INF, True, True, "time between diagnostics"),
+        "vtu_every": _k("int", 1, 0, 10**6, doc="a VTU every n diagnostics (0: first/last)"),
+        "plots": _k("bool", True),
+    },
+    "checkpoint": {"every": _k("int", 5, 1, 10**6, doc="diagnostics between checkpoints")},
+    "wave": section_from(WaveOptions),
+}
+
+
+def _options(case: Case, cls, section, exclude=()):
+    try:
+        return cls(**{k: v for k, v in case.section(section).items() if k not in exclude})
+    except ParameterError as e:
+        raise CaseError(f"{case.path}: [{section}] {e}") from None
+
+
+def check(case: Case):
+    slope_of(case, "avalanche")
+    _options(case, StepperOptions, "time", exclude=("t_end",))
+    _options(case, Bump, "bump")
+    _options(case, WaveOptions, "wave")
+
+
+def case_hash(case: Case) -> str:
+    """Hash of the resolved case (without output settings), for checkpoints."""
+    d = case.resolved()
+    for k in ("output", "output_dir", "name", "description", "checkpoint"):
+        d.pop(k, None)
+    d.get("time", {}).pop("t_end", None)  # a resumed run may be extended
+    d.get("wave", {}).pop("stop_when_stationary", None)
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def build_problem(case: Case):
+    """Mesh, problem and initial state of an avalanche case."""
+    a = case.section("avalanche")
+    slope = slope_of(case, "avalanche")
+    m, sc = case.material(), case.scales()
+    try:
+        if a["mesh"]:
+            ref = load_reference_mesh(a["mesh"], a["L"], a["degree"])
+        else:
+            levels = np.linspace(0, 1, a["Nz"] + 1) ** a["grading"]
+            ref = structured_mesh(a["L"], a["Nx"], a["Nz"], a["cells"], a["degree"], levels)
+    except MeshError as e:
+        raise CaseError(f"{case.path}: {e}") from None
+    prob = AvalancheProblem(ref, slope, m, sc)
+    hs, _ = first_integral(slope, m, sc).fold()
+    if not math.isfinite(hs):
+        raise CaseError(f"{case.path}: slope {slope:g} is below delta_stop: no flow, h_stop = inf")
+    b = case.section("bed")
+    bump = _options(case, Bump, "bump")
+    h_bed = b["thickness"] if b["thickness"] is not None else hs
+    state = initial_state(prob, h_bed, bump.height, bump.width, bump.center, bump.shape,
+                          case.section("initial")["rho"])
+    return prob, state, {"slope": slope, "h_stop": hs, "h_bed": h_bed}
+
+
+def _assemble_run(case: Case, out: Path, context: RunContext):
+    """The run (stepper, tracker, observers) of a case, resumed if asked."""
+    prob, state0, info = build_problem(case)
+    w, o = case.section("wave"), case.section("output")
+    wave = _options(case, WaveOptions, "wave")
+    tracker = WaveTracker(prob, info["h_bed"], info["h_stop"], wave)
+    stepper = TimeStepper(prob, state0, options=_options(case, StepperOptions, "time",
+                                                         exclude=("t_end",)))
+    h = case_hash(case)
+    observers = [VTUSeries(out, every=o["vtu_every"]), TimeSeriesWriter(out / "timeseries.csv"),
+                 ProfileRecorder(out / "profiles.npz"), FinalState(out / "final_state.npz"),
+                 Checkpointer(out / "checkpoint.npz", case.section("checkpoint")["every"],
+                              {"case_hash": h})]
+    run = AvalancheRun(prob, stepper, tracker, case.section("time")["t_end"], o["interval"],
+                       observers, context.progress, w["stop_when_stationary"])
+    ck = Checkpoint(out / "checkpoint.npz")
+    if context.resume and ck.exists():
+        data, extra = ck.load()
+        if extra.get("case_hash") != h:
+            raise CaseError(f"{ck.path}: the checkpoint belongs to a different case "
+                            f"(hash {extra.get('case_hash')} != {h}); remove it or run without "
+                            "--resume")
+        run.resume(data, extra)
+    return run, info, ck
+
+
+def _plots(case, run, out, files):
+    from ...plots.avalanche import (
+        plot_spacetime,
+        plot_timeseries,
+        plot_wave,
+        plot_wave_history,
+        render_rho,
+    )
+
+    prob, tracker, final_state = run.problem, run.tracker, run.stepper.state
+    title = case.data.get("name", "")
+    cols = column_profiles_of(prob, final_state)
+    files.append(plot_wave(prob, final_state, cols, tracker, out / "wave.png", title=title))
+    files.append(plot_timeseries(tracker, out / "timeseries.png"))
+    files.append(plot_spacetime(out / "profiles.npz", out / "spacetime.png", title=title))
+    files.append(plot_wave_history(out / "profiles.npz", out / "wave_history.png",
+                                   tracker.h_stop, title=title))
+    try:
+        files.append(render_rho(prob, final_state, out / "rho.png", tracker))
+    except Exception as e:  # no rendering back end: say so, keep the run
+        run.log(f"pyvista rendering skipped: {e}")
+
+
+def run(case: Case, out: Path, context: RunContext) -> RunResult:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    wall0 = time.perf_counter()
+    run_, info, ck = _assemble_run(case, out, context)
+    outcome = run_.run()
+    wall = time.perf_counter() - wall0
+    files = [out / "avalanche.pvd", out / "timeseries.csv", out / "profiles.npz",
+             out / "final_state.npz", out / "run.log"]
+    summary = _summary(case, run_.problem, run_.tracker, run_.stepper, info, outcome.status,
+                       wall, outcome.last_dt, outcome.resumed_from)
+    files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
+    if case.section("output")["plots"]:
+        _plots(case, run_, out, files)
+    with atomic_write(out / "run.log", "w") as fh:
+        fh.write("\n".join(outcome.log) + ("\n" if outcome.log else ""))
+    lines = _summary_lines(summary)
+    error = outcome.error
+    res = RunResult("avalanche", out, files, lines, summary,
+                    (run_.problem, run_.stepper.state, run_.tracker))
+    if error is not None:
+        lines.append(f"  ERROR: {error}")
+        valid = (f"the last checkpoint ({ck.path}) and outputs up to t = "
+                 f"{run_.tracker.snapshots[-1].t:.6g} are valid" if ck.exists() else
+                 f"no checkpoint was written yet; outputs up to t = "
+                 f"{run_.tracker.snapshots[-1].t:.6g} are valid")
+        lines.append(f"  {valid}")
+        res.summary["error"] = str(error)
+        raise _RunFailed(str(error), res, error.time, error.place) from None
+    return res
+
+
+class _RunFailed(SolverStop):
+    """A run stopped by the solver; ``result`` holds what was written."""
+
+    def __init__(self, message, result, time=math.nan, place=None):
+        super().__init__(message, time, place)
+        self.result = result
+
+
+def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_from):
+    last = tracker.snapshots[-1]
+    mass = tracker.series("mass")
+    rates = tracker.rates()
+    st = stepper.stats
+    ncalls = max(st["newton_iterations"], 1)
+    s = {
+        "status": status,
+        "t": float(stepper.t),
+        "slope": info["slope"],
+        "angle_deg": angle_from_slope(info["slope"]),
+        "mu0": prob.material.mu0,
+        "h_stop": info["h_stop"],
+        "h_bed": info["h_bed"],
+        "mesh": prob.ref.describe(),
+        "wave_exists": bool(last.exists),
+        "front_speed": rates.get("front_speed", math.nan),
+        "tail_speed": rates.get("tail_speed", math.nan),
+        "h_max": last.h_max,
+        "width": last.width,
+        "width_no_tail": last.width_no_tail,
+        "deposit": last.deposit,
+        "deposit_minus_bed": last.deposit - info["h_bed"],
+        "excess_mass": last.excess_mass,
+        "fluidized_fraction": last.fluidized_fraction,
+        "surface_velocity_max": last.surface_velocity_max,
+        "max_relative_mass_error": float(np.max(np.abs(mass - mass[0])) / mass[0]),
+        "front_acceleration": rates.get("front_acceleration", math.nan),
+        "dh_max_dt": rates.get("dh_max_dt", math.nan),
+        "dwidth_dt": rates.get("dwidth_dt", math.nan),
+        "dexcess_mass_dt": rates.get("dexcess_mass_dt", math.nan),
+        "steps": stepper.nstep,
+        "newton_iterations": st["newton_iterations"],
+        "jacobians": st["jacobians"],
+        "rejected_steps": st["rejected"],
+        "step_cuts": st["cuts"],
+        "travelling_starts": st["travelling_starts"],
+        "last_dt": last_dt,
+        "wall_seconds": wall,
+        "seconds_per_newton_iteration": wall / ncalls,
+        "resumed_from": resumed_from if resumed_from is not None else math.nan,
+    }
+    return s
+
+
+def _summary_lines(s):
+    f = lambda k, fmt=".4g": format(s[k], fmt) if isinstance(s[k], float) else str(s[k])  # noqa
+    lines = [
+        f"avalanche: slope {f('slope')} ({s['angle_deg']:.2f} deg), mu0 = {f('mu0')}, "
+        f"h_stop = {f('h_stop', '.5g')}, bed {f('h_bed', '.5g')}; {s['mesh']}",
+        f"  status at t = {s['t']:.6g}: {s['status']}",
+        f"  front speed {f('front_speed')}, tail speed {f('tail_speed')}, h_max {f('h_max')}, "
+        f"width {f('width')} (without the thin tail {f('width_no_tail')})",
+        f"  deposit behind {f('deposit')} (bed + {f('deposit_minus_bed')}), excess mass "
+        f"{f('excess_mass')}, fluidized fraction {f('fluidized_fraction')}",
+        f"  drift: d(speed)/dt {f('front_acceleration')}, dh_max/dt {f('dh_max_dt')}, "
+        f"dwidth/dt {f('dwidth_dt')}, d(excess mass)/dt {f('dexcess_mass_dt')}",
+        f"  mass conserved to {s['max_relative_mass_error']:.2e} (relative)",
+        f"  {s['steps']} steps, {s['newton_iterations']} Newton iterations, {s['jacobians']} "
+        f"Jacobians, {s['rejected_steps']} rejected, {s['step_cuts']} cuts, "
+        f"{s['travelling_starts']} travelling starts; wall {s['wall_seconds']:.1f} s",
+    ]
+    return lines

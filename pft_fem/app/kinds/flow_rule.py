@@ -1,0 +1,132 @@
+"""The ``flow_rule`` kind: Fr, r, z_stat vs h/h_stop along continuation paths
+(Figs. 7, 8, 9)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ...params import angle_from_slope, slope_from_angle
+from ...steady.chute import FlowRule, flow_rule
+from ..results import RunContext, RunResult, write_csv
+from ..schema import COMMON, Case, CaseError, Key, _convert, one_of, slopes_of, suggest
+
+KIND = "flow_rule"
+MATERIAL = COMMON["material"]
+SECTIONS = {
+    "flow_rule": {
+        "angles_deg": Key("range", None),
+        "slopes": Key("range", None),
+        "h_over_h_stop": Key("range", None, doc="depths as multiples of h_stop"),
+        "degree": Key("int", 2, 1, 2),
+        "n_elements": Key("int", 0, 0, 200_000),
+        "variants": Key("any", [], doc="list of material overrides, one curve set each"),
+        "profiles_angle_deg": Key("float", None, 0.0, 90.0, True, True,
+                                  doc="angle of the velocity-profile plot (Fig. 8)"),
+        "profiles_slope": Key("float", None, 0.0, math.inf, True, True,
+                              doc="slope of the velocity-profile plot (Fig. 8)"),
+        "profiles_h_over_h_stop": Key("range", None),
+        "reference_line": Key("float", 0.8, doc="slope of the dashed Fr = a (h/h_stop - 1)"),
+    },
+}
+
+
+def check(case: Case):
+    slopes_of(case, "flow_rule")
+    one_of(case, "flow_rule", "profiles_angle_deg", "profiles_slope", required=False)
+    hs = case.section("flow_rule").get("h_over_h_stop")
+    if hs is None:
+        raise CaseError(f"{case.path}: [flow_rule] needs h_over_h_stop")
+    if np.any(hs < 1.0):
+        raise CaseError(f"{case.path}: [flow_rule] h_over_h_stop values must be >= 1")
+    variants = case.section("flow_rule").get("variants") or []
+    if not isinstance(variants, list):
+        raise CaseError(f"{case.path}: [flow_rule] variants must be a list of tables")
+    for i, v in enumerate(variants):
+        if not isinstance(v, dict):
+            raise CaseError(f"{case.path}: [flow_rule] variants[{i}] must be a table")
+        for k, x in v.items():
+            if k == "label":
+                continue
+            if k not in MATERIAL:
+                raise CaseError(f"{case.path}: [flow_rule] variants[{i}]: unknown key {k!r}"
+                                f"{suggest(k, MATERIAL)}; valid keys: label, "
+                                f"{', '.join(sorted(MATERIAL))}")
+            _convert(str(case.path), "flow_rule", f"variants[{i}].{k}", MATERIAL[k], x,
+                     None)
+        try:
+            case.material().replace(**{k: x for k, x in v.items() if k != "label"})
+        except ValueError as e:
+            raise CaseError(f"{case.path}: [flow_rule] variants[{i}]: {e}") from None
+
+
+def run(case: Case, out: Path, context: RunContext) -> RunResult:
+    from ...plots import common as plots
+
+    m, sc, law = case.material(), case.scales(), case.fluid_law()
+    sec = case.section("flow_rule")
+    slopes = slopes_of(case, "flow_rule")
+    depths = sec["h_over_h_stop"]
+    variants = sec["variants"] or [{}]
+    tables: list[tuple[str, FlowRule]] = []
+    total = len(variants) * len(slopes)
+    done = 0
+    for v in variants:
+        mat = m.replace(**{k: x for k, x in v.items() if k != "label"})
+        label = v.get("label") or ", ".join(f"{k}={x:g}" for k, x in v.items()) or "base"
+        parts = []
+        for s in slopes:
+            parts.append(flow_rule([s], depths, mat, sc, degree=sec["degree"],
+                                   n_elements=sec["n_elements"] or None, fluid_law=law))
+            done += 1
+            context.report(done, total, f"{label}: {angle_from_slope(s):.2f} deg")
+        cols = {c: np.concatenate([p.columns[c] for p in parts]) for c in parts[0].columns}
+        tables.append((label, FlowRule(cols, [q for p in parts for q in p.profiles])))
+    out.mkdir(parents=True, exist_ok=True)
+    header = ["variant"] + list(tables[0][1].columns)
+    rows = []
+    for label, t in tables:
+        for i in range(len(t)):
+            rows.append([label] + [float(t.columns[c][i]) for c in t.columns])
+    files = [write_csv(out / "flow_rule.csv", header, rows)]
+    files.append(plots.plot_flow_rule(tables, out / "flow_rule.png",
+                                      reference=sec["reference_line"],
+                                      title=case.data.get("name", "")))
+    files.append(plots.plot_ratio(tables, out / "velocity_ratio.png"))
+    files.append(plots.plot_static_layer(tables, out / "static_layer.png"))
+    lines = []
+    summ = {}
+    pname, pval = one_of(case, "flow_rule", "profiles_angle_deg", "profiles_slope",
+                         required=False)
+    if pname is not None:
+        s_prof = slope_from_angle(pval) if pname == "profiles_angle_deg" else float(pval)
+        ratios = sec["profiles_h_over_h_stop"]
+        if ratios is None:
+            ratios = np.array([1.05, 1.5, 2.0, 3.0])
+        sets, prow = [], []
+        for v in variants:
+            mat = m.replace(**{k: x for k, x in v.items() if k != "label"})
+            label = v.get("label") or ", ".join(f"{k}={x:g}" for k, x in v.items()) or "base"
+            fr = flow_rule([s_prof], ratios, mat, sc, degree=sec["degree"], fluid_law=law)
+            sets.append((label, fr.profiles))
+            for p in fr.profiles:
+                prow.extend([[label, p.h, float(z), float(vv)]
+                             for z, vv in zip(p.z, p.velocity, strict=True)])
+        files.append(plots.plot_velocity_profiles(sets, out / "velocity_profiles.png"))
+        files.append(write_csv(out / "velocity_profiles.csv", ["variant", "h", "z", "velocity"],
+                               prow))
+    for label, t in tables:
+        # least-squares slope of Fr vs (h/h_stop - 1) through the origin
+        x = t["h_over_h_stop"] - 1.0
+        a = float(np.sum(x * t["froude"]) / np.sum(x * x))
+        r = t["velocity_ratio"]
+        lines.append(f"flow rule [{label}]: {len(np.unique(t['slope']))} slopes x {len(depths)} "
+                     f"depths; Fr ~ {a:.4g} (h/h_stop - 1) (paper's line: "
+                     f"{sec['reference_line']:g}); r in [{np.min(r):.3f}, {np.max(r):.3f}]")
+        zs = t["static_layer"]
+        lines.append(f"  z_stat in [{np.min(zs):.3g}, {np.max(zs):.3g}] for h_stop in "
+                     f"[{np.min(t['h_stop']):.3g}, {np.max(t['h_stop']):.3g}]")
+        summ[label] = {"froude_slope": a, "r_min": float(np.min(r)), "r_max": float(np.max(r))}
+    return RunResult("flow_rule", out, files, lines, summ, tables)

@@ -1,0 +1,58 @@
+"""The ``sweep`` kind: a base case plus axes of case parameters, run in parallel,
+cached and resumable (see :mod:`pft_fem.app.sweep`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..results import RunContext, RunResult
+from ..schema import Case, CaseError, Key, suggest
+from ..sweep import run_sweep, sweep_points
+
+KIND = "sweep"
+PARALLEL = True
+SECTIONS = {
+    "sweep": {
+        "base": Key("path", doc="base case file"),
+        "mode": Key("choice", "grid", choices=("grid", "list")),
+        "axes": Key("any", {}, doc="{ 'section.key' = [values] }"),
+        "outputs": Key("any", [], doc="summary keys to collect (default: all numbers)"),
+        "plot_x": Key("str", "", doc="axis of the plot (default: the first axis)"),
+        "plot_y": Key("any", [], doc="outputs to plot (default: outputs)"),
+        "workers": Key("int", 0, 0, 4096, doc="local processes (0: all cores)"),
+        "scheduler": Key("str", "", doc="Dask scheduler address (tcp://host:port)"),
+        "retry_failed": Key("bool", False),
+    },
+}
+
+
+def check(case: Case, context: RunContext | None = None):
+    sec = case.section("sweep")
+    axes = sec["axes"]
+    if not isinstance(axes, dict) or not axes:
+        raise CaseError(f"{case.path}: [sweep] axes must be a non-empty table "
+                        "{ 'section.key' = [values] }")
+    n = None
+    for k, v in axes.items():
+        if "." not in k:
+            raise CaseError(f"{case.path}: [sweep] axis {k!r} must be 'section.key'")
+        if not isinstance(v, list) or not v:
+            raise CaseError(f"{case.path}: [sweep] axis {k!r} must be a non-empty list")
+        if sec["mode"] == "list":
+            if n is not None and len(v) != n:
+                raise CaseError(f"{case.path}: [sweep] mode 'list' needs axes of equal length")
+            n = len(v)
+    if not isinstance(sec["outputs"], list):
+        raise CaseError(f"{case.path}: [sweep] outputs must be a list of names")
+    if sec["plot_x"] and sec["plot_x"] not in axes:
+        raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
+                        f"{suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
+    # every point must be a valid case: check them all now (cheap)
+    if context is not None and context.validate_point is not None:
+        base = str(case.section("sweep")["base"])
+        for _, raw in sweep_points(case):
+            context.validate_point(raw, base)
+
+
+def run(case: Case, out: Path, context: RunContext) -> RunResult:
+    return run_sweep(case, out, context)

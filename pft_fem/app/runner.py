@@ -1,0 +1,128 @@
+"""Loading and running cases: :func:`load_case`, :func:`run_case`, and the sweep
+worker's :func:`run_point`.
+
+This is the only module that knows every kind (through
+:mod:`pft_fem.app.registry`); kinds get what they need from it through their
+:class:`~pft_fem.app.results.RunContext`.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+import traceback
+from pathlib import Path
+
+from ..io import atomic_write
+from ..params import ParameterError
+from .registry import KINDS, SCHEMAS
+from .results import RunContext, RunResult
+from .schema import Case, CaseError, apply_override, parse_override, read_toml, validate
+from .sweep import flatten_summary
+
+__all__ = ["load_case", "check_parameters", "run_case", "run_point", "validate_point",
+           "case_from_raw"]
+
+
+def case_from_raw(raw: dict, src: str, path: Path | None, overrides=()) -> Case:
+    """Validate a raw case dict (defaults filled in, parameters checked)."""
+    base_dir = path.parent if path is not None else None
+    kind, data = validate(raw, SCHEMAS, src, base_dir)
+    case = Case(kind, data, path, list(overrides))
+    check_parameters(case)
+    return case
+
+
+def load_case(path, overrides=(), validate_parameters: bool = True) -> Case:
+    """Read, merge includes, apply ``overrides`` and validate a case file."""
+    path = Path(path)
+    raw = read_toml(path)
+    parsed = [parse_override(o) if isinstance(o, str) else o for o in overrides]
+    for parts, val in parsed:
+        apply_override(raw, parts, val)
+    kind, data = validate(raw, SCHEMAS, str(path), path.parent)
+    case = Case(kind, data, path, list(overrides))
+    if validate_parameters:
+        check_parameters(case)
+    return case
+
+
+def _context(**kw) -> RunContext:
+    return RunContext(run_point=run_point, validate_point=validate_point, **kw)
+
+
+def check_parameters(case: Case):
+    """Build the parameter objects once so that their range errors surface as
+    CaseErrors, then the kind's own checks."""
+    try:
+        case.material()
+        case.scales()
+        case.fluid_law()
+    except ParameterError as e:
+        raise CaseError(f"{case.path}: {e}") from None
+    check = getattr(KINDS[case.kind], "check", None)
+    if check is not None:
+        if case.kind == "sweep":
+            check(case, _context())
+        else:
+            check(case)
+
+
+def validate_point(raw: dict, base_path: str) -> Case:
+    """The validated case of one sweep point (its base file's folder resolves paths)."""
+    base = Path(base_path)
+    return case_from_raw(copy.deepcopy(raw), f"{base} (sweep point)", base)
+
+
+def run_case(case: Case, out: Path | None = None, progress=None, **options) -> RunResult:
+    """Run ``case`` with its kind's module; outputs go to ``out``.
+
+    ``options``: ``resume`` (kinds that are resumable), ``scheduler`` and
+    ``workers`` (sweeps); others are ignored for kinds that do not take them."""
+    module = KINDS.get(case.kind)
+    if module is None:
+        raise CaseError(f"no kind {case.kind!r}; valid kinds: {', '.join(sorted(KINDS))}")
+    out = Path(out) if out else case.output_dir()
+    ctx = _context(progress=progress)
+    if getattr(module, "RESUMABLE", False):
+        ctx.resume = bool(options.get("resume", False))
+    if getattr(module, "PARALLEL", False):
+        ctx.scheduler = options.get("scheduler")
+        ctx.workers = options.get("workers")
+    return module.run(case, out, ctx)
+
+
+def run_point(raw: dict, base_path: str, folder: str) -> dict:
+    """Run one sweep point (in a worker process); returns its result row.
+
+    Never raises: a failure is returned as ``{"error": ...}``."""
+    from ..threads import keep_freed_memory, limit_blas_threads
+
+    limiter = limit_blas_threads()  # one BLAS thread per point (see pft_fem.threads)
+    keep_freed_memory()
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    try:
+        case = validate_point(raw, base_path)
+        res = run_case(case, folder, None, resume=True)
+        summary = flatten_summary(res.summary)
+        if "status" in summary:  # a run's own status (e.g. "stationary") is an output
+            summary["run_status"] = summary.pop("status")
+        row = {**summary, "status": "ok", "error": ""}
+    except Exception as e:  # the sweep goes on; the row says what happened
+        row = {"status": "failed", "error": f"{type(e).__name__}: {e}",
+               "traceback": traceback.format_exc(limit=5)}
+    finally:
+        if limiter is not None:  # a point run in the caller's process leaves it as it was
+            limiter.restore_original_limits()
+    row["wall_seconds_point"] = time.perf_counter() - t0
+    with atomic_write(folder / "result.json", "w") as fh:
+        json.dump(row, fh, default=float)
+    return row
+
+
+def raw_case(path) -> dict:
+    """The merged raw dict of a case file (includes resolved)."""
+    return read_toml(Path(path))

@@ -1,0 +1,201 @@
+r"""The 2-D avalanche equations (Sec. V) as pure pointwise forms.
+
+On the reference domain :math:`(\xi, s)`, :math:`z = s\,h(\xi, t)`, in a frame
+moving down the slope with speed ``c`` (:math:`\xi = x - \int c\,dt`; ``c = 0``
+is the lab frame), with :math:`T = \tau\sqrt{g/d}` and :math:`\lambda = l/d`,
+the order-parameter equation (29) multiplied by the Jacobian ``h`` of the map
+has the weak form
+
+.. math::
+    \int \big[T(\dot\rho + (v_x - c)\rho_\xi + W\rho_s) + (\rho-1) f(\rho, \delta)\big]
+    \phi\,h + \lambda^2\,\hat\nabla\phi^{\mathsf T} A\,\hat\nabla\rho = 0, \quad
+    A = \begin{pmatrix} h & -s h_\xi\\ -s h_\xi & (1 + s^2h_\xi^2)/h\end{pmatrix},
+
+with the contravariant velocity
+:math:`W = -(\partial_\xi\psi|_s + s(\dot h - c\,h_\xi))/h` (``psi`` the stream
+function of the column velocity; :func:`contravariant_velocity`), and the
+thickness equation (30, 31) in conservation form
+
+.. math:: \int \dot h\,\phi - (J - c\,h)\,\phi_\xi\,d\xi + \text{boundary terms} = 0, \qquad
+          J = C\,\frac{\delta}{\delta_0}\,h^{5/2}\,\hat I .
+
+Dots are time derivatives at fixed :math:`(\xi, s)`.  A time scheme gives
+:math:`\dot y = \mathrm{rate}\,y + \mathrm{rest}`; a steady problem has
+``rate = rest = 0``; the coefficient of :math:`\dot y` alone (the "mass" of a
+generalized eigenproblem) is returned by the ``*_rate`` functions.
+
+Every function here takes arrays at quadrature points and returns coefficient
+arrays; residual terms and their Jacobian terms stand side by side.  Keys of a
+Jacobian dictionary are the :class:`~pft_fem.fem.assembly.Assembler` term
+kinds: ``mass`` (value test, value trial), ``advection`` (value test, gradient
+trial), ``test_gradient`` (gradient test, value trial), ``diffusion``
+(gradient test, gradient trial).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...laws import reaction, reaction_derivative, transition_ddelta
+from ...params import Material
+
+__all__ = [
+    "Fields",
+    "metric",
+    "contravariant_velocity",
+    "rho_residual",
+    "rho_jacobian_rho",
+    "rho_jacobian_h",
+    "rho_jacobian_delta",
+    "rho_jacobian_velocity",
+    "rho_rate",
+    "rho_h_rate",
+    "flux",
+    "h_residual",
+    "h_jacobian",
+    "surface_residual",
+    "surface_jacobian",
+]
+
+
+@dataclass
+class Fields:
+    """Everything the rho equation needs at the quadrature points.
+
+    ``h, hx`` thickness and its slope, ``hdot`` its time derivative (at fixed
+    xi), ``delta`` the local slope of ``f``, ``vx`` the fluid velocity, ``W``
+    the contravariant velocity, ``s`` the reference coordinate, ``rate`` and
+    ``rho_rest`` the time scheme (:math:`\\dot\\rho = \\mathrm{rate}\\,\\rho +
+    \\mathrm{rest}`), ``frame`` the frame speed ``c``, ``source`` an optional
+    right-hand side (manufactured solutions)."""
+
+    h: np.ndarray
+    hx: np.ndarray
+    hdot: np.ndarray
+    delta: np.ndarray
+    vx: np.ndarray
+    W: np.ndarray
+    s: np.ndarray
+    rate: float
+    rho_rest: np.ndarray
+    frame: float = 0.0
+    source: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def metric(h, hx, s):
+    r"""Entries :math:`(A_{11}, A_{12}, A_{22})` of the mapped diffusion tensor."""
+    return h, -s * hx, (1.0 + (s * hx) ** 2) / h
+
+
+def contravariant_velocity(psi_x, s, hdot, hx, h, frame=0.0):
+    r""":math:`W = -(\partial_\xi\psi|_s + s(\dot h - c\,h_\xi))/h`: zero on the bed and,
+    by the thickness equation, on the surface."""
+    return -(psi_x + s * (hdot - frame * hx)) / h
+
+
+def rho_residual(r, rx, rs, F: Fields, m: Material, T: float, lam2: float):
+    """``(value, (grad_x, grad_s))`` coefficients of the rho residual."""
+    rdot = F.rate * r + F.rho_rest
+    val = F.h * (T * (rdot + (F.vx - F.frame) * rx + F.W * rs) + reaction(r, F.delta, m))
+    if F.source is not None:
+        val = val - F.h * F.source
+    A11, A12, A22 = metric(F.h, F.hx, F.s)
+    return val, (lam2 * (A11 * rx + A12 * rs), lam2 * (A12 * rx + A22 * rs))
+
+
+def rho_rate(F: Fields, T: float):
+    r"""Coefficient of :math:`\dot\rho` in the rho residual (mass term)."""
+    return T * F.h
+
+
+def rho_jacobian_rho(r, F: Fields, m: Material, T: float, lam2: float) -> dict:
+    """Derivative of the rho residual with respect to rho (velocity held fixed)."""
+    A11, A12, A22 = metric(F.h, F.hx, F.s)
+    return {
+        "mass": F.h * (T * F.rate + reaction_derivative(r, F.delta, m)),
+        "advection": T * F.h * np.stack([F.vx - F.frame, F.W]),
+        "diffusion": lam2 * np.array([[A11, A12], [A12, A22]]),
+    }
+
+
+def rho_h_rate(rs, s, T: float):
+    r"""Coefficient of :math:`\dot h` in the rho residual (through ``W``)."""
+    return -T * s * rs
+
+
+def rho_jacobian_h(r, rx, rs, F: Fields, m: Material, T: float, lam2: float) -> dict:
+    r"""Derivative of the rho residual with respect to the thickness field, through
+    the geometry (``h``, ``h_xi``), the mesh velocity and the frame term of ``W``
+    (the local slope and the velocity are separate: :func:`rho_jacobian_delta`,
+    :func:`rho_jacobian_velocity`).  The thickness trial field is constant in
+    ``s``."""
+    s, hx, hq = F.s, F.hx, F.h
+    rdot = F.rate * r + F.rho_rest
+    out = {
+        "mass": (T * (rdot + (F.vx - F.frame) * rx) + reaction(r, F.delta, m)
+                 + F.rate * rho_h_rate(rs, s, T)),
+        "test_gradient": lam2 * np.stack([rx, -(1.0 + (s * hx) ** 2) / hq**2 * rs]),
+    }
+    D = np.zeros((2, 2) + s.shape)
+    D[0, 0] = -lam2 * s * rs
+    D[1, 0] = lam2 * (-s * rx + 2.0 * s * s * hx * rs / hq)
+    out["diffusion"] = D
+    if F.frame:
+        out["advection"] = np.stack([T * s * F.frame * rs, np.zeros_like(rs)])
+    return out
+
+
+def rho_jacobian_delta(r, F: Fields, m: Material):
+    r"""Mass coefficient of a change of the local slope :math:`\delta` in ``f``."""
+    return F.h * (r - 1.0) * transition_ddelta(r, F.delta, m)
+
+
+def rho_jacobian_velocity(rx, rs, F: Fields, T: float):
+    r"""``(mass, advection)`` coefficients of a change of :math:`v_x` (value) and of
+    the stream function (its :math:`\xi`-gradient, through ``W``)."""
+    return T * F.h * rx, np.stack([-T * rs, np.zeros_like(rs)])
+
+
+# -- the thickness equation --------------------------------------------------------
+
+def flux(h, hx, Ihat, C: float, slope: float):
+    r"""Flux :math:`J = C(\delta/\delta_0) h^{5/2}\hat I` (Eq. 31, :math:`\delta = \delta_0 -
+    h_\xi`) and its derivatives ``(J, dJ/dh, dJ/dh_xi, dJ/dI)``."""
+    hp = np.maximum(h, 0.0)
+    delta = slope - hx
+    base = C / slope * Ihat
+    J = base * delta * hp**2.5
+    return J, base * delta * 2.5 * hp**1.5, -base * hp**2.5, C / slope * delta * hp**2.5
+
+
+def h_residual(hdot, J, h=None, frame: float = 0.0):
+    """``(value, grad)`` coefficients of the thickness residual (conservation form:
+    the flux through a point of the moving frame is ``J - c h``)."""
+    return hdot, (-(J - frame * h) if frame else -J)
+
+
+def h_jacobian(rate, dJ_dh, dJ_dhx, frame: float = 0.0) -> dict:
+    """Derivative of the thickness residual with respect to ``h``."""
+    return {"mass": rate, "test_gradient": -(dJ_dh - frame)[None], "diffusion": -dJ_dhx}
+
+
+# -- the paper's surface condition --------------------------------------------------
+
+def surface_residual(hx, rho_top_x, lam2: float):
+    r"""Value coefficient, on the surface line, of the term that turns the natural
+    condition :math:`\partial_n\rho = 0` into the paper's :math:`\partial_z\rho = 0`.
+
+    On :math:`s = 1` the conormal flux of the weak form is
+    :math:`\sqrt{1+h_\xi^2}\,\partial_n\rho = -h_\xi\rho_\xi + (1+h_\xi^2)\rho_s/h`;
+    prescribing it as :math:`-h_\xi\,\partial_\xi\rho|_{s=1}` (its value when
+    :math:`\partial_z\rho = \rho_s/h = 0`) adds
+    :math:`\lambda^2\int_{s=1}\phi\,h_\xi\,\partial_\xi\rho\,d\xi` to the residual."""
+    return lam2 * hx * rho_top_x
+
+
+def surface_jacobian(hx, rho_top_x, lam2: float):
+    """``(d/d rho_top_xi, d/d h_xi)`` advection coefficients of :func:`surface_residual`."""
+    return lam2 * hx, lam2 * rho_top_x

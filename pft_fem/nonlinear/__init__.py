@@ -1,0 +1,21 @@
+"""One Newton machinery for every nonlinear solve (steady profiles, continuation,
+the avalanche time stepper, travelling waves)."""
+
+from .linear import KeptFactorization, bordered_solve, splu
+from .newton import (
+    Anderson,
+    ConvergenceError,
+    DirectSolve,
+    LineSearch,
+    NewtonResult,
+    ResidualTest,
+    UpdateTest,
+    newton,
+    newton_direct,
+    residual_history_text,
+    sparse_solve,
+)
+
+__all__ = ["Anderson", "ConvergenceError", "DirectSolve", "LineSearch", "NewtonResult",
+           "ResidualTest", "UpdateTest", "newton", "newton_direct", "residual_history_text",
+           "sparse_solve", "KeptFactorization", "bordered_solve", "splu"]

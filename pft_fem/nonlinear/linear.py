@@ -1,0 +1,91 @@
+"""Linear solves of the Newton iterations: a kept sparse LU and bordered systems."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+__all__ = ["KeptFactorization", "bordered_solve", "splu"]
+
+
+def splu(matrix):
+    """SuperLU with the ordering and pivoting measured best on these problems
+    (MMD on A^T + A, threshold pivoting 0.1; COLAMD and MMD on A^T A fill
+    15-18x where this fills 7.5x on the paper's avalanche)."""
+    return spla.splu(sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
+                     options={"SymmetricMode": True})
+
+
+class KeptFactorization:
+    """A sparse LU kept across Newton iterations (and time steps) and refreshed
+    when the iteration it preconditions converges slower than right after the
+    last refresh (contraction above ``max(refresh_contraction, 2 theta_fresh)``),
+    or when its owner invalidates it.
+
+    ``jacobian(x, aux)`` assembles the matrix to factorize.  ``conjugation``,
+    if set to ``(forward, backward)``, applies the factorization in another
+    frame: ``solve(r) = backward(LU^-1 forward(r))`` (the avalanche stepper uses
+    it to move the LU with a travelling wave).  ``on_refresh`` is called after
+    each factorization."""
+
+    kept = True
+
+    def __init__(self, jacobian: Callable, refresh_contraction: float = 0.3,
+                 factorize: Callable = splu, on_refresh: Callable | None = None):
+        self.jacobian = jacobian
+        self.refresh_contraction = refresh_contraction
+        self.factorize = factorize
+        self.on_refresh = on_refresh
+        self.lu = None
+        self.theta_fresh = 0.0  # contraction observed right after the last refresh
+        self.conjugation = None
+        self.count = 0
+
+    @property
+    def ready(self) -> bool:
+        return self.lu is not None
+
+    def needs_refresh(self) -> bool:
+        return self.lu is None
+
+    def invalidate(self):
+        self.lu = None
+
+    def refresh(self, x, aux=None):
+        self.lu = None
+        self.lu = self.factorize(self.jacobian(x, aux))
+        self.conjugation = None  # the new factorization is of the current state
+        self.count += 1
+        if self.on_refresh is not None:
+            self.on_refresh()
+
+    def solve(self, r):
+        if self.conjugation is None:
+            return self.lu.solve(r)
+        forward, backward = self.conjugation
+        return backward(self.lu.solve(forward(r)))
+
+    def observe(self, contraction: float, fresh: bool):
+        if fresh:
+            self.theta_fresh = contraction
+        elif contraction > max(self.refresh_contraction, 2.0 * self.theta_fresh):
+            self.lu = None  # slower than a fresh Jacobian was: refresh next iteration
+
+
+def bordered_solve(J, b, c, d, rhs_top, rhs_bottom):
+    """Solve ``[[J, b], [c^T, d]] [x; y] = [rhs_top; rhs_bottom]`` (``J`` sparse,
+    ``b`` and ``c`` vectors or ``(n, k)`` blocks, ``d`` scalar or ``(k, k)``)."""
+    n = J.shape[0]
+    b = np.asarray(b, dtype=float).reshape(n, -1)
+    k = b.shape[1]
+    c = np.asarray(c, dtype=float).reshape(k, n) if np.ndim(c) == 2 else \
+        np.asarray(c, dtype=float).reshape(1, n)
+    d = np.asarray(d, dtype=float).reshape(k, k)
+    A = sp.bmat([[J, sp.csr_matrix(b)], [sp.csr_matrix(c), sp.csr_matrix(d)]], format="csc")
+    sol = spla.spsolve(A, np.concatenate([rhs_top, np.atleast_1d(rhs_bottom)]))
+    if k == 1:
+        return sol[:n], float(sol[n])
+    return sol[:n], sol[n:]
