@@ -84,7 +84,7 @@ def case_time_settings():
     keys = ("rtol", "atol", "dt_max", "dt_min", "newton_tol", "newton_max", "jacobian_age",
             "error_norm", "anderson", "front_cfl")
     out = {k: t[k] for k in keys}
-    out["start"] = t["newton_start"]
+    out["newton_start"] = t["newton_start"]
     return t["scheme"], t["dt"], out
 
 
@@ -119,7 +119,7 @@ def accuracy(nx_p1=120, nz_p1=12):
     return e1, res
 
 
-BASELINE = {"start": "extrapolation", "anderson": 0, "front_cfl": 0.0, "translate_lu": False}
+BASELINE = {"newton_start": "extrapolation", "anderson": 0, "front_cfl": 0.0, "translate_lu": False}
 
 
 def _measure(label, nx, nz, degree, t_end, overrides):

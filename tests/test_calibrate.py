@@ -52,7 +52,26 @@ def test_noisy_recovery_within_reported_uncertainty():
     for p in ("rho_star", "A", "delta0"):
         z = abs(r.values[p] - getattr(true, p)) / r.stderr[p]
         assert z < 3.0, (p, r.values[p], r.stderr[p])
-    assert abs(r.correlation[0, 1]) <= 1.0
+    # the reported covariance against one computed here from a central-difference
+    # Jacobian of the residuals at the fitted values: s^2 (J^T J)^-1
+    from pft_fem.calibration import dataset_residuals
+
+    free = ("rho_star", "A", "delta0")
+    x = np.array([r.values[p] for p in free])
+    J = np.empty((len(dataset_residuals(d, r.material)), 3))
+    for k in range(3):
+        e = 1e-6 * x[k]
+        up = r.material.replace(**{free[k]: x[k] + e})
+        dn = r.material.replace(**{free[k]: x[k] - e})
+        J[:, k] = (dataset_residuals(d, up) - dataset_residuals(d, dn)) / (2 * e)
+    res = dataset_residuals(d, r.material)
+    cov = np.linalg.inv(J.T @ J) * float(res @ res) / (len(res) - 3)
+    err = np.sqrt(np.diag(cov))
+    for i, p in enumerate(free):
+        assert r.stderr[p] == pytest.approx(err[i], rel=1e-3), p
+    corr = cov / np.outer(err, err)
+    assert np.allclose(r.correlation, corr, atol=1e-3)
+    assert abs(corr[0, 1]) > 0.5  # rho_star and A are strongly correlated here
 
 
 def test_flow_rule_fixes_mu0_and_the_ratio_fixes_u():

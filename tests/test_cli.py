@@ -4,9 +4,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from pft_fem import Material, h_stop_quadrature, laws, steady_profile
 from pft_fem.cli import main
+from pft_fem.steady import default_elements
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = sorted((ROOT / "cases").rglob("*.toml"))
@@ -36,6 +39,8 @@ def short_args(path):
 
 EXTRA_SHORTEN: dict = {
     "solitary_small.toml": ["time.t_end=4"],
+    "fig7_slopes.toml": ['sweep.axes={"flow_rule.slopes" = [0.633, 0.8]}'],
+    "material_grid.toml": ['sweep.axes={"material.u" = [0.1, 2.7], "material.mu0" = [0.5, 2.0]}'],
     "fig11_point.toml": ["output.plots=true", "avalanche.slope=0.633"],
     "solitary_neighbours.toml": [
         'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0], "avalanche.L" = [30.0],'
@@ -45,6 +50,122 @@ EXTRA_SHORTEN: dict = {
         'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0], "avalanche.L" = [30.0],'
         ' "avalanche.Nx" = [60], "avalanche.Nz" = [6], "bump.center" = [8.0],'
         ' "bump.width" = [4.0], "time.t_end" = [2.0]}'],
+}
+
+
+class _Table(dict):
+    """Columns of a CSV (numbers as float arrays) with row selection by a mask."""
+
+    def __getitem__(self, key):
+        if isinstance(key, str):
+            return dict.__getitem__(self, key)
+        return _Table({k: v[key] for k, v in self.items()})
+
+    def __len__(self):
+        return len(next(iter(self.values())))
+
+
+def _csv(path):
+    import csv
+
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out = _Table()
+    for k in rows[0]:
+        vals = [r[k] for r in rows]
+        try:
+            out[k] = np.array([float(v) for v in vals])
+        except ValueError:
+            out[k] = np.array(vals)
+    return out
+
+
+def _steady_figure(out):
+    """h_stop from Eq. 24 and the Froude number of a 4x finer independent profile."""
+    s = {k: v[0] for k, v in _csv(out / "summary.csv").items()}
+    assert s["h_stop"] == pytest.approx(h_stop_quadrature(s["slope"]), rel=1e-10)
+    fine = steady_profile(s["h"], s["slope"], n_elements=4 * default_elements(s["h"]))
+    assert s["froude"] == pytest.approx(fine.froude, rel=1e-7)
+
+
+def _stability_figure(out):
+    """h_start against Eq. 22 evaluated here from f(1, delta); FEM fold = quadrature."""
+    t = _csv(out / "stability.csv")
+    f1 = laws.transition_f(1.0, t["slope"], Material())
+    expect = np.where(f1 < 0, np.pi / (2 * np.sqrt(np.abs(f1))), np.inf)
+    assert np.allclose(t["h_start"], expect, rtol=1e-12)
+    assert np.max(_csv(out / "h_stop_check.csv")["rel_diff"]) < 1e-8
+
+
+def _pairs(t, a, b, key):
+    """Values of ``key`` of the variants ``a`` and ``b`` at the same (slope, depth)."""
+    va, vb = t[t["variant"] == a], t[t["variant"] == b]
+    assert len(va) == len(vb) > 0
+    assert np.allclose(va["slope"], vb["slope"]) and np.allclose(va["h"], vb["h"])
+    return va[key], vb[key]
+
+
+def _mu0_figure(out):
+    """Fr is proportional to 1/mu0 exactly (Eq. 27); z_stat does not depend on mu0."""
+    t = _csv(out / "flow_rule.csv")
+    fa, fb = _pairs(t, "mu0 = 2", "mu0 = 0.5", "froude")
+    assert np.allclose(fb / fa, 4.0, rtol=1e-9)
+    za, zb = _pairs(t, "mu0 = 2", "mu0 = 0.5", "static_layer")
+    assert np.allclose(za, zb, rtol=1e-9) and np.all((za > 0) & (za < t["h"][: len(za)]))
+
+
+def _ratio_figure(out):
+    """Fig. 9: u = 0.1 gives a larger velocity ratio than u = 2.7 at every depth."""
+    ra, rb = _pairs(_csv(out / "flow_rule.csv"), "u = 2.7", "u = 0.1", "velocity_ratio")
+    assert np.all(rb > ra + 0.05) and np.all((ra > 0.25) & (rb < 0.62)), np.min(rb - ra)
+
+
+def _calibration_figure(out):
+    """The fit recovers the parameters the synthetic data were made from (3 sigma)."""
+    t = _csv(out / "calibration.csv")
+    truth = {"rho_star": 0.6, "A": 5.5, "delta0": 0.6, "mu0": 2.0, "u": 2.7}
+    for p, v, e in zip(t["parameter"], t["value"], t["stderr"], strict=True):
+        assert abs(v - truth[p]) < 3 * e, (p, v, e)
+
+
+def _avalanche_figure(out):
+    """Mass is conserved to round-off and the run reached its end time."""
+    ts = _csv(out / "timeseries.csv")
+    assert np.max(np.abs(ts["mass_drift"])) < 1e-12
+    assert _csv(out / "summary.csv")["t"][0] == pytest.approx(ts["t"][-1])
+
+
+def _sweep_mu0_figure(out):
+    """Each point's flow-rule slope scales as 1/mu0 (Eq. 27)."""
+    t = _csv(out / "sweep.csv")
+    assert np.all(t["status"] == "ok")
+    assert np.allclose(t["mu0 = 0.5.froude_slope"] / t["mu0 = 2.froude_slope"], 4.0, rtol=1e-9)
+
+
+def _sweep_grid_figure(out):
+    """Fr * mu0 is the same for every mu0 at fixed u (Eq. 27), r independent of mu0."""
+    t = _csv(out / "sweep.csv")
+    for u in np.unique(t["material.u"]):
+        sel = t[t["material.u"] == u]
+        assert np.allclose(sel["froude"] * sel["material.mu0"], sel["froude"][0]
+                           * sel["material.mu0"][0], rtol=1e-9)
+        assert np.allclose(sel["velocity_ratio"], sel["velocity_ratio"][0], rtol=1e-9)
+
+
+def _sweep_avalanche_figure(out):
+    """Every point ran to its end time (2 here) and its wave stands above the bed."""
+    t = _csv(out / "sweep.csv")
+    assert np.all(t["status"] == "ok")
+    assert np.allclose(t["t"], 2.0) and np.all(t["h_max"] > h_stop_quadrature(0.633))
+
+
+FIGURES = {
+    "steady": _steady_figure, "stability": _stability_figure, "avalanche": _avalanche_figure,
+    "calibrate": _calibration_figure, "fig7_flow_rule.toml": _mu0_figure,
+    "fig8_profiles.toml": _mu0_figure, "fig9_velocity_ratio.toml": _ratio_figure,
+    "fig7_slopes.toml": _sweep_mu0_figure, "material_grid.toml": _sweep_grid_figure,
+    "solitary_neighbours.toml": _sweep_avalanche_figure,
+    "fig11_width_vs_angle.toml": _sweep_avalanche_figure,
 }
 
 
@@ -63,6 +184,8 @@ def test_every_case_runs(case, tmp_path, capsys):
     assert pngs and csvs
     for p in pngs:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    check = FIGURES.get(case.name) or FIGURES[_kind(case)]
+    check(tmp_path)  # a computed figure of the case, against an independent value
 
 
 def _write(tmp_path, text, name="case.toml"):

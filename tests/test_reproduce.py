@@ -16,11 +16,16 @@ def test_manifest_lists_every_paper_figure():
 
 
 def test_reproduce_quick_regenerates_every_figure(tmp_path, capsys):
+    from test_cli import FIGURES, _kind
+
     assert main(["reproduce", "--quick", "--out", str(tmp_path), "-q"]) == 0
     for f in read_manifest():
         folder = tmp_path / f["id"]
         assert list(folder.glob("*.png")), f["id"]
         assert list(folder.glob("*.csv")), f["id"]
+        # a computed figure of each, against an independent value (as for every case)
+        check = FIGURES.get(f["case_path"].name) or FIGURES[_kind(f["case_path"])]
+        check(folder)
     text = (tmp_path / "reproduction_summary.md").read_text()
     assert "Fig. 11" in text and "smoke-test" in text
     assert main(["reproduce", "--quick", "--only", "fig99", "--out", str(tmp_path)]) == 2

@@ -75,30 +75,36 @@ def test_sweep_bad_axis_is_a_clear_error(tmp_path, capsys):
 
 
 def test_killed_sweep_resumes(tmp_path):
-    p = _sweep_file(tmp_path, {"steady.h_over_h_stop": [1.2, 1.4, 1.6, 1.8, 2.0, 2.2, 2.4, 2.6]},
-                    mode="list")
+    # avalanche points take seconds each, so the kill comes after the first finished
+    # point and before the last
+    p = tmp_path / "sweep.toml"
+    p.write_text(f'kind = "sweep"\n[sweep]\nbase = "{ROOT / "cases" / "solitary_small.toml"}"\n'
+                 'mode = "list"\naxes = { "time.t_end" = [1.0, 1.5, 2.0, 2.5, 3.0, 3.5], '
+                 '"output.plots" = [false, false, false, false, false, false] }\n'
+                 'outputs = ["h_max"]\n')
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "pft_fem", "run", str(p), "--out", str(out),
                              "-q", "--workers", "1"], start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     t0 = time.time()
-    while time.time() - t0 < 120:
+    while time.time() - t0 < 300:
         n = len(list((out / "points").glob("*/result.json"))) if (out / "points").exists() else 0
-        if n >= 2 or proc.poll() is not None:
+        if n >= 1 or proc.poll() is not None:
             break
         time.sleep(0.02)
     import os
 
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
+    assert proc.poll() is None, "the sweep finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.wait(timeout=30) == -signal.SIGKILL
     n_done = len(list((out / "points").glob("*/result.json")))
-    assert n_done >= 1
+    assert 1 <= n_done < 6
     r = run_sweep(load_case(p), out, workers=1)
-    assert r.summary["cached"] == n_done and r.summary["cached"] + r.summary["run"] == 8
+    assert r.summary["cached"] == n_done and r.summary["cached"] + r.summary["run"] == 6
     assert r.summary["failed"] == 0
 
 
+@pytest.mark.slow
 def test_sweep_on_a_dask_local_cluster_matches_the_local_pool(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     p = _sweep_file(tmp_path, {"material.mu0": [0.5, 2.0], "steady.h_over_h_stop": [1.5, 2.5]})
