@@ -28,13 +28,15 @@ L = 4.0
 SCALES = Scales(l_over_d=1.1, tau=0.8)
 
 
-def _manufactured(w):
-    """Exact solution with time frequency ``w``."""
+def _manufactured(w, surface_x=0):
+    """Exact solution with time frequency ``w``; ``surface_x`` > 0 makes rho vary
+    along the surface (then d rho/dz = 0 there but d rho/dn != 0: the paper's
+    condition "dz" holds and the natural one "dn" does not)."""
     x, z, t = sy.symbols("x z t", real=True)
     k = 2 * sy.pi / L
     h = 2 + sy.Rational(1, 20) * sy.sin(k * x) * (1 + sy.sin(w * t) / 2)
     A = sy.Rational(1, 2) * (1 + sy.Rational(2, 5) * sy.sin(w * t))
-    rho = 1 - A * sy.sin(sy.pi * z / (2 * h))
+    rho = 1 - A * sy.sin(sy.pi * z / (2 * h)) * (1 + surface_x * sy.sin(k * x))
     vx = 1 + sy.Rational(3, 10) * sy.sin(k * x) * z / 2
     vz = sy.Rational(1, 5) * z * sy.cos(k * x)
     hx = sy.diff(h, x)
@@ -53,6 +55,7 @@ def _manufactured(w):
 
 
 SLOW = _manufactured(sy.Rational(1, 2))  # spatial rates: time error negligible
+SURFACE = _manufactured(sy.Rational(1, 2), surface_x=sy.Rational(3, 10))
 FAST = _manufactured(4)  # time orders
 
 
@@ -70,10 +73,11 @@ def _prescribed(FN, FH):
     return Prescribed(thickness, velocity, source)
 
 
-def _solve(nx, nz, kind, degree, scheme="bdf2", dt=0.01, t_end=0.2, sol=SLOW):
+def _solve(nx, nz, kind, degree, scheme="bdf2", dt=0.01, t_end=0.2, sol=SLOW, surface="dn"):
     FN, FH = sol
     ref = structured_mesh(L, nx, nz, kind, degree)
-    prob = AvalancheProblem(ref, SLOPE, M, SCALES, _prescribed(FN, FH))
+    prob = AvalancheProblem(ref, SLOPE, M, SCALES, _prescribed(FN, FH),
+                            surface_condition=surface)
     h0 = FH["h"](ref.x_col, 0.0)
     rho0 = FN["rho"](ref.x_dof, ref.s_dof * h0[ref.col], 0.0)
     st = AvalancheState(0.0, np.asarray(rho0, float), np.asarray(h0, float))
@@ -108,6 +112,22 @@ def test_spatial_rates_on_moving_domain(kind, degree, rate):
         sizes.append(1.0 / n)
     fitted = np.polyfit(np.log(sizes), np.log(errs), 1)[0]
     assert fitted == pytest.approx(rate, abs=0.25), (fitted, errs)
+
+
+@pytest.mark.parametrize("degree,rate", [(1, 2.0), (2, 3.0)])
+def test_spatial_rates_with_the_papers_surface_condition(degree, rate):
+    """rho varying along the surface with d rho/dz = 0 there: the "dz" condition
+    converges at the element's rate; the natural "dn" condition solves another
+    problem and its error stalls."""
+    sizes, errs, errs_dn = [], [], []
+    for n in (4, 8, 16):
+        dt = 0.0025 if degree == 2 else 0.01
+        errs.append(_solve(2 * n, n, "tri", degree, dt=dt, sol=SURFACE, surface="dz")[0])
+        errs_dn.append(_solve(2 * n, n, "tri", degree, dt=dt, sol=SURFACE, surface="dn")[0])
+        sizes.append(1.0 / n)
+    fitted = np.polyfit(np.log(sizes), np.log(errs), 1)[0]
+    assert fitted == pytest.approx(rate, abs=0.25), (fitted, errs)
+    assert errs_dn[-1] > 3 * errs[-1] and errs_dn[-1] > 0.8 * errs_dn[-2], errs_dn
 
 
 @pytest.mark.parametrize("scheme,order", [("backward_euler", 1), ("bdf2", 2)])

@@ -80,6 +80,11 @@ class WaveSnapshot:
     front_speed: float = math.nan
     tail_speed: float = math.nan
     exists: bool = True
+    frame_position: float = 0.0
+    frame_speed: float = 0.0
+    inflow: float = 0.0
+    outflow: float = 0.0
+    lapped: bool = False
 
 
 SNAPSHOT_FIELDS = [f for f in WaveSnapshot.__dataclass_fields__]
@@ -101,6 +106,21 @@ def column_profiles_of(problem, state):
         zst[c] = (s[k - 1] + frac * (s[k] - s[k - 1])) * h[c]
     return {"h": h, "surface_velocity": vs, "static_layer": zst, "flux": J, "delta": delta,
             "vx": vx}
+
+
+def _crossing_open(x, y, level, start, step):
+    """Walk from column ``start`` in direction ``step`` until ``y`` drops to ``level``;
+    the interpolated position, or the end of the domain if it never does."""
+    i = start
+    if y[i] <= level:
+        return float(x[i])
+    while 0 <= i + step < len(x):
+        j = i + step
+        if y[j] <= level:
+            frac = 0.0 if y[i] == y[j] else min(max((y[i] - level) / (y[i] - y[j]), 0.0), 1.0)
+            return float(x[i] + frac * (x[j] - x[i]))
+        i = j
+    return float(x[i])
 
 
 def _crossing(x, y, level, start, step, L, ncol):
@@ -152,59 +172,85 @@ class WaveTracker:
         self._unwrap[key] = prev + d
         return prev + d
 
-    def observe(self, state, cols=None) -> WaveSnapshot:
-        p = self.problem
-        cols = cols or column_profiles_of(p, state)
-        x = p.ref.x_col
-        n = len(x)
-        h, vs, zst = cols["h"], cols["surface_velocity"], cols["static_layer"]
-        mass = p.mass(h)
-        if self.mass0 is None:
-            self.mass0 = mass
-        drift = (mass - self.mass0) / self.mass0
-        ip = int(np.argmax(h))
-        vmax = float(np.max(vs))
-        exists = h[ip] > self.h_bed + self.threshold and vmax > 1e-8
-        nan = math.nan
-        if not exists:
-            snap = WaveSnapshot(state.t, mass, drift, float(h[ip]), float(x[ip]), nan, nan, nan,
-                                nan, nan, nan, 0.0, 0.0, vmax, exists=False)
-            self.snapshots.append(snap)
-            return snap
+    def _front_tail(self, x, h, vs, ip, vmax):
+        """Front, tail and thin-tail positions in the domain's coordinate (periodic:
+        not wrapped), and the thickness of the layer ahead of the front."""
+        n, L = len(x), self.L
+        moving = np.where(vs > self.velocity_fraction * vmax, vs, 0.0)
+        if not self.problem.ref.periodic:
+            h_ahead = self.h_bed
+            xf = _crossing_open(x, h, h_ahead + self.threshold, ip, +1)
+            xt = _crossing_open(x, moving, 0.0, ip, -1)
+            xt2 = max(_crossing_open(x, h, self.h_stop + 1.0, ip, -1), xt)
+            return xf, xt, xt2
         # the front: the steepest descent within half a domain ahead of the peak; the
         # layer ahead is the median thickness 2 to 12 grains beyond it (the bed, or a
         # deposit that the front meets on the periodic domain)
-        fwd = np.nonzero(((x - x[ip]) % self.L) <= 0.5 * self.L)[0]
-        fwd = fwd[np.argsort((x[fwd] - x[ip]) % self.L)]
+        fwd = np.nonzero(((x - x[ip]) % L) <= 0.5 * L)[0]
+        fwd = fwd[np.argsort((x[fwd] - x[ip]) % L)]
         drops = h[fwd] - h[(fwd + 1) % n]
         i_s = int(fwd[int(np.argmax(drops))])
-        dist = (x - x[i_s]) % self.L
+        dist = (x - x[i_s]) % L
         sel = (dist >= 2.0) & (dist <= 12.0)
         h_ahead = float(np.median(h[sel])) if np.any(sel) else self.h_bed
-        xf, _ = _crossing(x, h, h_ahead + self.threshold, ip, +1, self.L, n)
-        moving = np.where(vs > self.velocity_fraction * vmax, vs, 0.0)
-        xt, _ = _crossing(x, moving, 0.0, ip, -1, self.L, n)
-        xt = max(xt, xf - self.L)  # the moving layer is at most the whole domain
-        xt2, _ = _crossing(x, h, self.h_stop + 1.0, ip, -1, self.L, n)
-        xt2 = max(xt2, xt)
-        width = xf - xt
-        # deposit: mean h over the window behind the tail
-        behind = (x[ip] - x) % self.L
+        xf, _ = _crossing(x, h, h_ahead + self.threshold, ip, +1, L, n)
+        xt, _ = _crossing(x, moving, 0.0, ip, -1, L, n)
+        xt = max(xt, xf - L)  # the moving layer is at most the whole domain
+        xt2, _ = _crossing(x, h, self.h_stop + 1.0, ip, -1, L, n)
+        return xf, xt, max(xt2, xt)
+
+    def _wave_integrals(self, x, h, zst, ip, xf, xt):
+        """Deposit behind the tail, excess mass and fluidized fraction of the wave."""
+        w = self.problem.ref.column_weights()
+        if self.problem.ref.periodic:
+            behind = (x[ip] - x) % self.L
+            ahead = (x - x[ip] + 0.5 * self.L) % self.L - 0.5 * self.L  # signed, from peak
+        else:
+            behind, ahead = x[ip] - x, x - x[ip]
         tail_d = x[ip] - xt
         sel = (behind > tail_d) & (behind <= tail_d + self.deposit_window)
-        deposit = float(np.mean(h[sel])) if np.any(sel) else nan
-        # excess mass and fluidized fraction over the wave
-        ahead = (x - x[ip] + 0.5 * self.L) % self.L - 0.5 * self.L  # signed distance from peak
+        deposit = float(np.mean(h[sel])) if np.any(sel) else math.nan
         wave = (ahead >= xt - x[ip]) & (ahead <= xf - x[ip])
-        dx = self.L / n
-        excess = float(np.sum(h[wave] - self.h_bed) * dx)
+        excess = float(np.sum((h[wave] - self.h_bed) * w[wave]))
         fl = np.nan_to_num(h[wave] - zst[wave], nan=0.0)
-        frac = float(np.sum(np.maximum(fl, 0.0)) / np.sum(h[wave])) if np.any(wave) else 0.0
-        xf_u = self._unwrapped("front", xf % self.L)
-        xt_u = self._unwrapped("tail", xt % self.L)
-        xp_u = self._unwrapped("peak", float(x[ip]))
+        frac = (float(np.sum(np.maximum(fl, 0.0) * w[wave]) / np.sum(h[wave] * w[wave]))
+                if np.any(wave) else 0.0)
+        return deposit, excess, frac
+
+    def observe(self, state, cols=None, frame=None) -> WaveSnapshot:
+        """Measure ``state``; ``frame``: ``(X, c, budget, inflow, outflow)`` of a run in a
+        moving frame or on an open domain (positions are then reported in the lab)."""
+        p = self.problem
+        cols = cols or column_profiles_of(p, state)
+        x = p.ref.x_col
+        h, vs, zst = cols["h"], cols["surface_velocity"], cols["static_layer"]
+        X, c, budget, inflow, outflow = frame if frame is not None else (0.0, 0.0, None, 0.0,
+                                                                         0.0)
+        mass = p.mass(h)
+        if self.mass0 is None:
+            self.mass0 = mass
+        drift = (mass - (self.mass0 if budget is None else budget)) / self.mass0
+        ip = int(np.argmax(h))
+        vmax = float(np.max(vs))
+        extra = {"frame_position": X, "frame_speed": c, "inflow": inflow, "outflow": outflow}
+        if not (h[ip] > self.h_bed + self.threshold and vmax > 1e-8):
+            nan = math.nan
+            snap = WaveSnapshot(state.t, mass, drift, float(h[ip]), float(x[ip]) + X, nan, nan,
+                                nan, nan, nan, nan, 0.0, 0.0, vmax, exists=False, **extra)
+            self.snapshots.append(snap)
+            return snap
+        xf, xt, xt2 = self._front_tail(x, h, vs, ip, vmax)
+        deposit, excess, frac = self._wave_integrals(x, h, zst, ip, xf, xt)
+        if p.ref.periodic:
+            xf_u = self._unwrapped("front", xf % self.L)
+            xt_u = self._unwrapped("tail", xt % self.L)
+            xp_u = self._unwrapped("peak", float(x[ip]))
+        else:
+            xf_u, xt_u, xp_u = xf + X, xt + X, float(x[ip]) + X
         snap = WaveSnapshot(state.t, mass, drift, float(h[ip]), xp_u, xf_u, xt_u,
-                            xt_u + (xt2 - xt), width, xf - xt2, deposit, excess, frac, vmax)
+                            xt_u + (xt2 - xt), xf - xt, xf - xt2, deposit, excess, frac, vmax,
+                            **extra)
+        snap.lapped = self._lapped(snap)
         if self.snapshots:
             last = self.snapshots[-1]
             dt = snap.t - last.t
@@ -213,6 +259,14 @@ class WaveTracker:
                 snap.tail_speed = (snap.x_tail - last.x_tail) / dt
         self.snapshots.append(snap)
         return snap
+
+    def _lapped(self, snap) -> bool:
+        """Periodic domain: the front has reached ground the wave already passed over
+        (its first tail position plus one lap)."""
+        if not self.problem.ref.periodic:
+            return False
+        first = next((s for s in self.snapshots if s.exists), snap)
+        return bool(snap.x_front >= first.x_tail + self.L)
 
     # -- time-series analysis ---------------------------------------------------
     def series(self, name):

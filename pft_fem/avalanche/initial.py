@@ -55,12 +55,14 @@ class Bump(Parameters):
                                  doc="position (default L/4)")
 
 
-def bump_profile(x, L, h_bed, height, width, center, shape="gaussian"):
-    """Thickness of bed plus bump, periodic in ``x`` (distance taken modulo ``L``)."""
+def bump_profile(x, L, h_bed, height, width, center, shape="gaussian", periodic=True):
+    """Thickness of bed plus bump (periodic: distance taken modulo ``L``)."""
     if shape not in BUMP_SHAPES:
         raise ParameterError(f"unknown bump shape {shape!r}; valid shapes: "
-                         f"{', '.join(BUMP_SHAPES)}")
-    d = (np.asarray(x) - center + 0.5 * L) % L - 0.5 * L
+                             f"{', '.join(BUMP_SHAPES)}")
+    d = np.asarray(x) - center
+    if periodic:
+        d = (d + 0.5 * L) % L - 0.5 * L
     return h_bed + height * BUMP_SHAPES[shape](d / width)
 
 
@@ -100,7 +102,7 @@ def initial_state(problem: AvalancheProblem, h_bed=None, height=5.0, width=20.0,
     hs, _ = fi.fold()
     h_bed = hs if h_bed is None else float(h_bed)
     center = 0.25 * ref.L if center is None else float(center)
-    h = bump_profile(ref.x_col, ref.L, h_bed, height, width, center, shape)
+    h = bump_profile(ref.x_col, ref.L, h_bed, height, width, center, shape, ref.periodic)
     if rho == "profile":
         r, _ = column_profiles(h, ref.s_lev, problem.slope, problem.material, problem.scales)
     elif rho == "jammed":

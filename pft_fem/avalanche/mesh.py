@@ -11,8 +11,14 @@ the degrees of freedom of P1/P2 (triangles) or Q1/Q2 (quadrilaterals) form a
 tensor grid of columns x levels, on which the velocity column integrals of
 Eq. (27) are taken.
 
-Periodicity in ``x`` is imposed by renumbering: the dofs on ``x = L`` are the
-dofs on ``x = 0``.
+Periodicity in ``x`` (``periodic=True``, default) is imposed by renumbering:
+the dofs on ``x = L`` are the dofs on ``x = 0``.  An open domain
+(``periodic=False``) keeps both end columns: the inflow column ``x = L`` (where
+the jammed bed enters a frame moving down the slope) and the outflow column
+``x = 0`` (see :class:`~pft_fem.avalanche.problem.OpenBoundaries`).
+
+The columns may be graded in ``x`` (:func:`front_graded_vertices`: fine at a
+front, coarse ahead of it and in the tail); the levels may be graded in ``s``.
 """
 
 from __future__ import annotations
@@ -25,7 +31,8 @@ import skfem as fem
 
 from ..fem.assembly import Assembler
 
-__all__ = ["ReferenceMesh", "structured_mesh", "load_reference_mesh", "MeshError", "ThicknessMesh"]
+__all__ = ["ReferenceMesh", "structured_mesh", "load_reference_mesh", "MeshError", "ThicknessMesh",
+           "front_graded_vertices"]
 
 
 class MeshError(ValueError):
@@ -56,7 +63,8 @@ def _elements(kind: str, degree: int):
 
 @dataclass
 class ThicknessMesh:
-    """Periodic 1-D mesh of ``[0, L)`` carrying ``h`` (same degree as rho)."""
+    """1-D mesh of ``[0, L)`` (periodic) or ``[0, L]`` carrying ``h`` (same degree
+    as rho)."""
 
     basis: object
     asm: Assembler
@@ -88,10 +96,11 @@ class ReferenceMesh:
     """
 
     def __init__(self, mesh, L: float, degree: int = 1, intorder: int | None = None,
-                 source: str = "structured"):
+                 source: str = "structured", periodic: bool = True):
         self.L = float(L)
         self.degree = degree
         self.source = source
+        self.periodic = bool(periodic)
         kind = "tri" if isinstance(mesh, fem.MeshTri) else (
             "quad" if isinstance(mesh, fem.MeshQuad) else None)
         if kind is None:
@@ -129,14 +138,16 @@ class ReferenceMesh:
         sl, dlev = _cluster(X[1], 1e-9)
         if len(xc) * len(sl) != X.shape[1]:
             raise MeshError("the degrees of freedom of this mesh do not form a tensor grid")
-        # periodic identification of the last column with the first
-        ncol = len(xc) - 1
-        dcol = np.where(dcol == ncol, 0, dcol)
+        if self.periodic:  # identify the last column with the first
+            ncol = len(xc) - 1
+            dcol = np.where(dcol == ncol, 0, dcol)
+        else:
+            ncol = len(xc)
         red = dcol * len(sl) + dlev  # reduced index ordered column-major
         self.dof_map = red
         self.N = ncol * len(sl)
         self.ncol, self.nlev = ncol, len(sl)
-        self.x_col = xc[:-1]
+        self.x_col = xc[:-1] if self.periodic else xc
         self.s_lev = sl
         self.grid = np.arange(self.N).reshape(ncol, len(sl))
         self.col = np.repeat(np.arange(ncol), len(sl))
@@ -144,6 +155,7 @@ class ReferenceMesh:
         self.asm = Assembler(self.basis, dof_map=red)
         self.bed = self.grid[:, 0].copy()
         self.surface = self.grid[:, -1].copy()
+        self.inflow = None if self.periodic else self.grid[-1].copy()  # the column x = L
         self.s_dof = self.s_lev[self.lev]
         self.x_dof = self.x_col[self.col]
         X_q = np.asarray(self.basis.global_coordinates())  # (2, ne, nq), not wrapped
@@ -157,17 +169,39 @@ class ReferenceMesh:
         b = fem.Basis(m, elem, intorder=2 * self.degree + 2)
         X = np.asarray(b.doflocs[0])
         tol = 1e-9 * max(self.L, 1.0)
-        # map each 1-D dof to the column at the same x (x = L -> column 0)
-        idx = np.searchsorted(self.x_col, X - tol)
-        idx = np.where(np.abs(X - self.L) < tol, 0, idx)
-        if np.any(np.abs(self.x_col[idx] - np.where(np.abs(X - self.L) < tol, 0.0, X)) > tol):
+        # map each 1-D dof to the column at the same x (periodic: x = L -> column 0)
+        idx = np.clip(np.searchsorted(self.x_col, X - tol), 0, self.ncol - 1)
+        at_end = (np.abs(X - self.L) < tol) & self.periodic
+        idx = np.where(at_end, 0, idx)
+        if np.any(np.abs(self.x_col[idx] - np.where(at_end, 0.0, X)) > tol):
             raise MeshError("thickness dofs do not coincide with the mesh columns")
         asm = Assembler(b, dof_map=idx)
         return ThicknessMesh(b, asm, idx, self.x_col.copy(), self.ncol)
 
     @property
     def dx(self):
+        """The mean column spacing (the spacing of a uniform mesh)."""
         return self.L / self.Nx
+
+    @property
+    def uniform(self) -> bool:
+        """Uniformly spaced vertex columns."""
+        d = np.diff(self.x_vertices)
+        return bool(np.allclose(d, d.mean(), rtol=1e-9, atol=0.0))
+
+    def column_weights(self):
+        """Weights ``w`` with ``sum(w * f(x_col))`` the trapezoid rule of ``f`` over the
+        domain (periodic: wrapping)."""
+        x = self.x_col
+        if self.periodic:
+            xe = np.append(x, self.L)
+            d = np.diff(xe)
+            return 0.5 * (d + np.roll(d, 1))
+        d = np.diff(x)
+        w = np.zeros(len(x))
+        w[:-1] += 0.5 * d
+        w[1:] += 0.5 * d
+        return w
 
     def physical_points(self, h_col):
         """Physical (x, z) of every reduced dof for column thicknesses ``h_col``."""
@@ -175,16 +209,59 @@ class ReferenceMesh:
 
     def describe(self) -> str:
         el = {("tri", 1): "P1", ("tri", 2): "P2", ("quad", 1): "Q1", ("quad", 2): "Q2"}
+        d = np.diff(self.x_vertices)
+        grading = "" if self.uniform else f", dx {d.min():.3g}..{d.max():.3g}"
         return (f"{self.Nx} x {self.Nz} {self.kind} cells, {el[(self.kind, self.degree)]}, "
-                f"{self.N} dofs ({self.ncol} columns x {self.nlev} levels), {self.source}")
+                f"{self.N} dofs ({self.ncol} columns x {self.nlev} levels), "
+                f"{'periodic' if self.periodic else 'open'}{grading}, {self.source}")
+
+
+def front_graded_vertices(L: float, front: float, dx_front: float, dx_far: float,
+                          behind: float, ahead: float, growth: float = 1.1):
+    """Vertex positions on ``[0, L]``: spacing ``dx_front`` on
+    ``[front - behind, front + ahead]``, growing by the factor ``growth`` per cell away
+    from it up to ``dx_far``.  The spacings are scaled slightly so that the vertices
+    end exactly on 0 and ``L``."""
+    if not (0 < dx_front <= dx_far) or growth < 1.0:
+        raise MeshError(f"front grading needs 0 < dx_front <= dx_far and growth >= 1, got "
+                        f"dx_front = {dx_front:g}, dx_far = {dx_far:g}, growth = {growth:g}")
+    a, b = max(front - behind, 0.0), min(front + ahead, L)
+    if not 0.0 <= a < b <= L:
+        raise MeshError(f"the fine window [{a:g}, {b:g}] is not inside [0, {L:g}]")
+
+    def side(length):
+        """Spacings from the window outwards over ``length``."""
+        out, d, total = [], dx_front, 0.0
+        while total < length - 1e-12:
+            d = min(d * growth, dx_far)
+            out.append(d)
+            total += d
+        if out:
+            out = list(np.array(out) * length / total)
+        return out
+
+    n_mid = max(1, int(round((b - a) / dx_front)))
+    mid = [(b - a) / n_mid] * n_mid
+    steps = side(a)[::-1] + mid + side(L - b)
+    x = np.concatenate([[0.0], np.cumsum(steps)])
+    x[-1] = L
+    return x
 
 
 def structured_mesh(L: float, Nx: int, Nz: int, kind: str = "tri", degree: int = 1,
-                    s_levels=None, intorder=None) -> ReferenceMesh:
-    """Structured ``Nx x Nz`` reference mesh; ``s_levels`` (increasing, 0 to 1) grades it."""
+                    s_levels=None, intorder=None, periodic: bool = True,
+                    x_vertices=None) -> ReferenceMesh:
+    """Structured ``Nx x Nz`` reference mesh; ``s_levels`` (increasing, 0 to 1) grades it
+    in depth, ``x_vertices`` (increasing, 0 to L; replaces ``Nx``) along the slope."""
+    if x_vertices is not None:
+        xs = np.asarray(x_vertices, float)
+        if abs(xs[0]) > 1e-12 or abs(xs[-1] - L) > 1e-9 * max(L, 1) or np.any(np.diff(xs) <= 0):
+            raise MeshError(f"x_vertices must increase from 0 to L = {L:g}")
+        Nx = len(xs) - 1
     if Nx < 2 or Nz < 1:
         raise MeshError(f"need Nx >= 2 and Nz >= 1, got Nx = {Nx}, Nz = {Nz}")
-    xs = np.linspace(0.0, L, Nx + 1)
+    if x_vertices is None:
+        xs = np.linspace(0.0, L, Nx + 1)
     ss = np.linspace(0.0, 1.0, Nz + 1) if s_levels is None else np.asarray(s_levels, float)
     if ss[0] != 0.0 or ss[-1] != 1.0 or np.any(np.diff(ss) <= 0):
         raise MeshError("s_levels must increase from 0 to 1")
@@ -194,10 +271,11 @@ def structured_mesh(L: float, Nx: int, Nz: int, kind: str = "tri", degree: int =
         m = fem.MeshQuad.init_tensor(xs, ss)
     else:
         raise MeshError(f"unknown cell kind {kind!r}; valid kinds: 'tri', 'quad'")
-    return ReferenceMesh(m, L, degree, intorder, source=f"structured {kind}")
+    return ReferenceMesh(m, L, degree, intorder, source=f"structured {kind}", periodic=periodic)
 
 
-def load_reference_mesh(path, L: float, degree: int = 1, intorder=None) -> ReferenceMesh:
+def load_reference_mesh(path, L: float, degree: int = 1, intorder=None,
+                        periodic: bool = True) -> ReferenceMesh:
     """Read a reference mesh file with meshio (triangles or quads).
 
     The file's first coordinate may span ``[0, 1]`` (scaled to ``[0, L]``) or
@@ -225,4 +303,4 @@ def load_reference_mesh(path, L: float, degree: int = 1, intorder=None) -> Refer
         m = from_meshio(mio)
     except Exception as e:
         raise MeshError(f"{path}: cannot convert to a scikit-fem mesh: {e}") from None
-    return ReferenceMesh(m, L, degree, intorder, source=f"file {path.name}")
+    return ReferenceMesh(m, L, degree, intorder, source=f"file {path.name}", periodic=periodic)

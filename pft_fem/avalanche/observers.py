@@ -43,34 +43,46 @@ def save_npz(path, **arrays):
     return Path(path)
 
 
+def _x_derivative(f, x, L, periodic):
+    """Second-order ``df/dx`` along the first axis on the (possibly graded) columns."""
+    if not periodic:
+        return np.gradient(f, x, axis=0)
+    dxp = np.diff(np.concatenate([x, [L]]))
+    dxm = np.roll(dxp, 1)
+    shape = (-1,) + (1,) * (f.ndim - 1)
+    dxp, dxm = dxp.reshape(shape), dxm.reshape(shape)
+    return ((np.roll(f, -1, 0) - f) / dxp * dxm + (f - np.roll(f, 1, 0)) / dxm * dxp) / (dxp + dxm)
+
+
 def grid_fields(problem, state, cols=None):
-    """Point coordinates, quad cells and point data on the dof grid."""
+    """Point coordinates, quad cells and point data on the dof grid (periodic: column 0
+    repeated at ``x = L``)."""
     ref = problem.ref
     cols = cols or column_profiles_of(problem, state)
     nc, nl = ref.ncol, ref.nlev
     h = state.h
-    idx = np.concatenate([np.arange(nc), [0]])  # repeat column 0 at x = L
-    xc = np.concatenate([ref.x_col, [ref.L]])
+    if ref.periodic:
+        idx = np.concatenate([np.arange(nc), [0]])  # repeat column 0 at x = L
+        xc = np.concatenate([ref.x_col, [ref.L]])
+    else:
+        idx, xc = np.arange(nc), ref.x_col
+    m = len(idx)
     X = np.repeat(xc, nl)
     hh = h[idx]
-    S = np.tile(ref.s_lev, nc + 1)
-    Z = S * np.repeat(hh, nl)
+    Z = np.tile(ref.s_lev, m) * np.repeat(hh, nl)
     rho = state.rho.reshape(nc, nl)[idx].ravel()
     vx = cols["vx"][idx].ravel()
     # v_z = -d(psi)/dx|_z from the stream function on the grid (for display)
     _, _, _, Psi = problem.column_velocity(state.rho, h)
     fac = problem.C * cols["delta"] / problem.slope
     psi = (fac * h**2.5)[:, None] * Psi
-    dxp = np.diff(np.concatenate([ref.x_col, [ref.L]]))
-    dxm = np.roll(dxp, 1)
-    psi_x = ((np.roll(psi, -1, 0) - psi) / dxp[:, None] * dxm[:, None]
-             + (psi - np.roll(psi, 1, 0)) / dxm[:, None] * dxp[:, None]) / (dxp + dxm)[:, None]
+    psi_x = _x_derivative(psi, ref.x_col, ref.L, ref.periodic)
     psi_s = np.gradient(psi, ref.s_lev, axis=1)
-    hx = ((np.roll(h, -1) - h) / dxp * dxm + (h - np.roll(h, 1)) / dxm * dxp) / (dxp + dxm)
+    hx = _x_derivative(h, ref.x_col, ref.L, ref.periodic)
     vz = -(psi_x - (ref.s_lev[None, :] * hx[:, None] / h[:, None]) * psi_s)
     vz = vz[idx].ravel()
     pts = np.column_stack([X, Z, np.zeros_like(X)])
-    g = np.arange((nc + 1) * nl).reshape(nc + 1, nl)
+    g = np.arange(m * nl).reshape(m, nl)
     quads = np.column_stack([g[:-1, :-1].ravel(), g[1:, :-1].ravel(), g[1:, 1:].ravel(),
                              g[:-1, 1:].ravel()])
     data = {
@@ -82,7 +94,7 @@ def grid_fields(problem, state, cols=None):
         "J": np.repeat(cols["flux"][idx], nl),
     }
     line_pts = np.column_stack([xc, hh, np.zeros_like(xc)])
-    lines = np.column_stack([np.arange(nc), np.arange(1, nc + 1)])
+    lines = np.column_stack([np.arange(m - 1), np.arange(1, m)])
     line_data = {"h": hh, "J": cols["flux"][idx], "surface_velocity": cols["surface_velocity"][idx],
                  "static_layer": cols["static_layer"][idx]}
     return pts, quads, data, line_pts, lines, line_data
@@ -216,12 +228,15 @@ class ProfileRecorder(Observer):
 
     def __init__(self, path):
         self.path = Path(path)
-        self.data = {"t": [], **{k: [] for k in self.KEYS}}
+        self.data = {"t": [], "frame_position": [], **{k: [] for k in self.KEYS}}
         self.x = None
+        self.meta = {}
 
     def _add(self, run, out):
         self.x = run.problem.ref.x_col
+        self.meta = {"periodic": run.problem.ref.periodic, "L": run.problem.ref.L}
         self.data["t"].append(out.state.t)
+        self.data["frame_position"].append(out.snapshot.frame_position)
         for k in self.KEYS:
             self.data[k].append(np.asarray(out.columns[k], float))
 
@@ -234,10 +249,12 @@ class ProfileRecorder(Observer):
 
     def finish(self, run, outcome):
         self.x = run.problem.ref.x_col
+        self.meta = {"periodic": run.problem.ref.periodic, "L": run.problem.ref.L}
         self.save()
 
     def save(self):
-        save_npz(self.path, x=self.x, **{k: np.asarray(v) for k, v in self.data.items()})
+        save_npz(self.path, x=self.x, **self.meta,
+                 **{k: np.asarray(v) for k, v in self.data.items()})
 
     def load_state(self, d, t):
         if self.path.exists():

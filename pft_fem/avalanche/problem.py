@@ -87,7 +87,7 @@ from ..fem import set_dirichlet_rows
 from ..fem.forms import avalanche as forms
 from ..fem.forms.avalanche import Fields
 from ..laws import stress_partition, stress_partition_derivative
-from ..params import Material, Scales, check_slope
+from ..params import Material, ParameterError, Scales, check_slope
 from .columns import ColumnWeights
 from .mesh import ReferenceMesh
 
@@ -116,6 +116,12 @@ class StepContext:
     b_rho: np.ndarray
     b_h: np.ndarray
     cache: dict = field(default_factory=dict, repr=False)  # fixed within the step
+    frame: float = 0.0  # speed of the frame down the slope during the step
+
+    @classmethod
+    def steady(cls, n_rho, n_h, frame=0.0, t=0.0):
+        """A context with no time derivative (travelling waves, linearizations)."""
+        return cls(t, 1.0, 0.0, np.zeros(n_rho), np.zeros(n_h), frame=frame)
 
     @property
     def rate(self) -> float:
@@ -142,12 +148,31 @@ class Prescribed:
     source: object = None
 
 
+SURFACE_CONDITIONS = ("dn", "dz")
+
+
 class AvalancheProblem:
-    """Spatial discretization of Eqs. (29)-(31) on a :class:`ReferenceMesh`."""
+    """Spatial discretization of Eqs. (29)-(31) on a :class:`ReferenceMesh`.
+
+    ``surface_condition``: ``"dn"`` (:math:`\\partial_n\rho = 0`, the natural
+    condition of the weak form) or ``"dz"`` (:math:`\\partial_z\rho = 0`, the
+    paper's, Sec. V; :func:`~pft_fem.fem.forms.avalanche.surface_residual`).
+    On an open mesh (``ref.periodic`` false) ``inflow_thickness`` is the
+    thickness of the jammed bed entering at ``x = L`` (``rho = 1`` there); at
+    ``x = 0`` the deposit leaves with the flux of the interior (no condition on
+    ``rho`` or ``h``: the natural conditions of both weak forms)."""
 
     def __init__(self, ref: ReferenceMesh, slope: float, material: Material | None = None,
                  scales: Scales | None = None, prescribed: Prescribed | None = None,
-                 velocity_jacobian: bool = False):
+                 velocity_jacobian: bool = False, surface_condition: str = "dn",
+                 inflow_thickness: float | None = None):
+        if surface_condition not in SURFACE_CONDITIONS:
+            raise ParameterError(f"surface_condition = {surface_condition!r} is not valid; "
+                                 f"valid values: {', '.join(map(repr, SURFACE_CONDITIONS))}")
+        if not ref.periodic and inflow_thickness is None:
+            raise ParameterError("an open domain needs the inflow_thickness of the bed")
+        self.surface_condition = surface_condition
+        self.inflow_thickness = None if inflow_thickness is None else float(inflow_thickness)
         self.ref = ref
         self.slope = check_slope(slope)
         self.material = material or Material()
@@ -163,7 +188,9 @@ class AvalancheProblem:
         self._velocity_blocks()
         asm = ref.asm
         self.asm = asm
-        self._bed_rows = asm.row_positions(ref.bed)
+        self.rho_dirichlet = (ref.bed if ref.periodic else
+                              np.union1d(ref.bed, ref.inflow))  # rows set to rho = 1
+        self._bed_rows = asm.row_positions(self.rho_dirichlet)
         # thickness mesh
         th = ref.thickness
         self.th = th
@@ -175,11 +202,33 @@ class AvalancheProblem:
         N, nc = ref.N, ref.ncol
         self.S = sp.csr_matrix((np.ones(N), (np.arange(N), ref.col)), shape=(N, nc))
         mask = np.ones(N)
-        mask[ref.bed] = 0.0
+        mask[self.rho_dirichlet] = 0.0
         self._interior_rows = sp.diags(mask)
         self.col_of_dof = ref.col
         self.s_q = ref.s_q
         self.x_hq = np.asarray(self.hasm.basis.global_coordinates())[0]
+        # the surface trace: rho dofs on s = 1 are the dofs of the 1-D space of h
+        self.P_top = sp.csr_matrix((np.ones(nc), (ref.surface, np.arange(nc))), shape=(N, nc))
+        self._element_size = None
+        self._open_boundary_operators()
+
+    def _open_boundary_operators(self):
+        """The outflow column's slope stencil (x = 0) and the inflow row (x = L)."""
+        self.h_in_col = None
+        if self.ref.periodic:
+            return
+        th = self.th
+        b = th.basis
+        e0 = int(np.argmin(b.mesh.p[0, b.mesh.t[0]]))  # the element at x = 0
+        p = b.mesh.p[0, b.mesh.t[:, e0]]
+        length = float(abs(p[1] - p[0]))
+        sign = 1.0 if p[0] < p[1] else -1.0
+        X0 = np.array([[0.0 if sign > 0 else 1.0]])
+        w = np.zeros(self.ref.ncol)
+        for i, dof in enumerate(np.asarray(b.element_dofs)[:, e0]):
+            w[th.dof_map[dof]] += float(b.elem.lbasis(X0, i)[1][0, 0]) * sign / length
+        self.outflow_slope = w  # h_x(0) = w @ h
+        self.h_in_col = self.ref.ncol - 1
 
     def _velocity_blocks(self):
         """Sparsity of the per-column velocity blocks (dof = c * nlev + k)."""
@@ -223,16 +272,98 @@ class AvalancheProblem:
                           self.hasm.values(Ihat_col), self.C, self.slope)
 
     # -- the thickness equation ------------------------------------------------
-    def h_residual(self, h, ctx: StepContext, Ihat_col):
+    def outflow_flux(self, h, Ihat_col, frame):
+        r"""Flux :math:`F = J - c\,h` through ``x = 0`` (open domain; negative when the
+        deposit leaves) and its derivatives ``(F, dF/dh, dF/dI)`` with respect to the
+        columns' ``h`` and to ``I`` of column 0."""
+        hx0 = float(self.outflow_slope @ h)
+        J, dJh, dJhx, dJI = (float(a) for a in forms.flux(h[0], hx0, Ihat_col[0], self.C,
+                                                           self.slope))
+        dF = dJhx * self.outflow_slope
+        dF[0] += dJh - frame
+        return J - frame * h[0], dF, dJI
+
+    def h_residual(self, h, ctx: StepContext, Ihat_col, raw=False):
+        """Residual of the thickness equation; ``raw``: without the inflow row's
+        Dirichlet replacement (its value is then the inflow rate)."""
         J = self.flux_at_quadrature(h, Ihat_col)[0]
         hbq = ctx.at_quadrature("b_h_1d", self.hasm, ctx.b_h)
         hdot = (ctx.a0 * self.hasm.values(h) + hbq) / ctx.dt
-        val, grd = forms.h_residual(hdot, J, None)
-        return self.hasm.vector(value=val, grad=grd[None])
+        val, grd = forms.h_residual(hdot, J, self.hasm.values(h) if ctx.frame else None,
+                                    ctx.frame)
+        if ctx.frame:
+            grd = grd + self._supg(h, hdot, ctx, Ihat_col)[0]
+        R = self.hasm.vector(value=val, grad=grd[None])
+        if not self.ref.periodic:
+            R[0] -= self.outflow_flux(h, Ihat_col, ctx.frame)[0]
+            if not raw:
+                R[self.h_in_col] = h[self.h_in_col] - self.inflow_thickness
+        return R
+
+    def _supg(self, h, hdot, ctx: StepContext, Ihat_col):
+        """The streamline-upwind term of the thickness equation in a moving frame
+        (:func:`~pft_fem.fem.forms.avalanche.h_supg`)."""
+        hasm = self.hasm
+        _, dJh, dJhx, dJI = self.flux_at_quadrature(h, Ihat_col)
+        if self._element_size is None:
+            m = self.th.basis.mesh
+            size = np.abs(m.p[0, m.t[1]] - m.p[0, m.t[0]])
+            self._element_size = np.broadcast_to(size[:, None], hasm.dx.shape).copy()
+        return forms.h_supg(hdot, hasm.gradient(h, 0), hasm.gradient(Ihat_col, 0), dJh, dJhx,
+                            dJI, ctx.frame, self._element_size, ctx.rate)
 
     def h_jacobian(self, h, ctx: StepContext, Ihat_col):
         _, dJh, dJhx, _ = self.flux_at_quadrature(h, Ihat_col)
-        return self.hasm.matrix(**forms.h_jacobian(ctx.rate, dJh, dJhx)).tocsc()
+        Jhh = self.hasm.matrix(**forms.h_jacobian(ctx.rate, dJh, dJhx, ctx.frame))
+        if ctx.frame:
+            hbq = ctx.at_quadrature("b_h_1d", self.hasm, ctx.b_h)
+            hdot = (ctx.a0 * self.hasm.values(h) + hbq) / ctx.dt
+            Jhh = Jhh + self.hasm.matrix(**self._supg(h, hdot, ctx, Ihat_col)[1])
+        Jhh = Jhh.tolil()
+        if not self.ref.periodic:
+            _, dF, _ = self.outflow_flux(h, Ihat_col, ctx.frame)
+            nz = np.nonzero(dF)[0]
+            Jhh[0, nz] = Jhh[0, nz].toarray() - dF[nz]
+            Jhh[self.h_in_col, :] = 0.0
+            Jhh[self.h_in_col, self.h_in_col] = 1.0
+        return Jhh.tocsc()
+
+    def restore_conservation(self, rho, h, ctx: StepContext, iterations: int = 2):
+        r"""``h`` shifted uniformly in its free columns so that the thickness equation
+        summed over them vanishes to round-off (after a Newton solve it is only as
+        small as the tolerance): then :meth:`boundary_rates` balance the change of
+        :math:`\int h\,dx` exactly.  A secant iteration on the shift."""
+        Ihat = self.column_integrals(rho)[2]
+        free = np.ones(len(h), dtype=bool)
+        free[self.h_in_col] = False
+
+        def total(d):
+            hh = h + d * free
+            return float(np.sum(self.h_residual(hh, ctx, Ihat)[free]))
+
+        d0, s0 = 0.0, total(0.0)
+        d1 = -s0 * ctx.dt / (max(ctx.a0, 1e-300) * self.ref.L)  # the time term alone
+        for _ in range(iterations):
+            if d1 == d0:
+                break
+            s1 = total(d1)
+            if s1 == s0 or not np.isfinite(s1):
+                break
+            d0, s0, d1 = d1, s1, d1 - s1 * (d1 - d0) / (s1 - s0)
+        return h + d1 * free
+
+    def boundary_rates(self, rho, h, ctx: StepContext):
+        """``(inflow, outflow)``: the rates at which thickness enters at ``x = L`` and
+        leaves at ``x = 0`` (zero on a periodic domain).  With them
+        :math:`\frac{d}{dt}\\int h\\,dx = \\mathrm{inflow} - \\mathrm{outflow}` holds for
+        the discrete equations exactly (the inflow is the residual of the unconstrained
+        thickness equation in the inflow row)."""
+        if self.ref.periodic:
+            return 0.0, 0.0
+        Ihat = self.column_integrals(rho)[2]
+        R = self.h_residual(h, ctx, Ihat, raw=True)
+        inflow = float(R[self.h_in_col])
+        return inflow, -self.outflow_flux(h, Ihat, ctx.frame)[0]
 
     # -- fields at the 2-D quadrature points ----------------------------------
     def fields(self, rho_cols, h, ctx: StepContext, Q=None, Psi=None) -> Fields:
@@ -257,18 +388,20 @@ class AvalancheProblem:
             delta_q = asm.values(self.to_dofs(delta_col))
         if pre.velocity is not None:
             vxq, vzq = pre.velocity(self.ref.x_q, sq * hq, ctx.t)
-            W = (vzq - sq * hxq * vxq - sq * htq) / hq
+            W = (vzq - sq * hxq * (vxq - ctx.frame) - sq * htq) / hq
             extra = {}
         else:
             vx_dofs, psi_dofs = self.velocity_dofs(Q, Psi, h, delta_col)
             vxq = asm.values(vx_dofs)
-            W = forms.contravariant_velocity(asm.gradient(psi_dofs, 0), sq, htq, hxq, hq)
+            W = forms.contravariant_velocity(asm.gradient(psi_dofs, 0), sq, htq, hxq, hq,
+                                             ctx.frame)
             extra = {"vx_dofs": vx_dofs, "psi_dofs": psi_dofs, "delta_col": delta_col}
+        extra["h_col"] = h
         src = None
         if pre.source is not None:
             src = pre.source(self.ref.x_q, sq * hq, ctx.t)
         rest = ctx.at_quadrature("b_rho", asm, ctx.b_rho) / ctx.dt
-        return Fields(hq, hxq, htq, delta_q, vxq, W, sq, ctx.rate, rest, 0.0, src, extra)
+        return Fields(hq, hxq, htq, delta_q, vxq, W, sq, ctx.rate, rest, ctx.frame, src, extra)
 
     # -- the rho equation ---------------------------------------------------------
     def rho_residual(self, rho, F: Fields, ctx: StepContext):
@@ -277,12 +410,41 @@ class AvalancheProblem:
         rx, rs = asm.gradients(rho)
         val, grd = forms.rho_residual(r, rx, rs, F, self.material, self.T, self.lam2)
         R = asm.vector(value=val, grad=np.stack(grd))
-        R[self.ref.bed] = rho[self.ref.bed] - 1.0
+        if self.surface_condition == "dz":
+            top = rho[self.ref.surface]
+            hcol = F.extra.get("h_col")
+            hx = (self.hasm.gradient(hcol, 0) if hcol is not None
+                  else np.broadcast_to(self.prescribed.thickness(self.x_hq, ctx.t)[1],
+                                       self.hasm.dx.shape))
+            R[self.ref.surface] += self.hasm.vector(value=forms.surface_residual(
+                hx, self.hasm.gradient(top, 0), self.lam2))
+        d = self.rho_dirichlet
+        R[d] = rho[d] - 1.0
         return R
+
+    def _surface_blocks(self, rho, h):
+        """``(d/d rho, d/d h)`` of the surface term of the ``dz`` condition."""
+        top = rho[self.ref.surface]
+        a_rho, a_h = forms.surface_jacobian(self.hasm.gradient(h, 0),
+                                            self.hasm.gradient(top, 0), self.lam2)
+        A = self.hasm.matrix(advection=a_rho[None])
+        B = self.hasm.matrix(advection=a_h[None])
+        P = self.P_top
+        return self._interior_rows @ (P @ A @ P.T), self._interior_rows @ (P @ B)
 
     def rho_jacobian(self, rho, F: Fields, ctx: StepContext) -> sp.csr_matrix:
         terms = forms.rho_jacobian_rho(self.asm.values(rho), F, self.material, self.T, self.lam2)
-        return set_dirichlet_rows(self.asm.matrix(**terms), self._bed_rows)
+        J = set_dirichlet_rows(self.asm.matrix(**terms), self._bed_rows)
+        if self.surface_condition == "dz":
+            hcol = F.extra.get("h_col")
+            if hcol is None:  # prescribed thickness: its slope at the 1-D points
+                hx = np.broadcast_to(self.prescribed.thickness(self.x_hq, ctx.t)[1],
+                                     self.hasm.dx.shape)
+                A = self.hasm.matrix(advection=(self.lam2 * hx)[None])
+                J = J + self._interior_rows @ (self.P_top @ A @ self.P_top.T)
+            else:
+                J = J + self._surface_blocks(rho, hcol)[0]
+        return J.tocsr()
 
     def _velocity_rho_blocks(self, rho, h, dcol):
         """``d(v_x)/d(rho)`` and ``d(psi)/d(rho)``: per-column blocks of the column
@@ -319,16 +481,19 @@ class AvalancheProblem:
                 Jrr = Jrr + self._interior_rows @ (K_v @ Bv + K_p @ Bp)
         return self._interior_rows @ Jrh, Jrr  # the bed rows (rho = 1) do not depend on h
 
-    def _h_rho_block(self, rho, h):
+    def _h_rho_block(self, rho, h, ctx: StepContext, Ihat):
         """``dR_h/drho``: through I-hat of the columns."""
         hq1 = np.maximum(self.hasm.values(h), 0.0)
         delta1 = self.slope - self.hasm.gradient(h, 0)
         dJdI = self.C / self.slope * delta1 * hq1**2.5
-        G = self.hasm.matrix(test_gradient=dJdI[None])  # int dJ/dI phi_c dphi_i
+        G = self.hasm.matrix(test_gradient=dJdI[None]).tolil()  # int dJ/dI phi_c dphi_i
+        if not self.ref.periodic:
+            G[0, 0] = G[0, 0] + self.outflow_flux(h, Ihat, ctx.frame)[2]
+            G[self.h_in_col, :] = 0.0
         qp = stress_partition_derivative(rho, self.material.u) * self.weights.I[self.ref.lev]
         Sw = sp.csr_matrix((qp, (self.ref.col, np.arange(self.ref.N))),
                            shape=(self.ref.ncol, self.ref.N))
-        return -(G @ Sw)
+        return -(G.tocsr() @ Sw)
 
     def coupled_jacobian(self, rho, h, F: Fields, ctx: StepContext, Ihat) -> sp.csc_matrix:
         """Jacobian of ``[R_rho; R_h]`` with respect to ``[rho; h]`` (velocity's
@@ -336,7 +501,9 @@ class AvalancheProblem:
         docstring)."""
         Jrr = self.rho_jacobian(rho, F, ctx)
         Jrh, Jrr = self._rho_h_block(rho, h, F, Jrr)
-        Jhr = self._h_rho_block(rho, h)
+        if self.surface_condition == "dz":
+            Jrh = Jrh + self._surface_blocks(rho, h)[1]
+        Jhr = self._h_rho_block(rho, h, ctx, Ihat)
         Jhh = self.h_jacobian(h, ctx, Ihat)
         return sp.bmat([[Jrr, Jrh], [Jhr, Jhh]], format="csc")
 

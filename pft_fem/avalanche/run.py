@@ -105,9 +105,13 @@ class AvalancheRun:
         self.log(f"resumed from checkpoint at t = {self.stepper.t:.6g}")
 
     def _output(self, final=False) -> Output:
-        st = self.stepper.state
+        stp = self.stepper
+        st = stp.state
         cols = column_profiles_of(self.problem, st)
-        snap = self.tracker.observe(st, cols)
+        frame = None
+        if stp.frame is not None or not self.problem.ref.periodic:
+            frame = (stp.frame_position, stp.frame_speed, stp.budget[0], *stp.rates)
+        snap = self.tracker.observe(st, cols, frame)
         return Output(self.n_out, st, cols, snap, final)
 
     def _advance(self, t_next, nsteps0, wall0):

@@ -152,7 +152,7 @@ class TimeStepper:
     cuts, rejections)."""
 
     def __init__(self, problem: AvalancheProblem, state: AvalancheState, scheme=None, *,
-                 options: StepperOptions | None = None, log=None, **overrides):
+                 options: StepperOptions | None = None, log=None, frame=None, **overrides):
         opts = options or StepperOptions()
         if scheme is not None:
             if isinstance(scheme, Scheme):
@@ -190,6 +190,11 @@ class TimeStepper:
         self._lu_step = -10**9
         self._ctx = None
         # all work, failed and rejected attempts included
+        self.frame = frame  # a FrameController (None: the lab frame)
+        self._frame_speed = 0.0
+        # the mass budget: int h dx as the boundary rates say it should be (same BDF)
+        self.budget = [problem.mass(state.h)]
+        self.rates = (0.0, 0.0)  # (inflow, outflow) at the newest state
         self.stats = {"jacobians": 0, "newton_iterations": 0, "rejected": 0, "cuts": 0,
                       "travelling_starts": 0, "translated_factorizations": 0}
 
@@ -217,11 +222,16 @@ class TimeStepper:
 
     def checkpoint_data(self) -> dict:
         d = {"nstep": self.nstep, "dt": self.dt, "nhist": len(self.history),
-             "dt_cap": self.dt_cap}
+             "dt_cap": self.dt_cap, "rates": np.array(self.rates)}
         for i, (t, r, h) in enumerate(self.history):
             d[f"t{i}"] = t
             d[f"rho{i}"] = r
             d[f"h{i}"] = h
+            d[f"budget{i}"] = self.budget[i]
+        if self.frame is not None:
+            fs = self.frame.state_dict()
+            d["frame_position"], d["frame_speed"] = fs["position"], fs["speed"]
+            d["frame_samples"] = np.array(fs["samples"], float).reshape(-1, 2)
         for k, v in self.stats.items():
             d[f"stat_{k}"] = v
         return d
@@ -232,6 +242,11 @@ class TimeStepper:
         self.dt_cap = float(d.get("dt_cap", math.inf))
         self.history = [(float(d[f"t{i}"]), np.array(d[f"rho{i}"]), np.array(d[f"h{i}"]))
                         for i in range(int(d["nhist"]))]
+        self.budget = [float(d[f"budget{i}"]) for i in range(int(d["nhist"]))]
+        self.rates = tuple(float(r) for r in d["rates"])
+        if self.frame is not None:
+            self.frame.load_state({"position": d["frame_position"], "speed": d["frame_speed"],
+                                   "samples": d["frame_samples"].tolist()})
         for k in self.stats:
             if f"stat_{k}" in d:
                 self.stats[k] = int(d[f"stat_{k}"])
@@ -319,7 +334,8 @@ class TimeStepper:
         a = Scheme(self.scheme.name, order).coefficients(t_new, times)
         b_rho = sum(a[j + 1] * self.history[j][1] for j in range(order))
         b_h = sum(a[j + 1] * self.history[j][2] for j in range(order))
-        ctx = StepContext(t_new, dt, float(a[0]), b_rho, b_h)
+        ctx = StepContext(t_new, dt, float(a[0]), b_rho, b_h, frame=self._frame_speed)
+        ctx.cache["coefficients"] = a
         # predictor: extrapolation through order+1 past points when available
         npred = min(len(self.history), order + 1)
         wpred = extrapolation_weights(t_new, times[:npred])
@@ -430,7 +446,10 @@ class TimeStepper:
             if prescribed_h:
                 return x
             x = x.copy()
-            x[N:] += (mass0 - p.mass(x[N:])) / p.ref.L  # mass to round-off
+            if p.ref.periodic:
+                x[N:] += (mass0 - p.mass(x[N:])) / p.ref.L  # mass to round-off
+            else:  # the thickness equation summed over its free rows to round-off
+                x[N:] = p.restore_conservation(x[:N], x[N:], self._ctx)
             return x
 
         def check(x, d, alpha, state):
@@ -514,6 +533,9 @@ class TimeStepper:
     def _try_step(self, target, messages):
         """Attempts until one converges within the error tolerance."""
         rejected = 0
+        if self.frame is not None:
+            t, _, h = self.history[0]
+            self._frame_speed = float(self.frame.speed_for_step(t, h))
         while True:
             dt, limit = self._next_dt(target)
             try:
@@ -552,8 +574,7 @@ class TimeStepper:
             target = min([t_end] + [s for s in stops if s > self.t + 1e-12])
             messages = []
             att, dt, limit, err, rejected = self._try_step(target, messages)
-            self.history.insert(0, (att.ctx.t, att.rho, att.h))
-            del self.history[self.scheme.order + 1:]
+            self._accept(att)
             self.nstep += 1
             if self.adaptive:
                 fac = 2.0 if err == 0.0 else min(2.0, max(0.2, 0.9 * err ** (-1.0 / (att.order
@@ -567,6 +588,31 @@ class TimeStepper:
                 self.dt_cap *= 1.1  # the cap after a Newton failure relaxes step by step
             yield StepInfo(self.nstep, att.ctx.t, dt, att.order, att.iterations, att.jacobians,
                            err, rejected, self.dt, messages)
+
+    def _accept(self, att: _Attempt):
+        """The attempt becomes the newest state: history, frame, mass budget."""
+        ctx = att.ctx
+        a = ctx.cache["coefficients"]
+        while len(self.budget) < len(self.history):  # states put in the history by hand
+            self.budget.append(self.problem.mass(self.history[len(self.budget)][2]))
+        self.rates = self.problem.boundary_rates(att.rho, att.h, ctx)
+        past = sum(a[j + 1] * self.budget[j] for j in range(len(a) - 1))
+        self.budget.insert(0, (ctx.dt * (self.rates[0] - self.rates[1]) - past) / a[0])
+        self.history.insert(0, (ctx.t, att.rho, att.h))
+        del self.history[self.scheme.order + 1:]
+        del self.budget[self.scheme.order + 1:]
+        if self.frame is not None:
+            self.frame.advance(ctx.frame, ctx.dt)
+            self.frame.observe(ctx.t, att.h)
+
+    @property
+    def frame_position(self) -> float:
+        """``X(t)``: how far the frame has moved down the slope."""
+        return self.frame.position if self.frame is not None else 0.0
+
+    @property
+    def frame_speed(self) -> float:
+        return self._frame_speed
 
     def _error(self, att: _Attempt):
         """Milne estimate of the local error (RMS or max norm, scaled)."""

@@ -18,14 +18,20 @@ def wave_frame(prob, tracker):
     """Shift ``x`` so that the front sits at 0 and the wave (behind it) is in view."""
     L = prob.ref.L
     last = tracker.snapshots[-1] if tracker.snapshots else None
-    xf = last.x_front % L if last is not None and last.exists else 0.75 * L
-    x = _shifted(prob.ref.x_col, xf, L)
+    periodic = prob.ref.periodic
+    if last is not None and last.exists:
+        xf = last.x_front % L if periodic else last.x_front - last.frame_position
+    else:
+        xf = 0.75 * L
+    x = _shifted(prob.ref.x_col, xf, L, periodic)
     return x, np.argsort(x)
 
 
-def _shifted(x, x0, L):
-    """Periodic ``x`` relative to ``x0``, in ``[-0.75 L, 0.25 L)``: the wave, which
-    lies behind ``x0``, is in view."""
+def _shifted(x, x0, L, periodic=True):
+    """``x`` relative to ``x0``; periodic: in ``[-0.75 L, 0.25 L)``, so that the wave,
+    which lies behind ``x0``, is in view."""
+    if not periodic:
+        return x - x0
     return (x - x0 + 0.75 * L) % L - 0.75 * L
 
 
@@ -83,12 +89,13 @@ def plot_wave_history(profiles_npz, path, h_stop, n=5, title=""):
     with np.load(profiles_npz) as z:
         x, t, h = z["x"], z["t"], z["h"]
         vs, zs = z["surface_velocity"], z["static_layer"]
-    L = x[-1] + (x[1] - x[0]) - x[0]
+        periodic = bool(z["periodic"]) if "periodic" in z.files else True
+        L = float(z["L"]) if "L" in z.files else x[-1] + (x[1] - x[0]) - x[0]
     idx = sorted(set(np.linspace(0, len(t) - 1, min(n, len(t))).round().astype(int)))
     fig, ax = new_figure(1, len(idx), size=(8, 1.9))
     vmax = max(float(np.nanmax(vs[idx])), 1e-12)
     for a, i in zip(ax[:, 0], idx, strict=True):
-        xs = _shifted(x, x[int(np.argmax(h[i]))], L)
+        xs = _shifted(x, x[int(np.argmax(h[i]))], L, periodic)
         o = np.argsort(xs)
         b = _draw_wave(a, xs[o], h[i][o], zs[i][o], vs[i][o], h_stop,
                        1.08 * float(np.nanmax(h[idx])))
@@ -126,14 +133,16 @@ def plot_spacetime(profiles_npz, path, title=""):
     """x-t diagram of the thickness above the bed and of the surface velocity."""
     with np.load(profiles_npz) as z:
         x, t, h, vs = z["x"], z["t"], z["h"], z["surface_velocity"]
+        moving = "frame_position" in z.files and np.any(z["frame_position"] != 0)
     fig, ax = new_figure(2, 1, size=(5.0, 4.5))
-    extent = (x[0], x[-1] + (x[1] - x[0]), t[0], t[-1] if len(t) > 1 else t[0] + 1)
+    tt = t if len(t) > 1 else np.array([t[0], t[0] + 1.0])
     for a, data, lab, cmap in ((ax[0, 0], h - h[0].min(), "h - h_bed (grains)", "magma"),
                                (ax[0, 1], vs, r"surface velocity $v/\sqrt{gd}$", "viridis")):
-        im = a.imshow(data, origin="lower", aspect="auto", extent=extent, cmap=cmap,
-                      interpolation="nearest")
+        if len(t) == 1:
+            data = np.vstack([data, data])
+        im = a.pcolormesh(x, tt, data, cmap=cmap, shading="nearest")
         fig.colorbar(im, ax=a, label=lab)
-        a.set_xlabel("x (grains)")
+        a.set_xlabel(r"$\xi = x - X(t)$ (grains, frame)" if moving else "x (grains)")
         a.set_ylabel("t")
     fig.suptitle(title or "space-time diagram")
     return save(fig, path)

@@ -42,8 +42,14 @@ from pathlib import Path
 import numpy as np
 
 from ...avalanche.diagnostics import WaveOptions, WaveTracker, column_profiles_of
+from ...avalanche.frame import FrameController, FrameOptions
 from ...avalanche.initial import Bump, initial_state
-from ...avalanche.mesh import MeshError, load_reference_mesh, structured_mesh
+from ...avalanche.mesh import (
+    MeshError,
+    front_graded_vertices,
+    load_reference_mesh,
+    structured_mesh,
+)
 from ...avalanche.observers import (
     Checkpoint,
     Checkpointer,
@@ -52,7 +58,7 @@ from ...avalanche.observers import (
     TimeSeriesWriter,
     VTUSeries,
 )
-from ...avalanche.problem import AvalancheProblem
+from ...avalanche.problem import SURFACE_CONDITIONS, AvalancheProblem
 from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import SolverStop, TimeStepper
 from ...io import atomic_write
@@ -83,7 +89,24 @@ SECTIONS = {
         "degree": _k("int", 1, 1, 2),
         "mesh": _k("path", "", doc="reference-mesh file (meshio), replaces Nx, Nz"),
         "grading": _k("float", 1.0, 0, INF, True, True, "s = (k/Nz)^grading"),
+        "domain": _k("choice", "periodic", choices=("periodic", "open"),
+                     doc="periodic in x, or open: the bed enters at x = L, the deposit "
+                         "leaves at x = 0"),
+        "surface_condition": _k("choice", "dn", choices=SURFACE_CONDITIONS,
+                                doc="at z = h: dn = zero normal derivative of rho (natural), "
+                                    "dz = zero vertical derivative (the paper's)"),
+        "x_grading": _k("choice", "uniform", choices=("uniform", "front"),
+                        doc="columns: uniform (Nx), or fine at the front's target position "
+                            "([frame] target) and coarse away from it"),
+        "dx_front": _k("float", 0.5, 0, INF, True, True, "front grading: spacing at the front"),
+        "dx_far": _k("float", 4.0, 0, INF, True, True, "front grading: largest spacing"),
+        "front_behind": _k("float", 40.0, 0, INF, False, True,
+                           "front grading: fine length behind the front (grains)"),
+        "front_ahead": _k("float", 10.0, 0, INF, False, True,
+                          "front grading: fine length ahead of the front (grains)"),
+        "growth": _k("float", 1.05, 1, 2, False, False, "front grading: spacing ratio"),
     },
+    "frame": section_from(FrameOptions),
     "bed": {"thickness": _k("float", None, 0, INF, True, True, "default: h_stop")},
     "bump": section_from(Bump),
     "initial": {"rho": _k("choice", "profile", choices=("profile", "jammed"))},
@@ -111,6 +134,22 @@ def check(case: Case):
     _options(case, StepperOptions, "time", exclude=("t_end",))
     _options(case, Bump, "bump")
     _options(case, WaveOptions, "wave")
+    _options(case, FrameOptions, "frame")
+
+
+def _mesh(case: Case):
+    a = case.section("avalanche")
+    periodic = a["domain"] == "periodic"
+    if a["mesh"]:
+        return load_reference_mesh(a["mesh"], a["L"], a["degree"], periodic=periodic)
+    levels = np.linspace(0, 1, a["Nz"] + 1) ** a["grading"]
+    xv = None
+    if a["x_grading"] == "front":
+        target = case.section("frame")["target"] * a["L"]
+        xv = front_graded_vertices(a["L"], target, a["dx_front"], a["dx_far"], a["front_behind"],
+                                   a["front_ahead"], a["growth"])
+    return structured_mesh(a["L"], a["Nx"], a["Nz"], a["cells"], a["degree"], levels,
+                           periodic=periodic, x_vertices=xv)
 
 
 def case_hash(case: Case) -> str:
@@ -129,20 +168,17 @@ def build_problem(case: Case):
     slope = slope_of(case, "avalanche")
     m, sc = case.material(), case.scales()
     try:
-        if a["mesh"]:
-            ref = load_reference_mesh(a["mesh"], a["L"], a["degree"])
-        else:
-            levels = np.linspace(0, 1, a["Nz"] + 1) ** a["grading"]
-            ref = structured_mesh(a["L"], a["Nx"], a["Nz"], a["cells"], a["degree"], levels)
+        ref = _mesh(case)
     except MeshError as e:
         raise CaseError(f"{case.path}: {e}") from None
-    prob = AvalancheProblem(ref, slope, m, sc)
     hs, _ = first_integral(slope, m, sc).fold()
     if not math.isfinite(hs):
         raise CaseError(f"{case.path}: slope {slope:g} is below delta_stop: no flow, h_stop = inf")
     b = case.section("bed")
     bump = _options(case, Bump, "bump")
     h_bed = b["thickness"] if b["thickness"] is not None else hs
+    prob = AvalancheProblem(ref, slope, m, sc, surface_condition=a["surface_condition"],
+                            inflow_thickness=None if ref.periodic else h_bed)
     state = initial_state(prob, h_bed, bump.height, bump.width, bump.center, bump.shape,
                           case.section("initial")["rho"])
     return prob, state, {"slope": slope, "h_stop": hs, "h_bed": h_bed}
@@ -154,8 +190,11 @@ def _assemble_run(case: Case, out: Path, context: RunContext):
     w, o = case.section("wave"), case.section("output")
     wave = _options(case, WaveOptions, "wave")
     tracker = WaveTracker(prob, info["h_bed"], info["h_stop"], wave)
+    fo = _options(case, FrameOptions, "frame")
+    frame = (FrameController(fo, prob.ref.x_col, prob.ref.L, info["h_bed"])
+             if fo.mode != "lab" else None)
     stepper = TimeStepper(prob, state0, options=_options(case, StepperOptions, "time",
-                                                         exclude=("t_end",)))
+                                                         exclude=("t_end",)), frame=frame)
     h = case_hash(case)
     observers = [VTUSeries(out, every=o["vtu_every"]), TimeSeriesWriter(out / "timeseries.csv"),
                  ProfileRecorder(out / "profiles.npz"), FinalState(out / "final_state.npz"),
@@ -239,7 +278,6 @@ class _RunFailed(SolverStop):
 
 def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_from):
     last = tracker.snapshots[-1]
-    mass = tracker.series("mass")
     rates = tracker.rates()
     st = stepper.stats
     ncalls = max(st["newton_iterations"], 1)
@@ -263,7 +301,7 @@ def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_
         "excess_mass": last.excess_mass,
         "fluidized_fraction": last.fluidized_fraction,
         "surface_velocity_max": last.surface_velocity_max,
-        "max_relative_mass_error": float(np.max(np.abs(mass - mass[0])) / mass[0]),
+        "max_relative_mass_error": float(np.nanmax(np.abs(tracker.series("mass_drift")))),
         "front_acceleration": rates.get("front_acceleration", math.nan),
         "dh_max_dt": rates.get("dh_max_dt", math.nan),
         "dwidth_dt": rates.get("dwidth_dt", math.nan),

@@ -55,6 +55,7 @@ __all__ = [
     "flux",
     "h_residual",
     "h_jacobian",
+    "h_supg",
     "surface_residual",
     "surface_jacobian",
 ]
@@ -180,6 +181,32 @@ def h_residual(hdot, J, h=None, frame: float = 0.0):
 def h_jacobian(rate, dJ_dh, dJ_dhx, frame: float = 0.0) -> dict:
     """Derivative of the thickness residual with respect to ``h``."""
     return {"mass": rate, "test_gradient": -(dJ_dh - frame)[None], "diffusion": -dJ_dhx}
+
+
+def h_supg(hdot, hx, Ix, dJ_dh, dJ_dhx, dJ_dI, frame: float, size, rate: float):
+    r"""Streamline-upwind Petrov-Galerkin term of the thickness equation in a moving
+    frame, ``(grad coefficient of the residual, Jacobian terms)``.
+
+    In a frame moving at ``c`` the jammed bed, where :math:`J = 0`, is carried
+    through the mesh by :math:`\dot h = c\,h_\xi`, a pure advection that Galerkin
+    elements do not damp: the front then sheds short waves that run ahead of it.
+    The residual :math:`r = \dot h + a\,h_\xi + J_I I_\xi`, :math:`a = \partial J/
+    \partial h - c` (the characteristic speed; :math:`J_{h_\xi} h_{\xi\xi}` is dropped,
+    zero for P1), is added tested with :math:`\tau a\,\phi_\xi`,
+    :math:`\tau = \frac{\ell}{2|a|}(\coth P - 1/P)`, :math:`P = |a|\ell/(2D)`,
+    :math:`D = -\partial J/\partial h_\xi \ge 0`, ``size`` the element length
+    :math:`\ell`.  It vanishes with the residual (consistent), and
+    :math:`\sum_i \phi_{i,\xi} = 0` keeps :math:`\int h` conserved.  The Jacobian
+    terms hold ``tau`` and ``a`` fixed."""
+    a = dJ_dh - frame
+    D = np.maximum(-dJ_dhx, 0.0)
+    absa = np.abs(a)
+    P = absa * size / (2.0 * np.maximum(D, 1e-300))
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        xi = np.where(P > 1e-3, 1.0 / np.tanh(np.minimum(P, 350.0)) - 1.0 / P, P / 3.0)
+        tau_a = np.where(absa > 0, size / 2.0 * xi * np.sign(a), 0.0)  # tau * a
+    r = hdot + a * hx + dJ_dI * Ix
+    return tau_a * r, {"test_gradient": (tau_a * rate)[None], "diffusion": tau_a * a}
 
 
 # -- the paper's surface condition --------------------------------------------------

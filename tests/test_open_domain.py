@@ -1,0 +1,166 @@
+"""The open co-moving domain: exact Jacobian, mass budget, frame invariance,
+front-graded meshes, the lap flag of periodic runs, resume."""
+
+import numpy as np
+import pytest
+
+from pft_fem import Material
+from pft_fem.avalanche.diagnostics import WaveTracker, column_profiles_of
+from pft_fem.avalanche.frame import FrameController, FrameOptions, front_position
+from pft_fem.avalanche.initial import initial_state
+from pft_fem.avalanche.mesh import MeshError, front_graded_vertices, structured_mesh
+from pft_fem.avalanche.problem import AvalancheProblem, StepContext
+from pft_fem.avalanche.stepper import TimeStepper
+from pft_fem.steady import h_stop
+
+M = Material()
+SLOPE = 0.633
+HS = h_stop(SLOPE, M)
+
+
+def _open(L=30.0, nx=60, nz=6, surface="dn", xv=None):
+    ref = structured_mesh(L, nx, nz, "tri", 1, periodic=False, x_vertices=xv)
+    return AvalancheProblem(ref, SLOPE, M, surface_condition=surface, inflow_thickness=HS)
+
+
+def _taylor(prob, st, ctx, exact=True):
+    N = prob.ref.N
+
+    def R(x):
+        rho, h = x[:N], x[N:]
+        Q, Psi, Ih = prob.column_integrals(rho)
+        F = prob.fields(rho, h, ctx, Q, Psi)
+        return np.concatenate([prob.rho_residual(rho, F, ctx), prob.h_residual(h, ctx, Ih)])
+
+    x = np.concatenate([st.rho, st.h])
+    rng = np.random.default_rng(5)
+    v = np.concatenate([rng.normal(size=N), rng.normal(size=prob.ref.ncol)])
+    prob.velocity_jacobian = exact
+    Q, Psi, Ih = prob.column_integrals(st.rho)
+    J = prob.coupled_jacobian(st.rho, st.h, prob.fields(st.rho, st.h, ctx, Q, Psi), ctx, Ih)
+    return [np.linalg.norm((R(x + e * v) - R(x - e * v)) / (2 * e) - J @ v)
+            / np.linalg.norm(J @ v) for e in (1e-3, 5e-4)]
+
+
+@pytest.mark.parametrize("surface", ["dn", "dz"])
+def test_open_domain_jacobian_is_exact(surface):
+    """Inflow and outflow rows, the outflow flux and the paper's surface term are in
+    the Jacobian exactly (O(e^2) remainder; the lab frame, no upwinding)."""
+    prob = _open(surface=surface)
+    st = initial_state(prob, None, 3.0, 3.0, 15.0)
+    errs = _taylor(prob, st, StepContext(0.3, 0.3, 1.0, -st.rho, -st.h))
+    assert errs[-1] < 1e-5 and errs[0] / errs[1] == pytest.approx(4.0, rel=0.2), errs
+
+
+def test_moving_frame_jacobian_is_exact_but_for_the_frozen_upwind_weights():
+    prob = _open()
+    st = initial_state(prob, None, 3.0, 3.0, 15.0)
+    errs = _taylor(prob, st, StepContext(0.3, 0.3, 1.0, -st.rho, -st.h, frame=0.9))
+    assert errs[-1] < 0.05  # tau and a of the upwind term are held fixed
+
+
+def _comoving_run(prob, t_end, fo=None, center=20.0, tol=3e-3):
+    st = initial_state(prob, None, 5.0, 6.0, center)
+    fc = FrameController(fo or FrameOptions(mode="front", speed=1.0), prob.ref.x_col,
+                         prob.ref.L, HS)
+    return TimeStepper(prob, st, "bdf2", frame=fc, rtol=tol, atol=tol), st
+
+
+def test_mass_budget_closes_to_round_off():
+    """d/dt int h = inflow - outflow for the discrete equations: the mass integrated
+    from the boundary rates equals int h to round-off, while int h itself changes."""
+    prob = _open(L=40.0, nx=80)
+    ts, st = _comoving_run(prob, 20.0, center=25.0)
+    m0 = prob.mass(st.h)
+    worst, change = 0.0, 0.0
+    for _ in ts.advance(20.0):
+        m = prob.mass(ts.state.h)
+        worst = max(worst, abs(m - ts.budget[0]) / m0)
+        change = max(change, abs(m - m0) / m0)
+    assert worst < 1e-13
+    assert change > 1e-4  # material did enter and leave
+    inflow, outflow = ts.rates
+    assert inflow == pytest.approx(ts.frame_speed * HS, rel=1e-6)  # the jammed bed enters
+    assert outflow > 0
+
+
+def _lab_and_comoving(dx=1.0, nz=8, t_end=60.0):
+    """Front speed over t = 30..t_end of the same bump in the lab (periodic, before the
+    lap) and in the co-moving open frame."""
+    out = {}
+    ref = structured_mesh(200.0, int(200 / dx), nz, "tri", 1)
+    lab = AvalancheProblem(ref, SLOPE, M)
+    ts = TimeStepper(lab, initial_state(lab, None, 5.0, 6.0, 40.0), "bdf2", front_cfl=1.0)
+    co = _open(L=120.0, nx=int(120 / dx), nz=nz)
+    tc, _ = _comoving_run(co, t_end, center=75.0)
+    for name, stepper, prob in (("lab", ts, lab), ("frame", tc, co)):
+        tr = WaveTracker(prob, HS, HS)
+        rows = []
+        for t_out in np.arange(5.0, t_end + 1e-9, 5.0):
+            for _ in stepper.advance(t_out):
+                pass
+            frame = None if name == "lab" else (stepper.frame_position, stepper.frame_speed,
+                                                stepper.budget[0], *stepper.rates)
+            snap = tr.observe(stepper.state, column_profiles_of(prob, stepper.state), frame)
+            rows.append((snap.t, snap.x_front, snap.h_max))
+        r = np.array(rows)
+        sel = r[:, 0] >= 30.0
+        out[name] = (np.polyfit(r[sel, 0], r[sel, 1], 1)[0], r[-1, 2], stepper.nstep)
+    return out
+
+
+def test_comoving_frame_gives_the_lab_frame_wave():
+    """The same equations in a frame that follows the front: the wave's speed and
+    height agree with the lab-frame run (periodic, before its lap) within their
+    discretization errors at this coarse resolution (1 grain, 8 levels: about 0.5 %
+    in h_max, 0.2 % in the speed between step sizes), in fewer steps."""
+    out = _lab_and_comoving()
+    (c_lab, h_lab, n_lab), (c_fr, h_fr, n_fr) = out["lab"], out["frame"]
+    assert c_fr == pytest.approx(c_lab, rel=5e-3), out
+    assert h_fr == pytest.approx(h_lab, rel=1e-2), out
+    assert n_fr < n_lab
+
+
+def test_front_is_held_at_its_target():
+    prob = _open(L=60.0, nx=120)
+    fo = FrameOptions(mode="front", speed=0.5, target=0.7, gain=0.1)
+    ts, _ = _comoving_run(prob, 40.0, fo, center=36.0)
+    for _ in ts.advance(40.0):
+        pass
+    xf = front_position(prob.ref.x_col, ts.state.h, HS, 0.1)
+    assert xf == pytest.approx(0.7 * 60.0, abs=1.5)
+    assert ts.frame_position > 20.0  # the frame did travel with the wave
+
+
+def test_front_graded_vertices():
+    x = front_graded_vertices(300.0, 225.0, 0.5, 4.0, 40.0, 10.0, 1.1)
+    d = np.diff(x)
+    assert x[0] == 0.0 and x[-1] == 300.0 and np.all(d > 0)
+    fine = (x[:-1] >= 185.0) & (x[1:] <= 235.0)
+    assert np.allclose(d[fine], 0.5, rtol=1e-6)
+    assert d.max() <= 4.0 * (1 + 1e-9) and d.max() > 3.0
+    assert np.all(d[1:] / d[:-1] <= 1.1 * (1 + 1e-6) + 1e-12)
+    assert np.all(d[:-1] / d[1:] <= 1.1 * (1 + 1e-6) + 1e-12)
+    assert len(x) < 0.4 * 300 / 0.5  # far fewer columns than uniform at the front's spacing
+    with pytest.raises(MeshError, match="dx_front <= dx_far"):
+        front_graded_vertices(300.0, 225.0, 5.0, 4.0, 40.0, 10.0)
+
+
+def test_periodic_run_flags_measurements_after_the_lap():
+    """On the periodic domain the front reaches ground it already passed over after
+    about (L - initial extent) / speed; from then on every snapshot says so."""
+    ref = structured_mesh(40.0, 80, 6, "tri", 1)
+    prob = AvalancheProblem(ref, SLOPE, M)
+    ts = TimeStepper(prob, initial_state(prob, None, 4.0, 4.0, 10.0), "bdf2")
+    tr = WaveTracker(prob, HS, HS)
+    flags = []
+    for t_out in np.arange(2.0, 40.0, 2.0):
+        for _ in ts.advance(t_out):
+            pass
+        snap = tr.observe(ts.state, column_profiles_of(prob, ts.state))
+        flags.append((snap.lapped, snap.x_front - tr.snapshots[0].x_tail))
+    lapped = [f for f, _ in flags]
+    assert not lapped[0] and lapped[-1]
+    k = lapped.index(True)
+    assert all(lapped[k:])  # once lapped, always lapped
+    assert flags[k][1] >= 40.0 > flags[k - 1][1]
