@@ -52,11 +52,14 @@ def test_open_domain_jacobian_is_exact(surface):
     assert errs[-1] < 1e-5 and errs[0] / errs[1] == pytest.approx(4.0, rel=0.2), errs
 
 
-def test_moving_frame_jacobian_is_exact_but_for_the_frozen_upwind_weights():
-    prob = _open()
+@pytest.mark.parametrize("surface", ["dn", "dz"])
+def test_moving_frame_jacobian_is_exact(surface):
+    """With the frame terms and the upwinded thickness equation (its weights
+    differentiated too)."""
+    prob = _open(surface=surface)
     st = initial_state(prob, None, 3.0, 3.0, 15.0)
     errs = _taylor(prob, st, StepContext(0.3, 0.3, 1.0, -st.rho, -st.h, frame=0.9))
-    assert errs[-1] < 0.05  # tau and a of the upwind term are held fixed
+    assert errs[-1] < 1e-5 and errs[0] / errs[1] == pytest.approx(4.0, rel=0.2), errs
 
 
 def _comoving_run(prob, t_end, fo=None, center=20.0, tol=3e-3):

@@ -37,7 +37,7 @@ import numpy as np
 from ..params import Parameters, param
 
 __all__ = ["WaveSnapshot", "WaveTracker", "WaveOptions", "column_profiles_of",
-           "SNAPSHOT_FIELDS", "stationary_status"]
+           "SNAPSHOT_FIELDS", "stationary_status", "fate", "FATES"]
 
 INF = math.inf
 
@@ -335,6 +335,41 @@ class WaveTracker:
         self.snapshots = [WaveSnapshot(**r) for r in d["rows"]]
         self._unwrap = dict(d["unwrap"])
         self.mass0 = d["mass0"]
+
+
+FATES = ("arrested", "decays", "steady", "grows", "whole layer flows")
+
+
+def fate(tracker: WaveTracker, window: float, tolerance: float = 0.05, rear_margin=2.0):
+    """What became of the wave: ``(fate, rate, decay_time)``.
+
+    One of :data:`FATES`, from the last ``window`` time units: *arrested* when no
+    moving layer is left; *whole layer flows* when the moving layer reaches the rear
+    of an open domain (within ``rear_margin`` grains) or spans a periodic one; else
+    from the relative trend of the excess mass over the window, ``rate`` (least-squares
+    slope over the mean): *decays* / *grows* when ``|rate| window > tolerance``, else
+    *steady*.  ``decay_time`` is ``1 / |rate|`` when the wave decays."""
+    last = tracker.snapshots[-1]
+    if not last.exists:
+        return "arrested", math.nan, math.nan
+    ref = tracker.problem.ref
+    if ref.periodic:
+        spans = last.width >= 0.95 * tracker.L
+    else:
+        spans = last.x_tail - last.frame_position <= float(ref.x_col[0]) + rear_margin
+    if spans:
+        return "whole layer flows", math.nan, math.nan
+    t = tracker.series("t")
+    sel = t >= t[-1] - window
+    m = tracker.series("excess_mass")[sel]
+    if np.count_nonzero(sel) < 3 or not np.all(np.isfinite(m)) or np.mean(m) <= 0:
+        return "steady", math.nan, math.nan
+    rate = float(np.polyfit(t[sel], m, 1)[0] / np.mean(m))
+    if rate * window < -tolerance:
+        return "decays", rate, 1.0 / abs(rate)
+    if rate * window > tolerance:
+        return "grows", rate, math.nan
+    return "steady", rate, math.nan
 
 
 def stationary_status(snap: WaveSnapshot, L: float, h_bed: float, threshold: float) -> str:

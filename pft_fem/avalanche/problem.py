@@ -304,21 +304,20 @@ class AvalancheProblem:
         """The streamline-upwind term of the thickness equation in a moving frame
         (:func:`~pft_fem.fem.forms.avalanche.h_supg`)."""
         hasm = self.hasm
-        _, dJh, dJhx, dJI = self.flux_at_quadrature(h, Ihat_col)
         if self._element_size is None:
             m = self.th.basis.mesh
             size = np.abs(m.p[0, m.t[1]] - m.p[0, m.t[0]])
             self._element_size = np.broadcast_to(size[:, None], hasm.dx.shape).copy()
-        return forms.h_supg(hdot, hasm.gradient(h, 0), hasm.gradient(Ihat_col, 0), dJh, dJhx,
-                            dJI, ctx.frame, self._element_size, ctx.rate)
+        return forms.h_supg(hasm.values(h), hdot, hasm.gradient(h, 0), hasm.values(Ihat_col),
+                            hasm.gradient(Ihat_col, 0), self.C, self.slope, ctx.frame,
+                            self._element_size, ctx.rate)
 
     def h_jacobian(self, h, ctx: StepContext, Ihat_col):
         _, dJh, dJhx, _ = self.flux_at_quadrature(h, Ihat_col)
         Jhh = self.hasm.matrix(**forms.h_jacobian(ctx.rate, dJh, dJhx, ctx.frame))
         if ctx.frame:
-            hbq = ctx.at_quadrature("b_h_1d", self.hasm, ctx.b_h)
-            hdot = (ctx.a0 * self.hasm.values(h) + hbq) / ctx.dt
-            Jhh = Jhh + self.hasm.matrix(**self._supg(h, hdot, ctx, Ihat_col)[1])
+            jac = self._supg_jacobian(h, ctx, Ihat_col)
+            Jhh = Jhh + self.hasm.matrix(test_gradient=jac["h"][None], diffusion=jac["hx"])
         Jhh = Jhh.tolil()
         if not self.ref.periodic:
             _, dF, _ = self.outflow_flux(h, Ihat_col, ctx.frame)
@@ -351,6 +350,11 @@ class AvalancheProblem:
                 break
             d0, s0, d1 = d1, s1, d1 - s1 * (d1 - d0) / (s1 - s0)
         return h + d1 * free
+
+    def _supg_jacobian(self, h, ctx: StepContext, Ihat_col):
+        hbq = ctx.at_quadrature("b_h_1d", self.hasm, ctx.b_h)
+        hdot = (ctx.a0 * self.hasm.values(h) + hbq) / ctx.dt
+        return self._supg(h, hdot, ctx, Ihat_col)[1]
 
     def boundary_rates(self, rho, h, ctx: StepContext):
         """``(inflow, outflow)``: the rates at which thickness enters at ``x = L`` and
@@ -486,7 +490,11 @@ class AvalancheProblem:
         hq1 = np.maximum(self.hasm.values(h), 0.0)
         delta1 = self.slope - self.hasm.gradient(h, 0)
         dJdI = self.C / self.slope * delta1 * hq1**2.5
-        G = self.hasm.matrix(test_gradient=dJdI[None]).tolil()  # int dJ/dI phi_c dphi_i
+        G = self.hasm.matrix(test_gradient=dJdI[None])  # int dJ/dI phi_c dphi_i
+        if ctx.frame:  # the upwind term, through I and its slope
+            jac = self._supg_jacobian(h, ctx, Ihat)
+            G = G - self.hasm.matrix(test_gradient=jac["I"][None], diffusion=jac["Ix"])
+        G = G.tolil()
         if not self.ref.periodic:
             G[0, 0] = G[0, 0] + self.outflow_flux(h, Ihat, ctx.frame)[2]
             G[self.h_in_col, :] = 0.0

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...avalanche.diagnostics import WaveOptions, WaveTracker, column_profiles_of
+from ...avalanche.diagnostics import WaveOptions, WaveTracker, column_profiles_of, fate
 from ...avalanche.frame import FrameController, FrameOptions
 from ...avalanche.initial import Bump, initial_state
 from ...avalanche.mesh import (
@@ -65,7 +65,7 @@ from ...io import atomic_write
 from ...params import ParameterError, StepperOptions, angle_from_slope
 from ...steady.stability import first_integral
 from ..results import RunContext, RunResult, write_csv
-from ..schema import Case, CaseError, Key, section_from, slope_of
+from ..schema import Case, CaseError, Key, one_of, section_from, slope_of
 
 __all__ = ["run", "build_problem", "case_hash", "KIND", "SECTIONS"]
 
@@ -107,7 +107,9 @@ SECTIONS = {
         "growth": _k("float", 1.05, 1, 2, False, False, "front grading: spacing ratio"),
     },
     "frame": section_from(FrameOptions),
-    "bed": {"thickness": _k("float", None, 0, INF, True, True, "default: h_stop")},
+    "bed": {"thickness": _k("float", None, 0, INF, True, True, "default: h_stop"),
+            "thickness_over_h_stop": _k("float", None, 0, INF, True, True,
+                                        "the bed thickness as a multiple of h_stop")},
     "bump": section_from(Bump),
     "initial": {"rho": _k("choice", "profile", choices=("profile", "jammed"))},
     "time": section_from(StepperOptions, t_end=_k("float", 1000.0, 0, INF, True, True,
@@ -131,6 +133,7 @@ def _options(case: Case, cls, section, exclude=()):
 
 def check(case: Case):
     slope_of(case, "avalanche")
+    one_of(case, "bed", "thickness", "thickness_over_h_stop", required=False)
     _options(case, StepperOptions, "time", exclude=("t_end",))
     _options(case, Bump, "bump")
     _options(case, WaveOptions, "wave")
@@ -176,7 +179,8 @@ def build_problem(case: Case):
         raise CaseError(f"{case.path}: slope {slope:g} is below delta_stop: no flow, h_stop = inf")
     b = case.section("bed")
     bump = _options(case, Bump, "bump")
-    h_bed = b["thickness"] if b["thickness"] is not None else hs
+    h_bed = (b["thickness"] if b["thickness"] is not None else
+             hs * b["thickness_over_h_stop"] if b["thickness_over_h_stop"] is not None else hs)
     prob = AvalancheProblem(ref, slope, m, sc, surface_condition=a["surface_condition"],
                             inflow_thickness=None if ref.periodic else h_bed)
     state = initial_state(prob, h_bed, bump.height, bump.width, bump.center, bump.shape,
@@ -278,6 +282,11 @@ class _RunFailed(SolverStop):
 
 def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_from):
     last = tracker.snapshots[-1]
+    wave_fate = fate(tracker, tracker.window)
+    if last.lapped:
+        status += (" (measured after the front reached ground the wave had passed over, "
+                   "at t = " + format(next(x.t for x in tracker.snapshots if x.lapped), ".4g")
+                   + ": a wave of the periodic domain)")
     rates = tracker.rates()
     st = stepper.stats
     ncalls = max(st["newton_iterations"], 1)
@@ -290,7 +299,15 @@ def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_
         "h_stop": info["h_stop"],
         "h_bed": info["h_bed"],
         "mesh": prob.ref.describe(),
+        "h_bed_over_h_stop": info["h_bed"] / info["h_stop"],
         "wave_exists": bool(last.exists),
+        "fate": wave_fate[0],
+        "excess_mass_rate": wave_fate[1],
+        "decay_time": wave_fate[2],
+        "lapped": bool(last.lapped),
+        "lapped_at": next((x.t for x in tracker.snapshots if x.lapped), math.nan),
+        "frame": f"{stepper.frame.options.mode}" if stepper.frame is not None else "lab",
+        "frame_position": stepper.frame_position,
         "front_speed": rates.get("front_speed", math.nan),
         "tail_speed": rates.get("tail_speed", math.nan),
         "h_max": last.h_max,
@@ -325,7 +342,8 @@ def _summary_lines(s):
     lines = [
         f"avalanche: slope {f('slope')} ({s['angle_deg']:.2f} deg), mu0 = {f('mu0')}, "
         f"h_stop = {f('h_stop', '.5g')}, bed {f('h_bed', '.5g')}; {s['mesh']}",
-        f"  status at t = {s['t']:.6g}: {s['status']}",
+        f"  status at t = {s['t']:.6g}: {s['status']}; fate of the wave: {s['fate']}"
+        + (f" (decay time {s['decay_time']:.3g})" if s["fate"] == "decays" else ""),
         f"  front speed {f('front_speed')}, tail speed {f('tail_speed')}, h_max {f('h_max')}, "
         f"width {f('width')} (without the thin tail {f('width_no_tail')})",
         f"  deposit behind {f('deposit')} (bed + {f('deposit_minus_bed')}), excess mass "

@@ -183,30 +183,55 @@ def h_jacobian(rate, dJ_dh, dJ_dhx, frame: float = 0.0) -> dict:
     return {"mass": rate, "test_gradient": -(dJ_dh - frame)[None], "diffusion": -dJ_dhx}
 
 
-def h_supg(hdot, hx, Ix, dJ_dh, dJ_dhx, dJ_dI, frame: float, size, rate: float):
+def h_supg(h, hdot, hx, Ihat, Ix, C: float, slope: float, frame: float, size, rate: float):
     r"""Streamline-upwind Petrov-Galerkin term of the thickness equation in a moving
-    frame, ``(grad coefficient of the residual, Jacobian terms)``.
+    frame: ``(grad coefficient, Jacobian coefficients)``.
 
     In a frame moving at ``c`` the jammed bed, where :math:`J = 0`, is carried
     through the mesh by :math:`\dot h = c\,h_\xi`, a pure advection that Galerkin
     elements do not damp: the front then sheds short waves that run ahead of it.
-    The residual :math:`r = \dot h + a\,h_\xi + J_I I_\xi`, :math:`a = \partial J/
-    \partial h - c` (the characteristic speed; :math:`J_{h_\xi} h_{\xi\xi}` is dropped,
-    zero for P1), is added tested with :math:`\tau a\,\phi_\xi`,
-    :math:`\tau = \frac{\ell}{2|a|}(\coth P - 1/P)`, :math:`P = |a|\ell/(2D)`,
-    :math:`D = -\partial J/\partial h_\xi \ge 0`, ``size`` the element length
-    :math:`\ell`.  It vanishes with the residual (consistent), and
-    :math:`\sum_i \phi_{i,\xi} = 0` keeps :math:`\int h` conserved.  The Jacobian
-    terms hold ``tau`` and ``a`` fixed."""
-    a = dJ_dh - frame
-    D = np.maximum(-dJ_dhx, 0.0)
+    The residual :math:`r = \dot h + a\,h_\xi + J_I I_\xi`, :math:`a = J_h - c` (the
+    characteristic speed; the term :math:`J_{h_\xi} h_{\xi\xi}` is dropped, zero for
+    P1), is added tested with :math:`\tau a\,\phi_\xi`,
+    :math:`\tau a = \frac{\ell}{2}\,\mathrm{sgn}(a)\,g(P)`,
+    :math:`g(P) = \coth P - 1/P`, :math:`P = |a|\ell/(2D)`, :math:`D = -J_{h_\xi} \ge 0`,
+    ``size`` the element length :math:`\ell`.  It vanishes with the residual
+    (consistent) and :math:`\sum_i \phi_{i,\xi} = 0` keeps :math:`\int h` conserved.
+
+    The Jacobian is exact: keys ``h`` (value trial, gradient test), ``hx`` (gradient
+    trial), ``I`` and ``Ix`` (the column integral :math:`\hat I` and its slope) and
+    ``c`` (the frame speed)."""
+    hp = np.maximum(h, 0.0)
+    k = C / slope
+    delta = slope - hx
+    J_h = k * Ihat * delta * 2.5 * hp**1.5
+    J_I = k * delta * hp**2.5
+    D = np.maximum(k * Ihat * hp**2.5, 1e-300)
+    a = J_h - frame
     absa = np.abs(a)
-    P = absa * size / (2.0 * np.maximum(D, 1e-300))
+    P = absa * size / (2.0 * D)
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-        xi = np.where(P > 1e-3, 1.0 / np.tanh(np.minimum(P, 350.0)) - 1.0 / P, P / 3.0)
-        tau_a = np.where(absa > 0, size / 2.0 * xi * np.sign(a), 0.0)  # tau * a
-    r = hdot + a * hx + dJ_dI * Ix
-    return tau_a * r, {"test_gradient": (tau_a * rate)[None], "diffusion": tau_a * a}
+        Pc = np.minimum(P, 350.0)
+        g = np.where(P > 1e-3, 1.0 / np.tanh(Pc) - 1.0 / P, P / 3.0)
+        dg = np.where(P > 1e-3, 1.0 / P**2 - 1.0 / np.sinh(Pc) ** 2, 1.0 / 3.0)
+    sgn = np.sign(a)
+    ta = size / 2.0 * sgn * g  # tau * a
+    ta_a = size / 2.0 * dg * size / (2.0 * D)  # d(tau a)/da
+    ta_D = -size / 2.0 * sgn * dg * P / D  # d(tau a)/dD
+    r = hdot + a * hx + J_I * Ix
+    # derivatives of a, D and J_I
+    a_h, a_hx, a_I = k * Ihat * delta * 3.75 * hp**0.5, -k * Ihat * 2.5 * hp**1.5, \
+        k * delta * 2.5 * hp**1.5
+    D_h, D_I = k * Ihat * 2.5 * hp**1.5, k * hp**2.5
+    JI_h, JI_hx = k * delta * 2.5 * hp**1.5, -k * hp**2.5
+    jac = {
+        "h": (ta_a * a_h + ta_D * D_h) * r + ta * (rate + a_h * hx + JI_h * Ix),
+        "hx": ta_a * a_hx * r + ta * (a + a_hx * hx + JI_hx * Ix),
+        "I": (ta_a * a_I + ta_D * D_I) * r + ta * a_I * hx,
+        "Ix": ta * J_I,
+        "c": -ta_a * r - ta * hx,
+    }
+    return ta * r, jac
 
 
 # -- the paper's surface condition --------------------------------------------------
