@@ -127,11 +127,13 @@ def test_comoving_frame_gives_the_lab_frame_wave():
 def test_front_is_held_at_its_target():
     prob = _open(L=60.0, nx=120)
     fo = FrameOptions(mode="front", speed=0.5, target=0.7, gain=0.1)
-    ts, _ = _comoving_run(prob, 40.0, fo, center=36.0)
-    for _ in ts.advance(40.0):
-        pass
-    xf = front_position(prob.ref.x_col, ts.state.h, HS, 0.1)
-    assert xf == pytest.approx(0.7 * 60.0, abs=1.5)
+    ts, _ = _comoving_run(prob, 80.0, fo, center=36.0)
+    offsets = []
+    for t_out in (40.0, 80.0):
+        for _ in ts.advance(t_out):
+            pass
+        offsets.append(front_position(prob.ref.x_col, ts.state.h, HS, 0.1) - 0.7 * 60.0)
+    assert abs(offsets[1]) < 1.0 and abs(offsets[1]) < abs(offsets[0]) + 0.2, offsets
     assert ts.frame_position > 20.0  # the frame did travel with the wave
 
 

@@ -13,8 +13,8 @@ before each step
 .. math:: c = \hat v + g\,(\xi_{front} - \xi_f),
 
 with :math:`\hat v` the front's lab speed (least-squares slope of
-:math:`x_{front} = \xi_{front} + X` over the last ``window`` time units of
-accepted steps) and the gain ``g`` (1/time): a front that runs ahead of the
+:math:`x_{front} = \xi_{front} + X` over the accepted steps of the last ``window``
+time units, at least the last five) and the gain ``g`` (1/time): a front that runs ahead of the
 target by a distance :math:`e` is pulled back as :math:`e\,e^{-g t}`, and a change
 of the front speed is followed within a few ``window``.  The front is where
 ``h`` falls to ``h_bed + threshold`` ahead of the highest column.
@@ -45,8 +45,9 @@ class FrameOptions(Parameters):
     target: float = param(0.75, 0.0, 1.0, low_open=True, high_open=True,
                           doc="front: position held, as a fraction of L")
     gain: float = param(0.05, 0.0, 10.0, doc="front: pull towards the target (1/time)")
-    window: float = param(5.0, 0.0, 1000.0, low_open=True,
-                          doc="front: time over which the front speed is measured")
+    window: float = param(20.0, 0.0, 1000.0, low_open=True,
+                          doc="front: time over which the front speed is measured (at least "
+                              "the last 5 steps)")
     threshold: float = param(0.1, 0.0, math.inf, low_open=True, high_open=True,
                              doc="front: h = h_bed + threshold")
 
@@ -91,7 +92,7 @@ class FrameController:
         if math.isfinite(xi):
             self.samples.append((float(t), xi + self.position))
         w = self.options.window
-        while len(self.samples) > 2 and self.samples[0][0] < t - w:
+        while len(self.samples) > 5 and self.samples[0][0] < t - w:
             self.samples.pop(0)
 
     def speed_for_step(self, t, h):

@@ -1,0 +1,305 @@
+"""The ``travelling_wave`` kind: a solitary avalanche computed directly, its
+stability, and (with a ``[continuation]`` section) its family.
+
+The case holds an avalanche case's sections (mesh, material, slope, bed, bump,
+frame, time; usually by ``include``): the domain must be open.  The start:
+
+* ``start = "run"`` (default): the co-moving time-dependent run of those sections to
+  ``start_time``; its state (slowly changing: the waves are nearly steady along
+  their family) starts Newton with the bed thickness free at the state's excess
+  mass, which lands on the family; the wave is then continued in the bed
+  thickness to ``h_bed_over_h_stop`` (or ``[bed]``) unless ``fixed = "excess_mass"``.
+* ``start = "file"``: ``start_file``, a ``wave.npz`` of an earlier run (or an
+  avalanche run's ``final_state.npz`` with ``start_speed``).
+
+Outputs: ``summary.csv`` (speed, bed, excess mass, height, widths, deposit, static
+layer under the peak, stability and growth rate), ``wave.npz`` (a restart),
+``spectrum.csv``, ``wave.pvd`` (the wave; and its leading mode if unstable),
+``wave.png`` (Fig. 10b style), ``spectrum.png``; with continuation
+``family.csv`` and ``family.png``, written point by point (``points/``), and a killed
+continuation resumes from its last point.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ...avalanche.diagnostics import WaveTracker
+from ...avalanche.frame import FrameController, FrameOptions
+from ...avalanche.observers import save_npz
+from ...avalanche.run import AvalancheRun
+from ...avalanche.stepper import TimeStepper
+from ...nonlinear import ConvergenceError
+from ...params import StepperOptions
+from ...travelling.continuation import continue_family
+from ...travelling.stability import spectrum
+from ...travelling.wave import PARAMETERS, TravellingWaveProblem
+from ..results import RunContext, RunResult, write_csv
+from ..schema import Case, CaseError, Key
+from . import avalanche as aval
+
+INF = math.inf
+KIND = "travelling_wave"
+SECTIONS = {
+    **aval.SECTIONS,  # the start run's sections ([output]: its diagnostics interval)
+    "travelling_wave": {
+        "start": Key("choice", "run", choices=("run", "file"),
+                     doc="start from a co-moving run of the avalanche sections, or a file"),
+        "start_time": Key("float", 600.0, 0, INF, True, True, doc="run: time of the start"),
+        "start_file": Key("path", "", doc="file: wave.npz, or final_state.npz with start_speed"),
+        "start_speed": Key("float", None, 0, INF, True, True,
+                           doc="file: the speed of a final_state.npz"),
+        "fixed": Key("choice", "h_bed", choices=("h_bed", "excess_mass"),
+                     doc="what is given: the bed thickness, or the excess mass (bed free)"),
+        "excess_mass": Key("float", None, 0, INF, True, True,
+                           doc="fixed excess_mass: its value (default: the start's)"),
+        "phase": Key("float", 0.85, 0, 1, True, True, doc="front position held, fraction of L"),
+        "threshold": Key("float", 0.1, 0, INF, True, True, doc="front: h = h_bed + threshold"),
+        "eigenvalues": Key("int", 10, 0, 100, doc="leading eigenvalues computed (0: none)"),
+        "shift": Key("float", 0.01, -INF, INF, doc="shift of the eigenvalue search"),
+    },
+    "continuation": {
+        "parameter": Key("choice", "", choices=("",) + PARAMETERS,
+                         doc="continue the wave in this parameter (empty: no continuation)"),
+        "ds": Key("float", 0.05, 0, INF, True, True, doc="arclength step"),
+        "steps": Key("int", 20, 1, 100_000, doc="points of the family"),
+        "direction": Key("choice", 1, choices=(1, -1), doc="+1: increasing parameter first"),
+        "min": Key("float", -INF, doc="stop below"),
+        "max": Key("float", INF, doc="stop above"),
+        "stability_every": Key("int", 1, 0, 100_000,
+                               doc="spectrum of every n-th point (0: none)"),
+    },
+}
+
+
+def check(case: Case):
+    aval.check(case)
+    if case.section("avalanche")["domain"] != "open":
+        raise CaseError(f"{case.path}: a travelling wave needs [avalanche] domain = 'open'")
+    tw, cont = case.section("travelling_wave"), case.section("continuation")
+    if tw["start"] == "file" and not tw["start_file"]:
+        raise CaseError(f"{case.path}: [travelling_wave] start = 'file' needs start_file")
+    fixed = tw["fixed"]
+    if (fixed, cont["parameter"]) in (("excess_mass", "h_bed"), ("h_bed", "excess_mass")):
+        raise CaseError(f"{case.path}: [continuation] parameter = {cont['parameter']!r} is an "
+                        f"unknown when [travelling_wave] fixed = {fixed!r}; continue in "
+                        f"{fixed!r} instead")
+
+
+def _start_state(case: Case, prob, state0, info, out: Path, log):
+    """``(rho, h, speed)`` to start Newton from."""
+    tw = case.section("travelling_wave")
+    if tw["start"] == "file":
+        with np.load(tw["start_file"]) as z:
+            if "speed" in z.files:
+                return z["rho"], z["h"], float(z["speed"])
+            if tw["start_speed"] is None:
+                raise CaseError(f"{case.path}: {tw['start_file']} holds no speed; give "
+                                "[travelling_wave] start_speed")
+            return z["rho"], z["h"], float(tw["start_speed"])
+    opts = aval._options(case, StepperOptions, "time", exclude=("t_end",))
+    fo = aval._options(case, FrameOptions, "frame")
+    if fo.mode == "lab":
+        fo = fo.replace(mode="front", speed=max(fo.speed, 1.0))
+    frame = FrameController(fo, prob.ref.x_col, prob.ref.L, info["h_bed"])
+    stepper = TimeStepper(prob, state0, options=opts, frame=frame)
+    tracker = WaveTracker(prob, info["h_bed"], info["h_stop"])
+    run = AvalancheRun(prob, stepper, tracker, tw["start_time"],
+                       case.section("output")["interval"], (), None, False)
+    outcome = run.run()
+    if outcome.error is not None:
+        raise outcome.error
+    snap = tracker.snapshots[-1]
+    if not snap.exists:
+        raise CaseError(f"{case.path}: the start run has no wave left at t = {stepper.t:g} "
+                        f"({outcome.status}): no travelling wave to start from")
+    log(f"start: co-moving run to t = {stepper.t:g}, front speed {snap.front_speed:.5g}, "
+        f"excess mass {snap.excess_mass:.5g}")
+    c = snap.front_speed if math.isfinite(snap.front_speed) else stepper.frame_speed
+    return stepper.state.rho, stepper.state.h, float(c)
+
+
+def _on_family(case: Case, prob, info, rho, h, c, log):
+    """The travelling-wave problem and its first wave: Newton with the bed thickness
+    free at the start's excess mass (or the given one), then, with ``fixed = "h_bed"``,
+    continued in the bed thickness to the case's bed."""
+    tw = case.section("travelling_wave")
+    L = prob.ref.L
+    w = prob.ref.column_weights()
+    mass = (tw["excess_mass"] if tw["excess_mass"] is not None
+            else float(w @ (h - info["h_bed"])))
+    twp = TravellingWaveProblem(prob, tw["phase"] * L, tw["threshold"], "excess_mass", mass)
+    wave = twp.solve(twp.start_from(rho, h, c))
+    log(f"on the family: excess mass {mass:.6g}, h_bed = {wave.h_bed:.6g} "
+        f"({wave.h_bed / info['h_stop']:.5f} h_stop), speed {wave.speed:.6g} "
+        f"({wave.newton.iterations} Newton iterations)")
+    if tw["fixed"] == "excess_mass":
+        return twp, wave
+    target = info["h_bed"]
+    twh = TravellingWaveProblem(wave.problem, None, tw["threshold"], "h_bed")
+    twh.phase_col = twp.phase_col
+    if abs(wave.h_bed - target) > 1e-9 * target:
+        wave = _continue_to(twh, wave, target, log)
+    return twh, wave
+
+
+def _continue_to(twh, wave, target, log):
+    """Continue in the bed thickness until it passes ``target``; Newton there."""
+    direction = 1.0 if target > wave.h_bed else -1.0
+    hit = {}
+
+    def passes(w):
+        if (w.h_bed - target) * direction >= 0:
+            hit["wave"] = w
+            return "reached the target bed thickness"
+        return None
+
+    last = {"wave": wave}
+    fam = continue_family(twh, wave, "h_bed", ds=0.02, steps=400, direction=direction,
+                          leaves=passes, on_point=lambda pt: last.update(wave=pt.wave))
+    if "wave" not in hit:
+        raise ConvergenceError(
+            f"no travelling wave at h_bed = {target:.6g} on this family: continuing in h_bed "
+            f"from {wave.h_bed:.6g} {fam.stopped} (last wave at h_bed = "
+            f"{last['wave'].h_bed:.6g})")
+    w0 = last["wave"]
+    twh.set_parameter("h_bed", target)
+    out = twh.solve(twh.pack(w0.rho, w0.h, w0.speed))
+    log(f"continued to h_bed = {target:.6g}: speed {out.speed:.6g}")
+    return out
+
+
+def _spectrum_row(twp, wave, k, shift):
+    if k == 0:
+        return {"stable": "not computed", "growth_rate": math.nan}, None
+    sp = spectrum(twp, wave, k=k, shift=shift)
+    return {"stable": bool(sp.stable), "growth_rate": sp.growth_rate}, sp
+
+
+def _write_wave(out: Path, wave, sp, name="wave"):
+    """``wave.npz`` (a restart) and the wave (and its leading mode) as VTU/PVD."""
+    from ...avalanche.observers import VTUSeries
+
+    save_npz(out / f"{name}.npz", rho=wave.rho, h=wave.h, speed=wave.speed, h_bed=wave.h_bed)
+    vtu = VTUSeries(out, prefix=name)
+    vtu.write(wave.problem, wave.state())
+    files = [out / f"{name}.npz", vtu.pvd]
+    if sp is not None and not sp.stable:
+        lam, v = sp.leading_mode()
+        v = np.real(v * np.exp(-1j * np.angle(v[np.argmax(np.abs(v))])))
+        v = v / np.max(np.abs(v))
+        p = wave.problem
+        mode = VTUSeries(out, prefix=f"{name}_unstable_mode")
+        st = wave.state()
+        st.rho = wave.rho + 0.05 * v[: p.ref.N]  # the wave plus 5 % of the mode (shape)
+        st.h = wave.h + 0.05 * v[p.ref.N: p.ref.N + p.ref.ncol]
+        mode.write(p, st)
+        save_npz(out / f"{name}_unstable_mode.npz", mode=v, eigenvalue=np.array(lam))
+        files += [mode.pvd, out / f"{name}_unstable_mode.npz"]
+    return files
+
+
+def _family(case, twp, wave, out: Path, log, k, shift):
+    """The continuation of ``[continuation]``, written point by point."""
+    cont = case.section("continuation")
+    name = cont["parameter"]
+    rows, every = [], cont["stability_every"]
+    (out / "points").mkdir(exist_ok=True)
+
+    def on_point(pt):
+        m = pt.wave.measures(twp.threshold)
+        st, _ = (_spectrum_row(twp, pt.wave, k, shift) if every and len(rows) % every == 0
+                 else ({"stable": "not computed", "growth_rate": math.nan}, None))
+        row = {name: pt.parameter, **m, **st, "fold_before": pt.fold_before}
+        rows.append(row)
+        save_npz(out / "points" / f"{len(rows):04d}.npz", rho=pt.wave.rho, h=pt.wave.h,
+                 speed=pt.wave.speed, h_bed=pt.wave.h_bed)
+        write_csv(out / "family.csv", list(row), [list(r.values()) for r in rows])
+        log(f"family point {len(rows)}: {name} = {pt.parameter:.6g}, speed {m['speed']:.6g}, "
+            f"h_bed/h_stop {m['h_bed_over_h_stop']:.5f}, stable {st['stable']}")
+
+    fam = continue_family(twp, wave, name, cont["ds"], cont["steps"],
+                          (cont["min"], cont["max"]), float(cont["direction"]),
+                          on_point=on_point, leaves=_leaves)
+    log(f"continuation: {fam.stopped}; folds after points {fam.folds}")
+    return rows, fam
+
+
+def _leaves(wave):
+    """A wave whose tail reaches the outflow no longer fits the domain."""
+    m = wave.measures()
+    if m["x_front"] - m["width"] <= float(wave.problem.ref.x_col[0]) + 2.0:
+        return "the wave no longer fits the domain (its tail reaches the outflow)"
+    if m["h_max"] <= wave.h_bed + 0.2:
+        return "the wave vanishes (h_max within 0.2 of the bed)"
+    return None
+
+
+def run(case: Case, out: Path, context: RunContext) -> RunResult:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    log_lines: list[str] = []
+    log = log_lines.append
+    prob, state0, info = aval.build_problem(case)
+    rho, h, c = _start_state(case, prob, state0, info, out, log)
+    t_start = time.perf_counter() - t0
+    tw = case.section("travelling_wave")
+    twp, wave = _on_family(case, prob, info, rho, h, c, log)
+    t_newton = time.perf_counter() - t0 - t_start
+    st, sp = _spectrum_row(twp, wave, tw["eigenvalues"], tw["shift"])
+    m = wave.measures(twp.threshold)
+    summary = {**m, **st, "fixed": tw["fixed"], "mesh": prob.ref.describe(),
+               "surface_condition": prob.surface_condition,
+               "newton_iterations": wave.newton.iterations if wave.newton else 0,
+               "start_seconds": t_start, "newton_seconds": t_newton}
+    files = _write_wave(out, wave, sp)
+    if sp is not None:
+        files.append(write_csv(out / "spectrum.csv", ["re", "im", "translation_overlap"],
+                               [[float(z.real), float(z.imag), float(o)]
+                                for z, o in zip(sp.eigenvalues, sp.translation_overlap,
+                                                strict=True)]))
+    rows = []
+    if case.section("continuation")["parameter"]:
+        rows, fam = _family(case, twp, wave, out, log, tw["eigenvalues"], tw["shift"])
+        files.append(out / "family.csv")
+        summary["family_points"] = len(rows)
+        summary["family_stopped"] = fam.stopped
+    summary["wall_seconds"] = time.perf_counter() - t0
+    files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
+    files += _plots(case, wave, sp, rows, out)
+    with open(out / "run.log", "w") as fh:
+        fh.write("\n".join(log_lines) + "\n")
+    files.append(out / "run.log")
+    return RunResult(KIND, out, files, _lines(summary, log_lines), summary, (twp, wave, sp))
+
+
+def _lines(s, log_lines):
+    stab = ("not computed" if s["stable"] == "not computed" else
+            "stable" if s["stable"] else f"UNSTABLE, growth rate {s['growth_rate']:.3g}")
+    lines = [f"travelling wave: slope {s['slope']:.6g}, mu0 = {s['mu0']:g}; {s['mesh']}",
+             f"  speed {s['speed']:.6g}, bed {s['h_bed']:.6g} = {s['h_bed_over_h_stop']:.5f} "
+             f"h_stop, excess mass {s['excess_mass']:.5g}",
+             f"  h_max {s['h_max']:.5g}, width {s['width']:.5g} (without the thin tail "
+             f"{s['width_no_tail']:.4g}), deposit - bed {s['deposit_minus_bed']:.2e}, static "
+             f"layer under the peak {s['static_layer_peak']:.4g}, fluidized fraction "
+             f"{s['fluidized_fraction']:.3f}",
+             f"  stability: {stab}"]
+    lines += [f"  {x}" for x in log_lines]
+    return lines
+
+
+def _plots(case, wave, sp, rows, out):
+    from ...plots.travelling import plot_family, plot_spectrum, plot_travelling_wave
+
+    files = [plot_travelling_wave(wave, out / "wave.png", case.data.get("name", ""))]
+    if sp is not None:
+        files.append(plot_spectrum(sp, out / "spectrum.png"))
+    if rows:
+        files.append(plot_family(rows, case.section("continuation")["parameter"],
+                                 out / "family.png"))
+    return files

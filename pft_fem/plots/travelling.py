@@ -1,0 +1,78 @@
+"""Figures of travelling waves: the wave (Fig. 10b style), its spectrum, its family."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..avalanche.diagnostics import column_profiles_of
+from ..avalanche.frame import front_position
+from .avalanche import _draw_wave
+from .common import new_figure, save
+
+__all__ = ["plot_travelling_wave", "plot_spectrum", "plot_family"]
+
+
+def plot_travelling_wave(wave, path, title=""):
+    """h, z_stat and the surface velocity of the wave against xi - xi_front."""
+    p = wave.problem
+    cols = column_profiles_of(p, wave.state())
+    xf = front_position(p.ref.x_col, wave.h, wave.h_bed, 0.1)
+    x = p.ref.x_col - xf
+    fig, ax = new_figure(size=(8, 4.2))
+    a = ax[0, 0]
+    b = _draw_wave(a, x, cols["h"], cols["static_layer"], cols["surface_velocity"],
+                   wave.h_stop, 1.08 * float(np.max(wave.h)))
+    a.axhline(wave.h_bed, color="0.3", lw=0.8, ls="--", label=r"$h_{bed}$")
+    a.set_xlabel(r"$\xi - \xi_{front}$ (grains)")
+    a.set_ylabel("h, z (grains)")
+    b.set_ylabel(r"surface velocity $v/\sqrt{gd}$", color="C3")
+    h1, l1 = a.get_legend_handles_labels()
+    h2, l2 = b.get_legend_handles_labels()
+    a.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
+    a.set_title(title or f"travelling wave: speed {wave.speed:.4g} " + r"$\sqrt{gd}$" +
+                f", bed {wave.h_bed / wave.h_stop:.4f} " + r"$h_{stop}$")
+    return save(fig, path)
+
+
+def plot_spectrum(sp, path, title=""):
+    """Leading eigenvalues in the complex plane (the translation mode marked)."""
+    fig, ax = new_figure(size=(5, 4))
+    a = ax[0, 0]
+    lam = sp.eigenvalues
+    o = sp.others
+    a.plot(lam[o].real, lam[o].imag, "o", color="C0", label="eigenvalues")
+    if sp.translation is not None:
+        t = lam[sp.translation]
+        a.plot([t.real], [t.imag], "x", color="C3", ms=9, label="translation mode")
+    a.axvline(0.0, color="0.5", lw=0.8)
+    a.set_xlabel(r"growth rate Re $\sigma$ (1/time, time in $\sqrt{d/g}$)")
+    a.set_ylabel(r"Im $\sigma$")
+    a.grid(alpha=0.3)
+    a.legend(fontsize=8)
+    a.set_title(title or ("stable" if sp.stable else
+                          f"unstable: growth rate {sp.growth_rate:.3g}"))
+    return save(fig, path)
+
+
+def plot_family(rows, name, path, title=""):
+    """Speed, bed thickness, height and widths along a family."""
+    x = np.array([r[name] for r in rows], float)
+    panels = [("speed", r"speed ($\sqrt{gd}$)"), ("h_bed_over_h_stop", r"$h_{bed}/h_{stop}$"),
+              ("h_max", r"$h_{max}$ (grains)"), ("width", "width (grains)")]
+    fig, ax = new_figure(2, 2, size=(4.6, 3.4))
+    stable = np.array([r["stable"] is True for r in rows])
+    unstable = np.array([r["stable"] is False for r in rows])
+    for a, (k, lab) in zip(ax.ravel(), panels, strict=True):
+        y = np.array([r[k] for r in rows], float)
+        a.plot(x, y, "-", color="0.6", lw=1)
+        a.plot(x[stable], y[stable], "o", color="C2", ms=4, label="stable")
+        a.plot(x[unstable], y[unstable], "o", mfc="none", color="C3", ms=4, label="unstable")
+        if k == "width":
+            a.plot(x, [r["width_no_tail"] for r in rows], "--", color="C1", lw=1,
+                   label="without thin tail")
+        a.set_xlabel(name.replace("_", " "))
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+    ax[0, 0].legend(fontsize=7)
+    fig.suptitle(title or f"family of travelling waves in {name.replace('_', ' ')}")
+    return save(fig, path)

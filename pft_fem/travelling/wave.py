@@ -1,0 +1,270 @@
+r"""Solitary avalanches as travelling waves: the steady problem in the wave's frame.
+
+In the frame :math:`\xi = x - c\,t` a solitary wave is steady: :math:`\rho(\xi, s)`,
+:math:`h(\xi)` on the open domain :math:`0 \le \xi \le L` of
+:mod:`pft_fem.avalanche` (the jammed bed, :math:`\rho = 1`, :math:`h = h_{bed}`,
+enters at :math:`\xi = L`; the deposit leaves at :math:`\xi = 0`), with the wave speed
+``c`` an unknown.  The equations are exactly those of the time-dependent co-moving
+problem (:class:`~pft_fem.avalanche.problem.AvalancheProblem` with a frame speed)
+with the time derivatives set to zero, so a travelling wave is a fixed point of
+the co-moving time stepper and its stability is the spectrum of the same discrete
+operator (:mod:`pft_fem.travelling.stability`).
+
+**The thickness equation** is kept in conservation form,
+:math:`\int -(J - c\,h)\,\phi_\xi + \ldots = 0` with the outflow flux at
+:math:`\xi = 0` and :math:`h = h_{bed}` at :math:`\xi = L`: summing its rows,
+:math:`F(0) = J(0) - c\,h(0) = -c\,h_{bed}` holds exactly, i.e. the flux leaving
+behind equals the bed entering ahead; on P1 elements every element average of
+:math:`J - c\,h` (with the upwind term of the moving frame) equals :math:`-c\,h_{bed}`,
+the discrete form of :math:`J = c(h - h_{bed})`.  A jammed deposit (:math:`J = 0`)
+leaving the domain therefore has exactly :math:`h(0) = h_{bed}`.
+
+**The phase condition** fixes the translation: :math:`h = h_{bed} + \Delta` at the
+column nearest :math:`\xi_p` (``phase``, default :math:`0.85 L`; ``threshold``
+:math:`\Delta`), i.e. the front of the diagnostics sits at :math:`\xi_p`.
+
+**Unknowns and constraints.**  ``x = [rho; h; c]`` at a given bed thickness; or
+with ``fixed = "excess_mass"`` the bed thickness is an unknown too,
+``x = [rho; h; c; h_bed]``, and the excess mass :math:`\int(h - h_{bed})\,d\xi`
+over the domain is prescribed.  Newton's method uses the exact Jacobian (with
+the velocity's dependence on rho) bordered by :math:`\partial R/\partial c` (a
+central difference of the residual), the phase row and the constraint.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..avalanche.diagnostics import WaveTracker, column_profiles_of
+from ..avalanche.frame import front_position
+from ..avalanche.problem import AvalancheProblem, AvalancheState, StepContext
+from ..nonlinear import ConvergenceError, NewtonResult, newton_direct, splu
+from ..params import ParameterError
+from ..steady.stability import first_integral
+
+__all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS"]
+
+#: what a travelling-wave problem can be continued in
+PARAMETERS = ("h_bed", "excess_mass", "slope", "rho_star", "A", "delta0", "u", "mu0",
+              "l_over_d", "tau")
+
+
+@dataclass
+class TravellingWave:
+    """A converged travelling wave."""
+
+    rho: np.ndarray
+    h: np.ndarray
+    speed: float
+    h_bed: float
+    problem: AvalancheProblem = field(repr=False)
+    newton: NewtonResult | None = field(default=None, repr=False)
+
+    def state(self, t=0.0) -> AvalancheState:
+        return AvalancheState(t, self.rho.copy(), self.h.copy())
+
+    @property
+    def h_stop(self) -> float:
+        p = self.problem
+        return first_integral(p.slope, p.material, p.scales).fold()[0]
+
+    def measures(self, threshold: float = 0.1) -> dict:
+        """Speed, excess mass, height, widths, deposit, static layer under the peak,
+        fluidized fraction (as the time-dependent diagnostics define them)."""
+        p = self.problem
+        hs = self.h_stop
+        tr = WaveTracker(p, self.h_bed, hs, threshold=threshold)
+        st = self.state()
+        cols = column_profiles_of(p, st)
+        ctx = StepContext.steady(p.ref.N, p.ref.ncol, frame=self.speed)
+        inflow, outflow = p.boundary_rates(self.rho, self.h, ctx)
+        snap = tr.observe(st, cols, (0.0, self.speed, p.mass(self.h), inflow, outflow))
+        ip = int(np.argmax(self.h))
+        w = p.ref.column_weights()
+        return {
+            "speed": self.speed, "h_bed": self.h_bed, "h_stop": hs,
+            "h_bed_over_h_stop": self.h_bed / hs, "slope": p.slope, "mu0": p.material.mu0,
+            "excess_mass": float(np.sum(w * (self.h - self.h_bed))),
+            "excess_mass_wave": snap.excess_mass, "h_max": snap.h_max, "width": snap.width,
+            "width_no_tail": snap.width_no_tail, "deposit": float(self.h[0]),
+            "deposit_minus_bed": float(self.h[0]) - self.h_bed,
+            "static_layer_peak": float(cols["static_layer"][ip]),
+            "fluidized_fraction": snap.fluidized_fraction,
+            "surface_velocity_max": snap.surface_velocity_max,
+            "inflow": inflow, "outflow": outflow, "x_front": snap.x_front,
+        }
+
+
+class TravellingWaveProblem:
+    """The discrete travelling-wave problem on an open
+    :class:`~pft_fem.avalanche.problem.AvalancheProblem`.
+
+    ``fixed = "h_bed"`` (unknowns ``[rho; h; c]``) or ``"excess_mass"`` (unknowns
+    ``[rho; h; c; h_bed]`` with the excess mass ``mass`` prescribed)."""
+
+    def __init__(self, problem: AvalancheProblem, phase: float | None = None,
+                 threshold: float = 0.1, fixed: str = "h_bed", mass: float | None = None):
+        if problem.ref.periodic:
+            raise ParameterError("a travelling wave needs an open domain (the bed enters ahead "
+                                 "and the deposit leaves behind): [avalanche] domain = 'open'")
+        if fixed not in ("h_bed", "excess_mass"):
+            raise ParameterError(f"fixed = {fixed!r} is not valid; valid values: 'h_bed', "
+                                 "'excess_mass'")
+        if fixed == "excess_mass" and mass is None:
+            raise ParameterError("fixed = 'excess_mass' needs the excess mass")
+        self.problem = problem
+        self.threshold = float(threshold)
+        self.fixed = fixed
+        self.mass = None if mass is None else float(mass)
+        ref = problem.ref
+        self.set_phase(0.85 * ref.L if phase is None else float(phase))
+        self.N, self.nc = ref.N, ref.ncol
+        self.weights = ref.column_weights()
+        problem.velocity_jacobian = True  # the exact Jacobian
+
+    # -- unknowns and parameters ----------------------------------------------------
+    def set_phase(self, xi: float):
+        """Put the phase condition (the front) at the column nearest ``xi``."""
+        self.phase_col = int(np.argmin(np.abs(self.problem.ref.x_col - xi)))
+
+    @property
+    def h_bed(self) -> float:
+        return self.problem.inflow_thickness
+
+    @property
+    def n_unknowns(self) -> int:
+        return self.N + self.nc + (2 if self.fixed == "excess_mass" else 1)
+
+    def pack(self, rho, h, c, h_bed=None):
+        x = [rho, h, [c]]
+        if self.fixed == "excess_mass":
+            x.append([self.h_bed if h_bed is None else h_bed])
+        return np.concatenate(x)
+
+    def split(self, x):
+        """``(rho, h, c, h_bed)`` of an unknown vector (setting the bed thickness if
+        it is an unknown)."""
+        rho, h, c = x[: self.N], x[self.N: self.N + self.nc], float(x[self.N + self.nc])
+        if self.fixed == "excess_mass":
+            self.problem.inflow_thickness = float(x[-1])
+        return rho, h, c, self.h_bed
+
+    def parameter(self, name: str) -> float:
+        p = self.problem
+        if name == "h_bed":
+            return self.h_bed
+        if name == "excess_mass":
+            return self.mass
+        if name == "slope":
+            return p.slope
+        if name in ("l_over_d", "tau"):
+            return getattr(p.scales, name)
+        return getattr(p.material, name)
+
+    def set_parameter(self, name: str, value: float):
+        """Change a parameter (a new problem on the same mesh where needed)."""
+        p = self.problem
+        if name == "h_bed":
+            p.inflow_thickness = float(value)
+            return
+        if name == "excess_mass":
+            self.mass = float(value)
+            return
+        if name not in PARAMETERS:
+            raise ParameterError(f"unknown continuation parameter {name!r}; valid: "
+                                 f"{', '.join(PARAMETERS)}")
+        slope, m, sc = p.slope, p.material, p.scales
+        if name == "slope":
+            slope = float(value)
+        elif name in ("l_over_d", "tau"):
+            sc = replace(sc, **{name: float(value)})
+        else:
+            m = m.replace(**{name: float(value)})
+        new = AvalancheProblem(p.ref, slope, m, sc, surface_condition=p.surface_condition,
+                               inflow_thickness=p.inflow_thickness)
+        new.velocity_jacobian = True
+        self.problem = new
+
+    # -- residual and Jacobian ---------------------------------------------------------
+    def _ctx(self, c):
+        return StepContext.steady(self.N, self.nc, frame=c)
+
+    def steady_residual(self, rho, h, c):
+        """Residual of both equations with the time derivatives zero."""
+        p = self.problem
+        ctx = self._ctx(c)
+        Q, Psi, Ihat = p.column_integrals(rho)
+        F = p.fields(rho, h, ctx, Q, Psi)
+        return np.concatenate([p.rho_residual(rho, F, ctx), p.h_residual(h, ctx, Ihat)])
+
+    def residual(self, x):
+        rho, h, c, hb = self.split(x)
+        parts = [self.steady_residual(rho, h, c), [h[self.phase_col] - hb - self.threshold]]
+        if self.fixed == "excess_mass":
+            parts.append([float(self.weights @ (h - hb)) - self.mass])
+        return np.concatenate(parts)
+
+    def steady_jacobian(self, rho, h, c, rate: float = 0.0):
+        """Jacobian of :meth:`steady_residual` (``rate``: of the co-moving time-dependent
+        problem at a time derivative coefficient ``rate``; its part proportional to
+        ``rate`` is the mass matrix of the stability problem)."""
+        p = self.problem
+        ctx = (self._ctx(c) if rate == 0.0 else
+               StepContext(0.0, 1.0, rate, -rate * rho, -rate * h, frame=c))
+        Q, Psi, Ihat = p.column_integrals(rho)
+        F = p.fields(rho, h, ctx, Q, Psi)
+        return p.coupled_jacobian(rho, h, F, ctx, Ihat)
+
+    def dresidual_dc(self, rho, h, c, eps=1e-6):
+        e = eps * max(1.0, abs(c))
+        return (self.steady_residual(rho, h, c + e) - self.steady_residual(rho, h, c - e)) / (2 * e)
+
+    def jacobian(self, x):
+        """The bordered Jacobian (CSC): ``[[J, dR/dc (, dR/dh_bed)], [phase row], [mass row]]``."""
+        rho, h, c, hb = self.split(x)
+        J = self.steady_jacobian(rho, h, c)
+        n = J.shape[0]
+        cols = [self.dresidual_dc(rho, h, c).reshape(-1, 1)]
+        rows = [np.zeros((1, n))]
+        rows[0][0, self.N + self.phase_col] = 1.0
+        corner = [[0.0]]
+        if self.fixed == "excess_mass":
+            dhb = np.zeros(n)
+            dhb[self.N + self.problem.h_in_col] = -1.0  # the inflow row h = h_bed
+            cols.append(dhb.reshape(-1, 1))
+            mrow = np.zeros((1, n))
+            mrow[0, self.N: self.N + self.nc] = self.weights
+            rows.append(mrow)
+            corner = [[0.0, -1.0], [0.0, -float(np.sum(self.weights))]]
+        B = sp.csr_matrix(np.hstack(cols))
+        C = sp.csr_matrix(np.vstack(rows))
+        return sp.bmat([[J, B], [C, sp.csr_matrix(np.array(corner))]], format="csc")
+
+    # -- solving -----------------------------------------------------------------------
+    def solve(self, x0, maxiter: int = 30, atol: float = 1e-10) -> TravellingWave:
+        """Newton from ``x0`` (see :meth:`pack`); raises
+        :class:`~pft_fem.nonlinear.ConvergenceError` with its residual history."""
+        res = newton_direct(self.residual, self.jacobian, np.asarray(x0, float), atol=atol,
+                            xtol=1e-12, maxiter=maxiter, solve=lambda A, r: splu(A).solve(r),
+                            what=f"travelling wave (h_bed = {self.h_bed:.6g})")
+        return self.wave(res.x, res)
+
+    def wave(self, x, newton_result=None) -> TravellingWave:
+        rho, h, c, hb = self.split(x)
+        if float(np.max(h)) <= hb + self.threshold + 1e-9 or not math.isfinite(c):
+            raise ConvergenceError("the travelling-wave Newton converged to the uniform bed, "
+                                   "not a wave", newton_result.residuals if newton_result
+                                   else [], [], x)
+        return TravellingWave(rho.copy(), h.copy(), c, hb, self.problem, newton_result)
+
+    def start_from(self, rho, h, c):
+        """Unknowns from a state (e.g. of a co-moving run), with the phase condition
+        moved to the state's front."""
+        xf = front_position(self.problem.ref.x_col, h, self.h_bed, self.threshold)
+        if math.isfinite(xf):
+            self.set_phase(xf)
+        return self.pack(rho, h, c)
