@@ -285,7 +285,10 @@ class _Iteration:
         self.anderson.clear()  # the preconditioned map changed
 
     def direction(self):
-        d = self.linear.solve(-self.r)
+        try:
+            d = self.linear.solve(-self.r)
+        except RuntimeError as e:  # a factorization inside the solve: singular matrix
+            raise self.fail(f"singular Jacobian ({e})") from None
         if not np.all(np.isfinite(d)):
             raise self.fail("singular or non-finite Jacobian solve (NaN in the Newton update)",
                             _where(d))

@@ -1,0 +1,165 @@
+"""Travelling waves: the Newton solve, its exact Jacobian, the discrete mass balance,
+the wave as a fixed point of the co-moving stepper, its stability against a
+time-dependent run, continuation, and bad input."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pft_fem import Material, ParameterError
+from pft_fem.avalanche.frame import FrameController, FrameOptions
+from pft_fem.avalanche.initial import initial_state
+from pft_fem.avalanche.mesh import structured_mesh
+from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState, StepContext
+from pft_fem.avalanche.stepper import TimeStepper
+from pft_fem.nonlinear import ConvergenceError
+from pft_fem.steady import h_stop
+from pft_fem.travelling.continuation import continue_family
+from pft_fem.travelling.stability import spectrum
+from pft_fem.travelling.wave import TravellingWaveProblem
+
+M = Material()
+SLOPE = 0.633
+HS = h_stop(SLOPE, M)
+
+
+HB = 1.045 * HS  # near the bed of the family's waves of this size
+
+
+@pytest.fixture(scope="module")
+def start():
+    """A co-moving run of a bump on a small open domain (1 grain, 8 levels) to t = 200:
+    the state, its speed and excess mass."""
+    ref = structured_mesh(250.0, 250, 8, "tri", 1, periodic=False)
+    prob = AvalancheProblem(ref, SLOPE, M, inflow_thickness=HB)
+    st = initial_state(prob, HB, 4.0, 10.0, 190.0)
+    fc = FrameController(FrameOptions(mode="front", speed=1.0, target=0.85), ref.x_col, ref.L,
+                         HB)
+    ts = TimeStepper(prob, st, "bdf2", frame=fc, rtol=3e-3, atol=3e-3)
+    for _ in ts.advance(200.0):
+        pass
+    s = ts.state
+    mass = float(ref.column_weights() @ (s.h - HB))
+    return prob, s.rho, s.h, ts.frame_speed, mass
+
+
+@pytest.fixture(scope="module")
+def wave(start):
+    prob, rho, h, c, mass = start
+    twp = TravellingWaveProblem(prob, fixed="excess_mass", mass=mass)
+    return twp, twp.solve(twp.start_from(rho, h, c))
+
+
+def test_newton_lands_on_a_wave_quadratically(wave):
+    twp, w = wave
+    r = np.array(w.newton.residuals)
+    assert r[-1] < 1e-10 and len(r) <= 12
+    # quadratic at the end (the exact Jacobian): r_{k+1} <= C r_k^2 while above round-off
+    # (a linear rate q would give r_{k+1} / r_k^2 = q / r_k, growing without bound)
+    k = np.nonzero((r[1:] > 1e-12) & (r[:-1] < 1e-2))[0][-2:]
+    assert len(k) == 2 and np.all(r[k + 1] <= 1e4 * r[k] ** 2), r
+    m = w.measures()
+    assert m["h_max"] > w.h_bed + 0.3 and 0.3 < m["speed"] < 2.0
+
+
+def test_bordered_jacobian_is_exact(wave):
+    twp, w = wave
+    x = twp.pack(w.rho, w.h, w.speed, w.h_bed)
+    A = twp.jacobian(x)
+    rng = np.random.default_rng(2)
+    v = rng.normal(size=len(x))
+    v[: twp.N] *= (twp.problem.ref.lev > 0)
+    errs = []
+    for e in (1e-5, 5e-6):
+        d = (twp.residual(x + e * v) - twp.residual(x - e * v)) / (2 * e)
+        errs.append(np.linalg.norm(d - A @ v) / np.linalg.norm(A @ v))
+    twp.residual(x)  # restore the bed thickness
+    assert errs[-1] < 1e-6, errs
+
+
+def test_discrete_mass_balance_is_exact(wave):
+    """The flux leaving behind equals the bed entering ahead: h(0) = h_bed + J(0)/c
+    holds exactly, so a jammed deposit (J = 0) leaves with the bed's thickness."""
+    twp, w = wave
+    p = w.problem
+    ctx = StepContext.steady(p.ref.N, p.ref.ncol, frame=w.speed)
+    inflow, outflow = p.boundary_rates(w.rho, w.h, ctx)
+    assert outflow == pytest.approx(inflow, rel=1e-10)
+    assert inflow == pytest.approx(w.speed * w.h_bed, rel=1e-9)
+    F0 = p.outflow_flux(w.h, p.column_integrals(w.rho)[2], w.speed)[0]  # J(0) - c h(0)
+    J0 = F0 + w.speed * w.h[0]
+    assert w.h[0] - w.h_bed == pytest.approx(J0 / w.speed, abs=1e-10)
+    assert 0 <= J0 < 0.05 * np.max(p.column_velocity(w.rho, w.h)[1])  # nearly jammed
+
+
+def test_the_wave_is_a_fixed_point_of_the_comoving_stepper(wave):
+    """Time stepping in the frame of the wave's speed leaves it where it is (up to its
+    slow instability, seeded by round-off)."""
+    twp, w = wave
+    p = w.problem
+    fc = FrameController(FrameOptions(mode="fixed", speed=w.speed), p.ref.x_col, p.ref.L,
+                         w.h_bed)
+    ts = TimeStepper(p, w.state(), "bdf2", frame=fc, newton_tol=1e-10, dt=1.0, dt_max=5.0)
+    for _ in ts.advance(40.0):
+        pass
+    assert np.max(np.abs(ts.state.h - w.h)) < 1e-6
+    assert np.max(np.abs(ts.state.rho - w.rho)) < 1e-6
+
+
+def test_growth_rate_agrees_with_the_time_dependent_run(wave):
+    """The leading eigenvalue of the co-moving linearization against the growth of a
+    small perturbation along its eigenvector in a time-dependent run (two solvers)."""
+    twp, w = wave
+    sp = spectrum(twp, w, k=6)
+    assert sp.translation is not None  # the exact translation mode is found
+    lam, v = sp.leading_mode()
+    v = np.real(v * np.exp(-1j * np.angle(v[np.argmax(np.abs(v))])))
+    p = w.problem
+    N, nc = p.ref.N, p.ref.ncol
+    v = v / np.max(np.abs(v[N: N + nc]))
+    wts = p.ref.column_weights()
+    eps = 0.02
+    st = AvalancheState(0.0, np.minimum(w.rho + eps * v[:N], 1.0), w.h + eps * v[N: N + nc])
+    fc = FrameController(FrameOptions(mode="fixed", speed=w.speed), p.ref.x_col, p.ref.L,
+                         w.h_bed)
+    ts = TimeStepper(p, st, "bdf2", frame=fc, rtol=1e-4, atol=1e-4, dt_max=2.0)
+    t, dm = [], []
+    m0 = float(wts @ (w.h - w.h_bed))
+    for T in (30.0, 60.0, 90.0, 120.0):  # before the neutral drift of the frame shows
+        for _ in ts.advance(T):
+            pass
+        t.append(ts.t)
+        dm.append(float(wts @ (ts.state.h - w.h_bed)) - m0)
+    rate = np.polyfit(t, np.log(np.abs(dm)), 1)[0]
+    assert rate == pytest.approx(lam.real, rel=0.05, abs=2e-4), (rate, lam)
+
+
+def test_continuation_in_the_excess_mass(wave):
+    """Along the family, heavier waves are longer and ride thinner beds."""
+    twp, w = wave
+    mass0 = twp.mass
+    fam = continue_family(twp, w, "excess_mass", ds=0.05, steps=3)
+    twp.mass = mass0
+    twp.problem.inflow_thickness = w.h_bed
+    assert len(fam.points) == 4
+    ms = [pt.wave.measures() for pt in fam.points]
+    masses = [m["excess_mass"] for m in ms]
+    assert np.all(np.diff(masses) > 0)
+    assert np.all(np.diff([m["width"] for m in ms]) > 0)
+    assert np.all(np.diff([m["h_bed"] for m in ms]) < 0)
+    for pt, m in zip(fam.points, ms, strict=True):
+        assert m["excess_mass"] == pytest.approx(pt.parameter, rel=1e-9)
+
+
+def test_bad_input(start):
+    prob, rho, h, c, mass = start
+    ref = structured_mesh(20.0, 20, 2, "tri", 1)
+    with pytest.raises(ParameterError, match="open domain"):
+        TravellingWaveProblem(AvalancheProblem(ref, SLOPE, M))
+    twp = TravellingWaveProblem(prob)
+    flat = twp.pack(np.ones_like(rho), np.full_like(h, HB), 1.0)
+    with pytest.raises(ConvergenceError) as e:
+        twp.solve(flat, maxiter=6)
+    assert "residual history" in str(e.value)
+    assert math.isfinite(e.value.residuals[0])
