@@ -43,7 +43,8 @@ from .laws import stress_partition, stress_partition_derivative
 from .params import Material, ParameterError, Scales
 from .steady.profile import SteadyProfile, steady_profile
 
-__all__ = ["Dispersion", "dispersion", "LinearizedFlow"]
+__all__ = ["Dispersion", "dispersion", "LinearizedFlow", "max_growth", "neutral_depth",
+           "NeutralPoint", "default_dispersion_elements", "long_wave_growth"]
 
 
 class LinearizedFlow:
@@ -222,6 +223,8 @@ def dispersion(h, slope, material: Material | None = None, k=(0.1,),
                n_elements: int | None = None, vectors: bool = False) -> Dispersion:
     """The dispersion relation of uniform flow of depth ``h`` at ``slope`` (see the
     module docstring); ``k`` a number or an array of wavenumbers (1/grain)."""
+    n_elements = n_elements or default_dispersion_elements(
+        h, degree, (scales or Scales()).l_over_d)
     prof = steady_profile(h, slope, material, degree=degree, n_elements=n_elements,
                           branch=branch, scales=scales)
     ks = np.atleast_1d(np.asarray(k, dtype=float))
@@ -244,3 +247,107 @@ def dispersion(h, slope, material: Material | None = None, k=(0.1,),
         lw_g[i], lw_c[i] = w[j].real, -w[j].imag / ks[i]
         prev = w[j]
     return Dispersion(ks, lead, lspd, lw_g, lw_c, eig, vec, prof, lw_i)
+
+
+def default_dispersion_elements(h: float, degree: int = 2, l_over_d: float = 1.0) -> int:
+    """Elements of the depth mesh for the dispersion analysis: 0.25 l for P2 (the
+    leading eigenvalues are then converged to about 1e-7 relative; the steady
+    solver's 0.06 l is for the flow rule's 1e-8), 0.1 l for P1; at least 16."""
+    dz = (0.25 if degree == 2 else 0.1) * l_over_d
+    return max(16, int(math.ceil(h / dz)))
+
+
+def max_growth(h, slope, material=None, scales=None, k_range=(1e-3, 3.0), n_k: int = 24,
+               branch="fluidized", degree=2, n_elements=None):
+    """``(max_k Re sigma, k at the max)``: a log-spaced scan refined by a golden-section
+    search around its best point."""
+    sc = scales or Scales()
+    n = n_elements or default_dispersion_elements(h, degree, sc.l_over_d)
+    prof = steady_profile(h, slope, material, degree=degree, n_elements=n, branch=branch,
+                          scales=sc)
+    lin = LinearizedFlow(prof)
+
+    def g(k):
+        return float(lin.eigenvalues(k, vectors=False)[0][0].real)
+
+    ks = np.geomspace(k_range[0], k_range[1], n_k)
+    gs = np.array([g(k) for k in ks])
+    i = int(np.argmax(gs))
+    lo, hi = math.log(ks[max(i - 1, 0)]), math.log(ks[min(i + 1, n_k - 1)])
+    phi = (math.sqrt(5) - 1) / 2
+    a, b = hi - phi * (hi - lo), lo + phi * (hi - lo)
+    ga, gb = g(math.exp(a)), g(math.exp(b))
+    for _ in range(20):
+        if ga > gb:
+            hi, b, gb = b, a, ga
+            a = hi - phi * (hi - lo)
+            ga = g(math.exp(a))
+        else:
+            lo, a, ga = a, b, gb
+            b = lo + phi * (hi - lo)
+            gb = g(math.exp(b))
+    best = max((gs[i], ks[i]), (ga, math.exp(a)), (gb, math.exp(b)))
+    return float(best[0]), float(best[1])
+
+
+@dataclass
+class NeutralPoint:
+    """Where uniform flow of one slope turns from unstable to stable."""
+
+    slope: float
+    h_stop: float
+    h_neutral: float  # nan: stable at every depth scanned
+    k_unstable: float  # the most unstable k at the last unstable depth scanned
+    froude: float
+    unstable_below: bool = True
+
+
+def long_wave_growth(h, slope, material=None, scales=None, k: float = 1e-3, branch="fluidized",
+                     degree=2, n_elements=None):
+    """Re sigma of the long-wave (thickness) mode at a small ``k``: its sign is the sign
+    of the k^2 term, ``-J_delta + (relaxation)``, the long-wave stability."""
+    sc = scales or Scales()
+    n = n_elements or default_dispersion_elements(h, degree, sc.l_over_d)
+    prof = steady_profile(h, slope, material, degree=degree, n_elements=n, branch=branch,
+                          scales=sc)
+    w, _ = LinearizedFlow(prof).eigenvalues(k, vectors=False)
+    return float(w[int(np.argmin(np.abs(w)))].real)
+
+
+def neutral_depth(slope, material=None, scales=None, ratios=(1.0005, 1.002, 1.005, 1.01, 1.02,
+                                                              1.05, 1.1, 1.3, 1.6, 2.0, 3.0),
+                  xtol=1e-5, criterion="long_wave", **kw) -> NeutralPoint:
+    """The depth, as a multiple of ``h_stop``, where uniform flow at ``slope`` turns
+    stable: the first sign change among ``ratios`` (thin to deep), refined by Brent's
+    method, of the long-wave growth rate (``criterion = "long_wave"``, one eigenvalue
+    per depth) or of the growth rate maximized over ``k`` (``"all_k"``).  The tests
+    check that both give the same threshold for the paper's materials."""
+    from scipy.optimize import brentq
+
+    from .steady.stability import first_integral
+
+    m, sc = material or Material(), scales or Scales()
+    hs = first_integral(slope, m, sc).fold()[0]
+    if criterion == "long_wave":
+        def g(r):
+            return long_wave_growth(r * hs, slope, m, sc, k=1e-3 / hs)
+    elif criterion == "all_k":
+        def g(r):
+            return max_growth(r * hs, slope, m, sc, **kw)[0]
+    else:
+        raise ParameterError(f"criterion = {criterion!r} is not valid; valid values: "
+                             "'long_wave', 'all_k'")
+    vals = []
+    for r in ratios:
+        vals.append((r, g(r)))
+        if len(vals) >= 2 and (vals[-2][1] > 0) != (vals[-1][1] > 0):
+            break
+    if not any(v[1] > 0 for v in vals):
+        return NeutralPoint(slope, hs, math.nan, math.nan, math.nan, True)
+    if len(vals) < 2 or (vals[-2][1] > 0) == (vals[-1][1] > 0):  # unstable throughout
+        return NeutralPoint(slope, hs, math.inf, math.nan, math.nan, True)
+    rc = brentq(g, vals[-2][0], vals[-1][0], xtol=xtol)
+    hc = rc * hs
+    _, kmax = max_growth(vals[-2][0] * hs, slope, m, sc)  # inside the unstable band
+    prof = steady_profile(hc, slope, m, scales=sc)
+    return NeutralPoint(slope, hs, hc, kmax, prof.froude, vals[-2][1] > 0)

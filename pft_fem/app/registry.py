@@ -9,13 +9,22 @@ module and one line here.
 
 from __future__ import annotations
 
-from .kinds import avalanche, calibrate, flow_rule, stability, steady, sweep, travelling_wave
+from .kinds import (
+    avalanche,
+    calibrate,
+    dispersion,
+    flow_rule,
+    stability,
+    steady,
+    sweep,
+    travelling_wave,
+)
 from .schema import COMMON
 
 __all__ = ["KINDS", "SCHEMAS", "kind_module"]
 
-KINDS = {m.KIND: m for m in (steady, stability, flow_rule, avalanche, calibrate, sweep,
-                             travelling_wave)}
+KINDS = {m.KIND: m for m in (steady, stability, flow_rule, dispersion, avalanche, calibrate,
+                             sweep, travelling_wave)}
 SCHEMAS = {name: {**COMMON, **m.SECTIONS} for name, m in KINDS.items()}
 
 

@@ -85,6 +85,8 @@ class WaveSnapshot:
     inflow: float = 0.0
     outflow: float = 0.0
     lapped: bool = False
+    h_min: float = math.nan
+    peak_speed: float = math.nan
 
 
 SNAPSHOT_FIELDS = [f for f in WaveSnapshot.__dataclass_fields__]
@@ -232,11 +234,15 @@ class WaveTracker:
         drift = (mass - (self.mass0 if budget is None else budget)) / self.mass0
         ip = int(np.argmax(h))
         vmax = float(np.max(vs))
-        extra = {"frame_position": X, "frame_speed": c, "inflow": inflow, "outflow": outflow}
+        extra = {"frame_position": X, "frame_speed": c, "inflow": inflow, "outflow": outflow,
+                 "h_min": float(np.min(h))}
         if not (h[ip] > self.h_bed + self.threshold and vmax > 1e-8):
             nan = math.nan
-            snap = WaveSnapshot(state.t, mass, drift, float(h[ip]), float(x[ip]) + X, nan, nan,
+            xp = (self._unwrapped("peak", float(x[ip])) if p.ref.periodic
+                  else float(x[ip]) + X)
+            snap = WaveSnapshot(state.t, mass, drift, float(h[ip]), xp, nan, nan,
                                 nan, nan, nan, nan, 0.0, 0.0, vmax, exists=False, **extra)
+            self._speeds(snap)
             self.snapshots.append(snap)
             return snap
         xf, xt, xt2 = self._front_tail(x, h, vs, ip, vmax)
@@ -251,14 +257,19 @@ class WaveTracker:
                             xt_u + (xt2 - xt), xf - xt, xf - xt2, deposit, excess, frac, vmax,
                             **extra)
         snap.lapped = self._lapped(snap)
+        self._speeds(snap)
+        self.snapshots.append(snap)
+        return snap
+
+    def _speeds(self, snap):
         if self.snapshots:
             last = self.snapshots[-1]
             dt = snap.t - last.t
             if dt > 0 and last.exists:
                 snap.front_speed = (snap.x_front - last.x_front) / dt
                 snap.tail_speed = (snap.x_tail - last.x_tail) / dt
-        self.snapshots.append(snap)
-        return snap
+            if dt > 0:
+                snap.peak_speed = (snap.x_peak - last.x_peak) / dt
 
     def _lapped(self, snap) -> bool:
         """Periodic domain: the front has reached ground the wave already passed over

@@ -39,8 +39,13 @@ def _triangle(xi):
     return np.maximum(1 - np.abs(xi), 0.0)
 
 
+def _sine(xi):
+    """A periodic perturbation of wavelength ``width`` (seed of surface waves)."""
+    return np.sin(2.0 * np.pi * xi)
+
+
 BUMP_SHAPES = {"gaussian": _gauss, "cosine": _cosine, "parabola": _parabola,
-               "triangle": _triangle}
+               "triangle": _triangle, "sine": _sine}
 
 
 @dataclass(frozen=True)

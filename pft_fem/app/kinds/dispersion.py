@@ -1,0 +1,117 @@
+"""The ``dispersion`` kind: the dispersion relation of uniform flow (growth rate and
+phase speed against the wavenumber) at one depth and slope, and its checks against
+the flow rule (:mod:`pft_fem.dispersion`)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ...dispersion import dispersion
+from ...steady.profile import steady_profile
+from ...steady.stability import NoFlowError, first_integral
+from ..results import RunContext, RunResult, write_csv
+from ..schema import Case, Key, one_of, slope_of
+
+KIND = "dispersion"
+SECTIONS = {
+    "dispersion": {
+        "slope": Key("float", None, 0.0, math.inf, True, True, doc="tan(phi); or give angle_deg"),
+        "angle_deg": Key("float", None, 0.0, 90.0, True, True, doc="inclination in degrees"),
+        "h": Key("float", None, 0.0, math.inf, True, True,
+                 doc="depth in grains; or give h_over_h_stop"),
+        "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True),
+        "k_min": Key("float", 1e-3, 0.0, math.inf, True, True, doc="smallest wavenumber (1/d)"),
+        "k_max": Key("float", 3.0, 0.0, math.inf, True, True, doc="largest wavenumber (1/d)"),
+        "num": Key("int", 60, 2, 10_000, doc="wavenumbers, log-spaced"),
+        "branch": Key("choice", "fluidized", choices=("fluidized", "weak")),
+        "degree": Key("int", 2, 1, 2),
+        "n_elements": Key("int", 0, 0, 100_000, doc="0: automatic (0.25 l for P2)"),
+        "modes": Key("int", 3, 1, 50, doc="modes written per wavenumber"),
+    },
+}
+
+
+def check(case: Case):
+    slope_of(case, "dispersion")
+    one_of(case, "dispersion", "h", "h_over_h_stop")
+
+
+def _depth(case, slope, m, sc):
+    name, val = one_of(case, "dispersion", "h", "h_over_h_stop")
+    hs = first_integral(slope, m, sc).fold()[0]
+    if name == "h":
+        return float(val), hs
+    if not math.isfinite(hs):
+        raise NoFlowError(f"slope {slope:g} is below delta_stop: no steady flow", hs)
+    return float(val) * hs, hs
+
+
+def flow_rule_checks(h, slope, m, sc, eps=1e-4):
+    """The kinematic wave speed dJ/dh and the slope diffusivity dJ/d(delta) of the
+    flow rule (central differences of steady fluxes; the latter at fixed
+    C = sin(phi)/(mu0 sqrt(cos phi)) of the base slope, as delta enters Eq. 31)."""
+    def C(d):
+        return math.sin(math.atan(d)) / (m.mu0 * math.sqrt(math.cos(math.atan(d))))
+
+    e = eps * h
+    Jh = (steady_profile(h + e, slope, m, scales=sc).flux
+          - steady_profile(h - e, slope, m, scales=sc).flux) / (2 * e)
+    d = eps * slope
+    # near h_stop a smaller slope may have no flow at this depth: shrink the step
+    while h < (1 + 1e-4) * first_integral(slope - d, m, sc).fold()[0] and d > 1e-12:
+        d *= 0.25
+
+    def J(s):
+        return steady_profile(h, s, m, scales=sc).flux * C(slope) / C(s) * s / slope
+
+    Jd = (J(slope + d) - J(slope - d)) / (2 * d)
+    return Jh, Jd
+
+
+def run(case: Case, out: Path, context: RunContext) -> RunResult:
+    from ...plots.dispersion import plot_dispersion
+
+    m, sc = case.material(), case.scales()
+    sec = case.section("dispersion")
+    slope = slope_of(case, "dispersion")
+    h, hs = _depth(case, slope, m, sc)
+    ks = np.geomspace(sec["k_min"], sec["k_max"], sec["num"])
+    d = dispersion(h, slope, m, ks, sc, sec["branch"], sec["degree"], sec["n_elements"] or None)
+    out.mkdir(parents=True, exist_ok=True)
+    nm = sec["modes"]
+    header = ["k", "wavelength", "growth_rate", "phase_speed", "long_wave_growth",
+              "long_wave_speed"] + [f"mode{j}_{p}" for j in range(1, nm) for p in ("re", "im")]
+    rows = []
+    for i, k in enumerate(d.k):
+        w = d.eigenvalues[i]
+        extra = [float(x) for z in w[1:nm] for x in (z.real, z.imag)]
+        extra += [math.nan] * (2 * (nm - 1) - len(extra))
+        rows.append([k, 2 * math.pi / k, d.growth_rate[i], d.phase_speed[i],
+                     d.long_wave_growth[i], d.long_wave_speed[i], *extra])
+    files = [write_csv(out / "dispersion.csv", header, rows)]
+    Jh, Jd = flow_rule_checks(h, slope, m, sc)
+    i = int(np.argmax(d.growth_rate))
+    summary = {
+        "slope": slope, "h": h, "h_stop": hs, "h_over_h_stop": h / hs,
+        "froude": d.profile.froude, "mu0": m.mu0, "u": m.u, "tau": sc.tau,
+        "max_growth_rate": float(d.growth_rate[i]), "k_max_growth": float(d.k[i]),
+        "wavelength_max_growth": float(2 * math.pi / d.k[i]), "unstable": d.unstable,
+        "long_wave_speed_k_min": float(d.long_wave_speed[0]), "kinematic_speed_dJdh": Jh,
+        "long_wave_k2_coefficient": float(d.long_wave_growth[0] / d.k[0] ** 2),
+        "slope_diffusivity_dJddelta": Jd,
+    }
+    files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
+    files.append(plot_dispersion(d, out / "dispersion.png", title=case.data.get("name", "")))
+    lines = [
+        f"dispersion: slope {slope:.6g}, h = {h:.6g} ({h / hs:.5g} h_stop), Fr = "
+        f"{d.profile.froude:.4g}, mu0 = {m.mu0:g}, tau = {sc.tau:g}",
+        f"  {'UNSTABLE' if d.unstable else 'stable'}: max growth rate {d.growth_rate[i]:.4g} "
+        f"at k = {d.k[i]:.4g} (wavelength {2 * math.pi / d.k[i]:.4g} grains)",
+        f"  long waves: phase speed {d.long_wave_speed[0]:.6g} (flow rule dJ/dh {Jh:.6g}); "
+        f"Re sigma / k^2 {d.long_wave_growth[0] / d.k[0] ** 2:.5g} (flow rule -dJ/d(delta) "
+        f"{-Jd:.5g}, the difference is the relaxation of rho in time tau)",
+    ]
+    return RunResult(KIND, out, files, lines, summary, d)

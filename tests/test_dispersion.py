@@ -1,0 +1,104 @@
+"""Dispersion relation of uniform flow: long-wave limits against the flow rule, mesh
+convergence in depth, the 2-D time-dependent solver on a periodic wavelength (a
+stable and an unstable case), and the neutral depth two ways."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pft_fem import Material, Scales, h_stop
+from pft_fem.app.kinds.dispersion import flow_rule_checks
+from pft_fem.avalanche.mesh import structured_mesh
+from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState
+from pft_fem.avalanche.stepper import TimeStepper
+from pft_fem.dispersion import dispersion, neutral_depth
+
+M = Material()
+
+
+@pytest.mark.parametrize("tau", [1.0, 0.01])
+def test_long_waves_follow_the_flow_rule(tau):
+    """k -> 0: the phase speed is the kinematic speed dJ/dh, and Re sigma / k^2 tends to
+    -dJ/d(delta) (the flux's dependence on the local slope) as the relaxation time
+    tau of rho vanishes; with tau = 1 the relaxation adds a small term of its own."""
+    S = 0.7
+    sc = Scales(tau=tau)
+    h = 2.0 * h_stop(S, M, sc)
+    d = dispersion(h, S, M, k=[1e-3, 2e-3], scales=sc)
+    Jh, Jd = flow_rule_checks(h, S, M, sc)
+    assert d.long_wave_speed[0] == pytest.approx(Jh, rel=2e-4)
+    k = d.k
+    A = np.array([[-k[0] ** 2, k[0] ** 4], [-k[1] ** 2, k[1] ** 4]])
+    a2, _ = np.linalg.solve(A, d.long_wave_growth)
+    if tau < 0.1:
+        assert a2 == pytest.approx(Jd, rel=1e-3)
+    else:
+        assert a2 == pytest.approx(Jd, rel=5e-3) and a2 < Jd  # relaxation destabilizes
+
+
+def test_eigenvalues_converge_in_depth_at_the_elements_rate():
+    S, k = 0.8, 0.15
+    hs = h_stop(S, M)
+    sig = {n: dispersion(1.5 * hs, S, M, k=[k], degree=1, n_elements=n).eigenvalues[0][0]
+           for n in (8, 16, 32, 256)}
+    errs = [abs(sig[n] - sig[256]) for n in (8, 16, 32)]
+    rate = -np.polyfit(np.log([8, 16, 32]), np.log(errs), 1)[0]
+    assert rate == pytest.approx(2.0, abs=0.3), (rate, errs)
+
+
+def _two_d(mu0, S, ratio, k, t_end, nx=60, nz=24):
+    """Growth rate and phase speed of the 2-D solver on one periodic wavelength seeded
+    with the leading eigenmode (P1, the same depth levels)."""
+    m = Material(mu0=mu0)
+    h0 = ratio * h_stop(S, m)
+    d = dispersion(h0, S, m, k=[k], degree=1, n_elements=nz, vectors=True)
+    sig, v = d.eigenvalues[0][0], d.vectors[0][:, 0]
+    sp_ = d.profile._problem.space
+    order = sp_.order
+    L = 2 * math.pi / k
+    ref = structured_mesh(L, nx, nz, "tri", 1, s_levels=sp_.s[order])
+    prob = AvalancheProblem(ref, S, m)
+    rho0, rhat, hhat = d.profile._dofs[order], v[:-1][order], v[-1]
+    amp = 1e-3 / abs(hhat)
+    E = np.exp(1j * k * ref.x_col)
+    h = h0 + amp * np.real(hhat * E)
+    rho = np.minimum(rho0[None, :] + amp * np.real(rhat[None, :] * E[:, None]), 1.0)
+    ts = TimeStepper(prob, AvalancheState(0.0, rho.ravel(), h), "bdf2", dt=0.01, rtol=1e-6,
+                     atol=1e-6, dt_max=0.5)
+    t, a = [], []
+    for T in np.linspace(t_end / 2, t_end, 6):
+        for _ in ts.advance(T):
+            pass
+        t.append(ts.t)
+        a.append(2.0 / len(ref.x_col) * np.sum((ts.state.h - h0) * np.exp(-1j * k * ref.x_col)))
+    a = np.array(a)
+    growth = np.polyfit(t, np.log(np.abs(a)), 1)[0]
+    speed = -np.polyfit(t, np.unwrap(np.angle(a)), 1)[0] / k
+    return sig, growth, speed
+
+
+def test_two_dimensional_solver_decays_at_the_computed_rate():
+    sig, growth, speed = _two_d(2.0, 0.7, 2.0, 2 * math.pi / 100, 10.0)
+    assert sig.real < 0
+    assert growth == pytest.approx(sig.real, rel=0.02)
+    assert speed == pytest.approx(-sig.imag / (2 * math.pi / 100), rel=0.01)
+
+
+def test_two_dimensional_solver_grows_at_the_computed_rate():
+    """A thin flow near h_stop (mu0 = 0.5, 38.7 deg, 1.01 h_stop) is unstable; the 2-D
+    solver's mode grows at the computed rate and travels at the phase speed."""
+    sig, growth, speed = _two_d(0.5, 0.8, 1.01, 0.15, 60.0)
+    assert sig.real > 0.01
+    assert growth == pytest.approx(sig.real, rel=0.05)
+    assert speed == pytest.approx(-sig.imag / 0.15, rel=0.02)
+
+
+def test_neutral_depth_two_ways():
+    m = Material(mu0=0.5)
+    a = neutral_depth(0.8, m)
+    b = neutral_depth(0.8, m, criterion="all_k")
+    assert a.h_stop < a.h_neutral < 1.2 * a.h_stop
+    assert a.h_neutral == pytest.approx(b.h_neutral, rel=1e-5)
+    assert 0.0 < a.froude < 2.0 / 3.0  # thin, slow flows: not the roll-wave threshold
+    assert 0.01 < a.k_unstable < 1.0
