@@ -31,6 +31,7 @@ from .steady import (
     h_stop_quadrature,
     steady_profile,
 )
+from .uniform_stability import Dispersion, NeutralPoint, dispersion, neutral_depth
 
 __version__ = "0.2.0.dev0"
 
@@ -62,4 +63,8 @@ __all__ = [
     "ChuteProblem",
     "SteadyProfile",
     "steady_profile",
+    "dispersion",
+    "Dispersion",
+    "neutral_depth",
+    "NeutralPoint",
 ]

@@ -44,6 +44,7 @@ from .params import Material, ParameterError, Scales
 from .steady.profile import SteadyProfile, steady_profile
 
 __all__ = ["Dispersion", "dispersion", "LinearizedFlow", "max_growth", "neutral_depth",
+           "neutral_curve",
            "NeutralPoint", "default_dispersion_elements", "long_wave_growth"]
 
 
@@ -314,8 +315,10 @@ def long_wave_growth(h, slope, material=None, scales=None, k: float = 1e-3, bran
     return float(w[int(np.argmin(np.abs(w)))].real)
 
 
-def neutral_depth(slope, material=None, scales=None, ratios=(1.0005, 1.002, 1.005, 1.01, 1.02,
-                                                              1.05, 1.1, 1.3, 1.6, 2.0, 3.0),
+RATIOS = (1.0005, 1.002, 1.005, 1.01, 1.02, 1.05, 1.1, 1.3, 1.6, 2.0, 3.0)
+
+
+def neutral_depth(slope, material=None, scales=None, ratios=RATIOS,
                   xtol=1e-5, criterion="long_wave", **kw) -> NeutralPoint:
     """The depth, as a multiple of ``h_stop``, where uniform flow at ``slope`` turns
     stable: the first sign change among ``ratios`` (thin to deep), refined by Brent's
@@ -351,3 +354,30 @@ def neutral_depth(slope, material=None, scales=None, ratios=(1.0005, 1.002, 1.00
     _, kmax = max_growth(vals[-2][0] * hs, slope, m, sc)  # inside the unstable band
     prof = steady_profile(hc, slope, m, scales=sc)
     return NeutralPoint(slope, hs, hc, kmax, prof.froude, vals[-2][1] > 0)
+
+
+def neutral_curve(slopes, material=None, scales=None, criterion="long_wave", xtol=1e-5,
+                  progress=None) -> list[NeutralPoint]:
+    """:func:`neutral_depth` at each slope, continued: each slope's scan starts with
+    the bracket ``1 + (0.6, 1.6) (h_c/h_stop - 1)`` of the previous slope's threshold
+    and falls back to the full scan when its thin end is not unstable.
+    ``progress(i, n)`` after each slope."""
+    slopes = np.atleast_1d(np.asarray(slopes, float))
+    out, prev = [], None
+    for i, s in enumerate(slopes):
+        pt = None
+        if prev is not None:
+            e = prev - 1.0
+            near = (1.0 + 0.6 * e, 1.0 + 1.6 * e) + tuple(r for r in RATIOS if r > 1 + 1.6 * e)
+            pt = neutral_depth(float(s), material, scales, ratios=near, xtol=xtol,
+                               criterion=criterion)
+            if not math.isfinite(pt.h_neutral):
+                pt = None  # the bracket missed: scan from the thinnest depth
+        if pt is None:
+            pt = neutral_depth(float(s), material, scales, xtol=xtol, criterion=criterion)
+        out.append(pt)
+        r = pt.h_neutral / pt.h_stop
+        prev = r if math.isfinite(r) and r > 1.0 else None
+        if progress:
+            progress(i + 1, len(slopes))
+    return out

@@ -18,7 +18,7 @@ LAYERS = [
     {"fem"},
     {"nonlinear"},
     {"steady"},
-    {"avalanche", "calibration", "travelling", "dispersion"},
+    {"avalanche", "calibration", "travelling", "uniform_stability"},
     {"plots"},
     {"app"},
     {"cli", "__main__"},

@@ -20,6 +20,15 @@ SHORTEN = {
     # the paper's avalanche runs take an hour: run them on a small domain, briefly
     "avalanche": ["avalanche.L=30", "avalanche.Nx=60", "avalanche.Nz=8", "bump.center=8",
                   "bump.width=4", "bump.height=4", "time.t_end=2", "output.interval=1"],
+    # a small wave on a short open domain (the paper's takes a 10-minute start run)
+    "travelling_wave": ["avalanche.L=150", "avalanche.Nz=6", "avalanche.dx_front=1",
+                        "avalanche.dx_far=2", "avalanche.front_behind=20",
+                        "avalanche.front_ahead=8", "bump.height=3", "bump.width=6",
+                        "bump.center=115", "bed.thickness_over_h_stop=1.045",
+                        "travelling_wave.start_time=100", "continuation.steps=2",
+                        "travelling_wave.eigenvalues=4", "output.interval=5"],
+    # long waves far above h_stop (close to it the long-wave limit needs k << 1e-4)
+    "dispersion": ["dispersion.num=8", "dispersion.h_over_h_stop=2", "dispersion.k_min=1e-4"],
 }
 
 
@@ -38,6 +47,9 @@ def short_args(path):
 
 
 EXTRA_SHORTEN: dict = {
+    "surface_waves.toml": ["avalanche.L=46.54", "avalanche.Nx=40", "avalanche.Nz=6",
+                           "bump.height=0.01", "bump.width=46.54", "bump.center=0",
+                           "time.t_end=10"],
     "solitary_small.toml": ["time.t_end=4"],
     "fig7_slopes.toml": ['sweep.axes={"flow_rule.slopes" = [0.633, 0.8]}'],
     "material_grid.toml": ['sweep.axes={"material.u" = [0.1, 2.7], "material.mu0" = [0.5, 2.0]}'],
@@ -159,7 +171,24 @@ def _sweep_avalanche_figure(out):
     assert np.allclose(t["t"], 2.0) and np.all(t["h_max"] > h_stop_quadrature(0.633))
 
 
+def _travelling_wave_figure(out):
+    """The discrete mass balance of a travelling wave: what enters ahead (c h_bed)
+    leaves behind (J - c h is the same at both ends)."""
+    s = {k: v[0] for k, v in _csv(out / "summary.csv").items()}
+    assert s["inflow"] == pytest.approx(s["speed"] * s["h_bed"], rel=1e-9)
+    assert s["outflow"] == pytest.approx(s["inflow"], rel=1e-9)
+    fam = _csv(out / "family.csv")
+    assert np.all(np.diff(fam["excess_mass"]) < 0)  # direction = -1
+
+
+def _dispersion_figure(out):
+    """Long waves travel at the kinematic speed dJ/dh of the steady flow rule."""
+    s = {k: v[0] for k, v in _csv(out / "summary.csv").items()}
+    assert s["long_wave_speed_k_min"] == pytest.approx(s["kinematic_speed_dJdh"], rel=1e-3)
+
+
 FIGURES = {
+    "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
     "steady": _steady_figure, "stability": _stability_figure, "avalanche": _avalanche_figure,
     "calibrate": _calibration_figure, "fig7_flow_rule.toml": _mu0_figure,
     "fig8_profiles.toml": _mu0_figure, "fig9_velocity_ratio.toml": _ratio_figure,

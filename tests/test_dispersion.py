@@ -7,12 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from pft_fem import Material, Scales, h_stop
+from pft_fem import Material, Scales, dispersion, h_stop, neutral_depth
 from pft_fem.app.kinds.dispersion import flow_rule_checks
 from pft_fem.avalanche.mesh import structured_mesh
 from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState
 from pft_fem.avalanche.stepper import TimeStepper
-from pft_fem.dispersion import dispersion, neutral_depth
 
 M = Material()
 
@@ -102,3 +101,21 @@ def test_neutral_depth_two_ways():
     assert a.h_neutral == pytest.approx(b.h_neutral, rel=1e-5)
     assert 0.0 < a.froude < 2.0 / 3.0  # thin, slow flows: not the roll-wave threshold
     assert 0.01 < a.k_unstable < 1.0
+
+
+def test_neutral_curve_continued_equals_full_scans():
+    """The continued neutral curve (bracket from the previous slope) finds the same
+    thresholds as independent full scans, and between them uniform flow is unstable
+    just below and stable just above (sign of the long-wave growth)."""
+    from pft_fem.uniform_stability import long_wave_growth, neutral_curve
+
+    m = Material(mu0=0.5)
+    slopes = [0.64, 0.7, 0.76]
+    pts = neutral_curve(slopes, m)
+    for s, p in zip(slopes, pts, strict=True):
+        q = neutral_depth(s, m)
+        assert p.h_neutral == pytest.approx(q.h_neutral, rel=1e-5)  # Brent xtol 1e-5
+        hs, hc = p.h_stop, p.h_neutral
+        e = hc - hs
+        assert long_wave_growth(hs + 0.5 * e, s, m, k=1e-3 / hs) > 0
+        assert long_wave_growth(hs + 1.5 * e, s, m, k=1e-3 / hs) < 0

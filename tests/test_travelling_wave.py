@@ -163,3 +163,61 @@ def test_bad_input(start):
         twp.solve(flat, maxiter=6)
     assert "residual history" in str(e.value)
     assert math.isfinite(e.value.residuals[0])
+
+
+def test_family_case_resumes_from_its_last_point(wave, tmp_path):
+    """A travelling_wave case started from a wave file writes its family point by point;
+    run again with --resume and more steps, it keeps the points it has and goes on
+    from the last one (the same points as one uninterrupted run)."""
+    import csv
+
+    from pft_fem.avalanche.observers import save_npz
+    from pft_fem.cli import main
+
+    twp, w = wave
+    ref = w.problem.ref
+    save_npz(tmp_path / "start.npz", rho=w.rho, h=w.h, speed=w.speed, h_bed=w.h_bed,
+             x_col=ref.x_col, s_lev=ref.s_lev)
+    text = f"""kind = "travelling_wave"
+[avalanche]
+slope = {SLOPE}
+L = 250.0
+Nx = 250
+Nz = 8
+domain = "open"
+[frame]
+target = 0.85
+[travelling_wave]
+start = "file"
+start_file = "start.npz"
+fixed = "excess_mass"
+eigenvalues = 0
+[continuation]
+parameter = "excess_mass"
+ds = 0.05
+direction = -1
+stability_every = 0
+"""
+    (tmp_path / "tw.toml").write_text(text)
+
+    def family(out):
+        with open(out / "family.csv", newline="") as fh:
+            return [{k: float(v) for k, v in r.items() if k in ("excess_mass", "speed")}
+                    for r in csv.DictReader(fh)]
+
+    case = str(tmp_path / "tw.toml")
+    assert main(["run", case, "--out", str(tmp_path / "a"), "-q", "--set",
+                 "continuation.steps=2"]) == 0
+    first = family(tmp_path / "a")
+    assert main(["run", case, "--out", str(tmp_path / "a"), "-q", "--resume", "--set",
+                 "continuation.steps=4"]) == 0
+    resumed = family(tmp_path / "a")
+    assert "resumed the family after point 2" in (tmp_path / "a" / "run.log").read_text()
+    assert main(["run", case, "--out", str(tmp_path / "b"), "-q", "--set",
+                 "continuation.steps=4"]) == 0
+    straight = family(tmp_path / "b")
+    assert len(first) == 2 and len(resumed) == len(straight) == 4
+    assert resumed[:2] == first
+    for r, s in zip(resumed, straight, strict=True):
+        assert r["excess_mass"] == pytest.approx(s["excess_mass"], rel=1e-6)
+        assert r["speed"] == pytest.approx(s["speed"], rel=1e-8)

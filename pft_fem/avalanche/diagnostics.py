@@ -178,11 +178,11 @@ class WaveTracker:
         """Front, tail and thin-tail positions in the domain's coordinate (periodic:
         not wrapped), and the thickness of the layer ahead of the front."""
         n, L = len(x), self.L
-        moving = np.where(vs > self.velocity_fraction * vmax, vs, 0.0)
+        v_tail = self.velocity_fraction * vmax  # the tail: interpolated between columns
         if not self.problem.ref.periodic:
             h_ahead = self.h_bed
             xf = _crossing_open(x, h, h_ahead + self.threshold, ip, +1)
-            xt = _crossing_open(x, moving, 0.0, ip, -1)
+            xt = _crossing_open(x, vs, v_tail, ip, -1)
             xt2 = max(_crossing_open(x, h, self.h_stop + 1.0, ip, -1), xt)
             return xf, xt, xt2
         # the front: the steepest descent within half a domain ahead of the peak; the
@@ -196,7 +196,7 @@ class WaveTracker:
         sel = (dist >= 2.0) & (dist <= 12.0)
         h_ahead = float(np.median(h[sel])) if np.any(sel) else self.h_bed
         xf, _ = _crossing(x, h, h_ahead + self.threshold, ip, +1, L, n)
-        xt, _ = _crossing(x, moving, 0.0, ip, -1, L, n)
+        xt, _ = _crossing(x, vs, v_tail, ip, -1, L, n)
         xt = max(xt, xf - L)  # the moving layer is at most the whole domain
         xt2, _ = _crossing(x, h, self.h_stop + 1.0, ip, -1, L, n)
         return xf, xt, max(xt2, xt)

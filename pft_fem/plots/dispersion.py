@@ -34,22 +34,37 @@ def plot_dispersion(d, path, title=""):
 
 
 def plot_neutral_curve(angles, h_stop, h_start, curves, path, title=""):
-    """Fig. 6 with the depths below which uniform flow is unstable (one curve per
-    material variant, the unstable band between h_stop and it shaded)."""
-    fig, ax = new_figure(size=(5.6, 4.2))
-    a = ax[0, 0]
-    a.semilogy(angles, h_stop, "k-", label=r"$h_{stop}$ (Eq. 24)")
-    a.semilogy(angles, h_start, "k--", label=r"$h_{start}$ (Eq. 22)")
-    for j, (label, hc) in enumerate(curves):
-        hc = np.asarray(hc, float)
+    """Fig. 6 with the neutral curves of uniform flow: ``curves`` is a list of
+    ``(label, [NeutralPoint, ...])``.  Left: depth against angle (h_stop, h_start and
+    the neutral depths; the unstable band between h_stop and a neutral curve is
+    shaded, though thin); middle: the band's width h_c/h_stop - 1; right: the Froude
+    number at the neutral depth, with depth-averaged mu(I)'s roll-wave threshold 2/3."""
+    from ..params import angle_from_slope
+
+    fig, ax = new_figure(3, 1, size=(12.0, 3.8))
+    a, b, c = ax[0, 0], ax[0, 1], ax[0, 2]
+    a.plot(angles, h_stop, "k-", label=r"$h_{stop}$ (Eq. 24)")
+    a.plot(angles, h_start, "k--", label=r"$h_{start}$ (Eq. 22)")
+    for j, (label, pts) in enumerate(curves):
+        ang = np.array([angle_from_slope(p.slope) for p in pts])
+        hc = np.array([p.h_neutral for p in pts], float)
+        hs = np.array([p.h_stop for p in pts], float)
+        fr = np.array([p.froude for p in pts], float)
         ok = np.isfinite(hc)
-        a.semilogy(np.asarray(angles)[ok], hc[ok], "-", color=f"C{j}", lw=1.2,
-                   label=f"neutral curve, {label}")
-        a.fill_between(np.asarray(angles)[ok], np.asarray(h_stop)[ok], hc[ok], color=f"C{j}",
-                       alpha=0.25)
-    a.set_xlabel(r"angle $\varphi$ (degrees)")
+        a.plot(ang[ok], hc[ok], ".-", color=f"C{j}", lw=1, label=f"neutral, {label}")
+        a.fill_between(ang[ok], hs[ok], hc[ok], color=f"C{j}", alpha=0.3)
+        b.semilogy(ang[ok], hc[ok] / hs[ok] - 1, ".-", color=f"C{j}", label=label)
+        c.semilogy(ang[ok], fr[ok], ".-", color=f"C{j}", label=label)
+    c.axhline(2 / 3, color="0.4", ls=":", label=r"Fr$_c$ = 2/3 (depth-averaged $\mu(I)$)")
+    finite = np.asarray(h_start)[np.isfinite(h_start)]
+    if finite.size:
+        a.set_ylim(0, min(float(np.max(finite)) * 1.05, 40))
     a.set_ylabel("depth h (grains)")
-    a.grid(alpha=0.3, which="both")
-    a.legend(fontsize=7)
-    a.set_title(title or "uniform flow: unstable between h_stop and the neutral curve")
+    b.set_ylabel(r"$h_c/h_{stop} - 1$ (unstable below)")
+    c.set_ylabel(r"Fr at the neutral depth")
+    for x in (a, b, c):
+        x.set_xlabel(r"angle $\varphi$ (degrees)")
+        x.grid(alpha=0.3, which="both")
+        x.legend(fontsize=7)
+    fig.suptitle(title or "uniform flow: unstable between h_stop and the neutral curve")
     return save(fig, path)

@@ -45,6 +45,7 @@ class BranchPoint:
     dp_ds: float
     iterations: int
     fold_before: bool = False
+    ds_next: float = math.nan  # the arclength step taken after this point (to resume)
 
 
 @dataclass
@@ -52,6 +53,7 @@ class Family:
     name: str
     points: list = field(default_factory=list)
     stopped: str = ""
+    pscale: float = 1.0  # the parameter's scale in the arclength
 
     @property
     def values(self):
@@ -117,18 +119,20 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
                     ds: float, steps: int, bounds=(-math.inf, math.inf), direction=1.0,
                     ds_min: float = 1e-6, ds_max: float | None = None, maxiter: int = 12,
                     eps: float = 1e-6, on_point: Callable | None = None,
-                    leaves: Callable | None = None) -> Family:
+                    leaves: Callable | None = None, pscale: float | None = None) -> Family:
     """Trace the family of ``wave`` in the parameter ``name`` for ``steps`` points.
 
     ``direction`` +1 starts towards larger ``name``; ``on_point(point)`` is called for
     every converged point (e.g. to write it); ``leaves(wave)`` returns a reason to stop
-    (e.g. the wave no longer fits the domain) or None."""
+    (e.g. the wave no longer fits the domain) or None.  ``pscale``: the scale of the
+    parameter in the arclength (default its starting value; give the first run's to
+    resume a family with the same steps)."""
     p = twp.parameter(name)
-    pscale = max(abs(p), 1e-3)
+    pscale = pscale or max(abs(p), 1e-3)
     x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
     w = 1.0 / len(x)
     ds_max = ds_max or 8.0 * ds
-    fam = Family(name, [BranchPoint(p, wave, direction, 0)])
+    fam = Family(name, [BranchPoint(p, wave, direction, 0)], pscale=pscale)
     t = _tangent(twp, x, name, p, (np.zeros_like(x), direction), w, pscale, eps)
     k = 0
     while k < steps:
@@ -151,7 +155,11 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
         tn = _tangent(twp, xn, name, pn, t, w, pscale, eps)
         fold = np.sign(tn[1]) != np.sign(t[1])
         x, p, t = xn, pn, tn
-        pt = BranchPoint(p, wn, t[1], res.iterations, bool(fold))
+        if res.iterations <= 3:
+            ds = min(1.5 * ds, ds_max)
+        elif res.iterations > 6:
+            ds *= 0.7
+        pt = BranchPoint(p, wn, t[1], res.iterations, bool(fold), ds)
         fam.points.append(pt)
         if on_point:
             on_point(pt)
@@ -159,10 +167,6 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
         if not bounds[0] <= p <= bounds[1]:
             fam.stopped = f"{name} = {p:.6g} left the bounds [{bounds[0]:g}, {bounds[1]:g}]"
             break
-        if res.iterations <= 3:
-            ds = min(1.5 * ds, ds_max)
-        elif res.iterations > 6:
-            ds *= 0.7
     else:
         fam.stopped = f"{steps} points"
     return fam

@@ -12,9 +12,13 @@ shift-invert Arnoldi (ARPACK through ``scipy.sparse.linalg.eigs``) on
 :math:`\sigma = \sigma_0 + 1/\nu`: the eigenvalues nearest the shift
 :math:`\sigma_0`, a little right of zero, where an instability would be.
 
-The **translation mode** (:math:`\sigma = 0`, eigenvector
-:math:`\partial_\xi(\rho, h)`) is exact on the discrete level up to the exponentially
-small tails at the ends of the domain; it is identified by
+The **translation mode** (:math:`\sigma = 0`) is the neutral direction that the
+phase condition of the travelling-wave problem removes: the unbordered Jacobian is
+singular to round-off (measured :math:`|\sigma| \approx 10^{-14}`), the bordered one
+is not.  Its eigenvector is the discrete counterpart of the shift
+:math:`\partial_\xi(\rho, h)`, not a finite-difference derivative of the wave (at the
+steep front, two to four columns wide, :math:`|J\,\partial_\xi q| / |\partial_\xi q|`
+is 0.05–0.15 of the Jacobian's scale).  It is identified by
 :math:`|\sigma| < 10^{-7}` and excluded.  The wave is *stable* when every other
 eigenvalue found has a negative real part.
 """
@@ -39,7 +43,8 @@ class Spectrum:
     eigenvalues: np.ndarray
     vectors: np.ndarray = field(repr=False)
     translation: int | None
-    translation_overlap: np.ndarray = field(repr=False)
+    #: change of the excess mass along each eigenvector scaled to max |dh| = 1
+    mass_change: np.ndarray = field(repr=False)
 
     @property
     def others(self):
@@ -63,14 +68,6 @@ class Spectrum:
         return self.eigenvalues[i], self.vectors[:, i]
 
 
-def _translation_vector(wave: TravellingWave):
-    p = wave.problem
-    ref = p.ref
-    grid = np.concatenate([wave.rho.reshape(ref.ncol, ref.nlev), wave.h[:, None]], axis=1)
-    d = np.gradient(grid, ref.x_col, axis=0)
-    return np.concatenate([d[:, :-1].ravel(), d[:, -1]])
-
-
 def spectrum(twp: TravellingWaveProblem, wave: TravellingWave, k: int = 10,
              shift: float = 0.01, tol: float = 1e-10) -> Spectrum:
     """The ``k`` eigenvalues nearest ``shift`` (see the module docstring)."""
@@ -83,9 +80,10 @@ def spectrum(twp: TravellingWaveProblem, wave: TravellingWave, k: int = 10,
     lam = shift + 1.0 / nu
     order = np.argsort(-lam.real)
     lam, V = lam[order], V[:, order]
-    tr = _translation_vector(wave)
-    tr = tr / np.linalg.norm(tr)
-    overlap = np.abs(tr @ V) / np.linalg.norm(V, axis=0)
+    N, nc = twp.N, twp.nc
+    dh = V[N: N + nc]
+    big = dh[np.argmax(np.abs(dh), axis=0), np.arange(V.shape[1])]
+    mass = np.real(twp.weights @ (dh / big))
     near = np.nonzero(np.abs(lam) < 1e-7)[0]
     trans = int(near[np.argmin(np.abs(lam[near]))]) if near.size else None
-    return Spectrum(lam, V, trans, overlap)
+    return Spectrum(lam, V, trans, mass)

@@ -46,7 +46,7 @@ from ..nonlinear import ConvergenceError, NewtonResult, newton_direct, splu
 from ..params import ParameterError
 from ..steady.stability import first_integral
 
-__all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS"]
+__all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS", "transfer"]
 
 #: what a travelling-wave problem can be continued in
 PARAMETERS = ("h_bed", "excess_mass", "slope", "rho_star", "A", "delta0", "u", "mu0",
@@ -97,6 +97,23 @@ class TravellingWave:
             "surface_velocity_max": snap.surface_velocity_max,
             "inflow": inflow, "outflow": outflow, "x_front": snap.x_front,
         }
+
+
+def transfer(rho, h, x_col, s_lev, ref):
+    """A state on the tensor grid ``x_col x s_lev`` (the columns and levels of its
+    reference mesh) interpolated onto the reference mesh ``ref`` (linear in ``x`` and
+    ``s``; the same ``L``): ``(rho, h)`` on ``ref``.  Used to start a wave on a finer
+    or coarser mesh from one computed before."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    x_col, s_lev = np.asarray(x_col, float), np.asarray(s_lev, float)
+    grid = np.asarray(rho, float).reshape(len(x_col), len(s_lev))
+    if abs(x_col[-1] - ref.L) > 1e-9 * ref.L or abs(x_col[0]) > 1e-9 * ref.L:
+        raise ParameterError(f"the state spans [{x_col[0]:g}, {x_col[-1]:g}], the mesh "
+                             f"[0, {ref.L:g}]: transfer needs the same open domain")
+    f = RegularGridInterpolator((x_col, s_lev), grid)
+    pts = np.stack([np.clip(ref.x_dof, x_col[0], x_col[-1]), ref.s_dof], axis=1)
+    return np.minimum(f(pts), 1.0), np.interp(ref.x_col, x_col, np.asarray(h, float))
 
 
 class TravellingWaveProblem:
@@ -261,9 +278,11 @@ class TravellingWaveProblem:
                                    else [], [], x)
         return TravellingWave(rho.copy(), h.copy(), c, hb, self.problem, newton_result)
 
-    def start_from(self, rho, h, c):
-        """Unknowns from a state (e.g. of a co-moving run), with the phase condition
-        moved to the state's front."""
+    def start_from(self, rho, h, c, h_bed: float | None = None):
+        """Unknowns from a state (e.g. of a co-moving run, or a wave computed before:
+        give its ``h_bed``), with the phase condition moved to the state's front."""
+        if h_bed is not None:
+            self.problem.inflow_thickness = float(h_bed)
         xf = front_position(self.problem.ref.x_col, h, self.h_bed, self.threshold)
         if math.isfinite(xf):
             self.set_phase(xf)

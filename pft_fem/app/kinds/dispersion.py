@@ -1,6 +1,6 @@
 """The ``dispersion`` kind: the dispersion relation of uniform flow (growth rate and
 phase speed against the wavenumber) at one depth and slope, and its checks against
-the flow rule (:mod:`pft_fem.dispersion`)."""
+the flow rule (:mod:`pft_fem.uniform_stability`)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ...dispersion import dispersion
 from ...steady.profile import steady_profile
 from ...steady.stability import NoFlowError, first_integral
+from ...uniform_stability import dispersion
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, Key, one_of, slope_of
 

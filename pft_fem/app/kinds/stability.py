@@ -1,7 +1,11 @@
-"""The ``stability`` kind: the stability diagram, h_stop and h_start vs angle (Fig. 6)."""
+"""The ``stability`` kind: the stability diagram, h_stop and h_start vs angle (Fig. 6);
+with ``neutral_curve = true`` also the neutral curve of uniform flow (the depth below
+which uniform flows are unstable to long surface waves, :func:`pft_fem.neutral_depth`)
+for each ``mu0`` x ``u`` asked for."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +25,13 @@ SECTIONS = {
                                   doc="also compute the FEM fold at this many angles"),
         "n_elements": Key("int", 400, 4, 200_000),
         "data": Key("path", "", doc="optional CSV of measurements to overlay"),
+        "neutral_curve": Key("bool", False, doc="also the neutral curve of uniform flow"),
+        "neutral_points": Key("int", 15, 2, 1000,
+                              doc="slopes of the neutral curve (spread over the diagram's)"),
+        "neutral_mu0": Key("floats", None, doc="mu0 of each neutral curve (default: the case's)"),
+        "neutral_u": Key("floats", None, doc="u of each neutral curve (default: the case's)"),
+        "neutral_criterion": Key("choice", "long_wave", choices=("long_wave", "all_k"),
+                                 doc="growth of the long waves, or the maximum over k"),
     },
 }
 
@@ -70,8 +81,51 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         data["angle_deg"] = angle_from_slope(data["slope"])
     files.append(plots.plot_stability(angles, hs, hst, out / "stability.png", data=data,
                                       extra=extra, title=case.data.get("name", "")))
+    if sec["neutral_curve"]:
+        nf, nl = _neutral(case, slopes, hs, hst, out, context)
+        files += nf
+        lines += nl
     for i in np.unique(np.linspace(0, len(slopes) - 1, min(6, len(slopes))).round().astype(int)):
         lines.append(f"  {angles[i]:7.3f} deg: h_stop = {hs[i]:10.5g}, h_start = {hst[i]:10.5g}")
     return RunResult("stability", out, files, lines,
                      {"delta_stop": delta_stop(m), "delta_start": delta_start(m)},
                      {"slopes": slopes, "h_stop": hs, "h_start": hst})
+
+
+def _neutral(case: Case, slopes, hs, hst, out: Path, context: RunContext):
+    """The neutral curves of uniform flow: ``neutral.csv``, ``neutral.png``."""
+    from ...plots.dispersion import plot_neutral_curve
+    from ...uniform_stability import neutral_curve
+
+    m, sc = case.material(), case.scales()
+    sec = case.section("stability")
+    fin = np.nonzero(np.isfinite(hs))[0]
+    pick = fin[np.unique(np.linspace(0, len(fin) - 1, min(sec["neutral_points"], len(fin)))
+                         .round().astype(int))]
+    mu0s = sec["neutral_mu0"] if sec["neutral_mu0"] is not None else [m.mu0]
+    us = sec["neutral_u"] if sec["neutral_u"] is not None else [m.u]
+    variants = [m.replace(mu0=float(a), u=float(b)) for a in mu0s for b in us]
+    rows, curves, lines = [], [], []
+    for j, mv in enumerate(variants):
+        pts = neutral_curve(slopes[pick], mv, sc, criterion=sec["neutral_criterion"],
+                            progress=lambda i, n, j=j: context.report(
+                                j * n + i, len(variants) * n, f"neutral curve {j + 1}"))
+        curves.append((f"mu0 = {mv.mu0:g}, u = {mv.u:g}", pts))
+        for p in pts:
+            rows.append([p.slope, float(angle_from_slope(p.slope)), mv.mu0, mv.u, p.h_stop,
+                         p.h_neutral, p.h_neutral / p.h_stop, p.froude, p.k_unstable])
+        r = np.array([p.h_neutral / p.h_stop for p in pts])
+        fr = np.array([p.froude for p in pts])
+        ok = np.isfinite(r)
+        lines.append(f"  neutral curve mu0 = {mv.mu0:g}, u = {mv.u:g}: uniform flow unstable "
+                     f"below h_c = {np.nanmin(r) if ok.any() else math.nan:.5g}"
+                     f"..{np.nanmax(r) if ok.any() else math.nan:.5g} h_stop "
+                     f"(Fr_c = {np.nanmin(fr) if ok.any() else math.nan:.3g}"
+                     f"..{np.nanmax(fr) if ok.any() else math.nan:.3g}) at "
+                     f"{int(ok.sum())} of {len(pts)} slopes")
+    files = [write_csv(out / "neutral.csv", ["slope", "angle_deg", "mu0", "u", "h_stop",
+                                              "h_neutral", "h_neutral_over_h_stop", "froude",
+                                              "k_most_unstable"], rows)]
+    files.append(plot_neutral_curve(angle_from_slope(slopes), hs, hst, curves,
+                                    out / "neutral.png", title=case.data.get("name", "")))
+    return files, lines

@@ -22,6 +22,7 @@ continuation resumes from its last point.
 
 from __future__ import annotations
 
+import csv
 import math
 import time
 from pathlib import Path
@@ -35,15 +36,16 @@ from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import TimeStepper
 from ...nonlinear import ConvergenceError
 from ...params import StepperOptions
-from ...travelling.continuation import continue_family
+from ...travelling.continuation import Family, continue_family
 from ...travelling.stability import spectrum
-from ...travelling.wave import PARAMETERS, TravellingWaveProblem
+from ...travelling.wave import PARAMETERS, TravellingWaveProblem, transfer
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key
 from . import avalanche as aval
 
 INF = math.inf
 KIND = "travelling_wave"
+RESUMABLE = True  # a killed family resumes from its last point
 SECTIONS = {
     **aval.SECTIONS,  # the start run's sections ([output]: its diagnostics interval)
     "travelling_wave": {
@@ -90,17 +92,29 @@ def check(case: Case):
                         f"{fixed!r} instead")
 
 
-def _start_state(case: Case, prob, state0, info, out: Path, log):
-    """``(rho, h, speed)`` to start Newton from."""
+def start_state(case: Case, prob, state0, info, resumed: Path | None, log):
+    """``(rho, h, speed, h_bed)`` to start Newton from (``h_bed`` None: the case's);
+    ``resumed``: the ``wave.npz`` of the run being resumed."""
     tw = case.section("travelling_wave")
-    if tw["start"] == "file":
-        with np.load(tw["start_file"]) as z:
+    if tw["start"] == "file" or resumed:
+        start_file = resumed or tw["start_file"]
+        with np.load(start_file) as z:
+            rho, h = z["rho"], z["h"]
+            if rho.shape != (prob.ref.N,) or h.shape != (prob.ref.ncol,):
+                if "x_col" not in z.files:
+                    raise CaseError(f"{case.path}: {start_file} is on another mesh "
+                                    f"({h.size} columns, this case has {prob.ref.ncol}) and "
+                                    "does not say which (no x_col, s_lev)")
+                rho, h = transfer(rho, h, z["x_col"], z["s_lev"], prob.ref)
+                log(f"start: {start_file} interpolated from {z['x_col'].size} x "
+                    f"{z['s_lev'].size} onto {prob.ref.ncol} x {prob.ref.nlev} nodes")
             if "speed" in z.files:
-                return z["rho"], z["h"], float(z["speed"])
+                hb = float(z["h_bed"]) if "h_bed" in z.files else None
+                return rho, h, float(z["speed"]), hb
             if tw["start_speed"] is None:
-                raise CaseError(f"{case.path}: {tw['start_file']} holds no speed; give "
+                raise CaseError(f"{case.path}: {start_file} holds no speed; give "
                                 "[travelling_wave] start_speed")
-            return z["rho"], z["h"], float(tw["start_speed"])
+            return rho, h, float(tw["start_speed"]), None
     opts = aval._options(case, StepperOptions, "time", exclude=("t_end",))
     fo = aval._options(case, FrameOptions, "frame")
     if fo.mode == "lab":
@@ -120,20 +134,21 @@ def _start_state(case: Case, prob, state0, info, out: Path, log):
     log(f"start: co-moving run to t = {stepper.t:g}, front speed {snap.front_speed:.5g}, "
         f"excess mass {snap.excess_mass:.5g}")
     c = snap.front_speed if math.isfinite(snap.front_speed) else stepper.frame_speed
-    return stepper.state.rho, stepper.state.h, float(c)
+    return stepper.state.rho, stepper.state.h, float(c), None
 
 
-def _on_family(case: Case, prob, info, rho, h, c, log):
+def _on_family(case: Case, prob, info, start, log):
     """The travelling-wave problem and its first wave: Newton with the bed thickness
     free at the start's excess mass (or the given one), then, with ``fixed = "h_bed"``,
     continued in the bed thickness to the case's bed."""
     tw = case.section("travelling_wave")
-    L = prob.ref.L
+    rho, h, c, hb = start
+    hb = info["h_bed"] if hb is None else hb
     w = prob.ref.column_weights()
-    mass = (tw["excess_mass"] if tw["excess_mass"] is not None
-            else float(w @ (h - info["h_bed"])))
-    twp = TravellingWaveProblem(prob, tw["phase"] * L, tw["threshold"], "excess_mass", mass)
-    wave = twp.solve(twp.start_from(rho, h, c))
+    mass = tw["excess_mass"] if tw["excess_mass"] is not None else float(w @ (h - hb))
+    twp = TravellingWaveProblem(prob, tw["phase"] * prob.ref.L, tw["threshold"],
+                                "excess_mass", mass)
+    wave = twp.solve(twp.start_from(rho, h, c, hb))
     log(f"on the family: excess mass {mass:.6g}, h_bed = {wave.h_bed:.6g} "
         f"({wave.h_bed / info['h_stop']:.5f} h_stop), speed {wave.speed:.6g} "
         f"({wave.newton.iterations} Newton iterations)")
@@ -184,7 +199,9 @@ def _write_wave(out: Path, wave, sp, name="wave"):
     """``wave.npz`` (a restart) and the wave (and its leading mode) as VTU/PVD."""
     from ...avalanche.observers import VTUSeries
 
-    save_npz(out / f"{name}.npz", rho=wave.rho, h=wave.h, speed=wave.speed, h_bed=wave.h_bed)
+    ref = wave.problem.ref
+    save_npz(out / f"{name}.npz", rho=wave.rho, h=wave.h, speed=wave.speed, h_bed=wave.h_bed,
+             x_col=ref.x_col, s_lev=ref.s_lev)
     vtu = VTUSeries(out, prefix=name)
     vtu.write(wave.problem, wave.state())
     files = [out / f"{name}.npz", vtu.pvd]
@@ -203,12 +220,19 @@ def _write_wave(out: Path, wave, sp, name="wave"):
     return files
 
 
-def _family(case, twp, wave, out: Path, log, k, shift):
-    """The continuation of ``[continuation]``, written point by point."""
+def _family(case, twp, wave, out: Path, log, k, shift, resume=False):
+    """The continuation of ``[continuation]``, written point by point; with ``resume``
+    it goes on from the last point written."""
     cont = case.section("continuation")
     name = cont["parameter"]
     rows, every = [], cont["stability_every"]
     (out / "points").mkdir(exist_ok=True)
+    direction, steps, ds = float(cont["direction"]), cont["steps"], cont["ds"]
+    pscale = max(abs(twp.parameter(name)), 1e-3)
+    if resume:
+        rows, wave, direction, ds, pscale = _resumed_family(twp, name, out, wave, direction,
+                                                            ds, pscale, log)
+        steps -= len(rows)
 
     def on_point(pt):
         m = pt.wave.measures(twp.threshold)
@@ -216,17 +240,52 @@ def _family(case, twp, wave, out: Path, log, k, shift):
                  else ({"stable": "not computed", "growth_rate": math.nan}, None))
         row = {name: pt.parameter, **m, **st, "fold_before": pt.fold_before}
         rows.append(row)
+        ref = pt.wave.problem.ref
         save_npz(out / "points" / f"{len(rows):04d}.npz", rho=pt.wave.rho, h=pt.wave.h,
-                 speed=pt.wave.speed, h_bed=pt.wave.h_bed)
+                 speed=pt.wave.speed, h_bed=pt.wave.h_bed, x_col=ref.x_col, s_lev=ref.s_lev,
+                 parameter=pt.parameter, dp_ds=pt.dp_ds, ds_next=pt.ds_next, pscale=pscale)
         write_csv(out / "family.csv", list(row), [list(r.values()) for r in rows])
         log(f"family point {len(rows)}: {name} = {pt.parameter:.6g}, speed {m['speed']:.6g}, "
             f"h_bed/h_stop {m['h_bed_over_h_stop']:.5f}, stable {st['stable']}")
 
-    fam = continue_family(twp, wave, name, cont["ds"], cont["steps"],
-                          (cont["min"], cont["max"]), float(cont["direction"]),
-                          on_point=on_point, leaves=_leaves)
+    if steps <= 0:
+        return rows, Family(name, stopped=f"{len(rows)} points (resumed: nothing left)")
+    fam = continue_family(twp, wave, name, ds, steps, (cont["min"], cont["max"]),
+                          direction, ds_max=8.0 * cont["ds"], on_point=on_point,
+                          leaves=_leaves, pscale=pscale)
     log(f"continuation: {fam.stopped}; folds after points {fam.folds}")
     return rows, fam
+
+
+def _resumed_family(twp, name, out: Path, wave, direction, ds, pscale, log):
+    """The rows of ``family.csv`` and the wave of its last point (solved again), with
+    the branch direction and the step there: the start of a resumed continuation."""
+    path = out / "family.csv"
+    if not path.exists():
+        return [], wave, direction, ds, pscale
+    with open(path, newline="") as fh:
+        rows = [{k: _number(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    last = out / "points" / f"{len(rows):04d}.npz"
+    if not rows or not last.exists():
+        return [], wave, direction, ds, pscale
+    with np.load(last) as z:
+        twp.set_parameter(name, float(z["parameter"]))
+        x0 = twp.pack(z["rho"], z["h"], float(z["speed"]), float(z["h_bed"]))
+        direction = float(np.sign(z["dp_ds"])) or direction
+        ds = float(z["ds_next"]) if "ds_next" in z.files else ds
+        pscale = float(z["pscale"]) if "pscale" in z.files else pscale
+    if twp.fixed == "excess_mass":
+        twp.problem.inflow_thickness = float(x0[-1])
+    wave = twp.solve(x0)
+    log(f"resumed the family after point {len(rows)} ({name} = {twp.parameter(name):.6g})")
+    return rows, wave, direction, ds, pscale
+
+
+def _number(v):
+    try:
+        return float(v)
+    except ValueError:
+        return {"True": True, "False": False}.get(v, v)
 
 
 def _leaves(wave):
@@ -246,10 +305,13 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     log_lines: list[str] = []
     log = log_lines.append
     prob, state0, info = aval.build_problem(case)
-    rho, h, c = _start_state(case, prob, state0, info, out, log)
+    resume = context.resume and (out / "wave.npz").exists()
+    if resume:
+        log(f"resumed: the wave of {out / 'wave.npz'}")
+    start = start_state(case, prob, state0, info, out / "wave.npz" if resume else None, log)
     t_start = time.perf_counter() - t0
     tw = case.section("travelling_wave")
-    twp, wave = _on_family(case, prob, info, rho, h, c, log)
+    twp, wave = _on_family(case, prob, info, start, log)
     t_newton = time.perf_counter() - t0 - t_start
     st, sp = _spectrum_row(twp, wave, tw["eigenvalues"], tw["shift"])
     m = wave.measures(twp.threshold)
@@ -259,13 +321,14 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
                "start_seconds": t_start, "newton_seconds": t_newton}
     files = _write_wave(out, wave, sp)
     if sp is not None:
-        files.append(write_csv(out / "spectrum.csv", ["re", "im", "translation_overlap"],
-                               [[float(z.real), float(z.imag), float(o)]
-                                for z, o in zip(sp.eigenvalues, sp.translation_overlap,
-                                                strict=True)]))
+        files.append(write_csv(out / "spectrum.csv", ["re", "im", "translation", "mass_change"],
+                               [[float(z.real), float(z.imag), i == sp.translation,
+                                 float(dm)] for i, (z, dm) in
+                                enumerate(zip(sp.eigenvalues, sp.mass_change, strict=True))]))
     rows = []
     if case.section("continuation")["parameter"]:
-        rows, fam = _family(case, twp, wave, out, log, tw["eigenvalues"], tw["shift"])
+        rows, fam = _family(case, twp, wave, out, log, tw["eigenvalues"], tw["shift"],
+                            resume)
         files.append(out / "family.csv")
         summary["family_points"] = len(rows)
         summary["family_stopped"] = fam.stopped

@@ -1,0 +1,175 @@
+"""Benchmark and mesh study of the travelling-wave solver (prints figures; not a test).
+
+    python benchmarks/travelling_wave.py convergence [--start wave.npz] [--mass 130]
+    python benchmarks/travelling_wave.py speed [--start wave.npz]
+
+``convergence``: one wave of the paper's case (cases/travelling_wave_32deg.toml: 32.3
+deg, mu0 = 2, d rho/dz = 0, excess mass fixed, bed free) on front-graded meshes
+refined by two in x and z together (column spacing at the front / far from it, levels:
+1/4/25, 0.5/2/50 -- the shipped case --, 0.25/1/100) and by two in x or z alone
+from the shipped mesh; the speed, bed, height, widths, static layer and the leading
+eigenvalue on each; observed orders p = log2(|f1 - f2| / |f2 - f3|), the Richardson
+limit and the error of each mesh against it.
+
+``speed``: on the shipped mesh, from a wave of the family at a nearby excess mass
+(5 % away): the Newton solve, the spectrum (10 eigenvalues), and the co-moving
+time-dependent run that reaches the same wave from the same start (to the tolerance
+of the wave's height), timed in the same process; the ratios.
+
+The start ``--start`` is a ``wave.npz`` written by ``pft run
+cases/travelling_wave_32deg.toml`` (default ``out/travelling_wave_32deg/wave.npz``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pft_fem.app.kinds import avalanche as aval
+from pft_fem.app.runner import load_case
+from pft_fem.travelling.stability import spectrum
+from pft_fem.travelling.wave import TravellingWaveProblem, transfer
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "cases" / "travelling_wave_32deg.toml"
+QUANTITIES = ("speed", "h_bed_over_h_stop", "h_max", "width", "static_layer_peak",
+              "fluidized_fraction", "growth_rate")
+
+
+def problem(dx_front, dx_far, nz):
+    case = load_case(CASE, [f"avalanche.dx_front={dx_front}", f"avalanche.dx_far={dx_far}",
+                            f"avalanche.Nz={nz}"])
+    prob, _, _ = aval.build_problem(case)
+    return case, prob
+
+
+def solve_on(prob, start, mass, eigenvalues=6):
+    """The wave of excess mass ``mass`` on ``prob``'s mesh from ``start`` (rho, h, c,
+    h_bed, x_col, s_lev); its measures, leading eigenvalue and timings."""
+    rho, h, c, hb, xc, sl = start
+    rho, h = transfer(rho, h, xc, sl, prob.ref)
+    twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", mass)
+    t0 = time.perf_counter()
+    w = twp.solve(twp.start_from(rho, h, c, hb))
+    t1 = time.perf_counter()
+    sp = spectrum(twp, w, k=eigenvalues) if eigenvalues else None
+    t2 = time.perf_counter()
+    m = w.measures()
+    m["growth_rate"] = sp.growth_rate if sp else math.nan
+    m["second"] = float(sorted(sp.eigenvalues[sp.others].real)[-2]) if sp else math.nan
+    m.update(unknowns=twp.n_unknowns, iterations=w.newton.iterations, newton_s=t1 - t0,
+             spectrum_s=t2 - t1)
+    ref = prob.ref
+    return m, (w.rho, w.h, w.speed, w.h_bed, ref.x_col, ref.s_lev)
+
+
+def load_start(path):
+    with np.load(path) as z:
+        return (z["rho"], z["h"], float(z["speed"]), float(z["h_bed"]), z["x_col"],
+                z["s_lev"])
+
+
+def convergence(args):
+    start = load_start(args.start)
+    meshes = [(1.0, 4.0, 25), (0.5, 2.0, 50), (0.25, 1.0, 100), (0.25, 1.0, 50),
+              (0.5, 2.0, 100)]
+    rows = {}
+    for mesh in meshes:
+        _, prob = problem(*mesh)
+        m, st = solve_on(prob, start, args.mass)
+        rows[mesh] = m
+        if mesh[2] == 50 and mesh[0] == 0.5:
+            start = st  # the finer meshes start from the shipped one
+        print(f"dx_front {mesh[0]:5.2f} dx_far {mesh[1]:4.1f} Nz {mesh[2]:4d}: "
+              f"{m['unknowns']:7d} unknowns, {m['iterations']} Newton its "
+              f"{m['newton_s']:6.1f} s, spectrum {m['spectrum_s']:6.1f} s | "
+              + ", ".join(f"{q} {m[q]:.6g}" for q in QUANTITIES)
+              + f", second eigenvalue {m['second']:.4g}", flush=True)
+    print("\nobserved order and Richardson limit (x and z refined together):")
+    a, b, c = (rows[k] for k in meshes[:3])
+    for q in QUANTITIES:
+        d1, d2 = a[q] - b[q], b[q] - c[q]
+        p = math.log2(abs(d1 / d2)) if d2 != 0 and d1 != 0 else math.nan
+        lim = c[q] - d2 / (2 ** p - 1) if math.isfinite(p) and p > 0.3 else math.nan
+        err = [abs(r[q] / lim - 1) if math.isfinite(lim) else math.nan for r in (a, b, c)]
+        print(f"  {q:20s} p = {p:5.2f}  limit {lim:.6g}  rel. error 1/4/25 {err[0]:.2e}, "
+              f"0.5/2/50 {err[1]:.2e}, 0.25/1/100 {err[2]:.2e}")
+    print("\nthe shipped mesh's error by direction (finer by two in x only / z only):")
+    base, fx, fz = rows[meshes[1]], rows[meshes[3]], rows[meshes[4]]
+    for q in QUANTITIES:
+        print(f"  {q:20s} x: {fx[q] - base[q]: .3e}   z: {fz[q] - base[q]: .3e}")
+
+
+def front(args):
+    """The leading eigenvalue against the column spacing at the front alone (dx_far
+    2, 25 levels: the depth resolution does not change it), and against the front's
+    position relative to the columns (the phase threshold) at the shipped spacing."""
+    start = load_start(args.start)
+    for dxf in (1.0, 0.5, 0.35, 0.25, 0.18, 0.125, 0.09, 0.0625):
+        _, prob = problem(dxf, 2.0, 25)
+        m, st = solve_on(prob, start, args.mass)
+        start = st
+        print(f"dx_front {dxf:6.4f}: {m['unknowns']:6d} unknowns, {m['newton_s']:5.1f} s | "
+              f"speed {m['speed']:.6g}, h_max {m['h_max']:.6g}, width {m['width']:.6g}, "
+              f"leading eigenvalue {m['growth_rate']:.4e}, next {m['second']:.4e}",
+              flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("what", choices=("convergence", "front", "speed"))
+    ap.add_argument("--start", default=str(ROOT / "out" / "travelling_wave_32deg" / "wave.npz"))
+    ap.add_argument("--mass", type=float, default=130.0)
+    args = ap.parse_args(argv)
+    if not Path(args.start).exists():
+        sys.exit(f"no start wave {args.start}: run `pft run {CASE.relative_to(ROOT)}` first "
+                 "or give --start")
+    {"convergence": convergence, "front": front, "speed": speed}[args.what](args)
+
+
+def speed(args):
+    """Newton from a nearby wave and from the co-moving run's state, the spectrum, and
+    the co-moving run itself, in this process."""
+    from pft_fem.app.kinds.travelling_wave import start_state
+
+    case, prob = problem(0.5, 2.0, 50)
+    info = aval.build_problem(case)[2]
+    near = load_start(args.start)
+    w0 = prob.ref.column_weights()
+    m_near = float(w0 @ (transfer(*near[:2], *near[4:], prob.ref)[1] - near[3]))
+    m, _ = solve_on(prob, near, 1.05 * m_near, eigenvalues=0)
+    print(f"Newton from the wave 5 % lighter (excess mass {m_near:.4g} -> "
+          f"{1.05 * m_near:.4g}): {m['iterations']} iterations, {m['newton_s']:.2f} s "
+          f"({m['unknowns']} unknowns)", flush=True)
+    twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", m_near)
+    w = twp.solve(twp.start_from(near[0], near[1], near[2], near[3]))
+    t = time.perf_counter()
+    sp = spectrum(twp, w, k=10)
+    t_sp = time.perf_counter() - t
+    print(f"spectrum, 10 eigenvalues: {t_sp:.2f} s; leading {sp.growth_rate:.4g}", flush=True)
+    prob2, state0, _ = aval.build_problem(case)
+    t = time.perf_counter()
+    rho, h, c, _ = start_state(case, prob2, state0, info, None, lambda s: None)
+    t_run = time.perf_counter() - t
+    mass = float(w0 @ (h - info["h_bed"]))
+    twp = TravellingWaveProblem(prob2, 0.85 * prob.ref.L, 0.1, "excess_mass", mass)
+    t = time.perf_counter()
+    w = twp.solve(twp.start_from(rho, h, c))
+    t_newton = time.perf_counter() - t
+    gap = float(np.max(np.abs(h - w.h)))
+    print(f"co-moving run of the paper's bump to t = "
+          f"{case.section('travelling_wave')['start_time']:g}: {t_run:.1f} s; its state is "
+          f"{gap:.3g} grains from the wave of its mass (max |h - h_wave|), speed "
+          f"{c:.5g} vs the wave's {w.speed:.5g}")
+    print(f"Newton from that state: {w.newton.iterations} iterations, {t_newton:.2f} s; "
+          f"time-stepping / Newton = {t_run / t_newton:.0f}x "
+          f"(and / (Newton + spectrum) = {t_run / (t_newton + t_sp):.0f}x)")
+
+
+if __name__ == "__main__":
+    main()
