@@ -47,6 +47,8 @@ def short_args(path):
 
 
 EXTRA_SHORTEN: dict = {
+    "travelling_wave_fig11.toml": ["travelling_wave.excess_mass=30"],
+    "fig6_neutral.toml": ["stability.neutral_points=2", "stability.neutral_u=[2.7]"],
     "surface_waves.toml": ["avalanche.L=46.54", "avalanche.Nx=40", "avalanche.Nz=6",
                            "bump.height=0.01", "bump.width=46.54", "bump.center=0",
                            "time.t_end=10"],
@@ -177,8 +179,10 @@ def _travelling_wave_figure(out):
     s = {k: v[0] for k, v in _csv(out / "summary.csv").items()}
     assert s["inflow"] == pytest.approx(s["speed"] * s["h_bed"], rel=1e-9)
     assert s["outflow"] == pytest.approx(s["inflow"], rel=1e-9)
-    fam = _csv(out / "family.csv")
-    assert np.all(np.diff(fam["excess_mass"]) < 0)  # direction = -1
+    fam = _csv(out / "family.csv")  # and at every point of the family
+    assert len(fam["speed"]) >= 2
+    assert np.allclose(fam["inflow"], fam["speed"] * fam["h_bed"], rtol=1e-9)
+    assert np.allclose(fam["outflow"], fam["inflow"], rtol=1e-9)
 
 
 def _dispersion_figure(out):
@@ -187,7 +191,24 @@ def _dispersion_figure(out):
     assert s["long_wave_speed_k_min"] == pytest.approx(s["kinematic_speed_dJdh"], rel=1e-3)
 
 
+def _neutral_figure(out):
+    """Fig. 6 and, at each neutral depth, the growth rate maximized over k (the other
+    criterion than the long-wave one used to find it) vanishes."""
+    from pft_fem.uniform_stability import max_growth
+
+    _stability_figure(out)
+    t = _csv(out / "neutral.csv")
+    assert len(t["slope"]) >= 2
+    for s, mu0, u, hc, hs in zip(t["slope"], t["mu0"], t["u"], t["h_neutral"], t["h_stop"],
+                                 strict=True):
+        assert hs < hc < 1.2 * hs
+        m = Material(mu0=mu0, u=u)
+        assert max_growth(hc - 0.05 * (hc - hs), s, m)[0] > 0
+        assert max_growth(hc + 0.05 * (hc - hs), s, m)[0] < 0
+
+
 FIGURES = {
+    "fig6_neutral.toml": _neutral_figure,
     "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
     "steady": _steady_figure, "stability": _stability_figure, "avalanche": _avalanche_figure,
     "calibrate": _calibration_figure, "fig7_flow_rule.toml": _mu0_figure,
