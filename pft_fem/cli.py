@@ -9,6 +9,7 @@ mesh: its diagnosis); anything else is a bug and shows its traceback.
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 from pathlib import Path
 
@@ -60,13 +61,10 @@ def _cmd_run(args) -> int:
 
     case = load_case(args.case, overrides=args.set or [])
     bar = _Bar(not args.quiet, unit=_UNITS.get(case.kind, "items"))
-    options = {}
-    if getattr(args, "resume", False):
-        options["resume"] = True
-    if getattr(args, "scheduler", None):
-        options["scheduler"] = args.scheduler
-    if getattr(args, "workers", None):
-        options["workers"] = args.workers
+    options = {"resume": bool(getattr(args, "resume", False)),
+               "overwrite": bool(getattr(args, "overwrite", False)),
+               "scheduler": getattr(args, "scheduler", None),
+               "workers": getattr(args, "workers", None)}
     try:
         res = run_case(case, Path(args.out) if args.out else None, progress=bar, **options)
     finally:
@@ -96,8 +94,10 @@ def _cmd_reproduce(args) -> int:
 
     bar = _Bar(not args.quiet)
     try:
-        results, summary = reproduce(args.out, quick=args.quick, only=args.only, progress=bar,
-                                     log=lambda m: print(m, flush=True))
+        out = args.out or ("out/reproduction-quick" if args.quick else "out/reproduction")
+        results, summary = reproduce(out, quick=args.quick, only=args.only, progress=bar,
+                                     log=lambda m: print(m, flush=True),
+                                     overwrite=args.overwrite)
     finally:
         bar.close()
     for f, res, _ in results:
@@ -129,7 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default: the case's 'output' or out/<stem>)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a case parameter (value in TOML syntax); repeatable")
-    r.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    r.add_argument("--resume", action="store_true",
+                   help="continue the run in the output folder (from its last checkpoint; "
+                        "kinds without checkpoints run again); the case must be the same")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the run in the output folder (its files are removed first)")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="sweeps: run the points on this Dask distributed scheduler")
     r.add_argument("--workers", type=int, help="sweeps: local worker processes (default: cores)")
@@ -139,18 +143,32 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("case", help="calibration case file (TOML)")
     cal.add_argument("--out", help="output folder")
     cal.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
+    cal.add_argument("--overwrite", action="store_true",
+                     help="replace the run in the output folder (its files are removed first)")
     cal.add_argument("-q", "--quiet", action="store_true")
     cal.set_defaults(func=_cmd_calibrate)
     rp = sub.add_parser("reproduce", help="regenerate the paper's figures (cases/paper)")
-    rp.add_argument("--out", default="out/reproduction", help="output folder")
+    rp.add_argument("--out", help="output folder (default out/reproduction, with --quick "
+                                  "out/reproduction-quick)")
     rp.add_argument("--quick", action="store_true",
                     help="short smoke-test settings instead of the full cases")
     rp.add_argument("--only", nargs="+", metavar="ID", help="only these figure ids")
+    rp.add_argument("--overwrite", action="store_true",
+                    help="run every figure again from the start (default: continue)")
     rp.add_argument("-q", "--quiet", action="store_true")
     rp.set_defaults(func=_cmd_reproduce)
     c = sub.add_parser("keys", help="list the case-file kinds, sections and keys")
     c.set_defaults(func=_cmd_cases)
     return p
+
+
+_ENVIRONMENT = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
+
+
+def _one_line(e, limit=2000) -> str:
+    """The message of ``e`` on one line, at most ``limit`` characters."""
+    text = " ".join(str(e).split("\n"))
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def main(argv=None) -> int:
@@ -159,6 +177,7 @@ def main(argv=None) -> int:
     from .app.schema import CaseError
     from .avalanche.stepper import SolverStop
     from .calibration import DataError
+    from .io import OutputError, describe_os_error
     from .nonlinear import ConvergenceError
     from .params import ParameterError
     from .steady.stability import NoFlowError
@@ -176,15 +195,20 @@ def main(argv=None) -> int:
         return run()
     try:
         return run()
-    except (CaseError, NoFlowError, ParameterError, DataError) as e:  # the user's input
-        print(f"pft: error: {e}", file=sys.stderr)
+    except (CaseError, NoFlowError, ParameterError, DataError, OutputError) as e:  # the input
+        print(f"pft: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        if e.errno not in _ENVIRONMENT:
+            raise
+        print(f"pft: error: {describe_os_error(e, e.filename or '?')}", file=sys.stderr)
         return 2
     except (ConvergenceError, SolverStop) as e:
         res = getattr(e, "result", None)
         if res is not None:
             for line in res.lines:
                 print(line)
-        print(f"pft: solver failed: {e}", file=sys.stderr)
+        print(f"pft: solver failed: {_one_line(e)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("pft: interrupted", file=sys.stderr)

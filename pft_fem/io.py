@@ -1,33 +1,95 @@
 """Whole-file output: write to a temporary file in the same folder, then rename.
 
 A run killed while writing leaves the previous version (or nothing), never a
-truncated file.
+truncated file; the temporary files such a kill leaves are named
+``.pft-tmp.*`` (:data:`TMP_PREFIX`) so that the next run can remove them.
+Written files get the permissions of an ordinary file (``0666`` less the
+umask), not the ``0600`` of a temporary file.
+
+A failed write (a full disk, a read-only folder) raises :class:`OutputError`
+naming the file; the file's previous version is left as it was.
+
+``add_recorder(f)`` registers ``f(path)``, called with every path just before
+it is renamed into place (the run folder keeps its list of written files
+with it, see :mod:`pft_fem.app.folder`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write", "atomic_path"]
+__all__ = ["atomic_write", "atomic_path", "OutputError", "TMP_PREFIX", "add_recorder",
+           "remove_recorder", "file_mode", "describe_os_error"]
+
+TMP_PREFIX = ".pft-tmp."
+_RECORDERS: list = []
+
+
+class OutputError(OSError):
+    """An output that could not be written (the message names the file and why)."""
+
+    def __init__(self, message: str, code: int | None = None):
+        super().__init__(code, message)
+        self.message = message
+
+    def __str__(self):
+        return self.message
+
+
+def add_recorder(f):
+    _RECORDERS.append(f)
+
+
+def remove_recorder(f):
+    with contextlib.suppress(ValueError):
+        _RECORDERS.remove(f)
+
+
+def file_mode() -> int:
+    """``0666`` less the process's umask (what ``open(path, "w")`` would give)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def describe_os_error(e: OSError, path) -> str:
+    """One line for an operating-system error on ``path``."""
+    if e.errno == errno.ENOSPC:
+        return f"disk full: cannot write {path}"
+    if e.errno == errno.EDQUOT:
+        return f"disk quota exceeded: cannot write {path}"
+    if e.errno in (errno.EROFS,):
+        return f"cannot write {path}: read-only file system"
+    if e.errno in (errno.EACCES, errno.EPERM):
+        return f"cannot write {path}: permission denied"
+    return f"cannot write {path}: {e.strerror or e}"
 
 
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path next to ``path``; rename it over ``path`` on success."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix,
-                               dir=path.parent)
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{path.name[:60]}.", suffix=path.suffix,
+                                   dir=path.parent)
+        os.close(fd)
         yield Path(tmp)
+        os.chmod(tmp, file_mode())
+        for f in list(_RECORDERS):
+            f(path)
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+    except BaseException as e:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        if isinstance(e, OSError) and not isinstance(e, OutputError):
+            raise OutputError(describe_os_error(e, path), e.errno) from e
         raise
 
 

@@ -41,8 +41,11 @@ def read_manifest(path=DEFAULT_MANIFEST):
 
 
 def reproduce(out="out/reproduction", quick=False, only=None, manifest=DEFAULT_MANIFEST,
-              progress=None, log=None):
-    """Run the figures of ``manifest`` (all, or the ids in ``only``)."""
+              progress=None, log=None, overwrite=False):
+    """Run the figures of ``manifest`` (all, or the ids in ``only``).
+
+    A figure whose folder holds its earlier run continues it (``overwrite``: runs
+    it again from the start)."""
 
     out = Path(out)
     figs = read_manifest(manifest)
@@ -57,7 +60,7 @@ def reproduce(out="out/reproduction", quick=False, only=None, manifest=DEFAULT_M
         over = list(f.get("quick", [])) if quick else []
         case = load_case(f["case_path"], over)
         t0 = time.perf_counter()
-        opts = {"resume": True}
+        opts = {"overwrite": True} if overwrite else {"resume": True}
         if hasattr(progress, "restart"):
             progress.restart(case.kind)  # a bar per figure, in the units of its kind
         res = run_case(case, out / f["id"], progress, **opts)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from ..io import atomic_write
 from ..params import ParameterError
+from .folder import RunFolder, journal
 from .registry import KINDS, SCHEMAS
 from .results import RunContext, RunResult
 from .schema import Case, CaseError, apply_override, parse_override, read_toml, validate
@@ -75,22 +76,35 @@ def validate_point(raw: dict, base_path: str) -> Case:
     return case_from_raw(copy.deepcopy(raw), f"{base} (sweep point)", base)
 
 
-def run_case(case: Case, out: Path | None = None, progress=None, **options) -> RunResult:
+def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = False,
+             overwrite: bool = False, **options) -> RunResult:
     """Run ``case`` with its kind's module; outputs go to ``out``.
 
-    ``options``: ``resume`` (kinds that are resumable), ``scheduler`` and
-    ``workers`` (sweeps); others are ignored for kinds that do not take them."""
+    The folder policy is the same for every kind (:class:`~pft_fem.app.folder.RunFolder`):
+    a folder that holds files is refused unless ``overwrite`` (the files of its
+    run are removed first) or ``resume`` (the same case continues from its
+    checkpoint, or, for kinds without checkpoints, runs again); the folder is
+    locked while the run writes it.  ``options``: ``scheduler`` and ``workers``
+    (sweeps only)."""
     module = KINDS.get(case.kind)
     if module is None:
         raise CaseError(f"no kind {case.kind!r}; valid kinds: {', '.join(sorted(KINDS))}")
+    if resume and overwrite:
+        raise CaseError("give --resume or --overwrite, not both")
     out = Path(out) if out else case.output_dir()
     ctx = _context(progress=progress)
-    if getattr(module, "RESUMABLE", False):
-        ctx.resume = bool(options.get("resume", False))
-    if getattr(module, "PARALLEL", False):
-        ctx.scheduler = options.get("scheduler")
-        ctx.workers = options.get("workers")
-    return module.run(case, out, ctx)
+    resumable = getattr(module, "RESUMABLE", False)
+    ctx.resume = bool(resume) and resumable
+    for k in ("scheduler", "workers"):
+        if options.get(k) is not None:
+            if not getattr(module, "PARALLEL", False):
+                raise CaseError(f"--{k} applies only to sweeps; {case.path} is a case of kind "
+                                f"{case.kind!r}")
+            setattr(ctx, k, options[k])
+    with RunFolder(out, case.kind, case.resolved(), resume=resume, overwrite=overwrite,
+                   may_change=getattr(module, "RESUME_MAY_CHANGE", ()), rerun=not resumable,
+                   what=f"{case.kind} case {case.path}"):
+        return module.run(case, out, ctx)
 
 
 def run_point(raw: dict, base_path: str, folder: str) -> dict:
@@ -102,9 +116,9 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
     limiter = limit_blas_threads()  # one BLAS thread per point (see pft_fem.threads)
     keep_freed_memory()
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     try:
+        (folder / "result.json").unlink(missing_ok=True)  # it is computed again
         case = validate_point(raw, base_path)
         res = run_case(case, folder, None, resume=True)
         summary = flatten_summary(res.summary)
@@ -118,7 +132,8 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
         if limiter is not None:  # a point run in the caller's process leaves it as it was
             limiter.restore_original_limits()
     row["wall_seconds_point"] = time.perf_counter() - t0
-    with atomic_write(folder / "result.json", "w") as fh:
+    folder.mkdir(parents=True, exist_ok=True)
+    with journal(folder), atomic_write(folder / "result.json", "w") as fh:
         json.dump(row, fh, default=float)
     return row
 

@@ -72,6 +72,9 @@ __all__ = ["run", "build_problem", "case_hash", "KIND", "SECTIONS"]
 INF = math.inf
 KIND = "avalanche"
 RESUMABLE = True
+#: what a resumed run may change: its end time (to extend it), whether it stops when
+#: stationary, and the plots drawn at its end
+RESUME_MAY_CHANGE = ("time.t_end", "wave.stop_when_stationary", "output.plots")
 
 
 def _k(t, default, low=-INF, high=INF, lo_open=False, hi_open=False, doc="", choices=()):

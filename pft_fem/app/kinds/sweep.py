@@ -11,6 +11,8 @@ from ..sweep import run_sweep, sweep_points
 
 KIND = "sweep"
 PARALLEL = True
+RESUMABLE = True  # finished points are kept (their result.json); the others run
+RESUME_MAY_CHANGE = ("*",)  # every point is hashed by what it reads: new axes are new points
 SECTIONS = {
     "sweep": {
         "base": Key("path", doc="base case file"),

@@ -1,0 +1,343 @@
+"""The run folder: one run at a time, never mixed with the files of another run.
+
+:class:`RunFolder` is entered by :func:`~pft_fem.app.runner.run_case` around every
+run of every kind:
+
+* the folder is created (a clear :class:`FolderError` when ``--out`` is a file,
+  lies under a file, or cannot be written);
+* it is locked (``.pft.lock``, an advisory ``flock`` released by the operating
+  system when the holder dies, with the holder's pid and host): a second run into
+  it stops at once and says who holds it;
+* temporary files left by a killed run (``.pft-tmp.*``) are removed;
+* a folder that holds anything else is refused unless ``overwrite`` (the files
+  this package wrote there are removed first, listed in ``.pft_files``; files it
+  did not write are never removed, and they make the folder unusable) or
+  ``resume`` (the folder's run, ``.pft_run.json``, must be of the same kind and
+  case: a key that changed is named, unless the kind lets it change on resume);
+* every file written while the run holds the folder is added to ``.pft_files``
+  before it is renamed into place (see :func:`pft_fem.io.add_recorder`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import time
+from pathlib import Path
+
+from ..io import TMP_PREFIX, add_recorder, atomic_write, describe_os_error, remove_recorder
+from .schema import CaseError
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX
+    fcntl = None
+
+__all__ = ["RunFolder", "FolderError", "LOCK", "JOURNAL", "RECORD", "journal", "clear",
+           "changed_keys", "prepare_folder"]
+
+LOCK = ".pft.lock"
+JOURNAL = ".pft_files"
+RECORD = ".pft_run.json"
+OWN = frozenset({LOCK, JOURNAL, RECORD})
+
+
+class FolderError(CaseError):
+    """An output folder that cannot be used (a file, unwritable, busy, holding a run)."""
+
+
+def prepare_folder(out: Path) -> Path:
+    """Create ``out`` (and its parents) or say clearly why it cannot be."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FolderError(f"output folder {out} is a file, not a folder: choose another --out")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise FolderError(f"output folder {out}: {parent} is a file, not a folder")
+            break
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise FolderError(f"output folder {out}: " + describe_os_error(e, out)) from None
+    return out
+
+
+def _files(folder: Path, top_only=False):
+    """Entries of ``folder`` that are not this package's bookkeeping files."""
+    return sorted(p.name for p in folder.iterdir() if p.name not in OWN
+                  and not p.name.startswith(TMP_PREFIX))
+
+
+def _remove_temporaries(folder: Path):
+    for root, _, names in os.walk(folder):
+        for n in names:
+            if n.startswith(TMP_PREFIX):
+                with contextlib.suppress(OSError):
+                    os.unlink(os.path.join(root, n))
+
+
+def _own_files(folder: Path):
+    """The files this package wrote in ``folder`` and in the run folders inside it
+    (listed in their ``.pft_files``), with those bookkeeping files."""
+    own = []
+    for root, _, names in os.walk(folder):
+        r = Path(root)
+        if JOURNAL not in names:
+            continue
+        for rel in (r / JOURNAL).read_text(errors="replace").splitlines():
+            p = r / rel
+            if rel and ".." not in Path(rel).parts and (p.is_file() or p.is_symlink()):
+                own.append(p)
+        keep = (LOCK,) if r == folder else ()  # the top folder's lock is held by this run
+        own += [r / n for n in (RECORD, JOURNAL, LOCK) if n in names and n not in keep]
+    return own
+
+
+def _foreign_files(folder: Path):
+    """Files under ``folder`` that this package did not write (relative names)."""
+    own = {os.path.abspath(p) for p in _own_files(folder)}
+    out = []
+    for root, _, names in os.walk(folder):
+        for n in names:
+            p = os.path.join(root, n)
+            if os.path.abspath(p) in own or n.startswith(TMP_PREFIX):
+                continue
+            if root == str(folder) and n == LOCK:
+                continue
+            out.append(os.path.relpath(p, folder))
+    return sorted(out)
+
+
+def clear(folder: Path):
+    """Remove the files this package wrote in ``folder`` (and in the run folders
+    inside it), as listed in their ``.pft_files``; then the empty folders."""
+    folder = Path(folder)
+    for p in _own_files(folder):
+        with contextlib.suppress(OSError):
+            p.unlink()
+    for root, dirs, _ in os.walk(folder, topdown=False):
+        for d in dirs:
+            with contextlib.suppress(OSError):
+                (Path(root) / d).rmdir()  # only if empty
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def changed_keys(old: dict, new: dict, may_change=()) -> list:
+    """``[(key, old value, new value)]`` of the keys that differ (dotted names),
+    except those in ``may_change``."""
+    a, b = _flatten(old), _flatten(new)
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if k in may_change or k.split(".")[0] in may_change:
+            continue
+        if a.get(k, "<not set>") != b.get(k, "<not set>"):
+            out.append((k, a.get(k, "<not set>"), b.get(k, "<not set>")))
+    return out
+
+
+class _Journal:
+    """Appends the paths written under ``folder`` to its ``.pft_files``."""
+
+    def __init__(self, folder: Path):
+        self.folder = os.path.abspath(folder) + os.sep
+        self.path = Path(folder) / JOURNAL
+        self.seen = set()
+        if self.path.exists():
+            self.seen = set(self.path.read_text(errors="replace").splitlines())
+        self.fh = open(self.path, "a")  # noqa: SIM115 - kept open while the run writes
+
+    def __call__(self, path):
+        p = os.path.abspath(path)
+        if not p.startswith(self.folder):
+            return
+        rel = p[len(self.folder):]
+        if rel in self.seen or os.path.basename(rel) in OWN:
+            return
+        self.seen.add(rel)
+        self.fh.write(rel + "\n")
+        self.fh.flush()
+
+    def close(self):
+        self.fh.close()
+
+
+@contextlib.contextmanager
+def journal(folder):
+    """Record the files written under ``folder`` in its ``.pft_files`` (for a write
+    outside a :class:`RunFolder`, e.g. a sweep point's ``result.json``)."""
+    j = _Journal(Path(folder))
+    add_recorder(j)
+    try:
+        yield
+    finally:
+        remove_recorder(j)
+        j.close()
+
+
+def _holder(path: Path) -> str:
+    try:
+        info = json.loads(path.read_text())
+        return (f"pid {info.get('pid')} on host {info.get('host')}, since "
+                f"{info.get('since')} ({info.get('what', 'a run')})")
+    except (OSError, ValueError, AttributeError):
+        return "another process"
+
+
+class RunFolder:
+    """``with RunFolder(out, kind, case_dict, ...):`` the run of one case in ``out``.
+
+    ``may_change``: keys (dotted, or whole sections) a resumed run may change;
+    ``"*"``: any.  ``rerun``: on ``resume``, the kind has nothing to continue from,
+    so the folder's files are cleared (the case must still be the same)."""
+
+    def __init__(self, out, kind: str, case: dict, resume=False, overwrite=False,
+                 may_change=(), rerun=False, what=""):
+        self.out = Path(out)
+        self.kind, self.case = kind, case
+        self.resume, self.overwrite = resume, overwrite
+        self.may_change = set(may_change) | {"name", "description", "output_dir"}
+        self.rerun = rerun
+        self.what = what
+        self._lock_fh = None
+        self._journal = None
+
+    # -- the lock -------------------------------------------------------------------
+    def _lock(self):
+        path = self.out / LOCK
+        try:
+            fh = open(path, "a+")  # noqa: SIM115 - held for the run
+        except OSError as e:
+            raise FolderError(f"output folder {self.out}: " + describe_os_error(e, path)) from None
+        if fcntl is not None:
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                fh.close()
+                raise FolderError(f"output folder {self.out} is in use by another run: "
+                                  f"{_holder(path)}; wait for it or choose another --out") from None
+        info = {"pid": os.getpid(), "host": socket.gethostname(),
+                "since": time.strftime("%Y-%m-%d %H:%M:%S"), "what": self.what or self.kind}
+        try:
+            fh.seek(0)
+            fh.truncate()
+            fh.write(json.dumps(info))
+            fh.flush()
+        except OSError as e:
+            fh.close()
+            raise FolderError(f"output folder {self.out}: " + describe_os_error(e, path)) from None
+        self._lock_fh = fh
+
+    def _unlock(self):
+        if self._lock_fh is not None:
+            with contextlib.suppress(OSError):
+                self._lock_fh.seek(0)
+                self._lock_fh.truncate()
+            self._lock_fh.close()  # releases the flock
+            self._lock_fh = None
+
+    # -- what the folder holds --------------------------------------------------------
+    def _record(self):
+        p = self.out / RECORD
+        if not p.exists():
+            return None
+        try:
+            rec = json.loads(p.read_text())
+        except (OSError, ValueError):
+            return None
+        return rec if isinstance(rec, dict) else None
+
+    def _examine(self):
+        names = _files(self.out)
+        if not names:
+            return
+        shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
+        if self.overwrite:
+            left = _foreign_files(self.out)
+            if not left:
+                clear(self.out)
+            else:
+                raise FolderError(
+                    f"output folder {self.out} holds files that pft did not write there "
+                    f"({', '.join(left[:4])}{', ...' if len(left) > 4 else ''}); --overwrite "
+                    "removes only a run's own files: remove them or choose another --out")
+            return
+        rec = self._record()
+        if not self.resume:
+            state = f"a {rec.get('status', 'unfinished')} run" if rec else "files"
+            raise FolderError(f"output folder {self.out} already holds {state} ({shown}): use "
+                              "--overwrite to replace it, --resume to continue it, or choose "
+                              "another --out")
+        if rec is None:
+            raise FolderError(f"output folder {self.out} holds files but no run of pft ({shown}); "
+                              "--resume continues only a run of pft: choose another --out")
+        if rec.get("kind") != self.kind:
+            raise FolderError(f"--resume: output folder {self.out} holds a run of kind "
+                              f"{rec.get('kind')!r}, this case is of kind {self.kind!r}: use "
+                              "--overwrite to replace it or choose another --out")
+        self._check_same_case(rec)
+        if self.rerun:
+            clear(self.out)
+
+    def _check_same_case(self, rec):
+        if "*" in self.may_change:
+            return
+        diff = changed_keys(rec.get("case", {}), self.case, self.may_change)
+        if diff:
+            k, a, b = diff[0]
+            more = f" (and {len(diff) - 1} more: {', '.join(d[0] for d in diff[1:4])})" \
+                if len(diff) > 1 else ""
+            allowed = sorted(self.may_change - {"name", "description", "output_dir"})
+            raise FolderError(
+                f"--resume: {k} changed from {_short(a)} to {_short(b)}{more}; a resumed run "
+                "must have the settings of the run it continues"
+                + (f" (it may change only {', '.join(allowed)})" if allowed else "")
+                + ": use --overwrite to start again or choose another --out")
+
+    def _write_record(self, status):
+        rec = {"kind": self.kind, "status": status, "case": self.case}
+        try:
+            with atomic_write(self.out / RECORD, "w") as fh:
+                json.dump(rec, fh, default=str)
+        except OSError:
+            if status == "running":
+                raise
+
+    # -- entering and leaving -------------------------------------------------------
+    def __enter__(self):
+        prepare_folder(self.out)
+        self._lock()
+        try:
+            _remove_temporaries(self.out)
+            self._examine()
+            self._write_record("running")
+            self._journal = _Journal(self.out)
+            add_recorder(self._journal)
+        except BaseException:
+            self._unlock()
+            raise
+        return self
+
+    def __exit__(self, etype, e, tb):
+        if self._journal is not None:
+            remove_recorder(self._journal)
+            self._journal.close()
+        self._write_record("finished" if etype is None else "unfinished")
+        self._unlock()
+        return False
+
+
+def _short(v):
+    s = json.dumps(v, default=str)
+    return s if len(s) <= 60 else s[:57] + "..."
