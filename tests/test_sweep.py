@@ -40,12 +40,12 @@ def test_grid_points_cache_and_partial_rerun(tmp_path):
     r = {(a, b): c for a, b, c in zip(rows["materialu"], rows["steadyh_over_h_stop"],
                                       rows["velocity_ratio"], strict=True)}
     assert r[(0.5, 1.5)] > r[(2.7, 1.5)]
-    r2 = run_sweep(case, out)
+    r2 = run_sweep(case, out, resume=True)
     assert r2.summary["cached"] == 4 and r2.summary["run"] == 0
     # remove one finished point: only it runs again
     victim = next((out / "points").iterdir())
     (victim / "result.json").unlink()
-    r3 = run_sweep(case, out, workers=1)
+    r3 = run_sweep(case, out, workers=1, resume=True)
     assert r3.summary["run"] == 1 and r3.summary["cached"] == 3
 
 
@@ -99,7 +99,7 @@ def test_killed_sweep_resumes(tmp_path):
     assert proc.wait(timeout=30) == -signal.SIGKILL
     n_done = len(list((out / "points").glob("*/result.json")))
     assert 1 <= n_done < 6
-    r = run_sweep(load_case(p), out, workers=1)
+    r = run_sweep(load_case(p), out, workers=1, resume=True)
     assert r.summary["cached"] == n_done and r.summary["cached"] + r.summary["run"] == 6
     assert r.summary["failed"] == 0
 
@@ -134,6 +134,6 @@ def test_avalanche_point_status_is_kept_as_run_status(tmp_path):
     row = json.loads(res.read_text())
     row["status"] = row.pop("run_status")
     res.write_text(json.dumps(row))
-    r2 = run_sweep(load_case(p), tmp_path / "o", workers=1)
+    r2 = run_sweep(load_case(p), tmp_path / "o", workers=1, resume=True)
     assert r2.summary["cached"] == 1 and r2.summary["failed"] == 0
     assert ",ok,end time reached," in (tmp_path / "o" / "sweep.csv").read_text()

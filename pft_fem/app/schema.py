@@ -147,7 +147,15 @@ class Case:
         return conv({"kind": self.kind, **self.data})
 
 
+def _brief(value, limit=80) -> str:
+    """``repr(value)``, shortened to ``limit`` characters."""
+    r = repr(value)
+    return r if len(r) <= limit else f"{r[: limit - 20]}... ({len(r)} characters)"
+
+
 def suggest(name, valid):
+    if not isinstance(name, str) or len(name) > 100:
+        return ""
     close = difflib.get_close_matches(name, list(valid), n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
@@ -164,39 +172,45 @@ def _convert(src, section, key, spec: Key, value, base_dir: Path | None):
         return value
     if t in ("float", "int"):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise CaseError(f"{where} must be a number, got {value!r}")
+            raise CaseError(f"{where} must be a number, got {_brief(value)}")
         if t == "int":
             if isinstance(value, float) and not value.is_integer():
-                raise CaseError(f"{where} must be an integer, got {value!r}")
+                raise CaseError(f"{where} must be an integer, got {_brief(value)}")
             value = int(value)
         else:
             value = float(value)
         if not math.isfinite(value):
-            raise CaseError(f"{where} = {value!r} must be finite")
+            raise CaseError(f"{where} = {_brief(value)} must be finite")
         lo_bad = value < spec.low or (spec.low_open and value == spec.low)
         hi_bad = value > spec.high or (spec.high_open and value == spec.high)
         if lo_bad or hi_bad:
             lb = "(" if spec.low_open else "["
             hb = ")" if spec.high_open else "]"
-            raise CaseError(f"{where} = {value!r} is out of range: valid range is "
+            raise CaseError(f"{where} = {_brief(value)} is out of range: valid range is "
                             f"{lb}{spec.low:g}, {spec.high:g}{hb}")
         return value
     if t == "bool":
         if not isinstance(value, bool):
-            raise CaseError(f"{where} must be true or false, got {value!r}")
+            raise CaseError(f"{where} must be true or false, got {_brief(value)}")
         return value
     if t == "str":
         if not isinstance(value, str):
-            raise CaseError(f"{where} must be a string, got {value!r}")
+            raise CaseError(f"{where} must be a string, got {_brief(value)}")
+        if len(value) > MAX_STRING:
+            raise CaseError(f"{where} is {len(value)} characters long, more than the limit of "
+                            f"{MAX_STRING}")
         return value
     if t == "choice":
         if value not in spec.choices:
-            raise CaseError(f"{where} = {value!r} is not valid; valid values: "
+            raise CaseError(f"{where} = {_brief(value)} is not valid; valid values: "
                             f"{', '.join(map(repr, spec.choices))}")
         return value
     if t == "path":
+        if isinstance(value, str) and len(value) > MAX_STRING:
+            raise CaseError(f"{where} is {len(value)} characters long, more than the limit of "
+                            f"{MAX_STRING}")
         if not isinstance(value, str):
-            raise CaseError(f"{where} must be a file path string, got {value!r}")
+            raise CaseError(f"{where} must be a file path string, got {_brief(value)}")
         if not value:
             return ""
         p = Path(value)
@@ -204,46 +218,72 @@ def _convert(src, section, key, spec: Key, value, base_dir: Path | None):
             p = base_dir / p
         if not p.exists():
             raise CaseError(f"{where}: file not found: {p}")
+        if p.is_dir():
+            raise CaseError(f"{where}: {p} is a folder, not a file")
         return str(p)
     if t in ("range", "floats"):
         return _parse_range(where, value)
     raise AssertionError(t)
 
 
+def _number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def _parse_range(where, value):
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
+    if _number(value):
+        if not math.isfinite(value):
+            raise CaseError(f"{where} = {value!r} must be finite")
         return np.array([float(value)])
     if isinstance(value, list):
-        if not value or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                for x in value):
-            raise CaseError(f"{where} must be a non-empty list of numbers, got {value!r}")
-        return np.array(value, dtype=float)
+        if not value or not all(_number(x) for x in value):
+            raise CaseError(f"{where} must be a non-empty list of numbers, got {_brief(value)}")
+        if len(value) > MAX_VALUES:
+            raise CaseError(f"{where} has {len(value)} values, more than the limit of "
+                            f"{MAX_VALUES}")
+        arr = np.array(value, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise CaseError(f"{where} must hold finite numbers, got {_brief(value)}")
+        return arr
     if isinstance(value, dict):
-        allowed = {"start", "stop", "num", "step"}
-        extra = set(value) - allowed
-        if extra:
-            k = sorted(extra)[0]
-            raise CaseError(f"{where}: unknown key {k!r}{suggest(k, allowed)}; valid keys: "
-                            f"start, stop, num (or step)")
-        for k in ("start", "stop"):
-            if k not in value:
-                raise CaseError(f"{where}: missing {k!r} (a range is {{start, stop, num}})")
-        a, b = value["start"], value["stop"]
-        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (a, b)):
-            raise CaseError(f"{where}: start and stop must be numbers")
-        if "num" in value:
-            n = value["num"]
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise CaseError(f"{where}: num must be an integer >= 1, got {n!r}")
-            return np.linspace(float(a), float(b), n)
-        if "step" in value:
-            s = value["step"]
-            if isinstance(s, bool) or not isinstance(s, (int, float)) or s <= 0:
-                raise CaseError(f"{where}: step must be a positive number, got {s!r}")
-            return np.arange(float(a), float(b) + 0.5 * s, float(s))
-        raise CaseError(f"{where}: give num or step")
+        return _parse_table_range(where, value)
     raise CaseError(f"{where} must be a number, a list of numbers or {{start, stop, num}}, "
-                    f"got {value!r}")
+                    f"got {_brief(value)}")
+
+
+def _parse_table_range(where, value):
+    allowed = {"start", "stop", "num", "step"}
+    extra = set(value) - allowed
+    if extra:
+        k = sorted(map(str, extra))[0]
+        raise CaseError(f"{where}: unknown key {_brief(k)}{suggest(k, allowed)}; valid keys: "
+                        f"start, stop, num (or step)")
+    for k in ("start", "stop"):
+        if k not in value:
+            raise CaseError(f"{where}: missing {k!r} (a range is {{start, stop, num}})")
+    a, b = value["start"], value["stop"]
+    if not all(_number(x) and math.isfinite(x) for x in (a, b)):
+        raise CaseError(f"{where}: start and stop must be finite numbers, got start = "
+                        f"{_brief(a)}, stop = {_brief(b)}")
+    if "num" in value and "step" in value:
+        raise CaseError(f"{where}: give num or step, not both")
+    if "num" in value:
+        n = value["num"]
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise CaseError(f"{where}: num must be an integer >= 1, got {_brief(n)}")
+        if n > MAX_VALUES:
+            raise CaseError(f"{where}: num = {n} is more than the limit of {MAX_VALUES} values")
+        return np.linspace(float(a), float(b), n)
+    if "step" in value:
+        s = value["step"]
+        if not _number(s) or not math.isfinite(s) or s <= 0:
+            raise CaseError(f"{where}: step must be a positive finite number, got {_brief(s)}")
+        count = (float(b) - float(a)) / float(s) + 1
+        if count > MAX_VALUES:
+            raise CaseError(f"{where}: start {a:g} to stop {b:g} by step {s:g} gives "
+                            f"{count:.3g} values, more than the limit of {MAX_VALUES}")
+        return np.arange(float(a), float(b) + 0.5 * s, float(s))
+    raise CaseError(f"{where}: give num or step")
 
 
 def _merge(base: dict, top: dict) -> dict:
@@ -256,14 +296,56 @@ def _merge(base: dict, top: dict) -> dict:
     return out
 
 
-def read_toml(path: Path, seen=()) -> dict:
+#: limits of what a case file may ask for (a larger value is a typo, not a request)
+MAX_INCLUDE_DEPTH = 32
+MAX_INCLUDE_FILES = 256
+MAX_FILE_BYTES = 4_000_000
+MAX_STRING = 4096
+MAX_VALUES = 100_000  # values of one list or range
+
+
+def read_text_file(path: Path, what: str = "case file", exc=None) -> str:
+    """The text of ``path`` (UTF-8, a byte-order mark accepted), or one clear error."""
+    exc = exc or CaseError
+    path = Path(path)
     if not path.exists():
-        raise CaseError(f"case file not found: {path}")
+        raise exc(f"{what} not found: {path}")
+    if path.is_dir():
+        raise exc(f"{what} {path} is a folder, not a file")
     try:
-        with open(path, "rb") as fh:
-            raw = tomllib.load(fh)
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise exc(f"{what} {path} is {size} bytes, more than the limit of "
+                      f"{MAX_FILE_BYTES} for a {what}")
+        data = path.read_bytes()
+    except OSError as e:
+        raise exc(f"cannot read {what} {path}: {e.strerror or e}") from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise exc(f"{what} {path}, line {line}: not UTF-8 text (byte 0x{data[e.start]:02x} at "
+                  f"offset {e.start}); save it as UTF-8") from None
+
+
+def _load_toml(path: Path) -> dict:
+    text = read_text_file(path)
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise CaseError(f"{path}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise CaseError(f"{path}: not valid TOML: nested too deeply") from None
+
+
+def read_toml(path: Path, seen=(), _cache=None) -> dict:
+    """The case file ``path`` with its includes merged (each file read once)."""
+    path = Path(path)
+    cache = {} if _cache is None else _cache
+    if len(seen) > MAX_INCLUDE_DEPTH:
+        raise CaseError(f"{path}: includes nested more than {MAX_INCLUDE_DEPTH} deep "
+                        f"(through {seen[0]})")
+    raw = _load_toml(path)
     inc = raw.pop("include", [])
     if isinstance(inc, str):
         inc = [inc]
@@ -271,19 +353,27 @@ def read_toml(path: Path, seen=()) -> dict:
         raise CaseError(f"{path}: include must be a file path or a list of paths")
     merged: dict = {}
     for name in inc:
+        if not name.strip():
+            raise CaseError(f"{path}: include {_brief(name)} is empty: give a file name")
         p = (path.parent / name).resolve()
-        if p in seen:
+        if p in seen or p == path.resolve():
             raise CaseError(f"{path}: include cycle through {p}")
         if not p.exists():
             raise CaseError(f"{path}: included file not found: {p}")
-        merged = _merge(merged, read_toml(p, seen + (p,)))
+        if p.is_dir():
+            raise CaseError(f"{path}: include {_brief(name)} is a folder ({p}), not a file")
+        if p not in cache:
+            if len(cache) >= MAX_INCLUDE_FILES:
+                raise CaseError(f"{path}: more than {MAX_INCLUDE_FILES} included files")
+            cache[p] = read_toml(p, seen + (p,), cache)
+        merged = _merge(merged, cache[p])
     return _merge(merged, raw)
 
 
 def parse_override(text: str):
     """Parse ``section.key=value`` (value in TOML syntax) into ``(path, value)``."""
     if "=" not in text:
-        raise CaseError(f"override {text!r} must look like section.key=value")
+        raise CaseError(f"override {_brief(text)} must look like section.key=value")
     k, v = text.split("=", 1)
     k = k.strip()
     try:
@@ -292,11 +382,14 @@ def parse_override(text: str):
         val = v.strip()  # bare string
     parts = k.split(".")
     if not all(parts):
-        raise CaseError(f"override {text!r}: empty key")
+        raise CaseError(f"override {_brief(text)}: empty key")
     return parts, val
 
 
 def apply_override(data: dict, parts, value):
+    if parts[0] == "include":
+        raise CaseError("override include=...: includes are merged when the case file is read; "
+                        "--set cannot add one: write include = [...] in the case file")
     d = data
     for p in parts[:-1]:
         nxt = d.get(p)
@@ -317,9 +410,9 @@ def validate(raw: dict, schemas: dict, src: str = "<case>",
     if kind is None:
         raise CaseError(f"{src}: missing top-level key 'kind'; valid kinds: "
                         f"{', '.join(sorted(SCHEMAS))}")
-    if kind not in SCHEMAS:
-        raise CaseError(f"{src}: kind = {kind!r} is not valid{suggest(str(kind), SCHEMAS)}; "
-                        f"valid kinds: {', '.join(sorted(SCHEMAS))}")
+    if not isinstance(kind, str) or kind not in SCHEMAS:
+        raise CaseError(f"{src}: kind = {_brief(kind)} is not valid"
+                        f"{suggest(str(kind), SCHEMAS)}; valid kinds: {', '.join(sorted(SCHEMAS))}")
     schema = SCHEMAS[kind]
     data: dict = {}
     for key, value in raw.items():
@@ -329,16 +422,18 @@ def validate(raw: dict, schemas: dict, src: str = "<case>",
             continue
         if key not in schema:
             valid = sorted(set(TOP) | set(schema))
-            raise CaseError(f"{src}: unknown key {key!r}{suggest(key, valid)}; valid top-level "
-                            f"keys and sections for kind {kind!r}: {', '.join(valid)}")
+            raise CaseError(f"{src}: unknown key {_brief(key)}{suggest(key, valid)}; valid "
+                            f"top-level keys and sections for kind {_brief(kind)}: "
+                            f"{', '.join(valid)}")
         if not isinstance(value, dict):
-            raise CaseError(f"{src}: {key!r} must be a section [{key}], got {value!r}")
+            raise CaseError(f"{src}: {_brief(key)} must be a section [{key}], got "
+                            f"{_brief(value)}")
     for sec, keys in schema.items():
         given = raw.get(sec, {})
         out = {}
         for k, v in given.items():
             if k not in keys:
-                raise CaseError(f"{src}: unknown key {k!r} in [{sec}]{suggest(k, keys)}; "
+                raise CaseError(f"{src}: unknown key {_brief(k)} in [{sec}]{suggest(k, keys)}; "
                                 f"valid keys: {', '.join(sorted(keys))}")
             if v is None:
                 continue
@@ -346,7 +441,7 @@ def validate(raw: dict, schemas: dict, src: str = "<case>",
         for k, spec in keys.items():
             if k not in out:
                 if spec.required:
-                    raise CaseError(f"{src}: missing required key {k!r} in [{sec}]")
+                    raise CaseError(f"{src}: missing required key {_brief(k)} in [{sec}]")
                 out[k] = spec.default
         data[sec] = out
     return kind, data

@@ -61,6 +61,9 @@ def sweep_points(case: Case):
     sec = case.section("sweep")
     base_path = Path(sec["base"])
     base = read_toml(base_path)
+    if base.get("kind") == "sweep":
+        raise CaseError(f"{case.path}: [sweep] base {base_path} is itself a sweep; the base of "
+                        "a sweep is a case of another kind")
     names = list(sec["axes"])
     if sec["mode"] == "grid":
         combos = list(itertools.product(*[sec["axes"][k] for k in names]))
@@ -76,12 +79,41 @@ def sweep_points(case: Case):
     return out
 
 
-def point_hash(raw) -> str:
-    """Hash of a point's resolved case (output-only settings excluded)."""
+def point_hash(raw, base_dir=None) -> str:
+    """Hash of a point's resolved case (output-only settings excluded) and of the
+    contents of every file it names (data, meshes, start files; paths relative to
+    ``base_dir``), so that a changed data file makes a new point."""
     d = copy.deepcopy(raw)
     for k in ("name", "output_dir", "description"):
         d.pop(k, None)
-    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    digests = _file_digests(d, Path(base_dir) if base_dir is not None else None)
+    text = json.dumps([d, digests], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _file_digests(value, base_dir, out=None) -> dict:
+    """``{path string: sha256 of the file}`` of the strings in ``value`` that name files."""
+    out = {} if out is None else out
+    if isinstance(value, dict):
+        for v in value.values():
+            _file_digests(v, base_dir, out)
+    elif isinstance(value, list):
+        for v in value:
+            _file_digests(v, base_dir, out)
+    elif isinstance(value, str) and value and len(value) < 4096 and value not in out:
+        p = Path(value)
+        if not p.is_absolute() and base_dir is not None:
+            p = base_dir / p
+        try:
+            if p.is_file():
+                h = hashlib.sha256()
+                with open(p, "rb") as fh:
+                    for block in iter(lambda: fh.read(1 << 20), b""):
+                        h.update(block)
+                out[value] = h.hexdigest()
+        except OSError:
+            pass
+    return out
 
 
 def flatten_summary(summary, prefix=""):
@@ -112,56 +144,193 @@ def _upgrade_row(row: dict) -> dict:
 
 def _execute(jobs, base_path, scheduler, workers, run_point):
     """Run ``jobs`` and yield ``(index, axis values, hash, row)`` as they finish: on a
-    Dask scheduler, in a local process pool, or in this process (one worker)."""
+    Dask scheduler, in local worker processes, or in this process (one worker)."""
     if not jobs:
         return
     if scheduler:
-        from dask.distributed import Client, as_completed
-
-        with Client(scheduler) as client:
-            futs = {client.submit(run_point, raw, base_path, folder, pure=False): (i, vals, h)
-                    for i, vals, raw, h, folder in jobs}
-            for fut in as_completed(futs):
-                yield (*futs[fut][:2], futs[fut][2], fut.result())
+        yield from _on_dask(jobs, base_path, scheduler, run_point)
         return
     if workers <= 1:
         for i, vals, raw, h, folder in jobs:
             yield i, vals, h, run_point(raw, base_path, folder)
         return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    for (i, vals, _, h, _), row in _local_pool(jobs, base_path, workers, run_point):
+        yield i, vals, h, row
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = {ex.submit(run_point, raw, base_path, folder): (i, vals, h)
+
+def _on_dask(jobs, base_path, scheduler, run_point):
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:
+        raise CaseError("--scheduler needs dask.distributed: pip install 'pft_fem[dask]'") \
+            from None
+    try:
+        client = Client(scheduler, timeout=10)
+    except (OSError, TimeoutError, ValueError, TypeError) as e:
+        msg = str(e).split("\n")[0][:200]
+        raise CaseError(f"cannot reach the Dask scheduler at {scheduler!r}: {msg}") from None
+    with client:
+        futs = {client.submit(run_point, raw, base_path, folder, pure=False): (i, vals, h)
                 for i, vals, raw, h, folder in jobs}
         for fut in as_completed(futs):
-            yield (*futs[fut][:2], futs[fut][2], fut.result())
+            i, vals, h = futs[fut]
+            try:
+                row = fut.result()
+            except Exception as e:  # the worker died or lost the task: the point failed
+                row = {"status": "failed", "error": f"{type(e).__name__}: {e}"}
+            yield i, vals, h, row
+
+
+def _die_with_parent(parent: int):
+    """End this worker process when the sweep's process ends (even by SIGKILL)."""
+    import signal
+    import sys
+    import threading
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+    def watch():
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(0.5)
+
+    threading.Thread(target=watch, daemon=True).start()
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _worker(conn, run_point, parent):
+    """A local worker process: runs the points it is sent until told to stop."""
+    _die_with_parent(parent)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        key, args = msg
+        try:
+            row = run_point(*args)
+        except BaseException as e:  # noqa: BLE001 - the row says what happened
+            row = {"status": "failed", "error": f"{type(e).__name__}: {e}"}
+        conn.send((key, row))
+
+
+def _local_pool(jobs, base_path, workers, run_point):
+    """Yield ``(job, row)`` from ``workers`` processes; a point whose process dies
+    (killed, out of memory) is a failed point and a new process takes the next one."""
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")
+    pending = list(enumerate(jobs))
+    busy = {}  # connection -> (process, (key, job))
+
+    def start():
+        a, b = ctx.Pipe()
+        proc = ctx.Process(target=_worker, args=(b, run_point, os.getpid()), daemon=True)
+        proc.start()
+        b.close()
+        return proc, a
+
+    def give(proc, conn):
+        key, job = pending.pop(0)
+        _, _, raw, _, folder = job
+        conn.send((key, (raw, base_path, folder)))
+        busy[conn] = (proc, (key, job))
+
+    try:
+        for _ in range(min(workers, len(pending))):
+            give(*start())
+        while busy:
+            ready = wait(list(busy) + [p.sentinel for p, _ in busy.values()])
+            for conn in list(busy):
+                proc, (key, job) = busy[conn]
+                got = None
+                if conn in ready or proc.sentinel in ready:
+                    try:
+                        got = conn.recv() if conn.poll() else None
+                    except (EOFError, OSError):
+                        got = None
+                    if got is None and proc.is_alive():
+                        continue
+                else:
+                    continue
+                del busy[conn]
+                if got is not None:
+                    yield job, got[1]
+                    if pending:
+                        give(proc, conn)
+                    else:
+                        conn.send(None)
+                        conn.close()
+                    continue
+                proc.join()
+                conn.close()
+                yield job, {"status": "failed", "error": "the worker process running this "
+                            f"point died (exit code {proc.exitcode}: killed, or out of memory)"}
+                if pending:
+                    give(*start())
+    finally:
+        for conn, (proc, _) in busy.items():
+            proc.kill()
+            conn.close()
+
+
+def _read_cached(res_file: Path):
+    """The cached row of a finished point, or None (missing, unreadable or not a row:
+    the point is computed again)."""
+    try:
+        row = json.loads(res_file.read_text())
+    except (OSError, ValueError):
+        return None
+    return _upgrade_row(row) if isinstance(row, dict) else None
+
+
+def _jobs(case, points, out, retry_failed):
+    base_dir = Path(case.section("sweep")["base"]).parent
+    jobs, rows = [], [None] * len(points)
+    for i, (vals, raw) in enumerate(points):
+        h = point_hash(raw, base_dir)
+        folder = out / "points" / h
+        row = _read_cached(folder / "result.json")
+        if row is not None and (row.get("status") == "ok" or not retry_failed):
+            rows[i] = (vals, h, row)
+            continue
+        jobs.append((i, vals, raw, h, str(folder)))
+    return jobs, rows
+
+
+def _write_table(path, sec, rows):
+    """``sweep.csv``: one row per finished point (rewritten whole as points finish)."""
+    done = [(i, r) for i, r in enumerate(rows) if r is not None]
+    axes = list(sec["axes"])
+    outputs = sec["outputs"] or sorted({k for _, (_, _, r) in done for k, v in r.items()
+                                        if isinstance(v, float)})
+    header = ["point", "hash", *axes, "status", *outputs, "error"]
+    table = [[i, h, *[vals[a] for a in axes], row.get("status", "?"),
+              *[row.get(o, math.nan) for o in outputs], row.get("error", "")]
+             for i, (vals, h, row) in done]
+    return write_csv(path, header, table), outputs
 
 
 def run_sweep(case: Case, out: Path, context: RunContext) -> RunResult:
     """Run (or resume) a sweep case; ``context.run_point`` runs one point."""
     progress = context.progress
-    scheduler, workers = context.scheduler, context.workers
-
     sec = case.section("sweep")
     out = Path(out)
     (out / "points").mkdir(parents=True, exist_ok=True)
     points = sweep_points(case)
-    base_path = str(Path(sec["base"]))
-    jobs, rows = [], [None] * len(points)
-    cached = 0
-    for i, (vals, raw) in enumerate(points):
-        h = point_hash(raw)
-        folder = out / "points" / h
-        res_file = folder / "result.json"
-        if res_file.exists():
-            row = _upgrade_row(json.loads(res_file.read_text()))
-            if row.get("status") == "ok" or not sec["retry_failed"]:
-                rows[i] = (vals, h, row)
-                cached += 1
-                continue
-        jobs.append((i, vals, raw, h, str(folder)))
-    total = len(points)
+    jobs, rows = _jobs(case, points, out, sec["retry_failed"])
+    total, cached = len(points), len(points) - len(jobs)
     done = cached
     failed = sum(1 for r in rows if r is not None and r[2].get("status") != "ok")
     t0 = time.perf_counter()
@@ -174,35 +343,37 @@ def run_sweep(case: Case, out: Path, context: RunContext) -> RunResult:
             progress(done, total, f"failed={failed} eta={eta:.0f}s" if ran else f"failed={failed}")
 
     tick()
-    scheduler = scheduler or sec["scheduler"] or None
-    nw = min(workers or sec["workers"] or os.cpu_count() or 1, max(len(jobs), 1))
-    for i, vals, h, row in _execute(jobs, base_path, scheduler, nw, context.run_point):
+    scheduler = context.scheduler or sec["scheduler"] or None
+    nw = min(context.workers or sec["workers"] or os.cpu_count() or 1, max(len(jobs), 1))
+    _write_table(out / "sweep.csv", sec, rows)
+    for i, vals, h, row in _execute(jobs, str(Path(sec["base"])), scheduler, nw,
+                                    context.run_point):
         rows[i] = (vals, h, row)
         done += 1
         failed += row.get("status") != "ok"
+        _write_table(out / "sweep.csv", sec, rows)
         tick()
     wall = time.perf_counter() - t0
+    return _result(case, out, sec, rows, cached, len(jobs), wall, scheduler)
+
+
+def _result(case, out, sec, rows, cached, ran, wall, scheduler):
+    csv_path, outputs = _write_table(out / "sweep.csv", sec, rows)
+    files = [csv_path]
     axes = list(sec["axes"])
-    outputs = sec["outputs"] or sorted({k for _, _, r in rows for k, v in r.items()
-                                        if isinstance(v, float)})
-    header = ["point", "hash", *axes, "status", *outputs, "error"]
-    table = []
-    for i, (vals, h, row) in enumerate(rows):
-        table.append([i, h, *[vals[a] for a in axes], row.get("status", "?"),
-                      *[row.get(o, math.nan) for o in outputs], row.get("error", "")])
-    files = [write_csv(out / "sweep.csv", header, table)]
     px = sec["plot_x"] or axes[0]
     py = sec["plot_y"] or outputs
     png = _plot(out / "sweep.png", axes, px, py, rows, case.data.get("name", ""))
     if png:
         files.append(png)
+    total = len(rows)
     nf = sum(1 for _, _, r in rows if r.get("status") != "ok")
-    lines = [f"sweep: {total} points ({cached} cached, {len(jobs)} run, {nf} failed) in "
+    lines = [f"sweep: {total} points ({cached} cached, {ran} run, {nf} failed) in "
              f"{wall:.1f} s on {'Dask at ' + scheduler if scheduler else 'local processes'}"]
     for _, _, r in rows:
         if r.get("status") != "ok":
-            lines.append(f"  failed: {r.get('error', '')[:200]}")
-    summary = {"points": total, "cached": cached, "run": len(jobs), "failed": nf,
+            lines.append(f"  failed: {str(r.get('error', ''))[:200]}")
+    summary = {"points": total, "cached": cached, "run": ran, "failed": nf,
                "wall_seconds": wall}
     return RunResult("sweep", out, files, lines, summary, rows)
 

@@ -44,8 +44,9 @@ def check(case: Case, context: RunContext | None = None):
             if n is not None and len(v) != n:
                 raise CaseError(f"{case.path}: [sweep] mode 'list' needs axes of equal length")
             n = len(v)
-    if not isinstance(sec["outputs"], list):
-        raise CaseError(f"{case.path}: [sweep] outputs must be a list of names")
+    for key in ("outputs", "plot_y"):
+        if not isinstance(sec[key], list) or not all(isinstance(x, str) for x in sec[key]):
+            raise CaseError(f"{case.path}: [sweep] {key} must be a list of names")
     if sec["plot_x"] and sec["plot_x"] not in axes:
         raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
                         f"{suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
