@@ -48,8 +48,8 @@ from scipy.optimize import least_squares
 from .params import Material, ParameterError, angle_from_slope, slope_from_angle
 from .steady.stability import delta_stop, first_integral, h_start
 
-__all__ = ["DataError", "Dataset", "load_dataset", "calibrate", "CalibrationResult",
-           "dataset_residuals", "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS"]
+__all__ = ["DataError", "Dataset", "load_dataset", "read_csv_rows", "calibrate",
+           "CalibrationResult", "dataset_residuals", "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS"]
 
 PARAMETERS = tuple(Material.specs())
 #: the search interval of each parameter, declared with the parameter (:mod:`pft_fem.params`)
@@ -99,11 +99,51 @@ def _parse_float(path, line, col, text, allow_empty):
     return v
 
 
+MAX_CSV_BYTES = 50_000_000
+
+
+def read_csv_rows(path) -> list:
+    """``[(line number, fields)]`` of the non-empty, non-comment lines of a CSV file
+    (UTF-8, a byte-order mark accepted); a :class:`DataError` naming the file, and
+    the line where it can, for anything unreadable.  The header (the first row) must
+    name each column once."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"data file not found: {path}")
+    if path.is_dir():
+        raise DataError(f"data file {path} is a folder, not a file")
+    try:
+        if path.stat().st_size > MAX_CSV_BYTES:
+            raise DataError(f"data file {path} is larger than {MAX_CSV_BYTES} bytes")
+        data = path.read_bytes()
+    except OSError as e:
+        raise DataError(f"cannot read data file {path}: {e.strerror or e}") from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise DataError(f"{path}, line {line}: not UTF-8 text (byte 0x{data[e.start]:02x}); "
+                        "save it as UTF-8") from None
+    reader = csv.reader(text.splitlines())
+    rows = []
+    try:
+        for i, r in enumerate(reader):
+            if r and not r[0].lstrip().startswith("#") and any(x.strip() for x in r):
+                rows.append((i + 1, r))
+    except csv.Error as e:
+        raise DataError(f"{path}, line {reader.line_num}: not a valid CSV line ({e})") from None
+    if rows:
+        header = [h.strip() for h in rows[0][1]]
+        dup = sorted({h for h in header if header.count(h) > 1})
+        if dup:
+            raise DataError(f"{path}, line {rows[0][0]}: column {dup[0]!r} appears more than "
+                            "once in the header")
+    return rows
+
+
 def _read_rows(path: Path, kind: str):
     """Header and data rows of a measurement CSV, with their line numbers."""
-    with open(path, newline="") as fh:
-        rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh))
-                if r and not r[0].lstrip().startswith("#") and any(x.strip() for x in r)]
+    rows = read_csv_rows(path)
     if not rows:
         raise DataError(f"{path}: no header line")
     hline, header = rows[0]
@@ -154,8 +194,16 @@ def _slopes(path, cols, lines):
         if bad.size:
             raise DataError(f"{path}, line {lines[bad[0]]}, column 'angle_deg': {a[bad[0]]:g} is "
                             "out of range (0, 90)")
-        cols.pop("slope", None)
-        return np.atleast_1d(slope_from_angle(a)), "angle_deg"
+        slope = np.atleast_1d(slope_from_angle(a))
+        given = cols.pop("slope", None)
+        if given is not None:
+            bad = np.nonzero(~np.isclose(given, slope, rtol=1e-4, atol=0.0))[0]
+            if bad.size:
+                i = bad[0]
+                raise DataError(f"{path}, line {lines[i]}: columns 'angle_deg' ({a[i]:g} deg, "
+                                f"slope {slope[i]:.6g}) and 'slope' ({given[i]:g}) contradict "
+                                "each other; give one of them")
+        return slope, "angle_deg"
     slope = cols.pop("slope")
     bad = np.nonzero(slope <= 0)[0]
     if bad.size:
@@ -201,8 +249,6 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
     if kind not in DATA_KINDS:
         raise DataError(f"{path}: unknown data kind {kind!r}; valid kinds: "
                         f"{', '.join(DATA_KINDS)}")
-    if not path.exists():
-        raise DataError(f"data file not found: {path}")
     header, rows = _read_rows(path, kind)
     cols, lines = _columns(path, kind, header, rows)
     slope, scol = _slopes(path, cols, lines)
@@ -211,6 +257,8 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
         for name in ("h_stop", "h_start"):
             if name not in cols:
                 cols[name] = np.full(len(slope), np.nan)
+        if not (np.any(np.isfinite(cols["h_stop"])) or np.any(np.isfinite(cols["h_start"]))):
+            raise DataError(f"{path}: every h_stop and h_start is empty: no depth to fit")
     return Dataset(kind, slope, cols, str(path), lines)
 
 

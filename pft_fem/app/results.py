@@ -63,17 +63,19 @@ def write_csv(path, header, rows):
 
 
 def read_numeric_csv(path):
-    """Read a CSV with a header into a dict of float arrays."""
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
+    """Read a CSV with a header into a dict of float arrays (empty or non-numeric
+    entries are NaN); unreadable files raise a :class:`~pft_fem.calibration.DataError`."""
+    from ..calibration import DataError, read_csv_rows
+
+    rows = [r for _, r in read_csv_rows(path)]
+    if not rows:
+        raise DataError(f"{path}: no header line")
     head = [h.strip() for h in rows[0]]
     cols = {h: [] for h in head}
     for r in rows[1:]:
-        if not r:
-            continue
-        for h, x in zip(head, r, strict=False):
+        for i, h in enumerate(head):
             try:
-                cols[h].append(float(x))
+                cols[h].append(float(r[i]) if i < len(r) else math.nan)
             except ValueError:
                 cols[h].append(math.nan)
     return {h: np.asarray(v) for h, v in cols.items()}

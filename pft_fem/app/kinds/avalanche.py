@@ -64,6 +64,7 @@ from ...avalanche.stepper import SolverStop, TimeStepper
 from ...io import atomic_write
 from ...params import ParameterError, StepperOptions, angle_from_slope
 from ...steady.stability import first_integral
+from ..flowing import check_flowing_slope
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, one_of, section_from, slope_of
 
@@ -134,13 +135,72 @@ def _options(case: Case, cls, section, exclude=()):
         raise CaseError(f"{case.path}: [{section}] {e}") from None
 
 
+#: limits of what an avalanche case may ask for (more cannot finish in reasonable time)
+MAX_CELLS = 2_000_000
+MAX_STEPS = 10_000_000
+MAX_OUTPUTS = 100_000
+
+
+def refuse_soft_law(case: Case):
+    """Kinds whose velocity is the rigid-grain column integral cannot apply Eq. 19."""
+    if case.section("fluid_law").get("kind", "rigid") != "rigid":
+        raise CaseError(f"{case.path}: [fluid_law] kind = 'soft' cannot be applied by a "
+                        f"{case.kind} case: its column velocity integrates the rigid-grain law "
+                        "(Eq. 26); remove the [fluid_law] section (or set kind = 'rigid')")
+
+
+def _check_sizes(case: Case):
+    a, t, o = case.section("avalanche"), case.section("time"), case.section("output")
+    if not a["mesh"]:
+        cells = a["Nx"] * a["Nz"] * a["degree"] ** 2
+        if cells > MAX_CELLS:
+            raise CaseError(f"{case.path}: [avalanche] Nx = {a['Nx']}, Nz = {a['Nz']}, degree = "
+                            f"{a['degree']} give {cells:.3g} unknowns per field, more than the "
+                            f"limit of {MAX_CELLS:.3g}")
+    opts = _options(case, StepperOptions, "time", exclude=("t_end",))
+    if opts.dt > opts.dt_max:
+        raise CaseError(f"{case.path}: [time] dt = {opts.dt:g} exceeds dt_max = "
+                        f"{opts.dt_max:g}: need dt_min <= dt <= dt_max")
+    if t["t_end"] / opts.dt_max > MAX_STEPS:
+        raise CaseError(f"{case.path}: [time] t_end = {t['t_end']:g} with dt_max = "
+                        f"{opts.dt_max:g} needs more than {MAX_STEPS:.3g} steps")
+    if t["t_end"] / o["interval"] > MAX_OUTPUTS:
+        raise CaseError(f"{case.path}: [output] interval = {o['interval']:g} gives "
+                        f"{t['t_end'] / o['interval']:.3g} outputs to t_end = {t['t_end']:g}, "
+                        f"more than the limit of {MAX_OUTPUTS}")
+
+
+def _check_depth(case: Case, slope):
+    """The deepest column (bed plus bump) must have a steady profile of bounded size."""
+    from ...steady.problem import MAX_ELEMENTS, default_elements
+
+    b, bump = case.section("bed"), case.section("bump")
+    if b["thickness"] is None and b["thickness_over_h_stop"] is None:
+        return
+    sc = case.scales()
+    hs, _ = first_integral(slope, case.material(), sc).fold()
+    key, h_bed = (("thickness", b["thickness"]) if b["thickness"] is not None
+                  else ("thickness_over_h_stop", b["thickness_over_h_stop"] * hs))
+    deepest = h_bed + bump["height"]
+    if math.isfinite(deepest) and default_elements(deepest, 2, sc.l_over_d) > MAX_ELEMENTS:
+        raise CaseError(f"{case.path}: [bed] {key} = {b[key]:g} gives columns {deepest:.4g} "
+                        f"grains deep (with the bump), too deep for the initial steady profiles "
+                        f"(about {MAX_ELEMENTS * 0.06 * sc.l_over_d:.4g} at most)")
+
+
 def check(case: Case):
-    slope_of(case, "avalanche")
+    refuse_soft_law(case)
+    slope = slope_of(case, "avalanche")
     one_of(case, "bed", "thickness", "thickness_over_h_stop", required=False)
-    _options(case, StepperOptions, "time", exclude=("t_end",))
+    _check_sizes(case)
     _options(case, Bump, "bump")
     _options(case, WaveOptions, "wave")
     _options(case, FrameOptions, "frame")
+    _check_depth(case, slope)
+    if case.section("initial")["rho"] == "profile":
+        a = case.section("avalanche")
+        key = "slope" if a.get("slope") is not None else "angle_deg"
+        check_flowing_slope(case, f"[avalanche] {key}", slope)
 
 
 def _mesh(case: Case):
@@ -207,17 +267,73 @@ def _assemble_run(case: Case, out: Path, context: RunContext):
                  ProfileRecorder(out / "profiles.npz"), FinalState(out / "final_state.npz"),
                  Checkpointer(out / "checkpoint.npz", case.section("checkpoint")["every"],
                               {"case_hash": h})]
-    run = AvalancheRun(prob, stepper, tracker, case.section("time")["t_end"], o["interval"],
-                       observers, context.progress, w["stop_when_stationary"])
+    run = _Run(prob, stepper, tracker, case.section("time")["t_end"], o["interval"],
+               observers, context.progress, w["stop_when_stationary"])
     ck = Checkpoint(out / "checkpoint.npz")
     if context.resume and ck.exists():
-        data, extra = ck.load()
+        data, extra = _load_checkpoint(ck, out)
         if extra.get("case_hash") != h:
             raise CaseError(f"{ck.path}: the checkpoint belongs to a different case "
-                            f"(hash {extra.get('case_hash')} != {h}); remove it or run without "
-                            "--resume")
-        run.resume(data, extra)
+                            f"(hash {extra.get('case_hash')} != {h}); run with --overwrite to "
+                            "start again")
+        try:
+            run.resume(data, extra)
+        except (KeyError, ValueError, TypeError, IndexError) as e:
+            raise _unreadable(ck.path, f"{type(e).__name__}: {e}") from None
     return run, info, ck
+
+
+def _unreadable(path, why):
+    return CaseError(f"the checkpoint {path} is unreadable ({why}); run with --overwrite to "
+                     "start again (or without --resume into another folder)")
+
+
+def _load_checkpoint(ck, out: Path):
+    """The checkpoint's arrays and metadata, and a readable ``profiles.npz``; or a
+    clear error naming the file."""
+    import zipfile
+
+    try:
+        data, extra = ck.load()
+        if not isinstance(extra, dict) or "tracker" not in extra or "nhist" not in data:
+            raise KeyError("its metadata are incomplete")
+        bad = [k for k, v in data.items() if np.issubdtype(v.dtype, np.number)
+               and not np.all(np.isfinite(v))]
+        if bad:
+            raise ValueError(f"{bad[0]} holds NaN or infinite values")
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as e:
+        raise _unreadable(ck.path, f"{type(e).__name__}: {e}") from None
+    prof = out / "profiles.npz"
+    if prof.exists():
+        try:
+            with np.load(prof) as z:
+                for k in z.files:
+                    z[k]
+        except (OSError, EOFError, zipfile.BadZipFile, ValueError) as e:
+            raise CaseError(f"{prof} is unreadable ({type(e).__name__}: {e}); run with "
+                            "--overwrite to start again") from None
+    return data, extra
+
+
+class _Run(AvalancheRun):
+    """An avalanche run whose checkpoints also keep the last step taken, so that a run
+    resumed from its last checkpoint reports the ``last_dt`` of the uninterrupted one."""
+
+    _saved_dt = None
+
+    def checkpoint_state(self):
+        return {**super().checkpoint_state(), "last_dt": self.outcome.last_dt}
+
+    def resume(self, data, extra):
+        super().resume(data, extra)
+        self._saved_dt = extra.get("last_dt")
+
+    def run(self):
+        n0 = self.stepper.nstep
+        outcome = super().run()
+        if self._saved_dt is not None and self.stepper.nstep == n0:
+            outcome.last_dt = float(self._saved_dt)
+        return outcome
 
 
 def _plots(case, run, out, files):
@@ -256,7 +372,12 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
                        wall, outcome.last_dt, outcome.resumed_from)
     files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
     if case.section("output")["plots"]:
-        _plots(case, run_, out, files)
+        try:
+            _plots(case, run_, out, files)
+        except Exception as e:
+            if outcome.error is None:
+                raise
+            outcome.log.append(f"plots skipped after the solver stopped: {e}")
     with atomic_write(out / "run.log", "w") as fh:
         fh.write("\n".join(outcome.log) + ("\n" if outcome.log else ""))
     lines = _summary_lines(summary)

@@ -10,6 +10,7 @@ import numpy as np
 
 from ...params import angle_from_slope, slope_from_angle
 from ...steady.chute import FlowRule, flow_rule
+from ..flowing import check_flowing_slope
 from ..results import RunContext, RunResult, write_csv
 from ..schema import COMMON, Case, CaseError, Key, _convert, one_of, slopes_of, suggest
 
@@ -34,8 +35,16 @@ SECTIONS = {
 
 
 def check(case: Case):
-    slopes_of(case, "flow_rule")
-    one_of(case, "flow_rule", "profiles_angle_deg", "profiles_slope", required=False)
+    slopes = slopes_of(case, "flow_rule")
+    sec = case.section("flow_rule")
+    key = "slopes" if sec.get("slopes") is not None else "angles_deg"
+    for s in slopes:
+        check_flowing_slope(case, f"[flow_rule] {key}: slope", float(s))
+    pname, pval = one_of(case, "flow_rule", "profiles_angle_deg", "profiles_slope",
+                         required=False)
+    if pname is not None:
+        s_prof = slope_from_angle(pval) if pname == "profiles_angle_deg" else float(pval)
+        check_flowing_slope(case, f"[flow_rule] {pname}: slope", s_prof)
     hs = case.section("flow_rule").get("h_over_h_stop")
     if hs is None:
         raise CaseError(f"{case.path}: [flow_rule] needs h_over_h_stop")

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ...calibration import DataError
 from ...params import angle_from_slope
 from ...steady.stability import delta_start, delta_stop, h_start
 from ..results import RunContext, RunResult, read_numeric_csv, write_csv
-from ..schema import Case, Key, slopes_of
+from ..schema import Case, CaseError, Key, slopes_of
 
 KIND = "stability"
 SECTIONS = {
@@ -27,6 +28,24 @@ SECTIONS = {
 
 def check(case: Case):
     slopes_of(case, "stability")
+    if case.section("fluid_law").get("kind", "rigid") != "rigid":
+        raise CaseError(f"{case.path}: [fluid_law] kind = 'soft' has no effect on a stability "
+                        "diagram (h_stop and h_start do not depend on the fluid law); remove "
+                        "the [fluid_law] section")
+    if case.section("stability")["data"]:
+        _overlay(case.section("stability")["data"])
+
+
+def _overlay(path):
+    """Measurements to overlay: ``angle_deg`` (or ``slope``) and ``h_stop``/``h_start``."""
+    data = read_numeric_csv(path)
+    if "angle_deg" not in data and "slope" in data:
+        with np.errstate(all="ignore"):
+            data["angle_deg"] = angle_from_slope(data["slope"])
+    if "angle_deg" not in data:
+        raise DataError(f"{path}: the data to overlay need a column 'angle_deg' or 'slope' "
+                        f"(columns found: {', '.join(data)})")
+    return data
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:
@@ -51,8 +70,10 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
              f"({angle_from_slope(delta_stop(m)):.3f} deg), delta_start = {delta_start(m):.6g} "
              f"({angle_from_slope(delta_start(m)):.3f} deg)"]
     nchk = sec["check_continuation"]
-    if nchk:
-        fin = np.nonzero(np.isfinite(hs))[0]
+    fin = np.nonzero(np.isfinite(hs))[0]
+    if nchk and not fin.size:
+        lines.append("  FEM fold not checked: every angle is below delta_stop (h_stop = inf)")
+    elif nchk:
         pick = fin[np.unique(np.linspace(0, len(fin) - 1, min(nchk, len(fin))).round().astype(int))]
         fem = [h_stop(slopes[i], m, sc, method="continuation", n_elements=sec["n_elements"])
                for i in pick]
@@ -65,9 +86,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         extra = (angles[pick], np.array(fem))
         lines.append(f"  FEM fold vs quadrature at {len(pick)} angles: max relative difference "
                      f"{float(np.max(rel)):.2e}")
-    data = read_numeric_csv(sec["data"]) if sec["data"] else None
-    if data is not None and "angle_deg" not in data and "slope" in data:
-        data["angle_deg"] = angle_from_slope(data["slope"])
+    data = _overlay(sec["data"]) if sec["data"] else None
     files.append(plots.plot_stability(angles, hs, hst, out / "stability.png", data=data,
                                       extra=extra, title=case.data.get("name", "")))
     for i in np.unique(np.linspace(0, len(slopes) - 1, min(6, len(slopes))).round().astype(int)):

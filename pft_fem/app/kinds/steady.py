@@ -6,9 +6,11 @@ import math
 from pathlib import Path
 
 from ...params import angle_from_slope
+from ...steady.problem import MAX_ELEMENTS, default_elements
 from ...steady.stability import NoFlowError, delta_stop, first_integral, h_start
+from ..flowing import check_flowing_slope
 from ..results import RunContext, RunResult, write_csv
-from ..schema import Case, Key, one_of, slope_of
+from ..schema import Case, CaseError, Key, one_of, slope_of
 
 KIND = "steady"
 SECTIONS = {
@@ -27,8 +29,23 @@ SECTIONS = {
 
 
 def check(case: Case):
-    slope_of(case, "steady")
+    slope = slope_of(case, "steady")
     one_of(case, "steady", "h", "h_over_h_stop")
+    sec = case.section("steady")
+    key = "slope" if sec.get("slope") is not None else "angle_deg"
+    check_flowing_slope(case, f"[steady] {key}", slope)
+    name, val = one_of(case, "steady", "h", "h_over_h_stop")
+    sc = case.scales()
+    h = float(val) if name == "h" else float(val) * first_integral(slope, case.material(),
+                                                                   sc).fold()[0]
+    if not sec["n_elements"]:
+        n = default_elements(h, sec["degree"], sc.l_over_d)
+        if n > MAX_ELEMENTS:
+            depth = f" (h = {h:.4g} grains)" if name != "h" else ""
+            raise CaseError(f"{case.path}: [steady] {name} = {val:g}{depth} needs "
+                            f"{n} elements at the default resolution, more than the limit of "
+                            f"{MAX_ELEMENTS}: the deepest profile is about "
+                            f"{MAX_ELEMENTS * 0.06 * sc.l_over_d:.4g} grains")
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:

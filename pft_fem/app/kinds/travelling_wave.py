@@ -33,6 +33,7 @@ from ...avalanche.frame import FrameController, FrameOptions
 from ...avalanche.observers import save_npz
 from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import TimeStepper
+from ...io import atomic_write
 from ...nonlinear import ConvergenceError
 from ...params import StepperOptions
 from ...travelling.continuation import continue_family
@@ -94,13 +95,7 @@ def _start_state(case: Case, prob, state0, info, out: Path, log):
     """``(rho, h, speed)`` to start Newton from."""
     tw = case.section("travelling_wave")
     if tw["start"] == "file":
-        with np.load(tw["start_file"]) as z:
-            if "speed" in z.files:
-                return z["rho"], z["h"], float(z["speed"])
-            if tw["start_speed"] is None:
-                raise CaseError(f"{case.path}: {tw['start_file']} holds no speed; give "
-                                "[travelling_wave] start_speed")
-            return z["rho"], z["h"], float(tw["start_speed"])
+        return _start_file(case, prob, tw)
     opts = aval._options(case, StepperOptions, "time", exclude=("t_end",))
     fo = aval._options(case, FrameOptions, "frame")
     if fo.mode == "lab":
@@ -121,6 +116,32 @@ def _start_state(case: Case, prob, state0, info, out: Path, log):
         f"excess mass {snap.excess_mass:.5g}")
     c = snap.front_speed if math.isfinite(snap.front_speed) else stepper.frame_speed
     return stepper.state.rho, stepper.state.h, float(c)
+
+
+def _start_file(case: Case, prob, tw):
+    """``(rho, h, speed)`` of a ``wave.npz`` or ``final_state.npz`` (checked)."""
+    import zipfile
+
+    path = tw["start_file"]
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            rho, h = np.asarray(z["rho"], float), np.asarray(z["h"], float)
+            speed = float(z["speed"]) if "speed" in z.files else tw["start_speed"]
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as e:
+        raise CaseError(f"{case.path}: [travelling_wave] start_file {path} is unreadable "
+                        f"({type(e).__name__}: {e}); it must be a wave.npz or a "
+                        "final_state.npz of a run on the same mesh") from None
+    if speed is None:
+        raise CaseError(f"{case.path}: {path} holds no speed; give [travelling_wave] "
+                        "start_speed")
+    if rho.shape != (prob.ref.N,) or h.shape != (prob.ref.ncol,):
+        raise CaseError(f"{case.path}: [travelling_wave] start_file {path} holds a state of "
+                        f"{rho.size} values and {h.size} columns; this mesh has {prob.ref.N} "
+                        f"and {prob.ref.ncol}")
+    if not (np.all(np.isfinite(rho)) and np.all(np.isfinite(h)) and math.isfinite(speed)):
+        raise CaseError(f"{case.path}: [travelling_wave] start_file {path} holds NaN or "
+                        "infinite values")
+    return rho, h, float(speed)
 
 
 def _on_family(case: Case, prob, info, rho, h, c, log):
@@ -272,7 +293,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     summary["wall_seconds"] = time.perf_counter() - t0
     files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
     files += _plots(case, wave, sp, rows, out)
-    with open(out / "run.log", "w") as fh:
+    with atomic_write(out / "run.log", "w") as fh:
         fh.write("\n".join(log_lines) + "\n")
     files.append(out / "run.log")
     return RunResult(KIND, out, files, _lines(summary, log_lines), summary, (twp, wave, sp))
