@@ -264,7 +264,7 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
 
 # -- the model ---------------------------------------------------------------------
 
-def _model(ds: Dataset, m: Material):
+def _model(ds: Dataset, m: Material, fluid_law=None):
     """Model values (same layout as the data) for one data set."""
     if ds.kind == "stability":
         inv_stop = np.array([1.0 / first_integral(s, m).fold()[0] for s in ds.slope])
@@ -281,7 +281,7 @@ def _model(ds: Dataset, m: Material):
         if not first_integral(s, m).flows:
             out[idx] = 0.0 if key != "static_layer" else 0.0
             continue
-        fr = flow_rule([s], ratios[idx], m, keep_profiles=False)
+        fr = flow_rule([s], ratios[idx], m, keep_profiles=False, fluid_law=fluid_law)
         order = np.argsort(ratios[idx], kind="stable")
         vals = np.empty(len(idx))
         vals[order] = fr[key]
@@ -289,8 +289,10 @@ def _model(ds: Dataset, m: Material):
     return {key: out}
 
 
-def dataset_residuals(ds: Dataset, m: Material):
-    mod = _model(ds, m)
+def dataset_residuals(ds: Dataset, m: Material, fluid_law=None):
+    """``(model - measured) / sigma`` of one data set (``fluid_law``: the soft-grain law
+    of the velocities, None for the rigid one; the depths do not depend on it)."""
+    mod = _model(ds, m, fluid_law)
     if ds.kind == "stability":
         res = []
         for name in ("h_stop", "h_start"):
@@ -326,6 +328,7 @@ class CalibrationResult:
     message: str
     start: Material
     datasets: list = field(default_factory=list, repr=False)
+    fluid_law: object = None
 
     def report(self) -> list[str]:
         lines = [f"calibration: {'converged' if self.success else 'NOT converged'} "
@@ -336,6 +339,9 @@ class CalibrationResult:
             if p in self.undetermined:
                 lines.append(f"  {p:9s} = {self.values[p]:.8g}   NOT DETERMINED by these data "
                              "(near-singular Jacobian)")
+            elif not math.isfinite(self.stderr[p]):
+                lines.append(f"  {p:9s} = {self.values[p]:.8g}   (no error bar: as many "
+                             "residuals as free parameters)")
             else:
                 lines.append(f"  {p:9s} = {self.values[p]:.8g} +/- {self.stderr[p]:.3g}")
         ok = [i for i, p in enumerate(self.free) if p not in self.undetermined]
@@ -351,7 +357,8 @@ class CalibrationResult:
 
 def calibrate(data, free=("A", "delta0"), material: Material | None = None, bounds=None,
               loss: str = "linear", f_scale: float = 1.0, absolute_sigma: bool = False,
-              tol: float = 1e-12, max_nfev: int | None = None) -> CalibrationResult:
+              tol: float = 1e-12, max_nfev: int | None = None,
+              fluid_law=None) -> CalibrationResult:
     """Fit the ``free`` parameters of ``material`` to ``data`` (Datasets).
 
     Parameters
@@ -370,6 +377,12 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     absolute_sigma
         Treat the sigmas as absolute (covariance not rescaled by the residual
         variance).
+    fluid_law
+        The :class:`~pft_fem.params.SoftGrainLaw` of the model's velocities (None:
+        the rigid-grain law, Eq. 26).
+
+    Fewer residuals than free parameters is a :class:`DataError`; with exactly as
+    many (and relative sigmas) the fit has no error bars.
     """
     datasets = [data] if isinstance(data, Dataset) else list(data)
     if not datasets:
@@ -387,9 +400,13 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
             m = mat(y * scale)
         except ValueError:
             return np.full(nres, 1e6)
-        return np.concatenate([dataset_residuals(d, m) for d in datasets])
+        return np.concatenate([dataset_residuals(d, m, fluid_law) for d in datasets])
 
-    nres = len(np.concatenate([dataset_residuals(d, m0) for d in datasets]))
+    nres = len(np.concatenate([dataset_residuals(d, m0, fluid_law) for d in datasets]))
+    if nres < len(free):
+        raise DataError(f"{nres} residual{'s' if nres != 1 else ''} (data values) for "
+                        f"{len(free)} free parameters ({', '.join(free)}): the fit is "
+                        "underdetermined; give more data or fewer free parameters")
     res = least_squares(fun, x0 / scale, bounds=(lo / scale, hi / scale), loss=loss,
                         f_scale=f_scale, xtol=tol, ftol=tol, gtol=tol, max_nfev=max_nfev,
                         x_scale="jac", diff_step=1e-7)
@@ -398,12 +415,14 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     dof = max(nres - len(free), 1)
     s2 = 1.0 if absolute_sigma else float(2.0 * res.cost / dof)
     undetermined, sv = _undetermined(J, x, free)
+    if nres == len(free) and not absolute_sigma:
+        s2 = math.nan  # no residual degree of freedom: no estimate of the scatter
     cov, err, corr = _covariance(J, [i for i, p in enumerate(free) if p not in undetermined],
                                  s2, len(free))
     m = mat(x)
     resid, rms = {}, {}
     for d in datasets:
-        r = dataset_residuals(d, m)
+        r = dataset_residuals(d, m, fluid_law)
         key = f"{d.kind}: {Path(d.source).name}"
         resid[key] = r
         rms[key] = float(np.sqrt(np.mean(r**2)))
@@ -413,7 +432,8 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
                 for p, e in zip(free, err, strict=True)},
         correlation=corr, covariance=cov, undetermined=undetermined, singular_values=sv,
         residuals=resid, rms=rms, cost=float(res.cost), dof=dof, nfev=int(res.nfev),
-        success=bool(res.success), message=str(res.message), start=m0, datasets=datasets)
+        success=bool(res.success), message=str(res.message), start=m0, datasets=datasets,
+        fluid_law=fluid_law)
 
 
 def _search_box(free, m0: Material, bounds):

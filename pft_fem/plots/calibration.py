@@ -60,7 +60,8 @@ def _curves(res, d, path, key, ylabel):
         xs = np.linspace(lo, hi, 30)
         for m, style in ((res.material, "-"), (res.start, ":")):
             if first_integral(s, m).flows:
-                fr = flow_rule([s], xs, m, keep_profiles=False)
+                fr = flow_rule([s], xs, m, keep_profiles=False,
+                               fluid_law=getattr(res, "fluid_law", None))
                 a.plot(fr["h_over_h_stop"], fr[key], style, color=c)
     a.plot([], [], "k-", label="fit")
     a.plot([], [], "k:", label="start")

@@ -68,15 +68,20 @@ def check(case: Case):
                                 f"{suggest(k, ('file', 'kind'))}; valid keys: file, kind")
         if "file" not in d or "kind" not in d:
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1} needs 'file' and 'kind'")
-        if d["kind"] not in DATA_KINDS:
+        if not isinstance(d["kind"], str) or d["kind"] not in DATA_KINDS:
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: kind {d['kind']!r} is not "
                             f"valid{suggest(str(d['kind']), DATA_KINDS)}; valid kinds: "
                             f"{', '.join(DATA_KINDS)}")
+        if not isinstance(d["file"], str) or not d["file"] or len(d["file"]) > 4096:
+            raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: file must be a path")
         p = Path(d["file"])
         if not p.is_absolute() and case.path is not None:
             p = case.path.parent / p
         if not p.exists():
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: file not found: {p}")
+        if p.is_dir():
+            raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: {p} is a folder, not a "
+                            "file")
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:
@@ -97,7 +102,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     bounds = {k: tuple(v) for k, v in sec["bounds"].items()}
     try:
         res = calibrate(datasets, free=sec["free"], material=m0, bounds=bounds, loss=sec["loss"],
-                        f_scale=sec["f_scale"], absolute_sigma=sec["absolute_sigma"])
+                        f_scale=sec["f_scale"], absolute_sigma=sec["absolute_sigma"],
+                        fluid_law=case.fluid_law())
     except ValueError as e:
         raise CaseError(f"{case.path}: {e}") from None
     out = Path(out)
@@ -111,7 +117,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
                             enumerate(res.free)]))
     rows = []
     for d in datasets:
-        r = dataset_residuals(d, res.material)
+        r = dataset_residuals(d, res.material, res.fluid_law)
         lines = d.lines if d.kind != "stability" else np.concatenate(
             [d.lines[np.isfinite(d.columns["h_stop"])], d.lines[np.isfinite(d.columns["h_start"])]])
         for ln, x in zip(lines, r, strict=True):
