@@ -89,12 +89,18 @@ def _cmd_calibrate(args) -> int:
     return _cmd_run(args)
 
 
+def reproduce_folder(out, quick: bool) -> str:
+    """The output folder of ``pft reproduce``: ``--out``, or one for the full and one
+    for the quick settings (a quick run never lands among the full one's outputs)."""
+    return out or ("out/reproduction-quick" if quick else "out/reproduction")
+
+
 def _cmd_reproduce(args) -> int:
     from .app.reproduce import reproduce
 
     bar = _Bar(not args.quiet)
     try:
-        out = args.out or ("out/reproduction-quick" if args.quick else "out/reproduction")
+        out = reproduce_folder(args.out, args.quick)
         results, summary = reproduce(out, quick=args.quick, only=args.only, progress=bar,
                                      log=lambda m: print(m, flush=True),
                                      overwrite=args.overwrite)

@@ -36,6 +36,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 import time
 from pathlib import Path
 
@@ -297,8 +298,9 @@ def _load_checkpoint(ck, out: Path):
         data, extra = ck.load()
         if not isinstance(extra, dict) or "tracker" not in extra or "nhist" not in data:
             raise KeyError("its metadata are incomplete")
+        state = re.compile(r"(rho|h|t|budget)\d+$")  # the kept states must be finite
         bad = [k for k, v in data.items() if np.issubdtype(v.dtype, np.number)
-               and not np.all(np.isfinite(v))]
+               and (np.any(np.isnan(v)) or state.match(k) and not np.all(np.isfinite(v)))]
         if bad:
             raise ValueError(f"{bad[0]} holds NaN or infinite values")
     except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as e:
