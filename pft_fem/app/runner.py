@@ -57,17 +57,45 @@ def check_parameters(case: Case):
     """Build the parameter objects once so that their range errors surface as
     CaseErrors, then the kind's own checks."""
     try:
-        case.material()
+        m = case.material()
         case.scales()
         case.fluid_law()
     except ParameterError as e:
         raise CaseError(f"{case.path}: {e}") from None
+    _check_material(case, m)
     check = getattr(KINDS[case.kind], "check", None)
     if check is not None:
         if case.kind == "sweep":
             check(case, _context())
         else:
             check(case)
+
+
+#: material values past which the solvers' arithmetic fails (the exponent of q(rho)
+#: underflows the velocity quadrature); the schema's ranges are the model's
+PRACTICAL_MAX = {"u": 1000.0}
+
+
+def _check_material(case: Case, m):
+    """Material values the solvers can compute with: finite repose slopes, practical
+    exponents."""
+    import math
+
+    from ..steady.stability import delta_start, delta_stop
+
+    for k, top in PRACTICAL_MAX.items():
+        if getattr(m, k) > top:
+            raise CaseError(f"{case.path}: [material] {k} = {getattr(m, k):g} is beyond what the "
+                            f"solvers compute reliably (at most {top:g})")
+    try:
+        ds, dst = delta_stop(m), delta_start(m)
+    except (OverflowError, ZeroDivisionError, ValueError):
+        ds = dst = math.inf
+    if not (math.isfinite(ds) and math.isfinite(dst)):
+        raise CaseError(f"{case.path}: [material] rho_star = {m.rho_star:g}, A = {m.A:g}, "
+                        f"delta0 = {m.delta0:g} give no finite repose slope (delta_stop, "
+                        "delta_start overflow): use values of a granular material (the "
+                        "paper's: rho_star = 0.6, A = 5.5, delta0 = 0.6)")
 
 
 def validate_point(raw: dict, base_path: str) -> Case:
