@@ -16,8 +16,7 @@ import warnings
 import numpy as np
 
 from ..params import Material, ParameterError, Scales, angle_from_slope
-from ..steady.stability import delta_stop, first_integral
-from .schema import CaseError
+from ..steady.stability import NoFlowError, delta_stop, first_integral
 
 __all__ = ["flowing_range", "check_flowing_slope", "flows_at"]
 
@@ -55,8 +54,9 @@ def flowing_range(m: Material, sc: Scales | None = None) -> tuple[float, float]:
 
 
 def check_flowing_slope(case, where: str, slope: float, m: Material | None = None):
-    """Raise a :class:`CaseError` naming ``where`` (e.g. ``[steady] slope``) unless a
-    steady flowing profile exists at ``slope``."""
+    """Raise a :class:`~pft_fem.steady.stability.NoFlowError` naming ``where`` (e.g.
+    ``[steady] slope``) unless a steady flowing profile exists at ``slope`` (a sweep
+    records such a point as failed and goes on)."""
     m = m or case.material()
     sc = case.scales()
     if flows_at(slope, m, sc):
@@ -70,4 +70,5 @@ def check_flowing_slope(case, where: str, slope: float, m: Material | None = Non
     side = ("below delta_stop: nothing flows" if slope <= ds else
             "above the steepest slope of steady flow: the flowing branch ends on the jammed "
             "state there")
-    raise CaseError(f"{case.path}: {where} = {slope:g}{deg} is {side}; {rng}")
+    raise NoFlowError(f"{case.path}: {where} = {slope:g}{deg} is {side}; {rng}",
+                      math.inf if slope <= ds else math.nan)

@@ -195,6 +195,19 @@ def _holder(path: Path) -> str:
         return "another process"
 
 
+def _try_flock(fh, wait: float = 2.0) -> bool:
+    """Take the lock, waiting up to ``wait`` seconds for a holder that is just ending."""
+    t0 = time.monotonic()
+    while True:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except OSError:
+            if time.monotonic() - t0 > wait:
+                return False
+            time.sleep(0.1)
+
+
 class RunFolder:
     """``with RunFolder(out, kind, case_dict, ...):`` the run of one case in ``out``.
 
@@ -220,13 +233,10 @@ class RunFolder:
             fh = open(path, "a+")  # noqa: SIM115 - held for the run
         except OSError as e:
             raise FolderError(f"output folder {self.out}: " + describe_os_error(e, path)) from None
-        if fcntl is not None:
-            try:
-                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                fh.close()
-                raise FolderError(f"output folder {self.out} is in use by another run: "
-                                  f"{_holder(path)}; wait for it or choose another --out") from None
+        if fcntl is not None and not _try_flock(fh):
+            fh.close()
+            raise FolderError(f"output folder {self.out} is in use by another run: "
+                              f"{_holder(path)}; wait for it or choose another --out")
         info = {"pid": os.getpid(), "host": socket.gethostname(),
                 "since": time.strftime("%Y-%m-%d %H:%M:%S"), "what": self.what or self.kind}
         try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ...steady.stability import NoFlowError
 from ..results import RunContext, RunResult
 from ..schema import Case, CaseError, Key, suggest
 from ..sweep import run_sweep, sweep_points
@@ -54,7 +55,10 @@ def check(case: Case, context: RunContext | None = None):
     if context is not None and context.validate_point is not None:
         base = str(case.section("sweep")["base"])
         for _, raw in sweep_points(case):
-            context.validate_point(raw, base)
+            try:
+                context.validate_point(raw, base)
+            except NoFlowError:  # a point where nothing flows runs, fails and is recorded
+                pass
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:
