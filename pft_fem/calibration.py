@@ -48,8 +48,8 @@ from scipy.optimize import least_squares
 from .params import Material, ParameterError, angle_from_slope, slope_from_angle
 from .steady.stability import delta_stop, first_integral, h_start
 
-__all__ = ["DataError", "Dataset", "load_dataset", "calibrate", "CalibrationResult",
-           "dataset_residuals", "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS"]
+__all__ = ["DataError", "Dataset", "load_dataset", "read_csv_rows", "calibrate",
+           "CalibrationResult", "dataset_residuals", "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS"]
 
 PARAMETERS = tuple(Material.specs())
 #: the search interval of each parameter, declared with the parameter (:mod:`pft_fem.params`)
@@ -99,11 +99,51 @@ def _parse_float(path, line, col, text, allow_empty):
     return v
 
 
+MAX_CSV_BYTES = 50_000_000
+
+
+def read_csv_rows(path) -> list:
+    """``[(line number, fields)]`` of the non-empty, non-comment lines of a CSV file
+    (UTF-8, a byte-order mark accepted); a :class:`DataError` naming the file, and
+    the line where it can, for anything unreadable.  The header (the first row) must
+    name each column once."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"data file not found: {path}")
+    if path.is_dir():
+        raise DataError(f"data file {path} is a folder, not a file")
+    try:
+        if path.stat().st_size > MAX_CSV_BYTES:
+            raise DataError(f"data file {path} is larger than {MAX_CSV_BYTES} bytes")
+        data = path.read_bytes()
+    except OSError as e:
+        raise DataError(f"cannot read data file {path}: {e.strerror or e}") from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise DataError(f"{path}, line {line}: not UTF-8 text (byte 0x{data[e.start]:02x}); "
+                        "save it as UTF-8") from None
+    reader = csv.reader(text.splitlines())
+    rows = []
+    try:
+        for i, r in enumerate(reader):
+            if r and not r[0].lstrip().startswith("#") and any(x.strip() for x in r):
+                rows.append((i + 1, r))
+    except csv.Error as e:
+        raise DataError(f"{path}, line {reader.line_num}: not a valid CSV line ({e})") from None
+    if rows:
+        header = [h.strip() for h in rows[0][1]]
+        dup = sorted({h for h in header if header.count(h) > 1})
+        if dup:
+            raise DataError(f"{path}, line {rows[0][0]}: column {dup[0]!r} appears more than "
+                            "once in the header")
+    return rows
+
+
 def _read_rows(path: Path, kind: str):
     """Header and data rows of a measurement CSV, with their line numbers."""
-    with open(path, newline="") as fh:
-        rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh))
-                if r and not r[0].lstrip().startswith("#") and any(x.strip() for x in r)]
+    rows = read_csv_rows(path)
     if not rows:
         raise DataError(f"{path}: no header line")
     hline, header = rows[0]
@@ -154,8 +194,16 @@ def _slopes(path, cols, lines):
         if bad.size:
             raise DataError(f"{path}, line {lines[bad[0]]}, column 'angle_deg': {a[bad[0]]:g} is "
                             "out of range (0, 90)")
-        cols.pop("slope", None)
-        return np.atleast_1d(slope_from_angle(a)), "angle_deg"
+        slope = np.atleast_1d(slope_from_angle(a))
+        given = cols.pop("slope", None)
+        if given is not None:
+            bad = np.nonzero(~np.isclose(given, slope, rtol=1e-4, atol=0.0))[0]
+            if bad.size:
+                i = bad[0]
+                raise DataError(f"{path}, line {lines[i]}: columns 'angle_deg' ({a[i]:g} deg, "
+                                f"slope {slope[i]:.6g}) and 'slope' ({given[i]:g}) contradict "
+                                "each other; give one of them")
+        return slope, "angle_deg"
     slope = cols.pop("slope")
     bad = np.nonzero(slope <= 0)[0]
     if bad.size:
@@ -201,8 +249,6 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
     if kind not in DATA_KINDS:
         raise DataError(f"{path}: unknown data kind {kind!r}; valid kinds: "
                         f"{', '.join(DATA_KINDS)}")
-    if not path.exists():
-        raise DataError(f"data file not found: {path}")
     header, rows = _read_rows(path, kind)
     cols, lines = _columns(path, kind, header, rows)
     slope, scol = _slopes(path, cols, lines)
@@ -211,12 +257,14 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
         for name in ("h_stop", "h_start"):
             if name not in cols:
                 cols[name] = np.full(len(slope), np.nan)
+        if not (np.any(np.isfinite(cols["h_stop"])) or np.any(np.isfinite(cols["h_start"]))):
+            raise DataError(f"{path}: every h_stop and h_start is empty: no depth to fit")
     return Dataset(kind, slope, cols, str(path), lines)
 
 
 # -- the model ---------------------------------------------------------------------
 
-def _model(ds: Dataset, m: Material):
+def _model(ds: Dataset, m: Material, fluid_law=None):
     """Model values (same layout as the data) for one data set."""
     if ds.kind == "stability":
         inv_stop = np.array([1.0 / first_integral(s, m).fold()[0] for s in ds.slope])
@@ -233,7 +281,7 @@ def _model(ds: Dataset, m: Material):
         if not first_integral(s, m).flows:
             out[idx] = 0.0 if key != "static_layer" else 0.0
             continue
-        fr = flow_rule([s], ratios[idx], m, keep_profiles=False)
+        fr = flow_rule([s], ratios[idx], m, keep_profiles=False, fluid_law=fluid_law)
         order = np.argsort(ratios[idx], kind="stable")
         vals = np.empty(len(idx))
         vals[order] = fr[key]
@@ -241,8 +289,10 @@ def _model(ds: Dataset, m: Material):
     return {key: out}
 
 
-def dataset_residuals(ds: Dataset, m: Material):
-    mod = _model(ds, m)
+def dataset_residuals(ds: Dataset, m: Material, fluid_law=None):
+    """``(model - measured) / sigma`` of one data set (``fluid_law``: the soft-grain law
+    of the velocities, None for the rigid one; the depths do not depend on it)."""
+    mod = _model(ds, m, fluid_law)
     if ds.kind == "stability":
         res = []
         for name in ("h_stop", "h_start"):
@@ -278,6 +328,7 @@ class CalibrationResult:
     message: str
     start: Material
     datasets: list = field(default_factory=list, repr=False)
+    fluid_law: object = None
 
     def report(self) -> list[str]:
         lines = [f"calibration: {'converged' if self.success else 'NOT converged'} "
@@ -288,6 +339,9 @@ class CalibrationResult:
             if p in self.undetermined:
                 lines.append(f"  {p:9s} = {self.values[p]:.8g}   NOT DETERMINED by these data "
                              "(near-singular Jacobian)")
+            elif not math.isfinite(self.stderr[p]):
+                lines.append(f"  {p:9s} = {self.values[p]:.8g}   (no error bar: as many "
+                             "residuals as free parameters)")
             else:
                 lines.append(f"  {p:9s} = {self.values[p]:.8g} +/- {self.stderr[p]:.3g}")
         ok = [i for i, p in enumerate(self.free) if p not in self.undetermined]
@@ -303,7 +357,8 @@ class CalibrationResult:
 
 def calibrate(data, free=("A", "delta0"), material: Material | None = None, bounds=None,
               loss: str = "linear", f_scale: float = 1.0, absolute_sigma: bool = False,
-              tol: float = 1e-12, max_nfev: int | None = None) -> CalibrationResult:
+              tol: float = 1e-12, max_nfev: int | None = None,
+              fluid_law=None) -> CalibrationResult:
     """Fit the ``free`` parameters of ``material`` to ``data`` (Datasets).
 
     Parameters
@@ -322,6 +377,12 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     absolute_sigma
         Treat the sigmas as absolute (covariance not rescaled by the residual
         variance).
+    fluid_law
+        The :class:`~pft_fem.params.SoftGrainLaw` of the model's velocities (None:
+        the rigid-grain law, Eq. 26).
+
+    Fewer residuals than free parameters is a :class:`DataError`; with exactly as
+    many (and relative sigmas) the fit has no error bars.
     """
     datasets = [data] if isinstance(data, Dataset) else list(data)
     if not datasets:
@@ -339,9 +400,13 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
             m = mat(y * scale)
         except ValueError:
             return np.full(nres, 1e6)
-        return np.concatenate([dataset_residuals(d, m) for d in datasets])
+        return np.concatenate([dataset_residuals(d, m, fluid_law) for d in datasets])
 
-    nres = len(np.concatenate([dataset_residuals(d, m0) for d in datasets]))
+    nres = len(np.concatenate([dataset_residuals(d, m0, fluid_law) for d in datasets]))
+    if nres < len(free):
+        raise DataError(f"{nres} residual{'s' if nres != 1 else ''} (data values) for "
+                        f"{len(free)} free parameters ({', '.join(free)}): the fit is "
+                        "underdetermined; give more data or fewer free parameters")
     res = least_squares(fun, x0 / scale, bounds=(lo / scale, hi / scale), loss=loss,
                         f_scale=f_scale, xtol=tol, ftol=tol, gtol=tol, max_nfev=max_nfev,
                         x_scale="jac", diff_step=1e-7)
@@ -350,12 +415,14 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     dof = max(nres - len(free), 1)
     s2 = 1.0 if absolute_sigma else float(2.0 * res.cost / dof)
     undetermined, sv = _undetermined(J, x, free)
+    if nres == len(free) and not absolute_sigma:
+        s2 = math.nan  # no residual degree of freedom: no estimate of the scatter
     cov, err, corr = _covariance(J, [i for i, p in enumerate(free) if p not in undetermined],
                                  s2, len(free))
     m = mat(x)
     resid, rms = {}, {}
     for d in datasets:
-        r = dataset_residuals(d, m)
+        r = dataset_residuals(d, m, fluid_law)
         key = f"{d.kind}: {Path(d.source).name}"
         resid[key] = r
         rms[key] = float(np.sqrt(np.mean(r**2)))
@@ -365,7 +432,8 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
                 for p, e in zip(free, err, strict=True)},
         correlation=corr, covariance=cov, undetermined=undetermined, singular_values=sv,
         residuals=resid, rms=rms, cost=float(res.cost), dof=dof, nfev=int(res.nfev),
-        success=bool(res.success), message=str(res.message), start=m0, datasets=datasets)
+        success=bool(res.success), message=str(res.message), start=m0, datasets=datasets,
+        fluid_law=fluid_law)
 
 
 def _search_box(free, m0: Material, bounds):

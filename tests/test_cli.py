@@ -33,13 +33,10 @@ SHORTEN = {
 
 
 def _kind(path):
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib
+    """The case kind of ``path``, with its includes merged (as the runner reads it)."""
+    from pft_fem.app.schema import read_toml
 
-    with open(path, "rb") as fh:
-        return tomllib.load(fh).get("kind")
+    return read_toml(path).get("kind")
 
 
 def short_args(path):

@@ -5,12 +5,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ...steady.stability import NoFlowError
 from ..results import RunContext, RunResult
 from ..schema import Case, CaseError, Key, suggest
 from ..sweep import run_sweep, sweep_points
 
 KIND = "sweep"
 PARALLEL = True
+RESUMABLE = True  # finished points are kept (their result.json); the others run
+RESUME_MAY_CHANGE = ("*",)  # every point is hashed by what it reads: new axes are new points
 SECTIONS = {
     "sweep": {
         "base": Key("path", doc="base case file"),
@@ -42,8 +45,9 @@ def check(case: Case, context: RunContext | None = None):
             if n is not None and len(v) != n:
                 raise CaseError(f"{case.path}: [sweep] mode 'list' needs axes of equal length")
             n = len(v)
-    if not isinstance(sec["outputs"], list):
-        raise CaseError(f"{case.path}: [sweep] outputs must be a list of names")
+    for key in ("outputs", "plot_y"):
+        if not isinstance(sec[key], list) or not all(isinstance(x, str) for x in sec[key]):
+            raise CaseError(f"{case.path}: [sweep] {key} must be a list of names")
     if sec["plot_x"] and sec["plot_x"] not in axes:
         raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
                         f"{suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
@@ -51,7 +55,10 @@ def check(case: Case, context: RunContext | None = None):
     if context is not None and context.validate_point is not None:
         base = str(case.section("sweep")["base"])
         for _, raw in sweep_points(case):
-            context.validate_point(raw, base)
+            try:
+                context.validate_point(raw, base)
+            except NoFlowError:  # a point where nothing flows runs, fails and is recorded
+                pass
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:

@@ -34,8 +34,9 @@ from ...avalanche.frame import FrameController, FrameOptions
 from ...avalanche.observers import save_npz
 from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import TimeStepper
+from ...io import atomic_write
 from ...nonlinear import ConvergenceError
-from ...params import StepperOptions
+from ...params import ParameterError, StepperOptions
 from ...travelling.continuation import Family, continue_family
 from ...travelling.stability import spectrum
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, transfer
@@ -46,6 +47,9 @@ from . import avalanche as aval
 INF = math.inf
 KIND = "travelling_wave"
 RESUMABLE = True  # a killed family resumes from its last point
+# a resumed family may be made longer or bounded differently
+RESUME_MAY_CHANGE = ("continuation.steps", "continuation.min", "continuation.max",
+                     "output.plots")
 SECTIONS = {
     **aval.SECTIONS,  # the start run's sections ([output]: its diagnostics interval)
     "travelling_wave": {
@@ -97,24 +101,7 @@ def start_state(case: Case, prob, state0, info, resumed: Path | None, log):
     ``resumed``: the ``wave.npz`` of the run being resumed."""
     tw = case.section("travelling_wave")
     if tw["start"] == "file" or resumed:
-        start_file = resumed or tw["start_file"]
-        with np.load(start_file) as z:
-            rho, h = z["rho"], z["h"]
-            if rho.shape != (prob.ref.N,) or h.shape != (prob.ref.ncol,):
-                if "x_col" not in z.files:
-                    raise CaseError(f"{case.path}: {start_file} is on another mesh "
-                                    f"({h.size} columns, this case has {prob.ref.ncol}) and "
-                                    "does not say which (no x_col, s_lev)")
-                rho, h = transfer(rho, h, z["x_col"], z["s_lev"], prob.ref)
-                log(f"start: {start_file} interpolated from {z['x_col'].size} x "
-                    f"{z['s_lev'].size} onto {prob.ref.ncol} x {prob.ref.nlev} nodes")
-            if "speed" in z.files:
-                hb = float(z["h_bed"]) if "h_bed" in z.files else None
-                return rho, h, float(z["speed"]), hb
-            if tw["start_speed"] is None:
-                raise CaseError(f"{case.path}: {start_file} holds no speed; give "
-                                "[travelling_wave] start_speed")
-            return rho, h, float(tw["start_speed"]), None
+        return _start_file(case, prob, tw, resumed or tw["start_file"], log)
     opts = aval._options(case, StepperOptions, "time", exclude=("t_end",))
     fo = aval._options(case, FrameOptions, "frame")
     if fo.mode == "lab":
@@ -135,6 +122,43 @@ def start_state(case: Case, prob, state0, info, resumed: Path | None, log):
         f"excess mass {snap.excess_mass:.5g}")
     c = snap.front_speed if math.isfinite(snap.front_speed) else stepper.frame_speed
     return stepper.state.rho, stepper.state.h, float(c), None
+
+
+def _start_file(case: Case, prob, tw, path, log):
+    """``(rho, h, speed, h_bed)`` of a ``wave.npz`` (``h_bed`` None for a
+    ``final_state.npz``, whose speed is ``start_speed``), checked; a state on another
+    mesh is interpolated if the file names its columns and levels."""
+    import zipfile
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            rho, h = np.asarray(z["rho"], float), np.asarray(z["h"], float)
+            speed = float(z["speed"]) if "speed" in z.files else tw["start_speed"]
+            hb = float(z["h_bed"]) if "h_bed" in z.files else None
+            grid = (z["x_col"], z["s_lev"]) if "x_col" in z.files else None
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as e:
+        raise CaseError(f"{case.path}: [travelling_wave] start_file {path} is unreadable "
+                        f"({type(e).__name__}: {e}); it must be a wave.npz or a "
+                        "final_state.npz of a run on the same mesh") from None
+    if speed is None:
+        raise CaseError(f"{case.path}: {path} holds no speed; give [travelling_wave] "
+                        "start_speed")
+    if not (np.all(np.isfinite(rho)) and np.all(np.isfinite(h)) and math.isfinite(speed)):
+        raise CaseError(f"{case.path}: [travelling_wave] start_file {path} holds NaN or "
+                        "infinite values")
+    if rho.shape != (prob.ref.N,) or h.shape != (prob.ref.ncol,):
+        if grid is None or rho.size != grid[0].size * grid[1].size or h.size != grid[0].size:
+            raise CaseError(f"{case.path}: [travelling_wave] start_file {path} holds a state "
+                            f"of {rho.size} values and {h.size} columns; this mesh has "
+                            f"{prob.ref.N} and {prob.ref.ncol} (a wave.npz of another mesh is "
+                            "interpolated)")
+        try:
+            rho, h = transfer(rho, h, grid[0], grid[1], prob.ref)
+        except (ParameterError, ValueError) as e:
+            raise CaseError(f"{case.path}: [travelling_wave] start_file {path}: {e}") from None
+        log(f"start: {path} interpolated from {grid[0].size} x {grid[1].size} onto "
+            f"{prob.ref.ncol} x {prob.ref.nlev} nodes")
+    return rho, h, float(speed), hb
 
 
 def _on_family(case: Case, prob, info, start, log):
@@ -335,7 +359,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     summary["wall_seconds"] = time.perf_counter() - t0
     files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
     files += _plots(case, wave, sp, rows, out)
-    with open(out / "run.log", "w") as fh:
+    with atomic_write(out / "run.log", "w") as fh:
         fh.write("\n".join(log_lines) + "\n")
     files.append(out / "run.log")
     return RunResult(KIND, out, files, _lines(summary, log_lines), summary, (twp, wave, sp))
