@@ -16,6 +16,7 @@ from pathlib import Path
 
 from ..io import atomic_write
 from ..params import ParameterError
+from .provenance import record
 from .registry import KINDS, SCHEMAS
 from .results import RunContext, RunResult
 from .schema import Case, CaseError, apply_override, parse_override, read_toml, validate
@@ -75,11 +76,15 @@ def validate_point(raw: dict, base_path: str) -> Case:
     return case_from_raw(copy.deepcopy(raw), f"{base} (sweep point)", base)
 
 
-def run_case(case: Case, out: Path | None = None, progress=None, **options) -> RunResult:
+def run_case(case: Case, out: Path | None = None, progress=None, command: str | None = None,
+             **options) -> RunResult:
     """Run ``case`` with its kind's module; outputs go to ``out``.
 
-    ``options``: ``resume`` (kinds that are resumable), ``scheduler`` and
-    ``workers`` (sweeps); others are ignored for kinds that do not take them."""
+    Every output folder gets ``case.toml`` (the resolved case) and
+    ``provenance.toml`` (command line ``command``, default ``sys.argv``; times,
+    host, versions): see :mod:`pft_fem.app.provenance`.  ``options``: ``resume``
+    (kinds that are resumable), ``scheduler`` and ``workers`` (sweeps); others are
+    ignored for kinds that do not take them."""
     module = KINDS.get(case.kind)
     if module is None:
         raise CaseError(f"no kind {case.kind!r}; valid kinds: {', '.join(sorted(KINDS))}")
@@ -90,7 +95,12 @@ def run_case(case: Case, out: Path | None = None, progress=None, **options) -> R
     if getattr(module, "PARALLEL", False):
         ctx.scheduler = options.get("scheduler")
         ctx.workers = options.get("workers")
-    return module.run(case, out, ctx)
+    with record(case, out, SCHEMAS[case.kind], command) as rec:
+        res = module.run(case, out, ctx)
+        status = res.summary.get("status") if isinstance(res.summary, dict) else None
+        rec.status = str(status or "done")
+    res.files[:0] = [out / "case.toml", out / "provenance.toml"]
+    return res
 
 
 def run_point(raw: dict, base_path: str, folder: str) -> dict:
@@ -106,7 +116,8 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
     t0 = time.perf_counter()
     try:
         case = validate_point(raw, base_path)
-        res = run_case(case, folder, None, resume=True)
+        res = run_case(case, folder, None, resume=True,
+                       command=f"sweep point of {base_path} (pft_fem.app.runner.run_point)")
         summary = flatten_summary(res.summary)
         if "status" in summary:  # a run's own status (e.g. "stationary") is an output
             summary["run_status"] = summary.pop("status")

@@ -11,15 +11,21 @@ from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, Key, one_of, slope_of
 
 KIND = "steady"
+TEMPLATE = {
+    "name": "steady profile, 32.3 deg, h = 2 h_stop",
+    "steady": {"slope": 0.633, "h_over_h_stop": 2.0},
+}
 SECTIONS = {
     "steady": {
         "slope": Key("float", None, 0.0, math.inf, True, True, doc="tan(phi); or give angle_deg"),
         "angle_deg": Key("float", None, 0.0, 90.0, True, True, doc="inclination in degrees"),
         "h": Key("float", None, 0.0, math.inf, True, True,
                  doc="depth in grains; or give h_over_h_stop"),
-        "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True),
-        "branch": Key("choice", "fluidized", choices=("fluidized", "weak")),
-        "degree": Key("int", 2, 1, 2),
+        "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True,
+                             doc="depth as a multiple of h_stop; or give h"),
+        "branch": Key("choice", "fluidized", choices=("fluidized", "weak"),
+                      doc="the stable fluidized branch, or the unstable weak one"),
+        "degree": Key("int", 2, 1, 2, doc="finite-element degree"),
         "n_elements": Key("int", 0, 0, 200_000, doc="0: automatic"),
         "eigenvalue": Key("bool", True, doc="compute the leading eigenvalue"),
     },
@@ -53,7 +59,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     out.mkdir(parents=True, exist_ok=True)
     files = [write_csv(out / "profile.csv", ["z", "rho", "velocity"],
                        zip(prof.z, prof.rho, prof.velocity, strict=True))]
-    summ = prof.summary()
+    summ = {**prof.summary(), **m.as_dict(), **sc.as_dict(),
+            "fluid_law": case.section("fluid_law")["kind"]}
     summ.update(h_stop=hs, h_over_h_stop=h / hs, h_start=h_start(slope, m, sc),
                 newton_iterations=prof.newton.iterations if prof.newton else 0)
     if sec["eigenvalue"]:

@@ -1,0 +1,163 @@
+"""How an output folder was made: ``case.toml`` and ``provenance.toml``.
+
+:func:`record` is used by :func:`pft_fem.app.runner.run_case` around every run,
+whatever its kind:
+
+* ``case.toml``: the resolved case, every default filled in and every key listed
+  (those not set as comments), paths absolute, overrides applied; ``pft run
+  OUT/case.toml`` runs the same case again and gives the same numbers;
+* ``provenance.toml``: the command line, the working folder, the case file and its
+  overrides, start and end time (local time with its offset), wall time, the
+  outcome, the host, Python, the platform, the versions of ``pft_fem`` (and its
+  git commit when it runs from a clone) and of its dependencies, and the
+  environment variables that change how it runs.  It is written when the run
+  starts (``status = "running"``) and again when it ends.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import os
+import platform
+import shlex
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ..io import atomic_write
+from .tomlout import case_text, toml_value
+
+__all__ = ["record", "resolved_case_text", "versions", "DEPENDENCIES"]
+
+DEPENDENCIES = ("numpy", "scipy", "scikit-fem", "meshio", "matplotlib", "pyvista", "vtk",
+                "tqdm", "tomli-w", "threadpoolctl", "dask", "distributed")
+ENVIRONMENT = ("PFT_BLAS_THREADS", "PFT_MALLOC_TUNE", "PFT_DEBUG", "OMP_NUM_THREADS",
+               "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _absolute_paths(case, schema, data):
+    """Paths of the case made absolute, so that the written case runs from anywhere."""
+    base = case.path.parent if case.path is not None else Path.cwd()
+    for sec, keys in schema.items():
+        for k, spec in keys.items():
+            v = data.get(sec, {}).get(k)
+            if spec.type == "path" and v:
+                data[sec][k] = str(Path(v).resolve())
+    for d in data.get("calibrate", {}).get("data", []) or []:
+        if isinstance(d, dict) and isinstance(d.get("file"), str):
+            p = Path(d["file"])
+            d["file"] = str((p if p.is_absolute() else base / p).resolve())
+    return data
+
+
+def resolved_case_text(case, schema, header=()) -> str:
+    """The commented TOML of the validated ``case`` (see the module docstring)."""
+    import copy
+
+    data = _absolute_paths(case, schema, copy.deepcopy(case.data))
+    return case_text(case.kind, data, schema, header)
+
+
+def _git_commit(folder: Path):
+    """``(commit, dirty)`` of the clone the package runs from, or ``(None, None)``."""
+    if not (folder / ".git").exists():
+        return None, None
+    try:
+        head = subprocess.run(["git", "-C", str(folder), "rev-parse", "HEAD"],
+                              capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return None, None
+        st = subprocess.run(["git", "-C", str(folder), "status", "--porcelain",
+                             "--untracked-files=no"], capture_output=True, text=True, timeout=10)
+        return head.stdout.strip(), bool(st.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+
+
+def versions() -> dict:
+    """Versions of pft_fem (and its git commit from a clone) and of its dependencies."""
+    from importlib import metadata
+
+    from .. import __version__
+
+    out = {"pft_fem": __version__}
+    commit, dirty = _git_commit(Path(__file__).resolve().parents[2])
+    if commit:
+        out["pft_fem_git_commit"] = commit
+        out["pft_fem_git_dirty"] = dirty
+    out["python"] = platform.python_version()
+    for name in DEPENDENCIES:
+        with contextlib.suppress(metadata.PackageNotFoundError):
+            out[name] = metadata.version(name)
+    return out
+
+
+def _now() -> str:
+    return _dt.datetime.now().astimezone().isoformat(timespec="seconds")
+
+
+def _section(name, d, empty="") -> list:
+    rows = [f"{k} = {toml_value(v)}" for k, v in d.items() if v is not None]
+    return ["", f"[{name}]"] + (rows or [f"# {empty}"])
+
+
+class _Record:
+    """The provenance of one run, rewritten whole at its start and at its end."""
+
+    def __init__(self, case, out: Path, command):
+        self.out = out
+        self.t0 = time.perf_counter()
+        if command is None:
+            command = shlex.join([Path(sys.argv[0]).name] + sys.argv[1:]) if sys.argv else ""
+        self.run = {"command": command, "cwd": os.getcwd(),
+                    "case_file": str(case.path.resolve()) if case.path else None,
+                    "overrides": [str(o) if isinstance(o, str) else ".".join(o[0]) + "="
+                                  + toml_value(o[1]) for o in case.overrides],
+                    "kind": case.kind, "output_folder": str(out.resolve()),
+                    "started": _now(), "finished": None, "wall_seconds": None,
+                    "status": "running"}
+        self.machine = {"host": socket.gethostname(), "platform": platform.platform(),
+                        "cores": os.cpu_count(), "python_executable": sys.executable}
+        self.versions = versions()
+        self.env = {k: os.environ[k] for k in ENVIRONMENT if k in os.environ}
+
+    def write(self):
+        lines = ["# How this folder was made (pft_fem). case.toml beside it is the resolved",
+                 "# case: `pft run case.toml` runs it again."]
+        lines += _section("run", self.run) + _section("machine", self.machine)
+        lines += _section("versions", self.versions) + _section(
+            "environment", self.env, f"none of {', '.join(ENVIRONMENT)} is set")
+        with atomic_write(self.out / "provenance.toml", "w") as fh:
+            fh.write("\n".join(lines) + "\n")
+
+    def finish(self, status: str):
+        self.run.update(finished=_now(), wall_seconds=round(time.perf_counter() - self.t0, 3),
+                        status=status)
+        self.write()
+
+
+@contextlib.contextmanager
+def record(case, out: Path, schema: dict, command=None):
+    """Write ``case.toml`` and ``provenance.toml`` into ``out`` for the run inside the
+    ``with`` block; the block sets ``rec.status`` (default ``"done"``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    rec = _Record(case, out, command)
+    header = [f"The resolved case of the run in this folder ({rec.run['started']}),",
+              f"from {rec.run['case_file'] or 'a case built in Python'}"
+              + (f" with --set {' --set '.join(rec.run['overrides'])}"
+                 if rec.run["overrides"] else "") + ".",
+              "Every key of the kind is listed (those not set as comments); paths are",
+              "absolute. `pft run case.toml` runs the same case again."]
+    with atomic_write(out / "case.toml", "w") as fh:
+        fh.write(resolved_case_text(case, schema, header))
+    rec.write()
+    rec.status = "done"
+    try:
+        yield rec
+    except BaseException as e:
+        rec.finish(f"failed: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+        raise
+    rec.finish(rec.status)
