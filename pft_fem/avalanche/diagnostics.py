@@ -325,6 +325,38 @@ class WaveTracker:
                 return False
         return True
 
+    def stationarity_report(self) -> str:
+        """The measures of :meth:`stationary` in words, for the run's log: the relative
+        change of the front speed between the half-windows and the relative drifts of
+        ``h_max``, ``width``, ``excess_mass`` over the window, against the tolerance."""
+        t = self.series("t")
+        if not self.snapshots or not self.snapshots[-1].exists:
+            return "no wave"
+        sel = self._window()
+        if sel is None and t[-1] - t[0] < self.window:
+            return (f"not decided: the run covers {t[-1] - t[0]:.4g} of the {self.window:g} "
+                    "time units of the window")
+        if sel is None:
+            n = int(np.count_nonzero(t >= t[-1] - self.window))
+            return (f"not decided: {n} outputs in the window, 6 needed (a shorter [output] "
+                    "interval or a longer [wave] window)")
+        if not all(s.exists for s in np.array(self.snapshots)[sel]):
+            return "not decided: the wave did not exist throughout the window"
+        tw, xf = t[sel], self.series("x_front")[sel]
+        half = tw >= tw[0] + 0.5 * (tw[-1] - tw[0])
+        if np.count_nonzero(half) < 3 or np.count_nonzero(~half) < 3:
+            return "not decided: too few outputs in the window"
+        c1 = np.polyfit(tw[~half], xf[~half], 1)[0]
+        c2 = np.polyfit(tw[half], xf[half], 1)[0]
+        parts = [f"speed {c2:.4g}, change {abs(c2 - c1) / max(abs(c2), 1e-12):.2%}"]
+        for name in ("h_max", "width", "excess_mass"):
+            y = self.series(name)[sel]
+            drift = abs(np.polyfit(tw, y, 1)[0]) * (tw[-1] - tw[0])
+            parts.append(f"{name} {drift / max(abs(float(np.mean(y))), 1e-12):.2%}")
+        verdict = "stationary" if self.stationary() else "not stationary"
+        return (f"{verdict} over the last {self.window:g} time units ({', '.join(parts)}; "
+                f"tolerance {self.tolerance:.2%})")
+
     def rows(self):
         return [asdict(s) for s in self.snapshots]
 

@@ -5,14 +5,19 @@ classes are handed the outputs by :class:`~pft_fem.avalanche.run.AvalancheRun`.
 Every file is written whole (temporary file in the same folder, then rename),
 so a killed run leaves valid files behind.
 
-VTU files hold the deformed mesh at the resolution of the degrees of
-freedom (the tensor grid of columns x levels, the periodic column repeated at
-``x = L``), as quadrilaterals with point data ``rho``, ``velocity``
-(``v_x``, ``v_z``), ``q``, ``delta`` (local slope), ``h``, ``J``; a second
-series holds the surface line ``z = h(x)`` with ``h``, ``J``,
-``surface_velocity``, ``static_layer``.  The PVD index files list them with
-their times, so ParaView (and pyvista) read the series with the moving
-geometry.
+VTU files hold the solver's own mesh, deformed to ``z = s h(x, t)``: its cells
+(triangles or quadrilaterals; for degree 2 the quadratic cells ``triangle6`` /
+``quad9`` whose nodes are the dofs), on the points of the dof grid (columns x
+levels; on the periodic domain the column ``x = 0`` is repeated at ``x = L``,
+where the cells that close the period end), with point data ``rho``,
+``velocity`` (``v_x``, ``v_z``), ``q``, ``delta`` (local slope), ``h``, ``J``.  A
+second series holds the surface line ``z = h(x)`` with ``h``, ``J``,
+``surface_velocity``, ``static_layer``.  Both carry field data: ``TimeValue``
+(the time, in ``sqrt(d/g)``), the run's parameters (``slope``, ``angle_deg``, the
+material, the scales, ``h_stop``, ``h_bed``, ``L``) and the units, as
+one-number arrays whose names say them (:data:`UNITS`; numbers only, so that
+meshio reads the files too).  The PVD index files list the files with their
+times, so ParaView (and pyvista) read the series with the moving geometry.
 """
 
 from __future__ import annotations
@@ -30,7 +35,8 @@ from .diagnostics import column_profiles_of
 from .run import Observer
 
 __all__ = ["VTUSeries", "Checkpoint", "Checkpointer", "TimeSeriesWriter", "ProfileRecorder",
-           "FinalState", "write_timeseries", "grid_fields", "save_npz"]
+           "FinalState", "LogWriter", "solver_cells", "write_paraview_script", "UNITS",
+           "write_timeseries", "grid_fields", "save_npz"]
 
 
 def save_npz(path, **arrays):
@@ -54,9 +60,36 @@ def _x_derivative(f, x, L, periodic):
     return ((np.roll(f, -1, 0) - f) / dxp * dxm + (f - np.roll(f, 1, 0)) / dxm * dxp) / (dxp + dxm)
 
 
+UNITS = {"unit of length: d (grain diameter)": 1.0, "unit of time: sqrt(d/g)": 1.0,
+         "unit of velocity: sqrt(g d)": 1.0}
+
+_CELL_TYPES = {("tri", 1): "triangle", ("tri", 2): "triangle6", ("quad", 1): "quad",
+               ("quad", 2): "quad9"}
+# node orders that reverse a cell's orientation (VTK's node order: vertices, edge midpoints)
+_FLIP = {"triangle": [0, 2, 1], "triangle6": [0, 2, 1, 5, 4, 3],
+         "quad": [0, 3, 2, 1], "quad9": [0, 3, 2, 1, 7, 6, 5, 4, 8]}
+
+
+def solver_cells(ref):
+    """``(meshio cell type, cells)`` of the solver's mesh on the output grid: each
+    cell's nodes as indices of the grid points ``column * nlev + level`` (periodic:
+    column ``ncol`` is ``x = L``), counter-clockwise in ``(x, z)``."""
+    X = np.asarray(ref.basis.doflocs)
+    xc = np.concatenate([ref.x_col, [ref.L]]) if ref.periodic else ref.x_col
+    col = np.abs(X[0][:, None] - xc[None, :]).argmin(axis=1)
+    lev = np.abs(X[1][:, None] - ref.s_lev[None, :]).argmin(axis=1)
+    cells = (col * ref.nlev + lev)[np.asarray(ref.basis.element_dofs)].T
+    kind = _CELL_TYPES[(ref.kind, ref.degree)]
+    nv = 3 if ref.kind == "tri" else 4
+    x, z = xc[cells[:, :nv] // ref.nlev], ref.s_lev[cells[:, :nv] % ref.nlev]
+    area = np.sum(x * np.roll(z, -1, axis=1) - np.roll(x, -1, axis=1) * z, axis=1)
+    cells[area < 0] = cells[area < 0][:, _FLIP[kind]]
+    return kind, cells
+
+
 def grid_fields(problem, state, cols=None):
-    """Point coordinates, quad cells and point data on the dof grid (periodic: column 0
-    repeated at ``x = L``)."""
+    """Point coordinates, the solver's cells (:func:`solver_cells`) and point data on
+    the dof grid (periodic: column 0 repeated at ``x = L``), and the surface line."""
     ref = problem.ref
     cols = cols or column_profiles_of(problem, state)
     nc, nl = ref.ncol, ref.nlev
@@ -82,9 +115,7 @@ def grid_fields(problem, state, cols=None):
     vz = -(psi_x - (ref.s_lev[None, :] * hx[:, None] / h[:, None]) * psi_s)
     vz = vz[idx].ravel()
     pts = np.column_stack([X, Z, np.zeros_like(X)])
-    g = np.arange(m * nl).reshape(m, nl)
-    quads = np.column_stack([g[:-1, :-1].ravel(), g[1:, :-1].ravel(), g[1:, 1:].ravel(),
-                             g[:-1, 1:].ravel()])
+    cells = solver_cells(ref)
     data = {
         "rho": rho,
         "velocity": np.column_stack([vx, vz, np.zeros_like(vx)]),
@@ -97,11 +128,35 @@ def grid_fields(problem, state, cols=None):
     lines = np.column_stack([np.arange(m - 1), np.arange(1, m)])
     line_data = {"h": hh, "J": cols["flux"][idx], "surface_velocity": cols["surface_velocity"][idx],
                  "static_layer": cols["static_layer"][idx]}
-    return pts, quads, data, line_pts, lines, line_data
+    return pts, cells, data, line_pts, lines, line_data
 
 
-def _write_pvd(path, entries):
+def _field_data_xml(fields: dict) -> str:
+    """``<FieldData>`` of one-number Float64 arrays (ASCII)."""
+    from xml.sax.saxutils import quoteattr
+
+    arrays = "".join(f'<DataArray type="Float64" Name={quoteattr(k)} NumberOfTuples="1" '
+                     f'format="ascii">{float(v)!r}</DataArray>' for k, v in fields.items())
+    return f"<FieldData>{arrays}</FieldData>"
+
+
+def _write_vtu(path, mesh, fields: dict):
+    """``mesh`` (meshio) as VTU with ``fields`` as VTK field data, written whole."""
+    import meshio
+
+    with atomic_path(path) as tmp:
+        meshio.write(tmp, mesh, file_format="vtu")
+        text = tmp.read_text()
+        tag = "<UnstructuredGrid>"
+        if fields and tag in text:
+            text = text.replace(tag, tag + _field_data_xml(fields), 1)
+            tmp.write_text(text)
+
+
+def _write_pvd(path, entries, comment=""):
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
+    if comment:
+        root.append(ET.Comment(comment))
     coll = ET.SubElement(root, "Collection")
     for t, f in entries:
         ET.SubElement(coll, "DataSet", timestep=repr(float(t)), group="", part="0", file=f)
@@ -112,12 +167,17 @@ def _write_pvd(path, entries):
 class VTUSeries(Observer):
     """PVD/VTU writer for the fields and the surface line: the initial state,
     every ``every``-th output (0: none between), the last one, and the state a
-    run stops at."""
+    run stops at.  ``parameters`` (name: number) go into every file's field data
+    with the time and the units; ``paraview_script``: also write
+    ``open_in_paraview.py`` (:func:`write_paraview_script`)."""
 
-    def __init__(self, folder, prefix="avalanche", every: int = 1):
+    def __init__(self, folder, prefix="avalanche", every: int = 1, parameters=None,
+                 paraview_script: bool = False):
         self.folder = Path(folder)
         self.prefix = prefix
         self.every = int(every)
+        self.parameters = dict(parameters or {})
+        self.paraview_script = paraview_script
         self.entries: list[tuple[float, str, str]] = []
 
     def initial(self, run, out):
@@ -137,24 +197,31 @@ class VTUSeries(Observer):
         import meshio
 
         self.folder.mkdir(parents=True, exist_ok=True)
-        pts, quads, data, lp, lines, ld = grid_fields(problem, state, cols)
+        pts, cells, data, lp, lines, ld = grid_fields(problem, state, cols)
         k = len(self.entries)
         f2 = f"{self.prefix}_{k:05d}.vtu"
         f1 = f"{self.prefix}_surface_{k:05d}.vtu"
-        with atomic_path(self.folder / f2) as tmp:
-            meshio.write(tmp, meshio.Mesh(pts, [("quad", quads)], point_data=data),
-                         file_format="vtu")
-        with atomic_path(self.folder / f1) as tmp:
-            meshio.write(tmp, meshio.Mesh(lp, [("line", lines)], point_data=ld),
-                         file_format="vtu")
+        fields = {"TimeValue": float(state.t), **self.parameters, **UNITS}
+        _write_vtu(self.folder / f2, meshio.Mesh(pts, [cells], point_data=data), fields)
+        _write_vtu(self.folder / f1, meshio.Mesh(lp, [("line", lines)], point_data=ld), fields)
         self.entries.append((float(state.t), f2, f1))
         self._index()
+        if self.paraview_script and k == 0:
+            write_paraview_script(self.folder, self.prefix, problem.ref.L,
+                                  float(np.max(state.h)))
         return self.folder / f2
 
+    def _comment(self, what):
+        params = ", ".join(f"{k} = {v:.6g}" for k, v in self.parameters.items())
+        return (f" pft_fem: {what}; times in sqrt(d/g), lengths in grain diameters d, "
+                f"velocities in sqrt(g d). {params}."
+                + (" open_in_paraview.py opens the series. " if self.paraview_script else " "))
+
     def _index(self):
-        _write_pvd(self.folder / f"{self.prefix}.pvd", [(t, f) for t, f, _ in self.entries])
+        _write_pvd(self.folder / f"{self.prefix}.pvd", [(t, f) for t, f, _ in self.entries],
+                   self._comment("fields on the solver's mesh, deformed to z = s h(x, t)"))
         _write_pvd(self.folder / f"{self.prefix}_surface.pvd",
-                   [(t, f) for t, _, f in self.entries])
+                   [(t, f) for t, _, f in self.entries], self._comment("the surface z = h(x, t)"))
 
     def restore(self, entries):
         """Continue a series after a resume (drops files written after the checkpoint)."""
@@ -168,6 +235,65 @@ class VTUSeries(Observer):
     @property
     def pvd(self):
         return self.folder / f"{self.prefix}.pvd"
+
+
+_PARAVIEW = """\
+# Open this folder's avalanche series in ParaView, written by pft_fem:
+#   pvpython {name}          (or ParaView: View > Python Shell > Run Script)
+# The domain is long and thin ({L:g} grains by about {h:.3g}): the vertical is drawn
+# {z:g} times exaggerated (change Z below).  Colours: the order parameter rho (1 jammed,
+# 0 fully fluidized); the red line is the surface z = h(x, t).  Times in sqrt(d/g),
+# lengths in grain diameters d, velocities in sqrt(g d).
+import os
+
+from paraview.simple import (ColorBy, GetActiveViewOrCreate, GetAnimationScene,
+                             GetColorTransferFunction, PVDReader, Render, ResetCamera, Show)
+
+Z = {z!r}  # vertical exaggeration
+try:
+    HERE = os.path.dirname(os.path.abspath(__file__))
+except NameError:  # run from the GUI's Python shell
+    HERE = {folder!r}
+
+view = GetActiveViewOrCreate("RenderView")
+fields = PVDReader(registrationName="{prefix}", FileName=os.path.join(HERE, "{prefix}.pvd"))
+surface = PVDReader(registrationName="{prefix}_surface",
+                    FileName=os.path.join(HERE, "{prefix}_surface.pvd"))
+shown = Show(fields, view)
+ColorBy(shown, ("POINTS", "rho"))
+GetColorTransferFunction("rho").RescaleTransferFunction(0.0, 1.0)
+shown.SetScalarBarVisibility(view, True)
+shown.Scale = [1.0, Z, 1.0]
+line = Show(surface, view)
+ColorBy(line, None)
+line.AmbientColor = line.DiffuseColor = [0.85, 0.1, 0.1]
+line.LineWidth = 2.0
+line.Scale = [1.0, Z, 1.0]
+for name in ("Translation", "Position"):  # in front of the field (the name by version)
+    try:
+        setattr(line, name, [0.0, 0.0, 0.1])
+        break
+    except AttributeError:
+        pass
+view.InteractionMode = "2D"
+scene = GetAnimationScene()
+scene.UpdateAnimationUsingDataTimeSteps()
+ResetCamera(view)
+Render(view)
+"""
+
+
+def write_paraview_script(folder, prefix: str, L: float, h_max: float) -> Path:
+    """``open_in_paraview.py``: a pvpython script that opens the PVD series with the
+    vertical exaggerated (``L / (8 h_max)``, rounded), coloured by rho, with the
+    surface line drawn over it."""
+    z = max(1.0, float(np.round(L / (8.0 * max(h_max, 1e-9)))))
+    path = Path(folder) / "open_in_paraview.py"
+    text = _PARAVIEW.format(name=path.name, L=L, h=h_max, z=z, prefix=prefix,
+                            folder=str(Path(folder).resolve()))
+    with atomic_write(path, "w") as fh:
+        fh.write(text)
+    return path
 
 
 class Checkpoint:
@@ -261,6 +387,25 @@ class ProfileRecorder(Observer):
             with np.load(self.path) as z:
                 keep = z["t"] <= t + 1e-9
                 self.data = {k: list(z[k][keep]) for k in self.data}
+
+
+class LogWriter(Observer):
+    """``run.log``: the run's decisions (:class:`~pft_fem.avalanche.run.AvalancheRun`),
+    rewritten whole at every output, so that a killed run leaves its log."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def _write(self, run):
+        lines = run.outcome.log
+        with atomic_write(self.path, "w") as fh:
+            fh.write("\n".join(lines) + ("\n" if lines else ""))
+
+    def output(self, run, out):
+        self._write(run)
+
+    def finish(self, run, outcome):
+        self._write(run)
 
 
 class FinalState(Observer):

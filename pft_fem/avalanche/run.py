@@ -67,11 +67,17 @@ class AvalancheRun:
     """``AvalancheRun(problem, stepper, tracker, t_end, interval, observers).run()``.
 
     ``progress(done, total, note)`` is called after every step;
-    ``log`` collects the run's decisions (step cuts, rejections, stops)."""
+    ``log`` collects the run's decisions: step cuts and rejections (from the
+    stepper), changes of the step size by more than ``STEP_CHANGE``, one line
+    per output interval (steps, step range, Newton iterations, factorizations),
+    the stationarity check at every output, and why the run stopped.  With
+    ``log_steps`` every accepted step gets a line as well."""
+
+    STEP_CHANGE = 1.5  # a step-size change of more than this factor gets a log line
 
     def __init__(self, problem, stepper: TimeStepper, tracker: WaveTracker, t_end: float,
                  interval: float, observers=(), progress=None, stop_when_stationary=True,
-                 log: list | None = None):
+                 log: list | None = None, log_steps: bool = False):
         self.problem = problem
         self.stepper = stepper
         self.tracker = tracker
@@ -82,6 +88,8 @@ class AvalancheRun:
         self.stop_when_stationary = stop_when_stationary
         self.n_out = 0
         self.outcome = RunOutcome(log=log if log is not None else [])
+        self.log_steps = bool(log_steps)
+        self._logged_dt = None
         stepper.log = self.log
 
     def log(self, msg: str):
@@ -114,13 +122,37 @@ class AvalancheRun:
         snap = self.tracker.observe(st, cols, frame)
         return Output(self.n_out, st, cols, snap, final)
 
+    def _log_step(self, si):
+        """A line per step (``log_steps``), or when the step changed by a large factor."""
+        if self.log_steps:
+            self.log(f"step {si.step}: t = {si.t:.6g}, dt = {si.dt:.4g}, order {si.order}, "
+                     f"{si.iterations} Newton iterations, {si.jacobians} factorizations, "
+                     f"error estimate {si.error:.3g}")
+        last = self._logged_dt
+        if last is None or max(si.dt / last, last / si.dt) > self.STEP_CHANGE:
+            if last is not None:
+                self.log(f"t = {si.t:.6g}: step size {last:.4g} -> {si.dt:.4g} (error estimate "
+                         f"{si.error:.3g}; next step proposed {si.dt_next:.4g})")
+            self._logged_dt = si.dt
+
     def _advance(self, t_next, nsteps0, wall0):
-        for si in self.stepper.advance(t_next):
+        st = self.stepper
+        t0, n0, s0 = st.t, st.nstep, dict(st.stats)
+        dts = []
+        for si in st.advance(t_next):
             self.outcome.last_dt = si.dt
+            dts.append(si.dt)
+            self._log_step(si)
             if self.progress:
-                rate = (self.stepper.nstep - nsteps0) / max(time.perf_counter() - wall0, 1e-9)
-                self.progress(float(self.stepper.t), self.t_end,
+                rate = (st.nstep - nsteps0) / max(time.perf_counter() - wall0, 1e-9)
+                self.progress(float(st.t), self.t_end,
                               f"dt={si.dt:.3g} steps/s={rate:.2f} newton={si.iterations}")
+        d = {k: st.stats[k] - s0.get(k, 0) for k in st.stats}
+        if dts:
+            self.log(f"t = {t0:.6g} -> {st.t:.6g}: {st.nstep - n0} steps, dt {min(dts):.4g}.."
+                     f"{max(dts):.4g}, {d['newton_iterations']} Newton iterations, "
+                     f"{d['jacobians']} factorizations ({d['translated_factorizations']} moved "
+                     f"with the wave), {d['rejected']} rejected, {d['cuts']} cuts")
 
     def _stop_reason(self, out: Output, stationary: bool):
         snaps = self.tracker.snapshots
@@ -147,12 +179,17 @@ class AvalancheRun:
                 self.n_out += 1
                 out = self._output(final=st.t >= self.t_end - 1e-9)
                 reason = self._stop_reason(out, self.tracker.stationary())
+                self.log(f"t = {st.t:.6g}: stationarity check: "
+                         f"{self.tracker.stationarity_report()}")
                 out.stopping = reason is not None and not reason.startswith("arrested")
                 for o in self.observers:
                     o.output(self, out)
                 if reason is not None:
                     oc.status = reason
+                    self.log(f"t = {st.t:.6g}: run stopped: {reason}")
                     break
+            else:
+                self.log(f"t = {st.t:.6g}: end time reached")
         except SolverStop as e:
             oc.status = "stopped by the solver"
             oc.error = e

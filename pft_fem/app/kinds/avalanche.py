@@ -54,6 +54,7 @@ from ...avalanche.observers import (
     Checkpoint,
     Checkpointer,
     FinalState,
+    LogWriter,
     ProfileRecorder,
     TimeSeriesWriter,
     VTUSeries,
@@ -78,6 +79,14 @@ def _k(t, default, low=-INF, high=INF, lo_open=False, hi_open=False, doc="", cho
     return Key(t, default, low, high, lo_open, hi_open, choices, doc)
 
 
+TEMPLATE = {
+    "name": "solitary avalanche",
+    "avalanche": {"slope": 0.633},
+    "notes": ["The defaults are the paper's run (L = 400, 800 x 50 cells, to t = 1000: minutes).",
+              "For a first look in seconds: [avalanche] L = 60, Nx = 120, Nz = 12;",
+              "[bump] height = 5, width = 6, center = 15; [time] t_end = 20;",
+              "[output] interval = 2; [wave] window = 8."],
+}
 SECTIONS = {
     "avalanche": {
         "slope": _k("float", None, 0, INF, True, True, "chute slope tan(phi)"),
@@ -85,8 +94,9 @@ SECTIONS = {
         "L": _k("float", 400.0, 0, 1e7, True, False, "domain length (grains)"),
         "Nx": _k("int", 800, 2, 10**6, doc="cells along x"),
         "Nz": _k("int", 50, 1, 10**5, doc="cells across the depth"),
-        "cells": _k("choice", "tri", choices=("tri", "quad")),
-        "degree": _k("int", 1, 1, 2),
+        "cells": _k("choice", "tri", choices=("tri", "quad"),
+                    doc="cell shape: triangles or quadrilaterals"),
+        "degree": _k("int", 1, 1, 2, doc="polynomial degree of rho and h (P1/Q1 or P2/Q2)"),
         "mesh": _k("path", "", doc="reference-mesh file (meshio), replaces Nx, Nz"),
         "grading": _k("float", 1.0, 0, INF, True, True, "s = (k/Nz)^grading"),
         "domain": _k("choice", "periodic", choices=("periodic", "open"),
@@ -111,13 +121,18 @@ SECTIONS = {
             "thickness_over_h_stop": _k("float", None, 0, INF, True, True,
                                         "the bed thickness as a multiple of h_stop")},
     "bump": section_from(Bump),
-    "initial": {"rho": _k("choice", "profile", choices=("profile", "jammed"))},
+    "initial": {"rho": _k("choice", "profile", choices=("profile", "jammed"),
+                        doc="initial rho: the steady profile of each column's depth, or "
+                            "jammed (rho = 1)")},
     "time": section_from(StepperOptions, t_end=_k("float", 1000.0, 0, INF, True, True,
                                                   "end time")),
     "output": {
         "interval": _k("float", 10.0, 0, INF, True, True, "time between diagnostics"),
         "vtu_every": _k("int", 1, 0, 10**6, doc="a VTU every n diagnostics (0: first/last)"),
-        "plots": _k("bool", True),
+        "plots": _k("bool", True, doc="write the PNG figures at the end"),
+        "log": _k("choice", "intervals", choices=("intervals", "steps"),
+                  doc="run.log: one line per output interval (with step changes, cuts, "
+                      "rejections, stationarity checks), or also one per step"),
     },
     "checkpoint": {"every": _k("int", 5, 1, 10**6, doc="diagnostics between checkpoints")},
     "wave": section_from(WaveOptions),
@@ -188,6 +203,15 @@ def build_problem(case: Case):
     return prob, state, {"slope": slope, "h_stop": hs, "h_bed": h_bed}
 
 
+def vtu_parameters(case: Case, prob, info) -> dict:
+    """The run's parameters for the VTU field data (names carry the units)."""
+    return {"slope tan(phi)": info["slope"], "angle [deg]": angle_from_slope(info["slope"]),
+            **prob.material.as_dict(), "l/d": case.scales().l_over_d,
+            "tau [sqrt(d/g)]": case.scales().tau, "L [d]": prob.ref.L,
+            "h_stop [d]": info["h_stop"], "h_bed [d]": info["h_bed"],
+            "element degree": prob.ref.degree}
+
+
 def _assemble_run(case: Case, out: Path, context: RunContext):
     """The run (stepper, tracker, observers) of a case, resumed if asked."""
     prob, state0, info = build_problem(case)
@@ -200,12 +224,15 @@ def _assemble_run(case: Case, out: Path, context: RunContext):
     stepper = TimeStepper(prob, state0, options=_options(case, StepperOptions, "time",
                                                          exclude=("t_end",)), frame=frame)
     h = case_hash(case)
-    observers = [VTUSeries(out, every=o["vtu_every"]), TimeSeriesWriter(out / "timeseries.csv"),
+    observers = [VTUSeries(out, every=o["vtu_every"], parameters=vtu_parameters(case, prob, info),
+                           paraview_script=True),
+                 TimeSeriesWriter(out / "timeseries.csv"),
                  ProfileRecorder(out / "profiles.npz"), FinalState(out / "final_state.npz"),
                  Checkpointer(out / "checkpoint.npz", case.section("checkpoint")["every"],
-                              {"case_hash": h})]
+                              {"case_hash": h}), LogWriter(out / "run.log")]
     run = AvalancheRun(prob, stepper, tracker, case.section("time")["t_end"], o["interval"],
-                       observers, context.progress, w["stop_when_stationary"])
+                       observers, context.progress, w["stop_when_stationary"],
+                       log_steps=o["log"] == "steps")
     ck = Checkpoint(out / "checkpoint.npz")
     if context.resume and ck.exists():
         data, extra = ck.load()
@@ -230,7 +257,7 @@ def _plots(case, run, out, files):
     title = case.data.get("name", "")
     cols = column_profiles_of(prob, final_state)
     files.append(plot_wave(prob, final_state, cols, tracker, out / "wave.png", title=title))
-    files.append(plot_timeseries(tracker, out / "timeseries.png"))
+    files.append(plot_timeseries(tracker, out / "timeseries.png", title=title))
     files.append(plot_spacetime(out / "profiles.npz", out / "spacetime.png", title=title))
     files.append(plot_wave_history(out / "profiles.npz", out / "wave_history.png",
                                    tracker.h_stop, title=title))
@@ -247,16 +274,19 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     run_, info, ck = _assemble_run(case, out, context)
     outcome = run_.run()
     wall = time.perf_counter() - wall0
-    files = [out / "avalanche.pvd", out / "timeseries.csv", out / "profiles.npz",
-             out / "final_state.npz", out / "run.log"]
+    files = [out / "avalanche.pvd", out / "avalanche_surface.pvd", out / "open_in_paraview.py",
+             out / "timeseries.csv", out / "profiles.npz", out / "final_state.npz",
+             out / "run.log"]
     summary = _summary(case, run_.problem, run_.tracker, run_.stepper, info, outcome.status,
                        wall, outcome.last_dt, outcome.resumed_from)
-    files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
+    row = {k: v for k, v in summary.items() if k != "_notes"}
+    files.append(write_csv(out / "summary.csv", list(row), [list(row.values())]))
     if case.section("output")["plots"]:
         _plots(case, run_, out, files)
     with atomic_write(out / "run.log", "w") as fh:
         fh.write("\n".join(outcome.log) + ("\n" if outcome.log else ""))
     lines = _summary_lines(summary)
+    summary.pop("_notes", None)
     error = outcome.error
     res = RunResult("avalanche", out, files, lines, summary,
                     (run_.problem, run_.stepper.state, run_.tracker))
@@ -295,7 +325,7 @@ def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_
         "t": float(stepper.t),
         "slope": info["slope"],
         "angle_deg": angle_from_slope(info["slope"]),
-        "mu0": prob.material.mu0,
+        **_parameters(case, prob),
         "h_stop": info["h_stop"],
         "h_bed": info["h_bed"],
         "mesh": prob.ref.describe(),
@@ -334,25 +364,96 @@ def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_
         "seconds_per_newton_iteration": wall / ncalls,
         "resumed_from": resumed_from if resumed_from is not None else math.nan,
     }
+    notes = _undefined(s, tracker)
+    for k in notes:
+        s[k] = math.nan
+    if notes.get("front_speed", "").startswith("not measured yet"):
+        s.update(fate="not decided yet", excess_mass_rate=math.nan, decay_time=math.nan)
+    s["undefined"] = "; ".join(f"{k}: {v}" for k, v in notes.items())
+    s["_notes"] = notes
     return s
 
 
+def _parameters(case, prob) -> dict:
+    """The material, the scales and the fluid law of the run (for summary.csv)."""
+    law = case.section("fluid_law")
+    out = {**prob.material.as_dict(), **case.scales().as_dict(), "fluid_law": law["kind"]}
+    if law["kind"] != "rigid":
+        out.update({f"fluid_law_{k}": law[k] for k in ("alpha", "beta", "xi")})
+    return out
+
+
+_RATES = ("front_speed", "tail_speed", "front_acceleration", "dh_max_dt", "dwidth_dt",
+          "dexcess_mass_dt")
+
+
+def _undefined(s, tracker) -> dict:
+    """``{summary key: why it has no value}`` for the diagnostics that are undefined at
+    the end of the run: no wave, a moving layer over the whole domain (no front, no
+    tail, no deposit), a run shorter than the measuring window, no ground behind the
+    moving layer."""
+    notes = {}
+    t = tracker.series("t")
+    if not s["wave_exists"]:
+        why = "no wave (no moving layer)"
+        for k in ("width", "width_no_tail", "deposit", "deposit_minus_bed", *_RATES):
+            notes[k] = why
+        return notes
+    if s["fate"] == "whole layer flows":
+        why = "the whole layer flows (no front, tail or deposit)"
+        for k in ("width_no_tail", "deposit", "deposit_minus_bed", *_RATES):
+            notes[k] = why
+        return notes
+    span = float(t[-1] - t[0]) if len(t) else 0.0
+    n = int(np.count_nonzero(t >= t[-1] - tracker.window)) if len(t) else 0
+    if span < tracker.window or n < 4:
+        why = (f"not measured yet (the run covers {span:.4g} of the {tracker.window:g} time "
+               "units of [wave] window)" if span < tracker.window else
+               f"not measured ({n} outputs in [wave] window, 4 needed)")
+        notes.update({k: why for k in _RATES})
+    if not math.isfinite(s["deposit"]):
+        why = "none yet (no ground behind the moving layer in the domain)"
+        notes.update(deposit=why, deposit_minus_bed=why)
+    for k in _RATES:
+        if k not in notes and not math.isfinite(s[k]):
+            notes[k] = "not measured (the front or tail was not found in the whole window)"
+    return notes
+
+
+_LABELS = {"front_speed": "front speed", "tail_speed": "tail speed", "h_max": "h_max",
+           "width": "width", "width_no_tail": "width without the thin tail",
+           "deposit": "deposit behind", "deposit_minus_bed": "deposit - bed",
+           "excess_mass": "excess mass", "fluidized_fraction": "fluidized fraction",
+           "front_acceleration": "d(speed)/dt", "dh_max_dt": "dh_max/dt",
+           "dwidth_dt": "dwidth/dt", "dexcess_mass_dt": "d(excess mass)/dt"}
+
+
+def _values(s, notes, keys, prefix="  "):
+    """``"  label value, ..."`` of the keys that have a value ("" if none has)."""
+    given = [f"{_LABELS[k]} {s[k]:.4g}" for k in keys if k not in notes]
+    return prefix + ", ".join(given) if given else ""
+
+
 def _summary_lines(s):
-    f = lambda k, fmt=".4g": format(s[k], fmt) if isinstance(s[k], float) else str(s[k])  # noqa
+    notes = s.get("_notes", {})
     lines = [
-        f"avalanche: slope {f('slope')} ({s['angle_deg']:.2f} deg), mu0 = {f('mu0')}, "
-        f"h_stop = {f('h_stop', '.5g')}, bed {f('h_bed', '.5g')}; {s['mesh']}",
+        f"avalanche: slope {s['slope']:.4g} ({s['angle_deg']:.2f} deg), mu0 = {s['mu0']:.4g}, "
+        f"h_stop = {s['h_stop']:.5g}, bed {s['h_bed']:.5g}; {s['mesh']}",
         f"  status at t = {s['t']:.6g}: {s['status']}; fate of the wave: {s['fate']}"
         + (f" (decay time {s['decay_time']:.3g})" if s["fate"] == "decays" else ""),
-        f"  front speed {f('front_speed')}, tail speed {f('tail_speed')}, h_max {f('h_max')}, "
-        f"width {f('width')} (without the thin tail {f('width_no_tail')})",
-        f"  deposit behind {f('deposit')} (bed + {f('deposit_minus_bed')}), excess mass "
-        f"{f('excess_mass')}, fluidized fraction {f('fluidized_fraction')}",
-        f"  drift: d(speed)/dt {f('front_acceleration')}, dh_max/dt {f('dh_max_dt')}, "
-        f"dwidth/dt {f('dwidth_dt')}, d(excess mass)/dt {f('dexcess_mass_dt')}",
+        _values(s, notes, ("front_speed", "tail_speed", "h_max", "width", "width_no_tail")),
+        _values(s, notes, ("deposit", "deposit_minus_bed", "excess_mass", "fluidized_fraction")),
+        _values(s, notes, ("front_acceleration", "dh_max_dt", "dwidth_dt", "dexcess_mass_dt"),
+                "  drift: "),
+    ]
+    why = {}
+    for k, note in notes.items():
+        why.setdefault(note, []).append(_LABELS.get(k, k))
+    lines += [f"  {', '.join(labels)}: {note}" for note, labels in why.items()]
+    lines += [
         f"  mass conserved to {s['max_relative_mass_error']:.2e} (relative)",
         f"  {s['steps']} steps, {s['newton_iterations']} Newton iterations, {s['jacobians']} "
         f"Jacobians, {s['rejected_steps']} rejected, {s['step_cuts']} cuts, "
         f"{s['travelling_starts']} travelling starts; wall {s['wall_seconds']:.1f} s",
     ]
-    return lines
+    return [x for x in lines if x]

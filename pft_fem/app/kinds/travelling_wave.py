@@ -44,6 +44,16 @@ from . import avalanche as aval
 
 INF = math.inf
 KIND = "travelling_wave"
+TEMPLATE = {
+    "name": "travelling wave",
+    "avalanche": {"slope": 0.633, "L": 700.0, "domain": "open", "surface_condition": "dz",
+                  "x_grading": "front", "dx_front": 0.5, "dx_far": 2.0, "front_behind": 60.0,
+                  "front_ahead": 15.0},
+    "frame": {"mode": "front", "speed": 1.0, "target": 0.85},
+    "bump": {"center": 540.0},
+    "time": {"rtol": 3e-3, "atol": 3e-3},
+    "notes": ["The avalanche sections set the start run (cases/solitary_32deg_open.toml)."],
+}
 SECTIONS = {
     **aval.SECTIONS,  # the start run's sections ([output]: its diagnostics interval)
     "travelling_wave": {
@@ -180,12 +190,12 @@ def _spectrum_row(twp, wave, k, shift):
     return {"stable": bool(sp.stable), "growth_rate": sp.growth_rate}, sp
 
 
-def _write_wave(out: Path, wave, sp, name="wave"):
+def _write_wave(out: Path, wave, sp, name="wave", parameters=None):
     """``wave.npz`` (a restart) and the wave (and its leading mode) as VTU/PVD."""
     from ...avalanche.observers import VTUSeries
 
     save_npz(out / f"{name}.npz", rho=wave.rho, h=wave.h, speed=wave.speed, h_bed=wave.h_bed)
-    vtu = VTUSeries(out, prefix=name)
+    vtu = VTUSeries(out, prefix=name, parameters=parameters, paraview_script=True)
     vtu.write(wave.problem, wave.state())
     files = [out / f"{name}.npz", vtu.pvd]
     if sp is not None and not sp.stable:
@@ -193,7 +203,7 @@ def _write_wave(out: Path, wave, sp, name="wave"):
         v = np.real(v * np.exp(-1j * np.angle(v[np.argmax(np.abs(v))])))
         v = v / np.max(np.abs(v))
         p = wave.problem
-        mode = VTUSeries(out, prefix=f"{name}_unstable_mode")
+        mode = VTUSeries(out, prefix=f"{name}_unstable_mode", parameters=parameters)
         st = wave.state()
         st.rho = wave.rho + 0.05 * v[: p.ref.N]  # the wave plus 5 % of the mode (shape)
         st.h = wave.h + 0.05 * v[p.ref.N: p.ref.N + p.ref.ncol]
@@ -257,7 +267,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
                "surface_condition": prob.surface_condition,
                "newton_iterations": wave.newton.iterations if wave.newton else 0,
                "start_seconds": t_start, "newton_seconds": t_newton}
-    files = _write_wave(out, wave, sp)
+    params = {**aval.vtu_parameters(case, prob, info), "speed [sqrt(g d)]": wave.speed}
+    files = _write_wave(out, wave, sp, parameters=params)
     if sp is not None:
         files.append(write_csv(out / "spectrum.csv", ["re", "im", "translation_overlap"],
                                [[float(z.real), float(z.imag), float(o)]
