@@ -9,6 +9,7 @@ mesh: its diagnosis); anything else is a bug and shows its traceback.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -50,6 +51,16 @@ class _Bar:
             self.bar.set_postfix_str(str(note), refresh=False)
         self.bar.refresh()
 
+    def finish(self, status: str = ""):
+        """End the bar at 100 %, or say why the run stopped before its end."""
+        if self.bar is None:
+            return
+        if self.bar.total and self.bar.n < self.bar.total * (1 - 1e-9):
+            self.bar.set_postfix_str(f"stopped: {status or 'early'}", refresh=False)
+        else:
+            self.bar.n = self.bar.total
+        self.bar.refresh()
+
     def close(self):
         if self.bar is not None:
             self.bar.close()
@@ -68,7 +79,9 @@ def _cmd_run(args) -> int:
     if getattr(args, "workers", None):
         options["workers"] = args.workers
     try:
-        res = run_case(case, Path(args.out) if args.out else None, progress=bar, **options)
+        res = run_case(case, Path(args.out) if args.out else None, progress=bar,
+                       command=args.command_line, **options)
+        bar.finish(_short_status(res.summary.get("status", "")))
     finally:
         bar.close()
     for line in res.lines:
@@ -77,6 +90,14 @@ def _cmd_run(args) -> int:
     for f in res.files:
         print(f"  {f}")
     return 0
+
+
+def _short_status(status) -> str:
+    """The first clause of a run's status (``"stationary on its own deposit"``)."""
+    text = str(status or "")
+    for sep in (" (", ": ", "; "):
+        text = text.split(sep, 1)[0]
+    return text
 
 
 def _cmd_calibrate(args) -> int:
@@ -97,7 +118,8 @@ def _cmd_reproduce(args) -> int:
     bar = _Bar(not args.quiet)
     try:
         results, summary = reproduce(args.out, quick=args.quick, only=args.only, progress=bar,
-                                     log=lambda m: print(m, flush=True))
+                                     log=lambda m: print(m, flush=True),
+                                     manifest=args.manifest, command=args.command_line)
     finally:
         bar.close()
     for f, res, _ in results:
@@ -106,27 +128,80 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
-def _cmd_cases(args) -> int:
+def _cmd_keys(args) -> int:
     from .app.registry import SCHEMAS
+    from .app.schema import CaseError, suggest
+    from .app.tomlout import key_line
 
-    for kind, sections in sorted(SCHEMAS.items()):
-        print(f"kind = {kind!r}")
+    kinds = sorted(SCHEMAS)
+    if args.kind is not None and args.kind not in SCHEMAS:
+        raise CaseError(f"no kind {args.kind!r}{suggest(args.kind, kinds)}; valid kinds: "
+                        f"{', '.join(kinds)}")
+    for kind in [args.kind] if args.kind else kinds:
+        sections = SCHEMAS[kind]
+        if args.section is not None and args.section not in sections:
+            raise CaseError(f"kind {kind!r} has no section [{args.section}]"
+                            f"{suggest(args.section, sections)}; its sections: "
+                            f"{', '.join(sections)}")
+        print(f'kind = "{kind}"')
         for sec, keys in sections.items():
-            print(f"  [{sec}]")
+            if args.section is not None and sec != args.section:
+                continue
+            print(f"[{sec}]")
             for k, spec in keys.items():
-                d = "" if spec.required else f" = {spec.default!r}"
-                print(f"    {k} ({spec.type}){d}  {spec.doc}")
+                value = None if spec.required or spec.default is None else spec.default
+                line = key_line(k, spec, value)
+                if spec.required:
+                    line = line.replace("# " + k + ": not set;", "# " + k + ": required;", 1)
+                print("  " + line)
+        print()
+    print("# Defaults are in TOML syntax: override one with --set 'section.key=VALUE'.")
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="pft", description="pft_fem: partial fluidization theory "
-                                "of dense granular flows, by finite elements")
-    p.add_argument("--version", action="version", version=f"pft_fem {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a case file")
+def _cmd_new(args) -> int:
+    from .app.registry import KINDS, SCHEMAS
+    from .app.schema import CaseError, suggest
+    from .app.templates import template_text
+
+    if args.kind not in KINDS:
+        raise CaseError(f"no kind {args.kind!r}{suggest(args.kind, KINDS)}; valid kinds: "
+                        f"{', '.join(sorted(KINDS))}")
+    text = template_text(args.kind, KINDS[args.kind], SCHEMAS[args.kind],
+                         Path(args.file).name if args.file else "case.toml")
+    if not args.file:
+        sys.stdout.write(text)
+        return 0
+    path = Path(args.file)
+    if path.exists():
+        raise CaseError(f"{path} exists: pft new does not overwrite a file; give a new name")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    print(f"wrote {path}: a template case of kind {args.kind!r}; edit it, then "
+          f"pft run {path}")
+    return 0
+
+
+def _figures_help() -> str:
+    """The figure ids of the manifest, for ``pft reproduce --help``."""
+    from .app.manifest import default_manifest, read_manifest
+    from .app.schema import CaseError
+
+    try:
+        figs = read_manifest()
+    except (CaseError, OSError, ValueError) as e:
+        return f"figure ids: unknown here ({e})"
+    rows = [f"  {f['id']:<12} {f.get('title', '')}" for f in figs]
+    return "figure ids (for --only), from " + str(default_manifest()) + ":\n" + "\n".join(rows)
+
+
+def _run_parsers(sub):
+    r = sub.add_parser("run", help="run a case file",
+                       description="Run a case file. The output folder gets the results, "
+                                   "case.toml (the resolved case) and provenance.toml.")
     r.add_argument("case", help="case file (TOML)")
-    r.add_argument("--out", help="output folder (default: the case's 'output' or out/<stem>)")
+    r.add_argument("--out", help="output folder (default: the case's output_dir, else "
+                                 "out/<case file stem>)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a case parameter (value in TOML syntax); repeatable")
     r.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
@@ -138,18 +213,45 @@ def build_parser() -> argparse.ArgumentParser:
     cal = sub.add_parser("calibrate", help="fit material parameters (a case of kind 'calibrate')")
     cal.add_argument("case", help="calibration case file (TOML)")
     cal.add_argument("--out", help="output folder")
-    cal.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
-    cal.add_argument("-q", "--quiet", action="store_true")
+    cal.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                     help="override a case parameter (value in TOML syntax); repeatable")
+    cal.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     cal.set_defaults(func=_cmd_calibrate)
-    rp = sub.add_parser("reproduce", help="regenerate the paper's figures (cases/paper)")
+
+
+def _other_parsers(sub):
+    rp = sub.add_parser("reproduce", help="regenerate the paper's figures (cases/paper)",
+                        epilog=_figures_help(),
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     rp.add_argument("--out", default="out/reproduction", help="output folder")
     rp.add_argument("--quick", action="store_true",
                     help="short smoke-test settings instead of the full cases")
-    rp.add_argument("--only", nargs="+", metavar="ID", help="only these figure ids")
-    rp.add_argument("-q", "--quiet", action="store_true")
+    rp.add_argument("--only", nargs="+", metavar="ID", help="only these figure ids (below)")
+    rp.add_argument("--manifest", help="figure manifest (default: cases/paper/manifest.toml)")
+    rp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     rp.set_defaults(func=_cmd_reproduce)
-    c = sub.add_parser("keys", help="list the case-file kinds, sections and keys")
-    c.set_defaults(func=_cmd_cases)
+    k = sub.add_parser("keys", help="list the kinds, sections and keys of case files",
+                       description="Every key with its default in TOML syntax, its type, "
+                                   "range or options, and what it does.")
+    k.add_argument("kind", nargs="?", help="only this kind")
+    k.add_argument("section", nargs="?", help="only this section")
+    k.set_defaults(func=_cmd_keys)
+    n = sub.add_parser("new", help="write a commented template case of a kind",
+                       description="Write a template case file of KIND: every key with its "
+                                   "default and a comment, and example values where a key "
+                                   "has none. Without FILE it goes to standard output.")
+    n.add_argument("kind", help="case kind (pft keys lists them)")
+    n.add_argument("file", nargs="?", help="file to write (never overwritten)")
+    n.set_defaults(func=_cmd_new)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pft", description="pft_fem: partial fluidization theory "
+                                "of dense granular flows, by finite elements")
+    p.add_argument("--version", action="version", version=f"pft_fem {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    _run_parsers(sub)
+    _other_parsers(sub)
     return p
 
 
@@ -165,7 +267,9 @@ def main(argv=None) -> int:
     from .threads import keep_freed_memory, limit_blas_threads
 
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.command_line = shlex.join(["pft", *argv])
 
     def run():
         limit_blas_threads()

@@ -153,10 +153,14 @@ def _sweep_grid_figure(out):
 
 
 def _sweep_avalanche_figure(out):
-    """Every point ran to its end time (2 here) and its wave stands above the bed."""
+    """Every point ran to its end time (its time.t_end axis, else 2) and its wave
+    stands above the bed; the front speed is measured when the run covers its window."""
     t = _csv(out / "sweep.csv")
     assert np.all(t["status"] == "ok")
-    assert np.allclose(t["t"], 2.0) and np.all(t["h_max"] > h_stop_quadrature(0.633))
+    end = t["time.t_end"] if "time.t_end" in t else 2.0
+    assert np.allclose(t["t"], end) and np.all(t["h_max"] > h_stop_quadrature(0.633))
+    if "wave.window" in t and "front_speed" in t:
+        assert np.all(np.isfinite(t["front_speed"]))
 
 
 FIGURES = {
@@ -259,5 +263,5 @@ def test_keys_lists_every_kind(capsys):
     assert main(["keys"]) == 0
     out = capsys.readouterr().out
     for kind in ("steady", "stability", "flow_rule", "avalanche", "calibrate", "sweep"):
-        assert f"kind = '{kind}'" in out
+        assert f'kind = "{kind}"' in out
     assert "newton_tol" in out and "stop_when_stationary" in out

@@ -12,36 +12,15 @@ import time
 from pathlib import Path
 
 from ..io import atomic_write
+from .manifest import DEFAULT_MANIFEST, read_manifest
 from .runner import load_case, run_case
 from .schema import CaseError
 
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib
-
 __all__ = ["read_manifest", "reproduce", "DEFAULT_MANIFEST"]
 
-DEFAULT_MANIFEST = Path(__file__).resolve().parents[2] / "cases" / "paper" / "manifest.toml"
 
-
-def read_manifest(path=DEFAULT_MANIFEST):
-    path = Path(path)
-    if not path.exists():
-        raise CaseError(f"manifest not found: {path}")
-    with open(path, "rb") as fh:
-        data = tomllib.load(fh)
-    figs = data.get("figure", [])
-    for f in figs:
-        for k in ("id", "case"):
-            if k not in f:
-                raise CaseError(f"{path}: a [[figure]] lacks {k!r}")
-        f["case_path"] = (path.parent / f["case"]).resolve()
-    return figs
-
-
-def reproduce(out="out/reproduction", quick=False, only=None, manifest=DEFAULT_MANIFEST,
-              progress=None, log=None):
+def reproduce(out="out/reproduction", quick=False, only=None, manifest=None,
+              progress=None, log=None, command=None):
     """Run the figures of ``manifest`` (all, or the ids in ``only``)."""
 
     out = Path(out)
@@ -60,7 +39,7 @@ def reproduce(out="out/reproduction", quick=False, only=None, manifest=DEFAULT_M
         opts = {"resume": True}
         if hasattr(progress, "restart"):
             progress.restart(case.kind)  # a bar per figure, in the units of its kind
-        res = run_case(case, out / f["id"], progress, **opts)
+        res = run_case(case, out / f["id"], progress, command=command, **opts)
         results.append((f, res, time.perf_counter() - t0))
         if log:
             log(f"[{i + 1}/{len(figs)}] {f['id']}: {f.get('title', '')} "

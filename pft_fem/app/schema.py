@@ -90,7 +90,7 @@ TOP = {
     "name": Key("str", "", doc="label for plots and summaries"),
     "output_dir": Key("str", "", doc="output folder (default out/<case file stem>)"),
     "include": Key("any", [], doc="files merged before this one"),
-    "description": Key("str", ""),
+    "description": Key("str", "", doc="free text about the case"),
 }
 
 

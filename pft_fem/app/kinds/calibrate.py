@@ -21,14 +21,25 @@ from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, suggest
 
 KIND = "calibrate"
+TEMPLATE = {
+    "name": "calibration",
+    "calibrate": {"free": ["A", "delta0"],
+                  "data": [{"file": "measurements.csv", "kind": "stability"}]},
+    "notes": ["[calibrate] data: one table per measured CSV file, kind one of stability,",
+              "flow_rule, velocity_ratio, static_layer (columns: see the README).",
+              "The file measurements.csv is an example name: give your own."],
+}
 SECTIONS = {
     "calibrate": {
         "free": Key("any", ["A", "delta0"], doc="parameters to fit"),
         "bounds": Key("any", {}, doc="{name = [low, high]}"),
         "loss": Key("choice", "linear", choices=("linear", "soft_l1", "huber", "cauchy",
-                                                 "arctan")),
-        "f_scale": Key("float", 1.0, 0.0, math.inf, True, True),
-        "absolute_sigma": Key("bool", False),
+                                                 "arctan"),
+                     doc="loss of scipy's least_squares (robust losses down-weight outliers)"),
+        "f_scale": Key("float", 1.0, 0.0, math.inf, True, True,
+                       doc="residual scale (in sigmas) where a robust loss sets in"),
+        "absolute_sigma": Key("bool", False,
+                              doc="take the sigmas as absolute (else rescale by the fit)"),
         "data": Key("any", [], doc="[[calibrate.data]] tables: file, kind"),
     },
 }

@@ -12,14 +12,19 @@ from ..results import RunContext, RunResult, read_numeric_csv, write_csv
 from ..schema import Case, Key, slopes_of
 
 KIND = "stability"
+TEMPLATE = {
+    "name": "stability diagram",
+    "stability": {"angles_deg": {"start": 31.5, "stop": 42.0, "num": 22}},
+}
 SECTIONS = {
     "stability": {
         "angles_deg": Key("range", None, doc="list or {start, stop, num}"),
-        "slopes": Key("range", None),
-        "method": Key("choice", "quadrature", choices=("quadrature", "continuation")),
+        "slopes": Key("range", None, doc="chute slopes tan(phi); or give angles_deg"),
+        "method": Key("choice", "quadrature", choices=("quadrature", "continuation"),
+                      doc="h_stop by the Eq. 24 quadrature or the FEM fold"),
         "check_continuation": Key("int", 0, 0, 10_000,
                                   doc="also compute the FEM fold at this many angles"),
-        "n_elements": Key("int", 400, 4, 200_000),
+        "n_elements": Key("int", 400, 4, 200_000, doc="elements of the FEM fold"),
         "data": Key("path", "", doc="optional CSV of measurements to overlay"),
     },
 }

@@ -11,17 +11,24 @@ from ..sweep import run_sweep, sweep_points
 
 KIND = "sweep"
 PARALLEL = True
+TEMPLATE = {
+    "name": "sweep",
+    "sweep": {"base": "base.toml", "axes": {"material.mu0": [0.5, 1.0, 2.0]}},
+    "notes": ["base.toml is an example name: any case file (e.g. pft new steady base.toml).",
+              "axes: 'section.key' = [values] of the base case; mode grid or list."],
+}
 SECTIONS = {
     "sweep": {
         "base": Key("path", doc="base case file"),
-        "mode": Key("choice", "grid", choices=("grid", "list")),
+        "mode": Key("choice", "grid", choices=("grid", "list"),
+                    doc="grid: every combination of the axes; list: one point per index"),
         "axes": Key("any", {}, doc="{ 'section.key' = [values] }"),
         "outputs": Key("any", [], doc="summary keys to collect (default: all numbers)"),
         "plot_x": Key("str", "", doc="axis of the plot (default: the first axis)"),
         "plot_y": Key("any", [], doc="outputs to plot (default: outputs)"),
         "workers": Key("int", 0, 0, 4096, doc="local processes (0: all cores)"),
         "scheduler": Key("str", "", doc="Dask scheduler address (tcp://host:port)"),
-        "retry_failed": Key("bool", False),
+        "retry_failed": Key("bool", False, doc="run points that failed before again"),
     },
 }
 
