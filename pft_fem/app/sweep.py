@@ -207,31 +207,98 @@ def run_sweep(case: Case, out: Path, context: RunContext) -> RunResult:
     return RunResult("sweep", out, files, lines, summary, rows)
 
 
+LABELS = {  # axis labels, with units, of the outputs and parameters a sweep plots
+    "width": "width of the moving layer (grains)",
+    "width_no_tail": "width without the thin tail (grains)",
+    "front_speed": r"front speed ($\sqrt{gd}$)", "tail_speed": r"tail speed ($\sqrt{gd}$)",
+    "h_max": "height $h_{max}$ (grains)", "h_stop": "$h_{stop}$ (grains)",
+    "deposit": "deposit behind the tail (grains)",
+    "deposit_minus_bed": "deposit - bed (grains)", "excess_mass": r"excess mass (grains$^2$)",
+    "dexcess_mass_dt": r"d(excess mass)/dt (grains$^2/\sqrt{d/g}$)",
+    "front_acceleration": r"d(front speed)/dt ($g$)", "t": r"time ($\sqrt{d/g}$)",
+    "froude": r"Froude number Fr", "velocity_ratio": r"velocity ratio $r = U_f/V_s$",
+    "static_layer": "static layer $z_{stat}$ (grains)",
+    "froude_slope": r"flow-rule slope $a$: Fr $\approx a\,(h/h_{stop} - 1)$",
+    "r_min": "smallest velocity ratio r", "r_max": "largest velocity ratio r",
+    "mean_velocity": r"mean velocity $U_f$ ($\sqrt{gd}$)",
+    "surface_velocity": r"surface velocity $V_s$ ($\sqrt{gd}$)",
+    "slope": r"chute slope $\tan\varphi$", "slopes": r"chute slope $\tan\varphi$",
+    "angle_deg": "chute angle (degrees)", "angles_deg": "chute angle (degrees)",
+    "mu0": r"fluid friction $\mu_0$", "u": "exponent u of q", "rho_star": r"$\rho_*$",
+    "A": "A", "delta0": r"$\delta_0$", "L": "domain length L (grains)",
+    "height": "bump height (grains)", "thickness": "bed thickness (grains)",
+    "thickness_over_h_stop": r"bed thickness / $h_{stop}$", "h_over_h_stop": r"$h/h_{stop}$",
+}
+
+
+def label(key: str) -> str:
+    """A readable axis label of a sweep axis (``section.key``) or output (``key``, or
+    ``variant.key`` of a flow rule's summary)."""
+    if key in LABELS:
+        return LABELS[key]
+    head, _, tail = key.rpartition(".")
+    if tail in LABELS:
+        return f"{LABELS[tail]}, {head}" if head and " " in head else LABELS[tail]
+    return key.replace("_", " ")
+
+
+def _why_undefined(rows, output):
+    """The reason the points give for ``output`` having no value (their summaries'
+    ``undefined`` notes), or a generic one."""
+    for _, _, r in rows:
+        for part in str(r.get("undefined", "")).split("; "):
+            name, _, why = part.partition(": ")
+            if name == output and why:
+                return why
+    return "no value at any point"
+
+
 def _plot(path, axes, px, py, rows, title):
-    from ..plots.common import new_figure, save
+    from ..plots.common import caption, new_figure, save
 
     numeric = [o for o in py if any(isinstance(r.get(o), float) for _, _, r in rows)]
     if not numeric:
         return None
-    others = [a for a in axes if a != px]
-    fig, ax = new_figure(len(numeric), 1, size=(4.5, 3.6))
-    for a, o in zip(ax[0], numeric, strict=True):
+    others = [a for a in axes if a != px and len({vals[a] for vals, _, _ in rows}) > 1]
+    ncols = min(len(numeric), 2)
+    nrows = -(-len(numeric) // ncols)
+    fig, ax = new_figure(ncols, nrows, size=(4.8, 3.5))
+    for a in ax.ravel()[len(numeric):]:
+        a.set_visible(False)
+    for a, o in zip(ax.ravel(), numeric, strict=False):
         groups = {}
         for vals, _, r in rows:
             key = tuple(vals[k] for k in others)
             groups.setdefault(key, []).append((vals[px], r.get(o, math.nan)))
         for key, pts in groups.items():
             pts = sorted(pts, key=lambda t: t[0])
-            lab = ", ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(others, key, strict=True))
+            lab = ", ".join(f"{label(k.split('.')[-1])} = {v:g}" if isinstance(v, float)
+                            else f"{label(k.split('.')[-1])} = {v}"
+                            for k, v in zip(others, key, strict=True))
             a.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=lab or None)
-        a.set_xlabel(px)
-        a.set_ylabel(o)
+        if o.rpartition(".")[2] == "front_speed":
+            a.axhline(1.9, color="k", ls="--", lw=1, label=r"experiment: 1.9 $\sqrt{gd}$")
+        y = np.array([r.get(o, math.nan) for _, _, r in rows], float)
+        if not np.any(np.isfinite(y)):
+            xs = [float(vals[px]) for vals, _, _ in rows]
+            pad = 0.05 * (max(xs) - min(xs)) or 0.05 * abs(xs[0]) or 1.0
+            a.set_xlim(min(xs) - pad, max(xs) + pad)
+            a.text(0.5, 0.5, "\n".join(_wrap(_why_undefined(rows, o), 40)),
+                   transform=a.transAxes, ha="center", va="center", fontsize=8, color="0.35")
+        a.set_xlabel(label(px))
+        a.set_ylabel(label(o))
         a.grid(alpha=0.3)
         if px.endswith(".slope"):  # the paper's figures are in degrees
             top = a.secondary_xaxis("top", functions=(
                 lambda t: np.degrees(np.arctan(t)), lambda d: np.tan(np.radians(d))))
-            top.set_xlabel("angle (deg)")
-        if others:
+            top.set_xlabel("chute angle (degrees)")
+        if a.get_legend_handles_labels()[0]:
             a.legend(fontsize=7)
-    fig.suptitle(title or "sweep")
+    caption(fig, title or "sweep")
     return save(fig, path)
+
+
+def _wrap(text, width):
+    import textwrap
+
+    return textwrap.wrap(text, width)

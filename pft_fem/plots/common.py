@@ -83,98 +83,149 @@ def _colors(n):
     return [cmap(x) for x in np.linspace(0.0, 0.9, max(n, 1))]
 
 
-def _family(ax, tables, ykey, label_fn):
-    """Curves of ``ykey`` vs h/h_stop, one colour per slope, one style per table."""
-    styles = ["-", "--", ":", "-."]
+STYLES = ["-", ":", "-.", (0, (6, 2, 1, 2))]  # one per variant ("--" is the paper's line)
+
+
+def caption(fig, name):
+    """The case's name, small, above the axes' own title (which says what is plotted)."""
+    if name:
+        fig.suptitle(name, fontsize=9, color="0.3")
+
+
+def _angle_map(tables):
+    """A colour per chute angle (viridis over the angles of all tables)."""
+    from matplotlib import colormaps
+    from matplotlib.colors import Normalize
+
+    angles = np.concatenate([np.unique(t["angle_deg"]) for _, t in tables])
+    lo, hi = float(np.min(angles)), float(np.max(angles))
+    norm = Normalize(lo, hi if hi > lo else lo + 1.0)
+    cmap = colormaps["viridis"]
+    return (lambda a: cmap(0.9 * norm(a))), norm, cmap, lo == hi
+
+
+def _family(fig, ax, tables, ykey):
+    """Curves of ``ykey`` vs h/h_stop: a colour per angle (a colour bar), a line style
+    per table (a compact legend of the variants)."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import ListedColormap
+
+    color, norm, cmap, single = _angle_map(tables)
     for k, (label, table) in enumerate(tables):
-        slopes = np.unique(table["slope"])
-        colors = _colors(len(slopes))
-        for i, s in enumerate(slopes):
+        for s in np.unique(table["slope"]):
             m = table.for_slope(s)
-            ax.plot(table["h_over_h_stop"][m], table[ykey][m], styles[k % 4], color=colors[i],
-                    label=label_fn(k, label, table["angle_deg"][m][0], len(slopes)))
-        if len(tables) > 1 and label_fn(k, label, 0.0, 0) is None:
-            ax.plot([], [], styles[k % 4], color="k", label=label)
-    ax.set_xlabel(r"$h/h_{stop}$")
+            ax.plot(table["h_over_h_stop"][m], table[ykey][m], linestyle=STYLES[k % 4],
+                    color=color(table["angle_deg"][m][0]), lw=1.3)
+        if len(tables) > 1:
+            ax.plot([], [], linestyle=STYLES[k % 4], color="k", label=label)
+    ax.set_xlabel(r"depth $h/h_{stop}$")
     ax.grid(alpha=0.3)
+    if single:
+        a0 = float(tables[0][1]["angle_deg"][0])
+        ax.plot([], [], " ", label=fr"$\varphi$ = {a0:.1f}°")
+        return
+    sm = ScalarMappable(norm=norm, cmap=ListedColormap(cmap(np.linspace(0, 0.9, 256))))
+    fig.colorbar(sm, ax=ax, label=r"chute angle $\varphi$ (degrees)", pad=0.02)
 
 
 def plot_flow_rule(tables, path, reference=0.8, title=""):
-    """Fig. 7: Fr vs h/h_stop for every slope, and the line Fr = a (x - 1)."""
+    """Fig. 7: Fr vs h/h_stop for every slope, and the paper's dashed line
+    Fr = a (h/h_stop - 1)."""
     fig, ax = new_figure(size=(6.5, 4.8))
     a = ax[0, 0]
-    _family(a, tables, "froude",
-            lambda k, lab, ang, n: f"{ang:.1f}°" if k == 0 and 0 < n <= 16 else None)
+    _family(fig, a, tables, "froude")
     x = np.linspace(1, max(float(np.max(t["h_over_h_stop"])) for _, t in tables), 50)
     if reference:
-        a.plot(x, reference * (x - 1), "k--", lw=1.2, label=f"{reference:g} (h/h_stop - 1)")
-    a.set_ylabel(r"Fr = $U_f/\sqrt{g h \cos\varphi}$")
-    a.legend(fontsize=7, ncol=2)
-    a.set_title(title or "flow rule")
+        a.plot(x, reference * (x - 1), "k--", lw=1.8,
+               label=fr"paper's line Fr = {reference:g} $(h/h_{{stop}} - 1)$")
+    a.set_ylabel(r"Froude number Fr = $U_f/\sqrt{g h \cos\varphi}$")
+    a.legend(fontsize=8, loc="upper left")
+    a.set_title(r"flow rule: Fr vs $h/h_{stop}$")
+    caption(fig, title)
     return save(fig, path)
 
 
 def plot_ratio(tables, path, title=""):
     """Fig. 9: r = U_f/V_s vs h/h_stop."""
-    fig, ax = new_figure(size=(6, 4.5))
+    fig, ax = new_figure(size=(6.2, 4.5))
     a = ax[0, 0]
-    _family(a, tables, "velocity_ratio", lambda k, lab, ang, n: f"{lab}, {ang:.1f}°" if n else "")
-    a.set_ylabel(r"$r = U_f/V_s$")
-    a.legend(fontsize=7)
-    a.set_title(title or "velocity ratio")
+    _family(fig, a, tables, "velocity_ratio")
+    a.set_ylabel(r"velocity ratio $r = U_f/V_s$")
+    if a.get_legend_handles_labels()[0]:
+        a.legend(fontsize=8, loc="best")
+    a.set_title(r"velocity ratio: $r$ vs $h/h_{stop}$")
+    caption(fig, title)
     return save(fig, path)
+
+
+def _layer_band(table):
+    """Per slope: h_stop and the min, max and median of z_stat over the depths."""
+    rows = []
+    for s in np.unique(table["slope"]):
+        m = table.for_slope(s)
+        z = table["static_layer"][m]
+        rows.append((table["h_stop"][m][0], np.min(z), np.max(z), np.median(z)))
+    return tuple(map(np.asarray, zip(*rows, strict=True)))
 
 
 def plot_static_layer(tables, path, title=""):
     """Fig. 8 inset: z_stat vs h_stop (range over the depths of each slope) and
-    the experimental fit z_stat = -1.1 + 0.7 h_stop."""
-    fig, ax = new_figure(size=(5.5, 4.2))
+    the experimental fit z_stat = -1.1 + 0.7 h_stop.  Variants whose curves are the
+    same (z_stat does not depend on mu0) are drawn once, with all their names."""
+    fig, ax = new_figure(size=(5.8, 4.3))
     a = ax[0, 0]
+    groups = []  # [(labels, band)]
+    for label, table in tables:
+        band = _layer_band(table)
+        for labels, other in groups:
+            if all(x.shape == y.shape and np.allclose(x, y, rtol=1e-9, atol=1e-12)
+                   for x, y in zip(band, other, strict=True)):
+                labels.append(label)
+                break
+        else:
+            groups.append(([label], band))
     hmax = 0.0
-    for k, (label, table) in enumerate(tables):
-        slopes = np.unique(table["slope"])
-        hs, lo, hi, mid = [], [], [], []
-        for s in slopes:
-            m = table.for_slope(s)
-            z = table["static_layer"][m]
-            hs.append(table["h_stop"][m][0])
-            lo.append(np.min(z))
-            hi.append(np.max(z))
-            mid.append(np.median(z))
-        hs, lo, hi, mid = map(np.asarray, (hs, lo, hi, mid))
+    for k, (labels, (hs, lo, hi, mid)) in enumerate(groups):
+        same = " (identical)" if len(labels) > 1 else ""
         a.fill_between(hs, lo, hi, color=f"C{k}", alpha=0.25)
-        a.plot(hs, mid, "-", color=f"C{k}", label=f"PFT {label} (median, range over h)")
+        a.plot(hs, mid, linestyle=STYLES[k % 4], color=f"C{k}", marker="o", ms=3,
+               label=f"PFT, {', '.join(labels)}{same}: median over depths")
         hmax = max(hmax, float(np.max(hs)))
+    a.fill_between([], [], [], color="0.6", alpha=0.4, label="range over the depths")
     x = np.linspace(0, hmax * 1.05, 20)
-    a.plot(x, -1.1 + 0.7 * x, "k--", label=r"experiment fit $-1.1 + 0.7 h_{stop}$")
+    a.plot(x, -1.1 + 0.7 * x, "k--", lw=1.5, label=r"experiment's fit $-1.1 + 0.7\,h_{stop}$")
     a.set_xlabel(r"$h_{stop}/d$")
-    a.set_ylabel(r"$z_{stat}/d$")
+    a.set_ylabel(r"static layer $z_{stat}/d$")
     a.grid(alpha=0.3)
-    a.legend(fontsize=8)
-    a.set_title(title or "static layer")
+    a.legend(fontsize=8, loc="upper left")
+    a.set_title(r"static layer $z_{stat}$ vs $h_{stop}$")
+    caption(fig, title)
     return save(fig, path)
 
 
-def plot_velocity_profiles(sets, path, title=""):
+def plot_velocity_profiles(sets, path, title="", h_stop=None):
     """Fig. 8: v(z) for several depths at one slope; ``sets`` is a list of
-    ``(label, profiles)`` drawn with one line style each."""
-    fig, ax = new_figure(size=(5.5, 4.5))
+    ``(label, profiles)`` drawn with one line style each; z_stat marked."""
+    fig, ax = new_figure(size=(5.8, 4.6))
     a = ax[0, 0]
-    styles = ["-", "--", ":", "-."]
     angle = None
     for k, (label, profiles) in enumerate(sets):
         for i, p in enumerate(profiles):
-            a.plot(p.velocity, p.z, styles[k % 4], color=f"C{i % 10}",
-                   label=f"h = {p.h:.3g}" if k == 0 else None)
-            a.plot([0, p.surface_velocity], [p.static_layer] * 2, ":", color=f"C{i % 10}",
-                   lw=0.6)
+            c = f"C{i % 10}"
+            lab = f"h = {p.h:.3g}" + (f" ({p.h / h_stop:.3g} $h_{{stop}}$)" if h_stop else "")
+            a.plot(p.velocity, p.z, linestyle=STYLES[k % 4], color=c,
+                   label=lab if k == 0 else None)
+            a.plot([0.1 * p.surface_velocity], [p.static_layer], "o", color=c, ms=4, mfc="none")
             angle = p.angle
         if len(sets) > 1:
-            a.plot([], [], styles[k % 4], color="k", label=label)
-    a.set_xlabel(r"$v_x/\sqrt{gd}$")
-    a.set_ylabel("z / d")
+            a.plot([], [], linestyle=STYLES[k % 4], color="k", label=label)
+    a.plot([], [], "o", color="k", mfc="none", ms=4, label=r"$z_{stat}$ ($v = 0.1\,V_s$)")
+    a.set_xlabel(r"velocity $v_x/\sqrt{gd}$")
+    a.set_ylabel("height z / d")
     a.grid(alpha=0.3)
-    a.legend(fontsize=8)
+    a.legend(fontsize=8, loc="lower right")
     if angle is not None:
-        a.set_title(title or fr"velocity profiles, $\varphi$ = {angle:.2f}°")
+        a.set_title(fr"velocity profiles at $\varphi$ = {angle:.2f}° "
+                    fr"($\delta$ = {np.tan(np.radians(angle)):.3g})")
+    caption(fig, title)
     return save(fig, path)

@@ -15,19 +15,26 @@ from ..schema import COMMON, Case, CaseError, Key, _convert, one_of, slopes_of, 
 
 KIND = "flow_rule"
 MATERIAL = COMMON["material"]
+TEMPLATE = {
+    "name": "flow rule",
+    "flow_rule": {"slopes": [0.633, 0.7, 0.8],
+                  "h_over_h_stop": {"start": 1.05, "stop": 3.0, "num": 10}},
+}
 SECTIONS = {
     "flow_rule": {
-        "angles_deg": Key("range", None),
-        "slopes": Key("range", None),
+        "angles_deg": Key("range", None, doc="chute angles in degrees; or give slopes"),
+        "slopes": Key("range", None, doc="chute slopes tan(phi); or give angles_deg"),
         "h_over_h_stop": Key("range", None, doc="depths as multiples of h_stop"),
-        "degree": Key("int", 2, 1, 2),
-        "n_elements": Key("int", 0, 0, 200_000),
+        "degree": Key("int", 2, 1, 2, doc="finite-element degree of the profiles"),
+        "n_elements": Key("int", 0, 0, 200_000, doc="elements per profile (0: automatic)"),
         "variants": Key("any", [], doc="list of material overrides, one curve set each"),
         "profiles_angle_deg": Key("float", None, 0.0, 90.0, True, True,
                                   doc="angle of the velocity-profile plot (Fig. 8)"),
         "profiles_slope": Key("float", None, 0.0, math.inf, True, True,
                               doc="slope of the velocity-profile plot (Fig. 8)"),
-        "profiles_h_over_h_stop": Key("range", None),
+        "profiles_h_over_h_stop": Key("range", None,
+                                      doc="depths of the profile plot (default 1.05, 1.5, 2, "
+                                          "3 h_stop)"),
         "reference_line": Key("float", 0.8, doc="slope of the dashed Fr = a (h/h_stop - 1)"),
     },
 }
@@ -94,8 +101,9 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     files.append(plots.plot_flow_rule(tables, out / "flow_rule.png",
                                       reference=sec["reference_line"],
                                       title=case.data.get("name", "")))
-    files.append(plots.plot_ratio(tables, out / "velocity_ratio.png"))
-    files.append(plots.plot_static_layer(tables, out / "static_layer.png"))
+    name = case.data.get("name", "")
+    files.append(plots.plot_ratio(tables, out / "velocity_ratio.png", title=name))
+    files.append(plots.plot_static_layer(tables, out / "static_layer.png", title=name))
     lines = []
     summ = {}
     pname, pval = one_of(case, "flow_rule", "profiles_angle_deg", "profiles_slope",
@@ -105,16 +113,18 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         ratios = sec["profiles_h_over_h_stop"]
         if ratios is None:
             ratios = np.array([1.05, 1.5, 2.0, 3.0])
-        sets, prow = [], []
+        sets, prow, hs_prof = [], [], None
         for v in variants:
             mat = m.replace(**{k: x for k, x in v.items() if k != "label"})
             label = v.get("label") or ", ".join(f"{k}={x:g}" for k, x in v.items()) or "base"
             fr = flow_rule([s_prof], ratios, mat, sc, degree=sec["degree"], fluid_law=law)
             sets.append((label, fr.profiles))
+            hs_prof = float(fr["h_stop"][0])
             for p in fr.profiles:
                 prow.extend([[label, p.h, float(z), float(vv)]
                              for z, vv in zip(p.z, p.velocity, strict=True)])
-        files.append(plots.plot_velocity_profiles(sets, out / "velocity_profiles.png"))
+        files.append(plots.plot_velocity_profiles(sets, out / "velocity_profiles.png",
+                                                  title=name, h_stop=hs_prof))
         files.append(write_csv(out / "velocity_profiles.csv", ["variant", "h", "z", "velocity"],
                                prow))
     for label, t in tables:
