@@ -266,16 +266,17 @@ def _plot(path, axes, px, py, rows, title):
     for a in ax.ravel()[len(numeric):]:
         a.set_visible(False)
     for a, o in zip(ax.ravel(), numeric, strict=False):
-        groups = {}
-        for vals, _, r in rows:
+        groups, members = {}, {}
+        for row in rows:
+            vals, _, r = row
             key = tuple(vals[k] for k in others)
             groups.setdefault(key, []).append((vals[px], r.get(o, math.nan)))
-        for key, pts in groups.items():
-            pts = sorted(pts, key=lambda t: t[0])
-            lab = ", ".join(f"{label(k.split('.')[-1])} = {v:g}" if isinstance(v, float)
-                            else f"{label(k.split('.')[-1])} = {v}"
-                            for k, v in zip(others, key, strict=True))
-            a.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=lab or None)
+            members.setdefault(key, []).append(row)
+        for labs, xs, ys, key in _merged_curves(groups, others):
+            lab = "; ".join(labs) + (" (identical)" if len(labs) > 1 else "")
+            if labs[0] and not np.any(np.isfinite(ys)):
+                lab += ": " + _why_undefined(members[key], o)
+            a.plot(xs, ys, "o-", label=lab if labs[0] else None)
         if o.rpartition(".")[2] == "front_speed":
             a.axhline(1.9, color="k", ls="--", lw=1, label=r"experiment: 1.9 $\sqrt{gd}$")
         y = np.array([r.get(o, math.nan) for _, _, r in rows], float)
@@ -288,7 +289,7 @@ def _plot(path, axes, px, py, rows, title):
         a.set_xlabel(label(px))
         a.set_ylabel(label(o))
         a.grid(alpha=0.3)
-        if px.endswith(".slope"):  # the paper's figures are in degrees
+        if px.endswith((".slope", ".slopes")):  # the paper's figures are in degrees
             top = a.secondary_xaxis("top", functions=(
                 lambda t: np.degrees(np.arctan(t)), lambda d: np.tan(np.radians(d))))
             top.set_xlabel("chute angle (degrees)")
@@ -296,6 +297,27 @@ def _plot(path, axes, px, py, rows, title):
             a.legend(fontsize=7)
     caption(fig, title or "sweep")
     return save(fig, path)
+
+
+def _merged_curves(groups, others):
+    """``[(labels, x, y, key)]`` of the groups' curves; curves that are the same (e.g. a
+    quantity that does not depend on the grouping parameter) are one, with every label."""
+    out = []
+    for key, pts in groups.items():
+        pts = sorted(pts, key=lambda t: t[0])
+        xs = [p[0] for p in pts]
+        ys = np.array([p[1] for p in pts], float)
+        lab = ", ".join(f"{label(k.split('.')[-1])} = {v:g}" if isinstance(v, float)
+                        else f"{label(k.split('.')[-1])} = {v}"
+                        for k, v in zip(others, key, strict=True))
+        for labs, x0, y0, _ in out:
+            if x0 == xs and y0.shape == ys.shape and np.allclose(y0, ys, rtol=1e-9,
+                                                                   equal_nan=True):
+                labs.append(lab)
+                break
+        else:
+            out.append(([lab], xs, ys, key))
+    return out
 
 
 def _wrap(text, width):

@@ -231,7 +231,7 @@ def render_rho(prob, state, path, tracker=None, zscale=None):
     zscale = zscale or max(1.0, 0.15 * L / hmax)
     pl = pv.Plotter(off_screen=True, window_size=(1600, 500))
     pl.add_mesh(grid, scalars="rho", cmap="viridis", clim=(0.0, 1.0),
-                scalar_bar_args={"title": "rho"})
+                scalar_bar_args={"title": "", "n_labels": 5, "fmt": "%.2f"})
     pl.set_scale(zscale=1.0, yscale=zscale)
     pl.enable_parallel_projection()
     pl.view_xy()
@@ -240,8 +240,8 @@ def render_rho(prob, state, path, tracker=None, zscale=None):
     pl.camera.parallel_scale = 0.5 * L / (w / hgt) * 1.08
     pl.camera.focal_point = (0.5 * L, 0.5 * zscale * hmax - 0.1 * L / (w / hgt), 0.0)
     pl.camera.position = (0.5 * L, 0.5 * zscale * hmax - 0.1 * L / (w / hgt), 10.0 * L)
-    pl.add_text(f"order parameter, t = {state.t:.5g} (z exaggerated x{zscale:.3g})",
-                font_size=10)
+    pl.add_text(f"order parameter rho (colour bar: 0 fluidized .. 1 jammed), t = {state.t:.5g};"
+                f" z exaggerated x{zscale:.3g}, lengths in grains", font_size=10)
     with atomic_path(path) as tmp:
         pl.screenshot(str(tmp) if str(tmp).endswith(".png") else str(tmp) + ".png")
         if not str(tmp).endswith(".png"):

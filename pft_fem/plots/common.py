@@ -35,17 +35,20 @@ def plot_profile(profile, path, title=""):
     a, b = ax[0]
     a.plot(profile.rho, profile.z, "C0-")
     a.set_xlabel(r"order parameter $\rho$")
-    a.set_ylabel("z / d")
     a.set_xlim(0, 1.02)
     b.plot(profile.velocity, profile.z, "C1-")
     b.axhline(profile.static_layer, color="k", ls=":", lw=1,
               label=fr"$z_{{stat}}$ = {profile.static_layer:.3g}")
     b.set_xlabel(r"velocity $v/\sqrt{gd}$")
+    a.set_ylabel("height z / d")
     b.legend(loc="lower right")
     for x in (a, b):
         x.set_ylim(0, profile.h)
         x.grid(alpha=0.3)
-    fig.suptitle(title or fr"steady profile: $\varphi$ = {profile.angle:.2f}°, h = {profile.h:.4g}")
+    a.set_title(r"order parameter $\rho(z)$", fontsize=10)
+    b.set_title(r"velocity $v(z)$", fontsize=10)
+    fig.suptitle(fr"steady profile at $\varphi$ = {profile.angle:.2f}°, h = {profile.h:.4g}"
+                 + (f"\n{title}" if title else ""), fontsize=10)
     return save(fig, path)
 
 
@@ -67,11 +70,12 @@ def plot_stability(angles, hstop, hstart, path, data=None, title="", extra=None)
                              np.asarray(hstart)[np.isfinite(hstart)]])
     if finite.size:
         a.set_ylim(0, min(float(np.max(finite)) * 1.05, 40))
-    a.set_xlabel(r"$\varphi$ (degrees)")
-    a.set_ylabel("h / d")
+    a.set_xlabel(r"chute angle $\varphi$ (degrees)")
+    a.set_ylabel("thickness h / d")
     a.legend()
     a.grid(alpha=0.3)
-    a.set_title(title or "stability diagram")
+    a.set_title(r"stability diagram: $h_{stop}$ and $h_{start}$ vs angle")
+    caption(fig, title)
     return save(fig, path)
 
 
