@@ -9,16 +9,16 @@ ratio.  :func:`calibrate` does it by weighted least squares
 
 Data sets (CSV files with a header; ``#`` starts a comment line):
 
-=================  ==================================================================
-kind               columns (``angle_deg`` in degrees, or ``slope`` = tan(phi))
-=================  ==================================================================
-``stability``      ``angle_deg``/``slope``; ``h_stop`` and/or ``h_start`` (grains, empty
-                   for none); optional ``sigma_h_stop``, ``sigma_h_start``
-``flow_rule``      ``angle_deg``/``slope``, ``h_over_h_stop``, ``froude``; optional ``sigma``
-``velocity_ratio`` ``angle_deg``/``slope``, ``h_over_h_stop``, ``velocity_ratio``; ``sigma``
-``static_layer``   ``angle_deg``/``slope``, ``static_layer`` (grains); optional
-                   ``h_over_h_stop`` (default 1.5), ``sigma``
-=================  ==================================================================
+==================  ==================================================================
+kind                columns (``angle_deg`` in degrees, or ``slope`` = tan(phi))
+==================  ==================================================================
+``stability``       ``angle_deg``/``slope``; ``h_stop`` and/or ``h_start`` (grains, empty
+                    for none); optional ``sigma_h_stop``, ``sigma_h_start``
+``flow_rule``       ``angle_deg``/``slope``, ``h_over_h_stop``, ``froude``; optional ``sigma``
+``velocity_ratio``  ``angle_deg``/``slope``, ``h_over_h_stop``, ``velocity_ratio``; ``sigma``
+``static_layer``    ``angle_deg``/``slope``, ``static_layer`` (grains); optional
+                    ``h_over_h_stop`` (default 1.5), ``sigma``
+==================  ==================================================================
 
 Residuals are ``(model - measured) / sigma`` (sigma defaults to 1, i.e. the
 fit is unweighted in the measured units).  Depths ``h_stop``, ``h_start`` are
