@@ -158,7 +158,8 @@ def _sweep_avalanche_figure(out):
     t = _csv(out / "sweep.csv")
     assert np.all(t["status"] == "ok")
     end = t["time.t_end"] if "time.t_end" in t else 2.0
-    assert np.allclose(t["t"], end) and np.all(t["h_max"] > h_stop_quadrature(0.633))
+    bed = np.array([h_stop_quadrature(s) for s in t["avalanche.slope"]])  # the bed: h_stop
+    assert np.allclose(t["t"], end) and np.all(t["h_max"] > bed)
     if "wave.window" in t and "front_speed" in t:
         assert np.all(np.isfinite(t["front_speed"]))
 

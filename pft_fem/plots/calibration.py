@@ -34,11 +34,12 @@ def _stability(res, d, path):
     finite = np.concatenate([v[np.isfinite(v)] for v in (d.columns["h_stop"],
                                                          d.columns["h_start"])])
     a.set_ylim(0, 1.4 * float(np.max(finite)))
-    a.set_xlabel(r"$\varphi$ (degrees)")
-    a.set_ylabel("h / d")
+    a.set_xlabel(r"chute angle $\varphi$ (degrees)")
+    a.set_ylabel("thickness h / d")
     a.grid(alpha=0.3)
     a.legend(fontsize=8)
-    a.set_title(f"stability data: {Path(d.source).name}")
+    a.set_title(f"calibration: stability data ({Path(d.source).name}), fit and start",
+                fontsize=10)
     return save(fig, path)
 
 
@@ -64,11 +65,12 @@ def _curves(res, d, path, key, ylabel):
                 a.plot(fr["h_over_h_stop"], fr[key], style, color=c)
     a.plot([], [], "k-", label="fit")
     a.plot([], [], "k:", label="start")
-    a.set_xlabel(r"$h/h_{stop}$")
+    a.set_xlabel(r"depth $h/h_{stop}$")
     a.set_ylabel(ylabel)
     a.grid(alpha=0.3)
     a.legend(fontsize=8)
-    a.set_title(f"{d.kind} data: {Path(d.source).name}")
+    a.set_title(f"calibration: {d.kind.replace('_', ' ')} data ({Path(d.source).name}), "
+                "fit and start", fontsize=10)
     return save(fig, path)
 
 

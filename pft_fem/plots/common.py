@@ -115,13 +115,22 @@ def _family(fig, ax, tables, ykey):
     from matplotlib.colors import ListedColormap
 
     color, norm, cmap, single = _angle_map(tables)
-    for k, (label, table) in enumerate(tables):
+    drawn = []  # [(labels, table)]: a table whose curves equal a drawn one is not drawn
+    for label, table in tables:
+        same = next((labs for labs, t in drawn if _same_curves(t, table, ykey)), None)
+        if same is not None:
+            same.append(label)
+            continue
+        k = len(drawn)
+        drawn.append(([label], table))
         for s in np.unique(table["slope"]):
             m = table.for_slope(s)
             ax.plot(table["h_over_h_stop"][m], table[ykey][m], linestyle=STYLES[k % 4],
                     color=color(table["angle_deg"][m][0]), lw=1.3)
-        if len(tables) > 1:
-            ax.plot([], [], linestyle=STYLES[k % 4], color="k", label=label)
+    if len(tables) > 1:
+        for k, (labels, _) in enumerate(drawn):
+            text = ", ".join(labels) + (" (identical)" if len(labels) > 1 else "")
+            ax.plot([], [], linestyle=STYLES[k % 4], color="k", label=text)
     ax.set_xlabel(r"depth $h/h_{stop}$")
     ax.grid(alpha=0.3)
     if single:
@@ -130,6 +139,13 @@ def _family(fig, ax, tables, ykey):
         return
     sm = ScalarMappable(norm=norm, cmap=ListedColormap(cmap(np.linspace(0, 0.9, 256))))
     fig.colorbar(sm, ax=ax, label=r"chute angle $\varphi$ (degrees)", pad=0.02)
+
+
+def _same_curves(a, b, key) -> bool:
+    """Two tables with the same slopes and depths and the same ``key`` values."""
+    return (len(a) == len(b) and np.allclose(a["slope"], b["slope"])
+            and np.allclose(a["h_over_h_stop"], b["h_over_h_stop"])
+            and np.allclose(a[key], b[key], rtol=1e-9, atol=1e-12))
 
 
 def plot_flow_rule(tables, path, reference=0.8, title=""):
