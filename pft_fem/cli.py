@@ -56,7 +56,8 @@ class _Bar:
         if self.bar is None:
             return
         if self.bar.total and self.bar.n < self.bar.total * (1 - 1e-9):
-            self.bar.set_postfix_str(f"stopped: {status or 'early'}", refresh=False)
+            self.bar.set_postfix_str(f"stopped: {_short_status(status) or 'early'}",
+                                     refresh=False)
         else:
             self.bar.n = self.bar.total
         self.bar.refresh()
@@ -81,7 +82,7 @@ def _cmd_run(args) -> int:
     try:
         res = run_case(case, Path(args.out) if args.out else None, progress=bar,
                        command=args.command_line, **options)
-        bar.finish(_short_status(res.summary.get("status", "")))
+        bar.finish(res.summary.get("status", "") if isinstance(res.summary, dict) else "")
     finally:
         bar.close()
     for line in res.lines:

@@ -40,6 +40,9 @@ def reproduce(out="out/reproduction", quick=False, only=None, manifest=None,
         if hasattr(progress, "restart"):
             progress.restart(case.kind)  # a bar per figure, in the units of its kind
         res = run_case(case, out / f["id"], progress, command=command, **opts)
+        if hasattr(progress, "finish"):  # the bar at its end, or why the run stopped early
+            status = res.summary.get("status", "") if isinstance(res.summary, dict) else ""
+            progress.finish(str(status))
         results.append((f, res, time.perf_counter() - t0))
         if log:
             log(f"[{i + 1}/{len(figs)}] {f['id']}: {f.get('title', '')} "

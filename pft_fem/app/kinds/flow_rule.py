@@ -132,9 +132,12 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         x = t["h_over_h_stop"] - 1.0
         a = float(np.sum(x * t["froude"]) / np.sum(x * x))
         r = t["velocity_ratio"]
+        ref = sec["reference_line"]
+        versus = (f"the paper's dashed line: {ref:g}, {ref / a:.2g} times this" if ref and a > 0
+                  else f"the paper's dashed line: {ref:g}")
         lines.append(f"flow rule [{label}]: {len(np.unique(t['slope']))} slopes x {len(depths)} "
-                     f"depths; Fr ~ {a:.4g} (h/h_stop - 1) (paper's line: "
-                     f"{sec['reference_line']:g}); r in [{np.min(r):.3f}, {np.max(r):.3f}]")
+                     f"depths; Fr ~ {a:.4g} (h/h_stop - 1) ({versus}; docs/reproduction.md); "
+                     f"r in [{np.min(r):.3f}, {np.max(r):.3f}]")
         zs = t["static_layer"]
         lines.append(f"  z_stat in [{np.min(zs):.3g}, {np.max(zs):.3g}] for h_stop in "
                      f"[{np.min(t['h_stop']):.3g}, {np.max(t['h_stop']):.3g}]")
