@@ -107,7 +107,7 @@ def _section(name, d, empty="") -> list:
 class _Record:
     """The provenance of one run, rewritten whole at its start and at its end."""
 
-    def __init__(self, case, out: Path, command):
+    def __init__(self, case, out: Path, command, resume=False):
         self.out = out
         self.t0 = time.perf_counter()
         if command is None:
@@ -117,6 +117,7 @@ class _Record:
                     "overrides": [str(o) if isinstance(o, str) else ".".join(o[0]) + "="
                                   + toml_value(o[1]) for o in case.overrides],
                     "kind": case.kind, "output_folder": str(out.resolve()),
+                    "resume": bool(resume),  # continue from a checkpoint if there is one
                     "started": _now(), "finished": None, "wall_seconds": None,
                     "status": "running"}
         self.machine = {"host": socket.gethostname(), "platform": platform.platform(),
@@ -140,11 +141,11 @@ class _Record:
 
 
 @contextlib.contextmanager
-def record(case, out: Path, schema: dict, command=None):
+def record(case, out: Path, schema: dict, command=None, resume=False):
     """Write ``case.toml`` and ``provenance.toml`` into ``out`` for the run inside the
     ``with`` block; the block sets ``rec.status`` (default ``"done"``)."""
     out.mkdir(parents=True, exist_ok=True)
-    rec = _Record(case, out, command)
+    rec = _Record(case, out, command, resume)
     header = [f"The resolved case of the run in this folder ({rec.run['started']}),",
               f"from {rec.run['case_file'] or 'a case built in Python'}"
               + (f" with --set {' --set '.join(rec.run['overrides'])}"

@@ -95,7 +95,7 @@ def run_case(case: Case, out: Path | None = None, progress=None, command: str | 
     if getattr(module, "PARALLEL", False):
         ctx.scheduler = options.get("scheduler")
         ctx.workers = options.get("workers")
-    with record(case, out, SCHEMAS[case.kind], command) as rec:
+    with record(case, out, SCHEMAS[case.kind], command, ctx.resume) as rec:
         res = module.run(case, out, ctx)
         status = res.summary.get("status") if isinstance(res.summary, dict) else None
         rec.status = str(status or "done")
