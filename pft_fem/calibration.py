@@ -9,16 +9,16 @@ ratio.  :func:`calibrate` does it by weighted least squares
 
 Data sets (CSV files with a header; ``#`` starts a comment line):
 
-=================  ==================================================================
-kind               columns (``angle_deg`` in degrees, or ``slope`` = tan(phi))
-=================  ==================================================================
-``stability``      ``angle_deg``/``slope``; ``h_stop`` and/or ``h_start`` (grains, empty
-                   for none); optional ``sigma_h_stop``, ``sigma_h_start``
-``flow_rule``      ``angle_deg``/``slope``, ``h_over_h_stop``, ``froude``; optional ``sigma``
-``velocity_ratio`` ``angle_deg``/``slope``, ``h_over_h_stop``, ``velocity_ratio``; ``sigma``
-``static_layer``   ``angle_deg``/``slope``, ``static_layer`` (grains); optional
-                   ``h_over_h_stop`` (default 1.5), ``sigma``
-=================  ==================================================================
+==================  ==================================================================
+kind                columns (``angle_deg`` in degrees, or ``slope`` = tan(phi))
+==================  ==================================================================
+``stability``       ``angle_deg``/``slope``; ``h_stop`` and/or ``h_start`` (grains, empty
+                    for none); optional ``sigma_h_stop``, ``sigma_h_start``
+``flow_rule``       ``angle_deg``/``slope``, ``h_over_h_stop``, ``froude``; optional ``sigma``
+``velocity_ratio``  ``angle_deg``/``slope``, ``h_over_h_stop``, ``velocity_ratio``; ``sigma``
+``static_layer``    ``angle_deg``/``slope``, ``static_layer`` (grains); optional
+                    ``h_over_h_stop`` (default 1.5), ``sigma``
+==================  ==================================================================
 
 Residuals are ``(model - measured) / sigma`` (sigma defaults to 1, i.e. the
 fit is unweighted in the measured units).  Depths ``h_stop``, ``h_start`` are
@@ -361,6 +361,9 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
               fluid_law=None) -> CalibrationResult:
     """Fit the ``free`` parameters of ``material`` to ``data`` (Datasets).
 
+    Fewer residuals than free parameters is a :class:`DataError`; with exactly as
+    many (and relative sigmas) the fit has no error bars.
+
     Parameters
     ----------
     data
@@ -380,9 +383,6 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     fluid_law
         The :class:`~pft_fem.params.SoftGrainLaw` of the model's velocities (None:
         the rigid-grain law, Eq. 26).
-
-    Fewer residuals than free parameters is a :class:`DataError`; with exactly as
-    many (and relative sigmas) the fit has no error bars.
     """
     datasets = [data] if isinstance(data, Dataset) else list(data)
     if not datasets:

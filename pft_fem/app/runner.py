@@ -17,6 +17,7 @@ from pathlib import Path
 from ..io import atomic_write
 from ..params import ParameterError
 from .folder import RunFolder, journal
+from .provenance import record
 from .registry import KINDS, SCHEMAS
 from .results import RunContext, RunResult
 from .schema import Case, CaseError, apply_override, parse_override, read_toml, validate
@@ -105,15 +106,17 @@ def validate_point(raw: dict, base_path: str) -> Case:
 
 
 def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = False,
-             overwrite: bool = False, **options) -> RunResult:
+             overwrite: bool = False, command: str | None = None, **options) -> RunResult:
     """Run ``case`` with its kind's module; outputs go to ``out``.
 
     The folder policy is the same for every kind (:class:`~pft_fem.app.folder.RunFolder`):
     a folder that holds files is refused unless ``overwrite`` (the files of its
     run are removed first) or ``resume`` (the same case continues from its
     checkpoint, or, for kinds without checkpoints, runs again); the folder is
-    locked while the run writes it.  ``options``: ``scheduler`` and ``workers``
-    (sweeps only)."""
+    locked while the run writes it.  Every output folder gets ``case.toml`` (the
+    resolved case) and ``provenance.toml`` (command line ``command``, default
+    ``sys.argv``; times, host, versions): see :mod:`pft_fem.app.provenance`.
+    ``options``: ``scheduler`` and ``workers`` (sweeps only)."""
     module = KINDS.get(case.kind)
     if module is None:
         raise CaseError(f"no kind {case.kind!r}; valid kinds: {', '.join(sorted(KINDS))}")
@@ -132,7 +135,12 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
     with RunFolder(out, case.kind, case.resolved(), resume=resume, overwrite=overwrite,
                    may_change=getattr(module, "RESUME_MAY_CHANGE", ()), rerun=not resumable,
                    what=f"{case.kind} case {case.path}"):
-        return module.run(case, out, ctx)
+        with record(case, out, SCHEMAS[case.kind], command, ctx.resume) as rec:
+            res = module.run(case, out, ctx)
+            status = res.summary.get("status") if isinstance(res.summary, dict) else None
+            rec.status = str(status or "done")
+    res.files[:0] = [out / "case.toml", out / "provenance.toml"]
+    return res
 
 
 def run_point(raw: dict, base_path: str, folder: str) -> dict:
@@ -148,7 +156,8 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
     try:
         (folder / "result.json").unlink(missing_ok=True)  # it is computed again
         case = validate_point(raw, base_path)
-        res = run_case(case, folder, None, resume=True)
+        res = run_case(case, folder, None, resume=True,
+                       command=f"sweep point of {base_path} (pft_fem.app.runner.run_point)")
         summary = flatten_summary(res.summary)
         if "status" in summary:  # a run's own status (e.g. "stationary") is an output
             summary["run_status"] = summary.pop("status")

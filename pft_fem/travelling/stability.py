@@ -43,7 +43,8 @@ class Spectrum:
     eigenvalues: np.ndarray
     vectors: np.ndarray = field(repr=False)
     translation: int | None
-    #: change of the excess mass along each eigenvector scaled to max |dh| = 1
+    #: change of the excess mass along each eigenvector scaled to a largest thickness
+    #: change of 1
     mass_change: np.ndarray = field(repr=False)
 
     @property
