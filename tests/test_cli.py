@@ -48,7 +48,7 @@ EXTRA_SHORTEN: dict = {
     "fig6_neutral.toml": ["stability.neutral_points=2", "stability.neutral_u=[2.7]"],
     "surface_waves.toml": ["avalanche.L=46.54", "avalanche.Nx=40", "avalanche.Nz=6",
                            "bump.height=0.01", "bump.width=46.54", "bump.center=0",
-                           "time.t_end=10"],
+                           "time.t_end=30", "output.interval=2"],
     "solitary_small.toml": ["time.t_end=4"],
     "fig7_slopes.toml": ['sweep.axes={"flow_rule.slopes" = [0.633, 0.8]}'],
     "material_grid.toml": ['sweep.axes={"material.u" = [0.1, 2.7], "material.mu0" = [0.5, 2.0]}'],
@@ -209,8 +209,26 @@ def _neutral_figure(out):
         assert max_growth(hc + 0.05 * (hc - hs), s, m)[0] < 0
 
 
+def _surface_wave_figure(out):
+    """A seeded surface wave on uniform flow in the unstable band grows at the rate of
+    the dispersion relation (t = 10..30, after the start's transient), and the layer
+    is not reported arrested."""
+    from pft_fem import dispersion, h_stop
+
+    _avalanche_figure(out)
+    s = _csv(out / "summary.csv")
+    assert s["fate"][0] == "whole layer flows" and s["t"][0] == pytest.approx(30.0)
+    ts = _csv(out / "timeseries.csv")
+    sel = (ts["t"] >= 10) & (ts["t"] <= 30)
+    amp = (ts["h_max"] - ts["h_min"]) / 2
+    rate = np.polyfit(ts["t"][sel], np.log(amp[sel]), 1)[0]
+    m = Material(mu0=0.5)
+    d = dispersion(1.01 * h_stop(0.8, m), 0.8, m, k=np.array([2 * np.pi / 46.54]))
+    assert rate == pytest.approx(d.growth_rate[0], rel=0.1)
+
+
 FIGURES = {
-    "fig6_neutral.toml": _neutral_figure,
+    "fig6_neutral.toml": _neutral_figure, "surface_waves.toml": _surface_wave_figure,
     "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
     "steady": _steady_figure, "stability": _stability_figure, "avalanche": _avalanche_figure,
     "calibrate": _calibration_figure, "fig7_flow_rule.toml": _mu0_figure,

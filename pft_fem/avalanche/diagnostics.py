@@ -381,20 +381,27 @@ class WaveTracker:
 
 
 FATES = ("arrested", "decays", "steady", "grows", "whole layer flows")
+# a layer whose surface moves slower than this (sqrt(g d)) is arrested; the slowest
+# uniform flows computed (1.001 h_stop, mu0 = 2) move at about 0.05
+ARREST_VELOCITY = 1e-3
 
 
 def fate(tracker: WaveTracker, window: float, tolerance: float = 0.05, rear_margin=2.0):
     """What became of the wave: ``(fate, rate, decay_time)``.
 
     One of :data:`FATES`, from the last ``window`` time units: *arrested* when no
-    moving layer is left; *whole layer flows* when the moving layer reaches the rear
+    moving layer is left (no bump above the bed and the surface slower than
+    :data:`ARREST_VELOCITY`); *whole layer flows* when the whole layer moves without a
+    bump above the bed (uniform flow), when the moving layer reaches the rear
     of an open domain (within ``rear_margin`` grains) or spans a periodic one; else
     from the relative trend of the excess mass over the window, ``rate`` (least-squares
     slope over the mean): *decays* / *grows* when ``|rate| window > tolerance``, else
     *steady*.  ``decay_time`` is ``1 / |rate|`` when the wave decays."""
     last = tracker.snapshots[-1]
-    if not last.exists:
-        return "arrested", math.nan, math.nan
+    if not last.exists:  # no bump above the bed: arrested, or a layer flowing uniformly
+        if last.surface_velocity_max < ARREST_VELOCITY:
+            return "arrested", math.nan, math.nan
+        return "whole layer flows", math.nan, math.nan
     ref = tracker.problem.ref
     if ref.periodic:
         spans = last.width >= 0.95 * tracker.L

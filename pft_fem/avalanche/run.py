@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from .diagnostics import WaveTracker, column_profiles_of, stationary_status
+from .diagnostics import ARREST_VELOCITY, WaveTracker, column_profiles_of, stationary_status
 from .stepper import SolverStop, TimeStepper
 
 __all__ = ["Observer", "Output", "RunOutcome", "AvalancheRun"]
@@ -156,7 +156,9 @@ class AvalancheRun:
 
     def _stop_reason(self, out: Output, stationary: bool):
         snaps = self.tracker.snapshots
-        if not out.snapshot.exists and len(snaps) > 2 and not snaps[-2].exists:
+        if (not out.snapshot.exists and len(snaps) > 2 and not snaps[-2].exists
+                and max(snaps[-1].surface_velocity_max, snaps[-2].surface_velocity_max)
+                < ARREST_VELOCITY):
             return "arrested: no moving layer left"
         if stationary and self.stop_when_stationary:
             return stationary_status(out.snapshot, self.problem.ref.L, self.tracker.h_bed,

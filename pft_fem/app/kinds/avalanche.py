@@ -521,7 +521,8 @@ def _undefined(s, tracker) -> dict:
     notes = {}
     t = tracker.series("t")
     if not s["wave_exists"]:
-        why = "no wave (no moving layer)"
+        why = ("no wave (no bump above the bed: the layer flows uniformly)"
+               if s["fate"] == "whole layer flows" else "no wave (no moving layer)")
         for k in ("width", "width_no_tail", "deposit", "deposit_minus_bed", *_RATES):
             notes[k] = why
         return notes
