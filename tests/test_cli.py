@@ -61,6 +61,16 @@ EXTRA_SHORTEN: dict = {
         'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0], "avalanche.L" = [30.0],'
         ' "avalanche.Nx" = [60], "avalanche.Nz" = [6], "bump.center" = [8.0],'
         ' "bump.width" = [4.0], "time.t_end" = [2.0]}'],
+    "fate_map.toml": [
+        'sweep.axes={"avalanche.slope" = [0.633, 0.7], "bed.thickness_over_h_stop" = [1.0, 1.2],'
+        ' "material.mu0" = [2.0], "avalanche.L" = [60.0], "avalanche.dx_far" = [2.0],'
+        ' "avalanche.front_behind" = [20.0], "bump.center" = [40.0], "bump.width" = [6.0],'
+        ' "bump.height" = [3.0], "time.t_end" = [20.0], "wave.window" = [10.0],'
+        ' "output.interval" = [1.0]}',
+        "sweep.workers=1"],
+    "fate_point.toml": ["avalanche.L=60", "avalanche.dx_far=2", "avalanche.front_behind=20",
+                        "bump.center=40", "bump.width=6", "bump.height=3", "time.t_end=10",
+                        "output.plots=true"],
 }
 
 
@@ -175,6 +185,29 @@ def _sweep_avalanche_figure(out):
         assert np.all(np.isfinite(t["front_speed"]))
 
 
+def _fate_map_figure(out):
+    """Each point's fate is what the trend of its own excess mass says (recomputed here
+    from the point's time series over the last window), and the map is drawn."""
+    import csv
+
+    t = _csv(out / "sweep.csv")
+    assert np.all(t["status"] == "ok") and (out / "map.png").exists()
+    with open(out / "sweep.csv", newline="") as fh:
+        hashes = [r["hash"] for r in csv.DictReader(fh)]  # as text (a hash may be digits)
+    for i, h in enumerate(hashes):
+        ts = _csv(out / "points" / h / "timeseries.csv")
+        sel = ts["t"] >= ts["t"][-1] - t["wave.window"][i]
+        m = ts["excess_mass"][sel]
+        fate = t["fate"][i]
+        if fate in ("decays", "steady", "grows"):
+            rate = np.polyfit(ts["t"][sel], m, 1)[0] / np.mean(m) * t["wave.window"][i]
+            tol = 0.02  # [wave] tolerance of the base case (solitary_32deg_open.toml)
+            want = "decays" if rate < -tol else "grows" if rate > tol else "steady"
+            assert fate == want, (i, rate)
+        else:
+            assert fate == "whole layer flows", fate  # nothing arrests at these settings
+
+
 def _travelling_wave_figure(out):
     """The discrete mass balance of a travelling wave: what enters ahead (c h_bed)
     leaves behind (J - c h is the same at both ends)."""
@@ -229,6 +262,7 @@ def _surface_wave_figure(out):
 
 FIGURES = {
     "fig6_neutral.toml": _neutral_figure, "surface_waves.toml": _surface_wave_figure,
+    "fate_map.toml": _fate_map_figure,
     "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
     "steady": _steady_figure, "stability": _stability_figure, "avalanche": _avalanche_figure,
     "calibrate": _calibration_figure, "fig7_flow_rule.toml": _mu0_figure,

@@ -49,6 +49,7 @@ CAPTIONS = {
     "sweep.png": "the sweep's outputs against its first axis",
     "spectrum.png": "leading eigenvalues of the travelling wave",
     "family.png": "the family of travelling waves",
+    "map.png": "the fate of every point of the sweep, on two of its axes",
     "dispersion.png": "growth rate and phase speed of a disturbance of uniform flow vs k",
     "neutral.png": "Fig. 6 with the neutral depth of uniform flow (long surface waves)",
 }

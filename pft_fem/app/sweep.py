@@ -366,6 +366,9 @@ def _result(case, out, sec, rows, cached, ran, wall, scheduler):
     png = _plot(out / "sweep.png", axes, px, py, rows, case.data.get("name", ""))
     if png:
         files.append(png)
+    if sec["map_y"]:
+        files.append(plot_map(out / "map.png", axes, px, sec["map_y"], sec["map_of"], rows,
+                              case.data.get("name", "")))
     total = len(rows)
     nf = sum(1 for _, _, r in rows if r.get("status") != "ok")
     lines = [f"sweep: {total} points ({cached} cached, {ran} run, {nf} failed) in "
@@ -495,3 +498,67 @@ def _wrap(text, width):
     import textwrap
 
     return textwrap.wrap(text, width)
+
+
+# colours of the categories of a map (the fates of an avalanche), the rest in turn
+MAP_COLOURS = {"arrested": "#4d4d4d", "decays": "#6baed6", "steady": "#31a354",
+               "grows": "#fd8d3c", "whole layer flows": "#de2d26", "failed": "#ffffff"}
+
+
+def _category(r, of):
+    if r.get("status") != "ok":
+        return "failed"
+    v = r.get(of)
+    return v if isinstance(v, str) else None
+
+
+def plot_map(path, axes, px, py, of, rows, title):
+    """``map.png``: every point at (``px``, ``py``) coloured by its output ``of`` (a
+    category, e.g. the fate of an avalanche, or a number), one panel per value of
+    the other axes."""
+    from matplotlib.colors import Normalize
+    from matplotlib.patches import Patch
+
+    from ..plots.common import caption, new_figure, save
+
+    others = [a for a in axes if a not in (px, py)
+              and len({vals[a] for vals, _, _ in rows}) > 1]  # one panel per value
+    groups = {}
+    for vals, _, r in rows:
+        groups.setdefault(tuple(vals[a] for a in others), []).append((vals, r))
+    cats = [c for c in dict.fromkeys(_category(r, of) for _, _, r in rows) if c is not None]
+    numeric = not cats
+    palette = iter(["#9e9ac8", "#fdd0a2", "#c7e9c0", "#fa9fb5", "#bcbddc"])
+    colour = {c: MAP_COLOURS.get(c) or next(palette, "#cccccc") for c in cats}
+    fig, ax = new_figure(len(groups), 1, size=(4.6, 3.8))
+    vals_all = np.array([r.get(of, math.nan) if isinstance(r.get(of), float) else math.nan
+                         for _, _, r in rows], float)
+    finite = vals_all[np.isfinite(vals_all)]
+    norm = Normalize(*(finite.min(), finite.max()) if finite.size else (0, 1))
+    for a, (key, pts) in zip(ax.ravel(), groups.items(), strict=True):
+        xs = [float(v[px]) for v, _ in pts]
+        ys = [float(v[py]) for v, _ in pts]
+        if numeric:
+            sc = a.scatter(xs, ys, c=[r.get(of, math.nan) for _, r in pts], cmap="viridis",
+                           norm=norm, s=160, marker="s", edgecolors="k", linewidths=0.4)
+        else:
+            a.scatter(xs, ys, c=[colour.get(_category(r, of), "#cccccc") for _, r in pts],
+                      s=160, marker="s", edgecolors="k", linewidths=0.4)
+        a.set_xlabel(label(px))
+        a.set_ylabel(label(py))
+        a.set_title(", ".join(f"{label(k.split('.')[-1])} = {v:g}" if isinstance(v, float)
+                              else f"{k} = {v}" for k, v in zip(others, key, strict=True))
+                    or label(of), fontsize=9)
+        a.grid(alpha=0.3)
+        if px.endswith((".slope", ".slopes")):
+            top = a.secondary_xaxis("top", functions=(
+                lambda t: np.degrees(np.arctan(t)), lambda d: np.tan(np.radians(d))))
+            top.set_xlabel("chute angle (degrees)")
+    if numeric:
+        fig.colorbar(sc, ax=ax.ravel().tolist(), label=label(of))
+    else:
+        fig.legend(handles=[Patch(facecolor=colour[c], edgecolor="k", label=c) for c in cats],
+                   loc="outside lower center", ncols=min(len(cats), 5), fontsize=8,
+                   title=label(of))
+    caption(fig, title or "sweep")
+    return save(fig, path)

@@ -438,7 +438,7 @@ class _RunFailed(SolverStop):
 
 def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_from):
     last = tracker.snapshots[-1]
-    wave_fate = fate(tracker, tracker.window)
+    wave_fate = fate(tracker, tracker.window, tracker.tolerance)
     if last.lapped:
         status += (" (measured after the front reached ground the wave had passed over, "
                    "at t = " + format(next(x.t for x in tracker.snapshots if x.lapped), ".4g")

@@ -16,18 +16,27 @@ from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, Key, one_of, slope_of
 
 KIND = "dispersion"
+TEMPLATE = {
+    "name": "dispersion of uniform flow, 38.7 deg, h = 1.01 h_stop, mu0 = 0.5",
+    "material": {"mu0": 0.5},
+    "dispersion": {"slope": 0.8, "h_over_h_stop": 1.01},
+    "notes": ["Uniform flow is unstable to long waves between h_stop and the neutral depth "
+              "(1.084 h_stop here); pft run cases/fig6_neutral.toml draws it on Fig. 6."],
+}
 SECTIONS = {
     "dispersion": {
         "slope": Key("float", None, 0.0, math.inf, True, True, doc="tan(phi); or give angle_deg"),
         "angle_deg": Key("float", None, 0.0, 90.0, True, True, doc="inclination in degrees"),
         "h": Key("float", None, 0.0, math.inf, True, True,
                  doc="depth in grains; or give h_over_h_stop"),
-        "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True),
+        "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True,
+                             doc="depth as a multiple of h_stop at this slope; or give h"),
         "k_min": Key("float", 1e-3, 0.0, math.inf, True, True, doc="smallest wavenumber (1/d)"),
         "k_max": Key("float", 3.0, 0.0, math.inf, True, True, doc="largest wavenumber (1/d)"),
         "num": Key("int", 60, 2, 10_000, doc="wavenumbers, log-spaced"),
-        "branch": Key("choice", "fluidized", choices=("fluidized", "weak")),
-        "degree": Key("int", 2, 1, 2),
+        "branch": Key("choice", "fluidized", choices=("fluidized", "weak"),
+                      doc="base state: the stable (fluidized) or the weak steady branch"),
+        "degree": Key("int", 2, 1, 2, doc="polynomial degree of the depth elements"),
         "n_elements": Key("int", 0, 0, 100_000, doc="0: automatic (0.25 l for P2)"),
         "modes": Key("int", 3, 1, 50, doc="modes written per wavenumber"),
     },

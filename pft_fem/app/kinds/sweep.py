@@ -29,6 +29,10 @@ SECTIONS = {
         "outputs": Key("any", [], doc="summary keys to collect (default: all numbers)"),
         "plot_x": Key("str", "", doc="axis of the plot (default: the first axis)"),
         "plot_y": Key("any", [], doc="outputs to plot (default: outputs)"),
+        "map_y": Key("str", "", doc="map.png: the axis of its vertical (plot_x is its "
+                                    "horizontal); one panel per value of the other axes"),
+        "map_of": Key("str", "fate", doc="map.png: the output that colours each point "
+                                         "(a category such as fate, or a number)"),
         "workers": Key("int", 0, 0, 4096, doc="local processes (0: all cores)"),
         "scheduler": Key("str", "", doc="Dask scheduler address (tcp://host:port)"),
         "retry_failed": Key("bool", False, doc="run points that failed before again"),
@@ -55,6 +59,10 @@ def check(case: Case, context: RunContext | None = None):
     for key in ("outputs", "plot_y"):
         if not isinstance(sec[key], list) or not all(isinstance(x, str) for x in sec[key]):
             raise CaseError(f"{case.path}: [sweep] {key} must be a list of names")
+    if sec["map_y"] and (sec["map_y"] not in axes or sec["map_y"] == (sec["plot_x"]
+                                                                       or next(iter(axes)))):
+        raise CaseError(f"{case.path}: [sweep] map_y {sec['map_y']!r} must be an axis other "
+                        f"than plot_x{suggest(sec['map_y'], axes)}; axes: {', '.join(axes)}")
     if sec["plot_x"] and sec["plot_x"] not in axes:
         raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
                         f"{suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
