@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import pytest
+
 from pft_fem.app.reproduce import read_manifest
 from pft_fem.cli import main
 
@@ -15,18 +17,35 @@ def test_manifest_lists_every_paper_figure():
         assert f["case_path"].exists(), f["case"]
 
 
-def test_reproduce_quick_regenerates_every_figure(tmp_path, capsys):
+def _check_figures(out, ids):
     from test_cli import FIGURES, _kind
 
-    assert main(["reproduce", "--quick", "--out", str(tmp_path), "-q"]) == 0
     for f in read_manifest():
-        folder = tmp_path / f["id"]
+        if f["id"] not in ids:
+            continue
+        folder = out / f["id"]
         assert list(folder.glob("*.png")), f["id"]
         assert list(folder.glob("*.csv")), f["id"]
         # a computed figure of each, against an independent value (as for every case)
         check = FIGURES.get(f["case_path"].name) or FIGURES[_kind(f["case_path"])]
         check(folder)
+
+
+def test_reproduce_quick_runs_the_chain(tmp_path, capsys):
+    """Three figures of three kinds through pft reproduce --quick (every case also runs
+    on its short settings in tests/test_cli.py; the whole manifest is the slow test)."""
+    ids = ["fig6", "dispersion", "fig10b_open"]
+    assert main(["reproduce", "--quick", "--only", *ids, "--out", str(tmp_path), "-q"]) == 0
+    _check_figures(tmp_path, ids)
     text = (tmp_path / "reproduction_summary.md").read_text()
-    assert "Fig. 11" in text and "smoke-test" in text
+    assert "Fig. 6" in text and "smoke-test" in text and "Fig. 11" not in text
     assert main(["reproduce", "--quick", "--only", "fig99", "--out", str(tmp_path)]) == 2
     assert "unknown figure id" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_reproduce_quick_regenerates_every_figure(tmp_path):
+    assert main(["reproduce", "--quick", "--out", str(tmp_path), "-q"]) == 0
+    _check_figures(tmp_path, {f["id"] for f in read_manifest()})
+    text = (tmp_path / "reproduction_summary.md").read_text()
+    assert "Fig. 11" in text and "smoke-test" in text
