@@ -64,6 +64,24 @@ def _bump_problem(L=40.0, nx=80, nz=10, height=4.0, width=5.0, center=10.0, degr
     return prob, st
 
 
+def test_initial_bump_on_a_jammed_bed_thicker_than_h_stop():
+    """rho = "bump": on a bed at 1.2 h_stop the bed is jammed and the bump's columns
+    carry the steady profile of their depth (the 1-D solver's, as with "profile")."""
+    ref = structured_mesh(40.0, 80, 10, "tri", 1)
+    prob = AvalancheProblem(ref, SLOPE, M)
+    hs = h_stop(SLOPE, M)
+    prof = initial_state(prob, 1.2 * hs, 4.0, 5.0, 20.0, rho="profile")
+    bump = initial_state(prob, 1.2 * hs, 4.0, 5.0, 20.0, rho="bump")
+    rp, rb = prof.rho.reshape(ref.ncol, ref.nlev), bump.rho.reshape(ref.ncol, ref.nlev)
+    bed = bump.h <= 1.2 * hs + 0.04
+    assert bed.any() and (~bed).any() and np.all(rb[bed] == 1.0)
+    assert np.all(rp[bed, -1] < 0.99)  # "profile" makes the thick bed flow
+    assert np.array_equal(rb[~bed], rp[~bed])
+    c = int(np.argmax(bump.h))
+    want = steady_profile(float(bump.h[c]), SLOPE, M).rho_at(ref.s_lev * bump.h[c])
+    assert np.max(np.abs(rb[c] - want)) < 1e-3
+
+
 def test_mass_conserved_to_round_off():
     prob, st = _bump_problem()
     m0 = prob.mass(st.h)

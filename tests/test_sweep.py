@@ -137,3 +137,40 @@ def test_avalanche_point_status_is_kept_as_run_status(tmp_path):
     r2 = run_sweep(load_case(p), tmp_path / "o", workers=1, resume=True)
     assert r2.summary["cached"] == 1 and r2.summary["failed"] == 0
     assert ",ok,end time reached," in (tmp_path / "o" / "sweep.csv").read_text()
+
+
+def test_map_of_categories_and_numbers_with_a_failed_point(tmp_path):
+    """map.png: every ok point coloured by its category (or number) also when a point
+    failed (a failed point must not turn the map grey), no map for an output no point
+    has."""
+    from matplotlib.image import imread
+
+    from pft_fem.app.sweep import MAP_COLOURS, plot_map
+
+    axes = {"a.x": [1.0, 2.0], "a.y": [3.0, 4.0]}
+    rows = [({"a.x": x, "a.y": y}, "h", {"status": "ok", "fate": f, "rate": float(x * y)})
+            for (x, y), f in zip([(1.0, 3.0), (2.0, 3.0), (1.0, 4.0)],
+                                 ["decays", "grows", "decays"], strict=True)]
+    rows.append(({"a.x": 2.0, "a.y": 4.0}, "h", {"status": "failed", "error": "boom"}))
+    img = imread(plot_map(tmp_path / "rate.png", axes, "a.x", "a.y", "rate", rows, "t"))
+    colourful = np.abs(img[..., 0] - img[..., 1]) + np.abs(img[..., 1] - img[..., 2]) > 0.3
+    assert colourful.sum() > 1000  # the viridis squares and colour bar, not grey
+    img = imread(plot_map(tmp_path / "fate.png", axes, "a.x", "a.y", "fate", rows, "t"))[..., :3]
+    for c in (MAP_COLOURS["decays"], MAP_COLOURS["grows"]):
+        rgb = np.array([int(c[i:i + 2], 16) / 255 for i in (1, 3, 5)])
+        assert np.any(np.all(np.abs(img - rgb) < 0.02, axis=-1)), c
+    assert plot_map(tmp_path / "none.png", axes, "a.x", "a.y", "absent", rows, "t") is None
+
+
+def test_map_axes_are_checked(tmp_path, capsys):
+    (tmp_path / "base.toml").write_text('kind = "steady"\n[steady]\nslope = 0.7\nh = 5.0\n')
+    for extra, msg in [('map_y = "steady.slope"', "horizontal axis"),
+                       ('map_y = "steady.hh"', "not an axis"),
+                       ('map_y = "steady.h"\nmode = "list"', 'mode = "grid"'),
+                       ('map_y = "steady.h"\noutputs = ["froude"]\nmap_of = "fate"',
+                        "not among outputs")]:
+        (tmp_path / "s.toml").write_text(
+            'kind = "sweep"\n[sweep]\nbase = "base.toml"\n'
+            f'axes = {{ "steady.slope" = [0.7, 0.8], "steady.h" = [5.0, 6.0] }}\n{extra}\n')
+        assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"]) == 2
+        assert msg in capsys.readouterr().err

@@ -366,9 +366,15 @@ def _result(case, out, sec, rows, cached, ran, wall, scheduler):
     png = _plot(out / "sweep.png", axes, px, py, rows, case.data.get("name", ""))
     if png:
         files.append(png)
+    map_note = None
     if sec["map_y"]:
-        files.append(plot_map(out / "map.png", axes, px, sec["map_y"], sec["map_of"], rows,
-                              case.data.get("name", "")))
+        png = plot_map(out / "map.png", axes, px, sec["map_y"], sec["map_of"], rows,
+                       case.data.get("name", ""))
+        if png:
+            files.append(png)
+        else:
+            map_note = (f"  no map.png: no point has the output {sec['map_of']!r} "
+                        "([sweep] map_of)")
     total = len(rows)
     nf = sum(1 for _, _, r in rows if r.get("status") != "ok")
     lines = [f"sweep: {total} points ({cached} cached, {ran} run, {nf} failed) in "
@@ -376,6 +382,8 @@ def _result(case, out, sec, rows, cached, ran, wall, scheduler):
     for _, _, r in rows:
         if r.get("status") != "ok":
             lines.append(f"  failed: {str(r.get('error', ''))[:200]}")
+    if map_note:
+        lines.append(map_note)
     summary = {"points": total, "cached": cached, "run": ran, "failed": nf,
                "wall_seconds": wall}
     return RunResult("sweep", out, files, lines, summary, rows)
@@ -526,21 +534,34 @@ def plot_map(path, axes, px, py, of, rows, title):
     groups = {}
     for vals, _, r in rows:
         groups.setdefault(tuple(vals[a] for a in others), []).append((vals, r))
+    ok = [r for _, _, r in rows if r.get("status") == "ok"]
+    numeric = not any(isinstance(r.get(of), str) for r in ok)
+    if not any(isinstance(r.get(of), (str, float)) for r in ok):
+        return None  # no point has this output: the caller says so
     cats = [c for c in dict.fromkeys(_category(r, of) for _, _, r in rows) if c is not None]
-    numeric = not cats
+    if numeric:
+        cats = ["failed"] if "failed" in cats else []
     palette = iter(["#9e9ac8", "#fdd0a2", "#c7e9c0", "#fa9fb5", "#bcbddc"])
     colour = {c: MAP_COLOURS.get(c) or next(palette, "#cccccc") for c in cats}
-    fig, ax = new_figure(len(groups), 1, size=(4.6, 3.8))
+    ncols = min(len(groups), 3)
+    fig, ax = new_figure(ncols, -(-len(groups) // ncols), size=(4.6, 3.8))
+    for a in ax.ravel()[len(groups):]:
+        a.set_visible(False)
     vals_all = np.array([r.get(of, math.nan) if isinstance(r.get(of), float) else math.nan
                          for _, _, r in rows], float)
     finite = vals_all[np.isfinite(vals_all)]
     norm = Normalize(*(finite.min(), finite.max()) if finite.size else (0, 1))
-    for a, (key, pts) in zip(ax.ravel(), groups.items(), strict=True):
+    for a, (key, pts) in zip(ax.ravel(), groups.items(), strict=False):
         xs = [float(v[px]) for v, _ in pts]
         ys = [float(v[py]) for v, _ in pts]
         if numeric:
-            sc = a.scatter(xs, ys, c=[r.get(of, math.nan) for _, r in pts], cmap="viridis",
+            good = [i for i, (_, r) in enumerate(pts) if r.get("status") == "ok"]
+            sc = a.scatter([xs[i] for i in good], [ys[i] for i in good],
+                           c=[pts[i][1].get(of, math.nan) for i in good], cmap="viridis",
                            norm=norm, s=160, marker="s", edgecolors="k", linewidths=0.4)
+            bad = [i for i in range(len(pts)) if i not in good]
+            a.scatter([xs[i] for i in bad], [ys[i] for i in bad], c="white", s=160,
+                      marker="s", edgecolors="k", linewidths=0.4)
         else:
             a.scatter(xs, ys, c=[colour.get(_category(r, of), "#cccccc") for _, r in pts],
                       s=160, marker="s", edgecolors="k", linewidths=0.4)
@@ -556,6 +577,9 @@ def plot_map(path, axes, px, py, of, rows, title):
             top.set_xlabel("chute angle (degrees)")
     if numeric:
         fig.colorbar(sc, ax=ax.ravel().tolist(), label=label(of))
+        if cats:
+            fig.legend(handles=[Patch(facecolor="white", edgecolor="k", label="failed")],
+                       loc="outside lower center", fontsize=8)
     else:
         fig.legend(handles=[Patch(facecolor=colour[c], edgecolor="k", label=c) for c in cats],
                    loc="outside lower center", ncols=min(len(cats), 5), fontsize=8,

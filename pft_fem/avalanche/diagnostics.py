@@ -57,7 +57,9 @@ class WaveOptions(Parameters):
     window: float = param(100.0, 0.0, INF, low_open=True, high_open=True,
                           doc="stationarity window (time)")
     tolerance: float = param(0.02, 0.0, INF, low_open=True, high_open=True,
-                             doc="stationarity tolerance (relative)")
+                             doc="stationarity tolerance (relative), also of the fate: "
+                                 "steady when the excess mass changes by less over the "
+                                 "window")
     stop_when_stationary: bool = param(True, doc="stop the run once stationary")
 
 
@@ -386,7 +388,8 @@ FATES = ("arrested", "decays", "steady", "grows", "whole layer flows")
 ARREST_VELOCITY = 1e-3
 
 
-def fate(tracker: WaveTracker, window: float, tolerance: float = 0.05, rear_margin=2.0):
+def fate(tracker: WaveTracker, window: float, tolerance: float | None = None,
+         rear_margin=2.0):
     """What became of the wave: ``(fate, rate, decay_time)``.
 
     One of :data:`FATES`, from the last ``window`` time units: *arrested* when no
@@ -396,7 +399,10 @@ def fate(tracker: WaveTracker, window: float, tolerance: float = 0.05, rear_marg
     of an open domain (within ``rear_margin`` grains) or spans a periodic one; else
     from the relative trend of the excess mass over the window, ``rate`` (least-squares
     slope over the mean): *decays* / *grows* when ``|rate| window > tolerance``, else
-    *steady*.  ``decay_time`` is ``1 / |rate|`` when the wave decays."""
+    *steady*; ``tolerance`` defaults to the tracker's (``[wave] tolerance``).
+    ``decay_time`` is ``1 / |rate|`` when the wave decays."""
+    if tolerance is None:
+        tolerance = tracker.tolerance
     last = tracker.snapshots[-1]
     if not last.exists:  # no bump above the bed: arrested, or a layer flowing uniformly
         if last.surface_velocity_max < ARREST_VELOCITY:

@@ -22,6 +22,9 @@ from .problem import AvalancheProblem, AvalancheState
 
 __all__ = ["BUMP_SHAPES", "Bump", "bump_profile", "initial_state", "column_profiles"]
 
+# rho = "bump": columns flow where the bump adds more than this fraction of its height
+BUMP_FLOWING = 0.01
+
 
 def _gauss(xi):
     return np.exp(-(xi**2))
@@ -99,8 +102,10 @@ def initial_state(problem: AvalancheProblem, h_bed=None, height=5.0, width=20.0,
     """The bed-plus-bump state on ``problem``'s mesh.
 
     ``h_bed`` defaults to ``h_stop`` of the slope; ``center`` to ``L/4``;
-    ``rho`` is ``"profile"`` (steady profiles of the local depth) or
-    ``"jammed"`` (rho = 1 everywhere).
+    ``rho`` is ``"profile"`` (steady profiles of the local depth), ``"bump"`` (those
+    profiles where the bump adds more than :data:`BUMP_FLOWING` of its height, the
+    bed jammed: the same as ``"profile"`` on a bed at or below ``h_stop``, an
+    erodible jammed bed on a thicker one) or ``"jammed"`` (rho = 1 everywhere).
     """
     ref = problem.ref
     fi = first_integral(problem.slope, problem.material, problem.scales)
@@ -108,10 +113,13 @@ def initial_state(problem: AvalancheProblem, h_bed=None, height=5.0, width=20.0,
     h_bed = hs if h_bed is None else float(h_bed)
     center = 0.25 * ref.L if center is None else float(center)
     h = bump_profile(ref.x_col, ref.L, h_bed, height, width, center, shape, ref.periodic)
-    if rho == "profile":
+    if rho in ("profile", "bump"):
         r, _ = column_profiles(h, ref.s_lev, problem.slope, problem.material, problem.scales)
+        if rho == "bump":  # flowing only where the bump adds 1 % of its height to the bed
+            r[h <= h_bed + BUMP_FLOWING * abs(height)] = 1.0
     elif rho == "jammed":
         r = np.ones((ref.ncol, ref.nlev))
     else:
-        raise ParameterError(f"unknown initial rho {rho!r}; valid: 'profile', 'jammed'")
+        raise ParameterError(f"unknown initial rho {rho!r}; valid: 'profile', 'bump', "
+                             "'jammed'")
     return AvalancheState(t0, r.ravel(), h)

@@ -10,7 +10,7 @@ Case sections (all keys have defaults except the slope):
 ``[bed]`` ``thickness`` (default ``h_stop`` of the slope).
 
 ``[bump]`` ``shape``, ``height``, ``width``, ``center`` (default ``L/4``);
-``[initial]`` ``rho = "profile" | "jammed"``.
+``[initial]`` ``rho = "profile" | "bump" | "jammed"``.
 
 ``[time]`` ``t_end`` and the fields of :class:`~pft_fem.params.StepperOptions`:
 ``dt``, ``scheme``, ``adaptive``, ``rtol``, ``atol``,
@@ -126,9 +126,10 @@ SECTIONS = {
             "thickness_over_h_stop": _k("float", None, 0, INF, True, True,
                                         "the bed thickness as a multiple of h_stop")},
     "bump": section_from(Bump),
-    "initial": {"rho": _k("choice", "profile", choices=("profile", "jammed"),
-                        doc="initial rho: the steady profile of each column's depth, or "
-                            "jammed (rho = 1)")},
+    "initial": {"rho": _k("choice", "profile", choices=("profile", "bump", "jammed"),
+                        doc="initial rho: the steady profile of each column's depth; bump: "
+                            "that profile under the bump only, the bed jammed (an "
+                            "erodible bed thicker than h_stop); or jammed (rho = 1)")},
     "time": section_from(StepperOptions, t_end=_k("float", 1000.0, 0, INF, True, True,
                                                   "end time")),
     "output": {
@@ -213,7 +214,7 @@ def check(case: Case):
     _options(case, WaveOptions, "wave")
     _options(case, FrameOptions, "frame")
     _check_depth(case, slope)
-    if case.section("initial")["rho"] == "profile":
+    if case.section("initial")["rho"] in ("profile", "bump"):
         a = case.section("avalanche")
         key = "slope" if a.get("slope") is not None else "angle_deg"
         check_flowing_slope(case, f"[avalanche] {key}", slope)
@@ -438,7 +439,7 @@ class _RunFailed(SolverStop):
 
 def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_from):
     last = tracker.snapshots[-1]
-    wave_fate = fate(tracker, tracker.window, tracker.tolerance)
+    wave_fate = fate(tracker, tracker.window)
     if last.lapped:
         status += (" (measured after the front reached ground the wave had passed over, "
                    "at t = " + format(next(x.t for x in tracker.snapshots if x.lapped), ".4g")

@@ -59,10 +59,26 @@ def check(case: Case, context: RunContext | None = None):
     for key in ("outputs", "plot_y"):
         if not isinstance(sec[key], list) or not all(isinstance(x, str) for x in sec[key]):
             raise CaseError(f"{case.path}: [sweep] {key} must be a list of names")
-    if sec["map_y"] and (sec["map_y"] not in axes or sec["map_y"] == (sec["plot_x"]
-                                                                       or next(iter(axes)))):
-        raise CaseError(f"{case.path}: [sweep] map_y {sec['map_y']!r} must be an axis other "
-                        f"than plot_x{suggest(sec['map_y'], axes)}; axes: {', '.join(axes)}")
+    if sec["map_y"]:
+        px = sec["plot_x"] or next(iter(axes))
+        if sec["map_y"] not in axes:
+            raise CaseError(f"{case.path}: [sweep] map_y {sec['map_y']!r} is not an axis"
+                            f"{suggest(sec['map_y'], axes)}; axes: {', '.join(axes)}")
+        if sec["map_y"] == px:
+            raise CaseError(f"{case.path}: [sweep] map_y {sec['map_y']!r} is the map's "
+                            "horizontal axis (plot_x, by default the first axis): give "
+                            "another axis")
+        if sec["mode"] != "grid":
+            raise CaseError(f"{case.path}: [sweep] map_y needs mode = \"grid\" (a map of "
+                            "every combination of the axes)")
+        for a in (px, sec["map_y"]):
+            if not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                       for v in axes[a]):
+                raise CaseError(f"{case.path}: [sweep] the map's axis {a!r} must have "
+                                "numbers as values")
+        if sec["outputs"] and sec["map_of"] not in sec["outputs"]:
+            raise CaseError(f"{case.path}: [sweep] map_of {sec['map_of']!r} is not among "
+                            f"outputs{suggest(sec['map_of'], sec['outputs'])}")
     if sec["plot_x"] and sec["plot_x"] not in axes:
         raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
                         f"{suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
