@@ -564,3 +564,15 @@ def test_workers_end_with_the_sweep_and_sweep_csv_grows(tmp_path):
     alive = [w for w in workers if Path(f"/proc/{w}").exists()
              and Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
     assert not alive
+
+
+def test_a_case_names_the_same_files_from_any_working_folder(monkeypatch):
+    """Path keys are resolved: the case loaded from the clone's root and from cases/
+    is the same case (so --resume and the checkpoint's hash accept it)."""
+    from pft_fem.app.runner import load_case
+
+    a = load_case(ROOT / "cases" / "solitary_graded_mesh.toml")
+    monkeypatch.chdir(ROOT / "cases")
+    b = load_case("solitary_graded_mesh.toml")
+    assert a.section("avalanche")["mesh"] == b.section("avalanche")["mesh"]
+    assert Path(a.section("avalanche")["mesh"]).is_absolute()

@@ -49,3 +49,19 @@ def test_reproduce_quick_regenerates_every_figure(tmp_path):
     _check_figures(tmp_path, {f["id"] for f in read_manifest()})
     text = (tmp_path / "reproduction_summary.md").read_text()
     assert "Fig. 11" in text and "smoke-test" in text
+
+
+def test_reproduce_runs_an_edited_figure_of_a_kind_without_checkpoints_again(tmp_path):
+    """A steady figure whose case changed since the last pft reproduce is run again
+    (nothing to continue), not refused as a changed --resume."""
+    case = tmp_path / "c.toml"
+    (tmp_path / "m.toml").write_text('[[figure]]\nid = "s"\ntitle = "s"\ncase = "c.toml"\n')
+    out = tmp_path / "out"
+    froude = []
+    for h in (2.0, 3.0):
+        case.write_text(f'kind = "steady"\n[steady]\nslope = 0.7\nh_over_h_stop = {h}\n')
+        assert main(["reproduce", "--manifest", str(tmp_path / "m.toml"), "--out", str(out),
+                     "-q"]) == 0
+        with open(out / "s" / "profile.csv") as fh:
+            froude.append(fh.read())
+    assert froude[0] != froude[1]

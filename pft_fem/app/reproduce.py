@@ -19,14 +19,17 @@ from .schema import CaseError
 __all__ = ["read_manifest", "reproduce", "DEFAULT_MANIFEST"]
 
 
-def reproduce(out="out/reproduction", quick=False, only=None, manifest=None,
+def reproduce(out=None, quick=False, only=None, manifest=None,
               progress=None, log=None, overwrite=False, command=None):
-    """Run the figures of ``manifest`` (all, or the ids in ``only``).
+    """Run the figures of ``manifest`` (all, or the ids in ``only``) into ``out``
+    (default ``out/reproduction``, with ``quick`` ``out/reproduction-quick``).
 
-    A figure whose folder holds its earlier run continues it (``overwrite``: runs
-    it again from the start); ``command`` goes into each folder's provenance."""
+    A figure whose folder holds its earlier run continues it if its kind can resume
+    (checkpoints, finished points), else runs again (``overwrite``: every figure runs
+    again from the start); ``command`` goes into each folder's provenance."""
+    from .registry import KINDS
 
-    out = Path(out)
+    out = Path(out or ("out/reproduction-quick" if quick else "out/reproduction"))
     figs = read_manifest(manifest)
     if only:
         unknown = sorted(set(only) - {f["id"] for f in figs})
@@ -39,7 +42,8 @@ def reproduce(out="out/reproduction", quick=False, only=None, manifest=None,
         over = list(f.get("quick", [])) if quick else []
         case = load_case(f["case_path"], over)
         t0 = time.perf_counter()
-        opts = {"overwrite": True} if overwrite else {"resume": True}
+        resumable = getattr(KINDS.get(case.kind), "RESUMABLE", False)
+        opts = {"overwrite": True} if overwrite or not resumable else {"resume": True}
         if hasattr(progress, "restart"):
             progress.restart(case.kind)  # a bar per figure, in the units of its kind
         res = run_case(case, out / f["id"], progress, command=command, **opts)

@@ -220,7 +220,7 @@ def _convert(src, section, key, spec: Key, value, base_dir: Path | None):
             raise CaseError(f"{where}: file not found: {p}")
         if p.is_dir():
             raise CaseError(f"{where}: {p} is a folder, not a file")
-        return str(p)
+        return str(p.resolve())  # the same case from any working folder
     if t in ("range", "floats"):
         return _parse_range(where, value)
     raise AssertionError(t)
