@@ -150,7 +150,8 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
             continue
         reason = leaves(wn) if leaves else None
         if reason:
-            fam.stopped = f"stopped at {name} = {pn:.6g}: {reason}"
+            fam.stopped = (f"stopped after {name} = {p:.6g}: the next point ({name} = "
+                           f"{pn:.6g}) {reason.removeprefix('the wave ')}")
             break
         tn = _tangent(twp, xn, name, pn, t, w, pscale, eps)
         fold = np.sign(tn[1]) != np.sign(t[1])
