@@ -41,7 +41,7 @@ def plot_neutral_curve(angles, h_stop, h_start, curves, path, title=""):
     number at the neutral depth, with depth-averaged mu(I)'s roll-wave threshold 2/3."""
     from ..params import angle_from_slope
 
-    fig, ax = new_figure(3, 1, size=(12.0, 3.8))
+    fig, ax = new_figure(3, 1, size=(5.0, 4.0))
     a, b, c = ax[0, 0], ax[0, 1], ax[0, 2]
     a.plot(angles, h_stop, "k-", label=r"$h_{stop}$ (Eq. 24)")
     a.plot(angles, h_start, "k--", label=r"$h_{start}$ (Eq. 22)")

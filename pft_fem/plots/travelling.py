@@ -54,6 +54,10 @@ def plot_spectrum(sp, path, title=""):
     return save(fig, path)
 
 
+LABELS = {"slope": r"chute slope $\tan\varphi$", "excess_mass": r"excess mass (grains$^2$)",
+          "h_bed": "bed thickness (grains)", "mu0": r"fluid friction $\mu_0$"}
+
+
 def plot_family(rows, name, path, title=""):
     """Speed, bed thickness, height and widths along a family."""
     x = np.array([r[name] for r in rows], float)
@@ -64,15 +68,24 @@ def plot_family(rows, name, path, title=""):
     unstable = np.array([r["stable"] is False for r in rows])
     for a, (k, lab) in zip(ax.ravel(), panels, strict=True):
         y = np.array([r[k] for r in rows], float)
-        a.plot(x, y, "-", color="0.6", lw=1)
-        a.plot(x[stable], y[stable], "o", color="C2", ms=4, label="stable")
-        a.plot(x[unstable], y[unstable], "o", mfc="none", color="C3", ms=4, label="unstable")
+        a.plot(x, y, ".-", color="0.5", lw=1, ms=3,
+               label="wave (spectrum not computed)" if not (stable | unstable).all() else None)
+        if stable.any():
+            a.plot(x[stable], y[stable], "o", color="C2", ms=4, label="stable")
+        if unstable.any():
+            a.plot(x[unstable], y[unstable], "o", mfc="none", color="C3", ms=4,
+                   label="unstable")
         if k == "width":
             a.plot(x, [r["width_no_tail"] for r in rows], "--", color="C1", lw=1,
-                   label="without thin tail")
-        a.set_xlabel(name.replace("_", " "))
+                   label="without the thin tail")
+            a.legend(fontsize=7)
+        a.set_xlabel(LABELS.get(name, name.replace("_", " ")))
         a.set_ylabel(lab)
         a.grid(alpha=0.3)
+        if name == "slope":
+            top = a.secondary_xaxis("top", functions=(
+                lambda t: np.degrees(np.arctan(t)), lambda d: np.tan(np.radians(d))))
+            top.set_xlabel("chute angle (degrees)")
     ax[0, 0].legend(fontsize=7)
     fig.suptitle(title or f"family of travelling waves in {name.replace('_', ' ')}")
     return save(fig, path)
