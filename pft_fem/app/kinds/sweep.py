@@ -59,6 +59,9 @@ def check(case: Case, context: RunContext | None = None):
     for key in ("outputs", "plot_y"):
         if not isinstance(sec[key], list) or not all(isinstance(x, str) for x in sec[key]):
             raise CaseError(f"{case.path}: [sweep] {key} must be a list of names")
+    if sec["plot_x"] and sec["plot_x"] not in axes:
+        raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
+                        f"{suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
     if sec["map_y"]:
         px = sec["plot_x"] or next(iter(axes))
         if sec["map_y"] not in axes:
@@ -79,9 +82,6 @@ def check(case: Case, context: RunContext | None = None):
         if sec["outputs"] and sec["map_of"] not in sec["outputs"]:
             raise CaseError(f"{case.path}: [sweep] map_of {sec['map_of']!r} is not among "
                             f"outputs{suggest(sec['map_of'], sec['outputs'])}")
-    if sec["plot_x"] and sec["plot_x"] not in axes:
-        raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
-                        f"{suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
     # every point must be a valid case: check them all now (cheap)
     if context is not None and context.validate_point is not None:
         base = str(case.section("sweep")["base"])
