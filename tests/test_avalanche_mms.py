@@ -114,7 +114,8 @@ def test_spatial_rates_on_moving_domain(kind, degree, rate):
     assert fitted == pytest.approx(rate, abs=0.25), (fitted, errs)
 
 
-@pytest.mark.parametrize("degree,rate", [(1, 2.0), (2, 3.0)])
+@pytest.mark.parametrize("degree,rate", [(1, 2.0),
+                                         pytest.param(2, 3.0, marks=pytest.mark.slow)])
 def test_spatial_rates_with_the_papers_surface_condition(degree, rate):
     """rho varying along the surface with d rho/dz = 0 there: the "dz" condition
     converges at the element's rate; the natural "dn" condition solves another

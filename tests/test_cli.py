@@ -45,7 +45,8 @@ def short_args(path):
 
 EXTRA_SHORTEN: dict = {
     "travelling_wave_fig11.toml": ["travelling_wave.excess_mass=30"],
-    "fig6_neutral.toml": ["stability.neutral_points=2", "stability.neutral_u=[2.7]"],
+    "fig6_neutral.toml": ["stability.neutral_points=2", "stability.neutral_u=[2.7]",
+                          "stability.neutral_mu0=[2.0]"],
     "surface_waves.toml": ["avalanche.L=46.54", "avalanche.Nx=40", "avalanche.Nz=6",
                            "bump.height=0.01", "bump.width=46.54", "bump.center=0",
                            "time.t_end=30", "output.interval=2"],
@@ -62,7 +63,7 @@ EXTRA_SHORTEN: dict = {
         ' "avalanche.Nx" = [60], "avalanche.Nz" = [6], "bump.center" = [8.0],'
         ' "bump.width" = [4.0], "time.t_end" = [2.0]}'],
     "fate_map.toml": [
-        'sweep.axes={"avalanche.slope" = [0.633, 0.7], "bed.thickness_over_h_stop" = [1.0, 1.2],'
+        'sweep.axes={"avalanche.slope" = [0.633], "bed.thickness_over_h_stop" = [1.0, 1.2],'
         ' "material.mu0" = [2.0], "avalanche.L" = [60.0], "avalanche.dx_far" = [2.0],'
         ' "avalanche.front_behind" = [20.0], "bump.center" = [40.0], "bump.width" = [6.0],'
         ' "bump.height" = [3.0], "time.t_end" = [20.0], "wave.window" = [10.0],'

@@ -187,6 +187,7 @@ def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys):
     assert rc == 2
 
 
+@pytest.mark.slow  # waits for the Dask connection timeout (11 s)
 def test_unreachable_scheduler_is_one_line(tmp_path, capsys):
     pytest.importorskip("dask.distributed")
     (tmp_path / "s.toml").write_text(SWEEP.format(base=CASES / "steady_32deg.toml"))
@@ -493,7 +494,9 @@ def test_sweep_cache_follows_the_data_files(tmp_path, capsys):
     assert "(0 cached, 1 run" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("cached", ["[1, 2]", "{not json", ""])
+@pytest.mark.parametrize("cached", ["[1, 2]",  # the other two damages: slow (15 s each)
+                                    pytest.param("{not json", marks=pytest.mark.slow),
+                                    pytest.param("", marks=pytest.mark.slow)])
 def test_unreadable_cached_point_is_computed_again(tmp_path, capsys, cached):
     (tmp_path / "s.toml").write_text(SWEEP.format(base=CASES / "steady_32deg.toml"))
     out = tmp_path / "o"

@@ -42,8 +42,9 @@ SMALL = ["--set", "time.t_end=6", "--set", "output.interval=1", "--set", "output
 @pytest.mark.parametrize("case,extra", [
     ("steady_32deg.toml", ["--set", "steady.h_over_h_stop=1.5"]),
     ("solitary_small.toml", SMALL),
-    ("fig9_velocity_ratio.toml", ["--set", "flow_rule.h_over_h_stop=[1.1, 2.0]"]),
-    ("calibration/fig6_fit.toml", []),
+    pytest.param("fig9_velocity_ratio.toml", ["--set", "flow_rule.h_over_h_stop=[1.1, 2.0]"],
+                 marks=pytest.mark.slow),  # the steady kind's path is already covered
+    pytest.param("calibration/fig6_fit.toml", [], marks=pytest.mark.slow),
 ])
 def test_output_folder_reruns_itself(case, extra, tmp_path, monkeypatch):
     """pft run OUT/case.toml, from another folder, gives the same numbers."""

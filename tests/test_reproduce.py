@@ -32,9 +32,9 @@ def _check_figures(out, ids):
 
 
 def test_reproduce_quick_runs_the_chain(tmp_path, capsys):
-    """Three figures of three kinds through pft reproduce --quick (every case also runs
+    """Two figures of two kinds through pft reproduce --quick (every case also runs
     on its short settings in tests/test_cli.py; the whole manifest is the slow test)."""
-    ids = ["fig6", "dispersion", "fig10b_open"]
+    ids = ["fig6", "dispersion"]  # two kinds; every case runs in test_cli
     assert main(["reproduce", "--quick", "--only", *ids, "--out", str(tmp_path), "-q"]) == 0
     _check_figures(tmp_path, ids)
     text = (tmp_path / "reproduction_summary.md").read_text()
