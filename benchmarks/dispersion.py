@@ -74,8 +74,6 @@ def neutral(repeat):
 
 
 def versus_time_stepping():
-    from pft_fem.avalanche.mesh import structured_mesh
-    from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState
     from pft_fem.avalanche.stepper import TimeStepper
 
     m, S, k, nz = Material(mu0=0.5), 0.8, 0.135, 24
@@ -83,19 +81,11 @@ def versus_time_stepping():
     t = time.perf_counter()
     d = dispersion(h0, S, m, k=[k], degree=1, n_elements=nz, vectors=True)
     t_lin = time.perf_counter() - t
-    sig, v = d.eigenvalues[0][0], d.vectors[0][:, 0]
-    sp_ = d.profile._problem.space
-    order = sp_.order
-    ref = structured_mesh(2 * math.pi / k, 60, nz, "tri", 1, s_levels=sp_.s[order])
-    prob = AvalancheProblem(ref, S, m)
-    rho0, rhat, hhat = d.profile._dofs[order], v[:-1][order], v[-1]
-    amp = 1e-3 / abs(hhat)
-    E = np.exp(1j * k * ref.x_col)
-    h = h0 + amp * np.real(hhat * E)
-    rho = np.minimum(rho0[None, :] + amp * np.real(rhat[None, :] * E[:, None]), 1.0)
+    sig = d.eigenvalues[0][0]
+    prob, state = d.seeded_state(60)
+    ref = prob.ref
     t = time.perf_counter()
-    ts = TimeStepper(prob, AvalancheState(0.0, rho.ravel(), h), "bdf2", dt=0.01, rtol=1e-6,
-                     atol=1e-6, dt_max=0.5)
+    ts = TimeStepper(prob, state, "bdf2", dt=0.01, rtol=1e-6, atol=1e-6, dt_max=0.5)
     a = []
     for T in (20.0, 60.0):
         for _ in ts.advance(T):

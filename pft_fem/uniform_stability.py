@@ -218,6 +218,27 @@ class Dispersion:
     def unstable(self) -> bool:
         return bool(np.any(self.growth_rate > 0))
 
+    def seeded_state(self, nx: int, amplitude: float = 1e-3, i: int = 0):
+        """``(problem, state)`` of the 2-D solver on one periodic wavelength of the
+        ``i``-th wavenumber (P1, ``nx`` columns, the depth levels of the 1-D space),
+        seeded with the leading eigenmode scaled to ``amplitude`` in h (needs
+        ``dispersion(..., vectors=True)``)."""
+        from .avalanche.mesh import structured_mesh
+        from .avalanche.problem import AvalancheProblem, AvalancheState
+
+        k, v = float(self.k[i]), self.vectors[i][:, 0]
+        space = self.profile._problem.space
+        order = space.order
+        ref = structured_mesh(2 * math.pi / k, nx, len(order) - 1, "tri", 1,
+                              s_levels=space.s[order])
+        prob = AvalancheProblem(ref, self.profile.slope, self.profile.material)
+        rho0, rhat, hhat = self.profile._dofs[order], v[:-1][order], v[-1]
+        amp = amplitude / abs(hhat)
+        E = np.exp(1j * k * ref.x_col)
+        h = self.profile.h + amp * np.real(hhat * E)
+        rho = np.minimum(rho0[None, :] + amp * np.real(rhat[None, :] * E[:, None]), 1.0)
+        return prob, AvalancheState(0.0, rho.ravel(), h)
+
 
 def dispersion(h, slope, material: Material | None = None, k=(0.1,),
                scales: Scales | None = None, branch: str = "fluidized", degree: int = 2,

@@ -9,8 +9,6 @@ import pytest
 
 from pft_fem import Material, Scales, dispersion, h_stop, neutral_depth
 from pft_fem.app.kinds.dispersion import flow_rule_checks
-from pft_fem.avalanche.mesh import structured_mesh
-from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState
 from pft_fem.avalanche.stepper import TimeStepper
 
 M = Material()
@@ -52,19 +50,10 @@ def _two_d(mu0, S, ratio, k, t_end, nx=60, nz=24):
     m = Material(mu0=mu0)
     h0 = ratio * h_stop(S, m)
     d = dispersion(h0, S, m, k=[k], degree=1, n_elements=nz, vectors=True)
-    sig, v = d.eigenvalues[0][0], d.vectors[0][:, 0]
-    sp_ = d.profile._problem.space
-    order = sp_.order
-    L = 2 * math.pi / k
-    ref = structured_mesh(L, nx, nz, "tri", 1, s_levels=sp_.s[order])
-    prob = AvalancheProblem(ref, S, m)
-    rho0, rhat, hhat = d.profile._dofs[order], v[:-1][order], v[-1]
-    amp = 1e-3 / abs(hhat)
-    E = np.exp(1j * k * ref.x_col)
-    h = h0 + amp * np.real(hhat * E)
-    rho = np.minimum(rho0[None, :] + amp * np.real(rhat[None, :] * E[:, None]), 1.0)
-    ts = TimeStepper(prob, AvalancheState(0.0, rho.ravel(), h), "bdf2", dt=0.01, rtol=1e-6,
-                     atol=1e-6, dt_max=0.5)
+    sig = d.eigenvalues[0][0]
+    prob, state = d.seeded_state(nx)
+    ref = prob.ref
+    ts = TimeStepper(prob, state, "bdf2", dt=0.01, rtol=1e-6, atol=1e-6, dt_max=0.5)
     t, a = [], []
     for T in np.linspace(t_end / 2, t_end, 6):
         for _ in ts.advance(T):
