@@ -2,6 +2,7 @@
 
     python benchmarks/travelling_wave.py convergence [--start wave.npz] [--mass 130]
     python benchmarks/travelling_wave.py speed [--start wave.npz]
+    python benchmarks/travelling_wave.py ordering [--start wave.npz]
 
 ``convergence``: one wave of the paper's case (cases/travelling_wave_32deg.toml: 32.3
 deg, mu0 = 2, d rho/dz = 0, excess mass fixed, bed free) on front-graded meshes
@@ -15,6 +16,10 @@ limit and the error of each mesh against it.
 (5 % away): the Newton solve, the spectrum (10 eigenvalues), and the co-moving
 time-dependent run that reaches the same wave from the same start (to the tolerance
 of the wave's height), timed in the same process; the ratios.
+
+``ordering``: the Newton solve from the wave 5 % lighter and the spectrum (10
+eigenvalues) with the bordered systems factorized after each column ordering (COLAMD,
+the package's choice, against MMD on A^T + A, the time stepper's), in this process.
 
 The start ``--start`` is a ``wave.npz`` written by ``pft run
 cases/travelling_wave_32deg.toml`` (default ``out/travelling_wave_32deg/wave.npz``).
@@ -122,14 +127,15 @@ def front(args):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("convergence", "front", "speed"))
+    ap.add_argument("what", choices=("convergence", "front", "speed", "ordering"))
     ap.add_argument("--start", default=str(ROOT / "out" / "travelling_wave_32deg" / "wave.npz"))
     ap.add_argument("--mass", type=float, default=130.0)
     args = ap.parse_args(argv)
     if not Path(args.start).exists():
         sys.exit(f"no start wave {args.start}: run `pft run {CASE.relative_to(ROOT)}` first "
                  "or give --start")
-    {"convergence": convergence, "front": front, "speed": speed}[args.what](args)
+    {"convergence": convergence, "front": front, "speed": speed,
+     "ordering": ordering}[args.what](args)
 
 
 def speed(args):
@@ -169,6 +175,32 @@ def speed(args):
     print(f"Newton from that state: {w.newton.iterations} iterations, {t_newton:.2f} s; "
           f"time-stepping / Newton = {t_run / t_newton:.0f}x "
           f"(and / (Newton + spectrum) = {t_run / (t_newton + t_sp):.0f}x)")
+
+
+def ordering(args):
+    """Newton from a nearby wave and the spectrum with each column ordering."""
+    import pft_fem.travelling.stability as stab
+    import pft_fem.travelling.wave as wave_mod
+
+    case, prob = problem(0.5, 2.0, 50)
+    near = load_start(args.start)
+    w0 = prob.ref.column_weights()
+    m_near = float(w0 @ (transfer(*near[:2], *near[4:], prob.ref)[1] - near[3]))
+    times = {}
+    for order in ("MMD_AT_PLUS_A", "COLAMD"):
+        wave_mod.BORDERED = stab.BORDERED = order
+        m, _ = solve_on(prob, near, 1.05 * m_near, eigenvalues=0)
+        twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", m_near)
+        w = twp.solve(twp.start_from(near[0], near[1], near[2], near[3]))
+        t = time.perf_counter()
+        sp = spectrum(twp, w, k=10)
+        t_sp = time.perf_counter() - t
+        times[order] = (m["newton_s"], t_sp)
+        print(f"{order:14s}: Newton from the wave 5 % lighter {m['iterations']} iterations "
+              f"{m['newton_s']:.2f} s (speed {m['speed']:.8g}); spectrum {t_sp:.2f} s "
+              f"(leading {sp.growth_rate:.6g})", flush=True)
+    a, b = times["MMD_AT_PLUS_A"], times["COLAMD"]
+    print(f"COLAMD / MMD_AT_PLUS_A: Newton {b[0] / a[0]:.2f}, spectrum {b[1] / a[1]:.2f}")
 
 
 if __name__ == "__main__":

@@ -45,21 +45,31 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from .params import Material, ParameterError, angle_from_slope, slope_from_angle
+from .nonlinear import ConvergenceError
+from .params import Material, ParameterError, Scales, angle_from_slope, slope_from_angle
 from .steady.stability import delta_stop, first_integral, h_start
+from .travelling.targets import WAVE_CONDITIONS, WAVE_TARGETS
 
 __all__ = ["DataError", "Dataset", "load_dataset", "read_csv_rows", "calibrate",
-           "CalibrationResult", "dataset_residuals", "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS"]
+           "CalibrationResult", "dataset_residuals", "wave_jacobian", "EvaluationLog",
+           "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS", "WAVE_PENALTY"]
 
-PARAMETERS = tuple(Material.specs())
+#: the material's parameters, then the scales of Eq. 10 (``l_over_d``, ``tau``)
+PARAMETERS = tuple(Material.specs()) + tuple(Scales.specs())
+_SCALES = tuple(Scales.specs())
 #: the search interval of each parameter, declared with the parameter (:mod:`pft_fem.params`)
-DEFAULT_BOUNDS = {name: spec.fit for name, (spec, _) in Material.specs().items()}
+DEFAULT_BOUNDS = {name: spec.fit for cls in (Material, Scales)
+                  for name, (spec, _) in cls.specs().items()}
 DATA_KINDS = {
     "stability": ({"h_stop", "h_start"}, {"sigma_h_stop", "sigma_h_start"}),
     "flow_rule": ({"h_over_h_stop", "froude"}, {"sigma"}),
     "velocity_ratio": ({"h_over_h_stop", "velocity_ratio"}, {"sigma"}),
     "static_layer": ({"static_layer"}, {"sigma", "h_over_h_stop"}),
+    "wave": (set(WAVE_TARGETS) | set(WAVE_CONDITIONS),
+             {f"sigma_{t}" for t in WAVE_TARGETS}),
 }
+#: kinds whose empty entries mean "no value on this row"
+_SPARSE = ("stability", "wave")
 
 
 class DataError(ValueError):
@@ -75,6 +85,32 @@ class Dataset:
     columns: dict
     source: str = "<data>"
     lines: np.ndarray | None = None
+    #: kind ``wave``: the :class:`~pft_fem.travelling.targets.WaveModel` that computes them
+    model: object = field(default=None, repr=False)
+    #: kind ``wave``: the last residual of each (row, target) that had a wave
+    last_valid: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def condition(self):
+        """Kind ``wave``: the column selecting the wave (one of ``WAVE_CONDITIONS``)."""
+        return next((c for c in WAVE_CONDITIONS if c in self.columns), None)
+
+    @property
+    def targets(self):
+        """The measured columns, in their residual order."""
+        if self.kind == "stability":
+            return ("h_stop", "h_start")
+        if self.kind == "wave":
+            return tuple(t for t in WAVE_TARGETS if t in self.columns)
+        return ({"flow_rule": "froude", "velocity_ratio": "velocity_ratio",
+                 "static_layer": "static_layer"}[self.kind],)
+
+    def residual_lines(self):
+        """The line number of every residual of :func:`dataset_residuals`."""
+        if self.kind in _SPARSE:
+            return np.concatenate([self.lines[np.isfinite(self.columns[t])]
+                                   for t in self.targets])
+        return self.lines
 
     def __len__(self):
         return len(self.slope)
@@ -156,6 +192,19 @@ def _read_rows(path: Path, kind: str):
         if not (set(header) & need):
             raise DataError(f"{path}, line {hline}: missing column 'h_stop' or 'h_start' "
                             f"(columns found: {', '.join(header)})")
+    elif kind == "wave":
+        conds = [c for c in WAVE_CONDITIONS if c in header]
+        if len(conds) != 1:
+            raise DataError(f"{path}, line {hline}: a wave table needs exactly one of the "
+                            f"columns {', '.join(WAVE_CONDITIONS)} (which wave of the family: "
+                            f"given excess mass or given bed); found {conds or 'none'}")
+        given = conds[0][len("given_"):]
+        if given in header:
+            raise DataError(f"{path}, line {hline}: column {given!r} is both given "
+                            f"({conds[0]!r}) and a target")
+        if not set(header) & set(WAVE_TARGETS):
+            raise DataError(f"{path}, line {hline}: no target column; give at least one of "
+                            f"{', '.join(WAVE_TARGETS)}")
     else:
         missing = sorted(need - set(header))
         if missing:
@@ -178,8 +227,9 @@ def _columns(path, kind, header, rows):
         if len(r) != len(header):
             raise DataError(f"{path}, line {ln}: {len(r)} fields, the header has {len(header)}")
         for h, x in zip(header, r, strict=True):
-            cols[h].append(_parse_float(path, ln, h, x, allow_empty=kind == "stability"
-                                        and h in need | optional))
+            cols[h].append(_parse_float(path, ln, h, x, allow_empty=kind in _SPARSE
+                                        and h in need | optional
+                                        and not h.startswith("given_")))
         lines.append(ln)
     if not lines:
         raise DataError(f"{path}: no data rows")
@@ -214,10 +264,12 @@ def _slopes(path, cols, lines):
 
 def _check_values(path, kind, cols, lines, slope, scol, material):
     for name in ("h_stop", "h_start", "static_layer", "sigma", "sigma_h_stop",
-                 "sigma_h_start", "froude", "velocity_ratio"):
+                 "sigma_h_start", "froude", "velocity_ratio",
+                 *WAVE_TARGETS, *WAVE_CONDITIONS, *(f"sigma_{t}" for t in WAVE_TARGETS)):
         if name in cols:
             v = cols[name]
-            bad = np.nonzero(v <= 0 if name.startswith(("h_", "sigma")) else v < 0)[0]
+            positive = name.startswith(("h_", "sigma", "given_", "speed", "width", "excess"))
+            bad = np.nonzero(v <= 0 if positive else v < 0)[0]
             bad = bad[np.isfinite(v[bad])]
             if bad.size:
                 raise DataError(f"{path}, line {lines[bad[0]]}, column {name!r}: {v[bad[0]]:g} "
@@ -259,29 +311,42 @@ def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:
                 cols[name] = np.full(len(slope), np.nan)
         if not (np.any(np.isfinite(cols["h_stop"])) or np.any(np.isfinite(cols["h_start"]))):
             raise DataError(f"{path}: every h_stop and h_start is empty: no depth to fit")
+    if kind == "wave" and not any(np.any(np.isfinite(cols[t])) for t in WAVE_TARGETS
+                                  if t in cols):
+        raise DataError(f"{path}: every target value is empty: nothing to fit")
     return Dataset(kind, slope, cols, str(path), lines)
 
 
 # -- the model ---------------------------------------------------------------------
 
-def _model(ds: Dataset, m: Material, fluid_law=None):
+#: the residual (in sigmas) of a target where the model has no value (no wave; no
+#: steady flow of that depth, or its solve failed at these parameters)
+WAVE_PENALTY = 100.0
+
+
+def _model(ds: Dataset, m: Material, fluid_law=None, scales: Scales | None = None):
     """Model values (same layout as the data) for one data set."""
     if ds.kind == "stability":
-        inv_stop = np.array([1.0 / first_integral(s, m).fold()[0] for s in ds.slope])
-        inv_start = 1.0 / np.atleast_1d(h_start(ds.slope, m))
+        inv_stop = np.array([1.0 / first_integral(s, m, scales).fold()[0] for s in ds.slope])
+        inv_start = 1.0 / np.atleast_1d(h_start(ds.slope, m, scales))
         return {"inv_h_stop": inv_stop, "inv_h_start": inv_start}
+    if ds.kind == "wave":
+        return _wave_model(ds, m, scales)
     from .steady.chute import flow_rule
 
     out = np.full(len(ds), np.nan)
     ratios = ds.columns.get("h_over_h_stop", np.full(len(ds), 1.5))
-    key = {"flow_rule": "froude", "velocity_ratio": "velocity_ratio",
-           "static_layer": "static_layer"}[ds.kind]
+    key = ds.targets[0]
     for s in np.unique(ds.slope):
         idx = np.nonzero(ds.slope == s)[0]
-        if not first_integral(s, m).flows:
-            out[idx] = 0.0 if key != "static_layer" else 0.0
+        if not first_integral(s, m, scales).flows:
+            out[idx] = 0.0
             continue
-        fr = flow_rule([s], ratios[idx], m, keep_profiles=False, fluid_law=fluid_law)
+        try:
+            fr = flow_rule([s], ratios[idx], m, scales, keep_profiles=False,
+                           fluid_law=fluid_law)
+        except (ValueError, ConvergenceError):  # no such flow at these parameters
+            continue
         order = np.argsort(ratios[idx], kind="stable")
         vals = np.empty(len(idx))
         vals[order] = fr[key]
@@ -289,22 +354,87 @@ def _model(ds: Dataset, m: Material, fluid_law=None):
     return {key: out}
 
 
-def dataset_residuals(ds: Dataset, m: Material, fluid_law=None):
+def _wave_model(ds: Dataset, m: Material, scales):
+    """The measures of each row's wave (NaN where the model has none)."""
+    if ds.model is None:
+        raise DataError(f"{ds.source}: a wave table needs a wave model (the start wave and "
+                        "its mesh: [wave_model] of a calibrate case)")
+    cond = ds.condition
+    out = {t: np.full(len(ds), np.nan) for t in ds.targets}
+    for i, (s, v) in enumerate(zip(ds.slope, ds.columns[cond], strict=True)):
+        w = ds.model.solve(float(s), cond, float(v), m, scales)
+        if w is not None:
+            meas = w.measures(ds.model.mesh.threshold)
+            for t in ds.targets:
+                out[t][i] = meas[t]
+    return out
+
+
+def _sigma(ds, name):
+    return ds.columns.get(f"sigma_{name}", ds.columns.get("sigma", np.ones(len(ds))))
+
+
+def dataset_residuals(ds: Dataset, m: Material, fluid_law=None, scales: Scales | None = None):
     """``(model - measured) / sigma`` of one data set (``fluid_law``: the soft-grain law
-    of the velocities, None for the rigid one; the depths do not depend on it)."""
-    mod = _model(ds, m, fluid_law)
+    of the velocities, None for the rigid one; the depths do not depend on it); a wave
+    target where the model has no wave is :data:`WAVE_PENALTY`."""
+    mod = _model(ds, m, fluid_law, scales)
     if ds.kind == "stability":
         res = []
         for name in ("h_stop", "h_start"):
             obs = ds.columns[name]
-            sig = ds.columns.get(f"sigma_{name}", np.ones(len(ds)))
+            sig = _sigma(ds, name)
             ok = np.isfinite(obs)
             r = (mod[f"inv_{name}"][ok] - 1.0 / obs[ok]) * obs[ok] ** 2 / sig[ok]
             res.append(r)
         return np.concatenate(res)
-    key = next(iter(mod))
-    sig = ds.columns.get("sigma", np.ones(len(ds)))
-    return (mod[key] - ds.columns[key]) / sig
+    if ds.kind == "wave":
+        return _wave_residuals(ds, mod)
+    key = ds.targets[0]
+    r = (mod[key] - ds.columns[key]) / _sigma(ds, key)
+    return np.where(np.isfinite(r), r, WAVE_PENALTY)
+
+
+def _wave_residuals(ds: Dataset, mod):
+    """Residuals of a wave table; where the model has no wave, the row's last residual
+    with a wave moved :data:`WAVE_PENALTY` further from zero (so that a step into a
+    region without waves always costs more than the point it came from, and the
+    optimizer's trust region shrinks back), or the penalty itself if the row never had
+    a wave."""
+    res = []
+    for t in ds.targets:
+        obs, ok = ds.columns[t], np.isfinite(ds.columns[t])
+        r = (mod[t][ok] - obs[ok]) / _sigma(ds, t)[ok]
+        for j, i in enumerate(np.nonzero(ok)[0]):
+            if np.isfinite(r[j]):
+                ds.last_valid[(int(i), t)] = float(r[j])
+            else:
+                last = ds.last_valid.get((int(i), t))
+                r[j] = WAVE_PENALTY if last is None else last + math.copysign(WAVE_PENALTY,
+                                                                                last)
+        res.append(r)
+    return np.concatenate(res)
+
+
+def wave_jacobian(ds: Dataset, free) -> np.ndarray:
+    """``d residual / d p`` of a wave table at the waves last computed for it (by
+    :func:`dataset_residuals`), from the implicit-function-theorem derivatives of
+    :meth:`~pft_fem.travelling.targets.WaveModel.sensitivities`; zero on a row without
+    a wave (its residual is the constant penalty)."""
+    cond = ds.condition
+    rows = {t: np.zeros((len(ds), len(free))) for t in ds.targets}
+    for i, (s, v) in enumerate(zip(ds.slope, ds.columns[cond], strict=True)):
+        key = (float(s), cond, float(v))
+        if key not in ds.model.states or not ds.model.has_wave(key):
+            continue
+        sens = ds.model.sensitivities(float(s), cond, float(v), list(free), ds.targets)
+        for t in ds.targets:
+            rows[t][i] = sens[t]
+    out = []
+    for t in ds.targets:
+        ok = np.isfinite(ds.columns[t])
+        out.append(rows[t][ok] / _sigma(ds, t)[ok, None])
+    return np.vstack(out)
 
 
 @dataclass
@@ -329,6 +459,15 @@ class CalibrationResult:
     start: Material
     datasets: list = field(default_factory=list, repr=False)
     fluid_law: object = None
+    scales: Scales = field(default_factory=Scales)
+    start_scales: Scales = field(default_factory=Scales)
+    #: ``(evaluation, cost)`` of every residual evaluation (cached ones included)
+    history: list = field(default_factory=list, repr=False)
+    weights: dict = field(default_factory=dict)
+
+    def value(self, name):
+        """A fitted (or fixed) parameter of the material or the scales."""
+        return getattr(self.scales if name in _SCALES else self.material, name)
 
     def report(self) -> list[str]:
         lines = [f"calibration: {'converged' if self.success else 'NOT converged'} "
@@ -358,8 +497,9 @@ class CalibrationResult:
 def calibrate(data, free=("A", "delta0"), material: Material | None = None, bounds=None,
               loss: str = "linear", f_scale: float = 1.0, absolute_sigma: bool = False,
               tol: float = 1e-12, max_nfev: int | None = None,
-              fluid_law=None) -> CalibrationResult:
-    """Fit the ``free`` parameters of ``material`` to ``data`` (Datasets).
+              fluid_law=None, scales: Scales | None = None, weights: dict | None = None,
+              evaluations=None, progress=None) -> CalibrationResult:
+    """Fit the ``free`` parameters of ``material`` (and ``scales``) to ``data``.
 
     Fewer residuals than free parameters is a :class:`DataError`; with exactly as
     many (and relative sigmas) the fit has no error bars.
@@ -367,10 +507,11 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     Parameters
     ----------
     data
-        A :class:`Dataset` or a list of them.
+        A :class:`Dataset` or a list of them (a ``wave`` table needs its
+        :attr:`Dataset.model`).
     free
-        Names among :data:`PARAMETERS`.
-    material
+        Names among :data:`PARAMETERS` (the material's and the scales').
+    material, scales
         Starting values and the fixed parameters.
     bounds
         ``{name: (low, high)}`` (defaults :data:`DEFAULT_BOUNDS`).
@@ -383,33 +524,52 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     fluid_law
         The :class:`~pft_fem.params.SoftGrainLaw` of the model's velocities (None:
         the rigid-grain law, Eq. 26).
+    weights
+        ``{index of a data set: factor}`` multiplying its residuals (e.g. to trace
+        the trade-off between two groups of targets); default 1.
+    evaluations
+        A store of evaluations (:class:`EvaluationLog`): residuals and Jacobians
+        already computed at a point are taken from it (a resumed fit repeats
+        none), new ones are added.
+    progress
+        ``progress(evaluations, cost)`` after every residual evaluation.
+
+    With a ``wave`` table the Jacobian is assembled from the waves' implicit-function
+    derivatives and forward differences of the other tables (step ``1e-7`` relative);
+    without one, :func:`scipy.optimize.least_squares` differences all of it.
     """
     datasets = [data] if isinstance(data, Dataset) else list(data)
     if not datasets:
         raise ParameterError("no data to calibrate against")
-    m0 = material or Material()
+    m0, sc0 = material or Material(), scales or Scales()
     free = tuple(free)
-    lo, hi, x0 = _search_box(free, m0, bounds)
+    lo, hi, x0 = _search_box(free, m0, bounds, sc0)
     scale = np.maximum(np.abs(x0), 1e-3)
+    wts = np.array([float((weights or {}).get(i, 1.0)) for i in range(len(datasets))])
 
-    def mat(x):
-        return m0.replace(**{p: float(v) for p, v in zip(free, x, strict=True)})
+    def params(x):
+        return _with(m0, sc0, free, x)
 
-    def fun(y):
-        try:
-            m = mat(y * scale)
-        except ValueError:
-            return np.full(nres, 1e6)
-        return np.concatenate([dataset_residuals(d, m, fluid_law) for d in datasets])
-
-    nres = len(np.concatenate([dataset_residuals(d, m0, fluid_law) for d in datasets]))
+    obj = _Objective(datasets, wts, params, free, scale, fluid_law, evaluations, progress)
+    history = obj.history
+    nres = obj.nres = len(obj.residuals(m0, sc0))
     if nres < len(free):
         raise DataError(f"{nres} residual{'s' if nres != 1 else ''} (data values) for "
                         f"{len(free)} free parameters ({', '.join(free)}): the fit is "
                         "underdetermined; give more data or fewer free parameters")
-    res = least_squares(fun, x0 / scale, bounds=(lo / scale, hi / scale), loss=loss,
+    waves = any(d.kind == "wave" for d in datasets)
+    res = least_squares(obj.fun, x0 / scale, jac=obj.jac if waves else "2-point",
+                        bounds=(lo / scale, hi / scale), loss=loss,
                         f_scale=f_scale, xtol=tol, ftol=tol, gtol=tol, max_nfev=max_nfev,
                         x_scale="jac", diff_step=1e-7)
+    return _result(res, scale, nres, free, params, datasets, fluid_law, absolute_sigma,
+                   (m0, sc0), history, weights)
+
+
+def _result(res, scale, nres, free, params, datasets, fluid_law, absolute_sigma, start,
+            history, weights) -> CalibrationResult:
+    """The :class:`CalibrationResult` of a finished :func:`least_squares`."""
+    m0, sc0 = start
     x = res.x * scale
     J = res.jac / scale[None, :]  # d r / d x
     dof = max(nres - len(free), 1)
@@ -419,10 +579,10 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
         s2 = math.nan  # no residual degree of freedom: no estimate of the scatter
     cov, err, corr = _covariance(J, [i for i, p in enumerate(free) if p not in undetermined],
                                  s2, len(free))
-    m = mat(x)
+    m, sc = params(x)
     resid, rms = {}, {}
     for d in datasets:
-        r = dataset_residuals(d, m, fluid_law)
+        r = dataset_residuals(d, m, fluid_law, sc)
         key = f"{d.kind}: {Path(d.source).name}"
         resid[key] = r
         rms[key] = float(np.sqrt(np.mean(r**2)))
@@ -433,10 +593,143 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
         correlation=corr, covariance=cov, undetermined=undetermined, singular_values=sv,
         residuals=resid, rms=rms, cost=float(res.cost), dof=dof, nfev=int(res.nfev),
         success=bool(res.success), message=str(res.message), start=m0, datasets=datasets,
-        fluid_law=fluid_law)
+        fluid_law=fluid_law, scales=sc, start_scales=sc0, history=history,
+        weights=dict(weights or {}))
 
 
-def _search_box(free, m0: Material, bounds):
+class _Objective:
+    """The residual vector and Jacobian of a fit in the scaled parameters ``y``, with
+    the evaluation store and the progress report."""
+
+    def __init__(self, datasets, wts, params, free, scale, fluid_law, evaluations, progress):
+        self.datasets, self.wts, self.params, self.free = datasets, wts, params, free
+        self.scale, self.fluid_law = scale, fluid_law
+        self.evaluations, self.progress = evaluations, progress
+        self.history: list = []
+        self.nres = 0
+        import hashlib
+
+        # one fit's evaluations apart from another's (other weights, start or free set)
+        ident = repr((tuple(free), [float(v).hex() for v in scale], wts.tolist()))
+        self.tag = hashlib.sha256(ident.encode()).hexdigest()[:12]
+
+    def residuals(self, m, sc):
+        return np.concatenate([w * dataset_residuals(d, m, self.fluid_law, sc)
+                               for w, d in zip(self.wts, self.datasets, strict=True)])
+
+    def fun(self, y):
+        ev = self.evaluations
+        r = ev.get(f"f:{self.tag}", y) if ev is not None else None
+        if r is None:
+            try:
+                m, sc = self.params(y * self.scale)
+            except ValueError:
+                r = np.full(self.nres, 1e6)
+            else:
+                r = self.residuals(m, sc)
+            if ev is not None:
+                ev.put(f"f:{self.tag}", y, r)
+        self.history.append((len(self.history) + 1, 0.5 * float(r @ r)))
+        if self.progress is not None:
+            self.progress(*self.history[-1])
+        return r
+
+    def jac(self, y):
+        ev = self.evaluations
+        J = ev.get(f"j:{self.tag}", y) if ev is not None else None
+        if J is None:
+            J = _jacobian(self.datasets, self.wts, self.params, self.free, y, self.scale,
+                          self.fluid_law)
+            if ev is not None:
+                ev.put(f"j:{self.tag}", y, J)
+        return J
+
+
+def _with(m0: Material, sc0: Scales, free, x):
+    """The material and scales with the free parameters set to ``x``."""
+    vals = dict(zip(free, map(float, x), strict=True))
+    m = m0.replace(**{k: v for k, v in vals.items() if k not in _SCALES})
+    sc = sc0.replace(**{k: v for k, v in vals.items() if k in _SCALES})
+    return m, sc
+
+
+def _jacobian(datasets, wts, params, free, y, scale, fluid_law):
+    """``d r / d y`` (``y``: the scaled free parameters): waves by their implicit-function
+    derivatives, the other tables by forward differences (backward at a bound)."""
+    m, sc = params(y * scale)
+    blocks = []
+    for w, d in zip(wts, datasets, strict=True):
+        r0 = dataset_residuals(d, m, fluid_law, sc)  # (the waves at y)
+        if d.kind == "wave":
+            blocks.append(w * wave_jacobian(d, free) * scale[None, :])
+            continue
+        Jd = np.empty((len(r0), len(free)))
+        for k in range(len(free)):
+            step = 1e-7 * max(1.0, abs(y[k]))
+            for sgn in (1.0, -1.0):
+                yk = y.copy()
+                yk[k] += sgn * step
+                try:
+                    mk, sck = params(yk * scale)
+                except ValueError:
+                    continue
+                Jd[:, k] = sgn * (dataset_residuals(d, mk, fluid_law, sck) - r0) / step
+                break
+        blocks.append(w * Jd)
+    return np.vstack(blocks)
+
+
+class EvaluationLog:
+    """Residuals and Jacobians of a fit, kept in memory and appended to a file (one
+    JSON line each, written and flushed as it comes), so that a killed fit, run
+    again with the same start, takes every evaluation it already did from the file:
+    the optimizer's path is deterministic, so it replays to where it stopped.  A
+    line cut short by the kill is ignored."""
+
+    def __init__(self, path=None):
+        import json
+
+        self.path = None if path is None else Path(path)
+        self.data: dict = {}
+        self.reused = 0
+        if self.path is not None and self.path.exists():
+            for line in self.path.read_text().splitlines():
+                try:
+                    d = json.loads(line)
+                    self.data[(d["kind"], d["y"])] = np.array(d["value"], float)
+                except (ValueError, KeyError, TypeError):
+                    continue
+
+    @staticmethod
+    def _key(y):
+        return ",".join(float(v).hex() for v in np.asarray(y, float))
+
+    def get(self, kind, y):
+        v = self.data.get((kind, self._key(y)))
+        if v is not None:
+            self.reused += 1
+            return v.copy()
+        return None
+
+    def put(self, kind, y, value):
+        import json
+
+        from .io import record
+
+        key = self._key(y)
+        value = np.asarray(value, float)
+        self.data[(kind, key)] = value.copy()
+        if self.path is not None:
+            record(self.path)
+            with open(self.path, "a") as fh:
+                fh.write(json.dumps({"kind": kind, "y": key, "value": value.tolist()}) + "\n")
+                fh.flush()
+
+    def __len__(self):
+        return len(self.data)
+
+
+def _search_box(free, m0: Material, bounds, sc0: Scales | None = None):
     """Bounds and start of the free parameters (validated)."""
     unknown = [p for p in free if p not in PARAMETERS]
     if unknown or not free or len(set(free)) != len(free):
@@ -446,7 +739,8 @@ def _search_box(free, m0: Material, bounds):
     b.update(bounds or {})
     lo = np.array([b[p][0] for p in free], float)
     hi = np.array([b[p][1] for p in free], float)
-    x0 = np.array([getattr(m0, p) for p in free], float)
+    sc0 = sc0 or Scales()
+    x0 = np.array([getattr(sc0 if p in _SCALES else m0, p) for p in free], float)
     if np.any(x0 < lo) or np.any(x0 > hi):
         raise ParameterError("starting values lie outside the bounds: " + ", ".join(
             f"{p} = {v:g} not in [{a:g}, {c:g}]"

@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["atomic_write", "atomic_path", "OutputError", "TMP_PREFIX", "add_recorder",
-           "remove_recorder", "file_mode", "describe_os_error"]
+           "remove_recorder", "record", "file_mode", "describe_os_error"]
 
 TMP_PREFIX = ".pft-tmp."
 _RECORDERS: list = []
@@ -42,6 +42,13 @@ class OutputError(OSError):
 
 def add_recorder(f):
     _RECORDERS.append(f)
+
+
+def record(path):
+    """Tell the recorders (the run folder's file list) about ``path``, a file written
+    in place rather than by :func:`atomic_path` (e.g. a log appended line by line)."""
+    for f in list(_RECORDERS):
+        f(Path(path))
 
 
 def remove_recorder(f):

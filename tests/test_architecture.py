@@ -138,12 +138,15 @@ def test_stepper_api_defaults_equal_the_case_defaults():
 
 
 def test_material_ranges_and_calibration_bounds_come_from_one_declaration():
-    from pft_fem import Material, ParameterError
+    from pft_fem import Material, ParameterError, Scales
     from pft_fem.app.registry import SCHEMAS
     from pft_fem.calibration import DEFAULT_BOUNDS, PARAMETERS
 
     spec = Material.specs()
-    assert PARAMETERS == tuple(spec)
+    assert PARAMETERS == tuple(spec) + tuple(Scales.specs())
+    for name, (s, default) in Scales.specs().items():
+        lo, hi = DEFAULT_BOUNDS[name]
+        assert s.low <= lo < hi <= s.high
     for name, (s, default) in spec.items():
         key = SCHEMAS["steady"]["material"][name]
         assert (key.default, key.low, key.high, key.low_open, key.high_open) == (

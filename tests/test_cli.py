@@ -43,6 +43,16 @@ def short_args(path):
     return SHORTEN.get(_kind(path), []) + EXTRA_SHORTEN.get(path.name, [])
 
 
+# the joint fit's smoke test (as pft reproduce --quick): a small wave mesh, the wave of
+# the start's mass, three evaluations and one trade-off fit
+JOINT_FIT_QUICK = [
+    "calibrate.max_nfev=3", "calibrate.pareto_weights=[10.0]", "calibrate.pareto_max_nfev=2",
+    "wave_model.L=700", "wave_model.Nz=6", "wave_model.dx_front=1.5", "wave_model.dx_far=6",
+    "wave_model.ahead=105",
+    'calibrate.data=[{file="targets/stability.csv", kind="stability"}, '
+    '{file="targets/flow_rule.csv", kind="flow_rule"}, '
+    '{file="targets/wave_quick.csv", kind="wave"}]']
+
 EXTRA_SHORTEN: dict = {
     "travelling_wave_fig11.toml": ["travelling_wave.excess_mass=30"],
     "fig6_neutral.toml": ["stability.neutral_points=2", "stability.neutral_u=[2.7]",
@@ -69,6 +79,7 @@ EXTRA_SHORTEN: dict = {
         ' "bump.height" = [3.0], "time.t_end" = [20.0], "wave.window" = [10.0],'
         ' "output.interval" = [1.0]}',
         "sweep.workers=1"],
+    "joint_fit.toml": JOINT_FIT_QUICK,
     "fate_point.toml": ["avalanche.L=60", "avalanche.dx_far=2", "avalanche.front_behind=20",
                         "bump.center=40", "bump.width=6", "bump.height=3", "time.t_end=10",
                         "output.plots=true"],
@@ -148,6 +159,35 @@ def _calibration_figure(out):
     truth = {"rho_star": 0.6, "A": 5.5, "delta0": 0.6, "mu0": 2.0, "u": 2.7}
     for p, v, e in zip(t["parameter"], t["value"], t["stderr"], strict=True):
         assert abs(v - truth[p]) < 3 * e, (p, v, e)
+
+
+def _joint_fit_figure(out):
+    """Each wave target of the fit, recomputed from the fitted wave written out and the
+    fitted material: h_bed / h_stop with h_stop from the first integral (Eqs. 20-25,
+    not the wave solver), the residual (model - measured) / sigma, and the same
+    residual in residuals.csv."""
+    import tomllib
+
+    from pft_fem import Scales
+    from pft_fem.steady.stability import first_integral
+
+    fitted = tomllib.loads((out / "fitted_material.toml").read_text())
+    m, sc = Material(**fitted["material"]), Scales(**fitted["scales"])
+    waves = _csv(out / "waves.csv")
+    assert len(waves["target"]) >= 1
+    with np.load(out / "fitted_wave_0.npz") as z:
+        h_bed, speed = float(z["h_bed"]), float(z["speed"])
+    for i, t in enumerate(waves["target"]):
+        model = {"speed": speed,
+                 "h_bed_over_h_stop": h_bed / first_integral(waves["slope"][i], m, sc).fold()[0]
+                 }.get(t)
+        if model is not None:
+            assert waves["model"][i] == pytest.approx(model, rel=1e-8), t
+        assert waves["residual"][i] == pytest.approx(
+            (waves["model"][i] - waves["measured"][i]) / waves["sigma"][i], rel=1e-9)
+    res = _csv(out / "residuals.csv")
+    res = res[res["kind"] == "wave"]
+    assert np.allclose(np.sort(res["residual"]), np.sort(waves["residual"]), rtol=1e-9)
 
 
 def _avalanche_figure(out):
@@ -263,7 +303,7 @@ def _surface_wave_figure(out):
 
 FIGURES = {
     "fig6_neutral.toml": _neutral_figure, "surface_waves.toml": _surface_wave_figure,
-    "fate_map.toml": _fate_map_figure,
+    "fate_map.toml": _fate_map_figure, "joint_fit.toml": _joint_fit_figure,
     "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
     "steady": _steady_figure, "stability": _stability_figure, "avalanche": _avalanche_figure,
     "calibrate": _calibration_figure, "fig7_flow_rule.toml": _mu0_figure,

@@ -8,15 +8,23 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["KeptFactorization", "bordered_solve", "splu"]
+__all__ = ["KeptFactorization", "bordered_solve", "splu", "BORDERED"]
 
 
-def splu(matrix):
-    """SuperLU with the ordering and pivoting measured best on these problems
-    (MMD on A^T + A, threshold pivoting 0.1; COLAMD and MMD on A^T A fill
-    15-18x where this fills 7.5x on the paper's avalanche)."""
-    return spla.splu(sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1,
-                     options={"SymmetricMode": True})
+def splu(matrix, ordering: str = "MMD_AT_PLUS_A"):
+    """SuperLU with threshold pivoting 0.1 and the column ordering measured best on
+    each problem: MMD on A^T + A (symmetric mode) for the time stepper (COLAMD and MMD
+    on A^T A fill 15-18x where this fills 7.5x on the paper's avalanche); ``"COLAMD"``
+    for the bordered travelling-wave Jacobians with the exact velocity coupling (dense
+    column blocks and a dense border: on the paper's wave mesh, 25 482 unknowns,
+    COLAMD factorizes in 0.85 s with fill 4.3, MMD on A^T + A in 2.97 s with fill
+    5.1)."""
+    return spla.splu(sp.csc_matrix(matrix), permc_spec=ordering, diag_pivot_thresh=0.1,
+                     options={"SymmetricMode": ordering == "MMD_AT_PLUS_A"})
+
+
+#: the column ordering of the bordered travelling-wave systems (see :func:`splu`)
+BORDERED = "COLAMD"
 
 
 class KeptFactorization:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..nonlinear import ConvergenceError, newton_direct, splu
+from ..nonlinear import BORDERED, ConvergenceError, newton_direct, splu
 from .wave import TravellingWave, TravellingWaveProblem
 
 __all__ = ["BranchPoint", "Family", "continue_family"]
@@ -87,7 +87,7 @@ def _tangent(twp, x, name, p, t_prev, w, pscale, eps):
     K = _bordered(A, Rp, w * tx, tp / pscale**2)
     rhs = np.zeros(A.shape[0] + 1)
     rhs[-1] = 1.0
-    y = splu(K).solve(rhs)
+    y = splu(K, BORDERED).solve(rhs)
     nx, np_ = y[:-1], float(y[-1])
     nrm = math.sqrt(w * float(nx @ nx) + (np_ / pscale) ** 2)
     return nx / nrm, np_ / nrm
@@ -109,7 +109,7 @@ def _correct(twp, name, x_pred, p_pred, t, w, pscale, eps, maxiter):
                          tp / pscale**2)
 
     res = newton_direct(residual, jacobian, np.concatenate([x_pred, [p_pred]]), atol=1e-9,
-                        xtol=1e-11, maxiter=maxiter, solve=lambda K, r: splu(K).solve(r),
+                        xtol=1e-11, maxiter=maxiter, solve=lambda K, r: splu(K, BORDERED).solve(r),
                         what=f"continuation in {name} near {p_pred:.6g}")
     twp.set_parameter(name, float(res.x[-1]))
     return res.x[:n], float(res.x[-1]), res

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from ..nonlinear import splu
+from ..nonlinear import BORDERED, splu
 from .wave import TravellingWave, TravellingWaveProblem
 
 __all__ = ["Spectrum", "spectrum"]
@@ -75,7 +75,7 @@ def spectrum(twp: TravellingWaveProblem, wave: TravellingWave, k: int = 10,
     J0 = twp.steady_jacobian(wave.rho, wave.h, wave.speed)
     M = (twp.steady_jacobian(wave.rho, wave.h, wave.speed, rate=1.0) - J0).tocsc()
     A = -J0
-    lu = splu((A - shift * M).tocsc())
+    lu = splu((A - shift * M).tocsc(), BORDERED)
     op = spla.LinearOperator(A.shape, matvec=lambda v: lu.solve(M @ v), dtype=float)
     nu, V = spla.eigs(op, k=k, which="LM", tol=tol)
     lam = shift + 1.0 / nu

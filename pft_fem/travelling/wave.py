@@ -42,7 +42,7 @@ import scipy.sparse as sp
 from ..avalanche.diagnostics import WaveTracker, column_profiles_of
 from ..avalanche.frame import front_position
 from ..avalanche.problem import AvalancheProblem, AvalancheState, StepContext
-from ..nonlinear import ConvergenceError, NewtonResult, newton_direct, splu
+from ..nonlinear import BORDERED, ConvergenceError, NewtonResult, newton_direct, splu
 from ..params import ParameterError
 from ..steady.stability import first_integral
 
@@ -194,13 +194,27 @@ class TravellingWaveProblem:
         if name not in PARAMETERS:
             raise ParameterError(f"unknown continuation parameter {name!r}; valid: "
                                  f"{', '.join(PARAMETERS)}")
-        slope, m, sc = p.slope, p.material, p.scales
-        if name == "slope":
-            slope = float(value)
-        elif name in ("l_over_d", "tau"):
-            sc = replace(sc, **{name: float(value)})
-        else:
-            m = m.replace(**{name: float(value)})
+        self.set_parameters(**{name: value})
+
+    def set_parameters(self, **values):
+        """Change several parameters at once (among :data:`PARAMETERS`): one new problem
+        on the same mesh for all of them."""
+        unknown = [k for k in values if k not in PARAMETERS]
+        if unknown:
+            raise ParameterError(f"unknown parameter {unknown[0]!r}; valid: "
+                                 f"{', '.join(PARAMETERS)}")
+        p = self.problem
+        if "h_bed" in values:
+            p.inflow_thickness = float(values.pop("h_bed"))
+        if "excess_mass" in values:
+            self.mass = float(values.pop("excess_mass"))
+        if not values:
+            return
+        slope = float(values.pop("slope", p.slope))
+        sc = replace(p.scales, **{k: float(values.pop(k)) for k in ("l_over_d", "tau")
+                                  if k in values})
+        m = p.material.replace(**{k: float(v) for k, v in values.items()}) if values \
+            else p.material
         new = AvalancheProblem(p.ref, slope, m, sc, surface_condition=p.surface_condition,
                                inflow_thickness=p.inflow_thickness)
         new.velocity_jacobian = True
@@ -266,7 +280,8 @@ class TravellingWaveProblem:
         """Newton from ``x0`` (see :meth:`pack`); raises
         :class:`~pft_fem.nonlinear.ConvergenceError` with its residual history."""
         res = newton_direct(self.residual, self.jacobian, np.asarray(x0, float), atol=atol,
-                            xtol=1e-12, maxiter=maxiter, solve=lambda A, r: splu(A).solve(r),
+                            xtol=1e-12, maxiter=maxiter,
+                            solve=lambda A, r: splu(A, BORDERED).solve(r),
                             what=f"travelling wave (h_bed = {self.h_bed:.6g})")
         return self.wave(res.x, res)
 

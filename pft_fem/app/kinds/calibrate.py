@@ -1,5 +1,13 @@
 """The ``calibrate`` kind: fit material parameters to measured tables
-(:func:`~pft_fem.calibration.calibrate`), report, write the fitted material."""
+(:func:`~pft_fem.calibration.calibrate`), report, write the fitted material.
+
+Tables of kind ``wave`` (solitary-wave targets) are evaluated with the travelling-wave
+solver on the mesh of ``[wave_model]``, continued from the wave of the previous
+evaluation (:class:`~pft_fem.travelling.targets.WaveModel`).  Every evaluation is
+appended to ``evaluations.jsonl`` and the waves to ``wave_model_*.npz``: a killed fit
+run again with ``--resume`` repeats none of them.  ``[calibrate] pareto_weights``
+refits with the wave tables' residuals multiplied by each weight (from the joint
+optimum) and draws the trade-off between the steady targets and the wave targets."""
 
 from __future__ import annotations
 
@@ -12,15 +20,19 @@ from ...calibration import (
     DATA_KINDS,
     PARAMETERS,
     DataError,
+    EvaluationLog,
     calibrate,
     dataset_residuals,
     load_dataset,
 )
 from ...io import atomic_write
+from ...params import ParameterError
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, suggest
 
 KIND = "calibrate"
+RESUMABLE = True  # the evaluations already done are read back, not repeated
+RESUME_MAY_CHANGE = ("output.plots",)
 TEMPLATE = {
     "name": "calibration",
     "calibrate": {"free": ["A", "delta0"],
@@ -41,6 +53,29 @@ SECTIONS = {
         "absolute_sigma": Key("bool", False,
                               doc="take the sigmas as absolute (else rescale by the fit)"),
         "data": Key("any", [], doc="[[calibrate.data]] tables: file, kind"),
+        "max_nfev": Key("int", 0, 0, 1_000_000, doc="evaluations at most (0: scipy's default)"),
+        "pareto_weights": Key("any", [], doc="weights of the wave tables for the trade-off "
+                              "curve (empty: none)"),
+        "pareto_max_nfev": Key("int", 30, 1, 1_000_000,
+                               doc="evaluations at most of each trade-off fit"),
+    },
+    "wave_model": {
+        "start_file": Key("path", "", doc="wave.npz of the starting material (travelling_wave "
+                          "run)"),
+        "start_slope": Key("float", 0.633, 0, math.inf, True, True,
+                           doc="the slope tan(phi) of the start wave"),
+        "L": Key("float", 3000.0, 0, math.inf, True, True, doc="domain length (grains)"),
+        "Nz": Key("int", 12, 1, 400, doc="levels in depth"),
+        "dx_front": Key("float", 1.0, 0, math.inf, True, True, doc="columns at the front"),
+        "dx_far": Key("float", 8.0, 0, math.inf, True, True, doc="columns far from it"),
+        "front_behind": Key("float", 60.0, 0, math.inf, doc="fine window behind the front"),
+        "front_ahead": Key("float", 15.0, 0, math.inf, doc="fine window ahead of the front"),
+        "growth": Key("float", 1.1, 1, math.inf, doc="column growth factor"),
+        "ahead": Key("float", 100.0, 0, math.inf, True, True,
+                     doc="bed ahead of the front (grains)"),
+        "threshold": Key("float", 0.1, 0, math.inf, True, True, doc="front: h = h_bed + this"),
+        "surface_condition": Key("choice", "dz", choices=("dz", "dn"),
+                                 doc="the free-surface condition (the paper's: dz)"),
     },
 }
 
@@ -66,6 +101,11 @@ def check(case: Case):
                 or not v[0] < v[1]):
             raise CaseError(f"{case.path}: [calibrate.bounds] {p} must be [low, high] with "
                             f"low < high, got {v!r}")
+    pw = sec["pareto_weights"]
+    if not isinstance(pw, list) or not all(
+            isinstance(w, (int, float)) and not isinstance(w, bool) and w >= 0 for w in pw):
+        raise CaseError(f"{case.path}: [calibrate] pareto_weights must be a list of numbers "
+                        ">= 0")
     data = sec["data"]
     if not isinstance(data, list) or not data:
         raise CaseError(f"{case.path}: [calibrate] needs at least one [[calibrate.data]] table "
@@ -93,57 +133,204 @@ def check(case: Case):
         if p.is_dir():
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: {p} is a folder, not a "
                             "file")
+        if d["kind"] == "wave" and not case.section("wave_model")["start_file"]:
+            raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1} is a wave table: give "
+                            "[wave_model] start_file (a wave.npz of the starting material, "
+                            "from a travelling_wave run)")
+    if pw and not any(d["kind"] == "wave" for d in data):
+        raise CaseError(f"{case.path}: [calibrate] pareto_weights weight the wave tables; "
+                        "there is none")
 
 
-def run(case: Case, out: Path, context: RunContext) -> RunResult:
-    """Fit, report, fitted TOML, plots."""
-    import tomli_w
+def _wave_model(case: Case, out: Path, resume: bool, log):
+    """The wave model of ``[wave_model]`` (with the waves of a resumed fit)."""
+    from ...travelling.targets import WaveMesh, WaveModel
 
-    sec = case.section("calibrate")
-    m0 = case.material()
+    wm = case.section("wave_model")
+    mesh = WaveMesh(**{k: wm[k] for k in ("L", "Nz", "dx_front", "dx_far", "front_behind",
+                                          "front_ahead", "growth", "ahead", "threshold",
+                                          "surface_condition")})
+    model = WaveModel.from_file(wm["start_file"], wm["start_slope"],
+                                case.material(), case.scales(), mesh=mesh, log=log)
+    if resume:
+        n = model.load(out)
+        if n:
+            log(f"resumed: {n} wave(s) of the interrupted fit")
+    return model
+
+
+def _load(case: Case, model):
     datasets = []
-    for d in sec["data"]:
+    for d in case.section("calibrate")["data"]:
         p = Path(d["file"])
         if not p.is_absolute() and case.path is not None:
             p = case.path.parent / p
         try:
-            datasets.append(load_dataset(p, d["kind"], m0))
+            ds = load_dataset(p, d["kind"], case.material())
         except DataError as e:
             raise CaseError(str(e)) from None
-    bounds = {k: tuple(v) for k, v in sec["bounds"].items()}
+        if ds.kind == "wave":
+            ds.model = model
+        datasets.append(ds)
+    return datasets
+
+
+def _fit(case, datasets, sec, bounds, evaluations, progress, weights=None, start=None,
+         max_nfev=None):
+    m0, sc0 = start or (case.material(), case.scales())
     try:
-        res = calibrate(datasets, free=sec["free"], material=m0, bounds=bounds, loss=sec["loss"],
-                        f_scale=sec["f_scale"], absolute_sigma=sec["absolute_sigma"],
-                        fluid_law=case.fluid_law())
-    except ValueError as e:
+        return calibrate(datasets, free=sec["free"], material=m0, scales=sc0, bounds=bounds,
+                         loss=sec["loss"], f_scale=sec["f_scale"],
+                         absolute_sigma=sec["absolute_sigma"], fluid_law=case.fluid_law(),
+                         weights=weights, evaluations=evaluations, progress=progress,
+                         max_nfev=max_nfev or sec["max_nfev"] or None)
+    except (ValueError, ParameterError) as e:
         raise CaseError(f"{case.path}: {e}") from None
+
+
+def run(case: Case, out: Path, context: RunContext) -> RunResult:
+    """Fit, report, fitted TOML, plots (and the trade-off fits)."""
+    import time
+
+    sec = case.section("calibrate")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    log_lines: list[str] = []
+    log = log_lines.append
+    ev_path = out / "evaluations.jsonl"
+    if not context.resume and ev_path.exists():
+        ev_path.unlink()
+    evaluations = EvaluationLog(ev_path)
+    waves = any(d["kind"] == "wave" for d in sec["data"])
+    try:
+        model = _wave_model(case, out, context.resume, log) if waves else None
+    except ParameterError as e:
+        raise CaseError(f"{case.path}: [wave_model]: {e}") from None
+    datasets = _load(case, model)
+    bounds = {k: tuple(v) for k, v in sec["bounds"].items()}
+    total = sec["max_nfev"] or 100
+
+    def progress(n, cost):
+        context.report(min(n, total), total, f"evaluation {n}, cost {cost:.5g}")
+        if model is not None and n % 5 == 0:
+            model.save(out)
+
+    res = _fit(case, datasets, sec, bounds, evaluations, progress)
+    fit_seconds = time.perf_counter() - t0
+    if model is not None:
+        model.save(out)
+    pareto = _pareto(case, datasets, sec, bounds, res, evaluations, progress, log)
+    files = _write(case, out, res, datasets, pareto)
+    if model is not None:
+        files += _wave_files(out, res, datasets)
+    lines = res.report() + [f"  fitted [material] and [scales] written to "
+                            f"{out / 'fitted_material.toml'}",
+                            f"  {len(res.history)} evaluations ({evaluations.reused} taken "
+                            f"from {ev_path.name}), fit {fit_seconds:.1f} s"]
+    if model is not None:
+        lines.append(f"  wave model: {model.ref.describe()}, {model.solves} Newton solves")
+    lines += [f"  {x}" for x in log_lines]
+    with atomic_write(out / "run.log", "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    summary = {"values": res.values, "stderr": res.stderr, "undetermined": res.undetermined,
+               "cost": res.cost, "evaluations": len(res.history), "fit_seconds": fit_seconds}
+    return RunResult("calibrate", out, files, lines, summary, res)
+
+
+def _pareto(case, datasets, sec, bounds, res, evaluations, progress, log):
+    """``[(weight, steady misfit, wave misfit, result)]``: fits with the wave tables'
+    residuals multiplied by each weight, each from the joint optimum."""
+    rows = []
+    wave_idx = [i for i, d in enumerate(datasets) if d.kind == "wave"]
+    for w in sec["pareto_weights"]:
+        r = _fit(case, datasets, sec, bounds, evaluations, progress,
+                 weights={i: float(w) for i in wave_idx}, start=(res.material, res.scales),
+                 max_nfev=sec["pareto_max_nfev"])
+        steady, wave = _misfits(r)
+        rows.append((float(w), steady, wave, r))
+        log(f"trade-off fit, wave weight {w:g}: steady misfit {steady:.4g}, wave misfit "
+            f"{wave:.4g} ({len(r.history)} evaluations)")
+    return rows
+
+
+def _misfits(res):
+    """Sums of squared residuals (unweighted) of the steady tables and the wave tables."""
+    steady = sum(float(r @ r) for k, r in res.residuals.items() if not k.startswith("wave"))
+    wave = sum(float(r @ r) for k, r in res.residuals.items() if k.startswith("wave"))
+    return steady, wave
+
+
+def _write(case, out: Path, res, datasets, pareto):
+    import tomli_w
+
+    m0, sc0 = case.material(), case.scales()
+    start = {**m0.as_dict(), **sc0.as_dict()}
     files = [write_csv(out / "calibration.csv", ["parameter", "value", "stderr", "determined",
                                                  "start"],
-                       [[p, res.values[p], res.stderr[p], p not in res.undetermined,
-                         getattr(m0, p)] for p in res.free])]
+                       [[p, res.values[p], res.stderr[p], p not in res.undetermined, start[p]]
+                        for p in res.free])]
     files.append(write_csv(out / "correlation.csv", ["parameter", *res.free],
                            [[p, *map(float, res.correlation[i])] for i, p in
                             enumerate(res.free)]))
     rows = []
     for d in datasets:
-        r = dataset_residuals(d, res.material, res.fluid_law)
-        lines = d.lines if d.kind != "stability" else np.concatenate(
-            [d.lines[np.isfinite(d.columns["h_stop"])], d.lines[np.isfinite(d.columns["h_start"])]])
-        for ln, x in zip(lines, r, strict=True):
+        r = dataset_residuals(d, res.material, res.fluid_law, res.scales)
+        for ln, x in zip(d.residual_lines(), r, strict=True):
             rows.append([Path(d.source).name, d.kind, int(ln), float(x)])
     files.append(write_csv(out / "residuals.csv", ["file", "kind", "line", "residual"], rows))
+    files.append(write_csv(out / "history.csv", ["evaluation", "cost"], res.history))
+    if pareto:
+        files.append(write_csv(out / "pareto.csv", ["wave_weight", "steady_misfit",
+                                                    "wave_misfit", *res.free],
+                               [[w, a, b, *(r.values[p] for p in res.free)]
+                                for w, a, b, r in pareto]))
     toml_path = out / "fitted_material.toml"
     with atomic_write(toml_path, "w") as fh:
         fh.write(f"# fitted by pft calibrate from {case.path}\n")
         fh.write("# include it in a case file:  include = [\"" + toml_path.name + "\"]\n")
-        fh.write(tomli_w.dumps({"material": res.material.as_dict()}))
+        fh.write(tomli_w.dumps({"material": res.material.as_dict(),
+                                "scales": res.scales.as_dict()}))
     files.append(toml_path)
-    from ...plots.calibration import plot_fits
+    from ...plots.calibration import plot_fits, plot_pareto
 
     files.extend(plot_fits(res, out))
-    lines = res.report() + [f"  fitted [material] block written to {toml_path}"]
-    summary = {"values": res.values, "stderr": res.stderr, "undetermined": res.undetermined,
-               "cost": res.cost}
-    return RunResult("calibrate", out, files, lines, summary, res)
+    if pareto:
+        files.append(plot_pareto(res, pareto, _misfits, out / "pareto.png"))
+    return files
+
+
+def _wave_files(out: Path, res, datasets):
+    """``waves.csv`` (each wave target: measured, model, residual) and the fitted waves
+    (``fitted_wave_<i>.npz`` and ``.png``, Fig. 10b style)."""
+    from ...avalanche.observers import save_npz
+    from ...plots.travelling import plot_travelling_wave
+
+    rows, files, k = [], [], 0
+    for d in datasets:
+        if d.kind != "wave":
+            continue
+        cond = d.condition
+        for i, (s, v) in enumerate(zip(d.slope, d.columns[cond], strict=True)):
+            w = d.model.solve(float(s), cond, float(v), res.material, res.scales)
+            meas = w.measures(d.model.mesh.threshold) if w is not None else {}
+            for t in d.targets:
+                obs = d.columns[t][i]
+                if np.isfinite(obs):
+                    sig = d.columns.get(f"sigma_{t}", np.ones(len(d)))[i]
+                    mod = meas.get(t, math.nan)
+                    rows.append([Path(d.source).name, int(d.lines[i]), float(s), cond, float(v),
+                                 t, float(obs), float(sig), mod, (mod - obs) / sig])
+            if w is not None:
+                ref = w.problem.ref
+                files.append(save_npz(out / f"fitted_wave_{k}.npz", rho=w.rho, h=w.h,
+                                      speed=w.speed, h_bed=w.h_bed, x_col=ref.x_col,
+                                      s_lev=ref.s_lev))
+                files.append(plot_travelling_wave(w, out / f"fitted_wave_{k}.png",
+                                                  f"fitted material: wave of {Path(d.source).name}"
+                                                  f", line {int(d.lines[i])}"))
+            k += 1
+    files.insert(0, write_csv(out / "waves.csv", ["file", "line", "slope", "condition", "given",
+                                                  "target", "measured", "sigma", "model",
+                                                  "residual"], rows))
+    return files

@@ -1,0 +1,383 @@
+r"""Travelling waves as calibration targets: the solitary wave of a material at a
+given slope and excess mass, its measures, and their derivatives with respect to the
+material.
+
+:class:`WaveModel` keeps one converged wave per (slope, excess mass) on a fixed open
+mesh (:class:`WaveMesh`) and moves it to a new material by a homotopy: all
+parameters are interpolated linearly from the last converged wave's to the new
+ones, with Newton (:meth:`~pft_fem.travelling.wave.TravellingWaveProblem.solve`,
+bed thickness free at the prescribed excess mass) at each stage, the step halved on
+failure and doubled on success, a secant predictor between stages.  Close to the
+last wave (the next evaluation of a least-squares fit) this is one Newton solve.
+
+The derivatives of the measures (speed, bed thickness over ``h_stop``, height,
+widths, static layer under the peak) follow from the implicit function theorem at
+the converged wave: :math:`\partial x/\partial p = -R_x^{-1} R_p`, with the bordered
+Jacobian :math:`R_x` factorized once and :math:`R_p` a central difference of the
+residual at fixed unknowns; each measure is then differenced along
+:math:`(\partial x/\partial p, 1)`.  No wave is re-solved to differentiate, so the
+derivatives are those of the discrete wave to round-off (the test compares them
+with re-solved waves at perturbed parameters).
+
+No wave (the homotopy fails, the wave converges to the uniform bed, or its tail
+reaches the outflow so that its measures are those of the domain) is reported as
+``None``: the calibration turns it into a finite penalty.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..avalanche.mesh import front_graded_vertices, structured_mesh
+from ..avalanche.problem import AvalancheProblem
+from ..nonlinear import BORDERED, ConvergenceError, splu
+from ..params import Material, ParameterError, Scales
+from .wave import TravellingWaveProblem, transfer
+
+__all__ = ["WAVE_TARGETS", "WAVE_CONDITIONS", "WaveMesh", "WaveModel", "place_on"]
+
+#: what a wave target may prescribe (the columns of a ``wave`` data set)
+WAVE_TARGETS = ("speed", "excess_mass", "h_bed_over_h_stop", "h_max", "width",
+                "width_no_tail", "static_layer_peak")
+#: what selects the wave of the one-parameter family: its excess mass (the bed
+#: thickness free) or its bed thickness over h_stop (the excess mass free)
+WAVE_CONDITIONS = ("given_excess_mass", "given_h_bed_over_h_stop")
+_MATERIAL = tuple(Material.specs())
+_SCALES = tuple(Scales.specs())
+
+
+@dataclass(frozen=True)
+class WaveMesh:
+    """The open mesh of the wave evaluations: length ``L``, ``Nz`` levels, columns of
+    ``dx_front`` around the front (``front_behind`` behind, ``front_ahead`` ahead of
+    it) growing by ``growth`` up to ``dx_far``; the front held ``ahead`` grains from
+    the inflow; the paper's surface condition by default."""
+
+    L: float = 3000.0
+    Nz: int = 25
+    dx_front: float = 1.0
+    dx_far: float = 8.0
+    front_behind: float = 60.0
+    front_ahead: float = 15.0
+    growth: float = 1.1
+    ahead: float = 100.0
+    threshold: float = 0.1
+    surface_condition: str = "dz"
+
+    def __post_init__(self):
+        if not (self.L > 0 and self.Nz >= 1 and 0 < self.dx_front <= self.dx_far
+                and self.growth >= 1 and self.threshold > 0):
+            raise ParameterError(f"wave mesh: need L > 0, Nz >= 1, 0 < dx_front <= dx_far, "
+                                 f"growth >= 1, threshold > 0; got {self}")
+        if not self.front_ahead < self.ahead < self.L - self.front_behind:
+            raise ParameterError(f"wave mesh: the front is held ahead = {self.ahead:g} grains "
+                                 f"from the inflow; it must lie in ({self.front_ahead:g}, "
+                                 f"{self.L - self.front_behind:g}) (front_ahead, L - "
+                                 "front_behind)")
+
+    @property
+    def front(self) -> float:
+        return self.L - self.ahead
+
+    def build(self):
+        xv = front_graded_vertices(self.L, self.front, self.dx_front, self.dx_far,
+                                   self.front_behind, self.front_ahead, self.growth)
+        return structured_mesh(self.L, 2, self.Nz, "tri", 1, np.linspace(0.0, 1.0, self.Nz + 1),
+                               periodic=False, x_vertices=xv)
+
+
+def place_on(ref, rho, h, x_col, s_lev):
+    """A wave state on columns ``x_col`` (any open domain ``[0, L0]``) put on the open
+    mesh ``ref``: the inflow ends aligned (the front keeps its distance from the bed
+    entering), the deposit behind extended with the state's last column (or the state
+    cut) where the lengths differ; then interpolated (:func:`transfer`)."""
+    x_col = np.asarray(x_col, float)
+    grid = np.asarray(rho, float).reshape(len(x_col), -1)
+    h = np.asarray(h, float)
+    xs = x_col + (ref.L - x_col[-1])
+    if xs[0] > 0.0:
+        xs, grid, h = (np.concatenate([[0.0], xs]), np.vstack([grid[:1], grid]),
+                       np.concatenate([h[:1], h]))
+    elif xs[0] < 0.0:
+        keep = xs > 0.0
+        h0 = np.interp(0.0, xs, h)
+        g0 = np.array([np.interp(0.0, xs, grid[:, j]) for j in range(grid.shape[1])])
+        xs, grid, h = (np.concatenate([[0.0], xs[keep]]), np.vstack([g0, grid[keep]]),
+                       np.concatenate([[h0], h[keep]]))
+    return transfer(grid.ravel(), h, xs, s_lev, ref)
+
+
+def _h_stop(P) -> float:
+    from ..steady.stability import first_integral
+
+    return first_integral(P["slope"], Material(**{k: P[k] for k in _MATERIAL}),
+                          Scales(**{k: P[k] for k in _SCALES})).fold()[0]
+
+
+class WaveModel:
+    """Travelling waves of changing materials on one open mesh (see the module
+    docstring).
+
+    ``start``: ``(rho, h, speed, h_bed, x_col, s_lev)`` of a converged wave (a
+    ``wave.npz``) of the material ``start_material``/``start_scales`` at
+    ``start_slope``; the first evaluation of every (slope, condition) continues from
+    it."""
+
+    def __init__(self, start, start_slope: float, start_material: Material,
+                 start_scales: Scales | None = None, mesh: WaveMesh | None = None,
+                 max_halvings: int = 8, maxiter: int = 8, log=None):
+        self.mesh = mesh or WaveMesh()
+        self.ref = self.mesh.build()
+        rho, h, speed, h_bed, x_col, s_lev = start
+        self.start_rho, self.start_h = place_on(self.ref, rho, h, x_col, s_lev)
+        self.start_speed, self.start_h_bed = float(speed), float(h_bed)
+        self.start_params = {"slope": float(start_slope), **start_material.as_dict(),
+                             **(start_scales or Scales()).as_dict()}
+        self.max_halvings, self.maxiter = int(max_halvings), int(maxiter)
+        self.log = log or (lambda s: None)
+        self.states: dict = {}  # (slope, condition, value) -> (parameters, unknowns, problem)
+        self.solves = 0  # Newton solves done
+        self.valid: set = set()  # keys whose last solve gave a wave that fits the mesh
+        self.tangents: dict = {}  # key -> (parameters, free names, d unknowns / d free)
+        self.last_newton = None  # the Newton result of the last stage solved
+
+    @classmethod
+    def from_file(cls, path, start_slope, start_material, start_scales=None, **kw):
+        import zipfile
+
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                start = tuple(np.asarray(z[k], float) for k in ("rho", "h", "speed", "h_bed",
+                                                                 "x_col", "s_lev"))
+        except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError) as e:
+            raise ParameterError(f"wave start file {path} is unreadable or not a wave.npz "
+                                 f"(needs rho, h, speed, h_bed, x_col, s_lev): "
+                                 f"{type(e).__name__}: {e}") from None
+        if not all(np.all(np.isfinite(a)) for a in start):
+            raise ParameterError(f"wave start file {path} holds NaN or infinite values")
+        return cls(start, start_slope, start_material, start_scales, **kw)
+
+    # -- parameters ----------------------------------------------------------------------
+    @staticmethod
+    def _apply(twp, P, cond):
+        """Set the parameters ``P`` (and the wave's condition ``cond``) on ``twp``."""
+        twp.set_parameters(**{k: v for k, v in P.items() if k not in WAVE_CONDITIONS})
+        if cond == "given_excess_mass":
+            twp.set_parameters(excess_mass=P[cond])
+        else:
+            twp.set_parameters(h_bed=P[cond] * _h_stop(P))
+
+    def _start(self, key):
+        """Parameters, unknowns and problem of the start wave moved to the condition of
+        ``key`` (the start material's wave at this slope and condition)."""
+        P = dict(self.start_params)
+        prob = AvalancheProblem(self.ref, P["slope"], Material(**{k: P[k] for k in _MATERIAL}),
+                                Scales(**{k: P[k] for k in _SCALES}),
+                                surface_condition=self.mesh.surface_condition,
+                                inflow_thickness=self.start_h_bed)
+        mass0 = float(self.ref.column_weights() @ (self.start_h - self.start_h_bed))
+        twp = TravellingWaveProblem(prob, self.mesh.front, self.mesh.threshold, "excess_mass",
+                                    mass0)
+        x = twp.start_from(self.start_rho, self.start_h, self.start_speed, self.start_h_bed)
+        try:
+            wave = twp.solve(x, maxiter=2 * self.maxiter)
+        except ConvergenceError as e:
+            raise ParameterError(f"the wave start is not a travelling wave of the starting "
+                                 f"material at slope {P['slope']:g} on the wave mesh "
+                                 f"({_short(e)}): give a wave.npz of that material") from None
+        self.solves += 1
+        x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
+        slope, cond, value = key
+        if slope != P["slope"]:
+            P1 = {**P, "slope": slope, "given_excess_mass": mass0}
+            x = self._homotopy_or_fail(twp, x, {**P, "given_excess_mass": mass0}, P1, cond)
+            P = P1
+        if cond == "given_excess_mass":
+            P0 = {**P, cond: mass0}
+        else:
+            hs = _h_stop(P)
+            phase = twp.phase_col
+            twp = TravellingWaveProblem(twp.problem, None, self.mesh.threshold, "h_bed")
+            twp.phase_col = phase
+            x = x[:-1]
+            P0 = {**P, cond: twp.h_bed / hs}
+        P1 = {**P0, cond: value}
+        x = self._homotopy_or_fail(twp, x, P0, P1, cond)
+        self.log(f"start wave moved to slope {slope:g}, {cond[6:]} = {value:g}: speed "
+                 f"{twp.wave(x).speed:.5g}")
+        return P1, x, twp
+
+    def _homotopy_or_fail(self, twp, x, P0, P1, cond):
+        x1 = self._homotopy(twp, x, P0, P1, cond)
+        if x1 is None:
+            raise ParameterError(f"no wave of the starting material at slope {P1['slope']:g}, "
+                                 f"{cond[6:]} = {P1.get(cond, math.nan):g} on the wave mesh "
+                                 "(continued from the start wave; see the log)")
+        return x1
+
+    # -- one wave ------------------------------------------------------------------------
+    def solve(self, slope, condition, value, material: Material, scales: Scales | None = None):
+        """The wave of ``material`` at ``slope`` with ``condition`` (one of
+        :data:`WAVE_CONDITIONS`) equal to ``value`` (a
+        :class:`~pft_fem.travelling.wave.TravellingWave`), or None if there is none on
+        this mesh (the reason is logged)."""
+        if condition not in WAVE_CONDITIONS:
+            raise ParameterError(f"unknown wave condition {condition!r}; valid: "
+                                 f"{', '.join(WAVE_CONDITIONS)}")
+        key = (float(slope), condition, float(value))
+        if key not in self.states:
+            self.states[key] = self._start(key)
+        P0, x0, twp = self.states[key]
+        target = {"slope": float(slope), **material.as_dict(), **(scales or Scales()).as_dict(),
+                  condition: float(value)}
+        x = self._homotopy(twp, x0, P0, target, condition)
+        self.valid.discard(key)
+        if x is None:  # keep the last good wave and its parameters
+            self._apply(twp, P0, condition)
+            twp.split(x0)
+            return None
+        self.states[key] = (target, x, twp)
+        wave = twp.wave(x, self.last_newton)
+        reason = self._does_not_fit(wave)
+        if not reason:
+            self.valid.add(key)
+        else:
+            self.log(f"wave at slope {slope:g}, {condition[6:]} = {value:g}: {reason}")
+            return None
+        return wave
+
+    def _homotopy(self, twp, x, P0, P1, cond):
+        """Unknowns at ``P1`` from those at ``P0`` (None on failure): the parameters
+        interpolated linearly (a given excess mass geometrically, in steps of at most
+        20 %), Newton at each stage from a secant predictor."""
+        s, prev = 0.0, None
+        tangent = self._tangent(P0, P1)
+        mass = cond == "given_excess_mass"
+        ratio = abs(math.log(P1[cond] / P0[cond])) if mass else 0.0
+        ds = ds_max = 1.0 if ratio < 0.2 else 0.2 / ratio
+        xs = x
+        while s < 1.0:
+            sn = min(1.0, s + ds)
+            P = {k: P0[k] + sn * (P1[k] - P0[k]) for k in P1}
+            if mass:
+                P[cond] = P0[cond] ** (1 - sn) * P1[cond] ** sn
+            if prev is not None:
+                guess = xs + (sn - s) / (s - prev[0]) * (xs - prev[1])
+            else:
+                guess = xs if tangent is None else xs + sn * tangent
+            try:
+                self._apply(twp, P, cond)
+                wave = twp.solve(guess, maxiter=self.maxiter)
+                self.solves += 1
+                self.last_newton = wave.newton
+            except (ConvergenceError, ParameterError, ValueError, np.linalg.LinAlgError) as e:
+                ds *= 0.5
+                if ds < 0.5 ** self.max_halvings:
+                    self.log(f"no wave: the homotopy stopped at {s:.4g} of the way "
+                             f"({_short(e)})")
+                    return None
+                continue
+            prev, xs, s = (s, xs), twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed), sn
+            ds = min(1.5 * ds, ds_max)
+        return xs
+
+    def _tangent(self, P0, P1):
+        """The first-order change of the unknowns from ``P0`` to ``P1`` if the last
+        derivatives were taken at ``P0`` and only their parameters change (the
+        predictor of a fit's next evaluation), else None."""
+        for P, free, DX in self.tangents.values():
+            if P == P0 and all(P1[k] == P0[k] for k in P1 if k not in free):
+                return DX @ np.array([P1[k] - P0[k] for k in free])
+        return None
+
+    def _does_not_fit(self, wave):
+        m = wave.measures(self.mesh.threshold)
+        if m["x_front"] - m["width"] <= float(self.ref.x_col[0]) + 2.0:
+            return (f"its tail reaches the outflow (width {m['width']:.4g} on a domain of "
+                    f"{self.mesh.L:g}): make the wave mesh longer")
+        return None
+
+    def has_wave(self, key) -> bool:
+        """Whether the last solve at ``key`` gave a wave that fits the mesh."""
+        return key in self.valid
+
+    # -- derivatives -------------------------------------------------------------------
+    def sensitivities(self, slope, condition, value, free, targets=WAVE_TARGETS,
+                      rel: float = 1e-6):
+        """``{target: d target / d p}`` (arrays over ``free``) of the last wave solved at
+        (slope, condition, value), by the implicit function theorem (module
+        docstring)."""
+        P, x, twp = self.states[(float(slope), condition, float(value))]
+        lu = splu(twp.jacobian(x), BORDERED)
+        out = {t: np.zeros(len(free)) for t in targets}
+        DX = np.zeros((len(x), len(free)))
+        for j, p in enumerate(free):
+            e = rel * max(abs(P[p]), 1e-3)
+            self._apply(twp, {**P, p: P[p] + e}, condition)
+            r_up = twp.residual(x)
+            self._apply(twp, {**P, p: P[p] - e}, condition)
+            r_dn = twp.residual(x)
+            dx = DX[:, j] = -lu.solve((r_up - r_dn) / (2 * e))
+            self._apply(twp, {**P, p: P[p] + e}, condition)
+            m_up = twp.wave(x + e * dx).measures(self.mesh.threshold)
+            self._apply(twp, {**P, p: P[p] - e}, condition)
+            m_dn = twp.wave(x - e * dx).measures(self.mesh.threshold)
+            for t in targets:
+                out[t][j] = (m_up[t] - m_dn[t]) / (2 * e)
+        self._apply(twp, P, condition)
+        twp.split(x)
+        self.tangents[(float(slope), condition, float(value))] = (dict(P), tuple(free), DX)
+        return out
+
+    # -- persistence --------------------------------------------------------------------
+    def save(self, folder):
+        """Every converged wave (one ``wave_model_<i>.npz`` per slope and condition), so
+        that a resumed fit continues from them."""
+        from ..avalanche.observers import save_npz
+
+        folder = Path(folder)
+        for i, (key, (P, x, _)) in enumerate(sorted(self.states.items())):
+            save_npz(folder / f"wave_model_{i}.npz", x=x, names=np.array(list(P)),
+                     values=np.array(list(P.values())), slope=key[0],
+                     condition=np.array(key[1]), value=key[2])
+
+    def load(self, folder) -> int:
+        """Waves saved by :meth:`save` on this mesh; returns how many."""
+        n = 0
+        for path in sorted(Path(folder).glob("wave_model_*.npz")):
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    x, names, values = z["x"], [str(k) for k in z["names"]], z["values"]
+                    key = (float(z["slope"]), str(z["condition"]), float(z["value"]))
+            except (OSError, KeyError, ValueError, EOFError):
+                continue
+            cond = key[1]
+            if cond not in WAVE_CONDITIONS:
+                continue
+            fixed = "excess_mass" if cond == "given_excess_mass" else "h_bed"
+            P = {k: float(v) for k, v in zip(names, values, strict=True)}
+            n_expect = self.ref.N + self.ref.ncol + (2 if fixed == "excess_mass" else 1)
+            if x.shape != (n_expect,):
+                continue
+            prob = AvalancheProblem(self.ref, P["slope"],
+                                    Material(**{k: P[k] for k in _MATERIAL}),
+                                    Scales(**{k: P[k] for k in _SCALES}),
+                                    surface_condition=self.mesh.surface_condition,
+                                    inflow_thickness=self.start_h_bed)
+            twp = TravellingWaveProblem(prob, self.mesh.front, self.mesh.threshold, fixed,
+                                        P.get("given_excess_mass"))
+            self._apply(twp, P, cond)
+            rho, h, c, hb = twp.split(x)
+            twp.start_from(rho, h, c)  # the phase condition at the saved wave's front
+            self.states[key] = (P, x, twp)
+            n += 1
+        return n
+
+
+def _short(e) -> str:
+    what = getattr(e, "what", None) or str(e)
+    return what.splitlines()[0][:160]

@@ -1,0 +1,192 @@
+"""The joint fit of the paper's open test: wave targets in the calibration (their
+derivatives, their table format, the penalty where there is no wave), the scales
+as free parameters, and the resumable evaluation log."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pft_fem import Material, Scales
+from pft_fem.calibration import (
+    WAVE_PENALTY,
+    DataError,
+    EvaluationLog,
+    calibrate,
+    dataset_residuals,
+    load_dataset,
+)
+from pft_fem.params import slope_from_angle
+from pft_fem.steady.stability import first_integral
+from pft_fem.travelling.targets import WaveMesh, WaveModel
+
+ROOT = Path(__file__).resolve().parents[1]
+
+START = ROOT / "cases" / "paper" / "targets" / "wave_start_mu05.npz"
+MU05 = Material(rho_star=0.6, A=5.5, delta0=0.6, u=2.7, mu0=0.5)
+SMALL = WaveMesh(L=700.0, Nz=6, dx_front=1.5, dx_far=6.0, ahead=105.0)
+
+
+@pytest.fixture(scope="module")
+def small_model():
+    return WaveModel.from_file(START, 0.633, MU05, mesh=SMALL)
+
+
+def test_wave_derivatives_are_those_of_resolved_waves(small_model):
+    """The implicit-function derivatives of the wave's measures equal central
+    differences of waves solved again at perturbed parameters (an independent
+    computation: two Newton solves per parameter instead of one factorization)."""
+    wm, cond, mass = small_model, "given_excess_mass", 200.0
+    assert wm.solve(0.633, cond, mass, MU05) is not None
+    free = ["mu0", "delta0", "tau"]
+    targets = ("speed", "h_bed_over_h_stop", "h_max", "width_no_tail", "static_layer_peak")
+    d = wm.sensitivities(0.633, cond, mass, free, targets)
+    for j, p in enumerate(free):
+        e = 1e-4
+        vals = []
+        for sgn in (1.0, -1.0):
+            if p == "tau":
+                w = wm.solve(0.633, cond, mass, MU05, Scales(tau=1.0 + sgn * e))
+            else:
+                w = wm.solve(0.633, cond, mass, MU05.replace(**{p: getattr(MU05, p) + sgn * e}))
+            vals.append(w.measures())
+        for t in targets:
+            fd = (vals[0][t] - vals[1][t]) / (2 * e)
+            assert d[t][j] == pytest.approx(fd, rel=2e-3, abs=1e-6 * max(1.0, abs(fd))), (p, t)
+    assert wm.solve(0.633, cond, mass, MU05) is not None  # back at the start
+
+
+def test_a_fit_continues_from_the_previous_wave(small_model):
+    """A nearby material costs one short Newton solve from the stored wave (with the
+    derivatives' predictor), and the speed moves by the derivative's amount."""
+    wm, cond = small_model, "given_excess_mass"
+    w0 = wm.solve(0.633, cond, 200.0, MU05)
+    d = wm.sensitivities(0.633, cond, 200.0, ["mu0"], ("speed",))["speed"][0]
+    n = wm.solves
+    w1 = wm.solve(0.633, cond, 200.0, MU05.replace(mu0=0.51))
+    assert wm.solves - n == 1
+    assert w1.newton.iterations <= 3
+    assert w1.speed - w0.speed == pytest.approx(0.01 * d, rel=0.05)
+    wm.solve(0.633, cond, 200.0, MU05)
+
+
+def _wave_csv(tmp_path, header, row):
+    p = tmp_path / "w.csv"
+    p.write_text(f"# a wave table\n{header}\n{row}\n")
+    return p
+
+
+@pytest.mark.parametrize("header,row,match", [
+    ("slope,speed", "0.633,1.9", "exactly one of the columns"),
+    ("slope,given_excess_mass,given_h_bed_over_h_stop,speed", "0.633,100,1,1.9",
+     "exactly one of the columns"),
+    ("slope,given_excess_mass,excess_mass", "0.633,100,120", "both given"),
+    ("slope,given_excess_mass,sigma_speed", "0.633,100,0.1", "no target column"),
+    ("slope,given_excess_mass,speed", "0.633,100,", "every target value is empty"),
+    ("slope,given_excess_mass,speed,sigma_speed", "0.633,100,1.9,-1", "must be positive"),
+    ("slope,given_excess_mass,speed,colour", "0.633,100,1.9,red", "unknown column 'colour'"),
+])
+def test_wave_table_errors_name_the_problem(tmp_path, header, row, match):
+    with pytest.raises(DataError, match=match):
+        load_dataset(_wave_csv(tmp_path, header, row), "wave")
+
+
+def test_a_wave_table_needs_a_model(tmp_path):
+    ds = load_dataset(_wave_csv(tmp_path, "slope,given_excess_mass,speed", "0.633,100,1.9"),
+                      "wave")
+    with pytest.raises(DataError, match="needs a wave model"):
+        dataset_residuals(ds, MU05)
+
+
+class _NoWave:
+    """A wave model that never finds a wave (the calibration's side of the penalty)."""
+
+    mesh = SMALL
+    states: dict = {}
+
+    def solve(self, *a, **k):
+        return None
+
+    def has_wave(self, key):
+        return False
+
+
+def test_no_wave_is_the_finite_penalty(tmp_path):
+    ds = load_dataset(_wave_csv(tmp_path, "slope,given_excess_mass,speed,width",
+                                "0.633,100,1.9,"), "wave")
+    ds.model = _NoWave()
+    r = dataset_residuals(ds, MU05)
+    assert r.tolist() == [WAVE_PENALTY]  # one target given, one residual, finite
+
+
+class _WaveThenNone:
+    """A wave model whose first solve gives a wave of speed 2 and the next none."""
+
+    mesh = SMALL
+    states: dict = {}
+
+    def __init__(self):
+        self.calls = 0
+
+    def solve(self, *a, **k):
+        self.calls += 1
+        if self.calls > 1:
+            return None
+
+        class W:
+            def measures(self, threshold):
+                return {"speed": 2.0}
+        return W()
+
+
+def test_losing_the_wave_costs_more_than_the_last_wave(tmp_path):
+    """A step into parameters without a wave costs the last residual moved a penalty
+    further from zero: never less than where the optimizer came from."""
+    ds = load_dataset(_wave_csv(tmp_path, "slope,given_excess_mass,speed,sigma_speed",
+                                "0.633,100,1.9,0.1"), "wave")
+    ds.model = _WaveThenNone()
+    assert dataset_residuals(ds, MU05)[0] == pytest.approx(1.0)
+    assert dataset_residuals(ds, MU05)[0] == pytest.approx(1.0 + WAVE_PENALTY)
+
+
+def _stability_rows(m, sc, angles):
+    return [(a, first_integral(slope_from_angle(a), m, sc).fold()[0]) for a in angles]
+
+
+def test_the_scales_are_fitted_parameters(tmp_path):
+    """Every length of the steady problem scales with l/d (Scales docstring): data made
+    as 1.3 x h_stop(l/d = 1) give l/d = 1.3; tau does not enter the steady problem
+    and is reported undetermined."""
+    m = Material()
+    rows = _stability_rows(m, Scales(), (32.0, 33.0, 35.0, 38.0))
+    p = tmp_path / "s.csv"
+    p.write_text("angle_deg,h_stop\n" + "".join(f"{a},{1.3 * h!r}\n" for a, h in rows))
+    ds = load_dataset(p, "stability", m)
+    res = calibrate(ds, free=["l_over_d"], material=m)
+    assert res.values["l_over_d"] == pytest.approx(1.3, rel=1e-6)
+    assert res.scales.l_over_d == pytest.approx(1.3, rel=1e-6)
+    res = calibrate(ds, free=["l_over_d", "tau"], material=m)
+    assert "tau" in res.undetermined and "l_over_d" not in res.undetermined
+
+
+def test_a_killed_fit_resumes_without_repeating_evaluations(tmp_path):
+    """A fit stopped after 3 evaluations and run again with its log takes those from
+    the log and ends exactly where an uninterrupted fit ends; a line cut short by the
+    kill is ignored."""
+    data = ROOT / "cases" / "calibration" / "synthetic_stability.csv"
+    m0 = Material(A=5.0, delta0=0.58)
+    ds = load_dataset(data, "stability", m0)
+    full = calibrate(ds, free=["A", "delta0"], material=m0)
+    log = tmp_path / "evaluations.jsonl"
+    calibrate(ds, free=["A", "delta0"], material=m0, evaluations=EvaluationLog(log),
+              max_nfev=3)
+    with open(log, "a") as fh:
+        fh.write('{"kind": "f", "y": "0x1.0p+0,0x1')  # the kill's half-written line
+    ev = EvaluationLog(log)
+    seen = []
+    again = calibrate(ds, free=["A", "delta0"], material=m0, evaluations=ev,
+                      progress=lambda n, c: seen.append(c))
+    assert ev.reused >= 3
+    assert again.values == full.values
+    assert seen == [c for _, c in again.history]  # the progress report, every evaluation
