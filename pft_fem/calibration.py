@@ -502,7 +502,10 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     """Fit the ``free`` parameters of ``material`` (and ``scales``) to ``data``.
 
     Fewer residuals than free parameters is a :class:`DataError`; with exactly as
-    many (and relative sigmas) the fit has no error bars.
+    many (and relative sigmas) the fit has no error bars.  With a ``wave`` table the
+    Jacobian is assembled from the waves' implicit-function derivatives and forward
+    differences of the other tables (step ``1e-7`` relative); without one,
+    :func:`scipy.optimize.least_squares` differences all of it.
 
     Parameters
     ----------
@@ -534,9 +537,6 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     progress
         ``progress(evaluations, cost)`` after every residual evaluation.
 
-    With a ``wave`` table the Jacobian is assembled from the waves' implicit-function
-    derivatives and forward differences of the other tables (step ``1e-7`` relative);
-    without one, :func:`scipy.optimize.least_squares` differences all of it.
     """
     datasets = [data] if isinstance(data, Dataset) else list(data)
     if not datasets:

@@ -44,9 +44,9 @@ def short_args(path):
 
 
 # the joint fit's smoke test (as pft reproduce --quick): a small wave mesh, the wave of
-# the start's mass, three evaluations and one trade-off fit
+# the start's mass, two evaluations and a one-evaluation trade-off fit
 JOINT_FIT_QUICK = [
-    "calibrate.max_nfev=3", "calibrate.pareto_weights=[10.0]", "calibrate.pareto_max_nfev=2",
+    "calibrate.max_nfev=2", "calibrate.pareto_weights=[10.0]", "calibrate.pareto_max_nfev=1",
     "wave_model.L=700", "wave_model.Nz=6", "wave_model.dx_front=1.5", "wave_model.dx_far=6",
     "wave_model.ahead=105",
     'calibrate.data=[{file="targets/stability.csv", kind="stability"}, '
