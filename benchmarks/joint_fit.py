@@ -88,10 +88,13 @@ def speed(args):
 def family(args):
     m, sc = _material(args.set)
     wm = WaveModel.from_file(START, 0.633, MU05, mesh=WaveMesh(L=3000.0, Nz=args.nz,
-                                                               dx_far=args.dx_far))
+                                                               dx_far=args.dx_far), log=print)
     cond = "given_excess_mass"
     wm.solve(0.633, cond, 500.0, MU05)
     w = wm.solve(0.633, cond, 500.0, m, sc)
+    if w is None:
+        print("no wave of excess mass 500 for this material on this mesh (log above)")
+        return
     _, _, twp = wm.states[(0.633, cond, 500.0)]
     print(f"{wm.ref.describe()}; material {m.as_dict()}, tau {sc.tau:g}")
     rows = []

@@ -190,3 +190,19 @@ def test_a_killed_fit_resumes_without_repeating_evaluations(tmp_path):
     assert ev.reused >= 3
     assert again.values == full.values
     assert seen == [c for _, c in again.history]  # the progress report, every evaluation
+
+
+def test_the_arclength_path_of_the_homotopy_lands_on_the_same_wave(small_model):
+    """The fallback of the homotopy (its path followed by pseudo-arclength, for paths
+    with a fold) ends on the wave that the natural steps reach directly."""
+    wm, cond = small_model, "given_excess_mass"
+    w0 = wm.solve(0.633, cond, 200.0, MU05)
+    P0, x0, twp = wm.states[(0.633, cond, 200.0)]
+    P1 = {**P0, "mu0": 0.52, "tau": 1.05}
+    x = wm._arclength(twp, x0.copy(), dict(P0), P1, cond, 0.0)
+    assert x is not None
+    speed_path = float(x[-2])
+    w1 = wm.solve(0.633, cond, 200.0, MU05.replace(mu0=0.52), Scales(tau=1.05))
+    assert speed_path == pytest.approx(w1.speed, rel=1e-8)
+    assert w1.speed != pytest.approx(w0.speed, rel=1e-3)  # the path did go somewhere
+    wm.solve(0.633, cond, 200.0, MU05)

@@ -277,13 +277,50 @@ class WaveModel:
             except (ConvergenceError, ParameterError, ValueError, np.linalg.LinAlgError) as e:
                 ds *= 0.5
                 if ds < 0.5 ** self.max_halvings:
-                    self.log(f"no wave: the homotopy stopped at {s:.4g} of the way "
-                             f"({_short(e)})")
-                    return None
+                    self.log(f"the homotopy's natural steps stopped at {s:.4g} of the way "
+                             f"({_short(e)}); following its path by arclength")
+                    return self._arclength(twp, xs, P0, P1, cond, s)
                 continue
             prev, xs, s = (s, xs), twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed), sn
             ds = min(1.5 * ds, ds_max)
         return xs
+
+    def _arclength(self, twp, x, P0, P1, cond, s0):
+        """The homotopy's path continued by pseudo-arclength in its fraction ``s`` from
+        ``s0`` (so that a fold of the path is passed); Newton at ``s = 1`` once the path
+        gets there, None if it does not (it turns back or ends)."""
+        from .continuation import continue_family
+
+        path = _Path(self, twp, P0, P1, cond, s0)
+        self._apply(twp, path.at(s0), cond)
+        last = {"x": x}
+
+        def leaves(w):
+            if path.s >= 1.0:
+                return "reached the end"
+            if path.s < s0 - 0.5:
+                return "turned back"
+            return None
+
+        fam = continue_family(path, twp.wave(x), "s", ds=0.05, steps=200, direction=1.0,
+                              ds_max=0.5, maxiter=self.maxiter, pscale=0.1, leaves=leaves,
+                              on_point=lambda pt: last.update(x=twp.pack(
+                                  pt.wave.rho, pt.wave.h, pt.wave.speed, pt.wave.h_bed)))
+        self.solves += len(fam.points)
+        if path.s < 1.0:
+            self.log(f"no wave: the homotopy's path {fam.stopped} (s = {path.s:.4g})")
+            self._apply(twp, path.at(s0), cond)
+            return None
+        self._apply(twp, P1, cond)
+        try:
+            wave = twp.solve(last["x"], maxiter=2 * self.maxiter)
+        except ConvergenceError as e:
+            self.log(f"no wave at the end of the homotopy's path ({_short(e)})")
+            return None
+        self.solves += 1
+        self.last_newton = wave.newton
+        self.log(f"homotopy passed a fold of its path ({len(fam.points)} arclength points)")
+        return twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
 
     def _tangent(self, P0, P1):
         """The first-order change of the unknowns from ``P0`` to ``P1`` if the last
@@ -376,6 +413,32 @@ class WaveModel:
             self.states[key] = (P, x, twp)
             n += 1
         return n
+
+
+class _Path:
+    """A homotopy ``P(s)`` between two parameter sets as a one-parameter problem that
+    :func:`~pft_fem.travelling.continuation.continue_family` can follow (the
+    :class:`~pft_fem.travelling.wave.TravellingWaveProblem` calls it makes)."""
+
+    def __init__(self, model, twp, P0, P1, cond, s0):
+        self.model, self.twp, self.P0, self.P1, self.cond = model, twp, P0, P1, cond
+        self.s = float(s0)
+
+    def at(self, s):
+        P = {k: self.P0[k] + s * (self.P1[k] - self.P0[k]) for k in self.P1}
+        if self.cond == "given_excess_mass":
+            P[self.cond] = self.P0[self.cond] ** (1 - s) * self.P1[self.cond] ** s
+        return P
+
+    def parameter(self, name):
+        return self.s
+
+    def set_parameter(self, name, value):
+        self.s = float(value)
+        self.model._apply(self.twp, self.at(self.s), self.cond)
+
+    def __getattr__(self, name):  # pack, residual, jacobian, wave, fixed, ...
+        return getattr(self.twp, name)
 
 
 def _short(e) -> str:
