@@ -302,8 +302,8 @@ class WaveModel:
                 return "turned back"
             return None
 
-        fam = continue_family(path, twp.wave(x), "s", ds=0.05, steps=200, direction=1.0,
-                              ds_max=0.5, maxiter=self.maxiter, pscale=0.1, leaves=leaves,
+        fam = continue_family(path, twp.wave(x), "s", ds=0.1, steps=200, direction=1.0,
+                              ds_max=1.0, maxiter=self.maxiter, pscale=1.0, leaves=leaves,
                               on_point=lambda pt: last.update(x=twp.pack(
                                   pt.wave.rho, pt.wave.h, pt.wave.speed, pt.wave.h_bed)))
         self.solves += len(fam.points)
@@ -435,7 +435,11 @@ class _Path:
 
     def set_parameter(self, name, value):
         self.s = float(value)
-        self.model._apply(self.twp, self.at(self.s), self.cond)
+        try:
+            self.model._apply(self.twp, self.at(self.s), self.cond)
+        except (ParameterError, ValueError) as e:  # a step past a parameter's range
+            raise ConvergenceError(f"the homotopy's path left the parameters' range at "
+                                   f"s = {self.s:.4g} ({_short(e)})", [], [], None) from None
 
     def __getattr__(self, name):  # pack, residual, jacobian, wave, fixed, ...
         return getattr(self.twp, name)
