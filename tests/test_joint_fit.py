@@ -206,3 +206,18 @@ def test_the_arclength_path_of_the_homotopy_lands_on_the_same_wave(small_model):
     assert speed_path == pytest.approx(w1.speed, rel=1e-8)
     assert w1.speed != pytest.approx(w0.speed, rel=1e-3)  # the path did go somewhere
     wm.solve(0.633, cond, 200.0, MU05)
+
+
+def test_saved_waves_are_where_a_resumed_fit_continues(small_model, tmp_path):
+    """The waves a fit saves load into a fresh model on the same mesh: the first
+    evaluation after a resume is the wave it stopped at (one Newton solve that starts
+    converged)."""
+    wm, cond = small_model, "given_excess_mass"
+    w0 = wm.solve(0.633, cond, 200.0, MU05.replace(mu0=0.51))
+    wm.save(tmp_path)
+    fresh = WaveModel.from_file(START, 0.633, MU05, mesh=SMALL)
+    assert fresh.load(tmp_path) == len(wm.states)
+    w1 = fresh.solve(0.633, cond, 200.0, MU05.replace(mu0=0.51))
+    assert fresh.solves == 1 and w1.newton.iterations == 0
+    assert w1.speed == pytest.approx(w0.speed, rel=1e-10)
+    wm.solve(0.633, cond, 200.0, MU05)
