@@ -111,11 +111,15 @@ def place_on(ref, rho, h, x_col, s_lev):
     return transfer(grid.ravel(), h, xs, s_lev, ref)
 
 
+def _material(P):
+    """The material and scales of a parameter dict."""
+    return Material(**{k: P[k] for k in _MATERIAL}), Scales(**{k: P[k] for k in _SCALES})
+
+
 def _h_stop(P) -> float:
     from ..steady.stability import first_integral
 
-    return first_integral(P["slope"], Material(**{k: P[k] for k in _MATERIAL}),
-                          Scales(**{k: P[k] for k in _SCALES})).fold()[0]
+    return first_integral(P["slope"], *_material(P)).fold()[0]
 
 
 class WaveModel:
@@ -171,17 +175,19 @@ class WaveModel:
         else:
             twp.set_parameters(h_bed=P[cond] * _h_stop(P))
 
+    def _new_problem(self, P, fixed, mass=None):
+        """A travelling-wave problem of the parameters ``P`` on this mesh."""
+        prob = AvalancheProblem(self.ref, P["slope"], *_material(P),
+                                surface_condition=self.mesh.surface_condition,
+                                inflow_thickness=self.start_h_bed)
+        return TravellingWaveProblem(prob, self.mesh.front, self.mesh.threshold, fixed, mass)
+
     def _start(self, key):
         """Parameters, unknowns and problem of the start wave moved to the condition of
         ``key`` (the start material's wave at this slope and condition)."""
         P = dict(self.start_params)
-        prob = AvalancheProblem(self.ref, P["slope"], Material(**{k: P[k] for k in _MATERIAL}),
-                                Scales(**{k: P[k] for k in _SCALES}),
-                                surface_condition=self.mesh.surface_condition,
-                                inflow_thickness=self.start_h_bed)
         mass0 = float(self.ref.column_weights() @ (self.start_h - self.start_h_bed))
-        twp = TravellingWaveProblem(prob, self.mesh.front, self.mesh.threshold, "excess_mass",
-                                    mass0)
+        twp = self._new_problem(P, "excess_mass", mass0)
         x = twp.start_from(self.start_rho, self.start_h, self.start_speed, self.start_h_bed)
         try:
             wave = twp.solve(x, maxiter=2 * self.maxiter)
@@ -355,13 +361,13 @@ class WaveModel:
         for j, p in enumerate(free):
             e = rel * max(abs(P[p]), 1e-3)
             self._apply(twp, {**P, p: P[p] + e}, condition)
-            r_up = twp.residual(x)
+            up, r_up = twp.problem, twp.residual(x)
             self._apply(twp, {**P, p: P[p] - e}, condition)
-            r_dn = twp.residual(x)
+            dn, r_dn = twp.problem, twp.residual(x)
             dx = DX[:, j] = -lu.solve((r_up - r_dn) / (2 * e))
-            self._apply(twp, {**P, p: P[p] + e}, condition)
+            twp.problem = up  # the perturbed problems again, not built twice
             m_up = twp.wave(x + e * dx).measures(self.mesh.threshold)
-            self._apply(twp, {**P, p: P[p] - e}, condition)
+            twp.problem = dn
             m_dn = twp.wave(x - e * dx).measures(self.mesh.threshold)
             for t in targets:
                 out[t][j] = (m_up[t] - m_dn[t]) / (2 * e)
@@ -400,13 +406,7 @@ class WaveModel:
             n_expect = self.ref.N + self.ref.ncol + (2 if fixed == "excess_mass" else 1)
             if x.shape != (n_expect,):
                 continue
-            prob = AvalancheProblem(self.ref, P["slope"],
-                                    Material(**{k: P[k] for k in _MATERIAL}),
-                                    Scales(**{k: P[k] for k in _SCALES}),
-                                    surface_condition=self.mesh.surface_condition,
-                                    inflow_thickness=self.start_h_bed)
-            twp = TravellingWaveProblem(prob, self.mesh.front, self.mesh.threshold, fixed,
-                                        P.get("given_excess_mass"))
+            twp = self._new_problem(P, fixed, P.get("given_excess_mass"))
             self._apply(twp, P, cond)
             rho, h, c, hb = twp.split(x)
             twp.start_from(rho, h, c)  # the phase condition at the saved wave's front

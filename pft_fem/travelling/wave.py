@@ -67,6 +67,13 @@ class TravellingWave:
     def state(self, t=0.0) -> AvalancheState:
         return AvalancheState(t, self.rho.copy(), self.h.copy())
 
+    def arrays(self) -> dict:
+        """What a ``wave.npz`` holds: the state, speed, bed and the mesh's columns and
+        levels (so that a wave of another mesh can be interpolated)."""
+        ref = self.problem.ref
+        return {"rho": self.rho, "h": self.h, "speed": self.speed, "h_bed": self.h_bed,
+                "x_col": ref.x_col, "s_lev": ref.s_lev}
+
     @property
     def h_stop(self) -> float:
         p = self.problem
@@ -184,16 +191,6 @@ class TravellingWaveProblem:
 
     def set_parameter(self, name: str, value: float):
         """Change a parameter (a new problem on the same mesh where needed)."""
-        p = self.problem
-        if name == "h_bed":
-            p.inflow_thickness = float(value)
-            return
-        if name == "excess_mass":
-            self.mass = float(value)
-            return
-        if name not in PARAMETERS:
-            raise ParameterError(f"unknown continuation parameter {name!r}; valid: "
-                                 f"{', '.join(PARAMETERS)}")
         self.set_parameters(**{name: value})
 
     def set_parameters(self, **values):

@@ -80,6 +80,12 @@ SECTIONS = {
 }
 
 
+def _data_path(case: Case, d: dict) -> Path:
+    """A ``[[calibrate.data]]`` file, relative to the case file."""
+    p = Path(d["file"])
+    return case.path.parent / p if not p.is_absolute() and case.path is not None else p
+
+
 def check(case: Case):
     sec = case.section("calibrate")
     free = sec["free"]
@@ -125,9 +131,7 @@ def check(case: Case):
                             f"{', '.join(DATA_KINDS)}")
         if not isinstance(d["file"], str) or not d["file"] or len(d["file"]) > 4096:
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: file must be a path")
-        p = Path(d["file"])
-        if not p.is_absolute() and case.path is not None:
-            p = case.path.parent / p
+        p = _data_path(case, d)
         if not p.exists():
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: file not found: {p}")
         if p.is_dir():
@@ -162,11 +166,8 @@ def _wave_model(case: Case, out: Path, resume: bool, log):
 def _load(case: Case, model):
     datasets = []
     for d in case.section("calibrate")["data"]:
-        p = Path(d["file"])
-        if not p.is_absolute() and case.path is not None:
-            p = case.path.parent / p
         try:
-            ds = load_dataset(p, d["kind"], case.material())
+            ds = load_dataset(_data_path(case, d), d["kind"], case.material())
         except DataError as e:
             raise CaseError(str(e)) from None
         if ds.kind == "wave":
@@ -322,10 +323,7 @@ def _wave_files(out: Path, res, datasets):
                     rows.append([Path(d.source).name, int(d.lines[i]), float(s), cond, float(v),
                                  t, float(obs), float(sig), mod, (mod - obs) / sig])
             if w is not None:
-                ref = w.problem.ref
-                files.append(save_npz(out / f"fitted_wave_{k}.npz", rho=w.rho, h=w.h,
-                                      speed=w.speed, h_bed=w.h_bed, x_col=ref.x_col,
-                                      s_lev=ref.s_lev))
+                files.append(save_npz(out / f"fitted_wave_{k}.npz", **w.arrays()))
                 files.append(plot_travelling_wave(w, out / f"fitted_wave_{k}.png",
                                                   f"fitted material: wave of {Path(d.source).name}"
                                                   f", line {int(d.lines[i])}"))

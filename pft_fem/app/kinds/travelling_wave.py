@@ -233,9 +233,7 @@ def _write_wave(out: Path, wave, sp, name="wave", parameters=None):
     """``wave.npz`` (a restart) and the wave (and its leading mode) as VTU/PVD."""
     from ...avalanche.observers import VTUSeries
 
-    ref = wave.problem.ref
-    save_npz(out / f"{name}.npz", rho=wave.rho, h=wave.h, speed=wave.speed, h_bed=wave.h_bed,
-             x_col=ref.x_col, s_lev=ref.s_lev)
+    save_npz(out / f"{name}.npz", **wave.arrays())
     vtu = VTUSeries(out, prefix=name, parameters=parameters, paraview_script=True)
     vtu.write(wave.problem, wave.state())
     files = [out / f"{name}.npz", vtu.pvd]
@@ -274,9 +272,7 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False):
                  else ({"stable": "not computed", "growth_rate": math.nan}, None))
         row = {name: pt.parameter, **m, **st, "fold_before": pt.fold_before}
         rows.append(row)
-        ref = pt.wave.problem.ref
-        save_npz(out / "points" / f"{len(rows):04d}.npz", rho=pt.wave.rho, h=pt.wave.h,
-                 speed=pt.wave.speed, h_bed=pt.wave.h_bed, x_col=ref.x_col, s_lev=ref.s_lev,
+        save_npz(out / "points" / f"{len(rows):04d}.npz", **pt.wave.arrays(),
                  parameter=pt.parameter, dp_ds=pt.dp_ds, ds_next=pt.ds_next, pscale=pscale)
         write_csv(out / "family.csv", list(row), [list(r.values()) for r in rows])
         log(f"family point {len(rows)}: {name} = {pt.parameter:.6g}, speed {m['speed']:.6g}, "
