@@ -552,7 +552,8 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
 
     obj = _Objective(datasets, wts, params, free, scale, fluid_law, evaluations, progress)
     history = obj.history
-    nres = obj.nres = len(obj.residuals(m0, sc0))
+    # (counted from the tables: no model is solved here, a resumed fit's waves stay put)
+    nres = obj.nres = sum(len(d.residual_lines()) for d in datasets)
     if nres < len(free):
         raise DataError(f"{nres} residual{'s' if nres != 1 else ''} (data values) for "
                         f"{len(free)} free parameters ({', '.join(free)}): the fit is "

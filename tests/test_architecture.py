@@ -137,6 +137,20 @@ def test_stepper_api_defaults_equal_the_case_defaults():
     assert ts.dt == keys["dt"].default and ts.scheme.name == keys["scheme"].default
 
 
+def test_wave_mesh_defaults_equal_the_case_defaults():
+    """The [wave_model] mesh keys of a calibrate case have WaveMesh's defaults."""
+    import inspect
+
+    from pft_fem.app.registry import SCHEMAS
+    from pft_fem.travelling.targets import WaveMesh, WaveModel
+
+    keys = SCHEMAS["calibrate"]["wave_model"]
+    for f in dataclasses.fields(WaveMesh):
+        assert keys[f.name].default == getattr(WaveMesh(), f.name), f.name
+    assert keys["arclength_points"].default == inspect.signature(
+        WaveModel).parameters["arclength_points"].default
+
+
 def test_material_ranges_and_calibration_bounds_come_from_one_declaration():
     from pft_fem import Material, ParameterError, Scales
     from pft_fem.app.registry import SCHEMAS

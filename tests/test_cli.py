@@ -48,7 +48,7 @@ def short_args(path):
 JOINT_FIT_QUICK = [
     "calibrate.max_nfev=2", "calibrate.pareto_weights=[10.0]", "calibrate.pareto_max_nfev=1",
     "wave_model.L=700", "wave_model.Nz=6", "wave_model.dx_front=1.5", "wave_model.dx_far=6",
-    "wave_model.ahead=105",
+    "wave_model.ahead=105", "wave_model.slope_family=[0.628, 0.64]",
     'calibrate.data=[{file="targets/stability.csv", kind="stability"}, '
     '{file="targets/flow_rule.csv", kind="flow_rule"}, '
     '{file="targets/wave_quick.csv", kind="wave"}]']
@@ -188,6 +188,15 @@ def _joint_fit_figure(out):
     res = _csv(out / "residuals.csv")
     res = res[res["kind"] == "wave"]
     assert np.allclose(np.sort(res["residual"]), np.sort(waves["residual"]), rtol=1e-9)
+    # the fitted wave in the slope keeps the excess mass of the fitted wave (its
+    # trapezoidal integral from the npz), with the fitted wave itself among its points
+    with np.load(out / "fitted_wave_0.npz") as z:
+        e, x = z["h"] - z["h_bed"], z["x_col"]
+        mass = float(np.sum(0.5 * (e[1:] + e[:-1]) * np.diff(x)))
+    fam = _csv(out / "fitted_family_0.csv")
+    assert len(fam["slope"]) >= 3 and np.all(np.diff(fam["slope"]) > 0)
+    assert np.allclose(fam["excess_mass"], mass, rtol=1e-9)
+    assert np.min(np.abs(fam["speed"] - speed)) < 1e-9
 
 
 def _avalanche_figure(out):

@@ -221,3 +221,75 @@ def test_saved_waves_are_where_a_resumed_fit_continues(small_model, tmp_path):
     assert fresh.solves == 1 and w1.newton.iterations == 0
     assert w1.speed == pytest.approx(w0.speed, rel=1e-10)
     wm.solve(0.633, cond, 200.0, MU05)
+
+
+def test_the_slope_family_of_a_wave_is_the_wave_of_each_slope(small_model):
+    """The fitted wave continued in the slope at its excess mass (the fitted material's
+    Fig. 11): every point keeps the mass, lies in the range, and is the wave the model
+    finds at that slope and mass by its own route (the start wave moved there by the
+    natural homotopy, not the arclength family)."""
+    wm, cond, mass = small_model, "given_excess_mass", 200.0
+    w = wm.solve(0.633, cond, mass, MU05)
+    points, stopped = wm.slope_family(w, 0.628, 0.64, ds=0.1)
+    slopes = [s for s, _ in points]
+    assert slopes == sorted(slopes) and 0.633 in slopes and len(slopes) >= 4
+    assert 0.628 <= slopes[0] < 0.631 and 0.637 < slopes[-1] <= 0.64, (slopes, stopped)
+    for s, p in points:
+        assert p.problem.slope == s
+        assert p.measures()["excess_mass"] == pytest.approx(mass, rel=1e-9)
+    for s in (slopes[1], slopes[-2]):
+        direct = WaveModel.from_file(START, 0.633, MU05, mesh=SMALL).solve(s, cond, mass, MU05)
+        fam = dict(points)[s]
+        assert fam.speed == pytest.approx(direct.speed, rel=1e-7)
+        assert fam.h_bed == pytest.approx(direct.h_bed, rel=1e-7)
+    with pytest.raises(Exception, match="outside"):
+        wm.slope_family(w, 0.64, 0.65)
+    wm.solve(0.633, cond, mass, MU05)
+
+
+def test_a_slowly_converging_newton_goes_on_from_its_last_iterate(small_model):
+    """Close to a fold Newton converges linearly: a solve that runs out of iterations
+    at a small, still falling residual continues from its last iterate (and one that
+    stalls at a large residual fails)."""
+    from pft_fem.nonlinear import ConvergenceError
+
+    calls = []
+
+    class Problem:
+        def __init__(self, history):
+            self.history = history
+
+        def solve(self, x, maxiter):
+            calls.append((x, maxiter))
+            if len(calls) == 1:
+                raise ConvergenceError("slow", self.history, [], x="last iterate")
+            return type("W", (), {"newton": "converged"})()
+
+    wm = small_model
+    n, last = wm.solves, wm.last_newton
+    assert wm._newton(Problem([1.0, 1e-5, 1e-7]), "guess").newton == "converged"
+    assert calls == [("guess", wm.maxiter), ("last iterate", 2 * wm.maxiter)]
+    assert wm.solves == n + 2
+    calls.clear()
+    with pytest.raises(ConvergenceError):
+        wm._newton(Problem([1.0, 1e-2, 2e-2]), "guess")
+    assert len(calls) == 1
+    wm.last_newton = last
+
+
+def test_a_wave_moved_onto_its_own_mesh_is_unchanged():
+    """place_on / transfer onto the mesh the state came from is the identity, also where
+    the order parameter overshoots 1 (the upper wave's front: clipping it to 1 made the
+    wave restart far from converged)."""
+    import numpy as np
+
+    from pft_fem.travelling.targets import place_on
+
+    ref = SMALL.build()
+    rng = np.random.default_rng(1)
+    rho = 0.2 + 1.1 * rng.random(ref.N)  # up to 1.3
+    h = 5.0 + rng.random(ref.ncol)
+    rho2, h2 = place_on(ref, rho.reshape(ref.ncol, -1).ravel(), h, ref.x_col, ref.s_lev)
+    assert np.max(rho) > 1.2
+    assert np.allclose(h2, h, rtol=0, atol=1e-12)
+    assert np.allclose(rho2, rho, rtol=0, atol=1e-12)

@@ -15,7 +15,7 @@ from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState, StepCont
 from pft_fem.avalanche.stepper import TimeStepper
 from pft_fem.nonlinear import ConvergenceError
 from pft_fem.steady import h_stop
-from pft_fem.travelling.continuation import continue_family
+from pft_fem.travelling.continuation import continue_family, family_at
 from pft_fem.travelling.stability import spectrum
 from pft_fem.travelling.wave import TravellingWaveProblem
 
@@ -150,6 +150,25 @@ def test_continuation_in_the_excess_mass(wave):
     assert np.all(np.diff([m["h_bed"] for m in ms]) < 0)
     for pt, m in zip(fam.points, ms, strict=True):
         assert m["excess_mass"] == pytest.approx(pt.parameter, rel=1e-9)
+
+
+def test_the_family_at_given_values_is_the_arclength_family(wave):
+    """Natural continuation at given values (tangent predictor, no arclength) lands on
+    the waves the pseudo-arclength family passes through at those values."""
+    twp, w = wave
+    mass0 = twp.mass
+    arc = continue_family(twp, w, "excess_mass", ds=0.1, steps=3)
+    twp.mass = mass0
+    twp.problem.inflow_thickness = w.h_bed
+    values = [pt.parameter for pt in arc.points[2:]]
+    nat = family_at(twp, w, "excess_mass", values)
+    twp.mass = mass0
+    twp.problem.inflow_thickness = w.h_bed
+    assert [pt.parameter for pt in nat.points[1:]] == values, nat.stopped
+    for a, b in zip(arc.points[2:], nat.points[1:], strict=True):
+        assert b.wave.speed == pytest.approx(a.wave.speed, rel=1e-8)
+        assert b.wave.h_bed == pytest.approx(a.wave.h_bed, rel=1e-8)
+        assert b.iterations <= 6
 
 
 def test_bad_input(start):

@@ -382,7 +382,8 @@ class _Iteration:
         alpha, tries = 1.0, 0
         while True:
             xt = self.x + alpha * step
-            rt, auxt = self.evaluate(xt)
+            with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+                rt, auxt = self.evaluate(xt)  # a non-finite trial residual is rejected below
             rnt = self.norm(rt) if np.all(np.isfinite(rt)) else math.inf
             tries += 1
             ok = (not S.enabled or rnt <= (1.0 - 1e-4 * alpha) * self.rn

@@ -58,8 +58,10 @@ LABELS = {"slope": r"chute slope $\tan\varphi$", "excess_mass": r"excess mass (g
           "h_bed": "bed thickness (grains)", "mu0": r"fluid friction $\mu_0$"}
 
 
-def plot_family(rows, name, path, title=""):
-    """Speed, bed thickness, height and widths along a family."""
+def plot_family(rows, name, path, title="", marks=()):
+    """Speed, bed thickness, height and widths along a family; ``marks``: points with
+    error bars ``(measure, x, value, sigma, label)`` drawn in that measure's panel
+    (``width_no_tail`` in the width panel), e.g. measured targets."""
     x = np.array([r[name] for r in rows], float)
     panels = [("speed", r"speed ($\sqrt{gd}$)"), ("h_bed_over_h_stop", r"$h_{bed}/h_{stop}$"),
               ("h_max", r"$h_{max}$ (grains)"), ("width", "width (grains)")]
@@ -78,6 +80,11 @@ def plot_family(rows, name, path, title=""):
         if k == "width":
             a.plot(x, [r["width_no_tail"] for r in rows], "--", color="C1", lw=1,
                    label="without the thin tail")
+        for m, xm, ym, sm, mark in marks:
+            if m == k or (k == "width" and m == "width_no_tail"):
+                a.errorbar([xm], [ym], yerr=[sm], fmt="s", color="k", ms=4, capsize=3,
+                           label=mark)
+        if k == "width":
             a.legend(fontsize=7)
         a.set_xlabel(LABELS.get(name, name.replace("_", " ")))
         a.set_ylabel(lab)

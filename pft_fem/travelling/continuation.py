@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from ..nonlinear import BORDERED, ConvergenceError, newton_direct, splu
 from .wave import TravellingWave, TravellingWaveProblem
 
-__all__ = ["BranchPoint", "Family", "continue_family"]
+__all__ = ["BranchPoint", "Family", "continue_family", "family_at"]
 
 
 @dataclass
@@ -170,4 +170,57 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
             break
     else:
         fam.stopped = f"{steps} points"
+    return fam
+
+
+def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, values,
+              maxiter: int = 12, max_splits: int = 6, eps: float = 1e-6,
+              on_point: Callable | None = None, leaves: Callable | None = None) -> Family:
+    r"""The family of ``wave`` at the given values of the parameter ``name`` (in
+    order), by natural-parameter continuation: Newton at each value from the tangent
+    predictor :math:`x + (\partial x/\partial p)\,\Delta p`,
+    :math:`\partial x/\partial p = -R_x^{-1} R_p`; a step that fails is halved (at
+    most ``max_splits`` times, the intermediate waves not reported).  Cheaper than
+    arclength when the values are far apart and the family has no fold between
+    them; it ends, with the reason, where it cannot reach the next value (e.g. a
+    fold) or ``leaves(wave)`` says so.  ``on_point`` and ``leaves`` as in
+    :func:`continue_family`."""
+    p = twp.parameter(name)
+    x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
+    fam = Family(name, [BranchPoint(p, wave, 0.0, 0)], pscale=max(abs(p), 1e-3))
+
+    def tangent(x, p):
+        return -splu(twp.jacobian(x), BORDERED).solve(_dR_dp(twp, x, name, p, eps))
+
+    t = tangent(x, p)
+    for target in values:
+        target = float(target)
+        splits, step, sign = 0, target - p, math.copysign(1.0, target - p)
+        while p != target:
+            pn = target if abs(target - p) <= abs(step) * (1 + 1e-12) else p + step
+            try:
+                twp.set_parameter(name, pn)
+                wn = twp.solve(x + (pn - p) * t, maxiter=maxiter)
+            except ConvergenceError as e:
+                twp.set_parameter(name, p)
+                twp.split(x)
+                splits += 1
+                step *= 0.5
+                if splits > max_splits:
+                    fam.stopped = (f"no wave reached at {name} = {target:.6g} from "
+                                   f"{name} = {p:.6g} ({max_splits} halvings; {e.what})")
+                    return fam
+                continue
+            x = twp.pack(wn.rho, wn.h, wn.speed, wn.h_bed)
+            p, t = pn, tangent(x, pn)
+            step = target - p  # the rest of the way next
+        reason = leaves(wn) if leaves else None
+        if reason:
+            fam.stopped = f"stopped at {name} = {p:.6g}: {reason}"
+            return fam
+        pt = BranchPoint(p, wn, sign, wn.newton.iterations)
+        fam.points.append(pt)
+        if on_point:
+            on_point(pt)
+    fam.stopped = f"{len(fam.points) - 1} values"
     return fam

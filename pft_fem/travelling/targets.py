@@ -58,7 +58,7 @@ class WaveMesh:
     the inflow; the paper's surface condition by default."""
 
     L: float = 3000.0
-    Nz: int = 25
+    Nz: int = 12
     dx_front: float = 1.0
     dx_far: float = 8.0
     front_behind: float = 60.0
@@ -129,11 +129,15 @@ class WaveModel:
     ``start``: ``(rho, h, speed, h_bed, x_col, s_lev)`` of a converged wave (a
     ``wave.npz``) of the material ``start_material``/``start_scales`` at
     ``start_slope``; the first evaluation of every (slope, condition) continues from
-    it."""
+    it.  ``arclength_points``: where the homotopy's natural steps stop, its path is
+    followed by pseudo-arclength for at most this many points (past a fold of the
+    path); 0: no wave there (cheaper in a fit, where such a point is a trial step
+    the optimizer shortens anyway)."""
 
     def __init__(self, start, start_slope: float, start_material: Material,
                  start_scales: Scales | None = None, mesh: WaveMesh | None = None,
-                 max_halvings: int = 8, maxiter: int = 8, log=None):
+                 max_halvings: int = 8, maxiter: int = 8, arclength_points: int = 12,
+                 log=None):
         self.mesh = mesh or WaveMesh()
         self.ref = self.mesh.build()
         rho, h, speed, h_bed, x_col, s_lev = start
@@ -142,6 +146,7 @@ class WaveModel:
         self.start_params = {"slope": float(start_slope), **start_material.as_dict(),
                              **(start_scales or Scales()).as_dict()}
         self.max_halvings, self.maxiter = int(max_halvings), int(maxiter)
+        self.arclength_points = int(arclength_points)  # past a fold of a homotopy's path
         self.log = log or (lambda s: None)
         self.states: dict = {}  # (slope, condition, value) -> (parameters, unknowns, problem)
         self.solves = 0  # Newton solves done
@@ -277,12 +282,15 @@ class WaveModel:
                 guess = xs if tangent is None else xs + sn * tangent
             try:
                 self._apply(twp, P, cond)
-                wave = twp.solve(guess, maxiter=self.maxiter)
-                self.solves += 1
-                self.last_newton = wave.newton
+                wave = self._newton(twp, guess)
             except (ConvergenceError, ParameterError, ValueError, np.linalg.LinAlgError) as e:
                 ds *= 0.5
                 if ds < 0.5 ** self.max_halvings:
+                    if self.arclength_points <= 0:
+                        self.log(f"no wave: the homotopy stopped at {s:.4g} of the way "
+                                 f"({_short(e)})")
+                        self._apply(twp, P0, cond)
+                        return None
                     self.log(f"the homotopy's natural steps stopped at {s:.4g} of the way "
                              f"({_short(e)}); following its path by arclength")
                     return self._arclength(twp, xs, P0, P1, cond, s)
@@ -291,10 +299,28 @@ class WaveModel:
             ds = min(1.5 * ds, ds_max)
         return xs
 
+    def _newton(self, twp, guess):
+        """Newton from ``guess``; one that stops converging slowly at a small residual
+        (close to a fold, where the Jacobian is nearly singular and Newton's rate is
+        linear) goes on from its last iterate for as many iterations again."""
+        try:
+            wave = twp.solve(guess, maxiter=self.maxiter)
+        except ConvergenceError as e:
+            slow = (e.x is not None and len(e.residuals) > 2 and e.residuals[-1] < 1e-6
+                    and e.residuals[-1] < e.residuals[-2])
+            if not slow:
+                raise
+            self.solves += 1
+            wave = twp.solve(e.x, maxiter=2 * self.maxiter)
+        self.solves += 1
+        self.last_newton = wave.newton
+        return wave
+
     def _arclength(self, twp, x, P0, P1, cond, s0):
         """The homotopy's path continued by pseudo-arclength in its fraction ``s`` from
         ``s0`` (so that a fold of the path is passed); Newton at ``s = 1`` once the path
-        gets there, None if it does not (it turns back or ends)."""
+        gets there, None if it does not (it turns back, ends, or takes more than
+        :attr:`arclength_points` points: a path that long is no nearby wave)."""
         from .continuation import continue_family
 
         path = _Path(self, twp, P0, P1, cond, s0)
@@ -308,7 +334,8 @@ class WaveModel:
                 return "turned back"
             return None
 
-        fam = continue_family(path, twp.wave(x), "s", ds=0.1, steps=200, direction=1.0,
+        fam = continue_family(path, twp.wave(x), "s", ds=0.1, steps=self.arclength_points,
+                              direction=1.0,
                               ds_max=1.0, maxiter=self.maxiter, pscale=1.0, leaves=leaves,
                               on_point=lambda pt: last.update(x=twp.pack(
                                   pt.wave.rho, pt.wave.h, pt.wave.speed, pt.wave.h_bed)))
@@ -336,6 +363,62 @@ class WaveModel:
             if P == P0 and all(P1[k] == P0[k] for k in P1 if k not in free):
                 return DX @ np.array([P1[k] - P0[k] for k in free])
         return None
+
+    # -- a fitted wave across slopes -----------------------------------------------------
+    def slope_family(self, wave, low: float, high: float, ds: float = 0.2,
+                     max_points: int = 400, on_point=None):
+        """The family of ``wave`` in the slope at its excess mass (the bed thickness
+        free), from its slope down to ``low`` and up to ``high`` (tan phi), by
+        :func:`~pft_fem.travelling.continuation.continue_family` on this mesh.
+        Returns ``(points, stopped)``: ``[(slope, wave)]`` ordered by slope (the
+        start included) and, per direction, why that side ended (a bound, the wave
+        filling three quarters of the mesh behind its front, a fold of the family in
+        the slope, or no converged wave); ``ds`` is the first arclength step (the
+        steps then adapt, up to 8 ds)."""
+        from .continuation import continue_family
+
+        p = wave.problem
+        if not low <= p.slope <= high:
+            raise ParameterError(f"slope family: the wave's slope {p.slope:g} is outside "
+                                 f"[{low:g}, {high:g}]")
+        P = {"slope": p.slope, **p.material.as_dict(), **p.scales.as_dict()}
+        mass = float(self.ref.column_weights() @ (wave.h - wave.h_bed))
+        found, stopped = {p.slope: wave}, {}
+
+        for direction, name in ((-1.0, "down"), (1.0, "up")):
+            twp = self._new_problem(P, "excess_mass", mass)
+            w0 = twp.solve(twp.start_from(wave.rho, wave.h, wave.speed, wave.h_bed))
+            last = {"slope": p.slope}
+
+            def leaves(w, direction=direction, last=last):
+                if (w.problem.slope - last["slope"]) * direction < 0:
+                    return (f"turns back: a fold near slope {last['slope']:.6g}, no wave of "
+                            f"this mass {'below' if direction < 0 else 'above'} it")
+                reason = self._does_not_fit(w)
+                m = w.measures(self.mesh.threshold)
+                room = m["x_front"] - float(self.ref.x_col[0])
+                if reason is None and m["width"] > 0.75 * room:
+                    reason = (f"fills the domain (width {m['width']:.4g} of the {room:.4g} "
+                              "grains behind the front): make the wave mesh longer")
+                if reason is None and m["h_max"] <= w.h_bed + 0.2:
+                    reason = "vanishes (h_max within 0.2 of the bed)"
+                return reason
+
+            def keep(pt, last=last):
+                last["slope"] = pt.parameter
+                found[pt.parameter] = pt.wave
+                if on_point:
+                    on_point(pt)
+
+            fam = continue_family(twp, w0, "slope", ds, max_points, (low, high), direction,
+                                  ds_max=8.0 * ds, maxiter=self.maxiter, on_point=keep,
+                                  leaves=leaves)
+            stopped[name] = fam.stopped
+            self.solves += len(fam.points)
+            # a point past a bound belongs to the other side of it: drop it
+            for k in [k for k in found if not low <= k <= high]:
+                del found[k]
+        return sorted(found.items()), stopped
 
     def _does_not_fit(self, wave):
         m = wave.measures(self.mesh.threshold)

@@ -120,7 +120,9 @@ def transfer(rho, h, x_col, s_lev, ref):
                              f"[0, {ref.L:g}]: transfer needs the same open domain")
     f = RegularGridInterpolator((x_col, s_lev), grid)
     pts = np.stack([np.clip(ref.x_dof, x_col[0], x_col[-1]), ref.s_dof], axis=1)
-    return np.minimum(f(pts), 1.0), np.interp(ref.x_col, x_col, np.asarray(h, float))
+    # (linear interpolation keeps the state's bounds: a wave whose order parameter
+    # overshoots 1 at its front keeps that overshoot, so that it restarts converged)
+    return f(pts), np.interp(ref.x_col, x_col, np.asarray(h, float))
 
 
 class TravellingWaveProblem:

@@ -11,6 +11,8 @@ optimum) and draws the trade-off between the steady targets and the wave targets
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import math
 from pathlib import Path
 
@@ -26,13 +28,46 @@ from ...calibration import (
     load_dataset,
 )
 from ...io import atomic_write
+from ...nonlinear import ConvergenceError
 from ...params import ParameterError
+from ...travelling.targets import WaveMesh, WaveModel
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, suggest
 
+
+def _mesh_keys():
+    """The ``[wave_model]`` mesh keys, their defaults those of
+    :class:`~pft_fem.travelling.targets.WaveMesh` (declared once)."""
+    d = {f.name: f.default for f in dataclasses.fields(WaveMesh)}
+    spec = {
+        "L": ("float", 0, True, "domain length (grains)"),
+        "Nz": ("int", 1, False, "levels in depth"),
+        "dx_front": ("float", 0, True, "columns at the front"),
+        "dx_far": ("float", 0, True, "columns far from it"),
+        "front_behind": ("float", 0, False, "fine window behind the front"),
+        "front_ahead": ("float", 0, False, "fine window ahead of the front"),
+        "growth": ("float", 1, False, "column growth factor"),
+        "ahead": ("float", 0, True, "bed ahead of the front (grains)"),
+        "threshold": ("float", 0, True, "front: h = h_bed + this"),
+    }
+    keys = {k: (Key("int", d[k], lo, 400, doc=doc) if t == "int" else
+                Key("float", d[k], lo, math.inf, is_open, True, doc=doc))
+            for k, (t, lo, is_open, doc) in spec.items()}
+    keys["surface_condition"] = Key("choice", d["surface_condition"], choices=("dz", "dn"),
+                                    doc="the free-surface condition (the paper's: dz)")
+    n = inspect.signature(WaveModel).parameters["arclength_points"].default
+    keys["arclength_points"] = Key("int", n, 0, 10_000,
+                                   doc="arclength points past a fold of a homotopy's path "
+                                       "(0: none, no wave there)")
+    return keys
+
+
+_MESH_KEYS = _mesh_keys()
+
+
 KIND = "calibrate"
 RESUMABLE = True  # the evaluations already done are read back, not repeated
-RESUME_MAY_CHANGE = ("output.plots",)
+RESUME_MAY_CHANGE = ("output.plots", "wave_model.slope_family")
 TEMPLATE = {
     "name": "calibration",
     "calibrate": {"free": ["A", "delta0"],
@@ -64,18 +99,9 @@ SECTIONS = {
                           "run)"),
         "start_slope": Key("float", 0.633, 0, math.inf, True, True,
                            doc="the slope tan(phi) of the start wave"),
-        "L": Key("float", 3000.0, 0, math.inf, True, True, doc="domain length (grains)"),
-        "Nz": Key("int", 12, 1, 400, doc="levels in depth"),
-        "dx_front": Key("float", 1.0, 0, math.inf, True, True, doc="columns at the front"),
-        "dx_far": Key("float", 8.0, 0, math.inf, True, True, doc="columns far from it"),
-        "front_behind": Key("float", 60.0, 0, math.inf, doc="fine window behind the front"),
-        "front_ahead": Key("float", 15.0, 0, math.inf, doc="fine window ahead of the front"),
-        "growth": Key("float", 1.1, 1, math.inf, doc="column growth factor"),
-        "ahead": Key("float", 100.0, 0, math.inf, True, True,
-                     doc="bed ahead of the front (grains)"),
-        "threshold": Key("float", 0.1, 0, math.inf, True, True, doc="front: h = h_bed + this"),
-        "surface_condition": Key("choice", "dz", choices=("dz", "dn"),
-                                 doc="the free-surface condition (the paper's: dz)"),
+        **_MESH_KEYS,
+        "slope_family": Key("any", [], doc="[low, high] tan(phi): continue each fitted wave "
+                            "in the slope at its excess mass over this range (empty: none)"),
     },
 }
 
@@ -144,18 +170,21 @@ def check(case: Case):
     if pw and not any(d["kind"] == "wave" for d in data):
         raise CaseError(f"{case.path}: [calibrate] pareto_weights weight the wave tables; "
                         "there is none")
+    sf = case.section("wave_model")["slope_family"]
+    if sf != [] and (not isinstance(sf, list) or len(sf) != 2 or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in sf)
+            or not 0 < sf[0] < sf[1]):
+        raise CaseError(f"{case.path}: [wave_model] slope_family must be [low, high] (tan phi) "
+                        f"with 0 < low < high, or empty; got {sf!r}")
 
 
 def _wave_model(case: Case, out: Path, resume: bool, log):
     """The wave model of ``[wave_model]`` (with the waves of a resumed fit)."""
-    from ...travelling.targets import WaveMesh, WaveModel
-
     wm = case.section("wave_model")
-    mesh = WaveMesh(**{k: wm[k] for k in ("L", "Nz", "dx_front", "dx_far", "front_behind",
-                                          "front_ahead", "growth", "ahead", "threshold",
-                                          "surface_condition")})
+    mesh = WaveMesh(**{k: wm[k] for k in _MESH_KEYS if k != "arclength_points"})
     model = WaveModel.from_file(wm["start_file"], wm["start_slope"],
-                                case.material(), case.scales(), mesh=mesh, log=log)
+                                case.material(), case.scales(), mesh=mesh,
+                                arclength_points=wm["arclength_points"], log=log)
     if resume:
         n = model.load(out)
         if n:
@@ -224,7 +253,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     pareto = _pareto(case, datasets, sec, bounds, res, evaluations, progress, log)
     files = _write(case, out, res, datasets, pareto)
     if model is not None:
-        files += _wave_files(out, res, datasets)
+        files += _wave_files(out, res, datasets, case.section("wave_model")["slope_family"],
+                             context, log)
     lines = res.report() + [f"  fitted [material] and [scales] written to "
                             f"{out / 'fitted_material.toml'}",
                             f"  {len(res.history)} evaluations ({evaluations.reused} taken "
@@ -301,9 +331,10 @@ def _write(case, out: Path, res, datasets, pareto):
     return files
 
 
-def _wave_files(out: Path, res, datasets):
+def _wave_files(out: Path, res, datasets, slope_family, context, log):
     """``waves.csv`` (each wave target: measured, model, residual) and the fitted waves
-    (``fitted_wave_<i>.npz`` and ``.png``, Fig. 10b style)."""
+    (``fitted_wave_<i>.npz`` and ``.png``, Fig. 10b style), with ``slope_family`` each
+    one's family in the slope (``fitted_family_<i>.csv`` and ``.png``, Fig. 11 style)."""
     from ...avalanche.observers import save_npz
     from ...plots.travelling import plot_travelling_wave
 
@@ -327,8 +358,47 @@ def _wave_files(out: Path, res, datasets):
                 files.append(plot_travelling_wave(w, out / f"fitted_wave_{k}.png",
                                                   f"fitted material: wave of {Path(d.source).name}"
                                                   f", line {int(d.lines[i])}"))
+                if slope_family:
+                    marks = [(t, float(s), float(d.columns[t][i]),
+                              float(d.columns.get(f"sigma_{t}", np.ones(len(d)))[i]),
+                              f"{t.replace('_', ' ')} (target)") for t in d.targets
+                             if np.isfinite(d.columns[t][i])]
+                    files += _slope_family(out, d.model, w, slope_family, k, marks, context,
+                                           log)
             k += 1
     files.insert(0, write_csv(out / "waves.csv", ["file", "line", "slope", "condition", "given",
                                                   "target", "measured", "sigma", "model",
                                                   "residual"], rows))
     return files
+
+
+def _slope_family(out: Path, model, wave, bounds, k, marks, context, log):
+    """``fitted_family_<k>.csv`` and ``.png``: the fitted wave continued in the slope at
+    its excess mass over ``bounds`` (the fitted material's Fig. 11)."""
+    from ...plots.travelling import plot_family
+
+    lo, hi = float(bounds[0]), float(bounds[1])
+
+    def on_point(pt):  # the bar: where the slope is in the range
+        context.report(round(1000 * (pt.parameter - lo) / (hi - lo)), 1000,
+                       f"fitted wave {k} in the slope: "
+                       f"{math.degrees(math.atan(pt.parameter)):.2f} deg")
+
+    try:
+        points, stopped = model.slope_family(wave, lo, hi, on_point=on_point)
+    except (ConvergenceError, ParameterError) as e:
+        log(f"fitted wave {k}: no family in the slope ({e})")
+        return []
+    rows = []
+    for slope, w in points:
+        m = w.measures(model.mesh.threshold)
+        rows.append({"slope": slope, "angle_deg": math.degrees(math.atan(slope)), **m,
+                     "stable": "not computed"})
+    log(f"fitted wave {k} in the slope at excess mass {rows[0]['excess_mass']:.5g}: "
+        f"{len(rows)} waves, {rows[0]['angle_deg']:.2f}-{rows[-1]['angle_deg']:.2f} deg "
+        f"(down: {stopped['down']}; up: {stopped['up']})")
+    csv_path = write_csv(out / f"fitted_family_{k}.csv", list(rows[0]),
+                         [list(r.values()) for r in rows])
+    png = plot_family(rows, "slope", out / f"fitted_family_{k}.png",
+                      f"fitted material: wave {k} in the slope at its excess mass", marks)
+    return [csv_path, png]

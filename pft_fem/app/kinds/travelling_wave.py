@@ -37,7 +37,7 @@ from ...avalanche.stepper import TimeStepper
 from ...io import atomic_write
 from ...nonlinear import ConvergenceError
 from ...params import ParameterError, StepperOptions
-from ...travelling.continuation import Family, continue_family
+from ...travelling.continuation import Family, continue_family, family_at
 from ...travelling.stability import spectrum
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, transfer
 from ..results import RunContext, RunResult, write_csv
@@ -88,6 +88,8 @@ SECTIONS = {
         "max": Key("float", INF, doc="stop above"),
         "stability_every": Key("int", 1, 0, 100_000,
                                doc="spectrum of every n-th point (0: none)"),
+        "values": Key("any", [], doc="the family at these parameter values only (natural "
+                      "continuation with a tangent predictor; empty: arclength)"),
     },
 }
 
@@ -104,6 +106,14 @@ def check(case: Case):
         raise CaseError(f"{case.path}: [continuation] parameter = {cont['parameter']!r} is an "
                         f"unknown when [travelling_wave] fixed = {fixed!r}; continue in "
                         f"{fixed!r} instead")
+    vals = cont["values"]
+    if not isinstance(vals, list) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in vals):
+        raise CaseError(f"{case.path}: [continuation] values must be a list of numbers, got "
+                        f"{vals!r}")
+    if vals and not cont["parameter"]:
+        raise CaseError(f"{case.path}: [continuation] values need a parameter")
 
 
 def start_state(case: Case, prob, state0, info, resumed: Path | None, log):
@@ -278,11 +288,16 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False):
         log(f"family point {len(rows)}: {name} = {pt.parameter:.6g}, speed {m['speed']:.6g}, "
             f"h_bed/h_stop {m['h_bed_over_h_stop']:.5f}, stable {st['stable']}")
 
-    if steps <= 0:
+    left = len(cont["values"]) - len(rows) if cont["values"] else steps
+    if left <= 0:
         return rows, Family(name, stopped=f"{len(rows)} points (resumed: nothing left)")
-    fam = continue_family(twp, wave, name, ds, steps, (cont["min"], cont["max"]),
-                          direction, ds_max=8.0 * cont["ds"], on_point=on_point,
-                          leaves=_leaves, pscale=pscale)
+    if cont["values"]:  # the given values left after the points already written
+        fam = family_at(twp, wave, name, cont["values"][len(rows):], on_point=on_point,
+                        leaves=_leaves)
+    else:
+        fam = continue_family(twp, wave, name, ds, steps, (cont["min"], cont["max"]),
+                              direction, ds_max=8.0 * cont["ds"], on_point=on_point,
+                              leaves=_leaves, pscale=pscale)
     log(f"continuation: {fam.stopped}; folds after points {fam.folds}")
     return rows, fam
 
