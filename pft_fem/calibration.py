@@ -105,6 +105,14 @@ class Dataset:
         return ({"flow_rule": "froude", "velocity_ratio": "velocity_ratio",
                  "static_layer": "static_layer"}[self.kind],)
 
+    def n_residuals(self) -> int:
+        """How many residuals :func:`dataset_residuals` gives (also for a table made
+        in Python, without line numbers)."""
+        if self.kind in _SPARSE:
+            return int(sum(np.count_nonzero(np.isfinite(self.columns[t]))
+                           for t in self.targets))
+        return len(self)
+
     def residual_lines(self):
         """The line number of every residual of :func:`dataset_residuals`."""
         if self.kind in _SPARSE:
@@ -553,7 +561,7 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     obj = _Objective(datasets, wts, params, free, scale, fluid_law, evaluations, progress)
     history = obj.history
     # (counted from the tables: no model is solved here, a resumed fit's waves stay put)
-    nres = obj.nres = sum(len(d.residual_lines()) for d in datasets)
+    nres = obj.nres = sum(d.n_residuals() for d in datasets)
     if nres < len(free):
         raise DataError(f"{nres} residual{'s' if nres != 1 else ''} (data values) for "
                         f"{len(free)} free parameters ({', '.join(free)}): the fit is "

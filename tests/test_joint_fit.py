@@ -293,3 +293,14 @@ def test_a_wave_moved_onto_its_own_mesh_is_unchanged():
     assert np.max(rho) > 1.2
     assert np.allclose(h2, h, rtol=0, atol=1e-12)
     assert np.allclose(rho2, rho, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name,kind", [("stability", "stability"), ("flow_rule", "flow_rule"),
+                                       ("velocity_ratio", "velocity_ratio"),
+                                       ("static_layer", "static_layer")])
+def test_the_residual_count_of_a_table_is_that_of_its_residuals(name, kind):
+    """A fit counts its residuals from the tables without solving the model: the count
+    is the length of the residual vector (and of the residual lines)."""
+    d = load_dataset(ROOT / "cases" / "paper" / "targets" / f"{name}.csv", kind)
+    r = dataset_residuals(d, MU05)
+    assert d.n_residuals() == len(r) == len(d.residual_lines())

@@ -192,7 +192,7 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
     def tangent(x, p):
         return -splu(twp.jacobian(x), BORDERED).solve(_dR_dp(twp, x, name, p, eps))
 
-    t = tangent(x, p)
+    t, wn = tangent(x, p), wave
     for target in values:
         target = float(target)
         splits, step, sign = 0, target - p, math.copysign(1.0, target - p)

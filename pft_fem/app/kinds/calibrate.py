@@ -241,8 +241,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     bounds = {k: tuple(v) for k, v in sec["bounds"].items()}
     total = sec["max_nfev"] or 100
 
-    def progress(n, cost):
-        context.report(min(n, total), total, f"evaluation {n}, cost {cost:.5g}")
+    def progress(n, cost, total=total, what="evaluation"):
+        context.report(min(n, total), total, f"{what} {n}, cost {cost:.5g}")
         if model is not None and n % 5 == 0:
             model.save(out)
 
@@ -275,7 +275,11 @@ def _pareto(case, datasets, sec, bounds, res, evaluations, progress, log):
     rows = []
     wave_idx = [i for i, d in enumerate(datasets) if d.kind == "wave"]
     for w in sec["pareto_weights"]:
-        r = _fit(case, datasets, sec, bounds, evaluations, progress,
+        def each(n, cost, w=w):  # the bar of this trade-off fit
+            progress(n, cost, sec["pareto_max_nfev"], f"trade-off fit (wave weight {w:g}), "
+                     "evaluation")
+
+        r = _fit(case, datasets, sec, bounds, evaluations, each,
                  weights={i: float(w) for i in wave_idx}, start=(res.material, res.scales),
                  max_nfev=sec["pareto_max_nfev"])
         steady, wave = _misfits(r)
