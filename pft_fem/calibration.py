@@ -626,8 +626,24 @@ class _Objective:
         return np.concatenate([w * dataset_residuals(d, m, self.fluid_law, sc)
                                for w, d in zip(self.wts, self.datasets, strict=True)])
 
+    def _wave_memory(self):
+        """The wave tables' last residuals with a wave (NaN: none yet), flattened: what
+        the penalty of a later evaluation without a wave is built from."""
+        return [d.last_valid.get((i, t), math.nan) for d in self.datasets if d.kind == "wave"
+                for t in d.targets for i in range(len(d))]
+
+    def _restore_wave_memory(self, v):
+        it = iter(v)
+        for d in (d for d in self.datasets if d.kind == "wave"):
+            for t in d.targets:
+                for i in range(len(d)):
+                    x = float(next(it))
+                    if math.isfinite(x):
+                        d.last_valid[(i, t)] = x
+
     def fun(self, y):
         ev = self.evaluations
+        waves = any(d.kind == "wave" for d in self.datasets)
         r = ev.get(f"f:{self.tag}", y) if ev is not None else None
         if r is None:
             try:
@@ -638,6 +654,12 @@ class _Objective:
                 r = self.residuals(m, sc)
             if ev is not None:
                 ev.put(f"f:{self.tag}", y, r)
+                if waves:  # so that a resumed fit's penalties are those of this one
+                    ev.put(f"v:{self.tag}", y, self._wave_memory())
+        elif waves:
+            mem = ev.get(f"v:{self.tag}", y)
+            if mem is not None:
+                self._restore_wave_memory(mem)
         self.history.append((len(self.history) + 1, 0.5 * float(r @ r)))
         if self.progress is not None:
             self.progress(*self.history[-1])

@@ -223,6 +223,7 @@ def test_saved_waves_are_where_a_resumed_fit_continues(small_model, tmp_path):
     wm.solve(0.633, cond, 200.0, MU05)
 
 
+@pytest.mark.slow  # (9 s; the CLI run of the joint fit's quick variant covers the family)
 def test_the_slope_family_of_a_wave_is_the_wave_of_each_slope(small_model):
     """The fitted wave continued in the slope at its excess mass (the fitted material's
     Fig. 11): every point keeps the mass, lies in the range, and is the wave the model
@@ -256,13 +257,14 @@ def test_a_slowly_converging_newton_goes_on_from_its_last_iterate(small_model):
     calls = []
 
     class Problem:
-        def __init__(self, history):
-            self.history = history
+        def __init__(self, history, iterations=None):
+            self.history, self.iterations = history, iterations
 
         def solve(self, x, maxiter):
             calls.append((x, maxiter))
             if len(calls) == 1:
-                raise ConvergenceError("slow", self.history, [], x="last iterate")
+                raise ConvergenceError("slow", self.history, [], x="last iterate",
+                                       iterations=self.iterations or maxiter)
             return type("W", (), {"newton": "converged"})()
 
     wm = small_model
@@ -273,6 +275,10 @@ def test_a_slowly_converging_newton_goes_on_from_its_last_iterate(small_model):
     calls.clear()
     with pytest.raises(ConvergenceError):
         wm._newton(Problem([1.0, 1e-2, 2e-2]), "guess")
+    assert len(calls) == 1
+    calls.clear()
+    with pytest.raises(ConvergenceError):  # stopped before its iterations ran out
+        wm._newton(Problem([1.0, 1e-5, 1e-7], iterations=2), "guess")
     assert len(calls) == 1
     wm.last_newton = last
 

@@ -3,6 +3,8 @@ the wave as a fixed point of the co-moving stepper, its stability against a
 time-dependent run, continuation, and bad input."""
 
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -240,3 +242,19 @@ stability_every = 0
     for r, s in zip(resumed, straight, strict=True):
         assert r["excess_mass"] == pytest.approx(s["excess_mass"], rel=1e-6)
         assert r["speed"] == pytest.approx(s["speed"], rel=1e-8)
+
+
+@pytest.mark.parametrize("values,match", [
+    ("[0.0]", r"slope = 0.0 is out of range \(0, inf\)"),
+    ("[0.7, -1]", "slope = -1 is out of range"),
+    ("['a']", "values must be a list of numbers"),
+])
+def test_continuation_values_are_checked_before_the_run(values, match, tmp_path, capsys):
+    """A [continuation] value out of its parameter's range is a case error naming the
+    key, before any wave is solved."""
+    from pft_fem.cli import main
+
+    case = str(Path(__file__).resolve().parents[1] / "cases" / "travelling_wave_fig11.toml")
+    assert main(["run", case, "--out", str(tmp_path / "x"), "-q", "--set",
+                 f"continuation.values={values}"]) == 2
+    assert re.search(match, capsys.readouterr().err)

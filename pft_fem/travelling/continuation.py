@@ -213,7 +213,7 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
                 continue
             x = twp.pack(wn.rho, wn.h, wn.speed, wn.h_bed)
             p, t = pn, tangent(x, pn)
-            step = target - p  # the rest of the way next
+            splits, step = 0, 1.5 * step  # the halvings count per step; the step grows back
         reason = leaves(wn) if leaves else None
         if reason:
             fam.stopped = f"stopped at {name} = {p:.6g}: {reason}"

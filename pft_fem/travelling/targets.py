@@ -306,8 +306,8 @@ class WaveModel:
         try:
             wave = twp.solve(guess, maxiter=self.maxiter)
         except ConvergenceError as e:
-            slow = (e.x is not None and len(e.residuals) > 2 and e.residuals[-1] < 1e-6
-                    and e.residuals[-1] < e.residuals[-2])
+            slow = (e.x is not None and e.iterations >= self.maxiter and len(e.residuals) > 2
+                    and e.residuals[-1] < 1e-6 and e.residuals[-1] < e.residuals[-2])
             if not slow:
                 raise
             self.solves += 1

@@ -390,7 +390,7 @@ def _slope_family(out: Path, model, wave, bounds, k, marks, context, log):
 
     try:
         points, stopped = model.slope_family(wave, lo, hi, on_point=on_point)
-    except (ConvergenceError, ParameterError) as e:
+    except (ConvergenceError, ParameterError, RuntimeError) as e:  # (SuperLU: singular)
         log(f"fitted wave {k}: no family in the slope ({e})")
         return []
     rows = []

@@ -36,7 +36,7 @@ from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import TimeStepper
 from ...io import atomic_write
 from ...nonlinear import ConvergenceError
-from ...params import ParameterError, StepperOptions
+from ...params import Material, ParameterError, Scales, StepperOptions
 from ...travelling.continuation import Family, continue_family, family_at
 from ...travelling.stability import spectrum
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, transfer
@@ -88,8 +88,9 @@ SECTIONS = {
         "max": Key("float", INF, doc="stop above"),
         "stability_every": Key("int", 1, 0, 100_000,
                                doc="spectrum of every n-th point (0: none)"),
-        "values": Key("any", [], doc="the family at these parameter values only (natural "
-                      "continuation with a tangent predictor; empty: arclength)"),
+        "values": Key("any", [], doc="the family at these parameter values only, in order "
+                      "(natural continuation with a tangent predictor; ds, steps, direction, "
+                      "min and max are then not used; empty: arclength)"),
     },
 }
 
@@ -114,6 +115,15 @@ def check(case: Case):
                         f"{vals!r}")
     if vals and not cont["parameter"]:
         raise CaseError(f"{case.path}: [continuation] values need a parameter")
+    name = cont["parameter"]
+    spec = {**Material.specs(), **Scales.specs()}.get(name, (None,))[0]
+    lo, hi, lo_open, hi_open = ((spec.low, spec.high, spec.low_open, spec.high_open) if spec
+                                else (0.0, INF, True, True))  # slope, h_bed, excess_mass > 0
+    for v in vals:
+        if v < lo or v > hi or (lo_open and v == lo) or (hi_open and v == hi):
+            raise CaseError(f"{case.path}: [continuation] values: {name} = {v!r} is out of "
+                            f"range {'(' if lo_open else '['}{lo:g}, {hi:g}"
+                            f"{')' if hi_open else ']'}")
 
 
 def start_state(case: Case, prob, state0, info, resumed: Path | None, log):
