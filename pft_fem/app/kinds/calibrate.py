@@ -55,10 +55,6 @@ def _mesh_keys():
             for k, (t, lo, is_open, doc) in spec.items()}
     keys["surface_condition"] = Key("choice", d["surface_condition"], choices=("dz", "dn"),
                                     doc="the free-surface condition (the paper's: dz)")
-    n = inspect.signature(WaveModel).parameters["arclength_points"].default
-    keys["arclength_points"] = Key("int", n, 0, 10_000,
-                                   doc="arclength points past a fold of a homotopy's path "
-                                       "(0: none, no wave there)")
     return keys
 
 
@@ -100,6 +96,9 @@ SECTIONS = {
         "start_slope": Key("float", 0.633, 0, math.inf, True, True,
                            doc="the slope tan(phi) of the start wave"),
         **_MESH_KEYS,
+        "arclength_points": Key("int", inspect.signature(WaveModel).parameters[
+            "arclength_points"].default, 0, 10_000, doc="arclength points past a fold of a "
+            "homotopy's path (0: none, no wave there)"),
         "slope_family": Key("any", [], doc="[low, high] tan(phi): continue each fitted wave "
                             "in the slope at its excess mass over this range (empty: none)"),
     },
@@ -181,7 +180,7 @@ def check(case: Case):
 def _wave_model(case: Case, out: Path, resume: bool, log):
     """The wave model of ``[wave_model]`` (with the waves of a resumed fit)."""
     wm = case.section("wave_model")
-    mesh = WaveMesh(**{k: wm[k] for k in _MESH_KEYS if k != "arclength_points"})
+    mesh = WaveMesh(**{k: wm[k] for k in _MESH_KEYS})
     model = WaveModel.from_file(wm["start_file"], wm["start_slope"],
                                 case.material(), case.scales(), mesh=mesh,
                                 arclength_points=wm["arclength_points"], log=log)
