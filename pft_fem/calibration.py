@@ -46,7 +46,14 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from .nonlinear import ConvergenceError
-from .params import Material, ParameterError, Scales, angle_from_slope, slope_from_angle
+from .params import (
+    Material,
+    ParameterError,
+    Scales,
+    SoftGrainLaw,
+    angle_from_slope,
+    slope_from_angle,
+)
 from .steady.stability import delta_stop, first_integral, h_start
 from .travelling.targets import WAVE_CONDITIONS, WAVE_TARGETS
 
@@ -54,11 +61,13 @@ __all__ = ["DataError", "Dataset", "load_dataset", "read_csv_rows", "calibrate",
            "CalibrationResult", "dataset_residuals", "wave_jacobian", "EvaluationLog",
            "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS", "WAVE_PENALTY"]
 
-#: the material's parameters, then the scales of Eq. 10 (``l_over_d``, ``tau``)
-PARAMETERS = tuple(Material.specs()) + tuple(Scales.specs())
+#: the material's parameters, the scales of Eq. 10 (``l_over_d``, ``tau``), then the
+#: soft-grain fluid law's (Eq. 19: ``alpha``, ``beta``, ``xi``; free only with that law)
+PARAMETERS = tuple(Material.specs()) + tuple(Scales.specs()) + tuple(SoftGrainLaw.specs())
 _SCALES = tuple(Scales.specs())
+_LAW = tuple(SoftGrainLaw.specs())
 #: the search interval of each parameter, declared with the parameter (:mod:`pft_fem.params`)
-DEFAULT_BOUNDS = {name: spec.fit for cls in (Material, Scales)
+DEFAULT_BOUNDS = {name: spec.fit for cls in (Material, Scales, SoftGrainLaw)
                   for name, (spec, _) in cls.specs().items()}
 DATA_KINDS = {
     "stability": ({"h_stop", "h_start"}, {"sigma_h_stop", "sigma_h_start"}),
@@ -474,8 +483,9 @@ class CalibrationResult:
     weights: dict = field(default_factory=dict)
 
     def value(self, name):
-        """A fitted (or fixed) parameter of the material or the scales."""
-        return getattr(self.scales if name in _SCALES else self.material, name)
+        """A fitted (or fixed) parameter of the material, the scales or the soft-grain
+        law."""
+        return getattr(_owner(name, self.material, self.scales, self.fluid_law), name)
 
     def report(self) -> list[str]:
         lines = [f"calibration: {'converged' if self.success else 'NOT converged'} "
@@ -521,7 +531,8 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
         A :class:`Dataset` or a list of them (a ``wave`` table needs its
         :attr:`Dataset.model`).
     free
-        Names among :data:`PARAMETERS` (the material's and the scales').
+        Names among :data:`PARAMETERS` (the material's, the scales' and, with a soft-grain
+        ``fluid_law``, the law's ``alpha``, ``beta``, ``xi``).
     material, scales
         Starting values and the fixed parameters.
     bounds
@@ -534,7 +545,9 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
         variance).
     fluid_law
         The :class:`~pft_fem.params.SoftGrainLaw` of the model's velocities (None:
-        the rigid-grain law, Eq. 26).
+        the rigid-grain law, Eq. 26); its parameters are the start of those that are
+        free.  Wave tables take the rigid-grain law only (the avalanche forms have no
+        other).
     weights
         ``{index of a data set: factor}`` multiplying its residuals (e.g. to trace
         the trade-off between two groups of targets); default 1.
@@ -551,14 +564,19 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
         raise ParameterError("no data to calibrate against")
     m0, sc0 = material or Material(), scales or Scales()
     free = tuple(free)
-    lo, hi, x0 = _search_box(free, m0, bounds, sc0)
-    scale = np.maximum(np.abs(x0), 1e-3)
+    lo, hi, x0 = _search_box(free, m0, bounds, sc0, fluid_law)
+    if fluid_law is not None and any(d.kind == "wave" for d in datasets):
+        raise DataError("the wave tables are evaluated with the rigid-grain law (Eq. 26; the "
+                        "avalanche forms have no other): fit them without the soft-grain "
+                        "fluid law")
+    # (a parameter's own size; 1e-3 for one that starts at zero)
+    scale = np.where(x0 != 0.0, np.abs(x0), 1e-3)
     wts = np.array([float((weights or {}).get(i, 1.0)) for i in range(len(datasets))])
 
     def params(x):
-        return _with(m0, sc0, free, x)
+        return _with(m0, sc0, fluid_law, free, x)
 
-    obj = _Objective(datasets, wts, params, free, scale, fluid_law, evaluations, progress)
+    obj = _Objective(datasets, wts, params, free, scale, evaluations, progress)
     history = obj.history
     # (counted from the tables: no model is solved here, a resumed fit's waves stay put)
     nres = obj.nres = sum(d.n_residuals() for d in datasets)
@@ -571,11 +589,11 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
                         bounds=(lo / scale, hi / scale), loss=loss,
                         f_scale=f_scale, xtol=tol, ftol=tol, gtol=tol, max_nfev=max_nfev,
                         x_scale="jac", diff_step=1e-7)
-    return _result(res, scale, nres, free, params, datasets, fluid_law, absolute_sigma,
+    return _result(res, scale, nres, free, params, datasets, absolute_sigma,
                    (m0, sc0), history, weights)
 
 
-def _result(res, scale, nres, free, params, datasets, fluid_law, absolute_sigma, start,
+def _result(res, scale, nres, free, params, datasets, absolute_sigma, start,
             history, weights) -> CalibrationResult:
     """The :class:`CalibrationResult` of a finished :func:`least_squares`."""
     m0, sc0 = start
@@ -588,7 +606,7 @@ def _result(res, scale, nres, free, params, datasets, fluid_law, absolute_sigma,
         s2 = math.nan  # no residual degree of freedom: no estimate of the scatter
     cov, err, corr = _covariance(J, [i for i, p in enumerate(free) if p not in undetermined],
                                  s2, len(free))
-    m, sc = params(x)
+    m, sc, fluid_law = params(x)
     resid, rms = {}, {}
     for d in datasets:
         r = dataset_residuals(d, m, fluid_law, sc)
@@ -610,9 +628,9 @@ class _Objective:
     """The residual vector and Jacobian of a fit in the scaled parameters ``y``, with
     the evaluation store and the progress report."""
 
-    def __init__(self, datasets, wts, params, free, scale, fluid_law, evaluations, progress):
+    def __init__(self, datasets, wts, params, free, scale, evaluations, progress):
         self.datasets, self.wts, self.params, self.free = datasets, wts, params, free
-        self.scale, self.fluid_law = scale, fluid_law
+        self.scale = scale
         self.evaluations, self.progress = evaluations, progress
         self.history: list = []
         self.nres = 0
@@ -622,8 +640,8 @@ class _Objective:
         ident = repr((tuple(free), [float(v).hex() for v in scale], wts.tolist()))
         self.tag = hashlib.sha256(ident.encode()).hexdigest()[:12]
 
-    def residuals(self, m, sc):
-        return np.concatenate([w * dataset_residuals(d, m, self.fluid_law, sc)
+    def residuals(self, m, sc, law):
+        return np.concatenate([w * dataset_residuals(d, m, law, sc)
                                for w, d in zip(self.wts, self.datasets, strict=True)])
 
     def _wave_memory(self):
@@ -647,11 +665,11 @@ class _Objective:
         r = ev.get(f"f:{self.tag}", y) if ev is not None else None
         if r is None:
             try:
-                m, sc = self.params(y * self.scale)
+                m, sc, law = self.params(y * self.scale)
             except ValueError:
                 r = np.full(self.nres, 1e6)
             else:
-                r = self.residuals(m, sc)
+                r = self.residuals(m, sc, law)
             if ev is not None:
                 ev.put(f"f:{self.tag}", y, r)
                 if waves:  # so that a resumed fit's penalties are those of this one
@@ -669,25 +687,32 @@ class _Objective:
         ev = self.evaluations
         J = ev.get(f"j:{self.tag}", y) if ev is not None else None
         if J is None:
-            J = _jacobian(self.datasets, self.wts, self.params, self.free, y, self.scale,
-                          self.fluid_law)
+            J = _jacobian(self.datasets, self.wts, self.params, self.free, y, self.scale)
             if ev is not None:
                 ev.put(f"j:{self.tag}", y, J)
         return J
 
 
-def _with(m0: Material, sc0: Scales, free, x):
-    """The material and scales with the free parameters set to ``x``."""
+def _owner(name, m, sc, law):
+    """Which of the material, the scales and the soft-grain law holds ``name``."""
+    return sc if name in _SCALES else law if name in _LAW else m
+
+
+def _with(m0: Material, sc0: Scales, law0, free, x):
+    """The material, scales and soft-grain law (None: rigid) with the free parameters
+    set to ``x``."""
     vals = dict(zip(free, map(float, x), strict=True))
-    m = m0.replace(**{k: v for k, v in vals.items() if k not in _SCALES})
+    m = m0.replace(**{k: v for k, v in vals.items() if k not in _SCALES + _LAW})
     sc = sc0.replace(**{k: v for k, v in vals.items() if k in _SCALES})
-    return m, sc
+    law = law0 if law0 is None else law0.replace(
+        **{k: v for k, v in vals.items() if k in _LAW})
+    return m, sc, law
 
 
-def _jacobian(datasets, wts, params, free, y, scale, fluid_law):
+def _jacobian(datasets, wts, params, free, y, scale):
     """``d r / d y`` (``y``: the scaled free parameters): waves by their implicit-function
     derivatives, the other tables by forward differences (backward at a bound)."""
-    m, sc = params(y * scale)
+    m, sc, fluid_law = params(y * scale)
     blocks = []
     for w, d in zip(wts, datasets, strict=True):
         r0 = dataset_residuals(d, m, fluid_law, sc)  # (the waves at y)
@@ -701,10 +726,10 @@ def _jacobian(datasets, wts, params, free, y, scale, fluid_law):
                 yk = y.copy()
                 yk[k] += sgn * step
                 try:
-                    mk, sck = params(yk * scale)
+                    mk, sck, lawk = params(yk * scale)
                 except ValueError:
                     continue
-                Jd[:, k] = sgn * (dataset_residuals(d, mk, fluid_law, sck) - r0) / step
+                Jd[:, k] = sgn * (dataset_residuals(d, mk, lawk, sck) - r0) / step
                 break
         blocks.append(w * Jd)
     return np.vstack(blocks)
@@ -760,18 +785,23 @@ class EvaluationLog:
         return len(self.data)
 
 
-def _search_box(free, m0: Material, bounds, sc0: Scales | None = None):
+def _search_box(free, m0: Material, bounds, sc0: Scales | None = None, law0=None):
     """Bounds and start of the free parameters (validated)."""
     unknown = [p for p in free if p not in PARAMETERS]
     if unknown or not free or len(set(free)) != len(free):
         raise ParameterError(f"free parameters must be distinct names among "
                              f"{', '.join(PARAMETERS)}; got {list(free)}")
+    law_free = [p for p in free if p in _LAW]
+    if law_free and law0 is None:
+        raise ParameterError(f"{', '.join(law_free)}: parameter(s) of the soft-grain fluid law "
+                             "(Eq. 19), free only with that law (a case's [fluid_law] kind = "
+                             "'soft'; fluid_law=SoftGrainLaw(...) in Python)")
     b = dict(DEFAULT_BOUNDS)
     b.update(bounds or {})
     lo = np.array([b[p][0] for p in free], float)
     hi = np.array([b[p][1] for p in free], float)
     sc0 = sc0 or Scales()
-    x0 = np.array([getattr(sc0 if p in _SCALES else m0, p) for p in free], float)
+    x0 = np.array([getattr(_owner(p, m0, sc0, law0), p) for p in free], float)
     if np.any(x0 < lo) or np.any(x0 > hi):
         raise ParameterError("starting values lie outside the bounds: " + ", ".join(
             f"{p} = {v:g} not in [{a:g}, {c:g}]"

@@ -246,11 +246,11 @@ class SoftGrainLaw(Parameters):
     """
 
     alpha: float = param(1.05, 0.0, INF, low_open=True, high_open=True,
-                         doc="low-rate coefficient of Eq. 19")
+                         doc="low-rate coefficient of Eq. 19", fit=(0.01, 100.0))
     beta: float = param(2.25, 0.0, INF, low_open=True, high_open=True,
-                        doc="crossover coefficient of Eq. 19")
+                        doc="crossover coefficient of Eq. 19", fit=(0.01, 100.0))
     xi: float = param(1e-4, 0.0, INF, low_open=True, high_open=True,
-                      doc="inverse grain stiffness 1/k_n")
+                      doc="inverse grain stiffness 1/k_n", fit=(1e-9, 1e-1))
 
 
 SCHEME_NAMES = ("bdf2", "backward_euler")

@@ -155,12 +155,14 @@ def test_material_ranges_and_calibration_bounds_come_from_one_declaration():
     from pft_fem import Material, ParameterError, Scales
     from pft_fem.app.registry import SCHEMAS
     from pft_fem.calibration import DEFAULT_BOUNDS, PARAMETERS
+    from pft_fem.params import SoftGrainLaw
 
     spec = Material.specs()
-    assert PARAMETERS == tuple(spec) + tuple(Scales.specs())
-    for name, (s, default) in Scales.specs().items():
+    assert PARAMETERS == tuple(spec) + tuple(Scales.specs()) + tuple(SoftGrainLaw.specs())
+    for name, (s, default) in {**Scales.specs(), **SoftGrainLaw.specs()}.items():
         lo, hi = DEFAULT_BOUNDS[name]
         assert s.low <= lo < hi <= s.high
+        assert lo <= default <= hi
     for name, (s, default) in spec.items():
         key = SCHEMAS["steady"]["material"][name]
         assert (key.default, key.low, key.high, key.low_open, key.high_open) == (

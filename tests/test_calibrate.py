@@ -156,3 +156,64 @@ def test_fitted_material_toml_is_includable(tmp_path):
 
     case = load_case(tmp_path / "case.toml")
     assert case.material().A == pytest.approx(5.39, abs=0.05)
+
+
+def _soft_flow_data(law, m, angles=(33.0, 37.0), ratios=(1.5, 2.0, 3.0)):
+    """Flow-rule and velocity-ratio tables made with the soft-grain law ``law``."""
+    ratios = np.asarray(ratios, float)
+    s, fr_rows = [], []
+    for a in angles:
+        fr_rows.append(flow_rule([slope_from_angle(a)], ratios, m, keep_profiles=False,
+                                 fluid_law=law))
+        s.append(np.full(len(ratios), slope_from_angle(a)))
+    s = np.concatenate(s)
+    h = np.tile(ratios, len(angles))
+    return [Dataset("flow_rule", s, {"h_over_h_stop": h, "froude": np.concatenate(
+                [f["froude"] for f in fr_rows])}, "synthetic"),
+            Dataset("velocity_ratio", s, {"h_over_h_stop": h, "velocity_ratio": np.concatenate(
+                [f["velocity_ratio"] for f in fr_rows])}, "synthetic")]
+
+
+def test_soft_grain_law_parameter_recovered():
+    """A parameter of Eq. 19 is free with the soft-grain law: beta recovered from
+    flow-rule and velocity-ratio rows made with beta = 2 (the start, 2.25, gives Froude
+    numbers 5-10 % off these)."""
+    from pft_fem.params import SoftGrainLaw
+
+    m = SETS[0]
+    data = _soft_flow_data(SoftGrainLaw(alpha=1.3, beta=2.0), m, angles=(35.0,),
+                           ratios=(1.5, 3.0))
+    res = calibrate(data, free=("beta",), material=m, fluid_law=SoftGrainLaw(alpha=1.3),
+                    tol=1e-10)
+    assert res.values["beta"] == pytest.approx(2.0, rel=1e-6)
+    assert res.fluid_law.beta == res.value("beta") == res.values["beta"]
+    assert res.fluid_law.alpha == 1.3 and not res.undetermined
+
+
+def test_soft_grain_law_only_two_combinations_are_determined():
+    """In Eq. 19, S = sqrt(xi p) enters as alpha/S and beta I/S: the law, and so every
+    velocity, depends on alpha/sqrt(xi) and beta/sqrt(xi) only (checked on the flow
+    rule), and a fit of all three finds a direction along which nothing changes and
+    reports the parameters along it as not determined."""
+    from pft_fem.params import SoftGrainLaw
+
+    m = SETS[0]
+    law = SoftGrainLaw(alpha=1.05, beta=2.25, xi=1e-4)
+    same = SoftGrainLaw(alpha=1.05 * 2.0, beta=2.25 * 2.0, xi=4e-4)
+    a = flow_rule([0.7], [1.5, 2.5], m, keep_profiles=False, fluid_law=law)
+    b = flow_rule([0.7], [1.5, 2.5], m, keep_profiles=False, fluid_law=same)
+    assert np.allclose(a["froude"], b["froude"], rtol=1e-7)
+    data = _soft_flow_data(law, m, angles=(35.0,), ratios=(1.5, 3.0))
+    res = calibrate(data, free=("alpha", "beta", "xi"), material=m, fluid_law=law, tol=1e-8)
+    sv = res.singular_values
+    assert sv[-1] < 1e-6 * sv[0], sv
+    assert res.undetermined and set(res.undetermined) <= {"alpha", "beta", "xi"}
+    assert any("NOT DETERMINED" in line for line in res.report())
+
+
+def test_soft_grain_law_parameters_need_the_soft_law():
+    from pft_fem.params import ParameterError
+
+    data = _soft_flow_data(None, SETS[0], angles=(35.0,), ratios=(1.5, 2.0))
+    with pytest.raises(ParameterError, match="soft-grain fluid law"):
+        calibrate(data, free=("mu0", "alpha"), material=SETS[0])

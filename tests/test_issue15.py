@@ -476,6 +476,19 @@ def test_soft_law_reaches_the_calibration(tmp_path):
     a = _first_row(tmp_path / "r" / "calibration.csv", "value")
     b = _first_row(tmp_path / "s" / "calibration.csv", "value")
     assert abs(a - b) > 0.05 * a, (a, b)
+    # the fitted file carries the law it was fitted with, so that including it gives it
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    assert "fluid_law" not in tomllib.loads((tmp_path / "r" / "fitted_material.toml").read_text())
+    law = tomllib.loads((tmp_path / "s" / "fitted_material.toml").read_text())["fluid_law"]
+    assert law["kind"] == "soft" and law["beta"] == 2.25
+    # its parameters are free only with it, said before anything runs
+    (tmp_path / "d.toml").write_text(CAL.format(free='["mu0", "beta"]', file="fr.csv",
+                                                kind="flow_rule"))
+    assert main(["calibrate", str(tmp_path / "d.toml"), "--out", str(tmp_path / "t"), "-q"]) == 2
 
 
 # -- sweeps ----------------------------------------------------------------------------------

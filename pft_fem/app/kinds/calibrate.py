@@ -29,7 +29,7 @@ from ...calibration import (
 )
 from ...io import atomic_write
 from ...nonlinear import ConvergenceError
-from ...params import ParameterError
+from ...params import ParameterError, SoftGrainLaw
 from ...travelling.targets import WaveMesh, WaveModel
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, suggest
@@ -120,6 +120,11 @@ def check(case: Case):
         if p not in PARAMETERS:
             raise CaseError(f"{case.path}: [calibrate] free: unknown parameter {p!r}"
                             f"{suggest(p, PARAMETERS)}; valid: {', '.join(PARAMETERS)}")
+    law_free = [p for p in free if p in SoftGrainLaw.specs()]
+    if law_free and case.fluid_law() is None:
+        raise CaseError(f"{case.path}: [calibrate] free: {', '.join(law_free)} belong to the "
+                        "soft-grain fluid law (Eq. 19): set [fluid_law] kind = 'soft' (its "
+                        "alpha, beta, xi are the start)")
     bounds = sec["bounds"]
     if not isinstance(bounds, dict):
         raise CaseError(f"{case.path}: [calibrate] bounds must be a table {{name = [low, high]}}")
@@ -162,6 +167,10 @@ def check(case: Case):
         if p.is_dir():
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: {p} is a folder, not a "
                             "file")
+        if d["kind"] == "wave" and case.fluid_law() is not None:
+            raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1} is a wave table, "
+                            "evaluated with the rigid-grain law (Eq. 26): remove the "
+                            "[fluid_law] section (or set kind = 'rigid')")
         if d["kind"] == "wave" and not case.section("wave_model")["start_file"]:
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1} is a wave table: give "
                             "[wave_model] start_file (a wave.npz of the starting material, "
@@ -298,8 +307,8 @@ def _misfits(res):
 def _write(case, out: Path, res, datasets, pareto):
     import tomli_w
 
-    m0, sc0 = case.material(), case.scales()
-    start = {**m0.as_dict(), **sc0.as_dict()}
+    m0, sc0, law0 = case.material(), case.scales(), case.fluid_law()
+    start = {**m0.as_dict(), **sc0.as_dict(), **(law0.as_dict() if law0 else {})}
     files = [write_csv(out / "calibration.csv", ["parameter", "value", "stderr", "determined",
                                                  "start"],
                        [[p, res.values[p], res.stderr[p], p not in res.undetermined, start[p]]
@@ -323,8 +332,10 @@ def _write(case, out: Path, res, datasets, pareto):
     with atomic_write(toml_path, "w") as fh:
         fh.write(f"# fitted by pft calibrate from {case.path}\n")
         fh.write("# include it in a case file:  include = [\"" + toml_path.name + "\"]\n")
-        fh.write(tomli_w.dumps({"material": res.material.as_dict(),
-                                "scales": res.scales.as_dict()}))
+        fitted = {"material": res.material.as_dict(), "scales": res.scales.as_dict()}
+        if res.fluid_law is not None:
+            fitted["fluid_law"] = {"kind": "soft", **res.fluid_law.as_dict()}
+        fh.write(tomli_w.dumps(fitted))
     files.append(toml_path)
     from ...plots.calibration import plot_fits, plot_pareto
 
