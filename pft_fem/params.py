@@ -290,6 +290,10 @@ class StepperOptions(Parameters):
                                        doc="Newton contraction above which the LU is refreshed")
     h_min: float = param(1e-3, 0.0, INF, low_open=True, high_open=True,
                          doc="thinnest column before the run stops (collapsing mesh)")
+    max_undershoot: float = param(0.4, 0.0, INF, high_open=True,
+                                  doc="open domain: largest fall of h below the bed ahead of "
+                                      "the front before the run stops, the front not "
+                                      "resolved (grains; 0: off)")
 
     def _check_consistency(self):
         if self.dt_min > self.dt:

@@ -169,3 +169,37 @@ def test_periodic_run_flags_measurements_after_the_lap():
     k = lapped.index(True)
     assert all(lapped[k:])  # once lapped, always lapped
     assert flags[k][1] >= 40.0 > flags[k - 1][1]
+
+
+def test_unresolved_front_stops_the_run_with_time_and_place(tmp_path, capsys):
+    """The jammed bed ahead of a front cannot thin: where h there falls more than
+    max_undershoot below the bed the run stops, naming the time, the place and the fall
+    of its last state (the mu0 = 0.5 bump at 36 deg on 1.2 h_stop, columns of 1 grain
+    at the front and 6 levels: its front dips 0.25 below the bed by t = 2.3)."""
+    from pft_fem.cli import main
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    args = ["run", str(root / "cases" / "sweeps" / "fate_point.toml"), "-q"]
+    for s in ("avalanche.slope=0.7265", "bed.thickness_over_h_stop=1.2", "material.mu0=0.5",
+              "avalanche.dx_front=1.0", "avalanche.dx_far=4.0", "avalanche.Nz=6",
+              "avalanche.L=300", "frame.target=0.7", "bump.center=150", "time.t_end=3",
+              "output.interval=1"):
+        args += ["--set", s]
+    assert main(args + ["--out", str(tmp_path / "a"), "--set", "time.max_undershoot=0.2"]) == 1
+    msg = capsys.readouterr()
+    assert "the front is not resolved" in msg.err and "refine the columns" in msg.err
+    import re
+
+    m = re.search(r"stopped at t = ([\d.]+): .*?h = ([\d.]+) at x = ([\d.]+), .*falls ([\d.]+) "
+                  r"below the bed h_bed = ([\d.]+)", msg.err)
+    t, h, x, fall, hb = map(float, m.groups())
+    last = np.load(tmp_path / "a" / "final_state.npz")
+    assert float(last["t"]) == pytest.approx(t, rel=1e-5) and t < 3.0
+    cols = np.load(tmp_path / "a" / "profiles.npz")["x"]
+    hc = last["h"]  # P1: one thickness per column
+    ip = int(np.argmax(hc))
+    j = ip + int(np.argmin(hc[ip:]))
+    assert cols[j] == pytest.approx(x, abs=0.5) and hc[j] == pytest.approx(h, abs=1e-3)
+    assert fall == pytest.approx(hb - h, abs=2e-3) and fall > 0.2
+    # off: the same run goes on to its end
+    assert main(args + ["--out", str(tmp_path / "b"), "--set", "time.max_undershoot=0"]) == 0

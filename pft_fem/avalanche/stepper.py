@@ -575,6 +575,7 @@ class TimeStepper:
             messages = []
             att, dt, limit, err, rejected = self._try_step(target, messages)
             self._accept(att)
+            self._check_front(att.h)
             self.nstep += 1
             if self.adaptive:
                 fac = 2.0 if err == 0.0 else min(2.0, max(0.2, 0.9 * err ** (-1.0 / (att.order
@@ -588,6 +589,26 @@ class TimeStepper:
                 self.dt_cap *= 1.1  # the cap after a Newton failure relaxes step by step
             yield StepInfo(self.nstep, att.ctx.t, dt, att.order, att.iterations, att.jacobians,
                            err, rejected, self.dt, messages)
+
+    def _check_front(self, h):
+        """On an open domain, stop where ``h`` ahead of the highest column falls more
+        than ``max_undershoot`` below the bed entering at the inflow: the jammed bed
+        ahead of a front cannot thin, so that is the discrete front oscillating (on the
+        fate map's mu0 = 0.5 points the runs that went on from such a state piled up a
+        jammed heap; resolved fronts fall 0.3 at most)."""
+        hb, lim = self.problem.inflow_thickness, self.options.max_undershoot
+        if hb is None or lim <= 0.0 or self.problem.prescribed.thickness is not None:
+            return
+        ip = int(np.argmax(h))
+        j = ip + int(np.argmin(h[ip:]))
+        if hb - float(h[j]) > lim:
+            x = self.problem.ref.x_col
+            raise SolverStop(
+                f"run stopped at t = {self.t:.6g}: the front is not resolved: h = "
+                f"{float(h[j]):.4g} at x = {float(x[j]):.4g}, ahead of the highest column "
+                f"(x = {float(x[ip]):.4g}), falls {hb - float(h[j]):.3g} below the bed "
+                f"h_bed = {hb:.4g} (max_undershoot = {lim:g}): refine the columns at the "
+                "front (dx_front) or its levels (Nz)", self.t, (float(x[j]), 0.0))
 
     def _accept(self, att: _Attempt):
         """The attempt becomes the newest state: history, frame, mass budget."""
