@@ -75,7 +75,8 @@ EXTRA_SHORTEN: dict = {
     "fate_map.toml": [
         'sweep.axes={"avalanche.slope" = [0.633], "bed.thickness_over_h_stop" = [1.0, 1.2],'
         ' "material.mu0" = [2.0], "avalanche.L" = [60.0], "avalanche.dx_far" = [2.0],'
-        ' "avalanche.dx_front" = [0.5], "avalanche.front_behind" = [20.0], "bump.center" = [40.0], "bump.width" = [6.0],'
+        ' "avalanche.dx_front" = [0.5], "avalanche.front_behind" = [20.0],'
+        ' "bump.center" = [40.0], "bump.width" = [6.0],'
         ' "bump.height" = [3.0], "time.t_end" = [20.0], "wave.window" = [10.0],'
         ' "output.interval" = [1.0]}',
         "sweep.workers=1"],

@@ -36,7 +36,7 @@ from ..avalanche.mesh import front_graded_vertices, structured_mesh
 from ..avalanche.problem import AvalancheProblem
 from ..nonlinear import BORDERED, ConvergenceError, splu
 from ..params import Material, ParameterError, Scales
-from .wave import TravellingWaveProblem, transfer
+from .wave import TravellingWaveProblem, transfer, vanishes
 
 __all__ = ["WAVE_TARGETS", "WAVE_CONDITIONS", "WaveMesh", "WaveModel", "place_on"]
 
@@ -400,9 +400,7 @@ class WaveModel:
                 if reason is None and m["width"] > 0.75 * room:
                     reason = (f"fills the domain (width {m['width']:.4g} of the {room:.4g} "
                               "grains behind the front): make the wave mesh longer")
-                if reason is None and m["h_max"] <= w.h_bed + 0.2:
-                    reason = "vanishes (h_max within 0.2 of the bed)"
-                return reason
+                return reason or vanishes(m["h_max"], w.h_bed)
 
             def keep(pt, last=last):
                 last["slope"] = pt.parameter

@@ -46,11 +46,22 @@ from ..nonlinear import BORDERED, ConvergenceError, NewtonResult, newton_direct,
 from ..params import ParameterError
 from ..steady.stability import first_integral
 
-__all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS", "transfer"]
+__all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS", "transfer", "vanishes"]
 
 #: what a travelling-wave problem can be continued in
 PARAMETERS = ("h_bed", "excess_mass", "slope", "rho_star", "A", "delta0", "u", "mu0",
               "l_over_d", "tau")
+
+
+#: a wave whose highest column is within this of the bed has vanished (a family ends)
+VANISH_MARGIN = 0.2
+
+
+def vanishes(h_max: float, h_bed: float) -> str | None:
+    """Why a family ends at a wave of height ``h_max`` on ``h_bed`` (None: it does not)."""
+    if h_max <= h_bed + VANISH_MARGIN:
+        return f"vanishes (h_max within {VANISH_MARGIN:g} of the bed)"
+    return None
 
 
 @dataclass

@@ -39,7 +39,7 @@ from ...nonlinear import ConvergenceError
 from ...params import Material, ParameterError, Scales, StepperOptions
 from ...travelling.continuation import Family, continue_family, family_at
 from ...travelling.stability import spectrum
-from ...travelling.wave import PARAMETERS, TravellingWaveProblem, transfer
+from ...travelling.wave import PARAMETERS, TravellingWaveProblem, transfer, vanishes
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key
 from . import avalanche as aval
@@ -348,9 +348,8 @@ def _leaves(wave):
     m = wave.measures()
     if m["x_front"] - m["width"] <= float(wave.problem.ref.x_col[0]) + 2.0:
         return "the wave no longer fits the domain (its tail reaches the outflow)"
-    if m["h_max"] <= wave.h_bed + 0.2:
-        return "the wave vanishes (h_max within 0.2 of the bed)"
-    return None
+    why = vanishes(m["h_max"], wave.h_bed)
+    return None if why is None else f"the wave {why}"
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:
