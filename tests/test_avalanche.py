@@ -93,6 +93,7 @@ def test_mass_conserved_to_round_off():
     assert np.max(ts.state.h) < np.max(st.h)  # something happened
 
 
+@pytest.mark.slow  # 13 s; the translated starts across x = L: tests/test_newton_start.py
 def test_periodicity_wave_crossing_x_equals_L():
     """A run whose wave crosses x = L equals the same run shifted by half the
     domain (where it does not cross), up to the solver tolerance."""

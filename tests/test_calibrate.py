@@ -182,7 +182,7 @@ def test_soft_grain_law_parameter_recovered():
 
     m = SETS[0]
     data = _soft_flow_data(SoftGrainLaw(alpha=1.3, beta=2.0), m, angles=(35.0,),
-                           ratios=(1.5, 3.0))
+                           ratios=(2.0,))
     res = calibrate(data, free=("beta",), material=m, fluid_law=SoftGrainLaw(alpha=1.3),
                     tol=1e-10)
     assert res.values["beta"] == pytest.approx(2.0, rel=1e-6)

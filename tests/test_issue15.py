@@ -470,9 +470,11 @@ def test_soft_law_reaches_the_calibration(tmp_path):
     (tmp_path / "fr.csv").write_text("angle_deg,h_over_h_stop,froude\n32.5,1.5,0.1\n"
                                      "32.5,2.0,0.19\n")
     (tmp_path / "c.toml").write_text(CAL.format(free='["mu0"]', file="fr.csv", kind="flow_rule"))
-    assert main(["calibrate", str(tmp_path / "c.toml"), "--out", str(tmp_path / "r"), "-q"]) == 0
+    few = ["--set", "calibrate.max_nfev=4"]  # far enough from the start to tell them apart
+    assert main(["calibrate", str(tmp_path / "c.toml"), "--out", str(tmp_path / "r"), "-q",
+                 *few]) == 0
     assert main(["calibrate", str(tmp_path / "c.toml"), "--out", str(tmp_path / "s"), "-q",
-                 *SOFT]) == 0
+                 *few, *SOFT]) == 0
     a = _first_row(tmp_path / "r" / "calibration.csv", "value")
     b = _first_row(tmp_path / "s" / "calibration.csv", "value")
     assert abs(a - b) > 0.05 * a, (a, b)
