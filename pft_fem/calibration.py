@@ -485,7 +485,11 @@ class CalibrationResult:
     def value(self, name):
         """A fitted (or fixed) parameter of the material, the scales or the soft-grain
         law."""
-        return getattr(_owner(name, self.material, self.scales, self.fluid_law), name)
+        owner = _owner(name, self.material, self.scales, self.fluid_law)
+        if owner is None:
+            raise ParameterError(f"{name}: a parameter of the soft-grain fluid law, which this "
+                                 "calibration did not use (rigid grains)")
+        return getattr(owner, name)
 
     def report(self) -> list[str]:
         lines = [f"calibration: {'converged' if self.success else 'NOT converged'} "

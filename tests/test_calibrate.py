@@ -217,3 +217,7 @@ def test_soft_grain_law_parameters_need_the_soft_law():
     data = _soft_flow_data(None, SETS[0], angles=(35.0,), ratios=(1.5, 2.0))
     with pytest.raises(ParameterError, match="soft-grain fluid law"):
         calibrate(data, free=("mu0", "alpha"), material=SETS[0])
+    res = calibrate(data, free=("mu0",), material=SETS[0].replace(mu0=1.5))
+    assert res.value("mu0") == pytest.approx(2.0, rel=1e-6)
+    with pytest.raises(ParameterError, match="did not use"):
+        res.value("alpha")
