@@ -251,12 +251,15 @@ def _fate_map_figure(out):
         sel = ts["t"] >= ts["t"][-1] - t["wave.window"][i]
         m = ts["excess_mass"][sel]
         fate = t["fate"][i]
+        steps = np.abs(np.diff(m))
+        jumped = steps.max() > 0.05 * np.mean(m) and steps.max() > 4 * np.median(steps)
+        assert (fate == "undecided") == (fate != "whole layer flows" and jumped), fate
         if fate in ("decays", "steady", "grows"):
             rate = np.polyfit(ts["t"][sel], m, 1)[0] / np.mean(m) * t["wave.window"][i]
             tol = 0.02  # [wave] tolerance of the base case (solitary_32deg_open.toml)
             want = "decays" if rate < -tol else "grows" if rate > tol else "steady"
             assert fate == want, (i, rate)
-        else:
+        elif fate != "undecided":
             assert fate == "whole layer flows", fate  # nothing arrests at these settings
 
 

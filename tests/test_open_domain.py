@@ -203,3 +203,19 @@ def test_unresolved_front_stops_the_run_with_time_and_place(tmp_path, capsys):
     assert fall == pytest.approx(hb - h, abs=2e-3) and fall > 0.2
     # off: the same run goes on to its end
     assert main(args + ["--out", str(tmp_path / "b"), "--set", "time.max_undershoot=0"]) == 0
+
+
+def test_fate_is_undecided_where_the_excess_mass_jumps():
+    """The fate map's point at 32.8 deg on 0.9 h_stop (mu0 = 2): the end of the moving
+    layer moved back 80 grains between two outputs (t = 270 -> 280) and the excess mass
+    jumped 147 -> 194; its trend over t = 200-400 ("grows") says nothing about the wave.
+    Smooth growth or decay at the fastest rates of the map, and noise, are no jump."""
+    from pft_fem.avalanche.diagnostics import excess_mass_jumps
+
+    series = [177.0, 171.5, 167.5, 163.6, 159.8, 155.0, 151.4, 146.9, 194.4, 194.3, 194.3,
+              194.3, 194.3, 194.4, 194.6, 193.0, 193.3, 193.5, 193.9, 192.5, 192.9]
+    assert excess_mass_jumps(series)
+    t = np.arange(0.0, 201.0, 10.0)
+    for rate in (4e-3, -4e-3, 1e-4, 0.0):
+        assert not excess_mass_jumps(200.0 * np.exp(rate * t))
+    assert not excess_mass_jumps(200.0 + 0.5 * np.sin(t))

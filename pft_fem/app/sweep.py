@@ -510,7 +510,8 @@ def _wrap(text, width):
 
 # colours of the categories of a map (the fates of an avalanche), the rest in turn
 MAP_COLOURS = {"arrested": "#4d4d4d", "decays": "#6baed6", "steady": "#31a354",
-               "grows": "#fd8d3c", "whole layer flows": "#de2d26", "failed": "#ffffff"}
+               "grows": "#fd8d3c", "whole layer flows": "#de2d26", "undecided": "#bcbddc",
+               "failed": "#ffffff"}
 
 
 def _category(r, of):

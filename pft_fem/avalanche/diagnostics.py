@@ -37,7 +37,7 @@ import numpy as np
 from ..params import Parameters, param
 
 __all__ = ["WaveSnapshot", "WaveTracker", "WaveOptions", "column_profiles_of",
-           "SNAPSHOT_FIELDS", "stationary_status", "fate", "FATES"]
+           "SNAPSHOT_FIELDS", "stationary_status", "fate", "FATES", "excess_mass_jumps"]
 
 INF = math.inf
 
@@ -382,10 +382,20 @@ class WaveTracker:
         self.mass0 = d["mass0"]
 
 
-FATES = ("arrested", "decays", "steady", "grows", "whole layer flows")
+FATES = ("arrested", "decays", "steady", "grows", "whole layer flows", "undecided")
 # a layer whose surface moves slower than this (sqrt(g d)) is arrested; the slowest
 # uniform flows computed (1.001 h_stop, mu0 = 2) move at about 0.05
 ARREST_VELOCITY = 1e-3
+
+
+def excess_mass_jumps(m) -> bool:
+    """Whether a series of excess masses has a step larger than 5 % of its mean and
+    than 4 times its median step (see :func:`fate`)."""
+    steps = np.abs(np.diff(np.asarray(m, float)))
+    if steps.size < 2:
+        return False
+    big = float(np.max(steps))
+    return big > 0.05 * float(np.mean(m)) and big > 4.0 * float(np.median(steps))
 
 
 def fate(tracker: WaveTracker, window: float, tolerance: float | None = None,
@@ -400,7 +410,12 @@ def fate(tracker: WaveTracker, window: float, tolerance: float | None = None,
     from the relative trend of the excess mass over the window, ``rate`` (least-squares
     slope over the mean): *decays* / *grows* when ``|rate| window > tolerance``, else
     *steady*; ``tolerance`` defaults to the tracker's (``[wave] tolerance``).
-    ``decay_time`` is ``1 / |rate|`` when the wave decays."""
+    *undecided* when the excess-mass series jumps within the window (a step between
+    outputs larger than 5 % of its mean and than 4 times its median step): the
+    wave's extent changed, not its mass (the end of the moving layer, ``x_tail``,
+    moving by hundreds of grains when a long creeping tail crosses the velocity
+    fraction, as on beds thinner than h_stop), so the trend says nothing about the
+    wave.  ``decay_time`` is ``1 / |rate|`` when the wave decays."""
     if tolerance is None:
         tolerance = tracker.tolerance
     last = tracker.snapshots[-1]
@@ -420,6 +435,8 @@ def fate(tracker: WaveTracker, window: float, tolerance: float | None = None,
     m = tracker.series("excess_mass")[sel]
     if np.count_nonzero(sel) < 3 or not np.all(np.isfinite(m)) or np.mean(m) <= 0:
         return "steady", math.nan, math.nan
+    if excess_mass_jumps(m):
+        return "undecided", math.nan, math.nan
     rate = float(np.polyfit(t[sel], m, 1)[0] / np.mean(m))
     if rate * window < -tolerance:
         return "decays", rate, 1.0 / abs(rate)
