@@ -59,7 +59,7 @@ from .travelling.targets import WAVE_CONDITIONS, WAVE_TARGETS
 
 __all__ = ["DataError", "Dataset", "load_dataset", "read_csv_rows", "calibrate",
            "CalibrationResult", "dataset_residuals", "wave_jacobian", "EvaluationLog",
-           "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS", "WAVE_PENALTY"]
+           "PARAMETERS", "DATA_KINDS", "DEFAULT_BOUNDS", "WAVE_PENALTY", "check_fluid_law"]
 
 #: the material's parameters, the scales of Eq. 10 (``l_over_d``, ``tau``), then the
 #: soft-grain fluid law's (Eq. 19: ``alpha``, ``beta``, ``xi``; free only with that law)
@@ -568,11 +568,8 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
         raise ParameterError("no data to calibrate against")
     m0, sc0 = material or Material(), scales or Scales()
     free = tuple(free)
+    check_fluid_law(free, fluid_law, [d.kind for d in datasets])
     lo, hi, x0 = _search_box(free, m0, bounds, sc0, fluid_law)
-    if fluid_law is not None and any(d.kind == "wave" for d in datasets):
-        raise DataError("the wave tables are evaluated with the rigid-grain law (Eq. 26; the "
-                        "avalanche forms have no other): fit them without the soft-grain "
-                        "fluid law")
     # (a parameter's own size; 1e-3 for one that starts at zero)
     scale = np.where(x0 != 0.0, np.abs(x0), 1e-3)
     wts = np.array([float((weights or {}).get(i, 1.0)) for i in range(len(datasets))])
@@ -789,17 +786,28 @@ class EvaluationLog:
         return len(self.data)
 
 
+def check_fluid_law(free, fluid_law, kinds):
+    """A :class:`ParameterError` where the soft-grain law and a fit do not go together:
+    its parameters free without it, or it with a wave table (the waves are computed with
+    the rigid-grain law, Eq. 26: the avalanche forms have no other)."""
+    law_free = [p for p in free if p in _LAW]
+    if law_free and fluid_law is None:
+        raise ParameterError(f"{', '.join(law_free)}: parameter(s) of the soft-grain fluid law "
+                             "(Eq. 19), free only with that law (a case's [fluid_law] kind = "
+                             "'soft'; fluid_law=SoftGrainLaw(...) in Python)")
+    if fluid_law is not None and "wave" in kinds:
+        raise ParameterError("the wave tables are evaluated with the rigid-grain law (Eq. 26; "
+                             "the avalanche forms have no other): fit them without the "
+                             "soft-grain fluid law (a case: remove [fluid_law] or set kind = "
+                             "'rigid')")
+
+
 def _search_box(free, m0: Material, bounds, sc0: Scales | None = None, law0=None):
     """Bounds and start of the free parameters (validated)."""
     unknown = [p for p in free if p not in PARAMETERS]
     if unknown or not free or len(set(free)) != len(free):
         raise ParameterError(f"free parameters must be distinct names among "
                              f"{', '.join(PARAMETERS)}; got {list(free)}")
-    law_free = [p for p in free if p in _LAW]
-    if law_free and law0 is None:
-        raise ParameterError(f"{', '.join(law_free)}: parameter(s) of the soft-grain fluid law "
-                             "(Eq. 19), free only with that law (a case's [fluid_law] kind = "
-                             "'soft'; fluid_law=SoftGrainLaw(...) in Python)")
     b = dict(DEFAULT_BOUNDS)
     b.update(bounds or {})
     lo = np.array([b[p][0] for p in free], float)

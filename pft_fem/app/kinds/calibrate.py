@@ -24,12 +24,13 @@ from ...calibration import (
     DataError,
     EvaluationLog,
     calibrate,
+    check_fluid_law,
     dataset_residuals,
     load_dataset,
 )
 from ...io import atomic_write
 from ...nonlinear import ConvergenceError
-from ...params import ParameterError, SoftGrainLaw
+from ...params import ParameterError
 from ...travelling.targets import WaveMesh, WaveModel
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, suggest
@@ -120,11 +121,6 @@ def check(case: Case):
         if p not in PARAMETERS:
             raise CaseError(f"{case.path}: [calibrate] free: unknown parameter {p!r}"
                             f"{suggest(p, PARAMETERS)}; valid: {', '.join(PARAMETERS)}")
-    law_free = [p for p in free if p in SoftGrainLaw.specs()]
-    if law_free and case.fluid_law() is None:
-        raise CaseError(f"{case.path}: [calibrate] free: {', '.join(law_free)} belong to the "
-                        "soft-grain fluid law (Eq. 19): set [fluid_law] kind = 'soft' (its "
-                        "alpha, beta, xi are the start)")
     bounds = sec["bounds"]
     if not isinstance(bounds, dict):
         raise CaseError(f"{case.path}: [calibrate] bounds must be a table {{name = [low, high]}}")
@@ -167,14 +163,14 @@ def check(case: Case):
         if p.is_dir():
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1}: {p} is a folder, not a "
                             "file")
-        if d["kind"] == "wave" and case.fluid_law() is not None:
-            raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1} is a wave table, "
-                            "evaluated with the rigid-grain law (Eq. 26): remove the "
-                            "[fluid_law] section (or set kind = 'rigid')")
         if d["kind"] == "wave" and not case.section("wave_model")["start_file"]:
             raise CaseError(f"{case.path}: [[calibrate.data]] #{i + 1} is a wave table: give "
                             "[wave_model] start_file (a wave.npz of the starting material, "
                             "from a travelling_wave run)")
+    try:  # (before anything runs)
+        check_fluid_law(free, case.fluid_law(), [d["kind"] for d in data])
+    except ParameterError as e:
+        raise CaseError(f"{case.path}: {e}") from None
     if pw and not any(d["kind"] == "wave" for d in data):
         raise CaseError(f"{case.path}: [calibrate] pareto_weights weight the wave tables; "
                         "there is none")
