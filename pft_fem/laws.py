@@ -42,6 +42,7 @@ __all__ = [
     "mu_local",
     "soft_grain_friction",
     "soft_grain_inertial_number",
+    "soft_grain_branch_margin",
 ]
 
 
@@ -190,6 +191,51 @@ def _bisect(func, lo, hi, tol, maxiter=200):
     return 0.5 * (lo + hi)
 
 
+def _soft_grain_extrema(S, mu0: float, law: SoftGrainLaw, tol: float = 1e-14,
+                        maximum: bool = True):
+    r"""Where Eq. (19) is not monotone in :math:`I` (``bumpy``): the inertial numbers
+    ``Ia`` < ``Ib`` of its local maximum and minimum and the friction ``mu_min`` at the
+    minimum (arrays like ``S``; ``Ia = Ib = mu_min = nan`` where it is monotone, and
+    ``Ia`` not computed without ``maximum``)."""
+    S = np.asarray(S, dtype=float)
+    a_s = law.alpha / S
+    k = mu0 / np.where(a_s > mu0, a_s - mu0, np.inf)
+    bumpy = k < np.exp(-2.0)
+    Ia = np.full(S.shape, np.nan)
+    Ib = np.full(S.shape, np.nan)
+    mu_min = np.full(S.shape, np.nan)
+    if np.any(bumpy):
+        kk = k[bumpy]
+
+        def crit(x):
+            return (1.0 - x) * np.exp(-x) + kk
+
+        one = np.ones_like(kk)
+        xb = _bisect(crit, 2.0 * one, 2.0 + 60.0 * one, tol)  # local minimum
+        Sb = S[bumpy]
+        Ib[bumpy] = xb * Sb / law.beta
+        if maximum:
+            Ia[bumpy] = _bisect(crit, one, 2.0 * one, tol) * Sb / law.beta
+        mu_min[bumpy] = Ib[bumpy] * (mu0 + (a_s[bumpy] - mu0) * np.exp(-xb))
+    return bumpy, Ia, Ib, mu_min
+
+
+def soft_grain_branch_margin(mu_f, pressure, mu0: float, law: SoftGrainLaw):
+    r"""``mu_f`` minus the friction at the local minimum of Eq. (19), where the law is
+    not monotone in :math:`I` (``nan`` where it is).  The inertial number returned by
+    :func:`soft_grain_inertial_number` jumps from the lower to the upper branch where
+    this margin changes sign: quadratures of the shear rate split there."""
+    mu_f, p = np.broadcast_arrays(np.asarray(mu_f, dtype=float),
+                                  np.asarray(pressure, dtype=float))
+    out = np.full(mu_f.shape, np.nan)
+    pos = p > 0
+    if np.any(pos):
+        bumpy, _, _, mu_min = _soft_grain_extrema(np.sqrt(law.xi * p[pos]), mu0, law,
+                                                  maximum=False)
+        out[pos] = np.where(bumpy, mu_f[pos] - mu_min, np.nan)
+    return out
+
+
 def soft_grain_inertial_number(mu_f, pressure, mu0: float, law: SoftGrainLaw,
                                tol: float = 1e-14):
     r"""Invert Eq. (19) for the inertial number :math:`I` given :math:`\mu_f`.
@@ -222,19 +268,9 @@ def soft_grain_inertial_number(mu_f, pressure, mu0: float, law: SoftGrainLaw,
     def g(inertial):
         return inertial * (mu0 + (a_s - mu0) * np.exp(-law.beta * inertial / S)) - mf
 
-    k = mu0 / np.where(a_s > mu0, a_s - mu0, np.inf)
-    bumpy = k < np.exp(-2.0)
+    bumpy, Ia, Ib, mu_min = _soft_grain_extrema(S, mu0, law, tol)
     if np.any(bumpy):
-        kk = np.where(bumpy, k, 0.1)
-
-        def crit(x):
-            return (1.0 - x) * np.exp(-x) + kk
-
-        one = np.ones_like(kk)
-        xa = _bisect(crit, one, 2.0 * one, tol)  # local maximum of mu_f(I)
-        xb = _bisect(crit, 2.0 * one, 2.0 + 60.0 * one, tol)  # local minimum
-        Ia, Ib = xa * S / law.beta, xb * S / law.beta
-        above_min = g(Ib) <= 0.0  # a root beyond the local minimum exists
+        above_min = mf >= mu_min  # a root beyond the local minimum exists
         lo = np.where(bumpy & above_min, np.maximum(lo, Ib), lo)
         hi = np.where(bumpy & ~above_min, np.minimum(hi, Ia), hi)
     out[pos] = _bisect(g, lo, hi, tol)

@@ -274,3 +274,69 @@ def test_soft_grain_law_velocity():
 
     Vs = quad(rate, 0, h, limit=400, epsabs=1e-12)[0]
     assert soft.surface_velocity == pytest.approx(Vs, rel=1e-5)
+
+
+def _adaptive_gauss(f, a, b, tol, start=97):
+    """Integral of a vectorised ``f`` over [a, b]: ``start`` equal intervals, each
+    bisected until its 10-point Gauss-Legendre value agrees with the sum of those of
+    its halves to ``tol`` times its share of [a, b] (or is 1e-12 of [a, b] wide: an
+    integrable singularity that close costs less than ``tol``).  It knows nothing of where ``f``
+    jumps or has a root singularity (comparing a rule with its halves, not two rules on
+    the same interval, so that a jump close to an end is not missed by both)."""
+    x, w = np.polynomial.legendre.leggauss(10)
+
+    def gauss(lo, hi):
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        return np.sum(f(mid[:, None] + half[:, None] * x) * w, axis=1) * half
+
+    edges = np.linspace(a, b, start + 1)
+    lo, hi, total = edges[:-1], edges[1:], 0.0
+    whole = gauss(lo, hi)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        left, right = gauss(lo, mid), gauss(mid, hi)
+        done = ((np.abs(left + right - whole) <= tol * (hi - lo) / (b - a))
+                | (hi - lo <= 1e-12 * (b - a)))  # a jump or root that narrow: below tol
+        total += np.sum((left + right)[done])
+        lo, hi = np.concatenate([lo[~done], mid[~done]]), np.concatenate([mid[~done], hi[~done]])
+        whole = np.concatenate([left[~done], right[~done]])
+        if lo.size == 0:
+            return total
+    raise RuntimeError("adaptive quadrature did not converge")
+
+
+def test_soft_grain_law_branch_switch_is_integrated_exactly():
+    """Where Eq. (19) is not monotone in I the shear rate jumps between its branches at
+    one depth of the column; the column integrals split there, so the velocities match
+    an adaptive quadrature of the jumping rate and move smoothly with the parameters
+    (a fixed Gauss rule across the jump made Fr jump by 9e-4 under A x (1 + 1e-6); on
+    the upper side of the jump the rate has the square root of a fold, I - I_b ~
+    sqrt(mu_f - mu_min), and at the surface that of the pressure).
+    The material is the soft-law steady fit of docs/reproduction.md."""
+    m = Material(A=5.473435322378423, delta0=0.5996203401445405, u=0.587737952249466,
+                 mu0=1.1633609622768086)
+    law = SoftGrainLaw(beta=0.5641209532872589)
+    s = 0.63217376
+    h = 1.5 * h_stop(s, m)
+    prof = steady_profile(h, s, m, fluid_law=law)
+    cphi = math.cos(math.atan(s))
+    z = np.linspace(0.0, h, 2001)[:-1]
+    margin = laws.soft_grain_branch_margin(
+        laws.stress_partition(prof.rho_at(z), m.u) * s, cphi * (h - z), m.mu0, law)
+    sign = np.sign(margin[np.isfinite(margin)])
+    assert np.any(sign > 0) and np.any(sign < 0)  # the column does cross the switch
+
+    def rate(zz):
+        mu_f = laws.stress_partition(prof.rho_at(zz.ravel()), m.u) * s
+        p = cphi * (h - zz.ravel())
+        return (laws.soft_grain_inertial_number(mu_f, p, m.mu0, law)
+                * np.sqrt(p)).reshape(zz.shape)
+
+    Vs = _adaptive_gauss(rate, 0.0, h, 1e-11)
+    J = _adaptive_gauss(lambda zz: rate(zz) * (h - zz), 0.0, h, 1e-11)
+    assert prof.surface_velocity == pytest.approx(Vs, rel=1e-9)
+    assert prof.mean_velocity == pytest.approx(J / h, rel=1e-9)
+    fr = [steady_profile(h, s, m.replace(A=m.A * (1 + e)), fluid_law=law).froude
+          for e in (-1e-6, 0.0, 1e-6)]
+    assert abs(fr[2] - fr[0]) <= 1e-5 * fr[1]  # was a jump of 9e-4 where A crossed it
+    assert fr[2] - fr[1] == pytest.approx(fr[1] - fr[0], rel=1e-2)  # smooth: linear

@@ -33,10 +33,11 @@ import math
 from functools import lru_cache
 
 import numpy as np
+from scipy.optimize import brentq
 from scipy.special import roots_jacobi
 
 from ..fem.line import LineSpace
-from ..laws import soft_grain_inertial_number, stress_partition
+from ..laws import soft_grain_branch_margin, soft_grain_inertial_number, stress_partition
 from ..params import Material, SoftGrainLaw
 
 __all__ = ["RigidGrainLaw", "SoftGrainRate", "make_fluid_law", "ColumnIntegrals"]
@@ -70,6 +71,11 @@ class SoftGrainRate:
         inertial = soft_grain_inertial_number(mu_f, p, self.mu0, self.law)
         return inertial * np.sqrt(p)
 
+    def branch_margin(self, mu_f, p):
+        """Where this changes sign the shear rate jumps between the branches of Eq. (19)
+        (see :func:`pft_fem.laws.soft_grain_branch_margin`)."""
+        return soft_grain_branch_margin(mu_f, np.maximum(p, 0.0), self.mu0, self.law)
+
 
 def make_fluid_law(material: Material, soft: SoftGrainLaw | None = None):
     """The rigid-grain law (Eq. 26), or the soft-grain law (Eq. 19) if given."""
@@ -85,6 +91,17 @@ def _jacobi(n: int, alpha: float, beta: float):
 @lru_cache(maxsize=8)
 def _legendre(n: int):
     return np.polynomial.legendre.leggauss(n)
+
+
+def _sqrt_end_rule(n: int, end: float, other: float):
+    """Points and weights on the interval between ``end`` and ``other`` for an integrand
+    that behaves like a + b sqrt(|s - end|) at ``end``: Gauss-Legendre in
+    t = sqrt(|s - end|), where it is smooth."""
+    x, w = _legendre(n)
+    T = math.sqrt(abs(other - end))
+    t = T * (1.0 + x) / 2.0
+    sign = 1.0 if other > end else -1.0
+    return end + sign * t * t, T / 2.0 * w * 2.0 * t
 
 
 class ColumnIntegrals:
@@ -124,9 +141,12 @@ class ColumnIntegrals:
 
     # -- quadrature rules ----------------------------------------------------
     def _top_power(self, kind):
-        """Power of (1 - s) absorbed into the top element's Gauss-Jacobi weight."""
-        k = 0.0 if kind == "velocity" else 1.0
-        return k + (0.5 if self.law.sqrt_pressure else 0.0)
+        """Power of (1 - s) absorbed into the top element's Gauss-Jacobi weight (none
+        for a law without the pressure root: its top element is integrated in
+        t = sqrt(1 - s), see :meth:`_element_rules`)."""
+        if not self.law.sqrt_pressure:
+            return 0.0
+        return (0.0 if kind == "velocity" else 1.0) + 0.5
 
     def _element_rules(self, top_power):
         """Points and weights (ne, n) for each element.  The weights include
@@ -140,10 +160,15 @@ class ColumnIntegrals:
         xj, wj = _jacobi(n, 0.0, u)
         pts[0] = b[0] * (1.0 + xj) / 2.0
         wts[0] = (b[0] / 2.0) ** (u + 1.0) * wj
-        xj, wj = _jacobi(n, top_power, 0.0)
         A = a[-1]
-        pts[-1] = A + (1.0 - A) * (1.0 + xj) / 2.0
-        wts[-1] = ((1.0 - A) / 2.0) ** (top_power + 1.0) * wj
+        if self.law.sqrt_pressure:
+            xj, wj = _jacobi(n, top_power, 0.0)
+            pts[-1] = A + (1.0 - A) * (1.0 + xj) / 2.0
+            wts[-1] = ((1.0 - A) / 2.0) ** (top_power + 1.0) * wj
+        else:
+            # the soft law's rate is I sqrt(p) with I -> mu_f / mu0 on the upper branch
+            # as p -> 0: a sqrt(1 - s) part plus a smooth part, both smooth in t
+            pts[-1], wts[-1] = _sqrt_end_rule(n, 1.0, A)
         return pts, wts
 
     def _rate_over_weight(self, r, pts, h, cos_phi, delta, k, bottom, top_power):
@@ -187,7 +212,86 @@ class ColumnIntegrals:
         f = self._rate_over_weight(r, pts, h, cos_phi, delta, k, False, None)
         f[0] = self._rate_over_weight(r[0], pts[0], h, cos_phi, delta, k, True, None)
         f[-1] = self._rate_over_weight(r[-1], pts[-1], h, cos_phi, delta, k, False, tp)
-        return np.sum(f * wts, axis=1)
+        out = np.sum(f * wts, axis=1)
+        if hasattr(self.law, "branch_margin"):
+            self._split_at_branch_switches(out, rho, kind, h, cos_phi, delta)
+        return out
+
+    def _split_at_branch_switches(self, out, rho, kind, h, cos_phi, delta):
+        """Redo, in place, the integrals of the elements in which the shear rate jumps
+        between two branches of a non-monotone law (Eq. 19 with alpha/S > mu0 (1 + e^2)),
+        as sums over the pieces between the jumps.
+
+        A fixed Gauss rule across the jump errs by O(jump x element / n) and that error
+        changes discontinuously as the jump's depth moves through a Gauss point (the
+        Froude number then jumps by ~1e-3 under a 1e-6 change of a parameter, which a
+        finite-difference Jacobian turns into a spurious correlation).  The jumps are
+        located (Brent's method, to 1e-13 in s) where the branch margin changes sign between
+        the element's vertices and Gauss points; each piece takes an ``n``-point rule
+        (:meth:`_piece`)."""
+        if self.law.sqrt_pressure:  # the pressure-root law is monotone: nothing jumps
+            return
+        k = 0 if kind == "velocity" else 1
+        pts = self._rules[kind][0]
+        v = self.line.vertices
+        ne = self.line.n_elements
+        samples = np.concatenate([v[:-1, None], pts, v[1:, None]], axis=1)
+        margin = self._branch_margin(rho, samples, h, cos_phi, delta)
+        sgn = np.sign(margin)
+        change = (sgn[:, 1:] * sgn[:, :-1]) < 0  # nan compares false: monotone points
+        elements = np.flatnonzero(np.any(change, axis=1))
+        for e in elements:
+            cuts = []
+            for j in np.flatnonzero(change[e]):
+                def margin_at(x):
+                    return self._branch_margin(rho, np.array([x]), h, cos_phi, delta)[0]
+
+                cuts.append(brentq(margin_at, samples[e, j], samples[e, j + 1],
+                                   xtol=1e-13, rtol=4 * np.finfo(float).eps))
+            edges = [v[e]] + cuts + [v[e + 1]]
+            total = 0.0
+            for i, (c, d) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+                upper = self._branch_margin(rho, np.array([0.5 * (c + d)]), h, cos_phi,
+                                            delta)[0] > 0
+                total += self._piece(rho, c, d, k, h, cos_phi, delta,
+                                     fold_lo=upper and i > 0,
+                                     fold_hi=upper and i < len(cuts),
+                                     surface=e == ne - 1 and i == len(cuts))
+            out[e] = total
+
+    def _piece(self, rho, c, d, k, h, cos_phi, delta, fold_lo, fold_hi, surface):
+        """Integral of rate (1 - s)**k over [c, d] inside one element, the rate smooth
+        there but for a square root at an end that is a fold of Eq. (19) (the upper
+        branch's root I(mu_f) ~ I_b + sqrt(mu_f - mu_min) where it meets the local
+        minimum; ``fold_lo``/``fold_hi``), or at the surface (``surface``): such an end
+        is integrated in t = sqrt(|s - end|).  A piece starting at the bed takes the
+        Gauss-Jacobi rule with the weight s**u."""
+        if (fold_lo or c == 0.0) and (fold_hi or surface):
+            mid = 0.5 * (c + d)
+            return (self._piece(rho, c, mid, k, h, cos_phi, delta, fold_lo, False, False)
+                    + self._piece(rho, mid, d, k, h, cos_phi, delta, False, fold_hi,
+                                  surface))
+        if c == 0.0:
+            xj, wj = _jacobi(self.n, 0.0, self.u)
+            q = d * (1.0 + xj) / 2.0
+            f = self._rate_over_weight(self.line(rho, q), q, h, cos_phi, delta, k, True,
+                                       None)
+            return float(np.sum(f * (d / 2.0) ** (self.u + 1.0) * wj))
+        if fold_lo:
+            q, w = _sqrt_end_rule(self.n, c, d)
+        elif fold_hi or surface:
+            q, w = _sqrt_end_rule(self.n, d, c)
+        else:
+            x, w = _legendre(self.n)
+            q, w = c + (d - c) * (1.0 + x) / 2.0, (d - c) / 2.0 * w
+        f = self._rate(self.line(rho, q), q, h, cos_phi, delta) * (1.0 - q) ** k
+        return float(np.sum(f * w))
+
+    def _branch_margin(self, rho, s, h, cos_phi, delta):
+        """The law's branch margin at the scaled points ``s`` (any shape)."""
+        r = self.line(rho, s.ravel())
+        mu_f = stress_partition(r, self.u) * delta
+        return self.law.branch_margin(mu_f, cos_phi * h * (1.0 - s.ravel())).reshape(s.shape)
 
     # -- public --------------------------------------------------------------
     def evaluate(self, rho, h, slope, delta=None):
