@@ -53,6 +53,10 @@ JOINT_FIT_QUICK = [
     '{file="targets/flow_rule.csv", kind="flow_rule"}, '
     '{file="targets/wave_quick.csv", kind="wave"}]']
 
+FATE_POINT_SHORT = ["avalanche.L=60", "avalanche.dx_far=2", "avalanche.dx_front=0.5",
+                    "avalanche.front_behind=20", "bump.center=40", "bump.width=6",
+                    "bump.height=3", "time.t_end=10", "output.plots=true"]
+
 EXTRA_SHORTEN: dict = {
     "travelling_wave_fig11.toml": ["travelling_wave.excess_mass=30"],
     "fig6_neutral.toml": ["stability.neutral_points=2", "stability.neutral_u=[2.7]",
@@ -81,10 +85,14 @@ EXTRA_SHORTEN: dict = {
         ' "output.interval" = [1.0]}',
         "sweep.workers=1"],
     "joint_fit.toml": JOINT_FIT_QUICK,
-    "fate_point.toml": ["avalanche.L=60", "avalanche.dx_far=2", "avalanche.dx_front=0.5",
-                        "avalanche.front_behind=20",
-                        "bump.center=40", "bump.width=6", "bump.height=3", "time.t_end=10",
-                        "output.plots=true"],
+    "fate_point.toml": FATE_POINT_SHORT,
+    "fig11_open_point.toml": FATE_POINT_SHORT,
+    "fig11_open.toml": [
+        'sweep.axes={"avalanche.slope" = [0.633, 0.7], "material.mu0" = [2.0],'
+        ' "avalanche.L" = [60.0], "avalanche.dx_far" = [2.0], "avalanche.dx_front" = [0.5],'
+        ' "avalanche.front_behind" = [20.0], "bump.center" = [40.0], "bump.width" = [6.0],'
+        ' "bump.height" = [3.0], "time.t_end" = [10.0], "wave.window" = [5.0],'
+        ' "output.interval" = [1.0]}', "sweep.workers=1"],
 }
 
 
@@ -325,6 +333,7 @@ FIGURES = {
     "fig7_slopes.toml": _sweep_mu0_figure, "material_grid.toml": _sweep_grid_figure,
     "solitary_neighbours.toml": _sweep_avalanche_figure,
     "fig11_width_vs_angle.toml": _sweep_avalanche_figure,
+    "fig11_open.toml": _sweep_avalanche_figure,
 }
 
 
