@@ -87,6 +87,9 @@ EXTRA_SHORTEN: dict = {
     "joint_fit.toml": JOINT_FIT_QUICK,
     "fate_point.toml": FATE_POINT_SHORT,
     "fig11_open_point.toml": FATE_POINT_SHORT,
+    # the wave's own domain (its mesh interpolated onto 8 levels), briefly
+    "wave_check_mu05_upper.toml": ["avalanche.L=3000", "time.t_end=2",
+                                   "output.interval=1"],
     "fig11_open.toml": [
         'sweep.axes={"avalanche.slope" = [0.633, 0.7], "material.mu0" = [2.0],'
         ' "avalanche.L" = [60.0], "avalanche.dx_far" = [2.0], "avalanche.dx_front" = [0.5],'

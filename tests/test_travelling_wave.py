@@ -258,3 +258,93 @@ def test_continuation_values_are_checked_before_the_run(values, match, tmp_path,
     assert main(["run", case, "--out", str(tmp_path / "x"), "-q", "--set",
                  f"continuation.values={values}"]) == 2
     assert re.search(match, capsys.readouterr().err)
+
+
+def test_an_avalanche_case_starts_on_a_wave_file(wave, tmp_path, capsys):
+    """[initial] rho = "wave": an avalanche case started on a travelling_wave run's wave
+    (the bed and the frame's speed its own) stays on it; wave_scale scales h - h_bed;
+    the keys are refused where they cannot apply."""
+    from pft_fem.avalanche.observers import save_npz
+    from pft_fem.cli import main
+
+    twp, w = wave
+    ref = w.problem.ref
+    save_npz(tmp_path / "wave.npz", rho=w.rho, h=w.h, speed=w.speed, h_bed=w.h_bed,
+             x_col=ref.x_col, s_lev=ref.s_lev)
+    base = f"""kind = "avalanche"
+[avalanche]
+slope = {SLOPE}
+L = 250.0
+Nx = 250
+Nz = 8
+domain = "open"
+[frame]
+mode = "fixed"
+speed = 0.5
+[time]
+t_end = 20.0
+newton_tol = 1e-10
+[output]
+interval = 5.0
+vtu_every = 0
+plots = false
+"""
+    (tmp_path / "a.toml").write_text(base + '[initial]\nrho = "wave"\nwave_file = "wave.npz"\n')
+    assert main(["run", str(tmp_path / "a.toml"), "--out", str(tmp_path / "a"), "-q"]) == 0
+    with np.load(tmp_path / "a" / "final_state.npz") as z:
+        assert float(z["t"]) == pytest.approx(20.0)
+        assert np.max(np.abs(z["h"] - w.h)) < 1e-6
+        assert np.max(np.abs(z["rho"] - w.rho)) < 1e-6
+    ts = np.genfromtxt(tmp_path / "a" / "timeseries.csv", delimiter=",", names=True)
+    assert np.allclose(ts["frame_speed"][1:], w.speed, rtol=1e-12)  # not the case's 0.5
+    assert np.allclose(ts["inflow"][1:], w.speed * w.h_bed, rtol=1e-9)  # the wave's bed
+
+    (tmp_path / "b.toml").write_text(base + '[initial]\nrho = "wave"\nwave_file = "wave.npz"\n'
+                                     'wave_scale = 1.05\n')
+    assert main(["run", str(tmp_path / "b.toml"), "--out", str(tmp_path / "b"), "-q",
+                 "--set", "time.t_end=5"]) == 0
+    with np.load(tmp_path / "b" / "profiles.npz") as z:
+        assert np.allclose(z["h"][0], w.h_bed + 1.05 * (w.h - w.h_bed), rtol=1e-12)
+
+    bad = {"no file": ('[initial]\nrho = "wave"\n', "needs wave_file"),
+           "bed": ('[initial]\nrho = "wave"\nwave_file = "wave.npz"\n[bed]\n'
+                   'thickness_over_h_stop = 1.0\n', "the bed is the wave's"),
+           "scale alone": ("[initial]\nwave_scale = 1.1\n", "only with rho = 'wave'"),
+           "final state": ('[initial]\nrho = "wave"\nwave_file = "a/final_state.npz"\n',
+                           "holds no wave speed or bed thickness")}
+    for name, (extra, message) in bad.items():
+        (tmp_path / "bad.toml").write_text(base + extra)
+        capsys.readouterr()
+        assert main(["run", str(tmp_path / "bad.toml"), "--out", str(tmp_path / name),
+                     "-q"]) == 2, name
+        assert message in capsys.readouterr().err, name
+
+
+def test_the_eigenvalue_search_marches_right_to_an_isolated_unstable_one():
+    """A pencil with known eigenvalues: a dense cluster of damped ones near zero and one
+    isolated at +0.55.  The pass nearest the shift alone misses it (it is farther than
+    the k-th nearest); the passes from scan_to back to the first disc find it, and
+    every real eigenvalue between the first disc and scan_to is among those returned."""
+    import scipy.sparse as sp_
+
+    from pft_fem.travelling.stability import leading_eigenvalues
+
+    rng = np.random.default_rng(0)
+    lam = np.concatenate([-np.linspace(1e-3, 0.05, 40), -np.linspace(0.1, 5.0, 60), [0.55]])
+    n = lam.size
+    Q = np.linalg.qr(rng.normal(size=(n, n)))[0]  # a similarity: the pencil is not diagonal
+    Mdiag = rng.uniform(0.5, 2.0, n)
+    A = sp_.csc_matrix(Q @ np.diag(lam * Mdiag) @ Q.T)
+    M = sp_.csc_matrix(Q @ np.diag(Mdiag) @ Q.T)
+    first, _, s1 = leading_eigenvalues(A, M, k=10, shift=0.01, tol=1e-12)
+    assert np.max(first.real) < 0 and len(s1) == 1
+    found, V, searched = leading_eigenvalues(A, M, k=10, shift=0.01, tol=1e-12, scan_to=1.0)
+    assert np.max(found.real) == pytest.approx(0.55, rel=1e-10)
+    (s0, r0), (s1, _) = searched[0], searched[1]
+    assert s1 == 1.0 and searched[-1][0] - searched[-1][1] <= s0 + r0  # the discs join
+    covered = lam[(lam >= s0 - r0) & (lam <= 1.0)]
+    for x in covered:
+        assert np.min(np.abs(found - x)) < 1e-8
+    i = int(np.argmax(found.real))
+    r = A @ V[:, i] - found[i] * (M @ V[:, i])
+    assert np.linalg.norm(r) < 1e-8 * np.linalg.norm(V[:, i])

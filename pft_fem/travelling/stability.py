@@ -20,7 +20,10 @@ is not.  Its eigenvector is the discrete counterpart of the shift
 steep front, two to four columns wide, :math:`|J\,\partial_\xi q| / |\partial_\xi q|`
 is 0.05–0.15 of the Jacobian's scale).  It is identified by
 :math:`|\sigma| < 10^{-7}` and excluded.  The wave is *stable* when every other
-eigenvalue found has a negative real part.
+eigenvalue found has a negative real part.  Shift-invert finds the eigenvalues nearest
+its shift only: further passes march right along the real axis up to ``scan_to``
+(:func:`leading_eigenvalues`), so that an unstable eigenvalue far from zero is not
+missed.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import scipy.sparse.linalg as spla
 from ..nonlinear import BORDERED, splu
 from .wave import TravellingWave, TravellingWaveProblem
 
-__all__ = ["Spectrum", "spectrum"]
+__all__ = ["Spectrum", "spectrum", "leading_eigenvalues"]
 
 
 @dataclass
@@ -46,6 +49,20 @@ class Spectrum:
     #: change of the excess mass along each eigenvector scaled to a largest thickness
     #: change of 1
     mass_change: np.ndarray = field(repr=False)
+    #: ``(shift, radius)`` of each shift-invert pass (:func:`leading_eigenvalues`)
+    searched: list = field(default_factory=list)
+
+    @property
+    def scanned_to(self) -> float:
+        """Every real eigenvalue between the first pass's disc and this one is among those
+        found (the right end of the discs, if they join up; else the first disc's)."""
+        if not self.searched:
+            return float("nan")
+        (s0, r0), rest = self.searched[0], self.searched[1:]
+        if not rest:
+            return s0 + r0
+        joined = rest[-1][0] - rest[-1][1] <= s0 + r0
+        return rest[0][0] + rest[0][1] if joined else s0 + r0
 
     @property
     def others(self):
@@ -69,16 +86,55 @@ class Spectrum:
         return self.eigenvalues[i], self.vectors[:, i]
 
 
+def _nearest(A, M, k, shift, tol, ncv=None):
+    """The ``k`` eigenvalues of ``sigma M q = A q`` nearest ``shift`` and their vectors
+    (shift-invert Arnoldi, ``ncv`` Lanczos vectors)."""
+    lu = splu((A - shift * M).tocsc(), BORDERED)
+    op = spla.LinearOperator(A.shape, matvec=lambda v: lu.solve(M @ v), dtype=float)
+    nu, V = spla.eigs(op, k=k, which="LM", tol=tol, ncv=ncv)
+    return shift + 1.0 / nu, V
+
+
+def leading_eigenvalues(A, M, k: int = 10, shift: float = 0.01, tol: float = 1e-10,
+                        scan_to: float = 0.0, k_scan: int = 2, max_passes: int = 8):
+    r"""Eigenvalues of :math:`\sigma M q = A q`: the ``k`` nearest ``shift``, then those
+    of further shift-invert passes that cover the real axis up to ``scan_to``.
+
+    The nearest-``shift`` pass alone sees only its disc: an unstable eigenvalue farther
+    from the shift than the ``k``-th nearest one is missed (the upper mu0 = 0.5 wave of
+    docs/reproduction.md has +0.55 outside the disc of radius 0.04 of its 10 nearest
+    ones).  Each further pass is shifted to the right end ``b`` of the stretch of the real
+    axis not yet covered, ``[a, b]`` (first ``b = scan_to``), and finds the ``k_scan``
+    eigenvalues nearest ``b`` (a shift far right of a cluster separates them well: an
+    eigenvalue between it and the cluster is found in a few Arnoldi steps); its disc,
+    of radius ``r`` the distance of the farthest of them, covers ``[b - r, b + r]``, and
+    the next pass is shifted to ``b - r`` until ``b - r <= a`` (at most ``max_passes``).
+    Returns ``(eigenvalues, vectors, searched)``, ``searched`` the ``(shift, radius)`` of
+    each pass, in order; every eigenvalue inside the discs is among those returned."""
+    lam, V = _nearest(A, M, k, shift, tol)
+    searched = [(float(shift), float(np.max(np.abs(lam - shift))))]
+    a, b = shift + searched[0][1], scan_to
+    while b > a and len(searched) <= max_passes:
+        ls, Vs = _nearest(A, M, k_scan, b, max(tol, 1e-8),
+                          ncv=min(A.shape[0] - 1, max(4 * k_scan + 1, 20)))
+        r = float(np.max(np.abs(ls - b)))
+        searched.append((float(b), r))
+        new = [i for i in range(len(ls))
+               if np.min(np.abs(lam - ls[i])) > 1e-8 * max(1.0, abs(ls[i]))]
+        if new:
+            lam, V = np.concatenate([lam, ls[new]]), np.concatenate([V, Vs[:, new]], axis=1)
+        b -= max(r, 1e-6 * (1.0 + abs(b)))
+    return lam, V, searched
+
+
 def spectrum(twp: TravellingWaveProblem, wave: TravellingWave, k: int = 10,
-             shift: float = 0.01, tol: float = 1e-10) -> Spectrum:
-    """The ``k`` eigenvalues nearest ``shift`` (see the module docstring)."""
+             shift: float = 0.01, tol: float = 1e-10, scan_to: float = 0.0) -> Spectrum:
+    """The ``k`` eigenvalues nearest ``shift`` and, up to ``scan_to``, those to their
+    right (:func:`leading_eigenvalues`; see the module docstring)."""
     J0 = twp.steady_jacobian(wave.rho, wave.h, wave.speed)
     M = (twp.steady_jacobian(wave.rho, wave.h, wave.speed, rate=1.0) - J0).tocsc()
     A = -J0
-    lu = splu((A - shift * M).tocsc(), BORDERED)
-    op = spla.LinearOperator(A.shape, matvec=lambda v: lu.solve(M @ v), dtype=float)
-    nu, V = spla.eigs(op, k=k, which="LM", tol=tol)
-    lam = shift + 1.0 / nu
+    lam, V, searched = leading_eigenvalues(A, M, k, shift, tol, scan_to)
     order = np.argsort(-lam.real)
     lam, V = lam[order], V[:, order]
     N, nc = twp.N, twp.nc
@@ -87,4 +143,4 @@ def spectrum(twp: TravellingWaveProblem, wave: TravellingWave, k: int = 10,
     mass = np.real(twp.weights @ (dh / big))
     near = np.nonzero(np.abs(lam) < 1e-7)[0]
     trans = int(near[np.argmin(np.abs(lam[near]))]) if near.size else None
-    return Spectrum(lam, V, trans, mass)
+    return Spectrum(lam, V, trans, mass, searched)

@@ -60,7 +60,7 @@ from ...avalanche.observers import (
     TimeSeriesWriter,
     VTUSeries,
 )
-from ...avalanche.problem import SURFACE_CONDITIONS, AvalancheProblem
+from ...avalanche.problem import SURFACE_CONDITIONS, AvalancheProblem, AvalancheState
 from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import SolverStop, TimeStepper
 from ...io import atomic_write
@@ -126,10 +126,17 @@ SECTIONS = {
             "thickness_over_h_stop": _k("float", None, 0, INF, True, True,
                                         "the bed thickness as a multiple of h_stop")},
     "bump": section_from(Bump),
-    "initial": {"rho": _k("choice", "profile", choices=("profile", "bump", "jammed"),
+    "initial": {"rho": _k("choice", "profile", choices=("profile", "bump", "jammed", "wave"),
                         doc="initial rho: the steady profile of each column's depth; bump: "
                             "that profile under the bump only, the bed jammed (an "
-                            "erodible bed thicker than h_stop); or jammed (rho = 1)")},
+                            "erodible bed thicker than h_stop); jammed (rho = 1); or wave: "
+                            "the travelling wave of wave_file (rho and h; the bed is the "
+                            "wave's, the frame starts at its speed; no [bed], no bump)"),
+                "wave_file": _k("path", "", doc="wave: a travelling_wave run's wave.npz "
+                                                "(another mesh of the same L is interpolated)"),
+                "wave_scale": _k("float", 1.0, 0, INF, True, True,
+                                 "wave: h - h_bed multiplied by this (a perturbation of "
+                                 "the wave's excess mass)")},
     "time": section_from(StepperOptions, t_end=_k("float", 1000.0, 0, INF, True, True,
                                                   "end time")),
     "output": {
@@ -205,6 +212,76 @@ def _check_depth(case: Case, slope):
                         f"(about {MAX_ELEMENTS * 0.06 * sc.l_over_d:.4g} at most)")
 
 
+def _check_wave_start(case: Case):
+    """``[initial] rho = "wave"``: a wave file, an open domain, no bed of its own; the
+    wave keys only with it."""
+    ini, b = case.section("initial"), case.section("bed")
+    if ini["rho"] != "wave":
+        for key, default in (("wave_file", ""), ("wave_scale", 1.0)):
+            if ini[key] != default:
+                raise CaseError(f"{case.path}: [initial] {key} is used only with "
+                                f"rho = 'wave' (rho is {ini['rho']!r})")
+        return
+    if not ini["wave_file"]:
+        raise CaseError(f"{case.path}: [initial] rho = 'wave' needs wave_file (a "
+                        "travelling_wave run's wave.npz)")
+    if case.section("avalanche")["domain"] != "open":
+        raise CaseError(f"{case.path}: [initial] rho = 'wave' needs [avalanche] domain = "
+                        "'open' (a travelling wave lives on the open co-moving domain)")
+    for key in ("thickness", "thickness_over_h_stop"):
+        if b[key] is not None:
+            raise CaseError(f"{case.path}: [bed] {key} cannot be set with [initial] rho = "
+                            "'wave': the bed is the wave's")
+
+
+def read_state_file(path, where: str, ref, log=None, default_speed=None):
+    """``(rho, h, speed, h_bed)`` of a ``wave.npz`` or ``final_state.npz`` (``speed``
+    ``default_speed`` and ``h_bed`` None where the file holds none), checked; a state on
+    another mesh is interpolated onto ``ref`` if the file names its columns and levels.
+    ``where`` names the key in the messages (a :class:`CaseError`)."""
+    import zipfile
+
+    from ...travelling.wave import transfer
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            rho, h = np.asarray(z["rho"], float), np.asarray(z["h"], float)
+            speed = float(z["speed"]) if "speed" in z.files else default_speed
+            hb = float(z["h_bed"]) if "h_bed" in z.files else None
+            grid = (z["x_col"], z["s_lev"]) if "x_col" in z.files else None
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as e:
+        raise CaseError(f"{where} {path} is unreadable ({type(e).__name__}: {e}); it must "
+                        "be a wave.npz or a final_state.npz of a run on the same mesh") from None
+    if not (np.all(np.isfinite(rho)) and np.all(np.isfinite(h))
+            and (speed is None or math.isfinite(speed))):
+        raise CaseError(f"{where} {path} holds NaN or infinite values")
+    if rho.shape != (ref.N,) or h.shape != (ref.ncol,):
+        if grid is None or rho.size != grid[0].size * grid[1].size or h.size != grid[0].size:
+            raise CaseError(f"{where} {path} holds a state of {rho.size} values and {h.size} "
+                            f"columns; this mesh has {ref.N} and {ref.ncol} (a wave.npz of "
+                            "another mesh is interpolated)")
+        try:
+            rho, h = transfer(rho, h, grid[0], grid[1], ref)
+        except (ParameterError, ValueError) as e:
+            raise CaseError(f"{where} {path}: {e}") from None
+        if log is not None:
+            log(f"start: {path} interpolated from {grid[0].size} x {grid[1].size} onto "
+                f"{ref.ncol} x {ref.nlev} nodes")
+    return rho, h, speed, hb
+
+
+def _wave_start(case: Case, prob_ref):
+    """``(rho, h, speed, h_bed)`` of ``[initial] wave_file``, its ``h - h_bed`` scaled by
+    ``wave_scale``."""
+    ini = case.section("initial")
+    where = f"{case.path}: [initial] wave_file"
+    rho, h, speed, hb = read_state_file(ini["wave_file"], where, prob_ref)
+    if speed is None or hb is None:
+        raise CaseError(f"{where} {ini['wave_file']} holds no wave speed or bed thickness: "
+                        "it must be a travelling_wave run's wave.npz")
+    return rho, hb + ini["wave_scale"] * (h - hb), speed, hb
+
+
 def check(case: Case):
     refuse_soft_law(case)
     slope = slope_of(case, "avalanche")
@@ -214,6 +291,7 @@ def check(case: Case):
     _options(case, WaveOptions, "wave")
     _options(case, FrameOptions, "frame")
     _check_depth(case, slope)
+    _check_wave_start(case)
     if case.section("initial")["rho"] in ("profile", "bump"):
         a = case.section("avalanche")
         key = "slope" if a.get("slope") is not None else "angle_deg"
@@ -261,11 +339,17 @@ def build_problem(case: Case):
     bump = _options(case, Bump, "bump")
     h_bed = (b["thickness"] if b["thickness"] is not None else
              hs * b["thickness_over_h_stop"] if b["thickness_over_h_stop"] is not None else hs)
+    info = {"slope": slope, "h_stop": hs, "h_bed": h_bed}
+    if case.section("initial")["rho"] == "wave":
+        rho, h, info["wave_speed"], h_bed = _wave_start(case, ref)
+        info["h_bed"] = h_bed
+        state = AvalancheState(0.0, rho, h)
     prob = AvalancheProblem(ref, slope, m, sc, surface_condition=a["surface_condition"],
                             inflow_thickness=None if ref.periodic else h_bed)
-    state = initial_state(prob, h_bed, bump.height, bump.width, bump.center, bump.shape,
-                          case.section("initial")["rho"])
-    return prob, state, {"slope": slope, "h_stop": hs, "h_bed": h_bed}
+    if case.section("initial")["rho"] != "wave":
+        state = initial_state(prob, h_bed, bump.height, bump.width, bump.center, bump.shape,
+                              case.section("initial")["rho"])
+    return prob, state, info
 
 
 def vtu_parameters(case: Case, prob, info) -> dict:
@@ -284,6 +368,8 @@ def _assemble_run(case: Case, out: Path, context: RunContext):
     wave = _options(case, WaveOptions, "wave")
     tracker = WaveTracker(prob, info["h_bed"], info["h_stop"], wave)
     fo = _options(case, FrameOptions, "frame")
+    if "wave_speed" in info:  # a wave start: the frame starts at the wave's speed
+        fo = fo.replace(speed=info["wave_speed"])
     frame = (FrameController(fo, prob.ref.x_col, prob.ref.L, info["h_bed"])
              if fo.mode != "lab" else None)
     stepper = TimeStepper(prob, state0, options=_options(case, StepperOptions, "time",

@@ -36,10 +36,10 @@ from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import TimeStepper
 from ...io import atomic_write
 from ...nonlinear import ConvergenceError
-from ...params import Material, ParameterError, Scales, StepperOptions
+from ...params import Material, Scales, StepperOptions
 from ...travelling.continuation import Family, continue_family, family_at
 from ...travelling.stability import spectrum
-from ...travelling.wave import PARAMETERS, TravellingWaveProblem, transfer, vanishes
+from ...travelling.wave import PARAMETERS, TravellingWaveProblem, vanishes
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key
 from . import avalanche as aval
@@ -77,6 +77,11 @@ SECTIONS = {
         "threshold": Key("float", 0.1, 0, INF, True, True, doc="front: h = h_bed + threshold"),
         "eigenvalues": Key("int", 10, 0, 100, doc="leading eigenvalues computed (0: none)"),
         "shift": Key("float", 0.01, -INF, INF, doc="shift of the eigenvalue search"),
+        "scan_to": Key("float", 1.0, 0, INF, doc="eigenvalues searched along the real axis "
+                                                 "up to this growth rate (1/time): passes "
+                                                 "marching right from the first one's disc "
+                                                 "(0: the first pass only, the eigenvalues "
+                                                 "nearest shift)"),
     },
     "continuation": {
         "parameter": Key("choice", "", choices=("",) + PARAMETERS,
@@ -158,36 +163,12 @@ def _start_file(case: Case, prob, tw, path, log):
     """``(rho, h, speed, h_bed)`` of a ``wave.npz`` (``h_bed`` None for a
     ``final_state.npz``, whose speed is ``start_speed``), checked; a state on another
     mesh is interpolated if the file names its columns and levels."""
-    import zipfile
-
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            rho, h = np.asarray(z["rho"], float), np.asarray(z["h"], float)
-            speed = float(z["speed"]) if "speed" in z.files else tw["start_speed"]
-            hb = float(z["h_bed"]) if "h_bed" in z.files else None
-            grid = (z["x_col"], z["s_lev"]) if "x_col" in z.files else None
-    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as e:
-        raise CaseError(f"{case.path}: [travelling_wave] start_file {path} is unreadable "
-                        f"({type(e).__name__}: {e}); it must be a wave.npz or a "
-                        "final_state.npz of a run on the same mesh") from None
+    rho, h, speed, hb = aval.read_state_file(
+        path, f"{case.path}: [travelling_wave] start_file", prob.ref, log,
+        default_speed=tw["start_speed"])
     if speed is None:
         raise CaseError(f"{case.path}: {path} holds no speed; give [travelling_wave] "
                         "start_speed")
-    if not (np.all(np.isfinite(rho)) and np.all(np.isfinite(h)) and math.isfinite(speed)):
-        raise CaseError(f"{case.path}: [travelling_wave] start_file {path} holds NaN or "
-                        "infinite values")
-    if rho.shape != (prob.ref.N,) or h.shape != (prob.ref.ncol,):
-        if grid is None or rho.size != grid[0].size * grid[1].size or h.size != grid[0].size:
-            raise CaseError(f"{case.path}: [travelling_wave] start_file {path} holds a state "
-                            f"of {rho.size} values and {h.size} columns; this mesh has "
-                            f"{prob.ref.N} and {prob.ref.ncol} (a wave.npz of another mesh is "
-                            "interpolated)")
-        try:
-            rho, h = transfer(rho, h, grid[0], grid[1], prob.ref)
-        except (ParameterError, ValueError) as e:
-            raise CaseError(f"{case.path}: [travelling_wave] start_file {path}: {e}") from None
-        log(f"start: {path} interpolated from {grid[0].size} x {grid[1].size} onto "
-            f"{prob.ref.ncol} x {prob.ref.nlev} nodes")
     return rho, h, float(speed), hb
 
 
@@ -242,11 +223,15 @@ def _continue_to(twh, wave, target, log):
     return out
 
 
-def _spectrum_row(twp, wave, k, shift):
+NOT_COMPUTED = {"stable": "not computed", "growth_rate": math.nan, "searched_to": math.nan}
+
+
+def _spectrum_row(twp, wave, k, shift, scan_to=0.0):
     if k == 0:
-        return {"stable": "not computed", "growth_rate": math.nan}, None
-    sp = spectrum(twp, wave, k=k, shift=shift)
-    return {"stable": bool(sp.stable), "growth_rate": sp.growth_rate}, sp
+        return dict(NOT_COMPUTED), None
+    sp = spectrum(twp, wave, k=k, shift=shift, scan_to=scan_to)
+    return {"stable": bool(sp.stable), "growth_rate": sp.growth_rate,
+            "searched_to": sp.scanned_to}, sp
 
 
 def _write_wave(out: Path, wave, sp, name="wave", parameters=None):
@@ -272,7 +257,7 @@ def _write_wave(out: Path, wave, sp, name="wave", parameters=None):
     return files
 
 
-def _family(case, twp, wave, out: Path, log, k, shift, resume=False):
+def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0):
     """The continuation of ``[continuation]``, written point by point; with ``resume``
     it goes on from the last point written."""
     cont = case.section("continuation")
@@ -288,8 +273,9 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False):
 
     def on_point(pt):
         m = pt.wave.measures(twp.threshold)
-        st, _ = (_spectrum_row(twp, pt.wave, k, shift) if every and len(rows) % every == 0
-                 else ({"stable": "not computed", "growth_rate": math.nan}, None))
+        st, _ = (_spectrum_row(twp, pt.wave, k, shift, scan_to)
+                 if every and len(rows) % every == 0
+                 else (dict(NOT_COMPUTED), None))
         row = {name: pt.parameter, **m, **st, "fold_before": pt.fold_before}
         rows.append(row)
         save_npz(out / "points" / f"{len(rows):04d}.npz", **pt.wave.arrays(),
@@ -367,7 +353,11 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     tw = case.section("travelling_wave")
     twp, wave = _on_family(case, prob, info, start, log)
     t_newton = time.perf_counter() - t0 - t_start
-    st, sp = _spectrum_row(twp, wave, tw["eigenvalues"], tw["shift"])
+    st, sp = _spectrum_row(twp, wave, tw["eigenvalues"], tw["shift"], tw["scan_to"])
+    if sp is not None:
+        log("spectrum: " + "; ".join(f"pass at {a:.4g}: radius {r:.3g}" for a, r in sp.searched)
+            + f"; every real eigenvalue up to {sp.scanned_to:.4g} found; growth rate "
+            f"{sp.growth_rate:.4g}")
     m = wave.measures(twp.threshold)
     summary = {**m, **st, "fixed": tw["fixed"], "mesh": prob.ref.describe(),
                "surface_condition": prob.surface_condition,
@@ -383,7 +373,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     rows = []
     if case.section("continuation")["parameter"]:
         rows, fam = _family(case, twp, wave, out, log, tw["eigenvalues"], tw["shift"],
-                            resume)
+                            resume, tw["scan_to"])
         files.append(out / "family.csv")
         summary["family_points"] = len(rows)
         summary["family_stopped"] = fam.stopped
