@@ -4,8 +4,10 @@
 
 Runs ``cases/solitary_32deg_open.toml`` (the paper's case on a fresh bed, the frame
 following the front) to ``--t-end`` on a sequence of front-graded meshes that halve
-the columns everywhere (``dx_front`` 2 -> 1 -> 0.5 -> 0.25 grains at the front,
-``dx_far`` = 4 ``dx_front``; 50 levels on every mesh, so the rates are those in xi),
+``dx_front`` (2 -> 1 -> 0.5 -> 0.25 grains at the front) and ``dx_far`` (= 4
+``dx_front``) with the case's growth of 1.05 per column between them, so that the
+graded zones are not halved (143, 259, 490, 952 columns; 50 levels on every mesh, so
+the rates are those in xi),
 with ``output.interval = 1`` (steps <= 1) and ``rtol = atol = 1e-3``, then prints,
 per mesh, the unknowns of rho, the wall time and
 
@@ -80,7 +82,7 @@ def orders(values):
     out = []
     for a, b, c in zip(values[:-2], values[1:-1], values[2:], strict=True):
         d1, d2 = a - b, b - c
-        if d1 * d2 <= 0 or d1 == 0:
+        if d1 * d2 <= 0 or d1 == d2:
             out.append((math.nan, math.nan))
             continue
         p = math.log2(d1 / d2)

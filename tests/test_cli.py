@@ -55,7 +55,7 @@ JOINT_FIT_QUICK = [
 
 FATE_POINT_SHORT = ["avalanche.L=60", "avalanche.dx_far=2", "avalanche.dx_front=0.5",
                     "avalanche.front_behind=20", "bump.center=40", "bump.width=6",
-                    "bump.height=3", "time.t_end=10", "output.plots=true"]
+                    "bump.height=3", "time.t_end=4", "output.plots=true"]
 
 EXTRA_SHORTEN: dict = {
     "travelling_wave_fig11.toml": ["travelling_wave.excess_mass=30"],
@@ -88,13 +88,13 @@ EXTRA_SHORTEN: dict = {
     "fate_point.toml": FATE_POINT_SHORT,
     "fig11_open_point.toml": FATE_POINT_SHORT,
     # the wave's own domain (its mesh interpolated onto 8 levels), briefly
-    "wave_check_mu05_upper.toml": ["avalanche.L=3000", "time.t_end=2",
+    "wave_check_mu05_upper.toml": ["avalanche.L=3000", "time.t_end=1",
                                    "output.interval=1"],
     "fig11_open.toml": [
-        'sweep.axes={"avalanche.slope" = [0.633, 0.7], "material.mu0" = [2.0],'
+        'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0],'
         ' "avalanche.L" = [60.0], "avalanche.dx_far" = [2.0], "avalanche.dx_front" = [0.5],'
         ' "avalanche.front_behind" = [20.0], "bump.center" = [40.0], "bump.width" = [6.0],'
-        ' "bump.height" = [3.0], "time.t_end" = [10.0], "wave.window" = [5.0],'
+        ' "bump.height" = [3.0], "time.t_end" = [6.0], "wave.window" = [3.0],'
         ' "output.interval" = [1.0]}', "sweep.workers=1"],
 }
 

@@ -340,3 +340,43 @@ def test_soft_grain_law_branch_switch_is_integrated_exactly():
           for e in (-1e-6, 0.0, 1e-6)]
     assert abs(fr[2] - fr[0]) <= 1e-5 * fr[1]  # was a jump of 9e-4 where A crossed it
     assert fr[2] - fr[1] == pytest.approx(fr[1] - fr[0], rel=1e-2)  # smooth: linear
+
+
+def test_soft_grain_law_two_branch_switches_in_the_top_element():
+    """Two jumps of the shear rate inside the top element (whose Gauss points run from
+    the surface down): its velocity and flux integrals against an adaptive quadrature
+    that does not know where the jumps are (unsorted cuts gave 7 % here)."""
+    from pft_fem.steady import ChuteProblem
+
+    m = Material(A=5.473435322378423, delta0=0.5996203401445405, u=0.587737952249466,
+                 mu0=1.1633609622768086)
+    law = SoftGrainLaw(beta=0.5641209532872589)
+    s, h, ne = 0.63217376, 13.0, 4
+    P = ChuteProblem(s, m, 2, ne, fluid_law=law)
+    top = {0.75: 0.7, 0.875: 0.9, 1.0: 0.5}  # rho: linear below, this quadratic on top
+
+    def rho(q):
+        q = np.asarray(q, float)
+        lag = sum(y * np.prod([(q - xj) / (xi - xj) for xj in top if xj != xi], axis=0)
+                  for xi, y in top.items())
+        return np.where(q > 0.75, lag, 1 - 0.3 * q / 0.75)
+
+    x = P.dof_values_from(rho)
+    cphi = 1 / math.sqrt(1 + s * s)
+    ss = np.linspace(0.75, 1.0, 20001)[:-1]
+    margin = laws.soft_grain_branch_margin(laws.stress_partition(P.line(x, ss), m.u) * s,
+                                           cphi * h * (1 - ss), m.mu0, law)
+    sign = np.sign(margin)
+    assert np.count_nonzero(sign[1:] * sign[:-1] < 0) == 2  # two jumps on top
+
+    def rate(q):
+        r = P.line(x, q.ravel())
+        p = cphi * h * (1 - q.ravel())
+        mu_f = laws.stress_partition(r, m.u) * s
+        return (laws.soft_grain_inertial_number(mu_f, p, m.mu0, law)
+                * np.sqrt(p)).reshape(q.shape)
+
+    for kind, k in (("velocity", 0), ("flux", 1)):
+        got = P.columns._element_integrals(x, kind, h, cphi, s)[-1]
+        ref = _adaptive_gauss(lambda q, k=k: rate(q) * (1 - q) ** k, 0.75, 1.0, 1e-13)
+        assert got == pytest.approx(ref, rel=1e-7), kind

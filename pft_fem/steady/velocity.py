@@ -227,15 +227,18 @@ class ColumnIntegrals:
         Froude number then jumps by ~1e-3 under a 1e-6 change of a parameter, which a
         finite-difference Jacobian turns into a spurious correlation).  The jumps are
         located (Brent's method, to 1e-13 in s) where the branch margin changes sign between
-        the element's vertices and Gauss points; each piece takes an ``n``-point rule
-        (:meth:`_piece`)."""
+        neighbours among the element's vertices and Gauss points (two roots between
+        neighbours are not seen; nor is a sign change next to a point where the law is
+        monotone, at the edge of the non-monotone depths, where the jump vanishes); each
+        piece takes an ``n``-point rule (:meth:`_piece`)."""
         if self.law.sqrt_pressure:  # the pressure-root law is monotone: nothing jumps
             return
         k = 0 if kind == "velocity" else 1
         pts = self._rules[kind][0]
         v = self.line.vertices
         ne = self.line.n_elements
-        samples = np.concatenate([v[:-1, None], pts, v[1:, None]], axis=1)
+        # (sorted: the top element's points run from the surface down)
+        samples = np.sort(np.concatenate([v[:-1, None], pts, v[1:, None]], axis=1), axis=1)
         margin = self._branch_margin(rho, samples, h, cos_phi, delta)
         sgn = np.sign(margin)
         change = (sgn[:, 1:] * sgn[:, :-1]) < 0  # nan compares false: monotone points
@@ -248,7 +251,7 @@ class ColumnIntegrals:
 
                 cuts.append(brentq(margin_at, samples[e, j], samples[e, j + 1],
                                    xtol=1e-13, rtol=4 * np.finfo(float).eps))
-            edges = [v[e]] + cuts + [v[e + 1]]
+            edges = [v[e]] + sorted(cuts) + [v[e + 1]]
             total = 0.0
             for i, (c, d) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
                 upper = self._branch_margin(rho, np.array([0.5 * (c + d)]), h, cos_phi,

@@ -21,9 +21,11 @@ steep front, two to four columns wide, :math:`|J\,\partial_\xi q| / |\partial_\x
 is 0.05–0.15 of the Jacobian's scale).  It is identified by
 :math:`|\sigma| < 10^{-7}` and excluded.  The wave is *stable* when every other
 eigenvalue found has a negative real part.  Shift-invert finds the eigenvalues nearest
-its shift only: further passes march right along the real axis up to ``scan_to``
-(:func:`leading_eigenvalues`), so that an unstable eigenvalue far from zero is not
-missed.
+its shift only: further passes, shifted to ``scan_to`` and stepping back towards the
+first one, cover the real axis up to ``scan_to`` (:func:`leading_eigenvalues`), so that
+an unstable eigenvalue on or near the real axis far from zero is not missed (a complex
+pair with a large imaginary part may lie outside every disc: ``stable`` is decided on
+the eigenvalues found).
 """
 
 from __future__ import annotations

@@ -131,7 +131,8 @@ SECTIONS = {
                             "that profile under the bump only, the bed jammed (an "
                             "erodible bed thicker than h_stop); jammed (rho = 1); or wave: "
                             "the travelling wave of wave_file (rho and h; the bed is the "
-                            "wave's, the frame starts at its speed; no [bed], no bump)"),
+                            "wave's; a fixed or front frame starts at its speed, a lab frame "
+                            "stays at rest; no [bed]; [bump] is not used)"),
                 "wave_file": _k("path", "", doc="wave: a travelling_wave run's wave.npz "
                                                 "(another mesh of the same L is interpolated)"),
                 "wave_scale": _k("float", 1.0, 0, INF, True, True,

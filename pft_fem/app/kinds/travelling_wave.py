@@ -79,7 +79,8 @@ SECTIONS = {
         "shift": Key("float", 0.01, -INF, INF, doc="shift of the eigenvalue search"),
         "scan_to": Key("float", 1.0, 0, INF, doc="eigenvalues searched along the real axis "
                                                  "up to this growth rate (1/time): passes "
-                                                 "marching right from the first one's disc "
+                                                 "shifted to it and stepping back to the "
+                                                 "first one's disc "
                                                  "(0: the first pass only, the eigenvalues "
                                                  "nearest shift)"),
     },
@@ -107,6 +108,10 @@ def check(case: Case):
     tw, cont = case.section("travelling_wave"), case.section("continuation")
     if tw["start"] == "file" and not tw["start_file"]:
         raise CaseError(f"{case.path}: [travelling_wave] start = 'file' needs start_file")
+    if case.section("initial")["rho"] == "wave":
+        raise CaseError(f"{case.path}: [initial] rho = 'wave' is for avalanche runs; a "
+                        "travelling wave starts from a wave with [travelling_wave] start = "
+                        "'file' and start_file")
     fixed = tw["fixed"]
     if (fixed, cont["parameter"]) in (("excess_mass", "h_bed"), ("h_bed", "excess_mass")):
         raise CaseError(f"{case.path}: [continuation] parameter = {cont['parameter']!r} is an "
