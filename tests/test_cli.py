@@ -26,7 +26,8 @@ SHORTEN = {
                         "avalanche.front_ahead=8", "bump.height=3", "bump.width=6",
                         "bump.center=115", "bed.thickness_over_h_stop=1.045",
                         "travelling_wave.start_time=100", "continuation.steps=2",
-                        "travelling_wave.eigenvalues=4", "output.interval=5"],
+                        "travelling_wave.eigenvalues=4", "output.interval=5",
+                        "travelling_wave.scan_to=0"],  # the scan: travelling_wave_32deg
     # long waves far above h_stop (close to it the long-wave limit needs k << 1e-4)
     "dispersion": ["dispersion.num=8", "dispersion.h_over_h_stop=2", "dispersion.k_min=1e-4"],
 }
@@ -57,6 +58,10 @@ FATE_POINT_SHORT = ["avalanche.L=60", "avalanche.dx_far=2", "avalanche.dx_front=
                     "avalanche.front_behind=20", "bump.center=40", "bump.width=6",
                     "bump.height=3", "time.t_end=4", "output.plots=true"]
 
+# cases whose shortened run is another's: fig11_open_point.toml is fate_point.toml with
+# the bed at 1.0 h_stop (its default there too)
+SAME_AS = {"fig11_open_point.toml": "sweeps/fate_point.toml"}
+
 EXTRA_SHORTEN: dict = {
     "travelling_wave_fig11.toml": ["travelling_wave.excess_mass=30"],
     "fig6_neutral.toml": ["stability.neutral_points=2", "stability.neutral_u=[2.7]",
@@ -86,7 +91,7 @@ EXTRA_SHORTEN: dict = {
         "sweep.workers=1"],
     "joint_fit.toml": JOINT_FIT_QUICK,
     "fate_point.toml": FATE_POINT_SHORT,
-    "fig11_open_point.toml": FATE_POINT_SHORT,
+    "travelling_wave_32deg.toml": ["travelling_wave.scan_to=1"],
     # the wave's own domain (its mesh interpolated onto 8 levels), briefly
     "wave_check_mu05_upper.toml": ["avalanche.L=3000", "time.t_end=1",
                                    "output.interval=1"],
@@ -344,6 +349,8 @@ FIGURES = {
 def test_every_case_runs(case, tmp_path, capsys):
     if _kind(case) is None:
         pytest.skip("not a case file (no kind): the figure manifest")
+    if case.name in SAME_AS:
+        pytest.skip(f"the same run as {SAME_AS[case.name]} (it includes it and sets one key)")
     args = ["run", str(case), "--out", str(tmp_path), "-q"]
     for s in short_args(case):
         args += ["--set", s]

@@ -466,6 +466,7 @@ def test_soft_law_is_applied(tmp_path, case, csv_name, key, extra):
     assert abs(a - b) > 0.05 * abs(a), (a, b)
 
 
+@pytest.mark.slow  # 24 s; the soft-law fit itself: tests/test_calibrate.py
 def test_soft_law_reaches_the_calibration(tmp_path):
     (tmp_path / "fr.csv").write_text("angle_deg,h_over_h_stop,froude\n32.5,1.5,0.1\n"
                                      "32.5,2.0,0.19\n")

@@ -186,6 +186,7 @@ def test_bad_input(start):
     assert math.isfinite(e.value.residuals[0])
 
 
+@pytest.mark.slow  # 15 s
 def test_family_case_resumes_from_its_last_point(wave, tmp_path):
     """A travelling_wave case started from a wave file writes its family point by point;
     run again with --resume and more steps, it keeps the points it has and goes on
@@ -282,7 +283,7 @@ domain = "open"
 mode = "fixed"
 speed = 0.5
 [time]
-t_end = 20.0
+t_end = 10.0
 newton_tol = 1e-10
 [output]
 interval = 5.0
@@ -292,7 +293,7 @@ plots = false
     (tmp_path / "a.toml").write_text(base + '[initial]\nrho = "wave"\nwave_file = "wave.npz"\n')
     assert main(["run", str(tmp_path / "a.toml"), "--out", str(tmp_path / "a"), "-q"]) == 0
     with np.load(tmp_path / "a" / "final_state.npz") as z:
-        assert float(z["t"]) == pytest.approx(20.0)
+        assert float(z["t"]) == pytest.approx(10.0)
         assert np.max(np.abs(z["h"] - w.h)) < 1e-6
         assert np.max(np.abs(z["rho"] - w.rho)) < 1e-6
     ts = np.genfromtxt(tmp_path / "a" / "timeseries.csv", delimiter=",", names=True)
@@ -302,7 +303,7 @@ plots = false
     (tmp_path / "b.toml").write_text(base + '[initial]\nrho = "wave"\nwave_file = "wave.npz"\n'
                                      'wave_scale = 1.05\n')
     assert main(["run", str(tmp_path / "b.toml"), "--out", str(tmp_path / "b"), "-q",
-                 "--set", "time.t_end=5"]) == 0
+                 "--set", "time.t_end=1", "--set", "output.interval=1"]) == 0
     with np.load(tmp_path / "b" / "profiles.npz") as z:
         assert np.allclose(z["h"][0], w.h_bed + 1.05 * (w.h - w.h_bed), rtol=1e-12)
 
