@@ -35,6 +35,7 @@ def test_every_shipped_case_is_in_the_gallery():
     assert not missing, f"cases without short settings in docs/gallery.toml: {missing}"
 
 
+@pytest.mark.slow  # 43 s (a Sphinx build); the gallery-list check above stays in the default run
 def test_docs_build_without_warnings(tmp_path):
     html = _build(tmp_path, run_gallery=False)
     api = (html / "_generated" / "api.html").read_text()
