@@ -27,6 +27,14 @@ HS = h_stop(SLOPE, M)
 
 
 HB = 1.045 * HS  # near the bed of the family's waves of this size
+# the [avalanche] section of the mesh of the `start` fixture, for the CLI tests
+WAVE_MESH = f"""[avalanche]
+slope = {SLOPE}
+L = 250.0
+Nx = 250
+Nz = 8
+domain = "open"
+"""
 
 
 @pytest.fixture(scope="module")
@@ -197,17 +205,9 @@ def test_family_case_resumes_from_its_last_point(wave, tmp_path):
     from pft_fem.cli import main
 
     twp, w = wave
-    ref = w.problem.ref
-    save_npz(tmp_path / "start.npz", rho=w.rho, h=w.h, speed=w.speed, h_bed=w.h_bed,
-             x_col=ref.x_col, s_lev=ref.s_lev)
+    save_npz(tmp_path / "start.npz", **w.arrays())
     text = f"""kind = "travelling_wave"
-[avalanche]
-slope = {SLOPE}
-L = 250.0
-Nx = 250
-Nz = 8
-domain = "open"
-[frame]
+{WAVE_MESH}[frame]
 target = 0.85
 [travelling_wave]
 start = "file"
@@ -269,17 +269,9 @@ def test_an_avalanche_case_starts_on_a_wave_file(wave, tmp_path, capsys):
     from pft_fem.cli import main
 
     twp, w = wave
-    ref = w.problem.ref
-    save_npz(tmp_path / "wave.npz", rho=w.rho, h=w.h, speed=w.speed, h_bed=w.h_bed,
-             x_col=ref.x_col, s_lev=ref.s_lev)
+    save_npz(tmp_path / "wave.npz", **w.arrays())
     base = f"""kind = "avalanche"
-[avalanche]
-slope = {SLOPE}
-L = 250.0
-Nx = 250
-Nz = 8
-domain = "open"
-[frame]
+{WAVE_MESH}[frame]
 mode = "fixed"
 speed = 0.5
 [time]
