@@ -219,3 +219,65 @@ def test_fate_is_undecided_where_the_excess_mass_jumps():
     for rate in (4e-3, -4e-3, 1e-4, 0.0):
         assert not excess_mass_jumps(200.0 * np.exp(rate * t))
     assert not excess_mass_jumps(200.0 + 0.5 * np.sin(t))
+
+
+def test_band_order_makes_the_open_jacobian_a_band():
+    """Column by column (rho's levels, then h), the coupled Jacobian of an open
+    domain couples only neighbouring columns: its bandwidth is below three columns'
+    unknowns (the periodic mesh's last column couples to its first)."""
+    prob = _open(L=30.0, nx=60, nz=6, surface="dz")
+    st = initial_state(prob, None, 3.0, 3.0, 15.0)
+    ctx = StepContext(0.3, 0.3, 1.0, -st.rho, -st.h, frame=0.9)
+    prob.velocity_jacobian = True
+    Q, Psi, Ih = prob.column_integrals(st.rho)
+    J = prob.coupled_jacobian(st.rho, st.h, prob.fields(st.rho, st.h, ctx, Q, Psi), ctx, Ih)
+    order = prob.ref.band_order()
+    assert np.array_equal(np.sort(order), np.arange(J.shape[0]))
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    coo = J.tocoo()
+    width = int(np.max(np.abs(inv[coo.row] - inv[coo.col])))
+    assert width < 3 * (prob.ref.nlev + 1), width
+    per = structured_mesh(30.0, 60, 6, "tri", 1)
+    pp = AvalancheProblem(per, SLOPE, M)
+    sp_ = initial_state(pp, None, 3.0, 3.0, 15.0)
+    Q, Psi, Ih = pp.column_integrals(sp_.rho)
+    Jp = pp.coupled_jacobian(sp_.rho, sp_.h, pp.fields(sp_.rho, sp_.h, ctx, Q, Psi), ctx, Ih)
+    o = per.band_order()
+    inv = np.empty_like(o)
+    inv[o] = np.arange(len(o))
+    coo = Jp.tocoo()
+    assert int(np.max(np.abs(inv[coo.row] - inv[coo.col]))) > 0.9 * Jp.shape[0]
+
+
+def test_ordered_lu_solves_as_the_default_lu():
+    """The LU in another order solves the same systems (random band-like matrix and
+    the open avalanche's steps: the same states to round-off)."""
+    import scipy.sparse as sp
+
+    from pft_fem.nonlinear.linear import OrderedLU, splu
+
+    rng = np.random.default_rng(2)
+    n = 300
+    A = sp.random(n, n, density=0.02, random_state=3) + sp.diags(np.full(n, 4.0))
+    b = rng.normal(size=n)
+    order = rng.permutation(n)
+    x = OrderedLU(A, order).solve(b)
+    assert np.linalg.norm(A @ x - b) < 1e-12 * np.linalg.norm(b)
+    assert np.allclose(x, splu(A).solve(b), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="permutation of the 300 unknowns"):
+        OrderedLU(A, np.zeros(n, int))
+
+    def run(factorize):
+        prob = _open(L=40.0, nx=80)
+        ts, _ = _comoving_run(prob, 10.0, center=25.0)
+        if factorize is not None:
+            ts.linear.factorize = factorize
+        for _ in ts.advance(10.0):
+            pass
+        return ts.state.h, ts.linear.factorize
+
+    h_band, used = run(None)
+    assert used is not splu  # the open domain factorizes in band order
+    h_mmd, _ = run(splu)
+    assert np.max(np.abs(h_band - h_mmd)) < 1e-8

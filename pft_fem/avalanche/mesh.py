@@ -163,6 +163,15 @@ class ReferenceMesh:
         self.s_q = X_q[1]
         self.thickness = self._thickness_mesh()
 
+    def band_order(self, thickness: bool = True) -> np.ndarray:
+        """The unknowns column by column: each column's ``rho`` levels, then (with
+        ``thickness``) its ``h`` (numbered ``N + column``).  On an open domain this
+        makes the avalanche Jacobian a band about three columns wide (a periodic one
+        couples the last column to the first as well)."""
+        if not thickness:
+            return self.grid.ravel().copy()
+        return np.column_stack([self.grid, self.N + np.arange(self.ncol)]).ravel()
+
     def _thickness_mesh(self) -> ThicknessMesh:
         m = fem.MeshLine(self.x_vertices)
         elem = fem.ElementLineP1() if self.degree == 1 else fem.ElementLineP2()

@@ -89,6 +89,7 @@ from ..nonlinear import (
     LineSearch,
     UpdateTest,
     newton,
+    splu,
 )
 from ..params import NEWTON_STARTS, StepperOptions
 from .problem import AvalancheProblem, AvalancheState, StepContext
@@ -185,6 +186,7 @@ class TimeStepper:
         self.log = log or (lambda msg: None)
         self.nstep = 0
         self.linear = KeptFactorization(self._jacobian, o.refresh_contraction,
+                                        factorize=self._factorizer(problem),
                                         on_refresh=self._on_refresh)
         self._lu_key = None
         self._lu_step = -10**9
@@ -197,6 +199,16 @@ class TimeStepper:
         self.rates = (0.0, 0.0)  # (inflow, outflow) at the newest state
         self.stats = {"jacobians": 0, "newton_iterations": 0, "rejected": 0, "cuts": 0,
                       "travelling_starts": 0, "translated_factorizations": 0}
+
+    @staticmethod
+    def _factorizer(problem):
+        """The sparse LU of the Jacobians: on an open domain with the unknowns column
+        by column (a band), on a periodic one with SuperLU's MMD ordering (see
+        :func:`pft_fem.nonlinear.linear.splu`)."""
+        if problem.ref.periodic:
+            return splu
+        order = problem.ref.band_order(thickness=problem.prescribed.thickness is None)
+        return lambda matrix: splu(matrix, order=order)
 
     # -- state ----------------------------------------------------------------
     @property

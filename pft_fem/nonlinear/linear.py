@@ -8,19 +8,55 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["KeptFactorization", "bordered_solve", "splu", "BORDERED"]
+__all__ = ["KeptFactorization", "OrderedLU", "bordered_solve", "splu", "BORDERED"]
 
 
-def splu(matrix, ordering: str = "MMD_AT_PLUS_A"):
+def splu(matrix, ordering: str = "MMD_AT_PLUS_A", order=None):
     """SuperLU with threshold pivoting 0.1 and the column ordering measured best on
-    each problem: MMD on A^T + A (symmetric mode) for the time stepper (COLAMD and MMD
-    on A^T A fill 15-18x where this fills 7.5x on the paper's avalanche); ``"COLAMD"``
-    for the bordered travelling-wave Jacobians with the exact velocity coupling (dense
-    column blocks and a dense border: on the paper's wave mesh, 25 482 unknowns,
-    COLAMD factorizes in 0.85 s with fill 4.3, MMD on A^T + A in 2.97 s with fill
-    5.1)."""
+    each problem: MMD on A^T + A (symmetric mode) for the time stepper on a periodic
+    domain (COLAMD and MMD on A^T A fill 15-18x where this fills 7.5x on the paper's
+    avalanche); ``"COLAMD"`` for the bordered travelling-wave Jacobians with the exact
+    velocity coupling (dense column blocks and a dense border: on the paper's wave mesh,
+    25 482 unknowns, COLAMD factorizes in 0.85 s with fill 4.3, MMD on A^T + A in 2.97 s
+    with fill 5.1).
+
+    ``order`` (a permutation of the unknowns) factorizes ``A[order][:, order]`` with
+    SuperLU's natural ordering instead (:class:`OrderedLU`): the time stepper on an open
+    domain passes its unknowns column by column (:meth:`ReferenceMesh.band_order`), which
+    makes the Jacobian a band about three columns wide (on the open paper case, 25 480
+    unknowns: 0.29 s against 0.41-1.04 s for MMD on A^T + A, whose fill grows as the
+    wave develops)."""
+    if order is not None:
+        return OrderedLU(matrix, order)
     return spla.splu(sp.csc_matrix(matrix), permc_spec=ordering, diag_pivot_thresh=0.1,
                      options={"SymmetricMode": ordering == "MMD_AT_PLUS_A"})
+
+
+class OrderedLU:
+    """LU of ``A[order][:, order]`` (SuperLU, natural column ordering, threshold
+    pivoting 0.1); :meth:`solve` takes and returns vectors in the original numbering."""
+
+    def __init__(self, matrix, order):
+        self.order = np.asarray(order)
+        n = matrix.shape[0]
+        if self.order.shape != (n,) or not np.array_equal(np.sort(self.order), np.arange(n)):
+            raise ValueError(f"order must be a permutation of the {n} unknowns")
+        P = sp.csr_matrix((np.ones(n), (np.arange(n), self.order)), shape=(n, n))
+        A = (P @ sp.csr_matrix(matrix) @ P.T).tocsc()
+        self.lu = spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
+                            options={"SymmetricMode": True})
+        self.shape = matrix.shape
+
+    @property
+    def nnz(self) -> int:
+        return self.lu.nnz
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs)
+        y = self.lu.solve(rhs[self.order])
+        x = np.empty_like(y)
+        x[self.order] = y
+        return x
 
 
 #: the column ordering of the bordered travelling-wave systems (see :func:`splu`)
