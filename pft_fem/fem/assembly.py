@@ -93,6 +93,11 @@ class Assembler:
             self._PP = np.ascontiguousarray(
                 (P[:, None, :] * P[None, :, :]).reshape(self.nloc * self.nloc, self.nq).T)
             self._PT = np.ascontiguousarray(P.T)  # (nq, nloc)
+        # the same with the element index last (nloc, nloc, ne): the products then run
+        # along the elements, not along 2-3 local dofs (4-10x faster for P1 triangles)
+        self._dphi0_T = (None if self._dphi0 is None
+                         else np.ascontiguousarray(self._dphi0.transpose(0, 2, 1)))
+        self._pos_T = None
         self.factorized = True  # set False to force the table path (tests)
 
     # -- the sparsity pattern ------------------------------------------------
@@ -225,6 +230,58 @@ class Assembler:
         w = cw.sum(axis=1)
         return (self._dphi0[a] * w[:, None])[:, :, None] * self._dphi0[b][:, None, :]
 
+    def _factorized_term_T(self, a, b, cwT):
+        """:meth:`_factorized_term` with the element index last, ``(nloc, nloc, ne)``
+        (``cwT``: coefficient times weights, ``(nq, ne)``); None where it does not
+        factorize."""
+        va, vb = a < 0, b < 0
+        if (va or vb) and self._phi0 is None:
+            return None
+        if (not va or not vb) and self._dphi0 is None:
+            return None
+        n = self.nloc
+        if va and vb:
+            return (self._PP.T @ cwT).reshape(n, n, self.ne)
+        if va:  # value test, gradient trial
+            return (self._PT.T @ cwT)[:, None, :] * self._dphi0_T[b][None, :, :]
+        if vb:  # gradient test, value trial
+            return self._dphi0_T[a][:, None, :] * (self._PT.T @ cwT)[None, :, :]
+        w = cwT.sum(axis=0)
+        return (self._dphi0_T[a] * w)[:, None, :] * self._dphi0_T[b][None, :, :]
+
+    def _terms(self, mass, advection, diffusion, test_gradient):
+        """The ``(a, b, coef)`` terms of :meth:`local_matrices` (identically zero
+        components skipped)."""
+        out = []
+        if test_gradient is not None:
+            out += [(d, -1, test_gradient[d]) for d in range(self.dim)
+                    if np.any(test_gradient[d])]
+        if mass is not None:
+            out.append((-1, -1, mass))
+        if advection is not None:
+            out += [(-1, d, advection[d]) for d in range(self.dim) if np.any(advection[d])]
+        if diffusion is not None:
+            D = np.asarray(diffusion)
+            if D.ndim <= 2:  # scalar or (ne, nq): isotropic
+                out += [(d, d, D) for d in range(self.dim)]
+            else:  # (dim, dim, ne, nq); identically zero entries are skipped
+                out += [(a, b_, D[a, b_]) for a in range(self.dim) for b_ in range(self.dim)
+                        if np.any(D[a, b_])]
+        return out
+
+    def _local_T(self, terms):
+        """Element matrices ``(nloc, nloc, ne)`` if every term factorizes, else None."""
+        if not self.factorized or self._phi0 is None:
+            return None
+        if self._dphi0 is None and any(a >= 0 or b >= 0 for a, b, _ in terms):
+            return None
+        loc = np.zeros((self.nloc, self.nloc, self.ne))
+        dxT = self.dx.T
+        for a, b, coef in terms:
+            c = np.broadcast_to(coef, self.dx.shape).T
+            loc += self._factorized_term_T(a, b, c * dxT)
+        return loc
+
     def _term(self, a, b, coef):
         """Element matrices of one term with coefficient ``coef`` (ne, nq)."""
         c = np.broadcast_to(coef, self.dx.shape)
@@ -244,27 +301,13 @@ class Assembler:
         ``test_gradient``: ``(dim, ne, nq)`` coefficient ``g`` of
         :math:`\int (\mathbf g\cdot\nabla\phi_i)\,\phi_j` (test gradient, trial value).
         """
+        terms = self._terms(mass, advection, diffusion, test_gradient)
+        locT = self._local_T(terms)
+        if locT is not None:
+            return np.ascontiguousarray(locT.transpose(2, 0, 1))
         loc = np.zeros((self.ne, self.nloc, self.nloc))
-        if test_gradient is not None:
-            for d in range(self.dim):
-                if np.any(test_gradient[d]):
-                    loc += self._term(d, -1, test_gradient[d])
-        if mass is not None:
-            loc += self._term(-1, -1, mass)
-        if advection is not None:
-            for d in range(self.dim):
-                if np.any(advection[d]):
-                    loc += self._term(-1, d, advection[d])
-        if diffusion is not None:
-            D = np.asarray(diffusion)
-            if D.ndim <= 2:  # scalar or (ne, nq): isotropic
-                for d in range(self.dim):
-                    loc += self._term(d, d, D)
-            else:  # (dim, dim, ne, nq); identically zero entries are skipped
-                for a in range(self.dim):
-                    for b_ in range(self.dim):
-                        if np.any(D[a, b_]):
-                            loc += self._term(a, b_, D[a, b_])
+        for a, b, coef in terms:
+            loc += self._term(a, b, coef)
         return loc
 
     def matrix(self, mass=None, advection=None, diffusion=None,
@@ -276,8 +319,16 @@ class Assembler:
         ``test_gradient``: ``(dim, ne, nq)``, the term
         :math:`\int (\mathbf g\cdot\nabla\phi_i)\phi_j`.
         """
-        loc = self.local_matrices(mass, advection, diffusion, test_gradient)
-        return self.from_local(loc)
+        locT = self._local_T(self._terms(mass, advection, diffusion, test_gradient))
+        if locT is None:
+            return self.from_local(self.local_matrices(mass, advection, diffusion,
+                                                       test_gradient))
+        if self._pos_T is None:
+            self._pos_T = np.ascontiguousarray(
+                self._pos.reshape(self.ne, self.nloc, self.nloc).transpose(1, 2, 0)).ravel()
+        data = np.bincount(self._pos_T, locT.ravel(), minlength=self.nnz)
+        return sp.csr_matrix((data, self._indices.copy(), self._indptr.copy()),
+                             shape=(self.N, self.N))
 
     def from_local(self, loc) -> sp.csr_matrix:
         """Scatter element matrices ``(ne, nloc, nloc)`` into the CSR pattern."""
