@@ -23,8 +23,13 @@ All in one run, one job at a time:
    code of the same equations, Heun, one core) on the cheapest grid measured to give the
    front speed to 0.2 % of its converged value (800 x 25, dt = 0.004; see
    ``fd_reference_results.txt``), the paper's surface condition, every column integrated,
-   over t = 0 - ``--fd-window``: wall time per time unit (constant for a fixed explicit
-   step), extrapolated to ``--t-end`` (``--no-fd`` skips it).
+   over t = 0 - ``--fd-window``: the time loop's wall time per time unit (constant for a
+   fixed explicit step; its start-up is not counted), extrapolated to ``--t-end``
+   (``--no-fd`` skips it).
+
+The periodic and the open runs are compared per time unit over different windows
+(0-200 before the periodic run's lap, 0-1000 open): the open figure spreads its start-up
+and its transient over five times as many time units.
 
 Front speeds are least-squares slopes of the lab-frame front position over t = 100-200,
 200-500 and 500-1000.  ``--reference`` names the output folder of a finer run of the same
@@ -39,6 +44,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import re
 import subprocess
 import sys
 import time
@@ -91,13 +97,17 @@ def speeds(out: Path) -> dict:
 
 
 def fd_per_time_unit(window: float, out: Path) -> float:
+    """Seconds per time unit of the FD code's time loop (its own ``wall`` figure: the
+    start-up, about 12 s of steady profiles for the initial state, is not counted)."""
     cmd = [sys.executable, str(ROOT / "benchmarks" / "fd_reference.py"), "--nx", "800",
            "--nz", "25", "--dt", "0.004", "--t-end", str(window), "--surface", "dz",
            "--all-columns", "--quiet", "--window", "0", str(window),
            "--out", str(out / "fd.csv")]
-    t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-    return (time.perf_counter() - t0) / window
+    r = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    m = re.search(r"wall = ([0-9.]+) s", r.stdout)
+    if m is None:
+        raise SystemExit(f"fd_reference.py printed no wall time:\n{r.stdout[-2000:]}")
+    return float(m.group(1)) / window
 
 
 def _line(label, wall, t_end, sp, ref):

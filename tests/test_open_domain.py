@@ -278,6 +278,7 @@ def test_ordered_lu_solves_as_the_default_lu():
         return ts.state.h, ts.linear.factorize
 
     h_band, used = run(None)
-    assert used is not splu  # the open domain factorizes in band order
+    n = 81 * 7 + 81  # rho on 81 columns x 7 levels, h on 81 columns
+    assert isinstance(used(sp.eye(n).tocsc()), OrderedLU)  # open P1: in band order
     h_mmd, _ = run(splu)
     assert np.max(np.abs(h_band - h_mmd)) < 1e-8

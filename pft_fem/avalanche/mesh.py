@@ -165,8 +165,8 @@ class ReferenceMesh:
 
     def band_order(self, thickness: bool = True) -> np.ndarray:
         """The unknowns column by column: each column's ``rho`` levels, then (with
-        ``thickness``) its ``h`` (numbered ``N + column``).  On an open domain this
-        makes the avalanche Jacobian a band about three columns wide (a periodic one
+        ``thickness``) its ``h`` (numbered ``N + column``).  On an open P1 domain this
+        makes the avalanche Jacobian a band about three columns wide (P2: five; a periodic one
         couples the last column to the first as well)."""
         if not thickness:
             return self.grid.ravel().copy()

@@ -202,10 +202,11 @@ class TimeStepper:
 
     @staticmethod
     def _factorizer(problem):
-        """The sparse LU of the Jacobians: on an open domain with the unknowns column
-        by column (a band), on a periodic one with SuperLU's MMD ordering (see
-        :func:`pft_fem.nonlinear.linear.splu`)."""
-        if problem.ref.periodic:
+        """The sparse LU of the Jacobians: on an open P1 domain with the unknowns column
+        by column (a band), on a periodic one (and for P2, where the band is five
+        columns wide and MMD measured faster on initial states) with SuperLU's MMD
+        ordering (see :func:`pft_fem.nonlinear.linear.splu`)."""
+        if getattr(problem.ref, "periodic", True) or problem.ref.degree != 1:
             return splu
         order = problem.ref.band_order(thickness=problem.prescribed.thickness is None)
         return lambda matrix: splu(matrix, order=order)

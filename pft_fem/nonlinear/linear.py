@@ -22,11 +22,11 @@ def splu(matrix, ordering: str = "MMD_AT_PLUS_A", order=None):
 
     ``order`` (a permutation of the unknowns) factorizes ``A[order][:, order]`` with
     SuperLU's natural ordering instead (:class:`OrderedLU`): the time stepper on an open
-    domain passes its unknowns column by column (:meth:`ReferenceMesh.band_order`), which
-    makes the Jacobian a band about three columns wide (on the open paper case, 25 480
+    P1 domain passes its unknowns column by column (:meth:`ReferenceMesh.band_order`),
+    which makes the Jacobian a band about three columns wide (on the open paper case, 25 480
     unknowns: 0.29 s against 0.41-1.04 s for MMD on A^T + A, whose fill grows as the
     wave develops)."""
-    if order is not None:
+    if order is not None:  # ``ordering`` is then SuperLU's natural one
         return OrderedLU(matrix, order)
     return spla.splu(sp.csc_matrix(matrix), permc_spec=ordering, diag_pivot_thresh=0.1,
                      options={"SymmetricMode": ordering == "MMD_AT_PLUS_A"})
@@ -39,7 +39,8 @@ class OrderedLU:
     def __init__(self, matrix, order):
         self.order = np.asarray(order)
         n = matrix.shape[0]
-        if self.order.shape != (n,) or not np.array_equal(np.sort(self.order), np.arange(n)):
+        if (self.order.shape != (n,) or not np.issubdtype(self.order.dtype, np.integer)
+                or not np.array_equal(np.sort(self.order), np.arange(n))):
             raise ValueError(f"order must be a permutation of the {n} unknowns")
         P = sp.csr_matrix((np.ones(n), (np.arange(n), self.order)), shape=(n, n))
         A = (P @ sp.csr_matrix(matrix) @ P.T).tocsc()
