@@ -211,24 +211,10 @@ class Assembler:
         return self._tables[key]
 
     def _factorized_term(self, a, b, c):
-        """The term from the factorized basis, or None where it does not factorize."""
-        if not self.factorized:
-            return None
-        va, vb = a < 0, b < 0
-        if (va or vb) and self._phi0 is None:
-            return None
-        if (not va or not vb) and self._dphi0 is None:
-            return None
-        cw = c * self.dx  # (ne, nq)
-        n = self.nloc
-        if va and vb:
-            return (cw @ self._PP).reshape(self.ne, n, n)
-        if va:  # value test, gradient trial
-            return (cw @ self._PT)[:, :, None] * self._dphi0[b][:, None, :]
-        if vb:  # gradient test, value trial
-            return self._dphi0[a][:, :, None] * (cw @ self._PT)[:, None, :]
-        w = cw.sum(axis=1)
-        return (self._dphi0[a] * w[:, None])[:, :, None] * self._dphi0[b][:, None, :]
+        """The term from the factorized basis as ``(ne, nloc, nloc)``, or None where it
+        does not factorize (a view of :meth:`_factorized_term_T`)."""
+        t = self._factorized_term_T(a, b, (c * self.dx).T) if self.factorized else None
+        return None if t is None else t.transpose(2, 0, 1)
 
     def _factorized_term_T(self, a, b, cwT):
         """:meth:`_factorized_term` with the element index last, ``(nloc, nloc, ne)``
@@ -301,14 +287,19 @@ class Assembler:
         ``test_gradient``: ``(dim, ne, nq)`` coefficient ``g`` of
         :math:`\int (\mathbf g\cdot\nabla\phi_i)\,\phi_j` (test gradient, trial value).
         """
-        terms = self._terms(mass, advection, diffusion, test_gradient)
+        loc, transposed = self._locals(self._terms(mass, advection, diffusion, test_gradient))
+        return np.ascontiguousarray(loc.transpose(2, 0, 1)) if transposed else loc
+
+    def _locals(self, terms):
+        """``(element matrices, transposed)``: ``(nloc, nloc, ne)`` from the factorized
+        basis when every term factorizes (``transposed``), else ``(ne, nloc, nloc)``."""
         locT = self._local_T(terms)
         if locT is not None:
-            return np.ascontiguousarray(locT.transpose(2, 0, 1))
+            return locT, True
         loc = np.zeros((self.ne, self.nloc, self.nloc))
         for a, b, coef in terms:
             loc += self._term(a, b, coef)
-        return loc
+        return loc, False
 
     def matrix(self, mass=None, advection=None, diffusion=None,
                test_gradient=None) -> sp.csr_matrix:
@@ -319,14 +310,14 @@ class Assembler:
         ``test_gradient``: ``(dim, ne, nq)``, the term
         :math:`\int (\mathbf g\cdot\nabla\phi_i)\phi_j`.
         """
-        locT = self._local_T(self._terms(mass, advection, diffusion, test_gradient))
-        if locT is None:
-            return self.from_local(self.local_matrices(mass, advection, diffusion,
-                                                       test_gradient))
+        loc, transposed = self._locals(self._terms(mass, advection, diffusion,
+                                                    test_gradient))
+        if not transposed:
+            return self.from_local(loc)
         if self._pos_T is None:
             self._pos_T = np.ascontiguousarray(
                 self._pos.reshape(self.ne, self.nloc, self.nloc).transpose(1, 2, 0)).ravel()
-        data = np.bincount(self._pos_T, locT.ravel(), minlength=self.nnz)
+        data = np.bincount(self._pos_T, loc.ravel(), minlength=self.nnz)
         return sp.csr_matrix((data, self._indices.copy(), self._indptr.copy()),
                              shape=(self.N, self.N))
 

@@ -42,8 +42,7 @@ class OrderedLU:
         if (self.order.shape != (n,) or not np.issubdtype(self.order.dtype, np.integer)
                 or not np.array_equal(np.sort(self.order), np.arange(n))):
             raise ValueError(f"order must be a permutation of the {n} unknowns")
-        P = sp.csr_matrix((np.ones(n), (np.arange(n), self.order)), shape=(n, n))
-        A = (P @ sp.csr_matrix(matrix) @ P.T).tocsc()
+        A = sp.csr_matrix(matrix)[self.order][:, self.order].tocsc()
         self.lu = spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
                             options={"SymmetricMode": True})
         self.shape = matrix.shape
