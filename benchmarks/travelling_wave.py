@@ -3,6 +3,7 @@
     python benchmarks/travelling_wave.py convergence [--start wave.npz] [--mass 130]
     python benchmarks/travelling_wave.py speed [--start wave.npz]
     python benchmarks/travelling_wave.py ordering [--start wave.npz]
+    python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15]
 
 ``convergence``: one wave of the paper's case (cases/travelling_wave_32deg.toml: 32.3
 deg, mu0 = 2, d rho/dz = 0, excess mass fixed, bed free) on front-graded meshes
@@ -20,6 +21,15 @@ of the wave's height), timed in the same process; the ratios.
 ``ordering``: the Newton solve from the wave 5 % lighter and the spectrum (10
 eigenvalues) with the bordered systems factorized after each column ordering (COLAMD,
 the package's choice, against MMD on A^T + A, the time stepper's), in this process.
+
+``fig11``: the Fig. 11 curve of ``cases/travelling_wave_fig11.toml`` (15 angles,
+31.75-42 deg, excess mass 130, the 1300-grain domain) by natural continuation with the
+chord corrector, timed per angle; the baseline in the same process: the Newton
+corrector over the first three angles (the chord corrector's time on the same steps
+beside it); and time stepping to the same state: the co-moving run at the fourth angle
+on the bed of that angle's wave, started from the wave of the third angle, until its
+thickness is within 1 % of the wave's height above the bed (or ``--t-end``).  Its start
+is the case's (``--start`` is not used).
 
 The start ``--start`` is a ``wave.npz`` written by ``pft run
 cases/travelling_wave_32deg.toml`` (default ``out/travelling_wave_32deg/wave.npz``).
@@ -127,10 +137,15 @@ def front(args):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("convergence", "front", "speed", "ordering"))
+    ap.add_argument("what", choices=("convergence", "front", "speed", "ordering", "fig11"))
     ap.add_argument("--start", default=str(ROOT / "out" / "travelling_wave_32deg" / "wave.npz"))
     ap.add_argument("--mass", type=float, default=130.0)
+    ap.add_argument("--t-end", type=float, default=2000.0, help="fig11: time-stepping limit")
+    ap.add_argument("--angles", type=int, default=0,
+                    help="fig11: the first ANGLES of the case's angles only (default all)")
     args = ap.parse_args(argv)
+    if args.what == "fig11":
+        return fig11(args)
     if not Path(args.start).exists():
         sys.exit(f"no start wave {args.start}: run `pft run {CASE.relative_to(ROOT)}` first "
                  "or give --start")
@@ -201,6 +216,101 @@ def ordering(args):
               f"(leading {sp.growth_rate:.6g})", flush=True)
     a, b = times["MMD_AT_PLUS_A"], times["COLAMD"]
     print(f"COLAMD / MMD_AT_PLUS_A: Newton {b[0] / a[0]:.2f}, spectrum {b[1] / a[1]:.2f}")
+
+
+def fig11(args):
+    """The Fig. 11 curve by continuation, the Newton baseline, time stepping to one
+    of its waves (see the module docstring)."""
+    from pft_fem.app.kinds.travelling_wave import start_state
+    from pft_fem.avalanche.frame import FrameController, FrameOptions, front_position
+    from pft_fem.avalanche.problem import AvalancheState
+    from pft_fem.avalanche.stepper import StepperOptions, TimeStepper
+    from pft_fem.travelling.continuation import family_at
+
+    case = load_case(ROOT / "cases" / "travelling_wave_fig11.toml", [])
+    tw, values = case.section("travelling_wave"), case.section("continuation")["values"]
+    values = values[: args.angles] if args.angles else values
+    if len(values) < 4:
+        sys.exit("fig11 needs at least 4 angles (--angles)")
+    prob, state0, info = aval.build_problem(case)
+    start = start_state(case, prob, state0, info, None, lambda s: None)
+
+    def first_wave():
+        p, _, _ = aval.build_problem(case)
+        twp = TravellingWaveProblem(p, tw["phase"] * p.ref.L, tw["threshold"],
+                                    "excess_mass", tw["excess_mass"])
+        return twp, twp.solve(twp.start_from(*start))
+
+    def timed(twp, w, vals, corrector):
+        times, t0 = [], time.perf_counter()
+
+        def on_point(pt):
+            times.append(time.perf_counter() - t0)
+
+        fam = family_at(twp, w, "slope", vals, on_point=on_point, corrector=corrector)
+        return fam, np.diff([0.0] + times), time.perf_counter() - t0
+
+    twp, w = first_wave()
+    print(f"{twp.n_unknowns} unknowns; start wave at slope {twp.problem.slope:g}: speed "
+          f"{w.speed:.6g}", flush=True)
+    fam, dts, total = timed(twp, w, values, "chord")
+    for pt, dt in zip(fam.points[1:], dts, strict=True):
+        m = pt.wave.measures(twp.threshold)
+        print(f"  {math.degrees(math.atan(pt.parameter)):6.2f} deg: {dt:5.1f} s "
+              f"({pt.wave.newton.iterations} chord its, {pt.wave.newton.factorizations} LU) "
+              f"speed {m['speed']:.5f} h_bed/h_stop {m['h_bed_over_h_stop']:.5f} "
+              f"width {m['width']:.1f}", flush=True)
+    print(f"chord corrector: {len(fam.points) - 1} angles in {total:.1f} s ({fam.stopped})",
+          flush=True)
+    twp2, w2 = first_wave()
+    base, bdts, btotal = timed(twp2, w2, values[:3], "newton")
+    its = [pt.wave.newton.iterations for pt in base.points[1:]]
+    same = max(abs(a.wave.speed / b.wave.speed - 1)
+               for a, b in zip(base.points[1:], fam.points[1:4], strict=False))
+    print(f"baseline, Newton corrector, first 3 angles: {btotal:.1f} s ({its} iterations) "
+          f"against {sum(dts[:3]):.1f} s with the chord corrector: "
+          f"{btotal / sum(dts[:3]):.2f}x; speeds agree to {same:.1e}", flush=True)
+    # time stepping to the wave at the fourth angle from the wave at the third
+    prev, goal = fam.points[3].wave, fam.points[4].wave
+    pts = goal.problem.with_parameters()
+    pts.velocity_jacobian = False
+    pts.inflow_thickness = goal.h_bed
+    opts = aval._options(case, StepperOptions, "time", exclude=("t_end",))
+    fo = aval._options(case, FrameOptions, "frame").replace(mode="front", speed=prev.speed)
+    frame = FrameController(fo, pts.ref.x_col, pts.ref.L, goal.h_bed)
+    stepper = TimeStepper(pts, AvalancheState(0.0, prev.rho.copy(), prev.h.copy()),
+                          options=opts, frame=frame)
+    height = float(np.max(goal.h)) - goal.h_bed
+    tol, reached, t0 = 0.01 * height, None, time.perf_counter()
+    x = pts.ref.x_col
+    xf_goal = front_position(x, goal.h, goal.h_bed, twp.threshold)
+
+    def distance(h):  # max |h - h_wave| with the fronts aligned (the frame holds its
+        xf = front_position(x, h, goal.h_bed, twp.threshold)  # front only nearly still)
+        return float(np.max(np.abs(np.interp(x + (xf - xf_goal), x, h) - goal.h)))
+
+    gap0 = distance(prev.h)
+    for _ in stepper.advance(args.t_end):
+        gap = distance(stepper.state.h)
+        if gap <= tol:
+            reached = (stepper.t, time.perf_counter() - t0)
+            break
+    wall = time.perf_counter() - t0
+    newton_s = dts[3]
+    if reached:
+        print(f"time stepping at {math.degrees(math.atan(fam.points[4].parameter)):.2f} deg "
+              f"from the {math.degrees(math.atan(fam.points[3].parameter)):.2f} deg wave "
+              f"(max |h - h_wave| {gap0:.3g} -> {tol:.3g}, 1 % of its height): t = "
+              f"{reached[0]:.0f} in {reached[1]:.1f} s; the chord step {newton_s:.1f} s: "
+              f"{reached[1] / newton_s:.0f}x; the whole curve by time stepping at that "
+              f"rate ~{reached[1] * (len(fam.points) - 1):.0f} s = "
+              f"{reached[1] * (len(fam.points) - 1) / total:.0f}x the curve's {total:.0f} s")
+    else:
+        print(f"time stepping at {math.degrees(math.atan(fam.points[4].parameter)):.2f} deg "
+              f"from the previous wave: max |h - h_wave| {gap0:.3g} -> {gap:.3g} at t = "
+              f"{stepper.t:.0f} ({wall:.1f} s), not within 1 % of the height ({tol:.3g}); "
+              f"the chord step {newton_s:.1f} s: more than {wall / newton_s:.0f}x; the curve "
+              f"by time stepping more than {wall * (len(fam.points) - 1) / total:.0f}x")
 
 
 if __name__ == "__main__":

@@ -63,7 +63,12 @@ FATE_POINT_SHORT = ["avalanche.L=60", "avalanche.dx_far=2", "avalanche.dx_front=
 SAME_AS = {"fig11_open_point.toml": "sweeps/fate_point.toml"}
 
 EXTRA_SHORTEN: dict = {
-    "travelling_wave_fig11.toml": ["travelling_wave.excess_mass=30"],
+    # the start run of the other travelling-wave cases (the shipped start wave is 700
+    # grains long) and two angles
+    "travelling_wave_fig11.toml": ["travelling_wave.excess_mass=30",
+                                   'travelling_wave.start="run"', "frame.target=0.85",
+                                   "travelling_wave.phase=0.85",
+                                   "continuation.values=[0.64, 0.65]"],
     "fig6_neutral.toml": ["stability.neutral_points=2", "stability.neutral_u=[2.7]",
                           "stability.neutral_mu0=[2.0]"],
     "surface_waves.toml": ["avalanche.L=46.54", "avalanche.Nx=40", "avalanche.Nz=6",

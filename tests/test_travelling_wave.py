@@ -171,14 +171,63 @@ def test_the_family_at_given_values_is_the_arclength_family(wave):
     twp.mass = mass0
     twp.problem.inflow_thickness = w.h_bed
     values = [pt.parameter for pt in arc.points[2:]]
-    nat = family_at(twp, w, "excess_mass", values)
-    twp.mass = mass0
-    twp.problem.inflow_thickness = w.h_bed
-    assert [pt.parameter for pt in nat.points[1:]] == values, nat.stopped
-    for a, b in zip(arc.points[2:], nat.points[1:], strict=True):
+    for corrector in ("newton", "chord"):
+        nat = family_at(twp, w, "excess_mass", values, corrector=corrector)
+        twp.mass = mass0
+        twp.problem.inflow_thickness = w.h_bed
+        assert [pt.parameter for pt in nat.points[1:]] == values, nat.stopped
+        for a, b in zip(arc.points[2:], nat.points[1:], strict=True):
+            assert b.wave.speed == pytest.approx(a.wave.speed, rel=1e-8)
+            assert b.wave.h_bed == pytest.approx(a.wave.h_bed, rel=1e-8)
+            if corrector == "newton":
+                assert b.iterations <= 6
+
+
+def test_the_chord_corrector_lands_on_the_newton_waves_with_fewer_factorizations(wave):
+    """Natural continuation in the slope: the chord iteration (a kept LU, Anderson)
+    reaches the waves of the Newton corrector to the solver's tolerance, with fewer
+    factorizations than Newton has iterations; a corrector that does not exist is
+    refused."""
+    twp, w = wave
+    p0, mass0 = twp.problem.slope, twp.mass
+    values = [p0 + 0.006, p0 + 0.012]
+    fams = {}
+    for corrector in ("newton", "chord"):
+        fams[corrector] = family_at(twp, w, "slope", values, corrector=corrector)
+        twp.set_parameter("slope", p0)
+        twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
+        assert len(fams[corrector].points) == 3, fams[corrector].stopped
+    for a, b in zip(fams["newton"].points[1:], fams["chord"].points[1:], strict=True):
         assert b.wave.speed == pytest.approx(a.wave.speed, rel=1e-8)
         assert b.wave.h_bed == pytest.approx(a.wave.h_bed, rel=1e-8)
-        assert b.iterations <= 6
+        assert np.max(np.abs(b.wave.h - a.wave.h)) < 1e-8
+        assert b.wave.newton.factorizations < a.wave.newton.iterations
+    with pytest.raises(ValueError, match="'chord', 'newton'"):
+        family_at(twp, w, "slope", values, corrector="broyden")
+
+
+def test_a_problem_with_other_parameters_is_the_problem_built_with_them(start):
+    """``with_parameters`` (a copy sharing the mesh operators) gives the residual and
+    Jacobian of a problem built from scratch with the new slope and material, and leaves
+    the original unchanged."""
+    prob, rho, h, c, mass = start
+    m2 = M.replace(mu0=1.3, A=5.0)
+    new = prob.with_parameters(0.66, m2)
+    fresh = AvalancheProblem(prob.ref, 0.66, m2, inflow_thickness=prob.inflow_thickness,
+                             velocity_jacobian=prob.velocity_jacobian)
+    ctx = StepContext.steady(prob.ref.N, prob.ref.ncol, frame=c)
+
+    def res_jac(p):
+        Q, Psi, Ihat = p.column_integrals(rho)
+        F = p.fields(rho, h, ctx, Q, Psi)
+        r = np.concatenate([p.rho_residual(rho, F, ctx), p.h_residual(h, ctx, Ihat)])
+        return r, p.coupled_jacobian(rho, h, F, ctx, Ihat)
+
+    (r1, J1), (r2, J2), (r0, _) = res_jac(new), res_jac(fresh), res_jac(prob)
+    assert np.max(np.abs(r1 - r2)) <= 1e-13 * np.max(np.abs(r2))
+    assert abs(J1 - J2).max() <= 1e-13 * abs(J2).max()
+    assert np.max(np.abs(r1 - r0)) > 1e-3  # a different problem
+    assert (prob.slope, prob.material.mu0) == (SLOPE, M.mu0)
 
 
 def test_bad_input(start):
@@ -341,3 +390,46 @@ def test_the_eigenvalue_search_marches_right_to_an_isolated_unstable_one():
     i = int(np.argmax(found.real))
     r = A @ V[:, i] - found[i] * (M @ V[:, i])
     assert np.linalg.norm(r) < 1e-8 * np.linalg.norm(V[:, i])
+
+
+def test_a_wave_placed_on_a_longer_domain_is_the_same_wave(wave):
+    """A wave of the 250-grain domain put on a 320-grain one (the inflow ends aligned,
+    the deposit extended: ``place_on``, what a start_file of another length does) is a
+    wave there after at most two Newton iterations, with the same speed, bed and
+    excess mass (the columns are the same grains, shifted)."""
+    from pft_fem.travelling.wave import place_on
+
+    twp, w = wave
+    ref = twp.problem.ref
+    ref2 = structured_mesh(320.0, 320, 8, "tri", 1, periodic=False)
+    prob2 = AvalancheProblem(ref2, SLOPE, M, inflow_thickness=w.h_bed)
+    rho2, h2 = place_on(ref2, w.rho, w.h, ref.x_col, ref.s_lev)
+    tw2 = TravellingWaveProblem(prob2, fixed="excess_mass", mass=twp.mass)
+    w2 = tw2.solve(tw2.start_from(rho2, h2, w.speed, w.h_bed))
+    assert w2.newton.iterations <= 2
+    assert w2.speed == pytest.approx(w.speed, rel=1e-9)
+    assert w2.h_bed == pytest.approx(w.h_bed, rel=1e-9)
+    assert float(np.max(w2.h)) == pytest.approx(float(np.max(w.h)), rel=1e-9)
+
+
+def test_the_arclength_fallback_reaches_the_wave_at_the_value(wave):
+    """Where a natural step fails, family_at goes on by arclength until the family
+    passes the value and corrects there: that wave is the one Newton finds at the value
+    directly; and a value the family cannot reach within its points is reported."""
+    from pft_fem.travelling.continuation import _arclength_to
+
+    twp, w = wave
+    mass0 = twp.mass
+    x = twp.pack(w.rho, w.h, w.speed, w.h_bed)
+    target = 0.9 * mass0
+    got, why = _arclength_to(twp, x, mass0, target, "excess_mass", 0.02, "chord", 12, 1e-6,
+                             None, 12)
+    assert why is None and twp.mass == target
+    direct = twp.solve(x)
+    twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
+    assert got.speed == pytest.approx(direct.speed, rel=1e-8)
+    assert got.h_bed == pytest.approx(direct.h_bed, rel=1e-8)
+    none, why = _arclength_to(twp, x, mass0, 3.0 * mass0, "excess_mass", 0.01, "chord", 12,
+                              1e-6, None, 2)
+    twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
+    assert none is None and "2 points, the last at excess_mass" in why

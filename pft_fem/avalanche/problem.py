@@ -77,6 +77,7 @@ finite-element ``h`` at its quadrature points and
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 
@@ -174,14 +175,7 @@ class AvalancheProblem:
         self.surface_condition = surface_condition
         self.inflow_thickness = None if inflow_thickness is None else float(inflow_thickness)
         self.ref = ref
-        self.slope = check_slope(slope)
-        self.material = material or Material()
-        self.scales = scales or Scales()
-        self.T = self.scales.tau
-        self.lam2 = self.scales.l_over_d ** 2
-        phi = math.atan(self.slope)
-        self.cos_phi = math.cos(phi)
-        self.C = math.sin(phi) / (self.material.mu0 * math.sqrt(self.cos_phi))
+        self._set_parameters(slope, material or Material(), scales or Scales())
         self.prescribed = prescribed or Prescribed()
         self.weights = ColumnWeights(ref.s_lev, ref.degree)
         self.velocity_jacobian = velocity_jacobian
@@ -211,6 +205,30 @@ class AvalancheProblem:
         self.P_top = sp.csr_matrix((np.ones(nc), (ref.surface, np.arange(nc))), shape=(N, nc))
         self._element_size = None
         self._open_boundary_operators()
+
+    def _set_parameters(self, slope, material: Material, scales: Scales):
+        """The slope, material and scales and what is derived from them (nothing
+        else of the problem depends on them: the operators are the mesh's)."""
+        self.slope = check_slope(slope)
+        self.material = material
+        self.scales = scales
+        self.T = self.scales.tau
+        self.lam2 = self.scales.l_over_d ** 2
+        phi = math.atan(self.slope)
+        self.cos_phi = math.cos(phi)
+        self.C = math.sin(phi) / (self.material.mu0 * math.sqrt(self.cos_phi))
+
+    def with_parameters(self, slope: float | None = None, material: Material | None = None,
+                        scales: Scales | None = None) -> AvalancheProblem:
+        """The same problem (mesh, operators, boundary conditions, bed) with another
+        slope, material or scales: a shallow copy that shares the mesh operators, so
+        a continuation step in a parameter does not rebuild them (0.27 s each on the
+        paper's wave mesh)."""
+        new = copy.copy(self)
+        new._set_parameters(self.slope if slope is None else slope,
+                            self.material if material is None else material,
+                            self.scales if scales is None else scales)
+        return new
 
     def _open_boundary_operators(self):
         """The outflow column's slope stencil (x = 0) and the inflow row (x = L)."""

@@ -30,10 +30,29 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..nonlinear import BORDERED, ConvergenceError, newton_direct, splu
-from .wave import TravellingWave, TravellingWaveProblem
+from ..nonlinear import (
+    BORDERED,
+    Anderson,
+    ConvergenceError,
+    KeptFactorization,
+    LineSearch,
+    ResidualTest,
+    newton,
+    newton_direct,
+    splu,
+)
+from .wave import CHORD, TravellingWave, TravellingWaveProblem
 
-__all__ = ["BranchPoint", "Family", "continue_family", "family_at"]
+__all__ = ["BranchPoint", "Family", "continue_family", "family_at", "CORRECTORS"]
+
+#: how :func:`family_at` corrects the tangent predictor
+CORRECTORS = ("chord", "newton")
+
+#: halvings of a natural step with the chord corrector before arclength takes over
+CHORD_SPLITS = 2
+#: arclength with the chord corrector: the step grows after a correction (distance from
+#: the predictor over the step) below the first, shrinks above the second
+CHORD_CORRECTION = (0.05, 0.25)
 
 
 @dataclass
@@ -80,20 +99,29 @@ def _bordered(A, col, row, corner):
                     [sp.csr_matrix(row.reshape(1, n)), sp.csr_matrix([[corner]])]], format="csc")
 
 
-def _tangent(twp, x, name, p, t_prev, w, pscale, eps):
-    A = twp.jacobian(x)
-    Rp = _dR_dp(twp, x, name, p, eps)
+def _tangent(twp, x, name, p, t_prev, w, pscale, eps, lu=None):
+    """The unit tangent at ``(x, p)`` oriented along ``t_prev``, and the LU it was
+    solved with (``lu``: an LU of a nearby bordered system to use instead)."""
     tx, tp = t_prev
-    K = _bordered(A, Rp, w * tx, tp / pscale**2)
-    rhs = np.zeros(A.shape[0] + 1)
+    if lu is None:
+        A = twp.jacobian(x)
+        Rp = _dR_dp(twp, x, name, p, eps)
+        lu = splu(_bordered(A, Rp, w * tx, tp / pscale**2), BORDERED)
+    rhs = np.zeros(len(x) + 1)
     rhs[-1] = 1.0
-    y = splu(K, BORDERED).solve(rhs)
+    y = lu.solve(rhs)
     nx, np_ = y[:-1], float(y[-1])
     nrm = math.sqrt(w * float(nx @ nx) + (np_ / pscale) ** 2)
-    return nx / nrm, np_ / nrm
+    if not math.isfinite(nrm) or nrm == 0.0:
+        raise ConvergenceError(f"continuation in {name}: singular tangent system at "
+                               f"{name} = {p:.6g}")
+    return (nx / nrm, np_ / nrm), lu
 
 
-def _correct(twp, name, x_pred, p_pred, t, w, pscale, eps, maxiter):
+def _correct(twp, name, x_pred, p_pred, t, w, pscale, eps, maxiter, corrector="newton",
+             lu=None):
+    """The corrector on the bordered system (Newton, or chord iterations from ``lu``
+    with a Newton solve if they fail); ``(x, p, result)``."""
     tx, tp = t
     n = len(x_pred)
 
@@ -102,15 +130,28 @@ def _correct(twp, name, x_pred, p_pred, t, w, pscale, eps, maxiter):
         N_ = w * float(tx @ (y[:-1] - x_pred)) + tp * (y[-1] - p_pred) / pscale**2
         return np.concatenate([twp.residual(y[:-1]), [N_]])
 
-    def jacobian(y):
+    def jacobian(y, aux=None):
         twp.set_parameter(name, float(y[-1]))
         A = twp.jacobian(y[:-1])
         return _bordered(A, _dR_dp(twp, y[:-1], name, float(y[-1]), eps), w * tx,
                          tp / pscale**2)
 
-    res = newton_direct(residual, jacobian, np.concatenate([x_pred, [p_pred]]), atol=1e-9,
-                        xtol=1e-11, maxiter=maxiter, solve=lambda K, r: splu(K, BORDERED).solve(r),
-                        what=f"continuation in {name} near {p_pred:.6g}")
+    y0 = np.concatenate([x_pred, [p_pred]])
+    what = f"continuation in {name} near {p_pred:.6g}"
+    res = None
+    if corrector == "chord":
+        kept = KeptFactorization(jacobian, refresh_contraction=CHORD["refresh_contraction"],
+                                 factorize=lambda K: splu(K, BORDERED))
+        kept.lu = lu
+        try:
+            res = newton(residual, kept, y0, criterion=ResidualTest(1e-9, 0.0, 1e-11),
+                         search=LineSearch(), maxiter=CHORD["iterations"],
+                         anderson=Anderson(CHORD["anderson"]), what=f"{what}, chord iteration")
+        except ConvergenceError:
+            res = None  # Newton from the same predictor before the step is halved
+    if res is None:
+        res = newton_direct(residual, jacobian, y0, atol=1e-9, xtol=1e-11, maxiter=maxiter,
+                            solve=lambda K, r: splu(K, BORDERED).solve(r), what=what)
     twp.set_parameter(name, float(res.x[-1]))
     return res.x[:n], float(res.x[-1]), res
 
@@ -119,26 +160,39 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
                     ds: float, steps: int, bounds=(-math.inf, math.inf), direction=1.0,
                     ds_min: float = 1e-6, ds_max: float | None = None, maxiter: int = 12,
                     eps: float = 1e-6, on_point: Callable | None = None,
-                    leaves: Callable | None = None, pscale: float | None = None) -> Family:
+                    leaves: Callable | None = None, pscale: float | None = None,
+                    corrector: str = "newton") -> Family:
     """Trace the family of ``wave`` in the parameter ``name`` for ``steps`` points.
 
     ``direction`` +1 starts towards larger ``name``; ``on_point(point)`` is called for
     every converged point (e.g. to write it); ``leaves(wave)`` returns a reason to stop
     (e.g. the wave no longer fits the domain) or None.  ``pscale``: the scale of the
     parameter in the arclength (default its starting value; give the first run's to
-    resume a family with the same steps)."""
+    resume a family with the same steps).
+
+    ``corrector = "chord"``: the corrector iterates with a kept LU (the tangent's,
+    refreshed when it slows down, Anderson-accelerated) and falls back to Newton
+    before the step is halved (the tangents stay exact: the point the corrector lands
+    on depends on them, and a resumed family finds the same points).  The step then
+    grows after a point whose correction was at most 5 % of the step and shrinks after
+    one where it was more than 25 % (:data:`CHORD_CORRECTION`; Newton: at most 3 / more
+    than 6 iterations)."""
+    if corrector not in CORRECTORS:
+        raise ValueError(f"corrector = {corrector!r} is not valid; valid: "
+                         f"{', '.join(map(repr, CORRECTORS))}")
     p = twp.parameter(name)
     pscale = pscale or max(abs(p), 1e-3)
     x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
     w = 1.0 / len(x)
     ds_max = ds_max or 8.0 * ds
     fam = Family(name, [BranchPoint(p, wave, direction, 0)], pscale=pscale)
-    t = _tangent(twp, x, name, p, (np.zeros_like(x), direction), w, pscale, eps)
+    t, lu = _tangent(twp, x, name, p, (np.zeros_like(x), direction), w, pscale, eps)
     k = 0
     while k < steps:
         x_pred, p_pred = x + ds * t[0], p + ds * t[1]
         try:
-            xn, pn, res = _correct(twp, name, x_pred, p_pred, t, w, pscale, eps, maxiter)
+            xn, pn, res = _correct(twp, name, x_pred, p_pred, t, w, pscale, eps, maxiter,
+                                   corrector, lu)
             wn = twp.wave(xn, res)
         except ConvergenceError as e:
             twp.set_parameter(name, p)
@@ -153,12 +207,21 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
             fam.stopped = (f"stopped after {name} = {p:.6g}: the next point ({name} = "
                            f"{pn:.6g}) {reason.removeprefix('the wave ')}")
             break
-        tn = _tangent(twp, xn, name, pn, t, w, pscale, eps)
+        # (the tangent exact, from a fresh LU, also after chord iterations: the point
+        # the corrector lands on depends on it, and a resumed family must find the same)
+        tn, lu = _tangent(twp, xn, name, pn, t, w, pscale, eps)
         fold = np.sign(tn[1]) != np.sign(t[1])
         x, p, t = xn, pn, tn
-        if res.iterations <= 3:
+        if corrector == "chord":  # the size of the correction (the iterations and LUs of
+            # the chord depend on the LU it started from, which a resumed family lacks)
+            effort = math.sqrt(w * float((xn - x_pred) @ (xn - x_pred))
+                               + ((pn - p_pred) / pscale) ** 2) / ds
+            few, many = CHORD_CORRECTION
+        else:
+            effort, (few, many) = res.iterations, (3, 6)
+        if effort <= few:
             ds = min(1.5 * ds, ds_max)
-        elif res.iterations > 6:
+        elif effort > many:
             ds *= 0.7
         pt = BranchPoint(p, wn, t[1], res.iterations, bool(fold), ds)
         fam.points.append(pt)
@@ -173,46 +236,139 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
     return fam
 
 
+class _Passed(Exception):
+    """Raised from inside :func:`continue_family` by :func:`_arclength_to`."""
+
+
+def _arclength_to(twp, x, p, target, name, ds, corrector, maxiter, eps, leaves, points):
+    """From the wave ``x`` at ``p``, pseudo-arclength continuation towards ``target``
+    until the family passes it (at most ``points`` points), then the wave at ``target``
+    (from the two points around it, linearly); ``(wave, None)``, or ``(None, why)`` if
+    the family folds back, ends or has not passed it first."""
+    sign = math.copysign(1.0, target - p)
+    seen = {"x": x, "p": p}
+
+    def passes(w):
+        q = twp.parameter(name)
+        if (q - target) * sign >= 0.0:
+            seen["over"] = (twp.pack(w.rho, w.h, w.speed, w.h_bed), q)
+            return "passed the target"
+        return leaves(w) if leaves else None
+
+    def record(pt):
+        if pt.fold_before:
+            raise _Passed(f"the family folds back at {name} = {pt.parameter:.6g} before "
+                          f"{name} = {target:.6g}")
+        seen["x"], seen["p"] = twp.pack(pt.wave.rho, pt.wave.h, pt.wave.speed,
+                                        pt.wave.h_bed), pt.parameter
+
+    rho, h, c, hb = twp.split(x)
+    start = TravellingWave(rho.copy(), h.copy(), c, hb, twp.problem)
+    try:
+        fam = continue_family(twp, start, name, ds, points, direction=sign, leaves=passes,
+                              on_point=record, maxiter=maxiter, eps=eps, corrector=corrector)
+    except _Passed as e:
+        return None, str(e)
+    if "over" not in seen:
+        return None, (f"pseudo-arclength continuation from {name} = {p:.6g}: "
+                      f"{fam.stopped}, the last at {name} = {seen['p']:.6g}")
+    (xa, pa), (xb, pb) = (seen["x"], seen["p"]), seen["over"]
+    guess = xa + (target - pa) / (pb - pa) * (xb - xa)
+    twp.set_parameter(name, target)
+    try:
+        return twp.solve(guess, chord=corrector == "chord", maxiter=maxiter), None
+    except ConvergenceError as e:
+        return None, f"no wave at {name} = {target:.6g} between the arclength points ({e.what})"
+
+
 def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, values,
               maxiter: int = 12, max_splits: int = 6, eps: float = 1e-6,
-              on_point: Callable | None = None, leaves: Callable | None = None) -> Family:
+              on_point: Callable | None = None, leaves: Callable | None = None,
+              corrector: str = "chord", arclength_points: int = 12) -> Family:
     r"""The family of ``wave`` at the given values of the parameter ``name`` (in
-    order), by natural-parameter continuation: Newton at each value from the tangent
-    predictor :math:`x + (\partial x/\partial p)\,\Delta p`,
-    :math:`\partial x/\partial p = -R_x^{-1} R_p`; a step that fails is halved (at
-    most ``max_splits`` times, the intermediate waves not reported).  Cheaper than
-    arclength when the values are far apart and the family has no fold between
-    them; it ends, with the reason, where it cannot reach the next value (e.g. a
-    fold) or ``leaves(wave)`` says so.  ``on_point`` and ``leaves`` as in
-    :func:`continue_family`."""
+    order), by natural-parameter continuation: a corrector at each value from the
+    tangent predictor :math:`x + (\partial x/\partial p)\,\Delta p`,
+    :math:`\partial x/\partial p = -R_x^{-1} R_p`.  Cheaper than arclength when the
+    values are far apart and the family is not steep between them; where it is (the
+    predictor too far off), it ends, with the reason, where it cannot reach the next
+    value (e.g. a fold) or ``leaves(wave)`` says so.  ``on_point`` and ``leaves`` as
+    in :func:`continue_family`.
+
+    ``corrector = "chord"`` (default) iterates with the LU the tangent was computed
+    with, refreshed when it slows down (``TravellingWaveProblem.solve(chord=True)``),
+    and the next tangent is solved with the LU that iteration ended with (a Jacobian
+    near the new wave: only the predictor is approximate).  A step whose chord
+    iteration fails (or needs more than ``CHORD["factorizations"]`` LUs) is taken by
+    Newton from the same predictor; if that fails too it is halved, twice at most
+    (:data:`CHORD_SPLITS`), and then it goes on by pseudo-arclength continuation
+    (:func:`continue_family`, chord corrector) until the family passes the value, and
+    corrects there from the two points around it; a family that folds
+    back first, or has not passed the value in ``arclength_points`` points (e.g. one
+    that approaches it asymptotically: the µ0 = 2 waves of excess mass 130 near 31.6°,
+    whose bed thickness diverges), ends there.  On the paper's
+    wave mesh (25 482 unknowns) two steps of 0.016 in the slope took 17 s against 41 s
+    with Newton, to the same waves within 1e-9.
+
+    ``corrector = "newton"``: a fresh Jacobian every iteration (at most ``maxiter``);
+    a step that fails is halved (at most ``max_splits`` times, the intermediate waves
+    not reported)."""
+    if corrector not in CORRECTORS:
+        raise ValueError(f"corrector = {corrector!r} is not valid; valid: "
+                         f"{', '.join(map(repr, CORRECTORS))}")
     p = twp.parameter(name)
     x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
     fam = Family(name, [BranchPoint(p, wave, 0.0, 0)], pscale=max(abs(p), 1e-3))
+    pscale = fam.pscale
 
-    def tangent(x, p):
-        return -splu(twp.jacobian(x), BORDERED).solve(_dR_dp(twp, x, name, p, eps))
+    def tangent(x, p, lu=None):
+        lu = lu or twp.factorize(x)
+        return -lu.solve(_dR_dp(twp, x, name, p, eps)), lu
 
-    t, wn = tangent(x, p), wave
+    (t, lu), wn = tangent(x, p), wave
     for target in values:
         target = float(target)
         splits, step, sign = 0, target - p, math.copysign(1.0, target - p)
         while p != target:
             pn = target if abs(target - p) <= abs(step) * (1 + 1e-12) else p + step
+            twp.set_parameter(name, pn)
+            guess = x + (pn - p) * t
             try:
-                twp.set_parameter(name, pn)
-                wn = twp.solve(x + (pn - p) * t, maxiter=maxiter)
+                try:
+                    if corrector != "chord":
+                        raise ConvergenceError("no chord iteration")
+                    wn = twp.solve(guess, chord=True, lu=lu)
+                except ConvergenceError:  # Newton from the same predictor
+                    twp.set_parameter(name, pn)
+                    wn = twp.solve(guess, maxiter=maxiter)
             except ConvergenceError as e:
                 twp.set_parameter(name, p)
                 twp.split(x)
-                splits += 1
-                step *= 0.5
-                if splits > max_splits:
-                    fam.stopped = (f"no wave reached at {name} = {target:.6g} from "
-                                   f"{name} = {p:.6g} ({max_splits} halvings; {e.what})")
-                    return fam
-                continue
+                if corrector == "chord" and splits >= CHORD_SPLITS:
+                    # arclength to the value (steps of half the last one's length)
+                    dp = pn - p
+                    ds = 0.5 * math.sqrt(float(np.mean((dp * t) ** 2)) + (dp / pscale) ** 2)
+                    wn, why = _arclength_to(twp, x, p, pn, name, ds, corrector, maxiter,
+                                            eps, leaves, arclength_points)
+                    if wn is None:
+                        twp.set_parameter(name, p)
+                        twp.split(x)
+                        fam.stopped = (f"no wave reached at {name} = {target:.6g} from "
+                                       f"{name} = {p:.6g}: {why}")
+                        return fam
+                else:
+                    splits += 1
+                    step *= 0.5
+                    if splits > max_splits and corrector == "newton":
+                        fam.stopped = (f"no wave reached at {name} = {target:.6g} from "
+                                       f"{name} = {p:.6g} ({max_splits} halvings; {e.what})")
+                        return fam
+                    continue
             x = twp.pack(wn.rho, wn.h, wn.speed, wn.h_bed)
-            p, t = pn, tangent(x, pn)
+            # (after a chord solve, the tangent from the LU it ended with: a Jacobian
+            # near the new wave, one factorization per step saved)
+            reuse = twp.last_lu if corrector == "chord" else None
+            twp.last_lu = None
+            p, (t, lu) = pn, tangent(x, pn, reuse)
             splits, step = 0, 1.5 * step  # the halvings count per step; the step grows back
         reason = leaves(wn) if leaves else None
         if reason:

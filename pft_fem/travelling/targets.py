@@ -36,7 +36,7 @@ from ..avalanche.mesh import front_graded_vertices, structured_mesh
 from ..avalanche.problem import AvalancheProblem
 from ..nonlinear import BORDERED, ConvergenceError, splu
 from ..params import Material, ParameterError, Scales
-from .wave import TravellingWaveProblem, transfer, vanishes
+from .wave import TravellingWaveProblem, place_on, vanishes
 
 __all__ = ["WAVE_TARGETS", "WAVE_CONDITIONS", "WaveMesh", "WaveModel", "place_on"]
 
@@ -88,27 +88,6 @@ class WaveMesh:
                                    self.front_behind, self.front_ahead, self.growth)
         return structured_mesh(self.L, 2, self.Nz, "tri", 1, np.linspace(0.0, 1.0, self.Nz + 1),
                                periodic=False, x_vertices=xv)
-
-
-def place_on(ref, rho, h, x_col, s_lev):
-    """A wave state on columns ``x_col`` (any open domain ``[0, L0]``) put on the open
-    mesh ``ref``: the inflow ends aligned (the front keeps its distance from the bed
-    entering), the deposit behind extended with the state's last column (or the state
-    cut) where the lengths differ; then interpolated (:func:`transfer`)."""
-    x_col = np.asarray(x_col, float)
-    grid = np.asarray(rho, float).reshape(len(x_col), -1)
-    h = np.asarray(h, float)
-    xs = x_col + (ref.L - x_col[-1])
-    if xs[0] > 0.0:
-        xs, grid, h = (np.concatenate([[0.0], xs]), np.vstack([grid[:1], grid]),
-                       np.concatenate([h[:1], h]))
-    elif xs[0] < 0.0:
-        keep = xs > 0.0
-        h0 = np.interp(0.0, xs, h)
-        g0 = np.array([np.interp(0.0, xs, grid[:, j]) for j in range(grid.shape[1])])
-        xs, grid, h = (np.concatenate([[0.0], xs[keep]]), np.vstack([g0, grid[keep]]),
-                       np.concatenate([[h0], h[keep]]))
-    return transfer(grid.ravel(), h, xs, s_lev, ref)
 
 
 def _material(P):

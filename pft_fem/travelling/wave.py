@@ -42,16 +42,42 @@ import scipy.sparse as sp
 from ..avalanche.diagnostics import WaveTracker, column_profiles_of
 from ..avalanche.frame import front_position
 from ..avalanche.problem import AvalancheProblem, AvalancheState, StepContext
-from ..nonlinear import BORDERED, ConvergenceError, NewtonResult, newton_direct, splu
+from ..nonlinear import (
+    BORDERED,
+    Anderson,
+    ConvergenceError,
+    KeptFactorization,
+    LineSearch,
+    NewtonResult,
+    ResidualTest,
+    newton,
+    newton_direct,
+    splu,
+)
 from ..params import ParameterError
 from ..steady.stability import first_integral
 
-__all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS", "transfer", "vanishes"]
+__all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS", "transfer", "place_on",
+           "vanishes"]
 
 #: what a travelling-wave problem can be continued in
 PARAMETERS = ("h_bed", "excess_mass", "slope", "rho_star", "A", "delta0", "u", "mu0",
               "l_over_d", "tau")
 
+
+#: the chord iteration of :meth:`TravellingWaveProblem.solve` (``chord=True``): the kept
+#: LU is refreshed when an iteration contracts the residual by less than
+#: ``refresh_contraction`` (or twice the rate after its last refresh) or the line search
+#: fails with it; the Anderson depth; the iteration limit; ``factorizations``: a chord
+#: solve that needs more LUs gives up.  Measured on the paper's wave mesh: Anderson depth
+#: 5 and 10 with refresh at 0.5 took 28-33 iterations and 2-3 LUs per slope step of
+#: 0.016 near 32.3 deg, refresh at 0.7-0.8 up to 9 LUs; on the 1300-grain mesh a step
+#: from 33.0 to 33.75 deg took 15 LUs (57 s), its two halves 7 + 2 (34 s)
+CHORD = {"refresh_contraction": 0.5, "anderson": 8, "iterations": 80, "factorizations": 5}
+
+
+class _ChordTooCostly(Exception):
+    """Raised inside a chord solve's factorization when it has used its share."""
 
 #: a wave whose highest column is within this of the bed has vanished (a family ends)
 VANISH_MARGIN = 0.2
@@ -136,6 +162,27 @@ def transfer(rho, h, x_col, s_lev, ref):
     return f(pts), np.interp(ref.x_col, x_col, np.asarray(h, float))
 
 
+def place_on(ref, rho, h, x_col, s_lev):
+    """A wave state on columns ``x_col`` (any open domain ``[0, L0]``) put on the open
+    mesh ``ref``: the inflow ends aligned (the front keeps its distance from the bed
+    entering), the deposit behind extended with the state's last column (or the state
+    cut) where the lengths differ; then interpolated (:func:`transfer`)."""
+    x_col = np.asarray(x_col, float)
+    grid = np.asarray(rho, float).reshape(len(x_col), -1)
+    h = np.asarray(h, float)
+    xs = x_col + (ref.L - x_col[-1])
+    if xs[0] > 0.0:
+        xs, grid, h = (np.concatenate([[0.0], xs]), np.vstack([grid[:1], grid]),
+                       np.concatenate([h[:1], h]))
+    elif xs[0] < 0.0:
+        keep = xs > 0.0
+        h0 = np.interp(0.0, xs, h)
+        g0 = np.array([np.interp(0.0, xs, grid[:, j]) for j in range(grid.shape[1])])
+        xs, grid, h = (np.concatenate([[0.0], xs[keep]]), np.vstack([g0, grid[keep]]),
+                       np.concatenate([[h0], h[keep]]))
+    return transfer(grid.ravel(), h, xs, s_lev, ref)
+
+
 class TravellingWaveProblem:
     """The discrete travelling-wave problem on an open
     :class:`~pft_fem.avalanche.problem.AvalancheProblem`.
@@ -162,6 +209,7 @@ class TravellingWaveProblem:
         self.N, self.nc = ref.N, ref.ncol
         self.weights = ref.column_weights()
         problem.velocity_jacobian = True  # the exact Jacobian
+        self.last_lu = None  # the LU a chord solve ended with (see solve)
 
     # -- unknowns and parameters ----------------------------------------------------
     def set_phase(self, xi: float):
@@ -225,8 +273,7 @@ class TravellingWaveProblem:
                                   if k in values})
         m = p.material.replace(**{k: float(v) for k, v in values.items()}) if values \
             else p.material
-        new = AvalancheProblem(p.ref, slope, m, sc, surface_condition=p.surface_condition,
-                               inflow_thickness=p.inflow_thickness)
+        new = p.with_parameters(slope, m, sc)  # the same mesh operators and bed
         new.velocity_jacobian = True
         self.problem = new
 
@@ -286,13 +333,55 @@ class TravellingWaveProblem:
         return sp.bmat([[J, B], [C, sp.csr_matrix(np.array(corner))]], format="csc")
 
     # -- solving -----------------------------------------------------------------------
-    def solve(self, x0, maxiter: int = 30, atol: float = 1e-10) -> TravellingWave:
+    def factorize(self, x):
+        """The LU of the bordered Jacobian at ``x`` (a preconditioner that
+        :meth:`solve` can be given with ``chord=True``)."""
+        return splu(self.jacobian(x), BORDERED)
+
+    def solve(self, x0, maxiter: int = 30, atol: float = 1e-10, chord: bool = False,
+              lu=None) -> TravellingWave:
         """Newton from ``x0`` (see :meth:`pack`); raises
-        :class:`~pft_fem.nonlinear.ConvergenceError` with its residual history."""
-        res = newton_direct(self.residual, self.jacobian, np.asarray(x0, float), atol=atol,
-                            xtol=1e-12, maxiter=maxiter,
-                            solve=lambda A, r: splu(A, BORDERED).solve(r),
-                            what=f"travelling wave (h_bed = {self.h_bed:.6g})")
+        :class:`~pft_fem.nonlinear.ConvergenceError` with its residual history.
+
+        ``chord = True``: a kept factorization instead of a fresh Jacobian every
+        iteration -- ``lu`` (e.g. of the previous wave of a family, see
+        :meth:`factorize`) or the Jacobian at ``x0`` --, refreshed when the iteration
+        slows down (contraction above 0.5), with Anderson acceleration of depth 8
+        (:data:`CHORD`); the same residual test, at most ``CHORD["iterations"]``
+        iterations and ``CHORD["factorizations"]`` LUs.  On the paper's wave mesh an
+        iteration costs a residual and a triangular solve (0.1 s) against 1.5 s for a
+        Newton iteration with its Jacobian and LU: a continuation step in the slope
+        0.016 took 33 chord iterations and 3 factorizations (8 s) against 12 Newton
+        iterations (20 s), to the same wave within 1e-9."""
+        what = f"travelling wave (h_bed = {self.h_bed:.6g})"
+        x0 = np.asarray(x0, float)
+        if not chord:
+            res = newton_direct(self.residual, self.jacobian, x0, atol=atol, xtol=1e-12,
+                                maxiter=maxiter, solve=lambda A, r: splu(A, BORDERED).solve(r),
+                                what=what)
+            return self.wave(res.x, res)
+        count = [0]
+
+        def factorize(A):
+            count[0] += 1
+            if count[0] > CHORD["factorizations"]:
+                raise _ChordTooCostly
+            return splu(A, BORDERED)
+
+        kept = KeptFactorization(lambda y, aux: self.jacobian(y),
+                                 refresh_contraction=CHORD["refresh_contraction"],
+                                 factorize=factorize)
+        kept.lu = lu
+        try:
+            res = newton(self.residual, kept, x0, criterion=ResidualTest(atol, 0.0, 1e-12),
+                         search=LineSearch(), maxiter=CHORD["iterations"],
+                         anderson=Anderson(CHORD["anderson"]),
+                         what=f"{what}, chord iteration")
+        except _ChordTooCostly:
+            raise ConvergenceError(f"{what}: the chord iteration needed more than "
+                                   f"{CHORD['factorizations']} factorizations (the start is "
+                                   "too far from the wave for it)") from None
+        self.last_lu = kept.lu  # the factorization the iteration ended with
         return self.wave(res.x, res)
 
     def wave(self, x, newton_result=None) -> TravellingWave:

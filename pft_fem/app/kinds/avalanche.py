@@ -238,11 +238,13 @@ def _check_wave_start(case: Case):
 def read_state_file(path, where: str, ref, log=None, default_speed=None):
     """``(rho, h, speed, h_bed)`` of a ``wave.npz`` or ``final_state.npz`` (``speed``
     ``default_speed`` and ``h_bed`` None where the file holds none), checked; a state on
-    another mesh is interpolated onto ``ref`` if the file names its columns and levels.
+    another mesh is interpolated onto ``ref`` if the file names its columns and levels
+    (from an open domain of another length with the inflow ends aligned, see
+    :func:`~pft_fem.travelling.wave.place_on`).
     ``where`` names the key in the messages (a :class:`CaseError`)."""
     import zipfile
 
-    from ...travelling.wave import transfer
+    from ...travelling.wave import place_on, transfer
 
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -261,13 +263,19 @@ def read_state_file(path, where: str, ref, log=None, default_speed=None):
             raise CaseError(f"{where} {path} holds a state of {rho.size} values and {h.size} "
                             f"columns; this mesh has {ref.N} and {ref.ncol} (a wave.npz of "
                             "another mesh is interpolated)")
-        try:
-            rho, h = transfer(rho, h, grid[0], grid[1], ref)
+        x0 = np.asarray(grid[0], float)
+        longer = (not ref.periodic and abs(x0[0]) <= 1e-9 * ref.L
+                  and abs(x0[-1] - ref.L) > 1e-9 * ref.L)
+        try:  # a wave of another open domain length: the inflow ends aligned
+            rho, h = (place_on(ref, rho, h, x0, grid[1]) if longer else
+                      transfer(rho, h, x0, grid[1], ref))
         except (ParameterError, ValueError) as e:
             raise CaseError(f"{where} {path}: {e}") from None
         if log is not None:
             log(f"start: {path} interpolated from {grid[0].size} x {grid[1].size} onto "
-                f"{ref.ncol} x {ref.nlev} nodes")
+                f"{ref.ncol} x {ref.nlev} nodes"
+                + (f" (its domain [0, {x0[-1]:g}] put on [0, {ref.L:g}] with the inflow "
+                   "ends aligned, the deposit extended or cut)" if longer else ""))
     return rho, h, speed, hb
 
 

@@ -37,7 +37,7 @@ from ...avalanche.stepper import TimeStepper
 from ...io import atomic_write
 from ...nonlinear import ConvergenceError
 from ...params import Material, Scales, StepperOptions
-from ...travelling.continuation import Family, continue_family, family_at
+from ...travelling.continuation import CORRECTORS, Family, continue_family, family_at
 from ...travelling.stability import spectrum
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, vanishes
 from ..results import RunContext, RunResult, write_csv
@@ -49,6 +49,7 @@ KIND = "travelling_wave"
 RESUMABLE = True  # a killed family resumes from its last point
 # a resumed family may be made longer or bounded differently
 RESUME_MAY_CHANGE = ("continuation.steps", "continuation.min", "continuation.max",
+                     "continuation.corrector",
                      "output.plots")
 TEMPLATE = {
     "name": "travelling wave",
@@ -97,6 +98,9 @@ SECTIONS = {
         "values": Key("any", [], doc="the family at these parameter values only, in order "
                       "(natural continuation with a tangent predictor; ds, steps, direction, "
                       "min and max are then not used; empty: arclength)"),
+        "corrector": Key("choice", "chord", choices=CORRECTORS,
+                         doc="chord = iterate with a kept LU (Anderson-accelerated, Newton "
+                         "if it fails), newton = a fresh Jacobian every iteration"),
     },
 }
 
@@ -294,11 +298,11 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
         return rows, Family(name, stopped=f"{len(rows)} points (resumed: nothing left)")
     if cont["values"]:  # the given values left after the points already written
         fam = family_at(twp, wave, name, cont["values"][len(rows):], on_point=on_point,
-                        leaves=_leaves)
+                        leaves=_leaves, corrector=cont["corrector"])
     else:
         fam = continue_family(twp, wave, name, ds, steps, (cont["min"], cont["max"]),
                               direction, ds_max=8.0 * cont["ds"], on_point=on_point,
-                              leaves=_leaves, pscale=pscale)
+                              leaves=_leaves, pscale=pscale, corrector=cont["corrector"])
     log(f"continuation: {fam.stopped}; folds after points {fam.folds}")
     return rows, fam
 
