@@ -3,7 +3,7 @@
     python benchmarks/travelling_wave.py convergence [--start wave.npz] [--mass 130]
     python benchmarks/travelling_wave.py speed [--start wave.npz]
     python benchmarks/travelling_wave.py ordering [--start wave.npz]
-    python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15]
+    python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--set KEY=VALUE]
 
 ``convergence``: one wave of the paper's case (cases/travelling_wave_32deg.toml: 32.3
 deg, mu0 = 2, d rho/dz = 0, excess mass fixed, bed free) on front-graded meshes
@@ -143,6 +143,8 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, default=2000.0, help="fig11: time-stepping limit")
     ap.add_argument("--angles", type=int, default=0,
                     help="fig11: the first ANGLES of the case's angles only (default all)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="fig11: a case key changed (e.g. a small mesh to try the script)")
     args = ap.parse_args(argv)
     if args.what == "fig11":
         return fig11(args)
@@ -227,7 +229,7 @@ def fig11(args):
     from pft_fem.avalanche.stepper import StepperOptions, TimeStepper
     from pft_fem.travelling.continuation import family_at
 
-    case = load_case(ROOT / "cases" / "travelling_wave_fig11.toml", [])
+    case = load_case(ROOT / "cases" / "travelling_wave_fig11.toml", args.set)
     tw, values = case.section("travelling_wave"), case.section("continuation")["values"]
     values = values[: args.angles] if args.angles else values
     if len(values) < 4:
@@ -257,7 +259,7 @@ def fig11(args):
     for pt, dt in zip(fam.points[1:], dts, strict=True):
         m = pt.wave.measures(twp.threshold)
         print(f"  {math.degrees(math.atan(pt.parameter)):6.2f} deg: {dt:5.1f} s "
-              f"({pt.wave.newton.iterations} chord its, {pt.wave.newton.factorizations} LU) "
+              f"({pt.wave.newton.iterations} chord its, {pt.wave.newton.factorizations} new LUs) "
               f"speed {m['speed']:.5f} h_bed/h_stop {m['h_bed_over_h_stop']:.5f} "
               f"width {m['width']:.1f}", flush=True)
     print(f"chord corrector: {len(fam.points) - 1} angles in {total:.1f} s ({fam.stopped})",
