@@ -422,14 +422,15 @@ def test_the_arclength_fallback_reaches_the_wave_at_the_value(wave):
     mass0 = twp.mass
     x = twp.pack(w.rho, w.h, w.speed, w.h_bed)
     target = 0.9 * mass0
-    got, why = _arclength_to(twp, x, mass0, target, "excess_mass", 0.02, "chord", 12, 1e-6,
+    t = np.zeros_like(x)  # (the natural tangent only sizes the first step)
+    got, why = _arclength_to(twp, x, mass0, target, "excess_mass", t, "chord", 12, 1e-6,
                              None, 12)
     assert why is None and twp.mass == target
     direct = twp.solve(x)
     twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
     assert got.speed == pytest.approx(direct.speed, rel=1e-8)
     assert got.h_bed == pytest.approx(direct.h_bed, rel=1e-8)
-    none, why = _arclength_to(twp, x, mass0, 3.0 * mass0, "excess_mass", 0.01, "chord", 12,
+    none, why = _arclength_to(twp, x, mass0, 3.0 * mass0, "excess_mass", t, "chord", 12,
                               1e-6, None, 2)
     twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
     assert none is None and "2 points, the last at excess_mass" in why

@@ -240,12 +240,15 @@ class _Passed(Exception):
     """Raised from inside :func:`continue_family` by :func:`_arclength_to`."""
 
 
-def _arclength_to(twp, x, p, target, name, ds, corrector, maxiter, eps, leaves, points):
+def _arclength_to(twp, x, p, target, name, t, corrector, maxiter, eps, leaves, points):
     """From the wave ``x`` at ``p``, pseudo-arclength continuation towards ``target``
-    until the family passes it (at most ``points`` points), then the wave at ``target``
+    until the family passes it (at most ``points`` points; the first step half the
+    arclength of the natural step along ``t = dx/dp``), then the wave at ``target``
     (from the two points around it, linearly); ``(wave, None)``, or ``(None, why)`` if
     the family folds back, ends or has not passed it first."""
     sign = math.copysign(1.0, target - p)
+    dp = target - p
+    ds = 0.5 * math.sqrt(float(np.mean((dp * t) ** 2)) + (dp / max(abs(p), 1e-3)) ** 2)
     seen = {"x": x, "p": p}
 
     def passes(w):
@@ -281,6 +284,20 @@ def _arclength_to(twp, x, p, target, name, ds, corrector, maxiter, eps, leaves, 
         return None, f"no wave at {name} = {target:.6g} between the arclength points ({e.what})"
 
 
+def _corrector_at(twp, name, pn, guess, lu, corrector, maxiter):
+    """The wave at ``name = pn`` from ``guess``: chord iterations from the LU ``lu``
+    (``TravellingWaveProblem.solve(chord=True)``; they give up after
+    ``CHORD["factorizations"]`` LUs), then Newton from the same guess (at most
+    ``maxiter`` iterations) if they fail; Newton only for ``corrector = "newton"``."""
+    twp.set_parameter(name, pn)
+    if corrector == "chord":
+        try:
+            return twp.solve(guess, chord=True, lu=lu)
+        except ConvergenceError:
+            twp.set_parameter(name, pn)
+    return twp.solve(guess, maxiter=maxiter)
+
+
 def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, values,
               maxiter: int = 12, max_splits: int = 6, eps: float = 1e-6,
               on_point: Callable | None = None, leaves: Callable | None = None,
@@ -294,31 +311,22 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
     value (e.g. a fold) or ``leaves(wave)`` says so.  ``on_point`` and ``leaves`` as
     in :func:`continue_family`.
 
-    ``corrector = "chord"`` (default) iterates with the LU the tangent was computed
-    with, refreshed when it slows down (``TravellingWaveProblem.solve(chord=True)``),
-    and the next tangent is solved with the LU that iteration ended with (a Jacobian
-    near the new wave: only the predictor is approximate).  A step whose chord
-    iteration fails (or needs more than ``CHORD["factorizations"]`` LUs) is taken by
-    Newton from the same predictor; if that fails too it is halved, twice at most
-    (:data:`CHORD_SPLITS`), and then it goes on by pseudo-arclength continuation
-    (:func:`continue_family`, chord corrector) until the family passes the value, and
-    corrects there from the two points around it; a family that folds
-    back first, or has not passed the value in ``arclength_points`` points (e.g. one
-    that approaches it asymptotically: the µ0 = 2 waves of excess mass 130 near 31.6°,
-    whose bed thickness diverges), ends there.  On the paper's
-    wave mesh (25 482 unknowns) two steps of 0.016 in the slope took 17 s against 41 s
-    with Newton, to the same waves within 1e-9.
-
-    ``corrector = "newton"``: a fresh Jacobian every iteration (at most ``maxiter``);
-    a step that fails is halved (at most ``max_splits`` times, the intermediate waves
-    not reported)."""
+    ``corrector = "chord"`` (default): see :func:`_corrector_at`; the next tangent is
+    solved with the LU the chord iteration ended with (only the predictor is then
+    approximate).  A step that fails is halved twice at most (:data:`CHORD_SPLITS`),
+    then reached by pseudo-arclength continuation (:func:`_arclength_to`: a family that
+    folds back first, or has not passed the value in ``arclength_points`` points, e.g.
+    the µ0 = 2 waves of excess mass 130 towards 31.6° whose bed diverges, ends there).
+    On the paper's wave mesh two steps of 0.016 in the slope took 17 s against 41 s
+    with Newton, to the same waves within 1e-9.  ``corrector = "newton"``: a failed
+    step is halved, ``max_splits`` times at most (the intermediate waves not
+    reported)."""
     if corrector not in CORRECTORS:
         raise ValueError(f"corrector = {corrector!r} is not valid; valid: "
                          f"{', '.join(map(repr, CORRECTORS))}")
     p = twp.parameter(name)
     x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
     fam = Family(name, [BranchPoint(p, wave, 0.0, 0)], pscale=max(abs(p), 1e-3))
-    pscale = fam.pscale
 
     def tangent(x, p, lu=None):
         lu = lu or twp.factorize(x)
@@ -330,24 +338,13 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
         splits, step, sign = 0, target - p, math.copysign(1.0, target - p)
         while p != target:
             pn = target if abs(target - p) <= abs(step) * (1 + 1e-12) else p + step
-            twp.set_parameter(name, pn)
-            guess = x + (pn - p) * t
             try:
-                try:
-                    if corrector != "chord":
-                        raise ConvergenceError("no chord iteration")
-                    wn = twp.solve(guess, chord=True, lu=lu)
-                except ConvergenceError:  # Newton from the same predictor
-                    twp.set_parameter(name, pn)
-                    wn = twp.solve(guess, maxiter=maxiter)
+                wn = _corrector_at(twp, name, pn, x + (pn - p) * t, lu, corrector, maxiter)
             except ConvergenceError as e:
                 twp.set_parameter(name, p)
                 twp.split(x)
                 if corrector == "chord" and splits >= CHORD_SPLITS:
-                    # arclength to the value (steps of half the last one's length)
-                    dp = pn - p
-                    ds = 0.5 * math.sqrt(float(np.mean((dp * t) ** 2)) + (dp / pscale) ** 2)
-                    wn, why = _arclength_to(twp, x, p, pn, name, ds, corrector, maxiter,
+                    wn, why = _arclength_to(twp, x, p, pn, name, t, corrector, maxiter,
                                             eps, leaves, arclength_points)
                     if wn is None:
                         twp.set_parameter(name, p)
@@ -364,9 +361,7 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
                         return fam
                     continue
             x = twp.pack(wn.rho, wn.h, wn.speed, wn.h_bed)
-            # (after a chord solve, the tangent from the LU it ended with: a Jacobian
-            # near the new wave, one factorization per step saved)
-            reuse = twp.last_lu if corrector == "chord" else None
+            reuse = twp.last_lu if corrector == "chord" else None  # the chord's last LU
             twp.last_lu = None
             p, (t, lu) = pn, tangent(x, pn, reuse)
             splits, step = 0, 1.5 * step  # the halvings count per step; the step grows back
