@@ -264,6 +264,8 @@ def fig11(args):
               f"width {m['width']:.1f}", flush=True)
     print(f"chord corrector: {len(fam.points) - 1} angles in {total:.1f} s ({fam.stopped})",
           flush=True)
+    if len(fam.points) < 5:
+        sys.exit("the family stopped before its fourth angle: no baseline or time stepping")
     twp2, w2 = first_wave()
     base, bdts, btotal = timed(twp2, w2, values[:3], "newton")
     its = [pt.wave.newton.iterations for pt in base.points[1:]]

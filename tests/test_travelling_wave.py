@@ -212,7 +212,11 @@ def test_a_problem_with_other_parameters_is_the_problem_built_with_them(start):
     the original unchanged."""
     prob, rho, h, c, mass = start
     m2 = M.replace(mu0=1.3, A=5.0)
+    hb0 = prob.inflow_thickness
     new = prob.with_parameters(0.66, m2)
+    new.inflow_thickness = 1.1 * hb0  # the copy's bed is its own
+    assert prob.inflow_thickness == hb0
+    new.inflow_thickness = hb0
     fresh = AvalancheProblem(prob.ref, 0.66, m2, inflow_thickness=prob.inflow_thickness,
                              velocity_jacobian=prob.velocity_jacobian)
     ctx = StepContext.steady(prob.ref.N, prob.ref.ncol, frame=c)
@@ -392,7 +396,7 @@ def test_the_eigenvalue_search_marches_right_to_an_isolated_unstable_one():
     assert np.linalg.norm(r) < 1e-8 * np.linalg.norm(V[:, i])
 
 
-def test_a_wave_placed_on_a_longer_domain_is_the_same_wave(wave):
+def test_a_wave_placed_on_a_longer_domain_is_the_same_wave(wave, tmp_path):
     """A wave of the 250-grain domain put on a 320-grain one (the inflow ends aligned,
     the deposit extended: ``place_on``, what a start_file of another length does) is a
     wave there after at most two Newton iterations, with the same speed, bed and
@@ -408,6 +412,14 @@ def test_a_wave_placed_on_a_longer_domain_is_the_same_wave(wave):
     w2 = tw2.solve(tw2.start_from(rho2, h2, w.speed, w.h_bed))
     assert w2.newton.iterations <= 2
     assert w2.speed == pytest.approx(w.speed, rel=1e-9)
+    # a start file of the shorter domain is placed the same way
+    from pft_fem.app.kinds.avalanche import read_state_file
+    from pft_fem.avalanche.observers import save_npz
+
+    save_npz(tmp_path / "wave.npz", **w.arrays())
+    rho3, h3, c3, hb3 = read_state_file(tmp_path / "wave.npz", "start_file", ref2)
+    assert np.array_equal(rho3, rho2) and np.array_equal(h3, h2)
+    assert (c3, hb3) == (w.speed, w.h_bed)
     assert w2.h_bed == pytest.approx(w.h_bed, rel=1e-9)
     assert float(np.max(w2.h)) == pytest.approx(float(np.max(w.h)), rel=1e-9)
 

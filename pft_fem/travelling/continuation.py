@@ -30,18 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..nonlinear import (
-    BORDERED,
-    Anderson,
-    ConvergenceError,
-    KeptFactorization,
-    LineSearch,
-    ResidualTest,
-    newton,
-    newton_direct,
-    splu,
-)
-from .wave import CHORD, TravellingWave, TravellingWaveProblem
+from ..nonlinear import BORDERED, ConvergenceError, newton_direct, splu
+from .wave import TravellingWave, TravellingWaveProblem, chord_solve
 
 __all__ = ["BranchPoint", "Family", "continue_family", "family_at", "CORRECTORS"]
 
@@ -140,13 +130,8 @@ def _correct(twp, name, x_pred, p_pred, t, w, pscale, eps, maxiter, corrector="n
     what = f"continuation in {name} near {p_pred:.6g}"
     res = None
     if corrector == "chord":
-        kept = KeptFactorization(jacobian, refresh_contraction=CHORD["refresh_contraction"],
-                                 factorize=lambda K: splu(K, BORDERED))
-        kept.lu = lu
         try:
-            res = newton(residual, kept, y0, criterion=ResidualTest(1e-9, 0.0, 1e-11),
-                         search=LineSearch(), maxiter=CHORD["iterations"],
-                         anderson=Anderson(CHORD["anderson"]), what=f"{what}, chord iteration")
+            res, _ = chord_solve(residual, jacobian, y0, lu, 1e-9, 1e-11, what)
         except ConvergenceError:
             res = None  # Newton from the same predictor before the step is halved
     if res is None:
@@ -272,14 +257,15 @@ def _arclength_to(twp, x, p, target, name, t, corrector, maxiter, eps, leaves, p
                               on_point=record, maxiter=maxiter, eps=eps, corrector=corrector)
     except _Passed as e:
         return None, str(e)
+    except (ConvergenceError, RuntimeError) as e:  # e.g. a singular tangent system
+        return None, f"pseudo-arclength continuation from {name} = {p:.6g}: {e}"
     if "over" not in seen:
         return None, (f"pseudo-arclength continuation from {name} = {p:.6g}: "
                       f"{fam.stopped}, the last at {name} = {seen['p']:.6g}")
     (xa, pa), (xb, pb) = (seen["x"], seen["p"]), seen["over"]
     guess = xa + (target - pa) / (pb - pa) * (xb - xa)
-    twp.set_parameter(name, target)
     try:
-        return twp.solve(guess, chord=corrector == "chord", maxiter=maxiter), None
+        return _corrector_at(twp, name, target, guess, None, corrector, maxiter), None
     except ConvergenceError as e:
         return None, f"no wave at {name} = {target:.6g} between the arclength points ({e.what})"
 
@@ -290,6 +276,7 @@ def _corrector_at(twp, name, pn, guess, lu, corrector, maxiter):
     ``CHORD["factorizations"]`` LUs), then Newton from the same guess (at most
     ``maxiter`` iterations) if they fail; Newton only for ``corrector = "newton"``."""
     twp.set_parameter(name, pn)
+    twp.last_lu = None
     if corrector == "chord":
         try:
             return twp.solve(guess, chord=True, lu=lu)

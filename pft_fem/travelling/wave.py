@@ -58,7 +58,7 @@ from ..params import ParameterError
 from ..steady.stability import first_integral
 
 __all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS", "transfer", "place_on",
-           "vanishes"]
+           "vanishes", "chord_solve", "CHORD"]
 
 #: what a travelling-wave problem can be continued in
 PARAMETERS = ("h_bed", "excess_mass", "slope", "rho_star", "A", "delta0", "u", "mu0",
@@ -78,6 +78,33 @@ CHORD = {"refresh_contraction": 0.5, "anderson": 8, "iterations": 80, "factoriza
 
 class _ChordTooCostly(Exception):
     """Raised inside a chord solve's factorization when it has used its share."""
+
+
+def chord_solve(residual, jacobian, x0, lu, atol, xtol, what):
+    """Chord iterations for ``residual(x) = 0`` with the kept LU ``lu`` (None: of
+    ``jacobian(x0, None)``), refreshed as :data:`CHORD` says, Anderson-accelerated;
+    ``(NewtonResult, last LU)``.  Raises :class:`~pft_fem.nonlinear.ConvergenceError`
+    when they fail or need more than ``CHORD["factorizations"]`` new LUs."""
+    count = [0]
+
+    def factorize(A):
+        count[0] += 1
+        if count[0] > CHORD["factorizations"]:
+            raise _ChordTooCostly
+        return splu(A, BORDERED)
+
+    kept = KeptFactorization(jacobian, refresh_contraction=CHORD["refresh_contraction"],
+                             factorize=factorize)
+    kept.lu = lu
+    try:
+        res = newton(residual, kept, x0, criterion=ResidualTest(atol, 0.0, xtol),
+                     search=LineSearch(), maxiter=CHORD["iterations"],
+                     anderson=Anderson(CHORD["anderson"]), what=f"{what}, chord iteration")
+    except _ChordTooCostly:
+        raise ConvergenceError(f"{what}: the chord iteration needed more than "
+                               f"{CHORD['factorizations']} factorizations (the start is too "
+                               "far from the solution for it)") from None
+    return res, kept.lu
 
 #: a wave whose highest column is within this of the bed has vanished (a family ends)
 VANISH_MARGIN = 0.2
@@ -165,8 +192,8 @@ def transfer(rho, h, x_col, s_lev, ref):
 def place_on(ref, rho, h, x_col, s_lev):
     """A wave state on columns ``x_col`` (any open domain ``[0, L0]``) put on the open
     mesh ``ref``: the inflow ends aligned (the front keeps its distance from the bed
-    entering), the deposit behind extended with the state's last column (or the state
-    cut) where the lengths differ; then interpolated (:func:`transfer`)."""
+    entering), the deposit behind extended with the state's first column (x = 0; or the
+    state cut) where the lengths differ; then interpolated (:func:`transfer`)."""
     x_col = np.asarray(x_col, float)
     grid = np.asarray(rho, float).reshape(len(x_col), -1)
     h = np.asarray(h, float)
@@ -360,29 +387,11 @@ class TravellingWaveProblem:
                                 maxiter=maxiter, solve=lambda A, r: splu(A, BORDERED).solve(r),
                                 what=what)
             return self.wave(res.x, res)
-        count = [0]
-
-        def factorize(A):
-            count[0] += 1
-            if count[0] > CHORD["factorizations"]:
-                raise _ChordTooCostly
-            return splu(A, BORDERED)
-
-        kept = KeptFactorization(lambda y, aux: self.jacobian(y),
-                                 refresh_contraction=CHORD["refresh_contraction"],
-                                 factorize=factorize)
-        kept.lu = lu
-        try:
-            res = newton(self.residual, kept, x0, criterion=ResidualTest(atol, 0.0, 1e-12),
-                         search=LineSearch(), maxiter=CHORD["iterations"],
-                         anderson=Anderson(CHORD["anderson"]),
-                         what=f"{what}, chord iteration")
-        except _ChordTooCostly:
-            raise ConvergenceError(f"{what}: the chord iteration needed more than "
-                                   f"{CHORD['factorizations']} factorizations (the start is "
-                                   "too far from the wave for it)") from None
-        self.last_lu = kept.lu  # the factorization the iteration ended with
-        return self.wave(res.x, res)
+        res, last = chord_solve(self.residual, lambda y, aux: self.jacobian(y), x0, lu,
+                                atol, 1e-12, what)
+        wave = self.wave(res.x, res)
+        self.last_lu = last  # the factorization the iteration ended with
+        return wave
 
     def wave(self, x, newton_result=None) -> TravellingWave:
         rho, h, c, hb = self.split(x)

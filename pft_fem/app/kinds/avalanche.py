@@ -258,7 +258,11 @@ def read_state_file(path, where: str, ref, log=None, default_speed=None):
     if not (np.all(np.isfinite(rho)) and np.all(np.isfinite(h))
             and (speed is None or math.isfinite(speed))):
         raise CaseError(f"{where} {path} holds NaN or infinite values")
-    if rho.shape != (ref.N,) or h.shape != (ref.ncol,):
+    other = grid is not None and not (
+        len(grid[0]) == ref.ncol and len(grid[1]) == ref.nlev
+        and np.allclose(grid[0], ref.x_col, rtol=0, atol=1e-9 * ref.L)
+        and np.allclose(grid[1], ref.s_lev, rtol=0, atol=1e-12))  # the file's own mesh
+    if rho.shape != (ref.N,) or h.shape != (ref.ncol,) or other:
         if grid is None or rho.size != grid[0].size * grid[1].size or h.size != grid[0].size:
             raise CaseError(f"{where} {path} holds a state of {rho.size} values and {h.size} "
                             f"columns; this mesh has {ref.N} and {ref.ncol} (a wave.npz of "
