@@ -38,6 +38,12 @@ __all__ = ["BranchPoint", "Family", "continue_family", "family_at", "CORRECTORS"
 #: how :func:`family_at` corrects the tangent predictor
 CORRECTORS = ("chord", "newton")
 
+def _check_corrector(corrector):
+    if corrector not in CORRECTORS:
+        raise ValueError(f"corrector = {corrector!r} is not valid; valid: "
+                         f"{', '.join(map(repr, CORRECTORS))}")
+
+
 #: halvings of a natural step with the chord corrector before arclength takes over
 CHORD_SPLITS = 2
 #: arclength with the chord corrector: the step grows after a correction (distance from
@@ -162,9 +168,7 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
     grows after a point whose correction was at most 5 % of the step and shrinks after
     one where it was more than 25 % (:data:`CHORD_CORRECTION`; Newton: at most 3 / more
     than 6 iterations)."""
-    if corrector not in CORRECTORS:
-        raise ValueError(f"corrector = {corrector!r} is not valid; valid: "
-                         f"{', '.join(map(repr, CORRECTORS))}")
+    _check_corrector(corrector)
     p = twp.parameter(name)
     pscale = pscale or max(abs(p), 1e-3)
     x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
@@ -308,9 +312,7 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
     with Newton, to the same waves within 1e-9.  ``corrector = "newton"``: a failed
     step is halved, ``max_splits`` times at most (the intermediate waves not
     reported)."""
-    if corrector not in CORRECTORS:
-        raise ValueError(f"corrector = {corrector!r} is not valid; valid: "
-                         f"{', '.join(map(repr, CORRECTORS))}")
+    _check_corrector(corrector)
     p = twp.parameter(name)
     x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
     fam = Family(name, [BranchPoint(p, wave, 0.0, 0)], pscale=max(abs(p), 1e-3))

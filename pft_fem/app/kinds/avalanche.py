@@ -268,11 +268,10 @@ def read_state_file(path, where: str, ref, log=None, default_speed=None):
                             f"columns; this mesh has {ref.N} and {ref.ncol} (a wave.npz of "
                             "another mesh is interpolated)")
         x0 = np.asarray(grid[0], float)
-        longer = (not ref.periodic and abs(x0[0]) <= 1e-9 * ref.L
-                  and abs(x0[-1] - ref.L) > 1e-9 * ref.L)
-        try:  # a wave of another open domain length: the inflow ends aligned
-            rho, h = (place_on(ref, rho, h, x0, grid[1]) if longer else
-                      transfer(rho, h, x0, grid[1], ref))
+        longer = not ref.periodic and abs(x0[-1] - x0[0] - ref.L) > 1e-9 * ref.L
+        try:  # open: the inflow ends aligned (the same length: plain interpolation)
+            rho, h = (transfer(rho, h, x0, grid[1], ref) if ref.periodic else
+                      place_on(ref, rho, h, x0, grid[1]))
         except (ParameterError, ValueError) as e:
             raise CaseError(f"{where} {path}: {e}") from None
         if log is not None:
