@@ -1,7 +1,7 @@
 """One Newton machinery for every nonlinear solve (steady profiles, continuation,
 the avalanche time stepper, travelling waves)."""
 
-from .linear import BORDERED, KeptFactorization, bordered_solve, splu
+from .linear import BORDERED, BorderedLU, KeptFactorization, bordered_solve, splu
 from .newton import (
     Anderson,
     ConvergenceError,
@@ -18,4 +18,4 @@ from .newton import (
 
 __all__ = ["Anderson", "ConvergenceError", "DirectSolve", "LineSearch", "NewtonResult",
            "ResidualTest", "UpdateTest", "newton", "newton_direct", "residual_history_text",
-           "sparse_solve", "KeptFactorization", "bordered_solve", "splu", "BORDERED"]
+           "sparse_solve", "KeptFactorization", "BorderedLU", "bordered_solve", "splu", "BORDERED"]

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["KeptFactorization", "OrderedLU", "bordered_solve", "splu", "BORDERED"]
+__all__ = ["KeptFactorization", "OrderedLU", "BorderedLU", "bordered_solve", "splu", "BORDERED"]
 
 
 def splu(matrix, ordering: str = "MMD_AT_PLUS_A", order=None):
@@ -57,6 +57,53 @@ class OrderedLU:
         x = np.empty_like(y)
         x[self.order] = y
         return x
+
+
+class BorderedLU:
+    """LU of a bordered system ``[[J, B], [C, D]]`` whose border (the unknowns and
+    equations after the first ``len(inner_order)``, e.g. a wave's speed, bed thickness,
+    phase and mass conditions, an arclength row) is numbered last: ``J`` in
+    ``inner_order`` (a band: :meth:`ReferenceMesh.band_order`), then the border, with
+    SuperLU's natural ordering and threshold pivoting 0.1.
+
+    A border row is dense (the mass condition weighs every column's ``h``), so threshold
+    pivoting would take it as a pivot row wherever its entry beats a tenth of the
+    diagonal, and every such swap fills the band: the border rows are scaled to
+    ``border_scale`` times the smallest diagonal entry of ``J`` (an exact
+    equilibration: :meth:`solve` scales the right-hand side the same way), then one step
+    of iterative refinement with the unscaled matrix restores the accuracy the scaling
+    costs in the border rows.  On the Fig. 11 wave mesh (41 082 unknowns, 50 levels,
+    slope 0.83) the LU took 0.55 s with fill 2.2 against 1.78 s and fill 5.8 for COLAMD
+    (2.7 s unscaled, fill 5.3), the refined residual 4e-10 against COLAMD's 1e-9."""
+
+    def __init__(self, matrix, inner_order, border_scale: float = 1e-3):
+        A = sp.csr_matrix(matrix)
+        n = A.shape[0]
+        inner = np.asarray(inner_order)
+        m = len(inner)
+        if m > n or not np.array_equal(np.sort(inner), np.arange(m)):
+            raise ValueError(f"inner_order must be a permutation of the first {m} of "
+                             f"the {n} unknowns")
+        d = np.abs(A.diagonal()[:m])
+        dmin = float(d[d > 1e-8 * d.max()].min()) if d.max() > 0 else 1.0
+        rmax = np.asarray(abs(A[m:]).max(axis=1).todense()).ravel()
+        self.row_scale = np.ones(n)
+        self.row_scale[m:] = np.where(rmax > 0, border_scale * dmin / np.where(
+            rmax > 0, rmax, 1.0), 1.0)
+        self.matrix = A
+        self.lu = OrderedLU(sp.diags(self.row_scale) @ A,
+                            np.concatenate([inner, np.arange(m, n)]))
+        self.shape = A.shape
+
+    @property
+    def nnz(self) -> int:
+        return self.lu.nnz
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs, dtype=float)
+        D = self.row_scale if rhs.ndim == 1 else self.row_scale[:, None]
+        x = self.lu.solve(D * rhs)
+        return x + self.lu.solve(D * (rhs - self.matrix @ x))
 
 
 #: the column ordering of the bordered travelling-wave systems (see :func:`splu`)

@@ -88,17 +88,20 @@ class Spectrum:
         return self.eigenvalues[i], self.vectors[:, i]
 
 
-def _nearest(A, M, k, shift, tol, ncv=None):
+def _nearest(A, M, k, shift, tol, ncv=None, factorize=None):
     """The ``k`` eigenvalues of ``sigma M q = A q`` nearest ``shift`` and their vectors
-    (shift-invert Arnoldi, ``ncv`` Lanczos vectors)."""
-    lu = splu((A - shift * M).tocsc(), BORDERED)
+    (shift-invert Arnoldi, ``ncv`` Lanczos vectors; ``factorize``: the LU of
+    ``A - shift M``, default SuperLU with the :data:`BORDERED` ordering)."""
+    S = (A - shift * M).tocsc()
+    lu = factorize(S) if factorize else splu(S, BORDERED)
     op = spla.LinearOperator(A.shape, matvec=lambda v: lu.solve(M @ v), dtype=float)
     nu, V = spla.eigs(op, k=k, which="LM", tol=tol, ncv=ncv)
     return shift + 1.0 / nu, V
 
 
 def leading_eigenvalues(A, M, k: int = 10, shift: float = 0.01, tol: float = 1e-10,
-                        scan_to: float = 0.0, k_scan: int = 2, max_passes: int = 8):
+                        scan_to: float = 0.0, k_scan: int = 2, max_passes: int = 8,
+                        factorize=None):
     r"""Eigenvalues of :math:`\sigma M q = A q`: the ``k`` nearest ``shift``, then those
     of further shift-invert passes that cover the real axis up to ``scan_to``.
 
@@ -112,13 +115,15 @@ def leading_eigenvalues(A, M, k: int = 10, shift: float = 0.01, tol: float = 1e-
     of radius ``r`` the distance of the farthest of them, covers ``[b - r, b + r]``, and
     the next pass is shifted to ``b - r`` until ``b - r <= a`` (at most ``max_passes``).
     Returns ``(eigenvalues, vectors, searched)``, ``searched`` the ``(shift, radius)`` of
-    each pass, in order; every eigenvalue inside the discs is among those returned."""
-    lam, V = _nearest(A, M, k, shift, tol)
+    each pass, in order; every eigenvalue inside the discs is among those returned.
+    ``factorize``: as in :func:`_nearest`."""
+    lam, V = _nearest(A, M, k, shift, tol, factorize=factorize)
     searched = [(float(shift), float(np.max(np.abs(lam - shift))))]
     a, b = shift + searched[0][1], scan_to
     while b > a and len(searched) <= max_passes:
         ls, Vs = _nearest(A, M, k_scan, b, max(tol, 1e-8),
-                          ncv=min(A.shape[0] - 1, max(4 * k_scan + 1, 20)))
+                          ncv=min(A.shape[0] - 1, max(4 * k_scan + 1, 20)),
+                          factorize=factorize)
         r = float(np.max(np.abs(ls - b)))
         searched.append((float(b), r))
         new = [i for i in range(len(ls))
@@ -136,7 +141,8 @@ def spectrum(twp: TravellingWaveProblem, wave: TravellingWave, k: int = 10,
     J0 = twp.steady_jacobian(wave.rho, wave.h, wave.speed)
     M = (twp.steady_jacobian(wave.rho, wave.h, wave.speed, rate=1.0) - J0).tocsc()
     A = -J0
-    lam, V, searched = leading_eigenvalues(A, M, k, shift, tol, scan_to)
+    lam, V, searched = leading_eigenvalues(A, M, k, shift, tol, scan_to,
+                                           factorize=twp.lu_of)
     order = np.argsort(-lam.real)
     lam, V = lam[order], V[:, order]
     N, nc = twp.N, twp.nc

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..avalanche.mesh import front_graded_vertices, structured_mesh
 from ..avalanche.problem import AvalancheProblem
-from ..nonlinear import BORDERED, ConvergenceError, splu
+from ..nonlinear import ConvergenceError
 from ..params import Material, ParameterError, Scales
 from .wave import TravellingWaveProblem, place_on, vanishes
 
@@ -415,7 +415,7 @@ class WaveModel:
         (slope, condition, value), by the implicit function theorem (module
         docstring)."""
         P, x, twp = self.states[(float(slope), condition, float(value))]
-        lu = splu(twp.jacobian(x), BORDERED)
+        lu = twp.factorize(x)
         out = {t: np.zeros(len(free)) for t in targets}
         DX = np.zeros((len(x), len(free)))
         for j, p in enumerate(free):

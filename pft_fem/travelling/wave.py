@@ -45,6 +45,7 @@ from ..avalanche.problem import AvalancheProblem, AvalancheState, StepContext
 from ..nonlinear import (
     BORDERED,
     Anderson,
+    BorderedLU,
     ConvergenceError,
     KeptFactorization,
     LineSearch,
@@ -80,21 +81,22 @@ class _ChordTooCostly(Exception):
     """Raised inside a chord solve's factorization when it has used its share."""
 
 
-def chord_solve(residual, jacobian, x0, lu, atol, xtol, what):
+def chord_solve(residual, jacobian, x0, lu, atol, xtol, what, factorize=None):
     """Chord iterations for ``residual(x) = 0`` with the kept LU ``lu`` (None: of
     ``jacobian(x0, None)``), refreshed as :data:`CHORD` says, Anderson-accelerated;
     ``(NewtonResult, last LU)``.  Raises :class:`~pft_fem.nonlinear.ConvergenceError`
-    when they fail or need more than ``CHORD["factorizations"]`` new LUs."""
+    when they fail or need more than ``CHORD["factorizations"]`` new LUs.
+    ``factorize(A)``: the LU (default SuperLU with the :data:`BORDERED` ordering)."""
     count = [0]
 
-    def factorize(A):
+    def counted(A):
         count[0] += 1
         if count[0] > CHORD["factorizations"]:
             raise _ChordTooCostly
-        return splu(A, BORDERED)
+        return factorize(A) if factorize else splu(A, BORDERED)
 
     kept = KeptFactorization(jacobian, refresh_contraction=CHORD["refresh_contraction"],
-                             factorize=factorize)
+                             factorize=counted)
     kept.lu = lu
     try:
         res = newton(residual, kept, x0, criterion=ResidualTest(atol, 0.0, xtol),
@@ -363,7 +365,18 @@ class TravellingWaveProblem:
     def factorize(self, x):
         """The LU of the bordered Jacobian at ``x`` (a preconditioner that
         :meth:`solve` can be given with ``chord=True``)."""
-        return splu(self.jacobian(x), BORDERED)
+        return self.lu_of(self.jacobian(x))
+
+    def lu_of(self, A):
+        """The LU of a matrix of this problem's unknowns followed by a border (its
+        Jacobian, that bordered again by continuation, or the unbordered one): on a P1
+        mesh the unknowns column by column and the border last
+        (:class:`~pft_fem.nonlinear.BorderedLU`: 2.5-2.8x faster than COLAMD on the
+        Fig. 11 wave mesh), else COLAMD (:data:`~pft_fem.nonlinear.BORDERED`)."""
+        ref = self.problem.ref
+        if ref.degree == 1 and not ref.periodic:
+            return BorderedLU(A, ref.band_order())
+        return splu(A, BORDERED)
 
     def solve(self, x0, maxiter: int = 30, atol: float = 1e-10, chord: bool = False,
               lu=None) -> TravellingWave:
@@ -384,11 +397,11 @@ class TravellingWaveProblem:
         x0 = np.asarray(x0, float)
         if not chord:
             res = newton_direct(self.residual, self.jacobian, x0, atol=atol, xtol=1e-12,
-                                maxiter=maxiter, solve=lambda A, r: splu(A, BORDERED).solve(r),
+                                maxiter=maxiter, solve=lambda A, r: self.lu_of(A).solve(r),
                                 what=what)
             return self.wave(res.x, res)
         res, last = chord_solve(self.residual, lambda y, aux: self.jacobian(y), x0, lu,
-                                atol, 1e-12, what)
+                                atol, 1e-12, what, factorize=self.lu_of)
         wave = self.wave(res.x, res)
         self.last_lu = last  # the factorization the iteration ended with
         return wave
