@@ -183,6 +183,43 @@ def test_the_family_at_given_values_is_the_arclength_family(wave):
                 assert b.iterations <= 6
 
 
+def test_the_bordered_lu_solves_as_colamd_without_filling_the_band(wave):
+    """A band bordered by dense rows whose entries beat the diagonal: ``BorderedLU``
+    (band first, border rows scaled, one refinement step) solves it to round-off with
+    the band's fill, where the same order unscaled pivots the border rows into the band;
+    the wave's Jacobian and its continuation bordering are factorized that way and solve
+    as COLAMD does."""
+    import scipy.sparse as sp
+
+    from pft_fem.nonlinear import BORDERED, BorderedLU, splu
+    from pft_fem.nonlinear.linear import OrderedLU
+    from pft_fem.travelling.continuation import _bordered
+
+    rng = np.random.default_rng(4)
+    n, k = 600, 2
+    J = sp.diags([np.full(n - 1, 0.3), np.full(n, 1.0), np.full(n - 1, -0.2)], [-1, 0, 1])
+    B, C = rng.normal(size=(n, k)), 50.0 * (1.0 + rng.random((k, n)))  # dense border rows
+    A = sp.bmat([[J, sp.csr_matrix(B)], [sp.csr_matrix(C), sp.csr_matrix(rng.normal(size=(k, k)))]])
+    b = rng.normal(size=n + k)
+    lu = BorderedLU(A, np.arange(n))
+    x = lu.solve(b)
+    assert np.linalg.norm(A @ x - b) < 1e-12 * np.linalg.norm(b) * np.linalg.norm(x)
+    assert np.allclose(x, splu(A, BORDERED).solve(b), rtol=0, atol=1e-10 * np.abs(x).max())
+    assert lu.nnz < 10 * (n + k)  # L, U of the tridiagonal band, two dense rows and columns
+    assert OrderedLU(A, np.arange(n + k)).nnz > 5 * lu.nnz  # unscaled: the rows pivot in
+    with pytest.raises(ValueError, match="first 3 of the 602 unknowns"):
+        BorderedLU(A, [0, 0, 1])
+    twp, w = wave
+    xw = twp.pack(w.rho, w.h, w.speed, w.h_bed)
+    Aw = twp.jacobian(xw)
+    T = _bordered(Aw, rng.normal(size=Aw.shape[0]), 1e-3 * rng.normal(size=Aw.shape[0]), 0.5)
+    for mat, lu in ((Aw, twp.factorize(xw)), (T, twp.lu_of(T))):
+        assert isinstance(lu, BorderedLU)
+        r = rng.normal(size=mat.shape[0])
+        ref = splu(mat, BORDERED).solve(r)
+        assert np.max(np.abs(lu.solve(r) - ref)) < 1e-9 * np.max(np.abs(ref))
+
+
 def test_the_chord_corrector_lands_on_the_newton_waves_with_fewer_factorizations(wave):
     """Natural continuation in the slope: the chord iteration (a kept LU, Anderson)
     reaches the waves of the Newton corrector to the solver's tolerance, with fewer
@@ -204,6 +241,75 @@ def test_the_chord_corrector_lands_on_the_newton_waves_with_fewer_factorizations
         assert b.wave.newton.factorizations < a.wave.newton.iterations
     with pytest.raises(ValueError, match="'chord', 'newton'"):
         family_at(twp, w, "slope", values, corrector="broyden")
+
+
+def test_a_step_shrinks_while_its_predictor_residual_is_too_large(wave, monkeypatch):
+    """With a residual bound that no predictor meets, every step to a value shrinks the
+    allowed number of times, down to the floor, before a corrector runs (more, smaller
+    steps: corrector calls counted; at most 1 / floor per value) and the family still
+    lands on the same waves at the given values."""
+    import pft_fem.travelling.continuation as cont
+
+    twp, w = wave
+    p0, mass0 = twp.problem.slope, twp.mass
+    values = [p0 + 0.006, p0 + 0.012]
+
+    def family(control):
+        monkeypatch.setattr(cont, "PREDICTOR", control)
+        calls = []
+        solve = TravellingWaveProblem.solve
+        monkeypatch.setattr(TravellingWaveProblem, "solve",
+                            lambda self, x0, **kw: calls.append(1) or solve(self, x0, **kw))
+        fam = family_at(twp, w, "slope", values)
+        monkeypatch.setattr(TravellingWaveProblem, "solve", solve)
+        twp.set_parameter("slope", p0)
+        twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
+        assert [pt.parameter for pt in fam.points[1:]] == values, fam.stopped
+        return fam, len(calls)
+
+    ref, n_ref = family(dict(cont.PREDICTOR))
+    small, n_small = family({"residual": 1e-14, "smallest": 0.5, "shrinks": 2,
+                             "floor": 0.125})
+    # steps of a half, a quarter, then an eighth of the distance (the floor) at most
+    assert n_ref == 2 and 4 * len(values) <= n_small <= 9 * len(values)
+    for a, b in zip(ref.points[1:], small.points[1:], strict=True):
+        assert b.wave.speed == pytest.approx(a.wave.speed, rel=1e-8)
+        assert np.max(np.abs(b.wave.h - a.wave.h)) < 1e-8
+
+
+def test_after_a_failed_chord_the_steps_to_the_same_value_go_to_newton(wave, monkeypatch):
+    """A chord iteration that cannot converge (one iteration allowed) is tried on the
+    first step to each value only; every step is then taken by Newton (the steps halved
+    by the predictor control: several per value), and the waves are the Newton
+    corrector's."""
+    import pft_fem.travelling.continuation as cont
+    import pft_fem.travelling.wave as wave_mod
+
+    twp, w = wave
+    p0, mass0 = twp.problem.slope, twp.mass
+    values = [p0 + 0.006, p0 + 0.012]
+
+    def reset():
+        twp.set_parameter("slope", p0)
+        twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
+
+    monkeypatch.setattr(cont, "PREDICTOR", {"residual": 1e-14, "smallest": 0.5,
+                                            "shrinks": 1, "floor": 0.25})
+    monkeypatch.setitem(wave_mod.CHORD, "iterations", 1)
+    calls, solve = [], TravellingWaveProblem.solve
+    monkeypatch.setattr(TravellingWaveProblem, "solve", lambda self, x0, **kw: calls.append(
+        bool(kw.get("chord"))) or solve(self, x0, **kw))
+    fam = family_at(twp, w, "slope", values)
+    monkeypatch.setattr(TravellingWaveProblem, "solve", solve)
+    reset()
+    newton = family_at(twp, w, "slope", values, corrector="newton")
+    reset()
+    assert [pt.parameter for pt in fam.points[1:]] == values, fam.stopped
+    assert calls.count(True) == len(values)  # one chord attempt per value
+    assert calls.count(False) >= 2 * len(values)  # Newton on every step, >= 2 per value
+    for a, b in zip(newton.points[1:], fam.points[1:], strict=True):
+        assert b.wave.speed == pytest.approx(a.wave.speed, rel=1e-8)
+        assert np.max(np.abs(b.wave.h - a.wave.h)) < 1e-8
 
 
 def test_a_problem_with_other_parameters_is_the_problem_built_with_them(start):

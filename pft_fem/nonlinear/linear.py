@@ -67,14 +67,17 @@ class BorderedLU:
     SuperLU's natural ordering and threshold pivoting 0.1.
 
     A border row is dense (the mass condition weighs every column's ``h``), so threshold
-    pivoting would take it as a pivot row wherever its entry beats a tenth of the
+    pivoting would take it as a pivot row wherever its entry beats ten times the
     diagonal, and every such swap fills the band: the border rows are scaled to
-    ``border_scale`` times the smallest diagonal entry of ``J`` (an exact
-    equilibration: :meth:`solve` scales the right-hand side the same way), then one step
-    of iterative refinement with the unscaled matrix restores the accuracy the scaling
-    costs in the border rows.  On the Fig. 11 wave mesh (41 082 unknowns, 50 levels,
-    slope 0.83) the LU took 0.55 s with fill 2.2 against 1.78 s and fill 5.8 for COLAMD
-    (2.7 s unscaled, fill 5.3), the refined residual 4e-10 against COLAMD's 1e-9."""
+    ``border_scale`` times the smallest diagonal entry of ``J`` (an exact equilibration:
+    :meth:`solve` scales the right-hand side the same way; a pivot of the band 1e4
+    times smaller than that entry could still swap one in, which costs fill, not
+    accuracy), then one step of iterative refinement with the unscaled matrix restores
+    the accuracy the scaling costs in the border rows (none without a border: the
+    spectrum's unbordered pencils).  On the Fig. 11 wave mesh (41 082 unknowns, 50
+    levels, slope 0.83) the LU took 0.55 s with fill 2.2 against 1.78 s and fill 5.8 for
+    COLAMD (2.7 s unscaled, fill 5.3), the refined residual 4e-10 against COLAMD's
+    1e-9."""
 
     def __init__(self, matrix, inner_order, border_scale: float = 1e-3):
         A = sp.csr_matrix(matrix)
@@ -90,7 +93,7 @@ class BorderedLU:
         self.row_scale = np.ones(n)
         self.row_scale[m:] = np.where(rmax > 0, border_scale * dmin / np.where(
             rmax > 0, rmax, 1.0), 1.0)
-        self.matrix = A
+        self.matrix = A if m < n else None  # the refinement's (only with a border)
         self.lu = OrderedLU(sp.diags(self.row_scale) @ A,
                             np.concatenate([inner, np.arange(m, n)]))
         self.shape = A.shape
@@ -100,9 +103,11 @@ class BorderedLU:
         return self.lu.nnz
 
     def solve(self, rhs):
-        rhs = np.asarray(rhs, dtype=float)
+        rhs = np.asarray(rhs)
         D = self.row_scale if rhs.ndim == 1 else self.row_scale[:, None]
         x = self.lu.solve(D * rhs)
+        if self.matrix is None:
+            return x
         return x + self.lu.solve(D * (rhs - self.matrix @ x))
 
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..nonlinear import BORDERED, ConvergenceError, newton_direct, splu
+from ..nonlinear import ConvergenceError, newton_direct
 from .wave import TravellingWave, TravellingWaveProblem, chord_solve
 
 __all__ = ["BranchPoint", "Family", "continue_family", "family_at", "CORRECTORS"]
@@ -49,6 +49,19 @@ CHORD_SPLITS = 2
 #: arclength with the chord corrector: the step grows after a correction (distance from
 #: the predictor over the step) below the first, shrinks above the second
 CHORD_CORRECTION = (0.05, 0.25)
+#: natural continuation (:func:`family_at`): a predictor whose residual (max norm) is
+#: above ``residual`` shrinks the step before any corrector runs, by ``sqrt(residual /
+#: r)`` but at most to ``smallest`` of it, ``shrinks`` times at most per step and never
+#: below ``floor`` of the distance between the two values (without corrector failures a
+#: value is reached in at most ``1 / floor`` steps).  On the Fig. 11 family (µ0 = 2, M =
+#: 130) the chord corrector converged from predictors of residual 0.02-0.05 and failed
+#: from 0.2-0.4 (steps of 0.75 deg above 38 deg, where the tail's end moves 50-120
+#: grains per step); halving the step there divided the tangent predictor's residual by
+#: 6-8.  The bound adapts: a corrector that fails lowers it to half its predictor's
+#: residual (not below ``residual / 50``), each wave raises it by 1.2 (up to
+#: ``residual``): above 40 deg Newton converged from predictors of residual up to
+#: 3e-3-4e-3 and failed from 4e-3-2e-2.
+PREDICTOR = {"residual": 0.05, "smallest": 0.25, "shrinks": 4, "floor": 1 / 32}
 
 
 @dataclass
@@ -102,7 +115,7 @@ def _tangent(twp, x, name, p, t_prev, w, pscale, eps, lu=None):
     if lu is None:
         A = twp.jacobian(x)
         Rp = _dR_dp(twp, x, name, p, eps)
-        lu = splu(_bordered(A, Rp, w * tx, tp / pscale**2), BORDERED)
+        lu = twp.lu_of(_bordered(A, Rp, w * tx, tp / pscale**2))
     rhs = np.zeros(len(x) + 1)
     rhs[-1] = 1.0
     y = lu.solve(rhs)
@@ -137,12 +150,13 @@ def _correct(twp, name, x_pred, p_pred, t, w, pscale, eps, maxiter, corrector="n
     res = None
     if corrector == "chord":
         try:
-            res, _ = chord_solve(residual, jacobian, y0, lu, 1e-9, 1e-11, what)
+            res, _ = chord_solve(residual, jacobian, y0, lu, 1e-9, 1e-11, what,
+                                 factorize=twp.lu_of)
         except ConvergenceError:
             res = None  # Newton from the same predictor before the step is halved
     if res is None:
         res = newton_direct(residual, jacobian, y0, atol=1e-9, xtol=1e-11, maxiter=maxiter,
-                            solve=lambda K, r: splu(K, BORDERED).solve(r), what=what)
+                            solve=lambda K, r: twp.lu_of(K).solve(r), what=what)
     twp.set_parameter(name, float(res.x[-1]))
     return res.x[:n], float(res.x[-1]), res
 
@@ -274,19 +288,59 @@ def _arclength_to(twp, x, p, target, name, t, corrector, maxiter, eps, leaves, p
         return None, f"no wave at {name} = {target:.6g} between the arclength points ({e.what})"
 
 
-def _corrector_at(twp, name, pn, guess, lu, corrector, maxiter):
+def _corrector_at(twp, name, pn, guess, lu, corrector, maxiter, tries=None):
     """The wave at ``name = pn`` from ``guess``: chord iterations from the LU ``lu``
     (``TravellingWaveProblem.solve(chord=True)``; they give up after
     ``CHORD["factorizations"]`` LUs), then Newton from the same guess (at most
-    ``maxiter`` iterations) if they fail; Newton only for ``corrector = "newton"``."""
+    ``maxiter`` iterations) if they fail; Newton only for ``corrector = "newton"``.
+    ``tries["chord"]`` (if given) is set False when the chord iterations fail, and they
+    are not tried while it is False.  (Neither converges quadratically on the
+    long-tailed waves: on the Fig. 11 family above 40° Newton took 6-10 iterations from
+    predictors of residual 1e-3-7e-3, each changing rho over the whole wave, and stalled
+    near 1e-5 when started from the chord's best iterate instead.)"""
     twp.set_parameter(name, pn)
     twp.last_lu = None
-    if corrector == "chord":
+    if corrector == "chord" and (tries is None or tries["chord"]):
         try:
             return twp.solve(guess, chord=True, lu=lu)
         except ConvergenceError:
             twp.set_parameter(name, pn)
+            if tries is not None:
+                tries["chord"] = False
     return twp.solve(guess, maxiter=maxiter)
+
+
+def _predictor(twp, name, x, p, t, prev, pn):
+    """The better of the tangent predictor ``x + (pn - p) t`` and the secant through
+    the previous wave ``prev = (x, p)`` (if any) at ``pn``: ``(x_pred, residual)`` (the
+    max norm at ``pn``); the parameter is left at ``pn``."""
+    twp.set_parameter(name, pn)
+    best = None
+    cands = [x + (pn - p) * t]
+    if prev is not None:
+        cands.append(x + (x - prev[0]) * ((pn - p) / (p - prev[1])))
+    for xp in cands:
+        r = float(np.max(np.abs(twp.residual(xp))))
+        if best is None or r < best[1]:
+            best = (xp, r if math.isfinite(r) else math.inf)
+    twp.split(x)  # the bed thickness back to the current wave's
+    return best
+
+
+def _predicted(twp, name, x, p, t, prev, target, step, least, limit):
+    """``(pn, predictor, step, residual)``: the next value towards ``target`` and its
+    predictor (:func:`_predictor`), the step shrunk first as :data:`PREDICTOR` says (not
+    below ``least``) while the predictor's residual is above ``limit``; the step is
+    first cut to the distance left, so that a shrink always moves ``pn``."""
+    step = math.copysign(min(abs(step), abs(target - p)), step)
+    for shrinks in range(PREDICTOR["shrinks"] + 1):
+        pn = target if abs(target - p) <= abs(step) * (1 + 1e-12) else p + step
+        guess, r = _predictor(twp, name, x, p, t, prev, pn)
+        if r <= limit or shrinks == PREDICTOR["shrinks"] or abs(step) <= least:
+            break
+        step = math.copysign(max(least, abs(step) * max(
+            PREDICTOR["smallest"], math.sqrt(limit / r))), step)
+    return pn, guess, step, r
 
 
 def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, values,
@@ -295,23 +349,22 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
               corrector: str = "chord", arclength_points: int = 12) -> Family:
     r"""The family of ``wave`` at the given values of the parameter ``name`` (in
     order), by natural-parameter continuation: a corrector at each value from the
-    tangent predictor :math:`x + (\partial x/\partial p)\,\Delta p`,
-    :math:`\partial x/\partial p = -R_x^{-1} R_p`.  Cheaper than arclength when the
-    values are far apart and the family is not steep between them; where it is (the
-    predictor too far off), it ends, with the reason, where it cannot reach the next
-    value (e.g. a fold) or ``leaves(wave)`` says so.  ``on_point`` and ``leaves`` as
-    in :func:`continue_family`.
+    better (smaller residual) of the tangent predictor :math:`x + (\partial x/\partial
+    p)\,\Delta p`, :math:`\partial x/\partial p = -R_x^{-1} R_p`, and the secant through
+    the last two waves; the step shrinks before any corrector runs while that residual
+    is above a bound (:data:`PREDICTOR`), and is kept from one value to the next.  It
+    ends, with the reason, where it cannot reach the next value (e.g. a fold) or
+    ``leaves(wave)`` says so (``on_point``, ``leaves`` as in :func:`continue_family`).
 
     ``corrector = "chord"`` (default): see :func:`_corrector_at`; the next tangent is
-    solved with the LU the chord iteration ended with (only the predictor is then
-    approximate).  A step that fails is halved twice at most (:data:`CHORD_SPLITS`),
-    then reached by pseudo-arclength continuation (:func:`_arclength_to`: a family that
-    folds back first, or has not passed the value in ``arclength_points`` points, e.g.
-    the µ0 = 2 waves of excess mass 130 towards 31.6° whose bed diverges, ends there).
-    On the paper's wave mesh two steps of 0.016 in the slope took 17 s against 41 s
-    with Newton, to the same waves within 1e-9.  ``corrector = "newton"``: a failed
-    step is halved, ``max_splits`` times at most (the intermediate waves not
-    reported)."""
+    solved with the LU the chord iteration ended with; once the chord iteration has
+    failed on a step, the further natural steps to the same value go to Newton directly
+    (the arclength fallback below keeps the chord).  A
+    step that fails is halved twice at most (:data:`CHORD_SPLITS`), then reached by
+    pseudo-arclength continuation (:func:`_arclength_to`: a family that folds back
+    first, or has not passed the value in ``arclength_points`` points, e.g. the µ0 = 2
+    waves of excess mass 130 towards 31.6° whose bed diverges, ends there).
+    ``"newton"``: a failed step is halved, ``max_splits`` times at most."""
     _check_corrector(corrector)
     p = twp.parameter(name)
     x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
@@ -321,17 +374,22 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
         lu = lu or twp.factorize(x)
         return -lu.solve(_dR_dp(twp, x, name, p, eps)), lu
 
-    (t, lu), wn = tangent(x, p), wave
+    (t, lu), wn, prev, kept = tangent(x, p), wave, None, math.inf
+    limit = PREDICTOR["residual"]  # lowered to half a predictor's that failed
     for target in values:
         target = float(target)
-        splits, step, sign = 0, target - p, math.copysign(1.0, target - p)
+        sign = math.copysign(1.0, target - p)
+        splits, step = 0, sign * min(abs(target - p), kept)
+        least, tries = PREDICTOR["floor"] * abs(target - p), {"chord": True}
         while p != target:
-            pn = target if abs(target - p) <= abs(step) * (1 + 1e-12) else p + step
+            pn, guess, step, r = _predicted(twp, name, x, p, t, prev, target, step, least,
+                                            limit)
             try:
-                wn = _corrector_at(twp, name, pn, x + (pn - p) * t, lu, corrector, maxiter)
+                wn = _corrector_at(twp, name, pn, guess, lu, corrector, maxiter, tries)
             except ConvergenceError as e:
                 twp.set_parameter(name, p)
                 twp.split(x)
+                limit = max(min(limit, 0.5 * r), PREDICTOR["residual"] / 50)
                 if corrector == "chord" and splits >= CHORD_SPLITS:
                     wn, why = _arclength_to(twp, x, p, pn, name, t, corrector, maxiter,
                                             eps, leaves, arclength_points)
@@ -349,11 +407,12 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
                                        f"{name} = {p:.6g} ({max_splits} halvings; {e.what})")
                         return fam
                     continue
-            x = twp.pack(wn.rho, wn.h, wn.speed, wn.h_bed)
+            prev, x = (x, p), twp.pack(wn.rho, wn.h, wn.speed, wn.h_bed)
             reuse = twp.last_lu if corrector == "chord" else None  # the chord's last LU
             twp.last_lu = None
             p, (t, lu) = pn, tangent(x, pn, reuse)
-            splits, step = 0, 1.5 * step  # the halvings count per step; the step grows back
+            kept = 1.5 * abs(pn - prev[1])  # the step grows back, kept for the next value
+            splits, step, limit = 0, sign * kept, min(PREDICTOR["residual"], 1.2 * limit)
         reason = leaves(wn) if leaves else None
         if reason:
             fam.stopped = f"stopped at {name} = {p:.6g}: {reason}"

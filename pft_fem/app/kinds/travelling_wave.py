@@ -280,18 +280,22 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
                                                             ds, pscale, log)
         steps -= len(rows)
 
+    clock = [time.perf_counter()]
+
     def on_point(pt):
         m = pt.wave.measures(twp.threshold)
         st, _ = (_spectrum_row(twp, pt.wave, k, shift, scan_to)
                  if every and len(rows) % every == 0
                  else (dict(NOT_COMPUTED), None))
+        took, clock[0] = time.perf_counter() - clock[0], time.perf_counter()  # with its spectrum
         row = {name: pt.parameter, **m, **st, "fold_before": pt.fold_before}
         rows.append(row)
         save_npz(out / "points" / f"{len(rows):04d}.npz", **pt.wave.arrays(),
                  parameter=pt.parameter, dp_ds=pt.dp_ds, ds_next=pt.ds_next, pscale=pscale)
         write_csv(out / "family.csv", list(row), [list(r.values()) for r in rows])
         log(f"family point {len(rows)}: {name} = {pt.parameter:.6g}, speed {m['speed']:.6g}, "
-            f"h_bed/h_stop {m['h_bed_over_h_stop']:.5f}, stable {st['stable']}")
+            f"h_bed/h_stop {m['h_bed_over_h_stop']:.5f}, width {m['width']:.4g}, stable "
+            f"{st['stable']} ({took:.1f} s)")
 
     left = len(cont["values"]) - len(rows) if cont["values"] else steps
     if left <= 0:
