@@ -59,7 +59,7 @@ class OrderedLU:
         return x
 
 
-class BorderedLU:
+class BorderedLU(OrderedLU):
     """LU of a bordered system ``[[J, B], [C, D]]`` whose border (the unknowns and
     equations after the first ``len(inner_order)``, e.g. a wave's speed, bed thickness,
     phase and mass conditions, an arclength row) is numbered last: ``J`` in
@@ -94,21 +94,15 @@ class BorderedLU:
         self.row_scale[m:] = np.where(rmax > 0, border_scale * dmin / np.where(
             rmax > 0, rmax, 1.0), 1.0)
         self.matrix = A if m < n else None  # the refinement's (only with a border)
-        self.lu = OrderedLU(sp.diags(self.row_scale) @ A,
-                            np.concatenate([inner, np.arange(m, n)]))
-        self.shape = A.shape
-
-    @property
-    def nnz(self) -> int:
-        return self.lu.nnz
+        super().__init__(sp.diags(self.row_scale) @ A, np.concatenate([inner, np.arange(m, n)]))
 
     def solve(self, rhs):
         rhs = np.asarray(rhs)
         D = self.row_scale if rhs.ndim == 1 else self.row_scale[:, None]
-        x = self.lu.solve(D * rhs)
+        x = super().solve(D * rhs)
         if self.matrix is None:
             return x
-        return x + self.lu.solve(D * (rhs - self.matrix @ x))
+        return x + super().solve(D * (rhs - self.matrix @ x))
 
 
 #: the column ordering of the bordered travelling-wave systems (see :func:`splu`)

@@ -81,19 +81,19 @@ class _ChordTooCostly(Exception):
     """Raised inside a chord solve's factorization when it has used its share."""
 
 
-def chord_solve(residual, jacobian, x0, lu, atol, xtol, what, factorize=None):
+def chord_solve(residual, jacobian, x0, lu, atol, xtol, what, factorize):
     """Chord iterations for ``residual(x) = 0`` with the kept LU ``lu`` (None: of
     ``jacobian(x0, None)``), refreshed as :data:`CHORD` says, Anderson-accelerated;
     ``(NewtonResult, last LU)``.  Raises :class:`~pft_fem.nonlinear.ConvergenceError`
     when they fail or need more than ``CHORD["factorizations"]`` new LUs.
-    ``factorize(A)``: the LU (default SuperLU with the :data:`BORDERED` ordering)."""
+    ``factorize(A)``: the LU of a Jacobian (:meth:`TravellingWaveProblem.lu_of`)."""
     count = [0]
 
     def counted(A):
         count[0] += 1
         if count[0] > CHORD["factorizations"]:
             raise _ChordTooCostly
-        return factorize(A) if factorize else splu(A, BORDERED)
+        return factorize(A)
 
     kept = KeptFactorization(jacobian, refresh_contraction=CHORD["refresh_contraction"],
                              factorize=counted)
