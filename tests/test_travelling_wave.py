@@ -88,6 +88,29 @@ def test_bordered_jacobian_is_exact(wave):
     assert errs[-1] < 1e-6, errs
 
 
+@pytest.mark.parametrize("surface", ["dn", "dz"])
+def test_the_frame_speed_derivative_is_exact(wave, surface):
+    """dR/dc, assembled from the forms (advection, the frame term of W, the flux
+    J - c h, its upwind term, the outflow), against central differences of the
+    residual: their error falls as e^2 towards it, to 1e-8 relative."""
+    twp0, w = wave
+    p = AvalancheProblem(w.problem.ref, SLOPE, M, surface_condition=surface,
+                         inflow_thickness=w.h_bed)
+    twp = TravellingWaveProblem(p)
+    rng = np.random.default_rng(5)
+    rho = np.minimum(w.rho + 0.01 * rng.normal(size=w.rho.size), 1.0)  # off the wave
+    h = w.h * (1.0 + 0.01 * rng.normal(size=w.h.size))
+    c = w.speed
+    exact = twp.dresidual_dc(rho, h, c)
+    errs = []
+    for e in (4e-4, 1e-4):
+        d = (twp.steady_residual(rho, h, c + e) - twp.steady_residual(rho, h, c - e)) / (2 * e)
+        errs.append(np.max(np.abs(d - exact)) / np.max(np.abs(exact)))
+    assert errs[1] < 1e-8 and errs[1] < 0.2 * errs[0], errs  # e^2: 1/16
+    with pytest.raises(ValueError, match="moving frame"):
+        p.frame_derivative(rho, h, None, StepContext.steady(p.ref.N, p.ref.ncol), None)
+
+
 def test_discrete_mass_balance_is_exact(wave):
     """The flux leaving behind equals the bed entering ahead: h(0) = h_bed + J(0)/c
     holds exactly, so a jammed deposit (J = 0) leaves with the bed's thickness."""

@@ -197,6 +197,7 @@ class AvalancheProblem:
         self.S = sp.csr_matrix((np.ones(N), (np.arange(N), ref.col)), shape=(N, nc))
         mask = np.ones(N)
         mask[self.rho_dirichlet] = 0.0
+        self._interior_mask = mask
         self._interior_rows = sp.diags(mask)
         self.col_of_dof = ref.col
         self.s_q = ref.s_q
@@ -498,9 +499,12 @@ class AvalancheProblem:
             dv = sp.diags(1.5 * vx_d / hd) @ S - sp.diags(vx_d / dd) @ SD
             dp = sp.diags(2.5 * psi_d / hd) @ S - sp.diags(psi_d / dd) @ SD
             Jrh = Jrh + K_v @ dv + K_p @ dp
-            if self.velocity_jacobian:
+            if self.velocity_jacobian:  # K_v @ Bv + K_p @ Bp in the interior rows, as
+                # one product (measured 0.03 s against 0.05 s for two and their sum)
                 Bv, Bp = self._velocity_rho_blocks(rho, h, dcol)
-                Jrr = Jrr + self._interior_rows @ (K_v @ Bv + K_p @ Bp)
+                K = sp.hstack([K_v, K_p], format="csr")
+                K.data *= np.repeat(self._interior_mask, np.diff(K.indptr))
+                Jrr = Jrr + K @ sp.vstack([Bv, Bp], format="csr")
         return self._interior_rows @ Jrh, Jrr  # the bed rows (rho = 1) do not depend on h
 
     def _h_rho_block(self, rho, h, ctx: StepContext, Ihat):
@@ -532,6 +536,26 @@ class AvalancheProblem:
         Jhr = self._h_rho_block(rho, h, ctx, Ihat)
         Jhh = self.h_jacobian(h, ctx, Ihat)
         return sp.bmat([[Jrr, Jrh], [Jhr, Jhh]], format="csc")
+
+    def frame_derivative(self, rho, h, F: Fields, ctx: StepContext, Ihat) -> np.ndarray:
+        r"""``d[R_rho; R_h]/dc`` at fixed ``(rho, h)`` (``c = ctx.frame`` the frame speed,
+        nonzero; ``F`` the fields of ``rho, h`` at it): the advection :math:`v_x - c`
+        and the frame term of ``W`` in the rho equation, the flux :math:`J - c\,h` and
+        its streamline-upwind term in the thickness equation, the outflow flux; zero in
+        the bed and inflow rows.  Exact (the frame speed enters the residual linearly
+        except through the upwind term, whose derivative is exact too)."""
+        if not ctx.frame:
+            raise ValueError("frame_derivative needs a moving frame (the upwind term of "
+                             "the thickness equation is absent at c = 0)")
+        rx, rs = self.asm.gradients(rho)
+        Rr = self.asm.vector(value=forms.rho_frame_derivative(rx, rs, F, self.T))
+        Rr[self.rho_dirichlet] = 0.0
+        grd = self.hasm.values(h) + self._supg_jacobian(h, ctx, Ihat)["c"]
+        Rh = self.hasm.vector(grad=grd[None])
+        if not self.ref.periodic:
+            Rh[0] += h[0]  # R[0] -= J - c h(0)
+            Rh[self.h_in_col] = 0.0
+        return np.concatenate([Rr, Rh])
 
     # -- outputs ---------------------------------------------------------------------
     def mass(self, h) -> float:

@@ -356,8 +356,9 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
     ends, with the reason, where it cannot reach the next value (e.g. a fold) or
     ``leaves(wave)`` says so (``on_point``, ``leaves`` as in :func:`continue_family`).
 
-    ``corrector = "chord"`` (default): see :func:`_corrector_at`; the next tangent is
-    solved with the LU the chord iteration ended with; once the chord iteration has
+    The next tangent is solved with the LU the corrector ended with (Newton's: of the
+    Jacobian one iteration before the wave).
+    ``corrector = "chord"`` (default): see :func:`_corrector_at`; once the chord iteration has
     failed on a step, the further natural steps to the same value go to Newton directly
     (the arclength fallback below keeps the chord).  A
     step that fails is halved twice at most (:data:`CHORD_SPLITS`), then reached by
@@ -408,8 +409,11 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
                         return fam
                     continue
             prev, x = (x, p), twp.pack(wn.rho, wn.h, wn.speed, wn.h_bed)
-            reuse = twp.last_lu if corrector == "chord" else None  # the chord's last LU
-            twp.last_lu = None
+            # the next tangent from the LU the corrector ended with: Newton's is of the
+            # Jacobian one step before the wave (measured at 38.5 deg: the tangent 5e-6 -
+            # 2e-4 off, the next predictor's residual the same to 0.1 %; a fresh one
+            # costs a Jacobian and an LU per step, 10 % of the Fig. 11 curve)
+            reuse, twp.last_lu = twp.last_lu, None
             p, (t, lu) = pn, tangent(x, pn, reuse)
             kept = 1.5 * abs(pn - prev[1])  # the step grows back, kept for the next value
             splits, step, limit = 0, sign * kept, min(PREDICTOR["residual"], 1.2 * limit)

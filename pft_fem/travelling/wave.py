@@ -238,7 +238,7 @@ class TravellingWaveProblem:
         self.N, self.nc = ref.N, ref.ncol
         self.weights = ref.column_weights()
         problem.velocity_jacobian = True  # the exact Jacobian
-        self.last_lu = None  # the LU a chord solve ended with (see solve)
+        self.last_lu = None  # the LU the last solve ended with (see solve)
 
     # -- unknowns and parameters ----------------------------------------------------
     def set_phase(self, xi: float):
@@ -313,9 +313,7 @@ class TravellingWaveProblem:
     def steady_residual(self, rho, h, c):
         """Residual of both equations with the time derivatives zero."""
         p = self.problem
-        ctx = self._ctx(c)
-        Q, Psi, Ihat = p.column_integrals(rho)
-        F = p.fields(rho, h, ctx, Q, Psi)
+        F, ctx, Ihat = self._fields(rho, h, c)
         return np.concatenate([p.rho_residual(rho, F, ctx), p.h_residual(h, ctx, Ihat)])
 
     def residual(self, x):
@@ -329,23 +327,35 @@ class TravellingWaveProblem:
         """Jacobian of :meth:`steady_residual` (``rate``: of the co-moving time-dependent
         problem at a time derivative coefficient ``rate``; its part proportional to
         ``rate`` is the mass matrix of the stability problem)."""
+        F, ctx, Ihat = self._fields(rho, h, c, rate)
+        return self.problem.coupled_jacobian(rho, h, F, ctx, Ihat)
+
+    def _fields(self, rho, h, c, rate=0.0):
+        """``(fields, context, I-hat)`` of the linearization at ``(rho, h, c)``."""
         p = self.problem
         ctx = (self._ctx(c) if rate == 0.0 else
                StepContext(0.0, 1.0, rate, -rate * rho, -rate * h, frame=c))
         Q, Psi, Ihat = p.column_integrals(rho)
-        F = p.fields(rho, h, ctx, Q, Psi)
-        return p.coupled_jacobian(rho, h, F, ctx, Ihat)
+        return p.fields(rho, h, ctx, Q, Psi), ctx, Ihat
 
-    def dresidual_dc(self, rho, h, c, eps=1e-6):
+    def dresidual_dc(self, rho, h, c, eps=1e-6, fields=None):
+        """``dR/dc`` of :meth:`steady_residual`, exact
+        (:meth:`~pft_fem.avalanche.problem.AvalancheProblem.frame_derivative`; ``fields``:
+        :meth:`_fields` at the point, if computed); at ``c = 0`` a central difference
+        of step ``eps``."""
+        if c:
+            F, ctx, Ihat = fields or self._fields(rho, h, c)
+            return self.problem.frame_derivative(rho, h, F, ctx, Ihat)
         e = eps * max(1.0, abs(c))
         return (self.steady_residual(rho, h, c + e) - self.steady_residual(rho, h, c - e)) / (2 * e)
 
     def jacobian(self, x):
         """The bordered Jacobian (CSC): ``[[J, dR/dc (, dR/dh_bed)], [phase row], [mass row]]``."""
         rho, h, c, hb = self.split(x)
-        J = self.steady_jacobian(rho, h, c)
+        f = self._fields(rho, h, c)
+        J = self.problem.coupled_jacobian(rho, h, *f)
         n = J.shape[0]
-        cols = [self.dresidual_dc(rho, h, c).reshape(-1, 1)]
+        cols = [self.dresidual_dc(rho, h, c, fields=f).reshape(-1, 1)]
         rows = [np.zeros((1, n))]
         rows[0][0, self.N + self.phase_col] = 1.0
         corner = [[0.0]]
@@ -392,13 +402,21 @@ class TravellingWaveProblem:
         iteration costs a residual and a triangular solve (0.1 s) against 1.5 s for a
         Newton iteration with its Jacobian and LU: a continuation step in the slope
         0.016 took 33 chord iterations and 3 factorizations (8 s) against 12 Newton
-        iterations (20 s), to the same wave within 1e-9."""
+        iterations (20 s), to the same wave within 1e-9.
+
+        Either way ``last_lu`` is then the factorization the iteration ended with
+        (Newton's: of the Jacobian one step before the solution; None if it took no
+        step)."""
         what = f"travelling wave (h_bed = {self.h_bed:.6g})"
         x0 = np.asarray(x0, float)
         if not chord:
+            def solve(A, r):
+                self.last_lu = self.lu_of(A)
+                return self.last_lu.solve(r)
+
+            self.last_lu = None
             res = newton_direct(self.residual, self.jacobian, x0, atol=atol, xtol=1e-12,
-                                maxiter=maxiter, solve=lambda A, r: self.lu_of(A).solve(r),
-                                what=what)
+                                maxiter=maxiter, solve=solve, what=what)
             return self.wave(res.x, res)
         res, last = chord_solve(self.residual, lambda y, aux: self.jacobian(y), x0, lu,
                                 atol, 1e-12, what, factorize=self.lu_of)

@@ -51,6 +51,7 @@ __all__ = [
     "rho_jacobian_delta",
     "rho_jacobian_velocity",
     "rho_rate",
+    "rho_frame_derivative",
     "rho_h_rate",
     "flux",
     "h_residual",
@@ -105,6 +106,14 @@ def rho_residual(r, rx, rs, F: Fields, m: Material, T: float, lam2: float):
         val = val - F.h * F.source
     A11, A12, A22 = metric(F.h, F.hx, F.s)
     return val, (lam2 * (A11 * rx + A12 * rs), lam2 * (A12 * rx + A22 * rs))
+
+
+def rho_frame_derivative(rx, rs, F: Fields, T: float):
+    r"""Value coefficient of :math:`\partial/\partial c` of the rho residual at fixed
+    fields (``c`` the frame speed): through :math:`v_x - c` and the frame term of
+    :math:`W` (:math:`\partial W/\partial c = s\,h_\xi/h`); the diffusion does not
+    depend on ``c``."""
+    return T * (F.s * F.hx * rs - F.h * rx)
 
 
 def rho_rate(F: Fields, T: float):
