@@ -24,12 +24,14 @@ the package's choice, against MMD on A^T + A, the time stepper's), in this proce
 
 ``fig11``: the Fig. 11 curve of ``cases/travelling_wave_fig11.toml`` (15 angles,
 31.75-42 deg, excess mass 130, the 1300-grain domain) by natural continuation with the
-chord corrector, timed per angle; the baseline in the same process: the Newton
-corrector over the first three angles (the chord corrector's time on the same steps
-beside it); and time stepping to the same state: the co-moving run at the fourth angle
-on the bed of that angle's wave, started from the wave of the third angle, until its
-thickness is within 1 % of the wave's height above the bed (or ``--t-end``).  Its start
-is the case's (``--start`` is not used).
+case's corrector (Newton), timed per angle; the baseline in the same process: the other
+corrector (chord) over the first three angles; and time stepping to the same state: the
+co-moving run at the fourth angle on the bed of that angle's wave, started from the wave
+of the third angle, until its thickness is within 1 % of the wave's height above the
+bed (or ``--t-end``), its distance to the wave written against time (``--out DIR``:
+time_stepping.csv, .png) and its values at four times, the wave's leading
+eigenvalue (fixed bed) and the time to 1 % were the run to decay from its last distance
+at that rate.  Its start is the case's (``--start`` is not used).
 
 The start ``--start`` is a ``wave.npz`` written by ``pft run
 cases/travelling_wave_32deg.toml`` (default ``out/travelling_wave_32deg/wave.npz``).
@@ -143,6 +145,7 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, default=2000.0, help="fig11: time-stepping limit")
     ap.add_argument("--angles", type=int, default=0,
                     help="fig11: the first ANGLES of the case's angles only (default all)")
+    ap.add_argument("--out", default="", help="fig11: where to write the time-stepping series")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="fig11: a case key changed (e.g. a small mesh to try the script)")
     args = ap.parse_args(argv)
@@ -221,17 +224,14 @@ def ordering(args):
 
 
 def fig11(args):
-    """The Fig. 11 curve by continuation, the Newton baseline, time stepping to one
+    """The Fig. 11 curve by continuation, the baseline corrector, time stepping to one
     of its waves (see the module docstring)."""
     from pft_fem.app.kinds.travelling_wave import start_state
-    from pft_fem.avalanche.frame import FrameController, FrameOptions, front_position
-    from pft_fem.avalanche.problem import AvalancheState
-    from pft_fem.avalanche.stepper import StepperOptions, TimeStepper
     from pft_fem.travelling.continuation import family_at
 
     case = load_case(ROOT / "cases" / "travelling_wave_fig11.toml", args.set)
-    tw, values = case.section("travelling_wave"), case.section("continuation")["values"]
-    values = values[: args.angles] if args.angles else values
+    tw, cont = case.section("travelling_wave"), case.section("continuation")
+    values = cont["values"][: args.angles] if args.angles else cont["values"]
     if len(values) < 4:
         sys.exit("fig11 needs at least 4 angles (--angles)")
     prob, state0, info = aval.build_problem(case)
@@ -245,37 +245,45 @@ def fig11(args):
 
     def timed(twp, w, vals, corrector):
         times, t0 = [], time.perf_counter()
-
-        def on_point(pt):
-            times.append(time.perf_counter() - t0)
-
-        fam = family_at(twp, w, "slope", vals, on_point=on_point, corrector=corrector)
+        fam = family_at(twp, w, "slope", vals, corrector=corrector,
+                        on_point=lambda pt: times.append(time.perf_counter() - t0))
         return fam, np.diff([0.0] + times), time.perf_counter() - t0
 
+    main, other = cont["corrector"], {"chord": "newton", "newton": "chord"}[cont["corrector"]]
     twp, w = first_wave()
     print(f"{twp.n_unknowns} unknowns; start wave at slope {twp.problem.slope:g}: speed "
           f"{w.speed:.6g}", flush=True)
-    fam, dts, total = timed(twp, w, values, "chord")
+    fam, dts, total = timed(twp, w, values, main)
     for pt, dt in zip(fam.points[1:], dts, strict=True):
         m = pt.wave.measures(twp.threshold)
         print(f"  {math.degrees(math.atan(pt.parameter)):6.2f} deg: {dt:5.1f} s "
-              f"({pt.wave.newton.iterations} chord its, {pt.wave.newton.factorizations} new LUs) "
               f"speed {m['speed']:.5f} h_bed/h_stop {m['h_bed_over_h_stop']:.5f} "
               f"width {m['width']:.1f}", flush=True)
-    print(f"chord corrector: {len(fam.points) - 1} angles in {total:.1f} s ({fam.stopped})",
-          flush=True)
+    print(f"{main} corrector (the case's): {len(fam.points) - 1} angles in {total:.1f} s "
+          f"({fam.stopped})", flush=True)
     if len(fam.points) < 5:
         sys.exit("the family stopped before its fourth angle: no baseline or time stepping")
     twp2, w2 = first_wave()
-    base, bdts, btotal = timed(twp2, w2, values[:3], "newton")
-    its = [pt.wave.newton.iterations for pt in base.points[1:]]
+    base, bdts, btotal = timed(twp2, w2, values[:3], other)
     same = max(abs(a.wave.speed / b.wave.speed - 1)
                for a, b in zip(base.points[1:], fam.points[1:4], strict=False))
-    print(f"baseline, Newton corrector, first 3 angles: {btotal:.1f} s ({its} iterations) "
-          f"against {sum(dts[:3]):.1f} s with the chord corrector: "
-          f"{btotal / sum(dts[:3]):.2f}x; speeds agree to {same:.1e}", flush=True)
-    # time stepping to the wave at the fourth angle from the wave at the third
+    print(f"baseline, {other} corrector, first 3 angles: {btotal:.1f} s against "
+          f"{sum(dts[:3]):.1f} s with the {main} corrector: {btotal / sum(dts[:3]):.2f}x; "
+          f"speeds agree to {same:.1e}", flush=True)
+    _time_stepping(args, case, twp, fam, dts[3], total)
+
+
+def _time_stepping(args, case, twp, fam, newton_s, total):
+    """The co-moving run at the fourth angle, on the bed of its wave, from the third
+    angle's wave: the distance to the wave against time (written to ``--out``:
+    time_stepping.csv and .png), the wave's leading eigenvalue, and the time to within
+    1 % of the wave's height (measured, or estimated from the eigenvalue)."""
+    from pft_fem.avalanche.frame import FrameController, FrameOptions, front_position
+    from pft_fem.avalanche.problem import AvalancheState
+    from pft_fem.avalanche.stepper import StepperOptions, TimeStepper
+
     prev, goal = fam.points[3].wave, fam.points[4].wave
+    angle = math.degrees(math.atan(fam.points[4].parameter))
     pts = goal.problem.with_parameters()
     pts.velocity_jacobian = False
     pts.inflow_thickness = goal.h_bed
@@ -284,8 +292,7 @@ def fig11(args):
     frame = FrameController(fo, pts.ref.x_col, pts.ref.L, goal.h_bed)
     stepper = TimeStepper(pts, AvalancheState(0.0, prev.rho.copy(), prev.h.copy()),
                           options=opts, frame=frame)
-    height = float(np.max(goal.h)) - goal.h_bed
-    tol, reached, t0 = 0.01 * height, None, time.perf_counter()
+    tol = 0.01 * (float(np.max(goal.h)) - goal.h_bed)
     x = pts.ref.x_col
     xf_goal = front_position(x, goal.h, goal.h_bed, twp.threshold)
 
@@ -293,28 +300,64 @@ def fig11(args):
         xf = front_position(x, h, goal.h_bed, twp.threshold)  # front only nearly still)
         return float(np.max(np.abs(np.interp(x + (xf - xf_goal), x, h) - goal.h)))
 
-    gap0 = distance(prev.h)
+    series, t0, reached = [(0.0, distance(prev.h), 0.0)], time.perf_counter(), None
     for _ in stepper.advance(args.t_end):
-        gap = distance(stepper.state.h)
-        if gap <= tol:
-            reached = (stepper.t, time.perf_counter() - t0)
+        series.append((stepper.t, distance(stepper.state.h), time.perf_counter() - t0))
+        if series[-1][1] <= tol:
+            reached = series[-1]
             break
-    wall = time.perf_counter() - t0
-    newton_s = dts[3]
+    t, d, wall = (np.array(c) for c in zip(*series, strict=True))
+    _write_series(args.out, t, d, wall, tol, angle)
+    goal.problem.inflow_thickness = goal.h_bed  # the co-moving run's linearization
+    sp = spectrum(TravellingWaveProblem(goal.problem, None, twp.threshold, "h_bed"), goal, k=6)
+    print(f"time stepping at {angle:.2f} deg from the previous wave: max |h - h_wave| "
+          f"{d[0]:.3g} -> {d[-1]:.3g} at t = {t[-1]:.0f} ({wall[-1]:.1f} s); 1 % of the "
+          f"height: {tol:.3g}; the wave's leading eigenvalue (fixed bed) "
+          f"{sp.growth_rate:.4g}", flush=True)
     if reached:
-        print(f"time stepping at {math.degrees(math.atan(fam.points[4].parameter)):.2f} deg "
-              f"from the {math.degrees(math.atan(fam.points[3].parameter)):.2f} deg wave "
-              f"(max |h - h_wave| {gap0:.3g} -> {tol:.3g}, 1 % of its height): t = "
-              f"{reached[0]:.0f} in {reached[1]:.1f} s; the chord step {newton_s:.1f} s: "
-              f"{reached[1] / newton_s:.0f}x; the whole curve by time stepping at that "
-              f"rate ~{reached[1] * (len(fam.points) - 1):.0f} s = "
-              f"{reached[1] * (len(fam.points) - 1) / total:.0f}x the curve's {total:.0f} s")
-    else:
-        print(f"time stepping at {math.degrees(math.atan(fam.points[4].parameter)):.2f} deg "
-              f"from the previous wave: max |h - h_wave| {gap0:.3g} -> {gap:.3g} at t = "
-              f"{stepper.t:.0f} ({wall:.1f} s), not within 1 % of the height ({tol:.3g}); "
-              f"the chord step {newton_s:.1f} s: more than {wall / newton_s:.0f}x; the curve "
-              f"by time stepping more than {wall * (len(fam.points) - 1) / total:.0f}x")
+        print(f"  reached at t = {reached[0]:.0f} in {reached[2]:.1f} s; the continuation "
+              f"step {newton_s:.1f} s: {reached[2] / newton_s:.0f}x")
+        return
+    print(f"  not within 1 %: the continuation step ({newton_s:.1f} s) is more than "
+          f"{wall[-1] / newton_s:.0f}x faster; the curve by time stepping more than "
+          f"{wall[-1] * (len(fam.points) - 1) / total:.0f}x its {total:.0f} s")
+    marks = [int(np.searchsorted(t, f * t[-1])) for f in (0.25, 0.5, 0.75)] + [len(t) - 1]
+    print("  the distance (raw; plot time_stepping.png before reading a rate into it): "
+          + ", ".join(f"{d[k]:.3g} at t = {t[k]:.0f}" for k in marks))
+    if sp.growth_rate < 0:  # the slowest mode's decay, were the run in the linear regime
+        more = math.log(d[-1] / tol) / -sp.growth_rate
+        late = wall[-1] - wall[marks[1]], t[-1] - t[marks[1]]
+        est = wall[-1] + more * late[0] / late[1]
+        print(f"  from the last distance at the leading eigenvalue's rate: {more:.3g} more "
+              f"time units, ~{est:.0f} s in all at the last half's pace = ~{est / newton_s:.0f}x "
+              "the continuation step (an estimate: the run is not in the linear regime)")
+
+
+def _write_series(out, t, d, wall, tol, angle):
+    """The time-stepping distance series as CSV and a log plot (``out`` None: not)."""
+    if not out:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pft_fem.io import atomic_write
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out / "time_stepping.csv", "w") as fh:
+        fh.write("t,distance,wall_seconds\n")
+        fh.writelines(f"{a:.6g},{b:.6g},{c:.4g}\n" for a, b, c in zip(t, d, wall, strict=True))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.semilogy(t, d, label="max |h - h_wave| (fronts aligned)")
+    ax.axhline(tol, ls="--", c="k", label="1 % of the wave's height")
+    ax.set(xlabel="t [sqrt(d/g)]", ylabel="distance [d]",
+           title=f"time stepping to the travelling wave at {angle:.2f} deg")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "time_stepping.png", dpi=120)
+    print(f"  the raw series: {out / 'time_stepping.csv'}, {out / 'time_stepping.png'}")
 
 
 if __name__ == "__main__":
