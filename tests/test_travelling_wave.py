@@ -300,6 +300,41 @@ def test_a_step_shrinks_while_its_predictor_residual_is_too_large(wave, monkeypa
         assert np.max(np.abs(b.wave.h - a.wave.h)) < 1e-8
 
 
+@pytest.mark.parametrize("corrector", ["newton", "chord"])
+def test_a_family_that_ends_before_the_value_stops_with_the_reason(wave, monkeypatch,
+                                                                   corrector):
+    """Correctors that fail beyond a slope p_end short of the value (a family ending
+    there): the successful steps towards p_end get ever shorter; the family stops at the
+    step floor with that reason, its last point below p_end, in a bounded number of
+    corrector calls (they reset the halvings: without the floor this never ended)."""
+    import pft_fem.travelling.continuation as cont
+
+    twp, w = wave
+    p0, mass0 = twp.problem.slope, twp.mass
+    p_end = p0 + 0.0037
+    monkeypatch.setattr(cont, "PREDICTOR", {"residual": 1.0, "smallest": 0.5,
+                                            "shrinks": 1, "floor": 0.25})
+    calls, real = [], cont._corrector_at
+
+    def corrector_at(twp_, name, pn, guess, lu, corr, maxiter, tries=None):
+        calls.append(pn)
+        if len(calls) > 200:
+            raise RuntimeError("the family did not stop")
+        if pn > p_end:
+            raise ConvergenceError(f"no wave beyond {p_end}", [1.0], [], guess)
+        return real(twp_, name, pn, guess, lu, "newton", maxiter, tries)
+
+    monkeypatch.setattr(cont, "_corrector_at", corrector_at)
+    monkeypatch.setattr(cont, "_arclength_to", lambda *a: (None, "the family ends"))
+    fam = family_at(twp, w, "slope", [p0 + 0.01], max_splits=2, corrector=corrector)
+    twp.set_parameter("slope", p0)
+    twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
+    assert len(fam.points) == 1 and "no wave reached" in fam.stopped, fam.stopped
+    if corrector == "newton":
+        assert "step fell below" in fam.stopped and "may end there" in fam.stopped
+    assert max(c for c in calls if c <= p_end) < p_end and len(calls) < 100
+
+
 def test_after_a_failed_chord_the_steps_to_the_same_value_go_to_newton(wave, monkeypatch):
     """A chord iteration that cannot converge (one iteration allowed) is tried on the
     first step to each value only; every step is then taken by Newton (the steps halved

@@ -365,7 +365,9 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
     pseudo-arclength continuation (:func:`_arclength_to`: a family that folds back
     first, or has not passed the value in ``arclength_points`` points, e.g. the µ0 = 2
     waves of excess mass 130 towards 31.6° whose bed diverges, ends there).
-    ``"newton"``: a failed step is halved, ``max_splits`` times at most."""
+    ``"newton"``: a failed step is halved, ``max_splits`` times at most.  A step is never
+    halved below ``2^-max_splits`` of the predictor's floor: a family that ends before
+    the value (steps that succeed only ever shorter) stops there with that reason."""
     _check_corrector(corrector)
     p = twp.parameter(name)
     x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
@@ -382,6 +384,7 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
         sign = math.copysign(1.0, target - p)
         splits, step = 0, sign * min(abs(target - p), kept)
         least, tries = PREDICTOR["floor"] * abs(target - p), {"chord": True}
+        tiny = least * 0.5**max_splits
         while p != target:
             pn, guess, step, r = _predicted(twp, name, x, p, t, prev, target, step, least,
                                             limit)
@@ -403,9 +406,16 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
                 else:
                     splits += 1
                     step *= 0.5
-                    if splits > max_splits and corrector == "newton":
+                    # (the halvings of one step are bounded by max_splits, the steps by a
+                    # floor: successes reset the halvings, and steps that succeed only
+                    # ever smaller -- a family ending before the value -- would else go
+                    # on forever)
+                    if splits > max_splits and corrector == "newton" or abs(step) < tiny:
+                        why = (f"{max_splits} halvings" if abs(step) >= tiny else
+                               f"the step fell below {tiny:.2g}, 2^-{max_splits} of the "
+                               "predictor's floor: the family may end there")
                         fam.stopped = (f"no wave reached at {name} = {target:.6g} from "
-                                       f"{name} = {p:.6g} ({max_splits} halvings; {e.what})")
+                                       f"{name} = {p:.6g} ({why}; {e.what})")
                         return fam
                     continue
             prev, x = (x, p), twp.pack(wn.rho, wn.h, wn.speed, wn.h_bed)
