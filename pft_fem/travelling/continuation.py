@@ -343,6 +343,28 @@ def _predicted(twp, name, x, p, t, prev, target, step, least, limit):
     return pn, guess, step, r
 
 
+def _back_to(twp, name, p, x):
+    """The problem back at the wave ``x`` of ``name = p`` (its parameter and bed)."""
+    twp.set_parameter(name, p)
+    twp.split(x)
+
+
+def _halved(step, splits, max_splits, tiny, corrector):
+    """``(step, splits, why)`` after a failed corrector: the step halved, and why the
+    family ends there (None: it goes on) -- ``max_splits`` halvings of one step
+    (Newton), or the step below ``tiny``.  (The halvings of one step are bounded by
+    ``max_splits``, the steps by the floor: successes reset the halvings, and steps that
+    succeed only ever shorter -- a family ending before the value -- would else go on
+    forever.)"""
+    splits, step = splits + 1, 0.5 * step
+    if abs(step) < tiny:
+        return step, splits, (f"the step fell below {tiny:.2g}, 2^-{max_splits} of the "
+                              "predictor's floor: the family may end there")
+    if splits > max_splits and corrector == "newton":
+        return step, splits, f"{max_splits} halvings"
+    return step, splits, None
+
+
 def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, values,
               maxiter: int = 12, max_splits: int = 6, eps: float = 1e-6,
               on_point: Callable | None = None, leaves: Callable | None = None,
@@ -357,17 +379,17 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
     ``leaves(wave)`` says so (``on_point``, ``leaves`` as in :func:`continue_family`).
 
     The next tangent is solved with the LU the corrector ended with (Newton's: of the
-    Jacobian one iteration before the wave).
-    ``corrector = "chord"`` (default): see :func:`_corrector_at`; once the chord iteration has
-    failed on a step, the further natural steps to the same value go to Newton directly
-    (the arclength fallback below keeps the chord).  A
-    step that fails is halved twice at most (:data:`CHORD_SPLITS`), then reached by
-    pseudo-arclength continuation (:func:`_arclength_to`: a family that folds back
-    first, or has not passed the value in ``arclength_points`` points, e.g. the µ0 = 2
-    waves of excess mass 130 towards 31.6° whose bed diverges, ends there).
-    ``"newton"``: a failed step is halved, ``max_splits`` times at most.  A step is never
-    halved below ``2^-max_splits`` of the predictor's floor: a family that ends before
-    the value (steps that succeed only ever shorter) stops there with that reason."""
+    Jacobian one iteration before the wave; measured at 40.5° on the Fig. 11 family: the
+    tangent 5e-6-2e-4 off a fresh one, the next predictor's residual the same to 0.1 %).
+    ``corrector = "chord"`` (default): see :func:`_corrector_at`; once the chord iteration
+    has failed on a step, the further natural steps to the same value go to Newton
+    directly (the arclength fallback below keeps the chord).  A step that fails is halved
+    twice at most (:data:`CHORD_SPLITS`), then reached by pseudo-arclength continuation
+    (:func:`_arclength_to`: a family that folds back first, or has not passed the value
+    in ``arclength_points`` points, e.g. the µ0 = 2 waves of excess mass 130 towards
+    31.6° whose bed diverges, ends there).  ``"newton"``: a failed step is halved,
+    ``max_splits`` times at most.  Never below ``2^-max_splits`` of the predictor's
+    floor (:func:`_halved`)."""
     _check_corrector(corrector)
     p = twp.parameter(name)
     x = twp.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
@@ -391,39 +413,25 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
             try:
                 wn = _corrector_at(twp, name, pn, guess, lu, corrector, maxiter, tries)
             except ConvergenceError as e:
-                twp.set_parameter(name, p)
-                twp.split(x)
+                _back_to(twp, name, p, x)
                 limit = max(min(limit, 0.5 * r), PREDICTOR["residual"] / 50)
                 if corrector == "chord" and splits >= CHORD_SPLITS:
                     wn, why = _arclength_to(twp, x, p, pn, name, t, corrector, maxiter,
                                             eps, leaves, arclength_points)
                     if wn is None:
-                        twp.set_parameter(name, p)
-                        twp.split(x)
+                        _back_to(twp, name, p, x)
                         fam.stopped = (f"no wave reached at {name} = {target:.6g} from "
                                        f"{name} = {p:.6g}: {why}")
                         return fam
                 else:
-                    splits += 1
-                    step *= 0.5
-                    # (the halvings of one step are bounded by max_splits, the steps by a
-                    # floor: successes reset the halvings, and steps that succeed only
-                    # ever smaller -- a family ending before the value -- would else go
-                    # on forever)
-                    if splits > max_splits and corrector == "newton" or abs(step) < tiny:
-                        why = (f"{max_splits} halvings" if abs(step) >= tiny else
-                               f"the step fell below {tiny:.2g}, 2^-{max_splits} of the "
-                               "predictor's floor: the family may end there")
+                    step, splits, why = _halved(step, splits, max_splits, tiny, corrector)
+                    if why:
                         fam.stopped = (f"no wave reached at {name} = {target:.6g} from "
                                        f"{name} = {p:.6g} ({why}; {e.what})")
                         return fam
                     continue
             prev, x = (x, p), twp.pack(wn.rho, wn.h, wn.speed, wn.h_bed)
-            # the next tangent from the LU the corrector ended with: Newton's is of the
-            # Jacobian one step before the wave (measured at 38.5 deg: the tangent 5e-6 -
-            # 2e-4 off, the next predictor's residual the same to 0.1 %; a fresh one
-            # costs a Jacobian and an LU per step, 10 % of the Fig. 11 curve)
-            reuse, twp.last_lu = twp.last_lu, None
+            reuse, twp.last_lu = twp.last_lu, None  # the corrector's last LU
             p, (t, lu) = pn, tangent(x, pn, reuse)
             kept = 1.5 * abs(pn - prev[1])  # the step grows back, kept for the next value
             splits, step, limit = 0, sign * kept, min(PREDICTOR["residual"], 1.2 * limit)
