@@ -3,7 +3,8 @@
     python benchmarks/travelling_wave.py convergence [--start wave.npz] [--mass 130]
     python benchmarks/travelling_wave.py speed [--start wave.npz]
     python benchmarks/travelling_wave.py ordering [--start wave.npz]
-    python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--set KEY=VALUE]
+    python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--out DIR]
+                                               [--set KEY=VALUE]
 
 ``convergence``: one wave of the paper's case (cases/travelling_wave_32deg.toml: 32.3
 deg, mu0 = 2, d rho/dz = 0, excess mass fixed, bed free) on front-graded meshes
