@@ -3,6 +3,7 @@
     python benchmarks/travelling_wave.py convergence [--start wave.npz] [--mass 130]
     python benchmarks/travelling_wave.py speed [--start wave.npz]
     python benchmarks/travelling_wave.py ordering [--start wave.npz]
+    python benchmarks/travelling_wave.py bed [--start wave.npz] [--set KEY=VALUE]
     python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--out DIR]
                                                [--set KEY=VALUE]
 
@@ -23,6 +24,13 @@ of the wave's height), timed in the same process; the ratios.
 eigenvalues) with the bordered systems factorized after each column ordering (COLAMD,
 the package's choice, against MMD on A^T + A, the time stepper's), in this process.
 
+``bed``: the wave on the start's bed (``h_bed`` fixed, the mass free) on meshes that
+refine the columns at the front alone (0.5, 0.25, 0.125 grains), the columns far from it
+alone (2 -> 1) and the levels alone (25, 50, 100), from the shipped mesh (0.5 / 2 / 50):
+the speed, excess mass, height, width and leading eigenvalue on each, and the observed
+orders (``--set material.mu0=0.5 --start cases/paper/targets/wave_start_mu05.npz``: the
+lower µ0 = 0.5 wave).
+
 ``fig11``: the Fig. 11 curve of ``cases/travelling_wave_fig11.toml`` (15 angles,
 31.75-42 deg, excess mass 130, the 1300-grain domain) by natural continuation with the
 case's corrector (Newton), timed per angle; the baseline in the same process: the other
@@ -34,8 +42,9 @@ time_stepping.csv, .png) and its values at four times, the wave's leading
 eigenvalue (fixed bed) and the time to 1 % were the run to decay from its last distance
 at that rate.  Its start is the case's (``--start`` is not used).
 
-The start ``--start`` is a ``wave.npz`` written by ``pft run
-cases/travelling_wave_32deg.toml`` (default ``out/travelling_wave_32deg/wave.npz``).
+The start ``--start`` is a ``wave.npz`` as ``pft run cases/travelling_wave_32deg.toml``
+writes it (default ``cases/waves/travelling_wave_32deg_M130.npz``, that case's wave of
+excess mass 130 on its mesh).
 """
 
 from __future__ import annotations
@@ -50,6 +59,7 @@ import numpy as np
 
 from pft_fem.app.kinds import avalanche as aval
 from pft_fem.app.runner import load_case
+from pft_fem.nonlinear import ConvergenceError
 from pft_fem.travelling.stability import spectrum
 from pft_fem.travelling.wave import TravellingWaveProblem, transfer
 
@@ -59,9 +69,9 @@ QUANTITIES = ("speed", "h_bed_over_h_stop", "h_max", "width", "static_layer_peak
               "fluidized_fraction", "growth_rate")
 
 
-def problem(dx_front, dx_far, nz):
+def problem(dx_front, dx_far, nz, overrides=()):
     case = load_case(CASE, [f"avalanche.dx_front={dx_front}", f"avalanche.dx_far={dx_far}",
-                            f"avalanche.Nz={nz}"])
+                            f"avalanche.Nz={nz}", *overrides])
     prob, _, _ = aval.build_problem(case)
     return case, prob
 
@@ -138,17 +148,68 @@ def front(args):
               flush=True)
 
 
+BED_MESHES = ((0.5, 2.0, 50), (0.25, 2.0, 50), (0.125, 2.0, 50), (0.5, 1.0, 50),
+              (0.5, 2.0, 25), (0.5, 2.0, 100))
+
+
+def bed(args):
+    """The wave on the start's bed on meshes refined in one direction at a time."""
+    start = load_start(args.start)
+    rho0, h0, c0, hb = start[:4]
+    rows = {}
+    for mesh in BED_MESHES:
+        case, prob = problem(*mesh, args.set)
+        rho, h = transfer(rho0, h0, *start[4:], prob.ref)
+        t0 = time.perf_counter()
+        mass = float(prob.ref.column_weights() @ (h - hb))
+        twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", mass)
+        w = twp.solve(twp.start_from(rho, h, c0, hb))  # on this mesh's family, then
+        twh = TravellingWaveProblem(w.problem, None, 0.1, "h_bed")  # to the start's bed
+        twh.phase_col = twp.phase_col
+        twh.set_parameter("h_bed", hb)
+        try:
+            w = twh.solve(twh.pack(w.rho, w.h, w.speed))
+        except ConvergenceError as e:  # the mass is barely determined at a fixed bed
+            print(f"dx_front {mesh[0]:5.3f} dx_far {mesh[1]:3.1f} Nz {mesh[2]:3d}: {e}",
+                  flush=True)
+            continue
+        sp = spectrum(twh, w, k=6, scan_to=1.0)
+        m = w.measures()
+        rows[mesh] = m | {"growth_rate": sp.growth_rate}
+        print(f"dx_front {mesh[0]:5.3f} dx_far {mesh[1]:3.1f} Nz {mesh[2]:3d}: "
+              f"{twh.n_unknowns:6d} unknowns, {time.perf_counter() - t0:5.1f} s | speed "
+              f"{m['speed']:.10f}, excess mass {m['excess_mass']:.4f}, h_max "
+              f"{m['h_max']:.5f}, width {m['width']:.2f}, leading eigenvalue "
+              f"{sp.growth_rate:+.3e}", flush=True)
+    print(f"\non the bed h_bed = {hb:.8g}: observed orders p = log2(|f1 - f2| / |f2 - f3|)")
+    for label, trio in (("front columns 0.5/0.25/0.125", BED_MESHES[:3]),
+                        ("levels 25/50/100", (BED_MESHES[4], BED_MESHES[0], BED_MESHES[5]))):
+        for q in ("speed", "excess_mass", "h_max"):
+            if not all(k in rows for k in trio):
+                break
+            a, b, c = (rows[k][q] for k in trio)
+            p = math.log2(abs((a - b) / (b - c))) if b != c and a != b else math.nan
+            print(f"  {label:29s} {q:12s} differences {a - b:+.3e}, {b - c:+.3e}  p = {p:.2f}")
+    ref = rows.get(BED_MESHES[0])
+    if ref and BED_MESHES[3] in rows:
+        print("  far columns 2 -> 1: " + ", ".join(
+            f"{q} {rows[BED_MESHES[3]][q] / ref[q] - 1:+.2e}" for q in ("speed", "excess_mass")))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("convergence", "front", "speed", "ordering", "fig11"))
-    ap.add_argument("--start", default=str(ROOT / "out" / "travelling_wave_32deg" / "wave.npz"))
+    ap.add_argument("what", choices=("convergence", "front", "speed", "ordering", "bed",
+                                     "fig11"))
+    ap.add_argument("--start", default=str(ROOT / "cases" / "waves" /
+                                           "travelling_wave_32deg_M130.npz"))
     ap.add_argument("--mass", type=float, default=130.0)
     ap.add_argument("--t-end", type=float, default=2000.0, help="fig11: time-stepping limit")
     ap.add_argument("--angles", type=int, default=0,
                     help="fig11: the first ANGLES of the case's angles only (default all)")
     ap.add_argument("--out", default="", help="fig11: where to write the time-stepping series")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="fig11: a case key changed (e.g. a small mesh to try the script)")
+                    help="fig11, bed: a case key changed (e.g. a small mesh to try the "
+                         "script, or material.mu0=0.5)")
     args = ap.parse_args(argv)
     if args.what == "fig11":
         return fig11(args)
@@ -156,7 +217,7 @@ def main(argv=None):
         sys.exit(f"no start wave {args.start}: run `pft run {CASE.relative_to(ROOT)}` first "
                  "or give --start")
     {"convergence": convergence, "front": front, "speed": speed,
-     "ordering": ordering}[args.what](args)
+     "ordering": ordering, "bed": bed}[args.what](args)
 
 
 def speed(args):

@@ -610,3 +610,38 @@ def test_the_arclength_fallback_reaches_the_wave_at_the_value(wave):
                               1e-6, None, 2)
     twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
     assert none is None and "2 points, the last at excess_mass" in why
+
+
+def _on_the_bed(w, ref, nx, nz):
+    """The wave ``w`` moved onto an open mesh of ``nx`` columns and ``nz`` levels and
+    solved there on its own bed (``h_bed`` fixed): its speed and excess mass."""
+    from pft_fem.travelling.wave import transfer
+
+    r2 = structured_mesh(ref.L, nx, nz, "tri", 1, periodic=False)
+    p2 = AvalancheProblem(r2, SLOPE, M, inflow_thickness=w.h_bed)
+    rho, h = transfer(w.rho, w.h, ref.x_col, ref.s_lev, r2)
+    on_family = TravellingWaveProblem(p2, fixed="excess_mass",
+                                      mass=float(r2.column_weights() @ (h - w.h_bed)))
+    wf = on_family.solve(on_family.start_from(rho, h, w.speed, w.h_bed))
+    bed = TravellingWaveProblem(wf.problem, None, fixed="h_bed")
+    bed.phase_col = on_family.phase_col
+    bed.set_parameter("h_bed", w.h_bed)
+    wb = bed.solve(bed.pack(wf.rho, wf.h, wf.speed))
+    return wb.speed, float(r2.column_weights() @ (wb.h - wb.h_bed))
+
+
+def test_on_a_given_bed_the_columns_move_the_mass_and_not_the_speed(wave):
+    """On one bed the wave's speed is set by the bed (c = F(h_bed)), not by the
+    resolution of its front: halving every column twice moves the excess mass by more
+    than 5 % and the speed by less than 3e-5 (1.1e-5 measured), while doubling the levels moves the speed
+    by more than 1 % (docs/travelling_waves.md, "The speed is set by the bed")."""
+    twp, w = wave
+    ref = twp.problem.ref
+    nx = len(ref.x_col) - 1
+    m0 = float(ref.column_weights() @ (w.h - w.h_bed))
+    speeds, masses = zip(*[_on_the_bed(w, ref, k * nx, 8) for k in (2, 4)], strict=True)
+    for c, m in zip(speeds, masses, strict=True):
+        assert abs(c / w.speed - 1) < 3e-5
+    assert masses[0] > 1.05 * m0 and masses[1] > 1.02 * masses[0]
+    c16, _ = _on_the_bed(w, ref, nx, 16)
+    assert abs(c16 / w.speed - 1) > 1e-2
