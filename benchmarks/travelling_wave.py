@@ -337,9 +337,11 @@ def fig11(args):
 
 def _time_stepping(args, case, twp, fam, newton_s, total):
     """The co-moving run at the fourth angle, on the bed of its wave, from the third
-    angle's wave: the distance to the wave against time (written to ``--out``:
-    time_stepping.csv and .png), the wave's leading eigenvalue, and the time to within
-    1 % of the wave's height (measured, or estimated from the eigenvalue)."""
+    angle's wave: the distance to the wave, the lab-frame front position and the excess
+    mass against time (written to ``--out``: time_stepping.csv and .png), the front
+    speed over the quarters of the run against the wave's, the wave's leading
+    eigenvalue, and the time to within 1 % of the wave's height (measured, or estimated
+    from the eigenvalue)."""
     from pft_fem.avalanche.frame import FrameController, FrameOptions, front_position
     from pft_fem.avalanche.problem import AvalancheState
     from pft_fem.avalanche.stepper import StepperOptions, TimeStepper
@@ -362,14 +364,20 @@ def _time_stepping(args, case, twp, fam, newton_s, total):
         xf = front_position(x, h, goal.h_bed, twp.threshold)  # front only nearly still)
         return float(np.max(np.abs(np.interp(x + (xf - xf_goal), x, h) - goal.h)))
 
-    series, t0, reached = [(0.0, distance(prev.h), 0.0)], time.perf_counter(), None
+    w = pts.ref.column_weights()
+
+    def row(h, wall):
+        return (stepper.t, distance(h), wall, front_position(x, h, goal.h_bed, twp.threshold)
+                + stepper.frame_position, float(w @ (h - goal.h_bed)))
+
+    series, t0, reached = [row(prev.h, 0.0)], time.perf_counter(), None
     for _ in stepper.advance(args.t_end):
-        series.append((stepper.t, distance(stepper.state.h), time.perf_counter() - t0))
+        series.append(row(stepper.state.h, time.perf_counter() - t0))
         if series[-1][1] <= tol:
             reached = series[-1]
             break
-    t, d, wall = (np.array(c) for c in zip(*series, strict=True))
-    _write_series(args.out, t, d, wall, tol, angle)
+    t, d, wall, xf, mass = (np.array(c) for c in zip(*series, strict=True))
+    _write_series(args.out, t, d, wall, xf, mass, tol, angle)
     goal.problem.inflow_thickness = goal.h_bed  # the co-moving run's linearization
     sp = spectrum(TravellingWaveProblem(goal.problem, None, twp.threshold, "h_bed"), goal, k=6)
     print(f"time stepping at {angle:.2f} deg from the previous wave: max |h - h_wave| "
@@ -386,6 +394,12 @@ def _time_stepping(args, case, twp, fam, newton_s, total):
     marks = [int(np.searchsorted(t, f * t[-1])) for f in (0.25, 0.5, 0.75)] + [len(t) - 1]
     print("  the distance (raw; plot time_stepping.png before reading a rate into it): "
           + ", ".join(f"{d[k]:.3g} at t = {t[k]:.0f}" for k in marks))
+    print(f"  excess mass (the wave's {twp.mass:.5g}): "
+          + ", ".join(f"{mass[k]:.5g} at t = {t[k]:.0f}" for k in [0, *marks]))
+    ends = [0, *marks]
+    print(f"  front speed over the quarters of the run (the wave's {goal.speed:.6g}): "
+          + ", ".join(f"{(xf[b] - xf[a]) / (t[b] - t[a]):.6g} ({t[a]:.0f}-{t[b]:.0f})"
+                      for a, b in zip(ends[:-1], ends[1:], strict=True)))
     if sp.growth_rate < 0:  # the slowest mode's decay, were the run in the linear regime
         more = math.log(d[-1] / tol) / -sp.growth_rate
         late = wall[-1] - wall[marks[1]], t[-1] - t[marks[1]]
@@ -395,8 +409,8 @@ def _time_stepping(args, case, twp, fam, newton_s, total):
               "the continuation step (an estimate: the run is not in the linear regime)")
 
 
-def _write_series(out, t, d, wall, tol, angle):
-    """The time-stepping distance series as CSV and a log plot (``out`` None: not)."""
+def _write_series(out, t, d, wall, xf, mass, tol, angle):
+    """The time-stepping series as CSV and plots (``out`` None: not)."""
     if not out:
         return
     import matplotlib
@@ -409,14 +423,16 @@ def _write_series(out, t, d, wall, tol, angle):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_write(out / "time_stepping.csv", "w") as fh:
-        fh.write("t,distance,wall_seconds\n")
-        fh.writelines(f"{a:.6g},{b:.6g},{c:.4g}\n" for a, b, c in zip(t, d, wall, strict=True))
-    fig, ax = plt.subplots(figsize=(6, 4))
+        fh.write("t,distance,wall_seconds,x_front,excess_mass\n")
+        fh.writelines(f"{a:.8g},{b:.6g},{c:.4g},{e:.10g},{m:.8g}\n"
+                      for a, b, c, e, m in zip(t, d, wall, xf, mass, strict=True))
+    fig, (ax, am) = plt.subplots(2, 1, figsize=(6, 6), sharex=True)
     ax.semilogy(t, d, label="max |h - h_wave| (fronts aligned)")
     ax.axhline(tol, ls="--", c="k", label="1 % of the wave's height")
-    ax.set(xlabel="t [sqrt(d/g)]", ylabel="distance [d]",
-           title=f"time stepping to the travelling wave at {angle:.2f} deg")
+    ax.set(ylabel="distance [d]", title=f"time stepping to the travelling wave at {angle:.2f} deg")
     ax.legend()
+    am.plot(t, mass)
+    am.set(xlabel="t [sqrt(d/g)]", ylabel="excess mass [d^2]")
     fig.tight_layout()
     fig.savefig(out / "time_stepping.png", dpi=120)
     print(f"  the raw series: {out / 'time_stepping.csv'}, {out / 'time_stepping.png'}")
