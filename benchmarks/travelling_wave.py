@@ -37,10 +37,12 @@ case's corrector (Newton), timed per angle; the baseline in the same process: th
 corrector (chord) over the first three angles; and time stepping to the same state: the
 co-moving run at the fourth angle on the bed of that angle's wave, started from the wave
 of the third angle, until its thickness is within 1 % of the wave's height above the
-bed (or ``--t-end``), its distance to the wave written against time (``--out DIR``:
-time_stepping.csv, .png) and its values at four times, the wave's leading
-eigenvalue (fixed bed) and the time to 1 % were the run to decay from its last distance
-at that rate.  Its start is the case's (``--start`` is not used).
+bed (or ``--t-end``), its distance to the wave, lab-frame front position and excess
+mass over the domain written against time (``--out DIR``: time_stepping.csv, .png, and
+time_stepping_last.npz: the last thickness beside the wave's, fronts aligned), its
+values at four times, its front speed over the quarters of the run beside the wave's,
+the wave's leading eigenvalue (fixed bed) and the time to 1 % were the run to decay from
+its last distance at that rate.  Its start is the case's (``--start`` is not used).
 
 The start ``--start`` is a ``wave.npz`` as ``pft run cases/travelling_wave_32deg.toml``
 writes it (default ``cases/waves/travelling_wave_32deg_M130.npz``, that case's wave of
@@ -153,27 +155,32 @@ BED_MESHES = ((0.5, 2.0, 50), (0.25, 2.0, 50), (0.125, 2.0, 50), (0.5, 1.0, 50),
 
 
 def bed(args):
-    """The wave on the start's bed on meshes refined in one direction at a time."""
+    """The wave on the start's bed on meshes refined in one direction at a time (each
+    finer front from the wave of the one before it, the others from the start)."""
     start = load_start(args.start)
-    rho0, h0, c0, hb = start[:4]
-    rows = {}
-    for mesh in BED_MESHES:
+    hb = start[3]
+    rows, waves = {}, {}
+    for i, mesh in enumerate(BED_MESHES):
         case, prob = problem(*mesh, args.set)
-        rho, h = transfer(rho0, h0, *start[4:], prob.ref)
+        src = waves.get(BED_MESHES[i - 1]) if 0 < i < 3 else start
+        if src is None:
+            continue
+        rho, h = transfer(src[0], src[1], *src[4:], prob.ref)
         t0 = time.perf_counter()
         mass = float(prob.ref.column_weights() @ (h - hb))
         twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", mass)
-        w = twp.solve(twp.start_from(rho, h, c0, hb))  # on this mesh's family, then
-        twh = TravellingWaveProblem(w.problem, None, 0.1, "h_bed")  # to the start's bed
-        twh.phase_col = twp.phase_col
-        twh.set_parameter("h_bed", hb)
         try:
+            w = twp.solve(twp.start_from(rho, h, src[2], hb))  # on this mesh's family,
+            twh = TravellingWaveProblem(w.problem, None, 0.1, "h_bed")  # then to the bed
+            twh.phase_col = twp.phase_col
+            twh.set_parameter("h_bed", hb)
             w = twh.solve(twh.pack(w.rho, w.h, w.speed))
+            sp = spectrum(twh, w, k=6, scan_to=1.0)
         except ConvergenceError as e:  # the mass is barely determined at a fixed bed
             print(f"dx_front {mesh[0]:5.3f} dx_far {mesh[1]:3.1f} Nz {mesh[2]:3d}: {e}",
                   flush=True)
             continue
-        sp = spectrum(twh, w, k=6, scan_to=1.0)
+        waves[mesh] = (w.rho, w.h, w.speed, w.h_bed, prob.ref.x_col, prob.ref.s_lev)
         m = w.measures()
         rows[mesh] = m | {"growth_rate": sp.growth_rate}
         print(f"dx_front {mesh[0]:5.3f} dx_far {mesh[1]:3.1f} Nz {mesh[2]:3d}: "
@@ -377,13 +384,22 @@ def _time_stepping(args, case, twp, fam, newton_s, total):
             reached = series[-1]
             break
     t, d, wall, xf, mass = (np.array(c) for c in zip(*series, strict=True))
-    _write_series(args.out, t, d, wall, xf, mass, tol, angle)
+    shift = front_position(x, stepper.state.h, goal.h_bed, twp.threshold) - xf_goal
+    _write_series(args.out, t, d, wall, xf, mass, tol, angle,
+                  (x, np.interp(x + shift, x, stepper.state.h), goal.h, goal.h_bed))
     goal.problem.inflow_thickness = goal.h_bed  # the co-moving run's linearization
     sp = spectrum(TravellingWaveProblem(goal.problem, None, twp.threshold, "h_bed"), goal, k=6)
     print(f"time stepping at {angle:.2f} deg from the previous wave: max |h - h_wave| "
           f"{d[0]:.3g} -> {d[-1]:.3g} at t = {t[-1]:.0f} ({wall[-1]:.1f} s); 1 % of the "
           f"height: {tol:.3g}; the wave's leading eigenvalue (fixed bed) "
           f"{sp.growth_rate:.4g}", flush=True)
+    marks = [int(np.searchsorted(t, f * t[-1])) for f in (0.25, 0.5, 0.75)] + [len(t) - 1]
+    ends = [0, *marks]
+    print(f"  excess mass over the domain (the wave's {twp.mass:.5g}): "
+          + ", ".join(f"{mass[k]:.5g} at t = {t[k]:.0f}" for k in ends))
+    print(f"  front speed over the quarters of the run (the wave's {goal.speed:.6g}): "
+          + ", ".join(f"{(xf[b] - xf[a]) / (t[b] - t[a]):.6g} ({t[a]:.0f}-{t[b]:.0f})"
+                      for a, b in zip(ends[:-1], ends[1:], strict=True) if t[b] > t[a]))
     if reached:
         print(f"  reached at t = {reached[0]:.0f} in {reached[2]:.1f} s; the continuation "
               f"step {newton_s:.1f} s: {reached[2] / newton_s:.0f}x")
@@ -391,15 +407,8 @@ def _time_stepping(args, case, twp, fam, newton_s, total):
     print(f"  not within 1 %: the continuation step ({newton_s:.1f} s) is more than "
           f"{wall[-1] / newton_s:.0f}x faster; the curve by time stepping more than "
           f"{wall[-1] * (len(fam.points) - 1) / total:.0f}x its {total:.0f} s")
-    marks = [int(np.searchsorted(t, f * t[-1])) for f in (0.25, 0.5, 0.75)] + [len(t) - 1]
     print("  the distance (raw; plot time_stepping.png before reading a rate into it): "
           + ", ".join(f"{d[k]:.3g} at t = {t[k]:.0f}" for k in marks))
-    print(f"  excess mass (the wave's {twp.mass:.5g}): "
-          + ", ".join(f"{mass[k]:.5g} at t = {t[k]:.0f}" for k in [0, *marks]))
-    ends = [0, *marks]
-    print(f"  front speed over the quarters of the run (the wave's {goal.speed:.6g}): "
-          + ", ".join(f"{(xf[b] - xf[a]) / (t[b] - t[a]):.6g} ({t[a]:.0f}-{t[b]:.0f})"
-                      for a, b in zip(ends[:-1], ends[1:], strict=True)))
     if sp.growth_rate < 0:  # the slowest mode's decay, were the run in the linear regime
         more = math.log(d[-1] / tol) / -sp.growth_rate
         late = wall[-1] - wall[marks[1]], t[-1] - t[marks[1]]
@@ -409,8 +418,10 @@ def _time_stepping(args, case, twp, fam, newton_s, total):
               "the continuation step (an estimate: the run is not in the linear regime)")
 
 
-def _write_series(out, t, d, wall, xf, mass, tol, angle):
-    """The time-stepping series as CSV and plots (``out`` None: not)."""
+def _write_series(out, t, d, wall, xf, mass, tol, angle, last):
+    """The time-stepping series as CSV and plots, the last thickness (fronts aligned)
+    beside the wave's (``last``: x, h, h_wave, h_bed; in time_stepping_last.npz too);
+    ``out`` None: not written."""
     if not out:
         return
     import matplotlib
@@ -418,6 +429,7 @@ def _write_series(out, t, d, wall, xf, mass, tol, angle):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from pft_fem.avalanche.observers import save_npz
     from pft_fem.io import atomic_write
 
     out = Path(out)
@@ -426,13 +438,19 @@ def _write_series(out, t, d, wall, xf, mass, tol, angle):
         fh.write("t,distance,wall_seconds,x_front,excess_mass\n")
         fh.writelines(f"{a:.8g},{b:.6g},{c:.4g},{e:.10g},{m:.8g}\n"
                       for a, b, c, e, m in zip(t, d, wall, xf, mass, strict=True))
-    fig, (ax, am) = plt.subplots(2, 1, figsize=(6, 6), sharex=True)
+    x, h, hw, hb = last
+    save_npz(out / "time_stepping_last.npz", x=x, h=h, h_wave=hw, h_bed=hb, t=t[-1])
+    fig, (ax, am, ah) = plt.subplots(3, 1, figsize=(6, 8.5))
     ax.semilogy(t, d, label="max |h - h_wave| (fronts aligned)")
     ax.axhline(tol, ls="--", c="k", label="1 % of the wave's height")
     ax.set(ylabel="distance [d]", title=f"time stepping to the travelling wave at {angle:.2f} deg")
     ax.legend()
     am.plot(t, mass)
-    am.set(xlabel="t [sqrt(d/g)]", ylabel="excess mass [d^2]")
+    am.set(xlabel="t [sqrt(d/g)]", ylabel="excess mass over the domain [d^2]")
+    ah.plot(x, h - hb, label=f"time stepping, t = {t[-1]:.0f}")
+    ah.plot(x, hw - hb, "--", label="travelling wave")
+    ah.set(xlabel="x [d] (fronts aligned)", ylabel="h - h_bed [d]")
+    ah.legend()
     fig.tight_layout()
     fig.savefig(out / "time_stepping.png", dpi=120)
     print(f"  the raw series: {out / 'time_stepping.csv'}, {out / 'time_stepping.png'}")

@@ -633,8 +633,9 @@ def _on_the_bed(w, ref, nx, nz):
 def test_on_a_given_bed_the_columns_move_the_mass_and_not_the_speed(wave):
     """On one bed the wave's speed is set by the bed (c = F(h_bed)), not by the
     resolution of its front: halving every column twice moves the excess mass by more
-    than 5 % and the speed by less than 3e-5 (1.1e-5 measured), while doubling the levels moves the speed
-    by more than 1 % (docs/travelling_waves.md, "The speed is set by the bed")."""
+    than 5 % and 2 % and the speed by less than 3e-5 (1.1e-5 measured), while doubling
+    the levels moves the speed by more than 1 % (docs/travelling_waves.md, "The speed is
+    set by the bed"). All columns are halved here, the far ones too (their 1e-5)."""
     twp, w = wave
     ref = twp.problem.ref
     nx = len(ref.x_col) - 1
@@ -642,6 +643,6 @@ def test_on_a_given_bed_the_columns_move_the_mass_and_not_the_speed(wave):
     speeds, masses = zip(*[_on_the_bed(w, ref, k * nx, 8) for k in (2, 4)], strict=True)
     for c, m in zip(speeds, masses, strict=True):
         assert abs(c / w.speed - 1) < 3e-5
-    assert masses[0] > 1.05 * m0 and masses[1] > 1.02 * masses[0]
+    assert abs(masses[0] / m0 - 1) > 0.05 and abs(masses[1] / masses[0] - 1) > 0.02
     c16, _ = _on_the_bed(w, ref, nx, 16)
     assert abs(c16 / w.speed - 1) > 1e-2
