@@ -400,6 +400,12 @@ def _time_stepping(args, case, twp, fam, newton_s, total):
     print(f"  front speed over the quarters of the run (the wave's {goal.speed:.6g}): "
           + ", ".join(f"{(xf[b] - xf[a]) / (t[b] - t[a]):.6g} ({t[a]:.0f}-{t[b]:.0f})"
                       for a, b in zip(ends[:-1], ends[1:], strict=True) if t[b] > t[a]))
+    settled = _speed_settles(t, xf, wall, goal.speed)
+    if settled:
+        print(f"  the front speed (least squares over 500 time units) is within 0.1 % of the "
+              f"wave's from t = {settled[0]:.0f} on ({settled[1]:+.3%} there, "
+              f"{settled[2]:+.3%} at the end), after {settled[3]:.1f} s: "
+              f"{settled[3] / newton_s:.0f}x the continuation step")
     if reached:
         print(f"  reached at t = {reached[0]:.0f} in {reached[2]:.1f} s; the continuation "
               f"step {newton_s:.1f} s: {reached[2] / newton_s:.0f}x")
@@ -416,6 +422,21 @@ def _time_stepping(args, case, twp, fam, newton_s, total):
         print(f"  from the last distance at the leading eigenvalue's rate: {more:.3g} more "
               f"time units, ~{est:.0f} s in all at the last half's pace = ~{est / newton_s:.0f}x "
               "the continuation step (an estimate: the run is not in the linear regime)")
+
+
+def _speed_settles(t, xf, wall, speed, window=500.0, every=250.0, tol=1e-3):
+    """The first end time T of the windows [T - window, T] (T every ``every``) from which
+    on the front speed fitted to the lab-frame front stays within ``tol`` of ``speed``:
+    (T, its relative error, the last window's, the wall time at T), or None."""
+    rel = []
+    for end in np.arange(window, t[-1] + 1e-9, every):
+        m = (t >= end - window) & (t <= end)
+        if m.sum() >= 3:
+            rel.append((end, np.polyfit(t[m], xf[m], 1)[0] / speed - 1))
+    for k, (end, r) in enumerate(rel):
+        if all(abs(e) < tol for _, e in rel[k:]):
+            return end, r, rel[-1][1], float(np.interp(end, t, wall))
+    return None
 
 
 def _write_series(out, t, d, wall, xf, mass, tol, angle, last):
