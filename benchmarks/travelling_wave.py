@@ -4,6 +4,8 @@
     python benchmarks/travelling_wave.py speed [--start wave.npz]
     python benchmarks/travelling_wave.py ordering [--start wave.npz]
     python benchmarks/travelling_wave.py bed [--start wave.npz] [--set KEY=VALUE]
+    python benchmarks/travelling_wave.py bed-by-mass --start OUT/points/NNNN.npz
+                                                     --set avalanche.slope=S
     python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--out DIR]
                                                [--set KEY=VALUE]
 
@@ -30,6 +32,12 @@ alone (2 -> 1) and the levels alone (25, 50, 100), from the shipped mesh (0.5 / 
 the speed, excess mass, height, width and leading eigenvalue on each, and the observed
 orders (``--set material.mu0=0.5 --start cases/paper/targets/wave_start_mu05.npz``: the
 lower µ0 = 0.5 wave).
+
+``bed-by-mass``: the same question where a fixed bed is too flat for Newton: on the mesh
+of ``cases/travelling_wave_fig11.toml`` (``--set`` its keys, e.g. the slope of the start,
+a wave that case wrote), the waves of excess mass 0.95, 1 and 1.05 x 130 with 0.5-grain
+front columns give dF/dh_bed, and the wave of mass 130 with 0.25-grain columns, whose
+bed the finer front moves, is checked against the speed F predicts for that bed.
 
 ``fig11``: the Fig. 11 curve of ``cases/travelling_wave_fig11.toml`` (15 angles,
 31.75-42 deg, excess mass 130, the 1300-grain domain) by natural continuation with the
@@ -203,10 +211,38 @@ def bed(args):
             f"{q} {rows[BED_MESHES[3]][q] / ref[q] - 1:+.2e}" for q in ("speed", "excess_mass")))
 
 
+def bed_by_mass(args):
+    """dF/dh_bed from three masses on one front, the speed predicted on a finer one."""
+    src = load_start(args.start)
+
+    def wave(dx_front, mass, start):
+        case = load_case(ROOT / "cases" / "travelling_wave_fig11.toml",
+                         [*args.set, f"avalanche.dx_front={dx_front}"])
+        prob, _, _ = aval.build_problem(case)
+        rho, h = transfer(start[0], start[1], *start[4:], prob.ref)
+        twp = TravellingWaveProblem(prob, case.section("travelling_wave")["phase"] * prob.ref.L,
+                                    0.1, "excess_mass", mass)
+        w = twp.solve(twp.start_from(rho, h, start[2], start[3]))
+        return w, (w.rho, w.h, w.speed, w.h_bed, prob.ref.x_col, prob.ref.s_lev)
+
+    w1, s1 = wave(0.5, args.mass, src)
+    lo, _ = wave(0.5, 0.95 * args.mass, s1)
+    hi, _ = wave(0.5, 1.05 * args.mass, s1)
+    fine, _ = wave(0.25, args.mass, s1)
+    dF = (hi.speed - lo.speed) / (hi.h_bed - lo.h_bed)
+    pred = w1.speed + dF * (fine.h_bed - w1.h_bed)
+    print(f"0.5-grain front, excess mass x 0.95 / 1 / 1.05: beds {lo.h_bed:.8f} {w1.h_bed:.8f} "
+          f"{hi.h_bed:.8f}, speeds {lo.speed:.9f} {w1.speed:.9f} {hi.speed:.9f}: "
+          f"dF/dh_bed = {dF:.6g}")
+    print(f"0.25-grain front, mass {args.mass:g}: bed moved {fine.h_bed - w1.h_bed:+.3e}, speed "
+          f"{fine.speed:.9f} (moved {fine.speed / w1.speed - 1:+.3e}); F(h_bed) predicts "
+          f"{pred:.9f}: off by {fine.speed / pred - 1:+.2e}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("what", choices=("convergence", "front", "speed", "ordering", "bed",
-                                     "fig11"))
+                                     "bed-by-mass", "fig11"))
     ap.add_argument("--start", default=str(ROOT / "cases" / "waves" /
                                            "travelling_wave_32deg_M130.npz"))
     ap.add_argument("--mass", type=float, default=130.0)
@@ -224,7 +260,7 @@ def main(argv=None):
         sys.exit(f"no start wave {args.start}: run `pft run {CASE.relative_to(ROOT)}` first "
                  "or give --start")
     {"convergence": convergence, "front": front, "speed": speed,
-     "ordering": ordering, "bed": bed}[args.what](args)
+     "ordering": ordering, "bed": bed, "bed-by-mass": bed_by_mass}[args.what](args)
 
 
 def speed(args):
