@@ -86,14 +86,23 @@ def problem(dx_front, dx_far, nz, overrides=()):
     return case, prob
 
 
+def on_family(prob, start, mass=None):
+    """The wave of excess mass ``mass`` (None: the start's on this mesh) on ``prob``'s
+    mesh from ``start`` (rho, h, c, h_bed, x_col, s_lev), the phase at the start's front:
+    the problem and the wave."""
+    rho, h, c, hb, xc, sl = start
+    rho, h = transfer(rho, h, xc, sl, prob.ref)
+    if mass is None:
+        mass = float(prob.ref.column_weights() @ (h - hb))
+    twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", mass)
+    return twp, twp.solve(twp.start_from(rho, h, c, hb))
+
+
 def solve_on(prob, start, mass, eigenvalues=6):
     """The wave of excess mass ``mass`` on ``prob``'s mesh from ``start`` (rho, h, c,
     h_bed, x_col, s_lev); its measures, leading eigenvalue and timings."""
-    rho, h, c, hb, xc, sl = start
-    rho, h = transfer(rho, h, xc, sl, prob.ref)
-    twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", mass)
     t0 = time.perf_counter()
-    w = twp.solve(twp.start_from(rho, h, c, hb))
+    twp, w = on_family(prob, start, mass)
     t1 = time.perf_counter()
     sp = spectrum(twp, w, k=eigenvalues) if eigenvalues else None
     t2 = time.perf_counter()
@@ -173,12 +182,9 @@ def bed(args):
         src = waves.get(BED_MESHES[i - 1]) if 0 < i < 3 else start
         if src is None:
             continue
-        rho, h = transfer(src[0], src[1], *src[4:], prob.ref)
         t0 = time.perf_counter()
-        mass = float(prob.ref.column_weights() @ (h - hb))
-        twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", mass)
         try:
-            w = twp.solve(twp.start_from(rho, h, src[2], hb))  # on this mesh's family,
+            twp, w = on_family(prob, (*src[:3], hb, *src[4:]))  # on this mesh's family,
             twh = TravellingWaveProblem(w.problem, None, 0.1, "h_bed")  # then to the bed
             twh.phase_col = twp.phase_col
             twh.set_parameter("h_bed", hb)
@@ -219,10 +225,7 @@ def bed_by_mass(args):
         case = load_case(ROOT / "cases" / "travelling_wave_fig11.toml",
                          [*args.set, f"avalanche.dx_front={dx_front}"])
         prob, _, _ = aval.build_problem(case)
-        rho, h = transfer(start[0], start[1], *start[4:], prob.ref)
-        twp = TravellingWaveProblem(prob, case.section("travelling_wave")["phase"] * prob.ref.L,
-                                    0.1, "excess_mass", mass)
-        w = twp.solve(twp.start_from(rho, h, start[2], start[3]))
+        _, w = on_family(prob, start, mass)
         return w, (w.rho, w.h, w.speed, w.h_bed, prob.ref.x_col, prob.ref.s_lev)
 
     w1, s1 = wave(0.5, args.mass, src)
