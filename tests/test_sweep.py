@@ -174,3 +174,31 @@ def test_map_axes_are_checked(tmp_path, capsys):
             f'axes = {{ "steady.slope" = [0.7, 0.8], "steady.h" = [5.0, 6.0] }}\n{extra}\n')
         assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"]) == 2
         assert msg in capsys.readouterr().err
+
+
+def test_plot_group_separates_the_curves_by_the_chosen_axes_only(tmp_path, capsys):
+    """A list sweep whose points also differ in a resolution key: with plot_group the
+    curves are one per value of the chosen axes, so each curve has every point of its
+    group; a plot_group that is not an axis, or is plot_x, is a clear error."""
+    from pft_fem.app.sweep import curve_axes
+
+    axes = {"a.x": [1.0, 2.0, 1.0, 2.0], "a.g": [0.5, 0.5, 2.0, 2.0],
+            "a.dx": [0.25, 0.125, 0.25, 0.25]}
+    rows = [({k: v[i] for k, v in axes.items()}, "h", {"status": "ok"}) for i in range(4)]
+    assert curve_axes(list(axes), "a.x", rows) == ["a.g", "a.dx"]
+    assert curve_axes(list(axes), "a.x", rows, ["a.g"]) == ["a.g"]
+    assert curve_axes(list(axes), "a.x", rows[:2], ["a.g"]) == []  # a.g does not vary
+    (tmp_path / "base.toml").write_text('kind = "steady"\n[steady]\nslope = 0.7\nh = 5.0\n')
+    sweep = ('kind = "sweep"\n[sweep]\nbase = "base.toml"\nmode = "list"\n'
+             'axes = { "steady.h" = [5.0, 6.0, 5.0, 6.0], "steady.slope" = [0.7, 0.7, 0.8, 0.8],'
+             ' "steady.n_elements" = [40, 80, 40, 40] }\noutputs = ["froude"]\n'
+             'plot_x = "steady.h"\n')
+    for extra, msg in [('plot_group = ["steady.slop"]', "not an axis"),
+                       ('plot_group = ["steady.h"]', "horizontal axis"),
+                       ('plot_group = "steady.slope"', "must be a list of names")]:
+        (tmp_path / "s.toml").write_text(sweep + extra + "\n")
+        assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"]) == 2
+        assert msg in capsys.readouterr().err
+    (tmp_path / "s.toml").write_text(sweep + 'plot_group = ["steady.slope"]\n')
+    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"]) == 0
+    assert (tmp_path / "o" / "sweep.png").stat().st_size > 0

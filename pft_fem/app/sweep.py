@@ -363,7 +363,8 @@ def _result(case, out, sec, rows, cached, ran, wall, scheduler):
     axes = list(sec["axes"])
     px = sec["plot_x"] or axes[0]
     py = sec["plot_y"] or outputs
-    png = _plot(out / "sweep.png", axes, px, py, rows, case.data.get("name", ""))
+    png = _plot(out / "sweep.png", axes, px, py, rows, case.data.get("name", ""),
+                group=sec["plot_group"] or None)
     if png:
         files.append(png)
     map_note = None
@@ -435,13 +436,22 @@ def _why_undefined(rows, output):
     return "no value at any point"
 
 
-def _plot(path, axes, px, py, rows, title):
+def curve_axes(axes, px, rows, group=None):
+    """The axes whose values separate the curves of a plot against ``px``: those of
+    ``group`` (default: every axis) other than ``px`` whose value varies over ``rows``."""
+    return [a for a in (group if group is not None else axes)
+            if a != px and len({vals[a] for vals, _, _ in rows}) > 1]
+
+
+def _plot(path, axes, px, py, rows, title, group=None):
+    """``py`` against the axis ``px``, a curve per value of the ``group`` axes (default:
+    every other axis whose value varies)."""
     from ..plots.common import caption, new_figure, save
 
     numeric = [o for o in py if any(isinstance(r.get(o), float) for _, _, r in rows)]
     if not numeric:
         return None
-    others = [a for a in axes if a != px and len({vals[a] for vals, _, _ in rows}) > 1]
+    others = curve_axes(axes, px, rows, group)
     ncols = min(len(numeric), 2)
     nrows = -(-len(numeric) // ncols)
     fig, ax = new_figure(ncols, nrows, size=(4.8, 3.5))

@@ -29,6 +29,10 @@ SECTIONS = {
         "outputs": Key("any", [], doc="summary keys to collect (default: all numbers)"),
         "plot_x": Key("str", "", doc="axis of the plot (default: the first axis)"),
         "plot_y": Key("any", [], doc="outputs to plot (default: outputs)"),
+        "plot_group": Key("any", [], doc="axes whose values separate the plot's curves "
+                                         "(default: every other axis whose value varies; "
+                                         "e.g. a list sweep whose points differ in a "
+                                         "resolution key too)"),
         "map_y": Key("str", "", doc="map.png: the axis of its vertical (plot_x is its "
                                     "horizontal); one panel per value of the other axes"),
         "map_of": Key("str", "fate", doc="map.png: the output that colours each point "
@@ -56,12 +60,19 @@ def check(case: Case, context: RunContext | None = None):
             if n is not None and len(v) != n:
                 raise CaseError(f"{case.path}: [sweep] mode 'list' needs axes of equal length")
             n = len(v)
-    for key in ("outputs", "plot_y"):
+    for key in ("outputs", "plot_y", "plot_group"):
         if not isinstance(sec[key], list) or not all(isinstance(x, str) for x in sec[key]):
             raise CaseError(f"{case.path}: [sweep] {key} must be a list of names")
     if sec["plot_x"] and sec["plot_x"] not in axes:
         raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
                         f"{suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
+    for a in sec["plot_group"]:
+        if a not in axes:
+            raise CaseError(f"{case.path}: [sweep] plot_group {a!r} is not an axis"
+                            f"{suggest(a, axes)}; axes: {', '.join(axes)}")
+        if a == (sec["plot_x"] or next(iter(axes))):
+            raise CaseError(f"{case.path}: [sweep] plot_group {a!r} is the plot's "
+                            "horizontal axis (plot_x, by default the first axis)")
     if sec["map_y"]:
         px = sec["plot_x"] or next(iter(axes))
         if sec["map_y"] not in axes:
