@@ -6,6 +6,8 @@
     python benchmarks/travelling_wave.py bed [--start wave.npz] [--set KEY=VALUE]
     python benchmarks/travelling_wave.py bed-by-mass --start OUT/points/NNNN.npz
                                                      --set avalanche.slope=S
+    python benchmarks/travelling_wave.py mass-mode [--t-end 3000] [--fronts 0.5,0.25,0.125]
+                                                   [--rtol 1e-4] [--dt-max 5]
     python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--out DIR]
                                                [--set KEY=VALUE]
 
@@ -38,6 +40,11 @@ of ``cases/travelling_wave_fig11.toml`` (``--set`` its keys, e.g. the slope of t
 a wave that case wrote), the waves of excess mass 0.95, 1 and 1.05 x 130 with 0.5-grain
 front columns give dF/dh_bed, and the wave of mass 130 with 0.25-grain columns, whose
 bed the finer front moves, is checked against the speed F predicts for that bed.
+
+``mass-mode``: on front columns 0.5, 0.25, 0.125 (``--fronts``): dh_bed/dM from the
+waves of mass (1 -+ 0.02) M, the spectrum of the wave of mass M on its bed (each mode's
+mass change), and (``--t-end`` > 0) the co-moving runs on that bed from the heavier and
+the lighter wave: whether their mass difference grows or decays, and at what rate.
 
 ``fig11``: the Fig. 11 curve of ``cases/travelling_wave_fig11.toml`` (15 angles,
 31.75-42 deg, excess mass 130, the 1300-grain domain) by natural continuation with the
@@ -242,14 +249,130 @@ def bed_by_mass(args):
           f"{pred:.9f}: off by {fine.speed / pred - 1:+.2e}")
 
 
+def mass_mode(args, rel=0.02):
+    """Is one of the leading eigenvalues the wave's mass mode?  On front columns 0.5,
+    0.25, 0.125 (each from the last): the waves of excess mass (1 -+ rel) x M give
+    dh_bed/dM along the family, and the quasi-static mass balance of a wave on a fixed
+    bed, dM/dt = c (h_bed - h_deposit) with the deposit that of the family member of the
+    wave's mass, predicts the eigenvalue -c dh_bed/dM; beside it the spectrum of the wave
+    of mass M on its bed, each eigenvalue with its mode's mass change (per unit of its
+    largest thickness change) and where that change is largest (from the front)."""
+    src = load_start(args.start)
+    for dxf in (float(f) for f in args.fronts.split(",")):
+        _, prob = problem(dxf, 2.0, 50, args.set)
+        t0 = time.perf_counter()
+        lo = on_family(prob, src, (1 - rel) * args.mass)[1]
+        hi = on_family(prob, src, (1 + rel) * args.mass)[1]
+        twp, w = on_family(prob, src, args.mass)  # last: the problem is on its bed
+        src = (w.rho, w.h, w.speed, w.h_bed, prob.ref.x_col, prob.ref.s_lev)
+        dhdm = (hi.h_bed - lo.h_bed) / (2 * rel * args.mass)
+        sp = spectrum(twp, w, k=8, scan_to=1.0)
+        x = prob.ref.x_col
+        xf = x[twp.phase_col]
+        dh = sp.vectors[twp.N: twp.N + twp.nc]
+        print(f"dx_front {dxf:5.3f}: {time.perf_counter() - t0:5.1f} s | speed {w.speed:.8f}, "
+              f"bed {w.h_bed:.8f}, beds at mass x (1 -+ {rel:g}) {lo.h_bed:.8f} {hi.h_bed:.8f}"
+              f": dh_bed/dM = {dhdm:.5e}, quasi-static mass eigenvalue -c dh_bed/dM = "
+              f"{-w.speed * dhdm:+.4e}", flush=True)
+        for i, lam in enumerate(sp.eigenvalues):
+            where = x[int(np.argmax(np.abs(dh[:, i])))] - xf
+            tag = " (translation)" if i == sp.translation else ""
+            print(f"    eigenvalue {lam.real:+.4e} {lam.imag:+.2e}i  mass change "
+                  f"{sp.mass_change[i]:+9.3f}  largest |dh| at {where:+8.1f} grains from "
+                  f"the front{tag}", flush=True)
+        if args.t_end > 0:
+            for sign in args.signs.split(","):
+                _mass_relaxes(w, {"+": hi, "-": lo}[sign], args.mass, args.t_end, args.rtol,
+                              args.dt_max)
+
+
+def _mass_relaxes(w, other, mass, t_end, rtol=1e-4, dt_max=5.0, every=25.0):
+    """The co-moving run (frame at the wave's speed, on its bed; BDF2 at ``rtol`` =
+    ``atol``, steps up to ``dt_max``) from another wave of the family: against time, the
+    excess mass of the moving wave (from 20 grains behind its moving layer, where the bed
+    behind is deposit, to the inflow) minus the wave's, the deposit there and where it
+    leaves the domain minus the bed, and the front's drift in the frame; the rates of the
+    wave's mass difference, and over a window 60 grains longer."""
+    from pft_fem.avalanche.frame import FrameController, FrameOptions, front_position
+    from pft_fem.avalanche.problem import AvalancheState
+    from pft_fem.avalanche.stepper import TimeStepper
+
+    p = w.problem
+    p.inflow_thickness = w.h_bed
+    x, wts = p.ref.x_col, p.ref.column_weights()
+    fc = FrameController(FrameOptions(mode="fixed", speed=w.speed), x, p.ref.L, w.h_bed)
+    ts = TimeStepper(p, AvalancheState(0.0, other.rho.copy(), other.h.copy()), "bdf2",
+                     frame=fc, rtol=rtol, atol=rtol, dt_max=dt_max)
+    xf0 = front_position(x, w.h, w.h_bed, 0.1)
+    rear = xf0 - w.measures()["width"] - 20.0
+    win, win2 = x >= rear, x >= rear - 60.0
+    i_rear = int(np.argmin(np.abs(x - rear)))
+    mw, mw2 = (float(wts[v] @ (w.h[v] - w.h_bed)) for v in (win, win2))
+    t0, rows = time.perf_counter(), []
+    for T in np.arange(0.0, t_end + every / 2, every):
+        for _ in ts.advance(T) if T > 0 else ():
+            pass
+        h = ts.state.h
+        rows.append((ts.t, float(wts[win] @ (h[win] - w.h_bed)) - mw, h[i_rear] - w.h_bed,
+                     h[0] - w.h_bed, front_position(x, h, w.h_bed, 0.1) - xf0,
+                     float(wts[win2] @ (h[win2] - w.h_bed)) - mw2))
+    t, dm, dep, out, dxf, dm2 = (np.array(c) for c in zip(*rows, strict=True))
+    print(f"  co-moving run from the wave of mass {other.measures()['excess_mass']:.4f} on "
+          f"the bed of mass {mass:g} ({time.perf_counter() - t0:.1f} s; the wave's window "
+          f"from {xf0 - rear:.0f} grains behind its front, mass {mw:.4f}): t, wave mass - "
+          "the wave's, deposit - bed at the window's rear and at the outflow, front drift",
+          flush=True)
+    for i in range(0, len(t), max(1, len(t) // 20)):
+        print(f"    {t[i]:7.1f} {dm[i]:+.5e} {dep[i]:+.3e} {out[i]:+.3e} {dxf[i]:+8.3f}",
+              flush=True)
+    if abs(dep[-1]) < 1e-4:  # the deposit is the bed again: has it reached a wave?
+        _settled(p, ts.state, w.speed, front_position(x, h, w.h_bed, 0.1), i_rear)
+    q = len(t) // 4
+    for a, b in ((0, q), (q, 2 * q), (2 * q, len(t) - 1)):
+        if dm[a] * dm[b] > 0 and dm2[a] * dm2[b] > 0:
+            r, r2 = (math.log(d[b] / d[a]) / (t[b] - t[a]) for d in (dm, dm2))
+            print(f"    rate of the wave's mass difference over t = {t[a]:.0f}-{t[b]:.0f}: "
+                  f"{r:+.3e} (window 60 grains longer: {r2:+.3e})", flush=True)
+
+
+def _settled(p, state, speed, xf, i_rear):
+    """Newton on the bed from a run's settled state (its front the phase; behind column
+    ``i_rear`` the static deposit of the transient, which is no part of a steady wave,
+    set to the bed): the wave it has reached, its mass and its leading eigenvalues."""
+    twh = TravellingWaveProblem(p, xf, 0.1, "h_bed")
+    h = state.h.copy()
+    h[:i_rear] = p.inflow_thickness
+    try:
+        ws = twh.solve(twh.pack(state.rho, h, speed))
+    except ConvergenceError as e:
+        print(f"    settled, but Newton on the bed from it fails: {e}", flush=True)
+        return
+    sp = spectrum(twh, ws, k=6, scan_to=1.0)
+    lam = sorted(sp.eigenvalues[sp.others].real)[::-1]
+    m = ws.measures()
+    print(f"    settled: Newton on the bed from the last state lands on a wave of speed "
+          f"{ws.speed:.8f} (the frame's {speed:.8f}), excess mass {m['excess_mass']:.4f}, "
+          f"h_max {m['h_max']:.4f}, largest |change| {np.max(np.abs(ws.h - state.h)):.2e}; "
+          f"its leading eigenvalues besides translation {lam[0]:+.3e}, {lam[1]:+.3e}",
+          flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("what", choices=("convergence", "front", "speed", "ordering", "bed",
-                                     "bed-by-mass", "fig11"))
+                                     "bed-by-mass", "mass-mode", "fig11"))
     ap.add_argument("--start", default=str(ROOT / "cases" / "waves" /
                                            "travelling_wave_32deg_M130.npz"))
     ap.add_argument("--mass", type=float, default=130.0)
-    ap.add_argument("--t-end", type=float, default=2000.0, help="fig11: time-stepping limit")
+    ap.add_argument("--fronts", default="0.5,0.25,0.125",
+                    help="mass-mode: the front's column widths, finer last")
+    ap.add_argument("--signs", default="+,-",
+                    help="mass-mode: run from the heavier (+) and/or the lighter (-) wave")
+    ap.add_argument("--rtol", type=float, default=1e-4, help="mass-mode: the runs' rtol = atol")
+    ap.add_argument("--dt-max", type=float, default=5.0, help="mass-mode: the runs' largest step")
+    ap.add_argument("--t-end", type=float, default=2000.0,
+                    help="fig11, mass-mode: time-stepping limit (mass-mode: 0 for the "
+                         "spectra alone)")
     ap.add_argument("--angles", type=int, default=0,
                     help="fig11: the first ANGLES of the case's angles only (default all)")
     ap.add_argument("--out", default="", help="fig11: where to write the time-stepping series")
@@ -263,7 +386,8 @@ def main(argv=None):
         sys.exit(f"no start wave {args.start}: run `pft run {CASE.relative_to(ROOT)}` first "
                  "or give --start")
     {"convergence": convergence, "front": front, "speed": speed,
-     "ordering": ordering, "bed": bed, "bed-by-mass": bed_by_mass}[args.what](args)
+     "ordering": ordering, "bed": bed, "bed-by-mass": bed_by_mass,
+     "mass-mode": mass_mode}[args.what](args)
 
 
 def speed(args):

@@ -176,7 +176,8 @@ def test_map_axes_are_checked(tmp_path, capsys):
         assert msg in capsys.readouterr().err
 
 
-def test_plot_group_separates_the_curves_by_the_chosen_axes_only(tmp_path, capsys):
+def test_plot_group_separates_the_curves_by_the_chosen_axes_only(tmp_path, capsys,
+                                                                monkeypatch):
     """A list sweep whose points also differ in a resolution key: with plot_group the
     curves are one per value of the chosen axes, so each curve has every point of its
     group; a plot_group that is not an axis, or is plot_x, is a clear error."""
@@ -199,6 +200,17 @@ def test_plot_group_separates_the_curves_by_the_chosen_axes_only(tmp_path, capsy
         (tmp_path / "s.toml").write_text(sweep + extra + "\n")
         assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"]) == 2
         assert msg in capsys.readouterr().err
+    import pft_fem.app.sweep as sweep_module
+
+    seen = []
+    real = sweep_module.curve_axes
+
+    def spy(axes_, px, rows_, group=None):
+        seen.append(real(axes_, px, rows_, group))
+        return seen[-1]
+
+    monkeypatch.setattr(sweep_module, "curve_axes", spy)
     (tmp_path / "s.toml").write_text(sweep + 'plot_group = ["steady.slope"]\n')
     assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"]) == 0
     assert (tmp_path / "o" / "sweep.png").stat().st_size > 0
+    assert seen and all(a == ["steady.slope"] for a in seen)  # the plot's curves: by slope

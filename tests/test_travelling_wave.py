@@ -646,3 +646,68 @@ def test_on_a_given_bed_the_columns_move_the_mass_and_not_the_speed(wave):
     assert abs(masses[0] / m0 - 1) > 0.05 and abs(masses[1] / masses[0] - 1) > 0.02
     c16, _ = _on_the_bed(w, ref, nx, 16)
     assert abs(c16 / w.speed - 1) > 1e-2
+
+
+def test_on_its_bed_a_heavier_wave_grows_and_a_lighter_one_decays(wave):
+    """The wave's stability on its bed is decided by its mass: the family's waves 2 %
+    heavier and 2 % lighter, put on the bed of the wave and followed in its frame, gain
+    and lose mass, at first at the rate the mass budget gives from their own deposit,
+    c (h_bed - h_bed of the other wave), then exponentially at one rate for both signs
+    (docs/travelling_waves.md, "Stability on a given bed"). On 0.25-grain columns: on the
+    fixture's 1-grain ones the front is pinned to the columns and the lighter wave stops
+    on a neighbouring discrete wave."""
+    from pft_fem.avalanche.frame import front_position
+    from pft_fem.travelling.wave import transfer
+
+    twp, w0 = wave
+    ref = structured_mesh(250.0, 1000, 8, "tri", 1, periodic=False)
+    x, wts = ref.x_col, ref.column_weights()
+    rho, h = transfer(w0.rho, w0.h, twp.problem.ref.x_col, twp.problem.ref.s_lev, ref)
+
+    def on_family(mass, start):
+        p = AvalancheProblem(ref, SLOPE, M, inflow_thickness=w0.h_bed)
+        tw = TravellingWaveProblem(p, fixed="excess_mass", mass=mass)
+        return tw.solve(tw.start_from(*start))
+
+    m0 = float(wts @ (h - w0.h_bed))
+    w = on_family(m0, (rho, h, w0.speed, w0.h_bed))
+    xf0 = front_position(x, w.h, w.h_bed, 0.1)
+    win = x >= xf0 - w.measures()["width"] - 20.0  # the moving wave, its deposit static
+    mw = float(wts[win] @ (w.h[win] - w.h_bed))
+    rates = []
+    for f in (1.02, 0.98):
+        o = on_family(f * m0, (w.rho, w.h, w.speed, w.h_bed))
+        p = o.problem
+        p.inflow_thickness = w.h_bed
+        fc = FrameController(FrameOptions(mode="fixed", speed=w.speed), x, ref.L, w.h_bed)
+        ts = TimeStepper(p, AvalancheState(0.0, o.rho.copy(), o.h.copy()), "bdf2", frame=fc,
+                         rtol=1e-4, atol=1e-4, dt_max=5.0)
+        dm = []
+        for T in (0.0, 50.0, 600.0, 1100.0, 1600.0):  # (the rates then settle by t = 600)
+            for _ in ts.advance(T) if T else ():
+                pass
+            dm.append(float(wts[win] @ (ts.state.h[win] - w.h_bed)) - mw)
+        budget = w.speed * (w.h_bed - o.h_bed) * 50.0
+        assert (dm[1] - dm[0]) == pytest.approx(budget, rel=0.1)
+        assert abs(dm[4]) > 1.5 * abs(dm[2]) and np.sign(dm[4]) == np.sign(f - 1)
+        # exponential, not linear: the second increment is the first times e^(500 rate)
+        assert (dm[4] - dm[3]) / (dm[3] - dm[2]) > 1.15
+        rates.append([math.log(dm[i + 1] / dm[i]) / 500.0 for i in (2, 3)])
+    rates = np.array(rates)
+    assert np.max(rates) / np.min(rates) < 1.1, rates  # one rate, both signs
+
+
+def test_a_later_pass_recognizes_an_eigenpair_found_before_by_its_vector():
+    """The eigenvalue search's passes: an eigenvalue found again with an error above 1e-8
+    (a nearly defective pair's, from a pass shifted far away) is the same one if its
+    vector is parallel; a second eigenvalue as near with another vector is new."""
+    from pft_fem.travelling.stability import _found
+
+    rng = np.random.default_rng(1)
+    V = rng.normal(size=(50, 2))
+    lam = np.array([1.7184e-4, 2e-14])
+    assert _found(lam, V, 1.7182e-4, 3.0 * V[:, 0])  # 2e-8 off, the same vector
+    assert _found(lam, V, -1.77e-8, -V[:, 1] + 1e-6 * V[:, 0])
+    assert not _found(lam, V, 1.7182e-4, V[:, 1])  # as near, another vector
+    assert not _found(lam, V, 5e-3, V[:, 0])  # the same vector, another eigenvalue
+    assert _found(lam, V, 1.7184e-4 + 1e-13, V[:, 1])  # equal to 1e-8: the same

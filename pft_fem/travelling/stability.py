@@ -99,6 +99,24 @@ def _nearest(A, M, k, shift, tol, ncv=None, factorize=None):
     return shift + 1.0 / nu, V
 
 
+def _found(lam, V, mu, v, rtol=1e-5, parallel=1e-3):
+    """Whether the eigenpair ``(mu, v)`` of a later pass is one of ``(lam, V)`` already
+    found: an eigenvalue within ``rtol`` (relative, at least absolute) whose vector is
+    parallel to ``v`` to ``parallel``, or an eigenvalue equal to 1e-8.  Near-zero
+    eigenvalues of a nearly defective pair (a wave's translation and its mass mode)
+    come back from a pass shifted far away with errors of 1e-8 and more; their vectors
+    tell them apart from a second eigenvalue nearby."""
+    d = np.abs(lam - mu)
+    scale = max(1.0, abs(mu))
+    if np.any(d <= 1e-8 * scale):
+        return True
+    for j in np.nonzero(d <= rtol * scale)[0]:
+        cos = abs(np.vdot(V[:, j], v)) / (np.linalg.norm(V[:, j]) * np.linalg.norm(v))
+        if cos > 1.0 - parallel:
+            return True
+    return False
+
+
 def leading_eigenvalues(A, M, k: int = 10, shift: float = 0.01, tol: float = 1e-10,
                         scan_to: float = 0.0, k_scan: int = 2, max_passes: int = 8,
                         factorize=None):
@@ -126,8 +144,7 @@ def leading_eigenvalues(A, M, k: int = 10, shift: float = 0.01, tol: float = 1e-
                           factorize=factorize)
         r = float(np.max(np.abs(ls - b)))
         searched.append((float(b), r))
-        new = [i for i in range(len(ls))
-               if np.min(np.abs(lam - ls[i])) > 1e-8 * max(1.0, abs(ls[i]))]
+        new = [i for i in range(len(ls)) if not _found(lam, V, ls[i], Vs[:, i])]
         if new:
             lam, V = np.concatenate([lam, ls[new]]), np.concatenate([V, Vs[:, new]], axis=1)
         b -= max(r, 1e-6 * (1.0 + abs(b)))

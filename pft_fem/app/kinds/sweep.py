@@ -32,7 +32,7 @@ SECTIONS = {
         "plot_group": Key("any", [], doc="axes whose values separate the plot's curves "
                                          "(default: every other axis whose value varies; "
                                          "e.g. a list sweep whose points differ in a "
-                                         "resolution key too)"),
+                                         "resolution key too; sweep.png only)"),
         "map_y": Key("str", "", doc="map.png: the axis of its vertical (plot_x is its "
                                     "horizontal); one panel per value of the other axes"),
         "map_of": Key("str", "fate", doc="map.png: the output that colours each point "
