@@ -41,7 +41,9 @@ a wave that case wrote), the waves of excess mass 0.95, 1 and 1.05 x 130 with 0.
 front columns give dF/dh_bed, and the wave of mass 130 with 0.25-grain columns, whose
 bed the finer front moves, is checked against the speed F predicts for that bed.
 
-``mass-mode``: on front columns 0.5, 0.25, 0.125 (``--fronts``): dh_bed/dM from the
+``mass-mode``: on the mesh of ``--case`` (default cases/travelling_wave_32deg.toml:
+2-grain far columns, 50 levels) with front columns 0.5, 0.25, 0.125 (``--fronts``;
+the phase at the start's front): dh_bed/dM from the
 waves of mass (1 -+ 0.02) M, the spectrum of the wave of mass M on its bed (each mode's
 mass change), and (``--t-end`` > 0) the co-moving runs on that bed from the heavier and
 the lighter wave: whether their mass difference grows or decays, and at what rate.
@@ -93,15 +95,19 @@ def problem(dx_front, dx_far, nz, overrides=()):
     return case, prob
 
 
-def on_family(prob, start, mass=None):
+def on_family(prob, start, mass=None, phase=0.85):
     """The wave of excess mass ``mass`` (None: the start's on this mesh) on ``prob``'s
-    mesh from ``start`` (rho, h, c, h_bed, x_col, s_lev), the phase at the start's front:
-    the problem and the wave."""
+    mesh from ``start`` (rho, h, c, h_bed, x_col, s_lev), the phase at ``phase`` L (None:
+    at the start's front): the problem and the wave."""
+    from pft_fem.avalanche.frame import front_position
+
     rho, h, c, hb, xc, sl = start
     rho, h = transfer(rho, h, xc, sl, prob.ref)
     if mass is None:
         mass = float(prob.ref.column_weights() @ (h - hb))
-    twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", mass)
+    xi = (front_position(prob.ref.x_col, h, hb, 0.1) if phase is None
+          else phase * prob.ref.L)
+    twp = TravellingWaveProblem(prob, xi, 0.1, "excess_mass", mass)
     return twp, twp.solve(twp.start_from(rho, h, c, hb))
 
 
@@ -259,11 +265,12 @@ def mass_mode(args, rel=0.02):
     largest thickness change) and where that change is largest (from the front)."""
     src = load_start(args.start)
     for dxf in (float(f) for f in args.fronts.split(",")):
-        _, prob = problem(dxf, 2.0, 50, args.set)
+        case = load_case(args.case, [*args.set, f"avalanche.dx_front={dxf}"])
+        prob, _, _ = aval.build_problem(case)
         t0 = time.perf_counter()
-        lo = on_family(prob, src, (1 - rel) * args.mass)[1]
-        hi = on_family(prob, src, (1 + rel) * args.mass)[1]
-        twp, w = on_family(prob, src, args.mass)  # last: the problem is on its bed
+        lo = on_family(prob, src, (1 - rel) * args.mass, None)[1]
+        hi = on_family(prob, src, (1 + rel) * args.mass, None)[1]
+        twp, w = on_family(prob, src, args.mass, None)  # last: the problem is on its bed
         src = (w.rho, w.h, w.speed, w.h_bed, prob.ref.x_col, prob.ref.s_lev)
         dhdm = (hi.h_bed - lo.h_bed) / (2 * rel * args.mass)
         sp = spectrum(twp, w, k=8, scan_to=1.0)
@@ -325,7 +332,7 @@ def _mass_relaxes(w, other, mass, t_end, rtol=1e-4, dt_max=5.0, every=25.0):
     for i in range(0, len(t), max(1, len(t) // 20)):
         print(f"    {t[i]:7.1f} {dm[i]:+.5e} {dep[i]:+.3e} {out[i]:+.3e} {dxf[i]:+8.3f}",
               flush=True)
-    if abs(dep[-1]) < 1e-4:  # the deposit is the bed again: has it reached a wave?
+    if abs(dep[-1]) < 1e-2 * abs(dep[0]):  # the deposit is the bed again: a wave?
         _settled(p, ts.state, w.speed, front_position(x, h, w.h_bed, 0.1), i_rear)
     q = len(t) // 4
     for a, b in ((0, q), (q, 2 * q), (2 * q, len(t) - 1)):
@@ -364,6 +371,9 @@ def main(argv=None):
     ap.add_argument("--start", default=str(ROOT / "cases" / "waves" /
                                            "travelling_wave_32deg_M130.npz"))
     ap.add_argument("--mass", type=float, default=130.0)
+    ap.add_argument("--case", default=str(CASE),
+                    help="mass-mode: the case whose mesh and material are used (its front "
+                         "columns set by --fronts)")
     ap.add_argument("--fronts", default="0.5,0.25,0.125",
                     help="mass-mode: the front's column widths, finer last")
     ap.add_argument("--signs", default="+,-",
