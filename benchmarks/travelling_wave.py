@@ -88,11 +88,16 @@ QUANTITIES = ("speed", "h_bed_over_h_stop", "h_max", "width", "static_layer_peak
               "fluidized_fraction", "growth_rate")
 
 
-def problem(dx_front, dx_far, nz, overrides=()):
-    case = load_case(CASE, [f"avalanche.dx_front={dx_front}", f"avalanche.dx_far={dx_far}",
-                            f"avalanche.Nz={nz}", *overrides])
+def case_problem(path, keys):
+    """The case at ``path`` with ``keys`` (KEY=VALUE) set, and its problem."""
+    case = load_case(path, keys)
     prob, _, _ = aval.build_problem(case)
     return case, prob
+
+
+def problem(dx_front, dx_far, nz, overrides=()):
+    return case_problem(CASE, [f"avalanche.dx_front={dx_front}", f"avalanche.dx_far={dx_far}",
+                               f"avalanche.Nz={nz}", *overrides])
 
 
 def on_family(prob, start, mass=None, phase=0.85):
@@ -235,9 +240,8 @@ def bed_by_mass(args):
     src = load_start(args.start)
 
     def wave(dx_front, mass, start):
-        case = load_case(ROOT / "cases" / "travelling_wave_fig11.toml",
-                         [*args.set, f"avalanche.dx_front={dx_front}"])
-        prob, _, _ = aval.build_problem(case)
+        _, prob = case_problem(ROOT / "cases" / "travelling_wave_fig11.toml",
+                               [*args.set, f"avalanche.dx_front={dx_front}"])
         _, w = on_family(prob, start, mass)
         return w, (w.rho, w.h, w.speed, w.h_bed, prob.ref.x_col, prob.ref.s_lev)
 
@@ -265,8 +269,7 @@ def mass_mode(args, rel=0.02):
     largest thickness change) and where that change is largest (from the front)."""
     src = load_start(args.start)
     for dxf in (float(f) for f in args.fronts.split(",")):
-        case = load_case(args.case, [*args.set, f"avalanche.dx_front={dxf}"])
-        prob, _, _ = aval.build_problem(case)
+        _, prob = case_problem(args.case, [*args.set, f"avalanche.dx_front={dxf}"])
         t0 = time.perf_counter()
         lo = on_family(prob, src, (1 - rel) * args.mass, None)[1]
         hi = on_family(prob, src, (1 + rel) * args.mass, None)[1]
