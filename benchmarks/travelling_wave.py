@@ -79,6 +79,7 @@ import numpy as np
 from pft_fem.app.kinds import avalanche as aval
 from pft_fem.app.runner import load_case
 from pft_fem.nonlinear import ConvergenceError
+from pft_fem.travelling.stability import mass_mode as mass_mode_of
 from pft_fem.travelling.stability import spectrum
 from pft_fem.travelling.wave import TravellingWaveProblem, transfer
 
@@ -276,15 +277,19 @@ def mass_mode(args, rel=0.02):
         twp, w = on_family(prob, src, args.mass, None)  # last: the problem is on its bed
         src = (w.rho, w.h, w.speed, w.h_bed, prob.ref.x_col, prob.ref.s_lev)
         dhdm = (hi.h_bed - lo.h_bed) / (2 * rel * args.mass)
-        sp = spectrum(twp, w, k=8, scan_to=1.0)
-        x = prob.ref.x_col
-        xf = x[twp.phase_col]
-        dh = sp.vectors[twp.N: twp.N + twp.nc]
+        mm = mass_mode_of(twp, w)  # the same from one linear solve
         print(f"dx_front {dxf:5.3f}: {time.perf_counter() - t0:5.1f} s | speed {w.speed:.8f}, "
               f"bed {w.h_bed:.8f}, beds at mass x (1 -+ {rel:g}) {lo.h_bed:.8f} {hi.h_bed:.8f}"
-              f": dh_bed/dM = {dhdm:.5e}, quasi-static mass eigenvalue -c dh_bed/dM = "
-              f"{-w.speed * dhdm:+.4e}", flush=True)
-        for i, lam in enumerate(sp.eigenvalues):
+              f": dh_bed/dM = {dhdm:.5e} (linear solve {mm.dh_bed_dM:.5e}), quasi-static "
+              f"mass eigenvalue -c dh_bed/dM = {-w.speed * dhdm:+.4e}", flush=True)
+        if not args.eigenvalues:
+            sp = None
+        else:
+            sp = spectrum(twp, w, k=args.eigenvalues, scan_to=1.0)
+            x = prob.ref.x_col
+            xf = x[twp.phase_col]
+            dh = sp.vectors[twp.N: twp.N + twp.nc]
+        for i, lam in enumerate(sp.eigenvalues if sp else ()):
             where = x[int(np.argmax(np.abs(dh[:, i])))] - xf
             tag = " (translation)" if i == sp.translation else ""
             print(f"    eigenvalue {lam.real:+.4e} {lam.imag:+.2e}i  mass change "
@@ -379,6 +384,8 @@ def main(argv=None):
                          "columns set by --fronts)")
     ap.add_argument("--fronts", default="0.5,0.25,0.125",
                     help="mass-mode: the front's column widths, finer last")
+    ap.add_argument("--eigenvalues", type=int, default=8,
+                    help="mass-mode: the spectrum's eigenvalues (0: no spectrum)")
     ap.add_argument("--signs", default="+,-",
                     help="mass-mode: run from the heavier (+) and/or the lighter (-) wave")
     ap.add_argument("--rtol", type=float, default=1e-4, help="mass-mode: the runs' rtol = atol")

@@ -298,6 +298,11 @@ def _travelling_wave_figure(out):
     assert len(fam["speed"]) >= 2
     assert np.allclose(fam["inflow"], fam["speed"] * fam["h_bed"], rtol=1e-9)
     assert np.allclose(fam["outflow"], fam["inflow"], rtol=1e-9)
+    # the mass mode: its rate is -c dh_bed/dM, and it is stable where that is negative
+    for t in (s, fam):
+        assert np.allclose(t["mass_mode_rate"], -t["speed"] * t["dh_bed_dM"], rtol=1e-12)
+        assert np.array_equal(np.atleast_1d(t["mass_mode_stable"]) == "True",
+                              np.atleast_1d(t["mass_mode_rate"]) < 0)
 
 
 def _dispersion_figure(out):

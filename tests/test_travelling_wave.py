@@ -18,7 +18,7 @@ from pft_fem.avalanche.stepper import TimeStepper
 from pft_fem.nonlinear import ConvergenceError
 from pft_fem.steady import h_stop
 from pft_fem.travelling.continuation import continue_family, family_at
-from pft_fem.travelling.stability import spectrum
+from pft_fem.travelling.stability import mass_mode, spectrum
 from pft_fem.travelling.wave import TravellingWaveProblem
 
 M = Material()
@@ -460,6 +460,20 @@ stability_every = 0
     for r, s in zip(resumed, straight, strict=True):
         assert r["excess_mass"] == pytest.approx(s["excess_mass"], rel=1e-6)
         assert r["speed"] == pytest.approx(s["speed"], rel=1e-8)
+    # the mass mode of each point is the family's slope between its neighbours
+    with open(tmp_path / "b" / "family.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    m, hb, dh = ([float(r[k]) for r in rows] for k in ("excess_mass", "h_bed", "dh_bed_dM"))
+    for i in (1, 2):
+        assert dh[i] == pytest.approx((hb[i + 1] - hb[i - 1]) / (m[i + 1] - m[i - 1]),
+                                      rel=0.03)
+    for r in rows:
+        assert float(r["mass_mode_rate"]) == pytest.approx(-float(r["speed"]) *
+                                                           float(r["dh_bed_dM"]))
+        assert r["mass_mode_stable"] == str(float(r["mass_mode_rate"]) < 0)
+    with open(tmp_path / "b" / "summary.csv", newline="") as fh:
+        summ = next(csv.DictReader(fh))
+    assert float(summ["dh_bed_dM"]) == pytest.approx(mass_mode(twp, w).dh_bed_dM, rel=1e-6)
 
 
 @pytest.mark.parametrize("values,match", [
@@ -669,6 +683,10 @@ def test_on_its_bed_a_heavier_wave_grows_and_a_lighter_one_decays(wave):
         tw = TravellingWaveProblem(p, fixed="excess_mass", mass=mass)
         return tw.solve(tw.start_from(*start))
 
+    def tw_of(wv):
+        return TravellingWaveProblem(wv.problem, front_position(x, wv.h, wv.h_bed, 0.1),
+                                     fixed="excess_mass", mass=float(wts @ (wv.h - wv.h_bed)))
+
     m0 = float(wts @ (h - w0.h_bed))
     w = on_family(m0, (rho, h, w0.speed, w0.h_bed))
     xf0 = front_position(x, w.h, w.h_bed, 0.1)
@@ -695,6 +713,34 @@ def test_on_its_bed_a_heavier_wave_grows_and_a_lighter_one_decays(wave):
         rates.append([math.log(dm[i + 1] / dm[i]) / 500.0 for i in (2, 3)])
     rates = np.array(rates)
     assert np.max(rates) / np.min(rates) < 1.1, rates  # one rate, both signs
+    # the quasi-static rate -c dh_bed/dM (1.29e-3 here) has the sign; the late rate is
+    # below it (0.39 of it here; the tail's deposit adjusts part of the way)
+    qs = mass_mode(tw_of(w), w).rate
+    assert 0.25 * qs < np.min(rates) and np.max(rates) < 1.1 * qs, (rates, qs)
+
+
+def test_the_mass_mode_is_the_slope_of_the_family_of_re_solved_waves(wave):
+    """``mass_mode``'s dh_bed/dM and dc/dM (one linear solve) against central differences
+    of the waves solved again at 0.99 M and 1.01 M; the same from a fixed-bed problem; its
+    rate is -c dh_bed/dM."""
+    twp, w = wave
+    m0 = w.measures()["excess_mass"]
+    near = []
+    for f in (0.99, 1.01):
+        tw = TravellingWaveProblem(w.problem, fixed="excess_mass", mass=f * m0)
+        tw.phase_col = twp.phase_col
+        near.append(tw.solve(tw.pack(w.rho, w.h, w.speed, w.h_bed)))
+    dhb = (near[1].h_bed - near[0].h_bed) / (0.02 * m0)
+    dc = (near[1].speed - near[0].speed) / (0.02 * m0)
+    mm = mass_mode(twp, w, lu=twp.last_lu)
+    assert mm.dh_bed_dM == pytest.approx(dhb, rel=1e-3) and abs(dhb) > 1e-5
+    assert mm.dspeed_dM == pytest.approx(dc, rel=1e-3, abs=1e-3 * abs(dhb))
+    assert mm.rate == pytest.approx(-w.speed * mm.dh_bed_dM) and mm.stable == (mm.rate < 0)
+    twh = TravellingWaveProblem(w.problem, fixed="h_bed")
+    twh.phase_col = twp.phase_col
+    mh = mass_mode(twh, w)
+    assert mh.dh_bed_dM == pytest.approx(mm.dh_bed_dM, rel=1e-8)
+    assert w.problem.inflow_thickness == w.h_bed
 
 
 def test_a_later_pass_recognizes_an_eigenpair_found_before_by_its_vector():

@@ -59,7 +59,8 @@ LABELS = {"slope": r"chute slope $\tan\varphi$", "excess_mass": r"excess mass (g
 
 
 def plot_family(rows, name, path, title="", marks=()):
-    """Speed, bed thickness, height and widths along a family; ``marks``: points with
+    """Speed, bed thickness, height and widths along a family (the bed's panel marks
+    whether each wave's mass grows on its bed, ``mass_mode_stable``); ``marks``: points with
     error bars ``(measure, x, value, sigma, label)`` drawn in that measure's panel
     (``width_no_tail`` in the width panel), e.g. measured targets."""
     x = np.array([r[name] for r in rows], float)
@@ -84,6 +85,13 @@ def plot_family(rows, name, path, title="", marks=()):
             if m == k or (k == "width" and m == "width_no_tail"):
                 a.errorbar([xm], [ym], yerr=[sm], fmt="s", color="k", ms=4, capsize=3,
                            label=mark)
+        if k == "h_bed_over_h_stop" and all("mass_mode_stable" in r for r in rows):
+            grows = np.array([r["mass_mode_stable"] is False for r in rows])
+            for sel, mk, col, what in ((grows, "^", "C3", "mass grows on its bed"),
+                                       (~grows, "v", "C2", "mass returns")):
+                if sel.any():
+                    a.plot(x[sel], y[sel], mk, color=col, ms=3, label=what)
+            a.legend(fontsize=6)
         if k == "width":
             a.legend(fontsize=7)
         a.set_xlabel(LABELS.get(name, name.replace("_", " ")))

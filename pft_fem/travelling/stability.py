@@ -38,7 +38,7 @@ import scipy.sparse.linalg as spla
 from ..nonlinear import BORDERED, splu
 from .wave import TravellingWave, TravellingWaveProblem
 
-__all__ = ["Spectrum", "spectrum", "leading_eigenvalues"]
+__all__ = ["Spectrum", "spectrum", "leading_eigenvalues", "MassMode", "mass_mode"]
 
 
 @dataclass
@@ -169,3 +169,67 @@ def spectrum(twp: TravellingWaveProblem, wave: TravellingWave, k: int = 10,
     near = np.nonzero(np.abs(lam) < 1e-7)[0]
     trans = int(near[np.argmin(np.abs(lam[near]))]) if near.size else None
     return Spectrum(lam, V, trans, mass, searched)
+
+
+@dataclass(frozen=True)
+class MassMode:
+    r"""The family's slope in the excess mass at a wave, and the quasi-static growth
+    rate of a mass perturbation on the wave's bed.
+
+    A wave of excess mass :math:`M + \delta M` on the bed of the wave of mass
+    :math:`M` lays down, at first, the bed of its own family member,
+    :math:`h_{bed}(M + \delta M)`, while :math:`h_{bed}(M)` enters ahead; its mass
+    then changes at :math:`\dot{\delta M} = c\,(h_{bed}(M) - h_{bed}(M + \delta M))`,
+    i.e. at the rate :math:`\sigma_{qs} = -c\,dh_{bed}/dM` (``rate``).  Where the
+    family's bed falls as its mass grows, a heavier wave grows and a lighter one decays:
+    the wave is unstable on its bed through its mass.  The sign does not depend on the
+    front's resolution, unlike the eigenvalues near zero, which come as a nearly
+    defective pair with the translation (docs/travelling_waves.md, "Stability on a given
+    bed"); time-dependent runs give the same sign and, at 32.3 deg (mu0 = 2), a late
+    rate about half of ``rate`` (its deposit adjusts part of the way), at 35.25 deg
+    within 5-15 %."""
+
+    dh_bed_dM: float
+    dspeed_dM: float
+    speed: float
+
+    @property
+    def rate(self) -> float:
+        r"""The quasi-static growth rate :math:`-c\,dh_{bed}/dM` (per time unit)."""
+        return -self.speed * self.dh_bed_dM
+
+    @property
+    def stable(self) -> bool:
+        return self.rate < 0.0
+
+
+def mass_mode(twp: TravellingWaveProblem, wave: TravellingWave, lu=None,
+              refinements: int = 6, rtol: float = 1e-10) -> MassMode:
+    """:class:`MassMode` of ``wave``: the derivative of the wave (its bed and speed) in
+    its excess mass at fixed parameters, from one linear solve with the Jacobian of the
+    fixed-mass problem (bordered by the phase and mass rows).  ``lu``: a factorization of
+    a nearby Jacobian of that problem (e.g. ``twp.last_lu`` after a fixed-mass solve),
+    used with iterative refinement against the exact Jacobian and replaced by a fresh
+    one if the refinement does not reach ``rtol``."""
+    tm = twp
+    if twp.fixed != "excess_mass" or twp.problem is not wave.problem:
+        mass = float(twp.weights @ (wave.h - wave.h_bed))
+        tm = TravellingWaveProblem(wave.problem, None, twp.threshold, "excess_mass", mass)
+        tm.phase_col = twp.phase_col
+        lu = None
+    x = tm.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
+    A = tm.jacobian(x)
+    b = np.zeros(A.shape[0])
+    b[-1] = 1.0  # the mass row is W (h - h_bed) - M: A dx/dM = e_last
+    for fresh in ((False, True) if lu is not None else (True,)):
+        if fresh:
+            lu = tm.lu_of(A)
+        y = lu.solve(b)
+        for _ in range(refinements):
+            r = b - A @ y
+            if np.linalg.norm(r) <= rtol * np.linalg.norm(b):
+                break
+            y = y + lu.solve(r)
+        if np.all(np.isfinite(y)) and np.linalg.norm(b - A @ y) <= rtol * np.linalg.norm(b):
+            break
+    return MassMode(float(y[-1]), float(y[twp.N + twp.nc]), float(wave.speed))

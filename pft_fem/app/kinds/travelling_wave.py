@@ -13,7 +13,10 @@ frame, time; usually by ``include``): the domain must be open.  The start:
   avalanche run's ``final_state.npz`` with ``start_speed``).
 
 Outputs: ``summary.csv`` (speed, bed, excess mass, height, widths, deposit, static
-layer under the peak, stability and growth rate), ``wave.npz`` (a restart),
+layer under the peak, the spectrum's stability and growth rate, and the mass mode:
+``dh_bed_dM``, ``dspeed_dM``, ``mass_mode_rate`` = -c dh_bed/dM and
+``mass_mode_stable``, whether a wave of another mass on this wave's bed returns to it;
+see :class:`~pft_fem.travelling.stability.MassMode`), ``wave.npz`` (a restart),
 ``spectrum.csv``, ``wave.pvd`` (the wave; and its leading mode if unstable),
 ``wave.png`` (Fig. 10b style), ``spectrum.png``; with continuation
 ``family.csv`` and ``family.png``, written point by point (``points/``), and a killed
@@ -38,7 +41,7 @@ from ...io import atomic_write
 from ...nonlinear import ConvergenceError
 from ...params import Material, Scales, StepperOptions
 from ...travelling.continuation import CORRECTORS, Family, continue_family, family_at
-from ...travelling.stability import spectrum
+from ...travelling.stability import mass_mode, spectrum
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, vanishes
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key
@@ -243,6 +246,13 @@ def _spectrum_row(twp, wave, k, shift, scan_to=0.0):
             "searched_to": sp.scanned_to}, sp
 
 
+def _mass_row(twp, wave, lu=None):
+    """The mass mode's columns (:class:`~pft_fem.travelling.stability.MassMode`)."""
+    mm = mass_mode(twp, wave, lu=lu)
+    return {"dh_bed_dM": mm.dh_bed_dM, "dspeed_dM": mm.dspeed_dM,
+            "mass_mode_rate": mm.rate, "mass_mode_stable": mm.stable}
+
+
 def _write_wave(out: Path, wave, sp, name="wave", parameters=None):
     """``wave.npz`` (a restart) and the wave (and its leading mode) as VTU/PVD."""
     from ...avalanche.observers import VTUSeries
@@ -288,11 +298,13 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
                  if every and len(rows) % every == 0
                  else (dict(NOT_COMPUTED), None))
         took, clock[0] = time.perf_counter() - clock[0], time.perf_counter()  # with its spectrum
-        row = {name: pt.parameter, **m, **st, "fold_before": pt.fold_before}
+        row = {name: pt.parameter, **m, **st, **_mass_row(twp, pt.wave),
+               "fold_before": pt.fold_before}
         rows.append(row)
         save_npz(out / "points" / f"{len(rows):04d}.npz", **pt.wave.arrays(),
                  parameter=pt.parameter, dp_ds=pt.dp_ds, ds_next=pt.ds_next, pscale=pscale)
-        write_csv(out / "family.csv", list(row), [list(r.values()) for r in rows])
+        write_csv(out / "family.csv", list(row),  # (rows resumed from an older release
+                  [[r.get(k, math.nan) for k in row] for r in rows])  # may lack columns)
         log(f"family point {len(rows)}: {name} = {pt.parameter:.6g}, speed {m['speed']:.6g}, "
             f"h_bed/h_stop {m['h_bed_over_h_stop']:.5f}, width {m['width']:.4g}, stable "
             f"{st['stable']} ({took:.1f} s)")
@@ -372,7 +384,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
             + f"; every real eigenvalue up to {sp.scanned_to:.4g} found; growth rate "
             f"{sp.growth_rate:.4g}")
     m = wave.measures(twp.threshold)
-    summary = {**m, **st, "fixed": tw["fixed"], "mesh": prob.ref.describe(),
+    mm = _mass_row(twp, wave, twp.last_lu if twp.fixed == "excess_mass" else None)
+    summary = {**m, **st, **mm, "fixed": tw["fixed"], "mesh": prob.ref.describe(),
                "surface_condition": prob.surface_condition,
                "newton_iterations": wave.newton.iterations if wave.newton else 0,
                "start_seconds": t_start, "newton_seconds": t_newton}
@@ -409,7 +422,11 @@ def _lines(s, log_lines):
              f"{s['width_no_tail']:.4g}), deposit - bed {s['deposit_minus_bed']:.2e}, static "
              f"layer under the peak {s['static_layer_peak']:.4g}, fluidized fraction "
              f"{s['fluidized_fraction']:.3f}",
-             f"  stability: {stab}"]
+             f"  stability (spectrum): {stab}",
+             f"  stability on its bed through its mass: "
+             f"{'stable' if s['mass_mode_stable'] else 'UNSTABLE'}, rate -c dh_bed/dM = "
+             f"{s['mass_mode_rate']:+.3g} (dh_bed/dM {s['dh_bed_dM']:.4g}, dc/dM "
+             f"{s['dspeed_dM']:.4g})"]
     lines += [f"  {x}" for x in log_lines]
     return lines
 
