@@ -254,7 +254,7 @@ def read_state_file(path, where: str, ref, log=None, default_speed=None):
             grid = (z["x_col"], z["s_lev"]) if "x_col" in z.files else None
     except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as e:
         raise CaseError(f"{where} {path} is unreadable ({type(e).__name__}: {e}); it must "
-                        "be a wave.npz or a final_state.npz of a run on the same mesh") from None
+                        "be a wave.npz or a final_state.npz written by pft run") from None
     if not (np.all(np.isfinite(rho)) and np.all(np.isfinite(h))
             and (speed is None or math.isfinite(speed))):
         raise CaseError(f"{where} {path} holds NaN or infinite values")

@@ -77,7 +77,10 @@ SECTIONS = {
                      doc="what is given: the bed thickness, or the excess mass (bed free)"),
         "excess_mass": Key("float", None, 0, INF, True, True,
                            doc="fixed excess_mass: its value (default: the start's)"),
-        "phase": Key("float", 0.85, 0, 1, True, True, doc="front position held, fraction of L"),
+        "phase": Key("float", 0.85, 0, 1, True, True,
+                     doc="front position held, fraction of L, if the start has no front "
+                         "(a start with one keeps it: the phase condition is put at its "
+                         "column)"),
         "threshold": Key("float", 0.1, 0, INF, True, True, doc="front: h = h_bed + threshold"),
         "eigenvalues": Key("int", 10, 0, 100, doc="leading eigenvalues computed (0: none)"),
         "shift": Key("float", 0.01, -INF, INF, doc="shift of the eigenvalue search"),
