@@ -2,6 +2,7 @@
 
     python benchmarks/joint_fit.py speed
     python benchmarks/joint_fit.py family [--nz 12] [--dx-far 8] [--set A=5.4996 ...]
+    python benchmarks/joint_fit.py meshes --start WAVE.npz --set A=... [--meshes 1/8/12,...]
 
 ``speed``: on the mesh of cases/paper/joint_fit.toml, from the shipped start wave
 (cases/paper/targets/wave_start_mu05.npz): the first wave on a bed at h_stop (the
@@ -14,7 +15,16 @@ largest relative difference.
 ``family``: the wave of excess mass 500 of a material (the start's, with ``--set``
 changes, e.g. the joint fit's optimum), continued in its excess mass on the given mesh
 (bed free): each point's speed, bed / h_stop, height and front + body width; where the
-bed crosses h_stop and where the family folds.
+bed crosses h_stop and where the family folds.  With ``--start`` a wave of the material
+itself (e.g. a fit's ``fitted_wave_0.npz``): the family through its wave on a bed at
+h_stop, in both directions.
+
+``meshes``: the wave targets (speed, excess mass, front + body) of one material (the
+start's with ``--set`` changes) on a bed at h_stop at 32.3 deg, on each of the wave meshes
+``--meshes`` (front columns / far columns / levels, 3000 grains), the first started from
+``--start``, a wave of that material (e.g. a fit's ``fitted_wave_0.npz``), each next one
+from the wave of the mesh before (or from ``--start`` where there was none): how much
+the fit's wave mesh moves its targets.
 """
 
 from __future__ import annotations
@@ -25,9 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pft_fem import Material, Scales
+from pft_fem import Material, ParameterError, Scales
 from pft_fem.travelling.continuation import continue_family
 from pft_fem.travelling.targets import WAVE_TARGETS, WaveMesh, WaveModel
+from pft_fem.travelling.wave import TravellingWave
 
 ROOT = Path(__file__).resolve().parents[1]
 START = ROOT / "cases" / "paper" / "targets" / "wave_start_mu05.npz"
@@ -85,30 +96,55 @@ def speed(args):
         print(f"  d {k} / d ({', '.join(FREE)}) = " + ", ".join(f"{v:.4g}" for v in d[k]))
 
 
+def _start_on_h_stop(args, m, sc, mesh):
+    """The wave of the material of ``--start`` (a wave of it) on a bed at h_stop, and a
+    fixed-mass problem at its excess mass."""
+    with np.load(args.start) as z:
+        start = tuple(z[k] for k in ("rho", "h", "speed", "h_bed", "x_col", "s_lev"))
+    wm = WaveModel(start, 0.633, m, sc, mesh=mesh, log=print)
+    w = wm.solve(0.633, "given_h_bed_over_h_stop", 1.0, m, sc)
+    mass = w.measures(mesh.threshold)["excess_mass"]
+    twp = wm._new_problem({"slope": 0.633, **m.as_dict(), **sc.as_dict()}, "excess_mass",
+                          mass)
+    return wm, twp, twp.solve(twp.start_from(w.rho, w.h, w.speed, w.h_bed))
+
+
 def family(args):
     m, sc = _material(args.set)
-    wm = WaveModel.from_file(START, 0.633, MU05, mesh=WaveMesh(L=3000.0, Nz=args.nz,
-                                                               dx_far=args.dx_far), log=print)
-    cond = "given_excess_mass"
-    wm.solve(0.633, cond, 500.0, MU05)
-    w = wm.solve(0.633, cond, 500.0, m, sc)
-    if w is None:
-        print("no wave of excess mass 500 for this material on this mesh (log above)")
-        return
-    _, _, twp = wm.states[(0.633, cond, 500.0)]
+    mesh = WaveMesh(L=3000.0, Nz=args.nz, dx_far=args.dx_far, dx_front=args.dx_front)
+    if args.start != str(START):  # a wave of the material itself
+        wm, twp, w = _start_on_h_stop(args, m, sc, mesh)
+        directions = (1.0, -1.0)
+    else:
+        wm = WaveModel.from_file(START, 0.633, MU05, mesh=mesh, log=print)
+        cond = "given_excess_mass"
+        wm.solve(0.633, cond, 500.0, MU05)
+        w = wm.solve(0.633, cond, 500.0, m, sc)
+        if w is None:
+            print("no wave of excess mass 500 for this material on this mesh (log above)")
+            return
+        _, _, twp = wm.states[(0.633, cond, 500.0)]
+        directions = (1.0,)
     print(f"{wm.ref.describe()}; material {m.as_dict()}, tau {sc.tau:g}")
+    for d in directions:
+        _family_from(args, wm, twp, w, d)
+        twp.set_parameter("excess_mass", w.measures(mesh.threshold)["excess_mass"])
+        twp.problem.inflow_thickness = w.h_bed
+
+
+def _family_from(args, wm, twp, w, direction):
     rows = []
 
     def on_point(pt):
         ms = pt.wave.measures()
         rows.append((pt.parameter, ms["h_bed_over_h_stop"]))
         print(f"  M {pt.parameter:8.1f}  speed {ms['speed']:.4f}  bed/h_stop "
-              f"{ms['h_bed_over_h_stop']:.5f}  h_max {ms['h_max']:.3f}  front+body "
+              f"{ms['h_bed_over_h_stop']:.6f}  h_max {ms['h_max']:.3f}  front+body "
               f"{ms['width_no_tail']:.1f}{'  (fold before)' if pt.fold_before else ''}",
               flush=True)
 
-    fam = continue_family(twp, w, "excess_mass", 0.1, args.steps, direction=1, ds_max=0.3,
-                          on_point=on_point, leaves=wm._does_not_fit)
+    fam = continue_family(twp, w, "excess_mass", args.ds, args.steps, direction=direction,
+                          ds_max=3 * args.ds, on_point=on_point, leaves=wm._does_not_fit)
     M, r = np.array(rows).T
     cross = np.nonzero(np.diff(np.sign(r - 1.0)))[0]
     for i in cross:
@@ -118,15 +154,50 @@ def family(args):
           f"(bed {r[np.argmax(M)]:.5f} h_stop)")
 
 
+def meshes(args):
+    m, sc = _material(args.set)
+    with np.load(args.start) as z:
+        start = tuple(z[k] for k in ("rho", "h", "speed", "h_bed", "x_col", "s_lev"))
+    print(f"material {m.as_dict()}, tau {sc.tau:g}; start {args.start}", flush=True)
+    prev = start
+    for spec in args.meshes.split(","):
+        dxf, dxfar, nz = (float(v) for v in spec.split("/"))
+        mesh = WaveMesh(L=3000.0, Nz=int(nz), dx_front=dxf, dx_far=dxfar)
+        t = time.perf_counter()
+        try:
+            wm = WaveModel(prev, 0.633, m, sc, mesh=mesh)
+            w = wm.solve(0.633, "given_h_bed_over_h_stop", 1.0, m, sc)
+        except ParameterError as e:
+            w = e
+        took = time.perf_counter() - t
+        if not isinstance(w, TravellingWave):
+            print(f"  {spec}: no wave ({took:.1f} s): {w}", flush=True)
+            prev = start
+            continue
+        prev = (w.rho, w.h, w.speed, w.h_bed, wm.ref.x_col, wm.ref.s_lev)
+        ms = w.measures(mesh.threshold)
+        print(f"  {spec} ({wm.ref.N + wm.ref.ncol} unknowns, {took:.1f} s): speed "
+              f"{ms['speed']:.5f}, excess mass {ms['excess_mass']:.1f}, front + body "
+              f"{ms['width_no_tail']:.1f}, h_max {ms['h_max']:.3f}, h_bed {ms['h_bed']:.4f} "
+              f"({ms['h_bed_over_h_stop']:.5f} h_stop)", flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("speed", "family"))
+    ap.add_argument("what", choices=("speed", "family", "meshes"))
     ap.add_argument("--nz", type=int, default=12)
     ap.add_argument("--dx-far", type=float, default=8.0)
+    ap.add_argument("--dx-front", type=float, default=1.0)
+    ap.add_argument("--ds", type=float, default=0.1, help="family: arclength step")
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--set", nargs="*", default=[], help="material changes, e.g. mu0=0.6")
+    ap.add_argument("--start", default=str(START),
+                    help="meshes, family: a wave of the material (family: then the family "
+                         "through its wave on a bed at h_stop, both ways)")
+    ap.add_argument("--meshes", default="1/8/12,0.5/4/25,0.25/4/25,0.125/4/50",
+                    help="meshes: front columns/far columns/levels, comma-separated")
     args = ap.parse_args(argv)
-    {"speed": speed, "family": family}[args.what](args)
+    {"speed": speed, "family": family, "meshes": meshes}[args.what](args)
 
 
 if __name__ == "__main__":
