@@ -47,6 +47,9 @@ the phase at the start's front): dh_bed/dM from the
 waves of mass (1 -+ 0.02) M, the spectrum of the wave of mass M on its bed (each mode's
 mass change), and (``--t-end`` > 0) the co-moving runs on that bed from the heavier and
 the lighter wave: whether their mass difference grows or decays, and at what rate.
+``--factors F1,F2,...``: instead, the family's bed along its mass: the waves of mass
+F x M, each from the one before, their bed, speed and dh_bed/dM (is there a second wave
+on one bed?).
 
 ``fig11``: the Fig. 11 curve of ``cases/travelling_wave_fig11.toml`` (15 angles,
 31.75-42 deg, excess mass 130, the 1300-grain domain) by natural continuation with the
@@ -269,6 +272,8 @@ def mass_mode(args, rel=0.02):
     of mass M on its bed, each eigenvalue with its mode's mass change (per unit of its
     largest thickness change) and where that change is largest (from the front)."""
     src = load_start(args.start)
+    if args.factors:
+        return _bed_along_mass(args, src)
     for dxf in (float(f) for f in args.fronts.split(",")):
         _, prob = case_problem(args.case, [*args.set, f"avalanche.dx_front={dxf}"])
         t0 = time.perf_counter()
@@ -299,6 +304,20 @@ def mass_mode(args, rel=0.02):
             for sign in args.signs.split(","):
                 _mass_relaxes(w, {"+": hi, "-": lo}[sign], args.mass, args.t_end, args.rtol,
                               args.dt_max)
+
+
+def _bed_along_mass(args, src):
+    """The family's bed, speed and dh_bed/dM at the masses ``--factors`` x ``--mass``."""
+    for dxf in (float(f) for f in args.fronts.split(",")):
+        _, prob = case_problem(args.case, [*args.set, f"avalanche.dx_front={dxf}"])
+        s = src
+        for f in (float(v) for v in args.factors.split(",")):
+            twp, w = on_family(prob, s, f * args.mass, None)
+            s = (w.rho, w.h, w.speed, w.h_bed, prob.ref.x_col, prob.ref.s_lev)
+            m = w.measures()
+            print(f"dx_front {dxf:5.3f}: mass {m['excess_mass']:8.2f}  bed {w.h_bed:.6f}  "
+                  f"speed {w.speed:.6f}  dh_bed/dM {mass_mode_of(twp, w).dh_bed_dM:+.4e}  "
+                  f"width {m['width']:.1f}", flush=True)
 
 
 def _mass_relaxes(w, other, mass, t_end, rtol=1e-4, dt_max=5.0, every=25.0):
@@ -384,6 +403,8 @@ def main(argv=None):
                          "columns set by --fronts)")
     ap.add_argument("--fronts", default="0.5,0.25,0.125",
                     help="mass-mode: the front's column widths, finer last")
+    ap.add_argument("--factors", default="",
+                    help="mass-mode: the family's bed at these multiples of --mass instead")
     ap.add_argument("--eigenvalues", type=int, default=8,
                     help="mass-mode: the spectrum's eigenvalues (0: no spectrum)")
     ap.add_argument("--signs", default="+,-",
