@@ -310,3 +310,33 @@ def test_the_residual_count_of_a_table_is_that_of_its_residuals(name, kind):
     d = load_dataset(ROOT / "cases" / "paper" / "targets" / f"{name}.csv", kind)
     r = dataset_residuals(d, MU05)
     assert d.n_residuals() == len(r) == len(d.residual_lines())
+
+
+def test_the_upper_start_is_a_second_wave_on_the_same_bed(tmp_path):
+    """cases/paper/targets/make_upper_start.py (on an 8-level mesh): the lower and the
+    upper wave of the start material both ride a bed at h_stop (from the first
+    integral, not the wave solver), the upper one heavier than the lower one; both run
+    at one speed, the bed's (on a given bed the speed is set by the bed,
+    docs/travelling_waves.md); the file starts the wave model on the upper wave."""
+    import importlib.util
+
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location(
+        "make_upper_start", ROOT / "cases" / "paper" / "targets" / "make_upper_start.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    lower, upper = mod.main(WaveMesh(Nz=8), out=tmp_path / "upper.npz")
+    hs = first_integral(0.633, MU05).fold()[0]
+    assert lower.h_bed == pytest.approx(hs, rel=1e-9)
+    assert upper.h_bed == pytest.approx(hs, rel=1e-9)
+    ml, mu = (w.measures()["excess_mass"] for w in (lower, upper))
+    assert 1.3 * ml < mu
+    assert upper.speed == pytest.approx(lower.speed, rel=1e-6)
+    assert float(np.max(upper.h)) > float(np.max(lower.h))
+    with np.load(tmp_path / "upper.npz") as z:
+        assert {"rho", "h", "speed", "h_bed", "x_col", "s_lev"} <= set(z.files)
+        assert float(z["speed"]) == upper.speed
+    wm = WaveModel.from_file(tmp_path / "upper.npz", 0.633, MU05, mesh=WaveMesh(Nz=8))
+    again = wm.solve(0.633, "given_h_bed_over_h_stop", 1.0, MU05)
+    assert again.measures()["excess_mass"] == pytest.approx(mu, rel=1e-6)
