@@ -112,7 +112,7 @@ def _start_on_h_stop(args, m, sc, mesh):
 def family(args):
     m, sc = _material(args.set)
     mesh = WaveMesh(L=3000.0, Nz=args.nz, dx_far=args.dx_far, dx_front=args.dx_front)
-    if args.start != str(START):  # a wave of the material itself
+    if args.start is not None:  # a wave of the material itself
         wm, twp, w = _start_on_h_stop(args, m, sc, mesh)
         directions = (1.0, -1.0)
     else:
@@ -145,6 +145,9 @@ def _family_from(args, wm, twp, w, direction):
 
     fam = continue_family(twp, w, "excess_mass", args.ds, args.steps, direction=direction,
                           ds_max=3 * args.ds, on_point=on_point, leaves=wm._does_not_fit)
+    if not rows:
+        print(f"family: {fam.stopped}; no point")
+        return
     M, r = np.array(rows).T
     cross = np.nonzero(np.diff(np.sign(r - 1.0)))[0]
     for i in cross:
@@ -156,9 +159,10 @@ def _family_from(args, wm, twp, w, direction):
 
 def meshes(args):
     m, sc = _material(args.set)
-    with np.load(args.start) as z:
+    path = args.start or START
+    with np.load(path) as z:
         start = tuple(z[k] for k in ("rho", "h", "speed", "h_bed", "x_col", "s_lev"))
-    print(f"material {m.as_dict()}, tau {sc.tau:g}; start {args.start}", flush=True)
+    print(f"material {m.as_dict()}, tau {sc.tau:g}; start {path}", flush=True)
     prev = start
     for spec in args.meshes.split(","):
         dxf, dxfar, nz = (float(v) for v in spec.split("/"))
@@ -191,9 +195,10 @@ def main(argv=None):
     ap.add_argument("--ds", type=float, default=0.1, help="family: arclength step")
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--set", nargs="*", default=[], help="material changes, e.g. mu0=0.6")
-    ap.add_argument("--start", default=str(START),
-                    help="meshes, family: a wave of the material (family: then the family "
-                         "through its wave on a bed at h_stop, both ways)")
+    ap.add_argument("--start", default=None,
+                    help="meshes, family: a wave of the material (default for meshes: the "
+                         "shipped start; family: then the family through its wave on a bed "
+                         "at h_stop, both ways)")
     ap.add_argument("--meshes", default="1/8/12,0.5/4/25,0.25/4/25,0.125/4/50",
                     help="meshes: front columns/far columns/levels, comma-separated")
     args = ap.parse_args(argv)

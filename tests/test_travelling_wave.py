@@ -716,7 +716,7 @@ def test_on_its_bed_a_heavier_wave_grows_and_a_lighter_one_decays(wave):
     # the quasi-static rate -c dh_bed/dM (1.29e-3 here) has the sign; the late rate is
     # below it (0.39 of it here; the tail's deposit adjusts part of the way)
     qs = mass_mode(tw_of(w), w).rate
-    assert 0.25 * qs < np.min(rates) and np.max(rates) < 1.1 * qs, (rates, qs)
+    assert 0.3 * qs < np.min(rates) and np.max(rates) < qs, (rates, qs)
 
 
 def test_the_mass_mode_is_the_slope_of_the_family_of_re_solved_waves(wave):
@@ -732,14 +732,29 @@ def test_the_mass_mode_is_the_slope_of_the_family_of_re_solved_waves(wave):
         near.append(tw.solve(tw.pack(w.rho, w.h, w.speed, w.h_bed)))
     dhb = (near[1].h_bed - near[0].h_bed) / (0.02 * m0)
     dc = (near[1].speed - near[0].speed) / (0.02 * m0)
-    mm = mass_mode(twp, w, lu=twp.last_lu)
+    fresh = []
+    lu_of = twp.lu_of
+    twp.lu_of = lambda A: fresh.append(1) or lu_of(A)  # counts the fresh factorizations
+    try:
+        mm = mass_mode(twp, w, lu=twp.last_lu)  # Newton's last LU, refined: no new one
+        assert not fresh
+        foreign = twp.factorize(twp.pack(near[1].rho, near[1].h, near[1].speed,
+                                         near[1].h_bed))
+        fresh.clear()
+        assert mass_mode(twp, w, lu=foreign).dh_bed_dM == pytest.approx(mm.dh_bed_dM,
+                                                                        rel=1e-8)
+    finally:
+        del twp.lu_of
     assert mm.dh_bed_dM == pytest.approx(dhb, rel=1e-3) and abs(dhb) > 1e-5
     assert mm.dspeed_dM == pytest.approx(dc, rel=1e-3, abs=1e-3 * abs(dhb))
-    assert mm.rate == pytest.approx(-w.speed * mm.dh_bed_dM) and mm.stable == (mm.rate < 0)
-    twh = TravellingWaveProblem(w.problem, fixed="h_bed")
-    twh.phase_col = twp.phase_col
-    mh = mass_mode(twh, w)
-    assert mh.dh_bed_dM == pytest.approx(mm.dh_bed_dM, rel=1e-8)
+    assert mm.stable == (mm.dh_bed_dM > 0)  # a heavier wave's bed thinner: it grows
+    # a fixed-bed problem, its phase column elsewhere (in the body): the phase goes to
+    # the wave's front, the same derivative; an LU of another size is replaced
+    twh = TravellingWaveProblem(w.problem, 0.6 * w.problem.ref.L, fixed="h_bed")
+    assert twh.phase_col != twp.phase_col
+    wrong = twh.factorize(twh.pack(w.rho, w.h, w.speed))
+    for mh in (mass_mode(twh, w), mass_mode(twp, w, lu=wrong)):
+        assert mh.dh_bed_dM == pytest.approx(mm.dh_bed_dM, rel=1e-8)
     assert w.problem.inflow_thickness == w.h_bed
 
 
@@ -757,3 +772,19 @@ def test_a_later_pass_recognizes_an_eigenpair_found_before_by_its_vector():
     assert not _found(lam, V, 1.7182e-4, V[:, 1])  # as near, another vector
     assert not _found(lam, V, 5e-3, V[:, 0])  # the same vector, another eigenvalue
     assert _found(lam, V, 1.7184e-4 + 1e-13, V[:, 1])  # equal to 1e-8: the same
+
+
+def test_the_family_plot_marks_only_known_mass_mode_verdicts(tmp_path):
+    """Booleans of a family row (Python's, numpy's, or read back from the CSV) mark a
+    point; NaN, "not computed" or a missing column (rows of an older release) do not."""
+    from pft_fem.plots.travelling import _flag, plot_family
+
+    assert _flag(np.False_) is False and _flag(True) is True and _flag("True") is True
+    assert _flag("False") is False
+    assert all(_flag(v) is None for v in (math.nan, "not computed", None, 1.0))
+    base = {"speed": 1.0, "h_bed_over_h_stop": 1.0, "h_max": 5.0, "width": 200.0,
+            "width_no_tail": 100.0, "stable": "not computed"}
+    rows = [{**base, "excess_mass": 1.0},
+            {**base, "excess_mass": 2.0, "mass_mode_stable": math.nan},
+            {**base, "excess_mass": 3.0, "mass_mode_stable": np.False_}]
+    assert plot_family(rows, "excess_mass", tmp_path / "f.png").stat().st_size > 0

@@ -58,6 +58,14 @@ LABELS = {"slope": r"chute slope $\tan\varphi$", "excess_mass": r"excess mass (g
           "h_bed": "bed thickness (grains)", "mu0": r"fluid friction $\mu_0$"}
 
 
+def _flag(v):
+    """True / False of a boolean column (also numpy's and the strings a CSV holds);
+    None for anything else (NaN, "not computed", missing)."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    return {"True": True, "False": False}.get(v) if isinstance(v, str) else None
+
+
 def plot_family(rows, name, path, title="", marks=()):
     """Speed, bed thickness, height and widths along a family (the bed's panel marks
     whether each wave's mass grows on its bed, ``mass_mode_stable``); ``marks``: points with
@@ -67,17 +75,17 @@ def plot_family(rows, name, path, title="", marks=()):
     panels = [("speed", r"speed ($\sqrt{gd}$)"), ("h_bed_over_h_stop", r"$h_{bed}/h_{stop}$"),
               ("h_max", r"$h_{max}$ (grains)"), ("width", "width (grains)")]
     fig, ax = new_figure(2, 2, size=(4.6, 3.4))
-    stable = np.array([r["stable"] is True for r in rows])
-    unstable = np.array([r["stable"] is False for r in rows])
+    stable = np.array([_flag(r.get("stable")) is True for r in rows])
+    unstable = np.array([_flag(r.get("stable")) is False for r in rows])
     for a, (k, lab) in zip(ax.ravel(), panels, strict=True):
         y = np.array([r[k] for r in rows], float)
         a.plot(x, y, ".-", color="0.5", lw=1, ms=3,
                label="wave (spectrum not computed)" if not (stable | unstable).all() else None)
         if stable.any():
-            a.plot(x[stable], y[stable], "o", color="C2", ms=4, label="stable")
+            a.plot(x[stable], y[stable], "o", color="C2", ms=4, label="stable (spectrum)")
         if unstable.any():
             a.plot(x[unstable], y[unstable], "o", mfc="none", color="C3", ms=4,
-                   label="unstable")
+                   label="unstable (spectrum)")
         if k == "width":
             a.plot(x, [r["width_no_tail"] for r in rows], "--", color="C1", lw=1,
                    label="without the thin tail")
@@ -85,10 +93,12 @@ def plot_family(rows, name, path, title="", marks=()):
             if m == k or (k == "width" and m == "width_no_tail"):
                 a.errorbar([xm], [ym], yerr=[sm], fmt="s", color="k", ms=4, capsize=3,
                            label=mark)
-        if k == "h_bed_over_h_stop" and all("mass_mode_stable" in r for r in rows):
-            grows = np.array([r["mass_mode_stable"] is False for r in rows])
-            for sel, mk, col, what in ((grows, "^", "C3", "mass grows on its bed"),
-                                       (~grows, "v", "C2", "mass returns")):
+        if k == "h_bed_over_h_stop":  # (rows without the mass mode, e.g. from an older
+            flag = [_flag(r.get("mass_mode_stable")) for r in rows]  # release: unmarked)
+            grows = np.array([f is False for f in flag])
+            returns = np.array([f is True for f in flag])
+            for sel, mk, col, what in ((grows, "^", "C1", "mass grows on its bed"),
+                                       (returns, "v", "C0", "mass returns")):
                 if sel.any():
                     a.plot(x[sel], y[sel], mk, color=col, ms=3, label=what)
             a.legend(fontsize=6)

@@ -30,12 +30,13 @@ the eigenvalues found).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from ..nonlinear import BORDERED, splu
+from ..nonlinear import BORDERED, ConvergenceError, splu
 from .wave import TravellingWave, TravellingWaveProblem
 
 __all__ = ["Spectrum", "spectrum", "leading_eigenvalues", "MassMode", "mass_mode"]
@@ -182,10 +183,12 @@ class MassMode:
     then changes at :math:`\dot{\delta M} = c\,(h_{bed}(M) - h_{bed}(M + \delta M))`,
     i.e. at the rate :math:`\sigma_{qs} = -c\,dh_{bed}/dM` (``rate``).  Where the
     family's bed falls as its mass grows, a heavier wave grows and a lighter one decays:
-    the wave is unstable on its bed through its mass.  The sign does not depend on the
-    front's resolution, unlike the eigenvalues near zero, which come as a nearly
-    defective pair with the translation (docs/travelling_waves.md, "Stability on a given
-    bed"); time-dependent runs give the same sign and, at 32.3 deg (mu0 = 2), a late
+    the wave is unstable on its bed through its mass.  Its sign held on every front
+    resolution tried (its value moves, e.g. by 25 % between 0.25- and 0.125-grain fronts
+    where it is small), unlike the eigenvalues near zero, which come as a nearly
+    defective pair with the translation and scatter with the front's columns
+    (docs/travelling_waves.md, "Stability on a given bed"); time-dependent runs give the
+    same sign and, at 32.3 deg (mu0 = 2), a late
     rate about half of ``rate`` (its deposit adjusts part of the way), at 35.25 deg
     within 5-15 %."""
 
@@ -199,37 +202,63 @@ class MassMode:
         return -self.speed * self.dh_bed_dM
 
     @property
-    def stable(self) -> bool:
-        return self.rate < 0.0
+    def stable(self) -> bool | None:
+        """Whether a mass perturbation decays (None if the rate is not finite)."""
+        return bool(self.rate < 0.0) if math.isfinite(self.rate) else None
 
 
 def mass_mode(twp: TravellingWaveProblem, wave: TravellingWave, lu=None,
-              refinements: int = 6, rtol: float = 1e-10) -> MassMode:
+              refinements: int = 10, rtol: float = 1e-12) -> MassMode:
     """:class:`MassMode` of ``wave``: the derivative of the wave (its bed and speed) in
     its excess mass at fixed parameters, from one linear solve with the Jacobian of the
-    fixed-mass problem (bordered by the phase and mass rows).  ``lu``: a factorization of
-    a nearby Jacobian of that problem (e.g. ``twp.last_lu`` after a fixed-mass solve),
-    used with iterative refinement against the exact Jacobian and replaced by a fresh
-    one if the refinement does not reach ``rtol``."""
+    fixed-mass problem (bordered by the phase and mass rows).
+
+    The phase row is ``twp``'s if the wave meets its condition (a wave ``twp`` solved);
+    else it is put at the wave's own front (the column nearest
+    ``h = h_bed + threshold``): on a graded mesh the discrete translation changes the
+    mass a little, so the derivative is that of the family with its front held at that
+    column, and a phase column away from the front gives another (or a singular)
+    system.  ``lu``: a factorization of a nearby Jacobian of that problem (e.g.
+    ``twp.last_lu`` after a fixed-mass solve), used with iterative refinement against the
+    exact Jacobian (until a correction is below ``rtol`` of the solution: the system's
+    condition, about 1e7, makes a small residual alone no test), and replaced by a fresh
+    one if ``refinements`` corrections do not get there; raises
+    :class:`~pft_fem.nonlinear.ConvergenceError` if the fresh one does not either (a
+    fold of the family in the mass, where the system is singular)."""
+    from ..avalanche.frame import front_position
+
+    pc = twp.phase_col
+    if abs(wave.h[pc] - wave.h_bed - twp.threshold) > 1e-8 * (1.0 + abs(wave.h_bed)):
+        xf = front_position(wave.problem.ref.x_col, wave.h, wave.h_bed, twp.threshold)
+        if not math.isfinite(xf):
+            raise ConvergenceError("mass mode: the wave has no front (h = h_bed + "
+                                   f"{twp.threshold:g} is not crossed)")
+        pc = int(np.argmin(np.abs(wave.problem.ref.x_col - xf)))
     tm = twp
-    if twp.fixed != "excess_mass" or twp.problem is not wave.problem:
+    if twp.fixed != "excess_mass" or twp.problem is not wave.problem or pc != twp.phase_col:
         mass = float(twp.weights @ (wave.h - wave.h_bed))
         tm = TravellingWaveProblem(wave.problem, None, twp.threshold, "excess_mass", mass)
-        tm.phase_col = twp.phase_col
+        tm.phase_col = pc
         lu = None
     x = tm.pack(wave.rho, wave.h, wave.speed, wave.h_bed)
     A = tm.jacobian(x)
     b = np.zeros(A.shape[0])
     b[-1] = 1.0  # the mass row is W (h - h_bed) - M: A dx/dM = e_last
+    history, why = [], ""
     for fresh in ((False, True) if lu is not None else (True,)):
-        if fresh:
-            lu = tm.lu_of(A)
-        y = lu.solve(b)
-        for _ in range(refinements):
-            r = b - A @ y
-            if np.linalg.norm(r) <= rtol * np.linalg.norm(b):
-                break
-            y = y + lu.solve(r)
-        if np.all(np.isfinite(y)) and np.linalg.norm(b - A @ y) <= rtol * np.linalg.norm(b):
-            break
-    return MassMode(float(y[-1]), float(y[twp.N + twp.nc]), float(wave.speed))
+        try:
+            if fresh:
+                lu = tm.lu_of(A)
+            y = lu.solve(b)
+            for _ in range(refinements):
+                r = b - A @ y
+                history.append(float(np.max(np.abs(r))))
+                dy = lu.solve(r)
+                y = y + dy
+                if np.max(np.abs(dy)) <= rtol * np.max(np.abs(y)):
+                    return MassMode(float(y[-1]), float(y[tm.N + tm.nc]), float(wave.speed))
+        except (ValueError, RuntimeError) as e:  # a factorization of another size; singular
+            history.append(math.inf)
+            why = f" ({type(e).__name__}: {e})"
+    raise ConvergenceError("mass mode: the linear solve with the fixed-mass Jacobian did not "
+                           f"converge{why} -- a fold of the family in the mass?", history)

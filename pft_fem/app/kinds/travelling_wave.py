@@ -249,9 +249,17 @@ def _spectrum_row(twp, wave, k, shift, scan_to=0.0):
             "searched_to": sp.scanned_to}, sp
 
 
-def _mass_row(twp, wave, lu=None):
-    """The mass mode's columns (:class:`~pft_fem.travelling.stability.MassMode`)."""
-    mm = mass_mode(twp, wave, lu=lu)
+def _mass_row(twp, wave, lu=None, log=None):
+    """The mass mode's columns (:class:`~pft_fem.travelling.stability.MassMode`); NaN
+    and "not computed" where its linear solve fails (e.g. at a fold in the mass), the
+    reason in the log."""
+    try:
+        mm = mass_mode(twp, wave, lu=lu)
+    except ConvergenceError as e:
+        if log:
+            log(f"mass mode not computed: {e}")
+        return {"dh_bed_dM": math.nan, "dspeed_dM": math.nan, "mass_mode_rate": math.nan,
+                "mass_mode_stable": "not computed"}
     return {"dh_bed_dM": mm.dh_bed_dM, "dspeed_dM": mm.dspeed_dM,
             "mass_mode_rate": mm.rate, "mass_mode_stable": mm.stable}
 
@@ -301,13 +309,13 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
                  if every and len(rows) % every == 0
                  else (dict(NOT_COMPUTED), None))
         took, clock[0] = time.perf_counter() - clock[0], time.perf_counter()  # with its spectrum
-        row = {name: pt.parameter, **m, **st, **_mass_row(twp, pt.wave),
+        row = {name: pt.parameter, **m, **st, **_mass_row(twp, pt.wave, log=log),
                "fold_before": pt.fold_before}
         rows.append(row)
         save_npz(out / "points" / f"{len(rows):04d}.npz", **pt.wave.arrays(),
                  parameter=pt.parameter, dp_ds=pt.dp_ds, ds_next=pt.ds_next, pscale=pscale)
         write_csv(out / "family.csv", list(row),  # (rows resumed from an older release
-                  [[r.get(k, math.nan) for k in row] for r in rows])  # may lack columns)
+                  [[r.get(col, math.nan) for col in row] for r in rows])  # lack columns)
         log(f"family point {len(rows)}: {name} = {pt.parameter:.6g}, speed {m['speed']:.6g}, "
             f"h_bed/h_stop {m['h_bed_over_h_stop']:.5f}, width {m['width']:.4g}, stable "
             f"{st['stable']} ({took:.1f} s)")
@@ -387,7 +395,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
             + f"; every real eigenvalue up to {sp.scanned_to:.4g} found; growth rate "
             f"{sp.growth_rate:.4g}")
     m = wave.measures(twp.threshold)
-    mm = _mass_row(twp, wave, twp.last_lu if twp.fixed == "excess_mass" else None)
+    mm = _mass_row(twp, wave, twp.last_lu if twp.fixed == "excess_mass" else None, log)
     summary = {**m, **st, **mm, "fixed": tw["fixed"], "mesh": prob.ref.describe(),
                "surface_condition": prob.surface_condition,
                "newton_iterations": wave.newton.iterations if wave.newton else 0,
@@ -415,6 +423,10 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     return RunResult(KIND, out, files, _lines(summary, log_lines), summary, (twp, wave, sp))
 
 
+def _verdict(flag):
+    return {True: "stable", False: "UNSTABLE"}.get(flag, "not computed")
+
+
 def _lines(s, log_lines):
     stab = ("not computed" if s["stable"] == "not computed" else
             "stable" if s["stable"] else f"UNSTABLE, growth rate {s['growth_rate']:.3g}")
@@ -427,7 +439,7 @@ def _lines(s, log_lines):
              f"{s['fluidized_fraction']:.3f}",
              f"  stability (spectrum): {stab}",
              f"  stability on its bed through its mass: "
-             f"{'stable' if s['mass_mode_stable'] else 'UNSTABLE'}, rate -c dh_bed/dM = "
+             f"{_verdict(s['mass_mode_stable'])}, rate -c dh_bed/dM = "
              f"{s['mass_mode_rate']:+.3g} (dh_bed/dM {s['dh_bed_dM']:.4g}, dc/dM "
              f"{s['dspeed_dM']:.4g})"]
     lines += [f"  {x}" for x in log_lines]
