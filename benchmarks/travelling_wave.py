@@ -8,6 +8,7 @@
                                                      --set avalanche.slope=S
     python benchmarks/travelling_wave.py mass-mode [--t-end 3000] [--fronts 0.5,0.25,0.125]
                                                    [--rtol 1e-4] [--dt-max 5]
+                                                   [--eigenvalues 8] [--factors F1,F2]
     python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--out DIR]
                                                [--set KEY=VALUE]
 
@@ -20,7 +21,8 @@ eigenvalue on each; observed orders p = log2(|f1 - f2| / |f2 - f3|), the Richard
 limit and the error of each mesh against it.
 
 ``speed``: on the shipped mesh, from a wave of the family at a nearby excess mass
-(5 % away): the Newton solve, the spectrum (10 eigenvalues), and the co-moving
+(5 % away): the Newton solve, the spectrum (10 eigenvalues), the mass mode (one linear
+solve, :func:`pft_fem.travelling.stability.mass_mode`), and the co-moving
 time-dependent run that reaches the same wave from the same start (to the tolerance
 of the wave's height), timed in the same process; the ratios.
 
@@ -451,6 +453,11 @@ def speed(args):
     sp = spectrum(twp, w, k=10)
     t_sp = time.perf_counter() - t
     print(f"spectrum, 10 eigenvalues: {t_sp:.2f} s; leading {sp.growth_rate:.4g}", flush=True)
+    t = time.perf_counter()
+    mm = mass_mode_of(twp, w)  # a fresh LU (no Newton step left one)
+    t_mm = time.perf_counter() - t
+    print(f"mass mode (one linear solve): {t_mm:.2f} s, {t_sp / t_mm:.1f}x less than the "
+          f"spectrum; rate -c dh_bed/dM {mm.rate:+.4g}", flush=True)
     prob2, state0, _ = aval.build_problem(case)
     t = time.perf_counter()
     rho, h, c, _ = start_state(case, prob2, state0, info, None, lambda s: None)
