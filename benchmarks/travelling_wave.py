@@ -11,6 +11,7 @@
                                                    [--eigenvalues 8] [--factors F1,F2]
     python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--out DIR]
                                                [--set KEY=VALUE]
+    python benchmarks/travelling_wave.py tangency --family OUT/family.csv [--set KEY=VALUE]
 
 ``convergence``: one wave of the paper's case (cases/travelling_wave_32deg.toml: 32.3
 deg, mu0 = 2, d rho/dz = 0, excess mass fixed, bed free) on front-graded meshes
@@ -52,6 +53,13 @@ the lighter wave: whether their mass difference grows or decays, and at what rat
 ``--factors F1,F2,...``: instead, the family's bed along its mass: the waves of mass
 F x M, each from the one before, their bed, speed and dh_bed/dM (is there a second wave
 on one bed?).
+
+``tangency``: is the wave's speed on a bed h_bed the shock speed that the steady flux
+J_s(h) of uniform flow selects by tangency, min over h of J_s(h) / (h - h_bed) (the
+speed of the fastest line from (h_bed, 0) that touches the flux curve, as for a shock
+of a depth-averaged model)?  For the waves of a slope family's ``family.csv`` (the
+material of ``--set``, default the paper's with mu0 = 2): the wave's speed beside that
+minimum and the depth where it is reached.
 
 ``fig11``: the Fig. 11 curve of ``cases/travelling_wave_fig11.toml`` (15 angles,
 31.75-42 deg, excess mass 130, the 1300-grain domain) by natural continuation with the
@@ -322,6 +330,43 @@ def _bed_along_mass(args, src):
                   f"width {m['width']:.1f}", flush=True)
 
 
+def tangency(args):
+    """The steady flux's tangency speed from each wave's bed (see the module docstring)."""
+    import csv
+
+    from scipy.optimize import minimize_scalar
+
+    from pft_fem import Material, h_stop, steady_profile
+
+    m = Material(**{k.split(".")[1]: float(v) for k, v in (s.split("=") for s in args.set)
+                    if k.startswith("material.")})
+    with open(args.family, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows[: args.angles or None]:
+        s, hb, c = float(r["slope"]), float(r["h_bed"]), float(r["speed"])
+        hs = h_stop(s, m)
+
+        def secant(h, s=s, hb=hb):
+            return steady_profile(h, s, m).flux / (h - hb)
+
+        lo = max(hb, hs)  # the flux has a square-root fold at h_stop: a log grid there
+        hh = lo + (3.0 * hs - lo) * np.logspace(-4, 0, 60)
+        q = np.array([secant(h) for h in hh])
+        mins = [i for i in range(1, len(hh) - 1) if q[i] < q[i - 1] and q[i] <= q[i + 1]]
+        head = (f"{math.degrees(math.atan(s)):6.2f} deg: bed {hb / hs:.4f} h_stop, wave speed "
+                f"{c:.5f}, h_max {float(r['h_max']):.3f}; J_s/(h - h_bed) at h -> h_stop+ "
+                f"{q[0]:.5f}")
+        if not mins:
+            print(f"{head}; no interior minimum up to 3 h_stop", flush=True)
+            continue
+        for i in mins:
+            best = minimize_scalar(secant, bounds=(hh[i - 1], hh[i + 1]), method="bounded",
+                                   options={"xatol": 1e-7})
+            print(f"{head}; a local minimum (tangency) {best.fun:.5f} at h = {best.x:.4f} "
+                  f"({best.x / hs:.4f} h_stop): wave / tangency = {c / best.fun:.5f}",
+                  flush=True)
+
+
 def _mass_relaxes(w, other, mass, t_end, rtol=1e-4, dt_max=5.0, every=25.0):
     """The co-moving run (frame at the wave's speed, on its bed; BDF2 at ``rtol`` =
     ``atol``, steps up to ``dt_max``) from another wave of the family: against time, the
@@ -396,7 +441,7 @@ def _settled(p, state, speed, xf, i_rear):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("what", choices=("convergence", "front", "speed", "ordering", "bed",
-                                     "bed-by-mass", "mass-mode", "fig11"))
+                                     "bed-by-mass", "mass-mode", "fig11", "tangency"))
     ap.add_argument("--start", default=str(ROOT / "cases" / "waves" /
                                            "travelling_wave_32deg_M130.npz"))
     ap.add_argument("--mass", type=float, default=130.0)
@@ -419,12 +464,15 @@ def main(argv=None):
     ap.add_argument("--angles", type=int, default=0,
                     help="fig11: the first ANGLES of the case's angles only (default all)")
     ap.add_argument("--out", default="", help="fig11: where to write the time-stepping series")
+    ap.add_argument("--family", default="", help="tangency: a slope family's family.csv")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="fig11, bed: a case key changed (e.g. a small mesh to try the "
                          "script, or material.mu0=0.5)")
     args = ap.parse_args(argv)
     if args.what == "fig11":
         return fig11(args)
+    if args.what == "tangency":
+        return tangency(args)
     if not Path(args.start).exists():
         sys.exit(f"no start wave {args.start}: run `pft run {CASE.relative_to(ROOT)}` first "
                  "or give --start")

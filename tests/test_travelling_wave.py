@@ -788,3 +788,45 @@ def test_the_family_plot_marks_only_known_mass_mode_verdicts(tmp_path):
             {**base, "excess_mass": 2.0, "mass_mode_stable": math.nan},
             {**base, "excess_mass": 3.0, "mass_mode_stable": np.False_}]
     assert plot_family(rows, "excess_mass", tmp_path / "f.png").stat().st_size > 0
+
+
+def test_at_a_high_angle_the_speed_is_the_tangency_speed_of_the_steady_flux():
+    """What selects the speed on a given bed at the higher angles (docs/travelling_waves.md,
+    "What selects the speed"): the wave of excess mass 130, continued in the slope to
+    39.7 deg (mu0 = 2, a 1300-grain open mesh with 1-grain front columns and 12 levels),
+    runs at the smallest secant slope of the 1-D steady flux from its bed,
+    min_h J_s(h) / (h - h_bed) -- the critical point of a depth-averaged wave -- to the
+    mesh's error (its 12 levels: about 1 %), and its body passes through that depth h*."""
+    from scipy.optimize import minimize_scalar
+
+    from pft_fem import steady_profile
+    from pft_fem.app.kinds import avalanche as aval
+    from pft_fem.app.runner import load_case
+    from pft_fem.avalanche.frame import front_position
+    from pft_fem.travelling.wave import place_on
+
+    root = Path(__file__).resolve().parents[1]
+    case = load_case(root / "cases" / "travelling_wave_fig11.toml",
+                     ["avalanche.Nz=12", "avalanche.dx_front=1", "avalanche.dx_far=2"])
+    prob, _, _ = aval.build_problem(case)
+    with np.load(root / "cases" / "waves" / "travelling_wave_32deg_M130.npz") as z:
+        rho, h = place_on(prob.ref, z["rho"], z["h"], z["x_col"], z["s_lev"])
+        c0, hb0 = float(z["speed"]), float(z["h_bed"])
+    twp = TravellingWaveProblem(prob, None, 0.1, "excess_mass", 130.0)
+    w = twp.solve(twp.start_from(rho, h, c0, hb0))
+    with np.errstate(invalid="ignore"):  # (predictors with h < 0 are rejected)
+        fam = family_at(twp, w, "slope", [0.70, 0.76, 0.83], corrector="newton")
+    pt = fam.points[-1]
+    assert pt.parameter == pytest.approx(0.83)
+    s, wv = pt.parameter, pt.wave
+    m = Material()
+    hs = h_stop(s, m)
+    best = minimize_scalar(lambda y: steady_profile(y, s, m).flux / (y - wv.h_bed),
+                           bounds=(1.02 * hs, 1.5 * hs), method="bounded",
+                           options={"xatol": 1e-7})
+    assert 1.02 * hs + 1e-3 < best.x < 1.5 * hs - 1e-3  # an interior minimum
+    assert wv.speed == pytest.approx(best.fun, rel=1e-2)
+    x = prob.ref.x_col
+    xf = front_position(x, wv.h, wv.h_bed, 0.1)
+    behind = np.interp(xf - np.array([20.0, 600.0]), x, wv.h)
+    assert behind[0] > best.x > behind[1]
