@@ -54,10 +54,10 @@ the lighter wave: whether their mass difference grows or decays, and at what rat
 F x M, each from the one before, their bed, speed and dh_bed/dM (is there a second wave
 on one bed?).
 
-``tangency``: is the wave's speed on a bed h_bed the shock speed that the steady flux
-J_s(h) of uniform flow selects by tangency, min over h of J_s(h) / (h - h_bed) (the
-speed of the fastest line from (h_bed, 0) that touches the flux curve, as for a shock
-of a depth-averaged model)?  For the waves of a slope family's ``family.csv`` (the
+``tangency``: is the wave's speed on a bed h_bed the speed that the steady flux J_s(h)
+of uniform flow selects by tangency, the local minimum of J_s(h) / (h - h_bed) above
+max(h_bed, h_stop) (the slope of the line from (h_bed, 0) that touches the flux curve:
+the critical point of a depth-averaged wave)?  For the waves of a slope family's ``family.csv`` (the
 material of ``--set``, default the paper's with mu0 = 2): the wave's speed beside that
 minimum and the depth where it is reached.
 

@@ -794,8 +794,8 @@ def test_at_a_high_angle_the_speed_is_the_tangency_speed_of_the_steady_flux():
     """What selects the speed on a given bed at the higher angles (docs/travelling_waves.md,
     "What selects the speed"): the wave of excess mass 130, continued in the slope to
     39.7 deg (mu0 = 2, a 1300-grain open mesh with 1-grain front columns and 12 levels),
-    runs at the smallest secant slope of the 1-D steady flux from its bed,
-    min_h J_s(h) / (h - h_bed) -- the critical point of a depth-averaged wave -- to the
+    runs at the secant slope of the 1-D steady flux from its bed, J_s(h) / (h - h_bed),
+    at its local minimum above h_stop -- the critical point of a depth-averaged wave -- to the
     mesh's error (its 12 levels: about 1 %), and its body passes through that depth h*."""
     from scipy.optimize import minimize_scalar
 
