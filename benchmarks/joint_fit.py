@@ -99,9 +99,7 @@ def speed(args):
 def _start_on_h_stop(args, m, sc, mesh):
     """The wave of the material of ``--start`` (a wave of it) on a bed at h_stop, and a
     fixed-mass problem at its excess mass."""
-    with np.load(args.start) as z:
-        start = tuple(z[k] for k in ("rho", "h", "speed", "h_bed", "x_col", "s_lev"))
-    wm = WaveModel(start, 0.633, m, sc, mesh=mesh, log=print)
+    wm = WaveModel.from_file(args.start, 0.633, m, sc, mesh=mesh, log=print)
     w = wm.solve(0.633, "given_h_bed_over_h_stop", 1.0, m, sc)
     mass = w.measures(mesh.threshold)["excess_mass"]
     twp = wm._new_problem({"slope": 0.633, **m.as_dict(), **sc.as_dict()}, "excess_mass",
