@@ -3,6 +3,7 @@
     python benchmarks/joint_fit.py speed
     python benchmarks/joint_fit.py family [--nz 12] [--dx-far 8] [--set A=5.4996 ...]
     python benchmarks/joint_fit.py meshes --start WAVE.npz --set A=... [--meshes 1/8/12,...]
+    python benchmarks/joint_fit.py balance [--start WAVE.npz --set mu0=2 ...]
 
 ``speed``: on the mesh of cases/paper/joint_fit.toml, from the shipped start wave
 (cases/paper/targets/wave_start_mu05.npz): the first wave on a bed at h_stop (the
@@ -25,6 +26,18 @@ start's with ``--set`` changes) on a bed at h_stop at 32.3 deg, on each of the w
 ``--start``, a wave of that material (e.g. a fit's ``fitted_wave_0.npz``), each next one
 from the wave of the mesh before (or from ``--start`` where there was none): how much
 the fit's wave mesh moves its targets.
+
+``balance``: the mass balance of a travelling wave, J(xi) = c (h(xi) - h_bed) (Eq. 31 in
+the wave frame, exact for every wave of the model), against the steady flux J_s(h) of
+uniform flow at the local thickness.  First for the targets alone (no model): the
+experiment's wave (speed 1.9, 8900 d^2 over 700 grains of front and body, on a bed at
+the Fig. 6 fit's h_stop at 32.3 deg) against the flux of the target flow rule,
+J = 0.8 (h/h_stop - 1) h sqrt(h cos phi): the body's flux over that of uniform flow at
+its mean thickness, the flow rule's tangency speed on that bed and the plateau
+thickness a quasi-steady body at the wave's speed would have.  Then along a wave of the
+model (``--start``, default the shipped mu0 = 0.5 wave at 32.3 deg, with the material of
+``--set``): c (h - h_bed) / J_s(h), J_s from the steady solver, where h exceeds
+h_stop: does the model's body carry the steady flux of its thickness?
 """
 
 from __future__ import annotations
@@ -184,9 +197,77 @@ def meshes(args):
               f"({ms['h_bed_over_h_stop']:.5f} h_stop)", flush=True)
 
 
+#: the experiment's wave (cases/paper/targets/wave.csv): slope, speed, trapped mass,
+#: front + body length; the target flow rule's slope (flow_rule.csv)
+EXPERIMENT = {"slope": 0.633, "speed": 1.9, "mass": 8900.0, "length": 700.0,
+              "flow_rule": 0.8}
+
+
+def _rule_flux(h, hs, cos):
+    """The flux h U_f of the target flow rule Fr = 0.8 (h/h_stop - 1), Fr = U_f /
+    sqrt(h cos phi)."""
+    return EXPERIMENT["flow_rule"] * (h / hs - 1.0) * h * np.sqrt(h * cos)
+
+
+def balance(args):
+    """The wave's mass balance against the steady flux (see the module docstring)."""
+    from scipy.optimize import brentq
+
+    from pft_fem import h_stop, steady_profile
+    from pft_fem.avalanche.frame import front_position
+
+    e = EXPERIMENT
+    cos = 1.0 / np.hypot(1.0, e["slope"])
+    hs = float(h_stop(e["slope"], MU05))  # the Fig. 6 fit's, as stability.csv
+    c, ebar = e["speed"], e["mass"] / e["length"]
+    c_star = e["flow_rule"] * np.sqrt(hs * cos)  # J / (h - h_stop) as h -> h_stop
+    e_p = hs * ((c / c_star) ** (2.0 / 3.0) - 1.0)
+    print(f"targets at {np.degrees(np.arctan(e['slope'])):.2f} deg, bed at h_stop = {hs:.4f}:"
+          f" the flow rule's tangency speed {c_star:.4f} (J/(h - h_stop) grows with h), "
+          f"the wave's {c:g} = {c / c_star:.3f} of it")
+    print(f"  the wave's body: mean excess {ebar:.2f} grains, flux c (h - h_bed) = "
+          f"{c * ebar:.2f}; uniform flow at h = {hs + ebar:.2f} by the flow rule: "
+          f"{_rule_flux(hs + ebar, hs, cos):.2f} (the body carries "
+          f"{c * ebar / _rule_flux(hs + ebar, hs, cos):.3f} of it)")
+    print(f"  a body in uniform flow at speed {c:g}: excess {e_p:.3f} grains "
+          f"(J_rule = c (h - h_stop)); {e['mass']:g} d^2 would need {e['mass'] / e_p:.0f} "
+          f"grains of it; the measured speed from that flux at the body's mean excess: "
+          f"{_rule_flux(hs + ebar, hs, cos) / ebar:.2f}")
+    m, sc = _material(args.set)
+    with np.load(args.start or START) as z:
+        h, c, hb, x = z["h"], float(z["speed"]), float(z["h_bed"]), z["x_col"]
+    hs_m = float(h_stop(e["slope"], m, sc))
+    xf = front_position(x, h, hb, 0.1)
+    body = np.flatnonzero((h > hs_m * (1 + 1e-3)) & (x <= xf))
+    ratio = np.array([c * (h[i] - hb) / steady_profile(h[i], e["slope"], m, scales=sc).flux
+                      for i in body])
+    wts = (h[body] - hb) * np.gradient(x)[body]
+    k = int(np.argmax(h))
+    print(f"model wave {Path(args.start or START).name} ({', '.join(args.set) or 'mu0 = 0.5'}):"
+          f" speed {c:.5f}, bed {hb / hs_m:.4f} h_stop, h_max {h[k]:.3f} at "
+          f"{xf - x[k]:.1f} behind the front; {len(body)} columns above h_stop")
+    pos = xf - x[body]
+    for lo, hi in ((0, 5), (5, 20), (20, 60), (60, 200), (200, 1e9)):
+        sel = (pos >= lo) & (pos < hi)
+        if sel.any():
+            print(f"  {lo:g}-{hi:g} grains behind the front: c (h - h_bed) / J_s(h) "
+                  f"{ratio[sel].min():.3f} - {ratio[sel].max():.3f} (mass-weighted "
+                  f"{np.average(ratio[sel], weights=wts[sel]):.3f}, "
+                  f"{wts[sel].sum():.1f} d^2)")
+    r_w = float(np.average(ratio, weights=wts))
+    print(f"  at the peak {ratio[np.searchsorted(body, k)]:.3f}; over all columns above "
+          f"h_stop (mass-weighted) {r_w:.3f}")
+    ce = e["speed"]  # a uniform body at the experiment's speed carrying r_w of the rule's flux
+    fit = brentq(lambda y: ce * y - r_w * _rule_flux(hs + y, hs, cos), 1e-9, 1e3)
+    need = ce * ebar / _rule_flux(hs + ebar, hs, cos)
+    print(f"  a body carrying {r_w:.3f} of the flow rule's flux at the experiment's speed "
+          f"{ce:g} on its bed: mean excess {fit:.2f} grains (the experiment's {ebar:.2f} "
+          f"needs {need:.3f})")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("speed", "family", "meshes"))
+    ap.add_argument("what", choices=("speed", "family", "meshes", "balance"))
     ap.add_argument("--nz", type=int, default=12)
     ap.add_argument("--dx-far", type=float, default=8.0)
     ap.add_argument("--dx-front", type=float, default=1.0)
@@ -200,7 +281,7 @@ def main(argv=None):
     ap.add_argument("--meshes", default="1/8/12,0.5/4/25,0.25/4/25,0.125/4/50",
                     help="meshes: front columns/far columns/levels, comma-separated")
     args = ap.parse_args(argv)
-    {"speed": speed, "family": family, "meshes": meshes}[args.what](args)
+    {"speed": speed, "family": family, "meshes": meshes, "balance": balance}[args.what](args)
 
 
 if __name__ == "__main__":

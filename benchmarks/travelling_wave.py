@@ -9,7 +9,8 @@
     python benchmarks/travelling_wave.py mass-mode [--t-end 3000] [--fronts 0.5,0.25,0.125]
                                                    [--rtol 1e-4] [--dt-max 5]
                                                    [--eigenvalues 8] [--factors F1,F2]
-    python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--out DIR]
+    python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--at 4]
+                                               [--out DIR]
                                                [--set KEY=VALUE]
     python benchmarks/travelling_wave.py tangency --family OUT/family.csv [--set KEY=VALUE]
 
@@ -65,14 +66,16 @@ minimum and the depth where it is reached.
 31.75-42 deg, excess mass 130, the 1300-grain domain) by natural continuation with the
 case's corrector (Newton), timed per angle; the baseline in the same process: the other
 corrector (chord) over the first three angles; and time stepping to the same state: the
-co-moving run at the fourth angle on the bed of that angle's wave, started from the wave
-of the third angle, until its thickness is within 1 % of the wave's height above the
-bed (or ``--t-end``), its distance to the wave, lab-frame front position and excess
-mass over the domain written against time (``--out DIR``: time_stepping.csv, .png, and
-time_stepping_last.npz: the last thickness beside the wave's, fronts aligned), its
-values at four times, its front speed over the quarters of the run beside the wave's,
-the wave's leading eigenvalue (fixed bed) and the time to 1 % were the run to decay from
-its last distance at that rate.  Its start is the case's (``--start`` is not used).
+co-moving run at the fourth angle (``--at K``: the K-th) on the bed of that angle's
+wave, started from the wave of the angle before, until its thickness is within 1 % of
+the wave's height above the bed (or ``--t-end``), its distance to the wave, lab-frame
+front position and excess mass over the domain written against time (``--out DIR``:
+time_stepping.csv, .png, and time_stepping_last.npz: the last thickness beside the
+wave's, fronts aligned), its values at four times, its front speed over the quarters of
+the run beside the wave's, the wave's leading eigenvalue (fixed bed), and the family's
+wave of the mass the run ends with (three Newton steps in the mass, timed) with the
+run's distance from it: the state a run on a fixed bed settles onto. Its start is the case's
+(``--start`` is not used).
 
 The start ``--start`` is a ``wave.npz`` as ``pft run cases/travelling_wave_32deg.toml``
 writes it (default ``cases/waves/travelling_wave_32deg_M130.npz``, that case's wave of
@@ -464,6 +467,9 @@ def main(argv=None):
     ap.add_argument("--angles", type=int, default=0,
                     help="fig11: the first ANGLES of the case's angles only (default all)")
     ap.add_argument("--out", default="", help="fig11: where to write the time-stepping series")
+    ap.add_argument("--at", type=int, default=4,
+                    help="fig11: time stepping at this angle of the curve (1 = the first; "
+                         "default the fourth, 33.75 deg), from the wave of the angle before")
     ap.add_argument("--family", default="", help="tangency: a slope family's family.csv")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="fig11, bed: a case key changed (e.g. a small mesh to try the "
@@ -598,22 +604,24 @@ def fig11(args):
     print(f"baseline, {other} corrector, first 3 angles: {btotal:.1f} s against "
           f"{sum(dts[:3]):.1f} s with the {main} corrector: {btotal / sum(dts[:3]):.2f}x; "
           f"speeds agree to {same:.1e}", flush=True)
-    _time_stepping(args, case, twp, fam, dts[3], total)
+    if not 1 <= args.at < len(fam.points):
+        sys.exit(f"--at {args.at}: the family has angles 1-{len(fam.points) - 1}")
+    _time_stepping(args, case, twp, fam, args.at, dts[args.at - 1], total)
 
 
-def _time_stepping(args, case, twp, fam, newton_s, total):
-    """The co-moving run at the fourth angle, on the bed of its wave, from the third
-    angle's wave: the distance to the wave, the lab-frame front position and the excess
-    mass against time (written to ``--out``: time_stepping.csv and .png), the front
-    speed over the quarters of the run against the wave's, the wave's leading
-    eigenvalue, and the time to within 1 % of the wave's height (measured, or estimated
-    from the eigenvalue)."""
+def _time_stepping(args, case, twp, fam, k, newton_s, total):
+    """The co-moving run at the ``k``-th angle (``--at``, default the fourth), on the
+    bed of its wave, from the wave of the angle before: the distance to the wave, the
+    lab-frame front position and the excess mass against time (written to ``--out``:
+    time_stepping.csv and .png), the front speed over the quarters of the run against
+    the wave's, the wave's leading eigenvalue, and the time to within 1 % of the wave's
+    height (measured, or estimated from the eigenvalue)."""
     from pft_fem.avalanche.frame import FrameController, FrameOptions, front_position
     from pft_fem.avalanche.problem import AvalancheState
     from pft_fem.avalanche.stepper import StepperOptions, TimeStepper
 
-    prev, goal = fam.points[3].wave, fam.points[4].wave
-    angle = math.degrees(math.atan(fam.points[4].parameter))
+    prev, goal = fam.points[k - 1].wave, fam.points[k].wave
+    angle = math.degrees(math.atan(fam.points[k].parameter))
     pts = goal.problem.with_parameters()
     pts.velocity_jacobian = False
     pts.inflow_thickness = goal.h_bed
@@ -674,13 +682,42 @@ def _time_stepping(args, case, twp, fam, newton_s, total):
           f"{wall[-1] * (len(fam.points) - 1) / total:.0f}x its {total:.0f} s")
     print("  the distance (raw; plot time_stepping.png before reading a rate into it): "
           + ", ".join(f"{d[k]:.3g} at t = {t[k]:.0f}" for k in marks))
-    if sp.growth_rate < 0:  # the slowest mode's decay, were the run in the linear regime
-        more = math.log(d[-1] / tol) / -sp.growth_rate
-        late = wall[-1] - wall[marks[1]], t[-1] - t[marks[1]]
-        est = wall[-1] + more * late[0] / late[1]
-        print(f"  from the last distance at the leading eigenvalue's rate: {more:.3g} more "
-              f"time units, ~{est:.0f} s in all at the last half's pace = ~{est / newton_s:.0f}x "
-              "the continuation step (an estimate: the run is not in the linear regime)")
+    _same_mass(twp, goal, x, stepper.state.h, float(mass[-1]), tol, (t, xf, wall))
+
+
+def _same_mass(twp, goal, x, h_end, mass_end, tol, series):
+    """The family's wave of the run's last excess mass at this slope (bed free; by
+    natural continuation in the mass from ``goal``, three Newton steps), timed, and the
+    run's last thickness against it, fronts aligned (``series``: the run's t, lab-frame
+    front and wall time).  The mass mode on the bed is near neutral (rate -c dh_bed/dM),
+    so the run keeps the mass it has after its transient and, where the other modes
+    decay, settles onto the wave of that mass, not onto ``goal``."""
+    from pft_fem.avalanche.frame import front_position
+    from pft_fem.travelling.continuation import family_at
+
+    t, xf, wall = series
+    t0 = time.perf_counter()
+    twm = TravellingWaveProblem(goal.problem.with_parameters(), None, twp.threshold,
+                                "excess_mass", twp.mass)
+    twm.phase_col = twp.phase_col
+    fam = family_at(twm, goal, "excess_mass", np.linspace(twp.mass, mass_end, 4)[1:],
+                    corrector="newton")
+    newton_s = time.perf_counter() - t0
+    if len(fam.points) < 4:
+        print(f"  no wave of the run's last mass {mass_end:.6g} ({fam.stopped})")
+        return
+    w = fam.points[-1].wave
+    shift = (front_position(x, w.h, w.h_bed, twp.threshold)
+             - front_position(x, h_end, goal.h_bed, twp.threshold))
+    dist = float(np.max(np.abs(np.interp(x + shift, x, w.h) - w.h_bed - (h_end - goal.h_bed))))
+    m = t >= t[-1] - 500.0
+    c_end = np.polyfit(t[m], xf[m], 1)[0]
+    print(f"  the family's wave of the run's last mass, {mass_end:.6g} ({newton_s:.1f} s by "
+          f"three Newton steps in the mass from the wave): bed {w.h_bed:.7g} (the run's "
+          f"{goal.h_bed:.7g}), speed {w.speed:.6g}, the run's over its last 500 time units "
+          f"{c_end / w.speed - 1:+.3%} from it; the run's last thickness is {dist:.3g} from "
+          f"it (1 %: {tol:.3g}{', reached' if dist <= tol else ', not reached'}); the run "
+          f"{wall[-1]:.0f} s = {wall[-1] / newton_s:.0f}x the Newton steps")
 
 
 def _speed_settles(t, xf, wall, speed, window=500.0, every=250.0, tol=1e-3):

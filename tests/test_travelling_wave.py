@@ -126,6 +126,24 @@ def test_discrete_mass_balance_is_exact(wave):
     assert 0 <= J0 < 0.05 * np.max(p.column_velocity(w.rho, w.h)[1])  # nearly jammed
 
 
+def test_the_columns_carry_the_flux_the_mass_balance_gives(wave):
+    """In the wave frame J(xi) = c (h(xi) - h_bed) (Eq. 31, steady): the flux of every
+    column behind the front computed from the field (the column integral of v_x, with
+    the recovered slope) is the one the thickness and the speed give, to 1e-4 of the
+    largest -- the premise of `benchmarks/joint_fit.py balance`.  (The 10 grains at
+    the front, where h jumps, are excluded: there the nodal flux is up to 8 % off on
+    this 1-grain mesh, 1.4e-3 of the largest 4-6 grains behind.)"""
+    from pft_fem.avalanche.frame import front_position
+
+    twp, w = wave
+    J = w.problem.column_velocity(w.rho, w.h)[1]
+    bal = w.speed * (w.h - w.h_bed)
+    x = w.problem.ref.x_col
+    body = x < front_position(x, w.h, w.h_bed, 0.1) - 10.0
+    assert body.sum() > 100 and bal[body].max() > 0.5 * bal.max()
+    assert np.max(np.abs(J - bal)[body]) < 1e-4 * bal.max()
+
+
 def test_the_wave_is_a_fixed_point_of_the_comoving_stepper(wave):
     """Time stepping in the frame of the wave's speed leaves it where it is (up to its
     slow instability, seeded by round-off)."""
