@@ -207,6 +207,12 @@ class MassMode:
         return bool(self.rate < 0.0) if math.isfinite(self.rate) else None
 
 
+#: the relative correction below which iterative refinement with the exact Jacobian's own
+#: LU has reached round-off once the corrections no longer halve (measured: 1e-11 on the
+#: µ0 = 0.5 family past its fold with 0.25-grain front columns, 1e-12 or less before)
+ROUNDOFF_FLOOR = 1e-9
+
+
 def mass_mode(twp: TravellingWaveProblem, wave: TravellingWave, lu=None,
               refinements: int = 10, rtol: float = 1e-12) -> MassMode:
     """:class:`MassMode` of ``wave``: the derivative of the wave (its bed and speed) in
@@ -222,7 +228,10 @@ def mass_mode(twp: TravellingWaveProblem, wave: TravellingWave, lu=None,
     ``twp.last_lu`` after a fixed-mass solve), used with iterative refinement against the
     exact Jacobian (until a correction is below ``rtol`` of the solution: the system's
     condition, about 1e7, makes a small residual alone no test), and replaced by a fresh
-    one if ``refinements`` corrections do not get there; raises
+    one if ``refinements`` corrections do not get there.  With the fresh LU (of the
+    Jacobian itself) the solve is also accepted where the corrections stop halving below
+    :data:`ROUNDOFF_FLOOR` of the solution: the round-off floor of an ill-conditioned
+    system, which ``rtol`` may lie under.  Raises
     :class:`~pft_fem.nonlinear.ConvergenceError` if the fresh one does not either (a
     fold of the family in the mass, where the system is singular)."""
     from ..avalanche.frame import front_position
@@ -249,14 +258,16 @@ def mass_mode(twp: TravellingWaveProblem, wave: TravellingWave, lu=None,
         try:
             if fresh:
                 lu = tm.lu_of(A)
-            y = lu.solve(b)
+            y, last = lu.solve(b), math.inf
             for _ in range(refinements):
                 r = b - A @ y
                 history.append(float(np.max(np.abs(r))))
                 dy = lu.solve(r)
                 y = y + dy
-                if np.max(np.abs(dy)) <= rtol * np.max(np.abs(y)):
+                rel = float(np.max(np.abs(dy)) / np.max(np.abs(y)))
+                if rel <= rtol or (fresh and rel <= ROUNDOFF_FLOOR and rel > 0.5 * last):
                     return MassMode(float(y[-1]), float(y[tm.N + tm.nc]), float(wave.speed))
+                last = rel
         except (ValueError, RuntimeError) as e:  # a factorization of another size; singular
             history.append(math.inf)
             why = f" ({type(e).__name__}: {e})"
