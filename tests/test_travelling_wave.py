@@ -776,33 +776,27 @@ def test_the_mass_mode_is_the_slope_of_the_family_of_re_solved_waves(wave):
     assert w.problem.inflow_thickness == w.h_bed
 
 
-def test_the_mass_mode_accepts_the_round_off_floor_of_its_own_lu(wave):
+def test_the_mass_mode_accepts_the_round_off_floor_of_its_own_lu(wave, monkeypatch):
     """Iterative refinement cannot go below the round-off floor of the system (about
     1e-11 past the mu0 = 0.5 fold on 0.25-grain fronts, where the 1e-12 test failed on
-    every point): with a tolerance no refinement reaches, the exact Jacobian's own LU
-    is accepted once its corrections stop halving, with the same derivative; a
-    reused LU alone is not (it is replaced by a fresh one first)."""
+    every point): with a tolerance no correction meets (not even an exact 0), a reused
+    LU is replaced and the exact Jacobian's own LU is accepted once its corrections stop
+    halving, with the same derivative; without the floor the solve fails."""
     from pft_fem.travelling import stability as stab
 
     twp, w = wave
     ref = mass_mode(twp, w)
     own = twp.factorize(twp.pack(w.rho, w.h, w.speed, w.h_bed))
-    fresh = []
-    lu_of = twp.lu_of
-    twp.lu_of = lambda A: fresh.append(1) or lu_of(A)
-    try:
-        floor = mass_mode(twp, w, lu=own, rtol=0.0)
-    finally:
-        del twp.lu_of
-    assert fresh == [1]  # the reused LU did not pass; the fresh one did, at its floor
+    fresh, lu_of = [], TravellingWaveProblem.lu_of
+    monkeypatch.setattr(TravellingWaveProblem, "lu_of",
+                        lambda self, A: fresh.append(1) or lu_of(self, A))
+    floor = mass_mode(twp, w, lu=own, rtol=-1.0)
+    assert fresh == [1]  # one fresh LU, accepted at its floor
     assert floor.dh_bed_dM == pytest.approx(ref.dh_bed_dM, rel=1e-8)
     assert floor.dspeed_dM == pytest.approx(ref.dspeed_dM, rel=1e-8, abs=1e-12)
+    monkeypatch.setattr(stab, "ROUNDOFF_FLOOR", -1.0)  # the test before: no floor
     with pytest.raises(ConvergenceError, match="did not converge"):
-        old, stab.ROUNDOFF_FLOOR = stab.ROUNDOFF_FLOOR, 0.0  # the test before: no floor
-        try:
-            mass_mode(twp, w, rtol=0.0)
-        finally:
-            stab.ROUNDOFF_FLOOR = old
+        mass_mode(twp, w, rtol=-1.0)
 
 
 def test_a_later_pass_recognizes_an_eigenpair_found_before_by_its_vector():

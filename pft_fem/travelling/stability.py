@@ -265,7 +265,7 @@ def mass_mode(twp: TravellingWaveProblem, wave: TravellingWave, lu=None,
                 dy = lu.solve(r)
                 y = y + dy
                 rel = float(np.max(np.abs(dy)) / np.max(np.abs(y)))
-                if rel <= rtol or (fresh and rel <= ROUNDOFF_FLOOR and rel > 0.5 * last):
+                if rel <= rtol or (fresh and rel <= ROUNDOFF_FLOOR and rel >= 0.5 * last):
                     return MassMode(float(y[-1]), float(y[tm.N + tm.nc]), float(wave.speed))
                 last = rel
         except (ValueError, RuntimeError) as e:  # a factorization of another size; singular
