@@ -36,8 +36,9 @@ J = 0.8 (h/h_stop - 1) h sqrt(h cos phi): the body's flux over that of uniform f
 its mean thickness, the flow rule's tangency speed on that bed and the plateau
 thickness a quasi-steady body at the wave's speed would have.  Then along a wave of the
 model (``--start``, default the shipped mu0 = 0.5 wave at 32.3 deg, with the material of
-``--set``): c (h - h_bed) / J_s(h), J_s from the steady solver, where h exceeds
-h_stop: does the model's body carry the steady flux of its thickness?
+``--set``, at the slope ``--slope``, default 0.633): c (h - h_bed) / J_s(h), J_s from
+the steady solver, where h exceeds h_stop and the bed: does the model's body carry the
+steady flux of its thickness?
 """
 
 from __future__ import annotations
@@ -211,10 +212,7 @@ def _rule_flux(h, hs, cos):
 
 def balance(args):
     """The wave's mass balance against the steady flux (see the module docstring)."""
-    from scipy.optimize import brentq
-
-    from pft_fem import h_stop, steady_profile
-    from pft_fem.avalanche.frame import front_position
+    from pft_fem import h_stop
 
     e = EXPERIMENT
     cos = 1.0 / np.hypot(1.0, e["slope"])
@@ -231,21 +229,38 @@ def balance(args):
           f"{c * ebar / _rule_flux(hs + ebar, hs, cos):.3f} of it)")
     print(f"  a body in uniform flow at speed {c:g}: excess {e_p:.3f} grains "
           f"(J_rule = c (h - h_stop)); {e['mass']:g} d^2 would need {e['mass'] / e_p:.0f} "
-          f"grains of it; the measured speed from that flux at the body's mean excess: "
+          f"grains of it; the speed that the rule's flux at the body's mean excess would give: "
           f"{_rule_flux(hs + ebar, hs, cos) / ebar:.2f}")
+    _wave_balance(args, hs, cos, ebar)
+
+
+def _wave_balance(args, hs, cos, ebar):
+    """c (h - h_bed) / J_s(h) along the wave ``--start`` (at slope ``--slope``, the
+    material of ``--set``), over the columns above h_stop and the bed behind the front,
+    and the mean excess a body carrying that fraction of the target rule's flux would
+    have at the experiment's speed on a bed at the rule's h_stop ``hs``."""
+    from scipy.optimize import brentq
+
+    from pft_fem import h_stop, steady_profile
+    from pft_fem.avalanche.frame import front_position
+
     m, sc = _material(args.set)
     with np.load(args.start or START) as z:
         h, c, hb, x = z["h"], float(z["speed"]), float(z["h_bed"]), z["x_col"]
-    hs_m = float(h_stop(e["slope"], m, sc))
+    s = args.slope
+    hs_m = float(h_stop(s, m, sc))
     xf = front_position(x, h, hb, 0.1)
-    body = np.flatnonzero((h > hs_m * (1 + 1e-3)) & (x <= xf))
-    ratio = np.array([c * (h[i] - hb) / steady_profile(h[i], e["slope"], m, scales=sc).flux
+    body = np.flatnonzero((h > max(hs_m * (1 + 1e-3), hb)) & (x <= xf))
+    if len(body) == 0:
+        raise SystemExit(f"{args.start}: no column above h_stop = {hs_m:.4g} and the bed")
+    ratio = np.array([c * (h[i] - hb) / steady_profile(h[i], s, m, scales=sc).flux
                       for i in body])
     wts = (h[body] - hb) * np.gradient(x)[body]
-    k = int(np.argmax(h))
-    print(f"model wave {Path(args.start or START).name} ({', '.join(args.set) or 'mu0 = 0.5'}):"
-          f" speed {c:.5f}, bed {hb / hs_m:.4f} h_stop, h_max {h[k]:.3f} at "
-          f"{xf - x[k]:.1f} behind the front; {len(body)} columns above h_stop")
+    k = int(body[np.argmax(h[body])])
+    print(f"model wave {Path(args.start or START).name} at slope {s:g} "
+          f"({', '.join(args.set) or 'mu0 = 0.5'}): speed {c:.5f}, bed {hb / hs_m:.4f} "
+          f"h_stop, h_max {h[k]:.3f} at {xf - x[k]:.1f} behind the front; {len(body)} "
+          "columns above h_stop and the bed")
     pos = xf - x[body]
     for lo, hi in ((0, 5), (5, 20), (20, 60), (60, 200), (200, 1e9)):
         sel = (pos >= lo) & (pos < hi)
@@ -255,11 +270,15 @@ def balance(args):
                   f"{np.average(ratio[sel], weights=wts[sel]):.3f}, "
                   f"{wts[sel].sum():.1f} d^2)")
     r_w = float(np.average(ratio, weights=wts))
-    print(f"  at the peak {ratio[np.searchsorted(body, k)]:.3f}; over all columns above "
-          f"h_stop (mass-weighted) {r_w:.3f}")
-    ce = e["speed"]  # a uniform body at the experiment's speed carrying r_w of the rule's flux
-    fit = brentq(lambda y: ce * y - r_w * _rule_flux(hs + y, hs, cos), 1e-9, 1e3)
+    print(f"  at the peak {ratio[np.argmax(h[body])]:.3f}; over those columns "
+          f"(mass-weighted) {r_w:.3f}")
+    ce = EXPERIMENT["speed"]  # a uniform body at this speed carrying r_w of the rule's flux
     need = ce * ebar / _rule_flux(hs + ebar, hs, cos)
+    if r_w * EXPERIMENT["flow_rule"] * np.sqrt(hs * cos) >= ce:
+        print(f"  a body carrying {r_w:.3f} of the flow rule's flux runs faster than {ce:g} "
+              f"at any excess (the experiment's {ebar:.2f} needs {need:.3f})")
+        return
+    fit = brentq(lambda y: ce * y - r_w * _rule_flux(hs + y, hs, cos), 1e-9, 1e3)
     print(f"  a body carrying {r_w:.3f} of the flow rule's flux at the experiment's speed "
           f"{ce:g} on its bed: mean excess {fit:.2f} grains (the experiment's {ebar:.2f} "
           f"needs {need:.3f})")
@@ -278,6 +297,8 @@ def main(argv=None):
                     help="meshes, family: a wave of the material (default for meshes: the "
                          "shipped start; family: then the family through its wave on a bed "
                          "at h_stop, both ways)")
+    ap.add_argument("--slope", type=float, default=EXPERIMENT["slope"],
+                    help="balance: the slope of the --start wave (the file does not hold it)")
     ap.add_argument("--meshes", default="1/8/12,0.5/4/25,0.25/4/25,0.125/4/50",
                     help="meshes: front columns/far columns/levels, comma-separated")
     args = ap.parse_args(argv)

@@ -74,7 +74,8 @@ time_stepping.csv, .png, and time_stepping_last.npz: the last thickness beside t
 wave's, fronts aligned), its values at four times, its front speed over the quarters of
 the run beside the wave's, the wave's leading eigenvalue (fixed bed), and the family's
 wave of the mass the run ends with (three Newton steps in the mass, timed) with the
-run's distance from it: the state a run on a fixed bed settles onto. Its start is the case's
+run's distance from it, when the run does not reach the wave: the state a run on a
+fixed bed approaches. Its start is the case's
 (``--start`` is not used).
 
 The start ``--start`` is a ``wave.npz`` as ``pft run cases/travelling_wave_32deg.toml``
@@ -615,7 +616,8 @@ def _time_stepping(args, case, twp, fam, k, newton_s, total):
     lab-frame front position and the excess mass against time (written to ``--out``:
     time_stepping.csv and .png), the front speed over the quarters of the run against
     the wave's, the wave's leading eigenvalue, and the time to within 1 % of the wave's
-    height (measured, or estimated from the eigenvalue)."""
+    height (or, not reached, the family's wave of the run's last mass and the run's
+    distance from it: :func:`_same_mass`)."""
     from pft_fem.avalanche.frame import FrameController, FrameOptions, front_position
     from pft_fem.avalanche.problem import AvalancheState
     from pft_fem.avalanche.stepper import StepperOptions, TimeStepper

@@ -799,6 +799,26 @@ def test_the_mass_mode_accepts_the_round_off_floor_of_its_own_lu(wave, monkeypat
         mass_mode(twp, w, rtol=-1.0)
 
 
+def test_the_mass_mode_of_a_singular_system_raises(wave, monkeypatch):
+    """At a fold the fixed-mass system is singular: with its mass row made a copy of
+    another row, no solve is accepted (at a 'round-off floor' or otherwise) -- it
+    raises, naming the fold.  (A copy plus eps on its own diagonal is no test: its
+    solution, dh_bed/dM = 1/eps, is exact and found for eps down to 1e-14.)"""
+    import scipy.sparse as sps
+
+    twp, w = wave
+    jac = TravellingWaveProblem.jacobian
+
+    def singular(self, x):
+        A = sps.lil_matrix(jac(self, x))
+        A[A.shape[0] - 1, :] = A[0, :]
+        return A.tocsc()
+
+    monkeypatch.setattr(TravellingWaveProblem, "jacobian", singular)
+    with pytest.raises(ConvergenceError, match="fold of the family in the mass"):
+        mass_mode(twp, w)
+
+
 def test_a_later_pass_recognizes_an_eigenpair_found_before_by_its_vector():
     """The eigenvalue search's passes: an eigenvalue found again with an error above 1e-8
     (a nearly defective pair's, from a pass shifted far away) is the same one if its
