@@ -198,10 +198,27 @@ def meshes(args):
               f"({ms['h_bed_over_h_stop']:.5f} h_stop)", flush=True)
 
 
-#: the experiment's wave (cases/paper/targets/wave.csv): slope, speed, trapped mass,
-#: front + body length; the target flow rule's slope (flow_rule.csv)
-EXPERIMENT = {"slope": 0.633, "speed": 1.9, "mass": 8900.0, "length": 700.0,
-              "flow_rule": 0.8}
+TARGETS = ROOT / "cases" / "paper" / "targets"
+
+
+def _experiment():
+    """The experiment's wave from the target table ``wave.csv`` (slope, speed, trapped
+    mass, front + body length) and the slope of the target flow rule Fr = a (h/h_stop -
+    1) from ``flow_rule.csv`` (the mean of Fr / (h/h_stop - 1) over its rows)."""
+    from pft_fem.calibration import read_csv_rows
+
+    def table(name):
+        (_, head), *rows = read_csv_rows(TARGETS / name)
+        return [dict(zip(head, map(float, r), strict=True)) for _, r in rows]
+
+    w = table("wave.csv")[0]
+    rule = [r["froude"] / (r["h_over_h_stop"] - 1.0) for r in table("flow_rule.csv")]
+    return {"slope": w["slope"], "speed": w["speed"], "mass": w["excess_mass"],
+            "length": w["width_no_tail"], "flow_rule": float(np.mean(rule))}
+
+
+#: the experiment's wave and the target flow rule's slope (see :func:`_experiment`)
+EXPERIMENT = _experiment()
 
 
 def _rule_flux(h, hs, cos):
