@@ -120,6 +120,8 @@ def reproduce_folder(out, quick: bool) -> str:
 def _cmd_reproduce(args) -> int:
     from .app.reproduce import reproduce
 
+    if args.check or args.record:
+        return _cmd_check(args)
     bar = _Bar(not args.quiet)
     try:
         out = reproduce_folder(args.out, args.quick)
@@ -132,6 +134,70 @@ def _cmd_reproduce(args) -> int:
     for f, res, _ in results:
         print(f"{f['id']}: outputs in {res.output_dir}")
     print(f"summary: {summary}")
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from .app.reproduce import reproduce_check
+
+    bar = _Bar(not args.quiet)
+    try:
+        checks, table = reproduce_check(
+            reproduce_folder(args.out, args.quick), quick=args.quick, only=args.only,
+            manifest=args.manifest, registry_path=args.registry, run=not args.no_run,
+            record=args.record, progress=bar, log=lambda m: print(m, flush=True),
+            command=args.command_line)
+    finally:
+        bar.close()
+    width = max(len(c.finding.id) for c in checks)
+    for c in checks:
+        status = "recorded" if args.record and c.measured is not None else \
+            ("ok" if c.ok else "FAILED")
+        print(f"{c.finding.id:<{width}}  {status:<8} {c.row()[3]:>14}  {c.message}")
+    print(f"table: {table}")
+    failed = [c for c in checks if not c.ok]
+    if args.record:
+        unread = [c for c in checks if c.measured is None]
+        if unread:
+            print(f"pft: could not read {len(unread)} finding(s): "
+                  + "; ".join(f"{c.finding.id}: {c.message}" for c in unread), file=sys.stderr)
+            return 1
+        return 0
+    if failed:
+        print(f"pft: check failed: {len(failed)} of {len(checks)} finding(s) left their "
+              "tolerance or could not be read: " + "; ".join(
+                  f"{c.finding.id} ({c.message})" for c in failed), file=sys.stderr)
+        return 1
+    print(f"all {len(checks)} finding(s) within their tolerance")
+    return 0
+
+
+def _cmd_findings(args) -> int:
+    from .app import findings as registry
+
+    entries = registry.load_findings(args.registry)
+    if args.render:
+        for path in args.render:
+            text = Path(path).read_text()
+            new = registry.render_blocks(text, entries)
+            if new != text:
+                Path(path).write_text(new)
+                print(f"{path}: generated blocks written again")
+            else:
+                print(f"{path}: up to date")
+        return 0
+    if args.topic:
+        entries = [f for f in entries if f.topic == args.topic]
+    if args.markdown:
+        print(registry.findings_table(entries))
+        return 0
+    for f in entries:
+        if f.table == "finding":
+            print(f"{f.id} [{f.topic}] {f.verdict}\n  paper ({f.where}): {f.paper}\n"
+                  f"  model: {f.shown('answer')}\n  why: {f.why}\n  command: "
+                  f"{f.run_command}")
+        else:
+            print(f"{f.id} [{f.topic}] {f.title}: {f.shown()}\n  command: {f.run_command}")
     return 0
 
 
@@ -245,7 +311,28 @@ def _other_parsers(sub):
                     help="run every figure again from the start (default: continue)")
     rp.add_argument("--manifest", help="figure manifest (default: cases/paper/manifest.toml)")
     rp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    rp.add_argument("--check", action="store_true",
+                    help="recompute every finding of the registry (cases/paper/findings.toml)"
+                         " and fail, naming it, when one left its tolerance (with --quick: "
+                         "the findings with a quick variant, on the short settings); --only "
+                         "takes finding or figure ids")
+    rp.add_argument("--no-run", action="store_true",
+                    help="with --check: read the outputs already in the output folder")
+    rp.add_argument("--record", action="store_true",
+                    help="like --check, but write the measured values into the registry")
+    rp.add_argument("--registry", help="findings registry (default: cases/paper/findings.toml)")
     rp.set_defaults(func=_cmd_reproduce)
+    fd = sub.add_parser("findings", help="list what the model answers to the paper "
+                                         "(cases/paper/findings.toml)",
+                        description="The findings registry: the paper's statement, the "
+                                    "model's answer, the verdict and the command of each.")
+    fd.add_argument("--topic", choices=("steady", "dispersion", "solitary", "travelling",
+                                        "joint_fit"), help="only this topic")
+    fd.add_argument("--markdown", action="store_true", help="as a Markdown table")
+    fd.add_argument("--render", nargs="+", metavar="FILE",
+                    help="write the generated blocks (<!-- pft:... -->) of these files again")
+    fd.add_argument("--registry", help="findings registry (default: cases/paper/findings.toml)")
+    fd.set_defaults(func=_cmd_findings)
     k = sub.add_parser("keys", help="list the kinds, sections and keys of case files",
                        description="Every key with its default in TOML syntax, its type, "
                                    "range or options, and what it does.")

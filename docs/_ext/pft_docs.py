@@ -11,6 +11,18 @@ When the build starts it writes, under ``docs/_generated/`` (not in git):
   settings (``pft_fem.app.runner.run_case``, as ``pft run`` does); a case whose file,
   settings and pft_fem version are unchanged since the last build is not run again.
   ``-D pft_gallery_run=0`` builds the pages without running anything (no figures).
+
+It also gives the pages their numbers, so that none is typed by hand:
+
+* ``{finding}`ID``` -- the value (with unit) of an entry of the findings registry
+  ``cases/paper/findings.toml``; ``{finding}`ID:paper```, ``ID:verdict``, ``ID:answer``,
+  ``ID:bare`` (no unit);
+* ``{timing}`KEY``` -- a time measured by ``benchmarks/timings.py``
+  (``benchmarks/results/timings.toml``);
+* the directive ``{findings}`` with ``:topic:`` or ``:ids:`` -- the table of those
+  findings (the paper's statement, the model's answer, the verdict, the command).
+
+An unknown id is a warning, so a ``-W`` build fails on it.
 """
 
 from __future__ import annotations
@@ -287,8 +299,90 @@ def _repair_docstring(app, what, name, obj, options, lines):
         lines[:] = prepare_docstring(doc.replace("\r", "\\r").replace("\x0c", "\\f"))
 
 
+def _registry():
+    from pft_fem.app import findings
+
+    return {f.id: f for f in findings.load_findings()}
+
+
+def _timings():
+    from pft_fem.app import findings
+
+    return findings.read_timings()
+
+
+def _problem(inliner, lineno, rawtext, msg):
+    from docutils import nodes
+
+    report = inliner.reporter.warning(msg, line=lineno)
+    return [nodes.problematic(rawtext, rawtext)], [report]
+
+
+def finding_role(name, rawtext, text, lineno, inliner, options=None, content=None):
+    """``{finding}`ID[:what]```: the registry's value of ID."""
+    from docutils import nodes
+
+    fid, _, what = text.strip().partition(":")
+    try:
+        entries = _registry()
+        if fid not in entries:
+            from pft_fem.app.schema import suggest
+
+            return _problem(inliner, lineno, rawtext, f"no finding {fid!r} in the registry"
+                            f"{suggest(fid, entries)}")
+        shown = entries[fid].shown(what or "value")
+    except Exception as e:  # a bad registry: the build says why
+        return _problem(inliner, lineno, rawtext, f"finding {text!r}: {e}")
+    return [nodes.inline(rawtext, shown, classes=["pft-finding"])], []
+
+
+def timing_role(name, rawtext, text, lineno, inliner, options=None, content=None):
+    """``{timing}`KEY```: the time of KEY measured by benchmarks/timings.py."""
+    from docutils import nodes
+
+    from pft_fem.app.findings import timing_text
+
+    try:
+        shown = timing_text(_timings(), text.strip())
+    except Exception as e:
+        return _problem(inliner, lineno, rawtext, f"timing {text!r}: {e}")
+    return [nodes.inline(rawtext, shown, classes=["pft-timing"])], []
+
+
+def _findings_directive():
+    from docutils.parsers.rst import directives
+    from docutils.statemachine import StringList
+    from sphinx.util.docutils import SphinxDirective
+
+    class FindingsTable(SphinxDirective):
+        """A table of the registry's findings of a ``:topic:`` or of ``:ids:``."""
+
+        option_spec = {"topic": directives.unchanged, "ids": directives.unchanged,
+                       "no-command": directives.flag}
+
+        def run(self):
+            from pft_fem.app import findings
+
+            entries = findings.load_findings()
+            ids = self.options.get("ids", "").split() or None
+            try:
+                text = findings.findings_table(entries, ids=ids,
+                                               topic=self.options.get("topic"),
+                                               command="no-command" not in self.options)
+            except Exception as e:
+                return [self.state.document.reporter.warning(str(e), line=self.lineno)]
+            node = __import__("docutils").nodes.container()
+            self.state.nested_parse(StringList(text.splitlines()), self.content_offset, node)
+            return node.children
+
+    return FindingsTable
+
+
 def setup(app):
     app.add_config_value("pft_gallery_run", True, "env", [bool, int])
+    app.add_role("finding", finding_role)
+    app.add_role("timing", timing_role)
+    app.add_directive("findings", _findings_directive())
     app.connect("builder-inited", _generate)
     app.connect("autodoc-process-docstring", _repair_docstring)
     return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}

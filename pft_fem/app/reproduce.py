@@ -12,11 +12,12 @@ import time
 from pathlib import Path
 
 from ..io import atomic_write
+from . import findings as registry
 from .manifest import DEFAULT_MANIFEST, read_manifest
 from .runner import load_case, run_case
 from .schema import CaseError
 
-__all__ = ["read_manifest", "reproduce", "DEFAULT_MANIFEST"]
+__all__ = ["read_manifest", "reproduce", "reproduce_check", "DEFAULT_MANIFEST"]
 
 
 def reproduce(out=None, quick=False, only=None, manifest=None,
@@ -70,3 +71,48 @@ def reproduce(out=None, quick=False, only=None, manifest=None,
     with atomic_write(out / "reproduction_summary.md", "w") as fh:
         fh.write("\n".join(lines) + "\n")
     return results, out / "reproduction_summary.md"
+
+
+def reproduce_check(out=None, quick=False, only=None, manifest=None, registry_path=None,
+                    run=True, record=False, progress=None, log=None, command=None):
+    """Recompute the findings of the registry (all, or those whose id or figure is in
+    ``only``; with ``quick`` those with a quick variant, on the short settings): run
+    the figures they read (``run=False``: read the outputs already in ``out``), read
+    each value and compare it with the registry.  ``record`` writes the measured values
+    into the registry instead of judging them.  Writes ``OUT/findings_check.csv``;
+    returns the :class:`~pft_fem.app.findings.Check` list and that file."""
+    from .results import write_csv
+
+    t0 = time.perf_counter()
+    out = Path(out or ("out/reproduction-quick" if quick else "out/reproduction"))
+    path = Path(registry_path) if registry_path else registry.default_registry()
+    entries = registry.load_findings(path, manifest)
+    if only:
+        known = {f.id for f in entries} | {f.figure for f in entries}
+        unknown = sorted(set(only) - known)
+        if unknown:
+            raise CaseError(f"unknown finding or figure id(s) {unknown}"
+                            f"{registry.suggest(unknown[0], known)}; findings: "
+                            f"{', '.join(f.id for f in entries)}")
+        entries = [f for f in entries if f.id in only or f.figure in only]
+    if quick:
+        entries = [f for f in entries if f.quick is not None]
+    if not entries:
+        raise CaseError("no finding to check" + (" with a quick variant" if quick else ""))
+    order = [f["id"] for f in read_manifest(manifest)]
+    figures = sorted({f.figure for f in entries}, key=order.index)
+    if run:
+        reproduce(out, quick=quick, only=figures, manifest=manifest, progress=progress,
+                  log=log, command=command)
+    checks = registry.check(entries, {fid: out / fid for fid in figures}, quick=quick)
+    if record:
+        measured = {c.finding.id: c.measured for c in checks if c.measured is not None}
+        registry.record_values(path, measured, quick=quick)
+    out.mkdir(parents=True, exist_ok=True)
+    table = write_csv(out / "findings_check.csv",
+                      ["id", "figure", "registry", "measured", "tolerance", "status",
+                       "message"], [c.row() for c in checks])
+    if log:
+        log(f"checked {len(checks)} finding(s) of {len(figures)} figure(s) in "
+            f"{time.perf_counter() - t0:.1f} s")
+    return checks, table
