@@ -168,9 +168,11 @@ def test_paraview_script_runs_against_paraview_simple(tmp_path, monkeypatch):
             return lambda *a, **k: calls.append((name, a, k)) or Proxy()
 
     simple = types.ModuleType("paraview.simple")
-    for name in ("ColorBy", "GetActiveViewOrCreate", "GetAnimationScene",
-                 "GetColorTransferFunction", "Render", "ResetCamera", "Show"):
+    for name in ("ColorBy", "GetAnimationScene", "GetColorTransferFunction", "GetScalarBar",
+                 "Render", "ResetCamera", "Show"):
         setattr(simple, name, lambda *a, _n=name, **k: calls.append((_n, a, k)) or Proxy())
+    simple.GetActiveViewOrCreate = lambda *a: Proxy(ViewSize=[800, 400], CameraFocalPoint=[
+        0.0, 0.0, 0.0], CameraPosition=[0.0, 0.0, 1.0])
     simple.PVDReader = lambda **k: calls.append(("PVDReader", (), k)) or Proxy(**k)
     monkeypatch.setitem(sys.modules, "paraview", types.ModuleType("paraview"))
     monkeypatch.setitem(sys.modules, "paraview.simple", simple)
@@ -180,6 +182,8 @@ def test_paraview_script_runs_against_paraview_simple(tmp_path, monkeypatch):
     files = [k["FileName"] for n, _, k in calls if n == "PVDReader"]
     assert files == [str(tmp_path / "avalanche.pvd"), str(tmp_path / "avalanche_surface.pvd")]
     assert ("ColorBy", ) == calls[[c[0] for c in calls].index("ColorBy")][:1]
+    # ParaView 5.11 refuses ColorBy(rep, None) on an uncoloured representation
+    assert all(a[1:] != (None,) for n, a, _ in calls if n == "ColorBy")
     assert "Z = 8.0" in path.read_text()
 
 

@@ -4,12 +4,15 @@
 whatever its kind:
 
 * ``case.toml``: the resolved case, every default filled in and every key listed
-  (those not set as comments), paths absolute, overrides applied; ``pft run
+  (those not set, and those that have no effect on the case, as comments that say
+  so), paths absolute, overrides applied; ``pft run
   OUT/case.toml`` runs the same case again and gives the same numbers;
 * ``provenance.toml``: the command line, the working folder, the case file and its
   overrides, start and end time (local time with its offset), wall time, the
   outcome, the host, Python, the platform, the versions of ``pft_fem`` (and its
-  git commit when it runs from a clone) and of its dependencies, and the
+  git commit, with where it was read: the clone it runs from, or the record written
+  when it was installed from a clone; :func:`package_commit`) and of its
+  dependencies, and the
   environment variables that change how it runs.  It is written when the run
   starts (``status = "running"``) and again when it ends.
 """
@@ -22,7 +25,6 @@ import os
 import platform
 import shlex
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -30,7 +32,7 @@ from pathlib import Path
 from ..io import atomic_write
 from .tomlout import case_text, toml_value
 
-__all__ = ["record", "resolved_case_text", "versions", "DEPENDENCIES"]
+__all__ = ["record", "resolved_case_text", "versions", "package_commit", "DEPENDENCIES"]
 
 DEPENDENCIES = ("numpy", "scipy", "scikit-fem", "meshio", "matplotlib", "pyvista", "vtk",
                 "tqdm", "tomli-w", "threadpoolctl", "dask", "distributed")
@@ -53,41 +55,76 @@ def _absolute_paths(case, schema, data):
     return data
 
 
-def resolved_case_text(case, schema, header=()) -> str:
-    """The commented TOML of the validated ``case`` (see the module docstring)."""
+def resolved_case_text(case, schema, header=(), unused=None) -> str:
+    """The commented TOML of the validated ``case`` (see the module docstring);
+    ``unused``: ``{"section.key": why}`` of keys that have no effect (written as
+    comments that say why)."""
     import copy
 
     data = _absolute_paths(case, schema, copy.deepcopy(case.data))
-    return case_text(case.kind, data, schema, header)
+    return case_text(case.kind, data, schema, header, unused=unused)
 
 
 def _git_commit(folder: Path):
-    """``(commit, dirty)`` of the clone the package runs from, or ``(None, None)``."""
-    if not (folder / ".git").exists():
-        return None, None
+    """``(commit, dirty)`` of the clone at ``folder``, or ``(None, None)``."""
+    from .._gitinfo import commit_of
+
+    return commit_of(folder)
+
+
+def package_commit(package_dir: Path | None = None) -> dict:
+    """The git commit of the running ``pft_fem`` and where it was read:
+    ``{"pft_fem_git_commit", "pft_fem_git_dirty", "pft_fem_git_commit_source"}``, or
+    ``{}`` if it is not known.
+
+    The clone the package runs from (an editable install, or a run from the source
+    folder) is read at run time; a package installed from a clone (``pip install .``)
+    carries the commit it was built from in ``pft_fem/_build_info.py`` (written by
+    ``setup.py``)."""
+    package_dir = Path(package_dir) if package_dir else Path(__file__).resolve().parents[1]
+    commit, dirty = _git_commit(package_dir.parent)
+    if commit:
+        return {"pft_fem_git_commit": commit, "pft_fem_git_dirty": dirty,
+                "pft_fem_git_commit_source": f"the clone the package runs from "
+                                             f"({package_dir.parent})"}
+    info = _build_info(package_dir)
+    if info.get("GIT_COMMIT"):
+        return {"pft_fem_git_commit": info["GIT_COMMIT"],
+                "pft_fem_git_dirty": bool(info.get("GIT_DIRTY")),
+                "pft_fem_git_commit_source": "recorded when the installed package was built "
+                                             f"from the clone {info.get('BUILT_FROM', '?')}"}
+    return {}
+
+
+def _build_info(package_dir: Path) -> dict:
+    """The values assigned in ``package_dir/_build_info.py`` (``{}`` if there is none),
+    read without running it."""
+    import ast
+
+    from .._gitinfo import BUILD_INFO
+
+    path = package_dir / BUILD_INFO
     try:
-        head = subprocess.run(["git", "-C", str(folder), "rev-parse", "HEAD"],
-                              capture_output=True, text=True, timeout=10)
-        if head.returncode != 0:
-            return None, None
-        st = subprocess.run(["git", "-C", str(folder), "status", "--porcelain",
-                             "--untracked-files=no"], capture_output=True, text=True, timeout=10)
-        return head.stdout.strip(), bool(st.stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        return None, None
+        tree = ast.parse(path.read_text())
+    except (OSError, SyntaxError, ValueError):
+        return {}
+    names = {}
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(
+                node.targets[0], ast.Name):
+            with contextlib.suppress(ValueError, TypeError, SyntaxError):
+                names[node.targets[0].id] = ast.literal_eval(node.value)
+    return names
 
 
 def versions() -> dict:
-    """Versions of pft_fem (and its git commit from a clone) and of its dependencies."""
+    """Versions of pft_fem (and its git commit: :func:`package_commit`) and of its
+    dependencies."""
     from importlib import metadata
 
     from .. import __version__
 
-    out = {"pft_fem": __version__}
-    commit, dirty = _git_commit(Path(__file__).resolve().parents[2])
-    if commit:
-        out["pft_fem_git_commit"] = commit
-        out["pft_fem_git_dirty"] = dirty
+    out = {"pft_fem": __version__, **package_commit()}
     out["python"] = platform.python_version()
     for name in DEPENDENCIES:
         with contextlib.suppress(metadata.PackageNotFoundError):
@@ -141,9 +178,10 @@ class _Record:
 
 
 @contextlib.contextmanager
-def record(case, out: Path, schema: dict, command=None, resume=False):
+def record(case, out: Path, schema: dict, command=None, resume=False, unused=None):
     """Write ``case.toml`` and ``provenance.toml`` into ``out`` for the run inside the
-    ``with`` block; the block sets ``rec.status`` (default ``"done"``)."""
+    ``with`` block; the block sets ``rec.status`` (default ``"done"``).  ``unused``: the
+    keys that have no effect on the case (``{"section.key": why}``, written as comments)."""
     out.mkdir(parents=True, exist_ok=True)
     rec = _Record(case, out, command, resume)
     header = [f"The resolved case of the run in this folder ({rec.run['started']}),",
@@ -153,7 +191,7 @@ def record(case, out: Path, schema: dict, command=None, resume=False):
               "Every key of the kind is listed (those not set as comments); paths are",
               "absolute. `pft run case.toml` runs the same case again."]
     with atomic_write(out / "case.toml", "w") as fh:
-        fh.write(resolved_case_text(case, schema, header))
+        fh.write(resolved_case_text(case, schema, header, unused))
     rec.write()
     rec.status = "done"
     try:

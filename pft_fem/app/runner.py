@@ -135,7 +135,8 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
     with RunFolder(out, case.kind, case.resolved(), resume=resume, overwrite=overwrite,
                    may_change=getattr(module, "RESUME_MAY_CHANGE", ()), rerun=not resumable,
                    what=f"{case.kind} case {case.path}"):
-        with record(case, out, SCHEMAS[case.kind], command, ctx.resume) as rec:
+        unused = getattr(module, "unused_keys", lambda case: {})(case)
+        with record(case, out, SCHEMAS[case.kind], command, ctx.resume, unused) as rec:
             res = module.run(case, out, ctx)
             status = res.summary.get("status") if isinstance(res.summary, dict) else None
             rec.status = str(status or "done")

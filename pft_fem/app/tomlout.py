@@ -5,8 +5,10 @@ key listing of ``pft keys``.
 Every key is written with its value in TOML syntax and its documentation as a
 comment; a key that is not set (an alternative such as ``angle_deg`` beside
 ``slope``, or a value derived from others such as the bed thickness) is written
-as a comment, so the file lists every key of its kind.  Reading the written file
-back (:func:`pft_fem.app.runner.load_case`) gives the same case.
+as a comment, so the file lists every key of its kind; so is a key that has no
+effect on the case (the kind's ``unused_keys``, e.g. an avalanche's ``Nx`` when
+``x_grading = "front"`` sets the columns), with the reason.  Reading the written
+file back (:func:`pft_fem.app.runner.load_case`) gives the same case.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 
 from .schema import TOP, Key
 
-__all__ = ["toml_value", "key_line", "describe_key", "case_text"]
+__all__ = ["toml_value", "key_line", "unused_line", "describe_key", "case_text"]
 
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -119,9 +121,17 @@ def key_line(name: str, spec: Key, value=None, comment: bool = True, width: int 
     return f"{text:<{width}} # {desc}"
 
 
-def case_text(kind: str, data: dict, schema: dict, header=(), top=None) -> str:
+def unused_line(name: str, spec: Key, value, why: str) -> str:
+    """``# name: not used: why; description``: a key that has no effect on the case."""
+    given = "" if value is None or value == spec.default else f" (given {toml_value(value)})"
+    return f"# {name}: not used{given}: {why}; {describe_key(spec)}"
+
+
+def case_text(kind: str, data: dict, schema: dict, header=(), top=None, unused=None) -> str:
     """The commented TOML of a case: ``data`` is ``{section: {key: value}}`` plus the
-    top-level keys; ``schema`` the kind's ``{section: {key: Key}}``."""
+    top-level keys; ``schema`` the kind's ``{section: {key: Key}}``; ``unused``:
+    ``{"section.key": why}`` of keys written as comments because they have no effect."""
+    unused = unused or {}
     lines = [f"# {h}" if h else "#" for h in header]
     lines.append(f"kind = {toml_value(kind)}")
     top = TOP if top is None else top
@@ -132,5 +142,7 @@ def case_text(kind: str, data: dict, schema: dict, header=(), top=None) -> str:
         values = data.get(sec, {})
         lines += ["", f"[{sec}]"]
         for k, spec in keys.items():
-            lines.append(key_line(k, spec, values.get(k)))
+            why = unused.get(f"{sec}.{k}")
+            lines.append(key_line(k, spec, values.get(k)) if why is None
+                         else unused_line(k, spec, values.get(k), why))
     return "\n".join(lines) + "\n"

@@ -37,7 +37,8 @@ import numpy as np
 from ..params import Parameters, param
 
 __all__ = ["WaveSnapshot", "WaveTracker", "WaveOptions", "column_profiles_of",
-           "SNAPSHOT_FIELDS", "stationary_status", "fate", "FATES", "excess_mass_jumps"]
+           "static_layer_where_moving", "RESTING_FRACTION", "SNAPSHOT_FIELDS",
+           "stationary_status", "fate", "FATES", "excess_mass_jumps"]
 
 INF = math.inf
 
@@ -110,6 +111,22 @@ def column_profiles_of(problem, state):
         zst[c] = (s[k - 1] + frac * (s[k] - s[k - 1])) * h[c]
     return {"h": h, "surface_velocity": vs, "static_layer": zst, "flux": J, "delta": delta,
             "vx": vx}
+
+
+#: a column rests (its static layer z_stat is not shown) where its surface velocity is at
+#: most this fraction of the largest one
+RESTING_FRACTION = 0.01
+
+
+def static_layer_where_moving(z_stat, v_surface, fraction: float = RESTING_FRACTION):
+    """``z_stat`` where the column moves (surface velocity above ``fraction`` of the
+    largest), NaN where it rests: in a resting column the depth where v = 0.1 v_surface
+    has no meaning.  The one rule of the plots and of the surface VTU."""
+    z = np.array(z_stat, float)
+    v = np.asarray(v_surface, float)
+    top = float(np.nanmax(v)) if v.size and np.any(np.isfinite(v)) else 0.0
+    z[~(v > fraction * max(top, 1e-300))] = np.nan
+    return z
 
 
 def _crossing_open(x, y, level, start, step):

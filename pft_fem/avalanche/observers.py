@@ -12,10 +12,11 @@ levels; on the periodic domain the column ``x = 0`` is repeated at ``x = L``,
 where the cells that close the period end), with point data ``rho``,
 ``velocity`` (``v_x``, ``v_z``), ``q``, ``delta`` (local slope), ``h``, ``J``.  A
 second series holds the surface line ``z = h(x)`` with ``h``, ``J``,
-``surface_velocity``, ``static_layer``.  Both carry field data: ``TimeValue``
-(the time, in ``sqrt(d/g)``), the run's parameters (``slope``, ``angle_deg``, the
-material, the scales, ``h_stop``, ``h_bed``, ``L``) and the units, as
-one-number arrays whose names say them (:data:`UNITS`; numbers only, so that
+``surface_velocity``, ``static_layer`` (NaN where the column rests:
+:func:`~pft_fem.avalanche.diagnostics.static_layer_where_moving`).  Both carry
+field data: ``TimeValue`` (the time, in ``sqrt(d/g)``), the run's parameters
+(``slope``, ``angle_deg``, the material, the scales, ``h_stop``, ``h_bed``, ``L``) and
+the units, as one-number arrays whose names say them (:data:`UNITS`; numbers only, so that
 meshio reads the files too).  The PVD index files list the files with their
 times, so ParaView (and pyvista) read the series with the moving geometry.
 """
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import weakref
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -31,12 +33,12 @@ import numpy as np
 
 from ..io import atomic_path, atomic_write
 from ..laws import stress_partition
-from .diagnostics import column_profiles_of
+from .diagnostics import column_profiles_of, static_layer_where_moving
 from .run import Observer
 
 __all__ = ["VTUSeries", "Checkpoint", "Checkpointer", "TimeSeriesWriter", "ProfileRecorder",
            "FinalState", "LogWriter", "solver_cells", "write_paraview_script", "UNITS",
-           "write_timeseries", "grid_fields", "save_npz"]
+           "write_timeseries", "grid_fields", "save_npz", "vertical_exaggeration"]
 
 
 def save_npz(path, **arrays):
@@ -70,20 +72,39 @@ _FLIP = {"triangle": [0, 2, 1], "triangle6": [0, 2, 1, 5, 4, 3],
          "quad": [0, 3, 2, 1], "quad9": [0, 3, 2, 1, 7, 6, 5, 4, 8]}
 
 
+#: the solver cells of each reference mesh (:func:`solver_cells`): they do not change
+#: between the writes of a run (only the points move and the fields change)
+_CELLS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def solver_cells(ref):
     """``(meshio cell type, cells)`` of the solver's mesh on the output grid: each
     cell's nodes as indices of the grid points ``column * nlev + level`` (periodic:
-    column ``ncol`` is ``x = L``), counter-clockwise in ``(x, z)``."""
+    column ``ncol`` is ``x = L``), counter-clockwise in ``(x, z)``.  Computed once per
+    reference mesh (the array is read-only)."""
+    cached = _CELLS.get(ref)
+    if cached is None:
+        cached = _CELLS[ref] = _solver_cells(ref)
+    return cached
+
+
+def _nearest(grid, values):
+    """Index of the nearest entry of the increasing ``grid`` for each of ``values``."""
+    i = np.clip(np.searchsorted(grid, values), 1, len(grid) - 1)
+    return np.where(values - grid[i - 1] <= grid[i] - values, i - 1, i)
+
+
+def _solver_cells(ref):
     X = np.asarray(ref.basis.doflocs)
     xc = np.concatenate([ref.x_col, [ref.L]]) if ref.periodic else ref.x_col
-    col = np.abs(X[0][:, None] - xc[None, :]).argmin(axis=1)
-    lev = np.abs(X[1][:, None] - ref.s_lev[None, :]).argmin(axis=1)
+    col, lev = _nearest(xc, X[0]), _nearest(ref.s_lev, X[1])
     cells = (col * ref.nlev + lev)[np.asarray(ref.basis.element_dofs)].T
     kind = _CELL_TYPES[(ref.kind, ref.degree)]
     nv = 3 if ref.kind == "tri" else 4
     x, z = xc[cells[:, :nv] // ref.nlev], ref.s_lev[cells[:, :nv] % ref.nlev]
     area = np.sum(x * np.roll(z, -1, axis=1) - np.roll(x, -1, axis=1) * z, axis=1)
     cells[area < 0] = cells[area < 0][:, _FLIP[kind]]
+    cells.flags.writeable = False
     return kind, cells
 
 
@@ -126,8 +147,9 @@ def grid_fields(problem, state, cols=None):
     }
     line_pts = np.column_stack([xc, hh, np.zeros_like(xc)])
     lines = np.column_stack([np.arange(m - 1), np.arange(1, m)])
+    z_stat = static_layer_where_moving(cols["static_layer"], cols["surface_velocity"])
     line_data = {"h": hh, "J": cols["flux"][idx], "surface_velocity": cols["surface_velocity"][idx],
-                 "static_layer": cols["static_layer"][idx]}
+                 "static_layer": z_stat[idx]}
     return pts, cells, data, line_pts, lines, line_data
 
 
@@ -169,11 +191,13 @@ class VTUSeries(Observer):
     every ``every``-th output (0: none between), the last one, and the state a
     run stops at.  ``parameters`` (name: number) go into every file's field data
     with the time and the units; ``paraview_script``: also write
-    ``open_in_paraview.py`` (:func:`write_paraview_script`)."""
+    ``open_in_paraview.py`` (:func:`write_paraview_script`) with the vertical drawn
+    ``exaggeration`` times (default: :func:`vertical_exaggeration` of the first state)."""
 
     def __init__(self, folder, prefix="avalanche", every: int = 1, parameters=None,
-                 paraview_script: bool = False):
+                 paraview_script: bool = False, exaggeration: float | None = None):
         self.folder = Path(folder)
+        self.exaggeration = exaggeration
         self.prefix = prefix
         self.every = int(every)
         self.parameters = dict(parameters or {})
@@ -208,7 +232,7 @@ class VTUSeries(Observer):
         self._index()
         if self.paraview_script and k == 0:
             write_paraview_script(self.folder, self.prefix, problem.ref.L,
-                                  float(np.max(state.h)))
+                                  float(np.max(state.h)), self.exaggeration)
         return self.folder / f2
 
     def _comment(self, what):
@@ -237,19 +261,30 @@ class VTUSeries(Observer):
         return self.folder / f"{self.prefix}.pvd"
 
 
+def vertical_exaggeration(L: float, h_max: float) -> float:
+    """The vertical exaggeration of the pictures of a long, thin domain (``L`` by about
+    ``h_max``): drawn about 8 times longer than deep, a whole number, at least 1.  The one
+    rule of ``open_in_paraview.py`` and of ``rho.png``."""
+    return max(1.0, float(np.round(L / (8.0 * max(float(h_max), 1e-9)))))
+
+
 _PARAVIEW = """\
 # Open this folder's avalanche series in ParaView, written by pft_fem:
 #   pvpython {name}          (or ParaView: View > Python Shell > Run Script)
+#   PFT_SCREENSHOT=picture.png pvbatch {name}    also saves a picture of the last time
 # The domain is long and thin ({L:g} grains by about {h:.3g}): the vertical is drawn
-# {z:g} times exaggerated (change Z below).  Colours: the order parameter rho (1 jammed,
-# 0 fully fluidized); the red line is the surface z = h(x, t).  Times in sqrt(d/g),
-# lengths in grain diameters d, velocities in sqrt(g d).
+# {z:g} times exaggerated (change Z below).
+# Colours: the order parameter rho (1 jammed, 0 fully fluidized); the red line is the
+# surface z = h(x, t).  Times in sqrt(d/g), lengths in grain diameters d, velocities in
+# sqrt(g d).
 import os
 
 from paraview.simple import (ColorBy, GetActiveViewOrCreate, GetAnimationScene,
-                             GetColorTransferFunction, PVDReader, Render, ResetCamera, Show)
+                             GetColorTransferFunction, GetScalarBar, PVDReader, Render,
+                             ResetCamera, Show)
 
 Z = {z!r}  # vertical exaggeration
+L, H = {L!r}, {h!r}  # the domain's length and (about) its depth, grains
 try:
     HERE = os.path.dirname(os.path.abspath(__file__))
 except NameError:  # run from the GUI's Python shell
@@ -263,9 +298,11 @@ shown = Show(fields, view)
 ColorBy(shown, ("POINTS", "rho"))
 GetColorTransferFunction("rho").RescaleTransferFunction(0.0, 1.0)
 shown.SetScalarBarVisibility(view, True)
+bar = GetScalarBar(GetColorTransferFunction("rho"), view)
+bar.Title, bar.ComponentTitle, bar.RangeLabelFormat = "rho", "", "%.1f"
 shown.Scale = [1.0, Z, 1.0]
 line = Show(surface, view)
-ColorBy(line, None)
+line.ColorArrayName = ["POINTS", ""]  # a solid colour (ColorBy(line, None) fails in 5.11)
 line.AmbientColor = line.DiffuseColor = [0.85, 0.1, 0.1]
 line.LineWidth = 2.0
 line.Scale = [1.0, Z, 1.0]
@@ -278,18 +315,38 @@ for name in ("Translation", "Position"):  # in front of the field (the name by v
 view.InteractionMode = "2D"
 scene = GetAnimationScene()
 scene.UpdateAnimationUsingDataTimeSteps()
-ResetCamera(view)
+
+
+def fit(size=None):  # the whole length in view, room for the colour bar on the right
+    ResetCamera(view)
+    w, h = size or view.ViewSize
+    x, y, z = view.CameraFocalPoint
+    view.CameraFocalPoint = [x + 0.08 * L, y, z]
+    view.CameraPosition = [x + 0.08 * L, y, view.CameraPosition[2]]
+    view.CameraParallelScale = max(0.62 * L * h / max(w, 1), 0.8 * Z * H)
+
+
+fit()
 Render(view)
+if os.environ.get("PFT_SCREENSHOT"):
+    from paraview.simple import SaveScreenshot
+
+    scene.GoToLast()
+    fit((1600, 500))
+    SaveScreenshot(os.environ["PFT_SCREENSHOT"], view, ImageResolution=[1600, 500])
 """
 
 
-def write_paraview_script(folder, prefix: str, L: float, h_max: float) -> Path:
+def write_paraview_script(folder, prefix: str, L: float, h_max: float,
+                          exaggeration: float | None = None) -> Path:
     """``open_in_paraview.py``: a pvpython script that opens the PVD series with the
-    vertical exaggerated (``L / (8 h_max)``, rounded), coloured by rho, with the
-    surface line drawn over it."""
-    z = max(1.0, float(np.round(L / (8.0 * max(h_max, 1e-9)))))
+    vertical exaggerated (``exaggeration``, default :func:`vertical_exaggeration`),
+    coloured by rho, with the surface line drawn over it, the whole length in view; with
+    the environment variable ``PFT_SCREENSHOT`` set it also saves a picture (of the last
+    time) there."""
+    z = float(exaggeration) if exaggeration else vertical_exaggeration(L, h_max)
     path = Path(folder) / "open_in_paraview.py"
-    text = _PARAVIEW.format(name=path.name, L=L, h=h_max, z=z, prefix=prefix,
+    text = _PARAVIEW.format(name=path.name, L=float(L), h=float(h_max), z=z, prefix=prefix,
                             folder=str(Path(folder).resolve()))
     with atomic_write(path, "w") as fh:
         fh.write(text)
