@@ -41,7 +41,8 @@ title = "a ratio"
 value = 2.5
 tolerance = 1e-9
 figure = "fig6"
-read = { x = { file = "t.csv", column = "h", reduce = "max" }, y = { file = "t.csv", column = "h", index = 0 } }
+read.x = { file = "t.csv", column = "h", reduce = "max" }
+read.y = { file = "t.csv", column = "h", index = 0 }
 expr = "x / y"
 """
 
@@ -61,7 +62,8 @@ def test_values_are_read_from_rows_reductions_keys_and_expressions(tmp_path):
     folder = _folder(tmp_path)
     assert reg.read_value(a, folder) == 5.0
     assert reg.read_value(b, folder) == pytest.approx(5.0 / 2.0)
-    f = reg.Finding("c", "result", "steady", "done", "fig6", {"file": "s.toml", "key": "run.status"})
+    f = reg.Finding("c", "result", "steady", "done", "fig6",
+                    {"file": "s.toml", "key": "run.status"})
     assert reg.read_value(f, folder) == "done"
     f = reg.Finding("c", "result", "steady", 3, "fig6",
                     {"file": "t.csv", "column": "name", "row": {"h": 4}})
