@@ -108,3 +108,62 @@ def test_neutral_curve_continued_equals_full_scans():
         e = hc - hs
         assert long_wave_growth(hs + 0.5 * e, s, m, k=1e-3 / hs) > 0
         assert long_wave_growth(hs + 1.5 * e, s, m, k=1e-3 / hs) < 0
+
+
+def test_dispersion_kind_band_neutral_depth_and_depth_scan(tmp_path):
+    """The dispersion kind's unstable band (the leading growth rate, recomputed here,
+    changes sign at its upper edge; the band reaches the longest waves scanned), its
+    neutral depth (the long-wave growth changes sign there) and its depth scan (the
+    largest growth over the scan's wavenumbers, recomputed here)."""
+    import csv
+
+    from pft_fem.cli import main
+    from pft_fem.uniform_stability import long_wave_growth
+
+    case = tmp_path / "case.toml"
+    case.write_text('kind = "dispersion"\n[material]\nmu0 = 0.5\n[dispersion]\nslope = 0.8\n'
+                    "h_over_h_stop = 1.01\nk_min = 1e-3\nk_max = 2.0\nnum = 12\n"
+                    "scan_h_over_h_stop = [1.01, 1.2]\nscan_num_k = 6\n")
+    out = tmp_path / "out"
+    assert main(["run", str(case), "--out", str(out), "-q"]) == 0
+
+    def rows(name):
+        with open(out / name, newline="") as fh:
+            return list(csv.DictReader(fh))
+
+    (s,) = rows("summary.csv")
+    m = Material(mu0=0.5)
+    hs = h_stop(0.8, m)
+    h = 1.01 * hs
+    assert s["unstable"] == "True"
+    assert float(s["k_unstable_lo"]) == pytest.approx(1e-3)
+    k_hi = float(s["k_unstable_hi"])
+    assert 0.135 < k_hi < 2.0
+    g = dispersion(h, 0.8, m, k=[k_hi * (1 - 1e-4), k_hi * (1 + 1e-4)]).growth_rate
+    assert g[0] > 0 > g[1]
+    assert float(s["wavelength_unstable_min"]) == pytest.approx(2 * math.pi / k_hi, rel=1e-9)
+    hc = float(s["h_neutral"])
+    assert float(s["h_neutral_over_h_stop"]) == pytest.approx(hc / hs, rel=1e-9)
+    e = hc - hs
+    assert long_wave_growth(hs + 0.9 * e, 0.8, m, k=1e-3 / hs) > 0
+    assert long_wave_growth(hs + 1.1 * e, 0.8, m, k=1e-3 / hs) < 0
+    scan = rows("depth_scan.csv")
+    assert [r["stable"] for r in scan] == ["False", "True"]
+    ks = np.geomspace(1e-3, 2.0, 6)
+    for r in scan:
+        d = dispersion(float(r["h"]), 0.8, m, k=ks)
+        assert float(r["max_growth_rate"]) == pytest.approx(d.growth_rate.max(), rel=1e-6)
+        assert float(r["h"]) == pytest.approx(float(r["h_over_h_stop"]) * hs, rel=1e-9)
+
+
+@pytest.mark.parametrize("mu0, S, ratio", [(0.5, 0.8, 1.01), (2.0, 0.633, 1.001)])
+def test_the_thin_flow_instability_vanishes_with_the_relaxation_time(mu0, S, ratio):
+    """The band above h_stop comes from the relaxation of rho in time tau, not from
+    inertia (Eq. 27 has none): the same base states, unstable with tau = 1, are stable
+    at every wavenumber scanned with tau = 0.1 and 0.01 (h_stop does not depend on tau)."""
+    m = Material(mu0=mu0)
+    h = ratio * h_stop(S, m)
+    ks = np.geomspace(1e-3, 2.0, 16)
+    assert dispersion(h, S, m, k=ks).growth_rate.max() > 1e-3
+    for tau in (0.1, 0.01):
+        assert dispersion(h, S, m, k=ks, scales=Scales(tau=tau)).growth_rate.max() < 0

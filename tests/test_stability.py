@@ -118,3 +118,31 @@ def test_rho_bar_for_height_branches_and_errors():
     with pytest.raises(NoFlowError, match=r"below h_stop = 5\.78") as e:
         fi.rho_bar_for_height(0.9 * hs, "fluidized")
     assert e.value.h_stop == pytest.approx(hs)
+
+
+def test_stability_kind_writes_delta_stop_and_the_log_divergence(tmp_path):
+    """summary.csv of the stability kind: delta_stop (Eq. 25), delta_start (f(1, delta) =
+    0), their angles, and the log divergence of h_stop, fitted against the coefficient
+    derived at the Maxwell point and against the decade differences computed here."""
+    import csv
+
+    from pft_fem.cli import main
+
+    case = tmp_path / "case.toml"
+    case.write_text('kind = "stability"\n[stability]\nangles_deg = [33.0, 36.0]\n')
+    assert main(["run", str(case), "--out", str(tmp_path / "out"), "-q"]) == 0
+    with open(tmp_path / "out" / "summary.csv", newline="") as fh:
+        (row,) = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    ds = delta_stop(M)
+    assert row["delta_stop"] == pytest.approx(ds, rel=1e-12)
+    assert M.A * (row["delta_stop"] ** 2 - M.delta0**2) == pytest.approx((1 / 0.6 - 1) ** 2 / 9)
+    assert row["angle_stop_deg"] == pytest.approx(math.degrees(math.atan(ds)), rel=1e-12)
+    assert laws.transition_f(1.0, row["delta_start"], M) == pytest.approx(0.0, abs=1e-10)
+    assert row["angle_start_deg"] == pytest.approx(math.degrees(math.atan(delta_start(M))))
+    _, r2 = laws.roots(ds, M)
+    assert row["log_divergence_derived"] == pytest.approx(1 / (math.sqrt(2) * (1 - r2)),
+                                                          rel=1e-12)
+    h12, h9 = (FirstIntegral(ds + e, M).fold()[0] for e in (1e-12, 1e-9))
+    assert row["log_divergence_fitted"] == pytest.approx((h12 - h9) / (3 * math.log(10)),
+                                                         rel=1e-4)
+    assert row["log_divergence_rel_diff"] < 2e-4

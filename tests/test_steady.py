@@ -380,3 +380,88 @@ def test_soft_grain_law_two_branch_switches_in_the_top_element():
         got = P.columns._element_integrals(x, kind, h, cphi, s)[-1]
         ref = _adaptive_gauss(lambda q, k=k: rate(q) * (1 - q) ** k, 0.75, 1.0, 1e-13)
         assert got == pytest.approx(ref, rel=1e-7), kind
+
+
+def _read_table(path):
+    import csv
+
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out = {}
+    for k in rows[0]:
+        try:
+            out[k] = np.array([float(r[k]) for r in rows])
+        except ValueError:
+            out[k] = np.array([r[k] for r in rows])
+    return out
+
+
+def test_flow_rule_kind_writes_the_fits_and_the_profile_shapes(tmp_path):
+    """flow_rule_summary.csv / flow_rule_fit.csv: the slope of Fr = a (h/h_stop - 1)
+    (least squares through (1, 0), here by numpy's lstsq), per slope and over all, the
+    ranges of r and z_stat, the line z_stat = a + b h_stop through the per-slope medians
+    (here by scipy's linregress); velocity_profiles_summary.csv: the distance of each
+    profile from a straight line above z_stat, and that of Bagnold's profile (here on a
+    fine grid)."""
+    from scipy.stats import linregress
+
+    from pft_fem.app.kinds.flow_rule import linear_deviation
+    from pft_fem.cli import main
+
+    case = tmp_path / "case.toml"
+    case.write_text('kind = "flow_rule"\n[flow_rule]\nslopes = [0.633, 0.8]\n'
+                    "h_over_h_stop = [1.05, 1.5, 2.0, 3.0]\nprofiles_slope = 0.7\n"
+                    "profiles_h_over_h_stop = [1.05, 2.0]\n"
+                    'variants = [{label = "a"}, {label = "b", mu0 = 0.5}]\n')
+    out = tmp_path / "out"
+    assert main(["run", str(case), "--out", str(out), "-q"]) == 0
+    t = _read_table(out / "flow_rule.csv")
+    fit = _read_table(out / "flow_rule_fit.csv")
+    summ = _read_table(out / "flow_rule_summary.csv")
+    for j, label in enumerate(("a", "b")):
+        v = t["variant"] == label
+        x = t["h_over_h_stop"][v] - 1.0
+        a = np.linalg.lstsq(x[:, None], t["froude"][v], rcond=None)[0][0]
+        assert summ["froude_slope"][j] == pytest.approx(a, rel=1e-9)
+        assert summ["reference_over_fit"][j] == pytest.approx(0.8 / a, rel=1e-9)
+        assert summ["slopes"][j] == 2 and summ["depths"][j] == 4
+        per = []
+        for s in (0.633, 0.8):
+            m = v & np.isclose(t["slope"], s)
+            f = (fit["variant"] == label) & np.isclose(fit["slope"], s)
+            xs = t["h_over_h_stop"][m] - 1.0
+            per.append(np.linalg.lstsq(xs[:, None], t["froude"][m], rcond=None)[0][0])
+            assert fit["froude_slope"][f][0] == pytest.approx(per[-1], rel=1e-9)
+            zs = t["static_layer"][m]
+            assert fit["static_layer_median"][f][0] == pytest.approx(np.median(zs), rel=1e-9)
+            assert fit["static_layer_spread"][f][0] == pytest.approx(zs.max() / zs.min(),
+                                                                     rel=1e-9)
+        assert summ["froude_slope_min"][j] == pytest.approx(min(per), rel=1e-9)
+        assert summ["froude_slope_max"][j] == pytest.approx(max(per), rel=1e-9)
+        assert summ["velocity_ratio_max"][j] == pytest.approx(t["velocity_ratio"][v].max())
+        f = fit["variant"] == label
+        lr = linregress(fit["h_stop"][f], fit["static_layer_median"][f])
+        assert summ["static_layer_intercept"][j] == pytest.approx(lr.intercept, rel=1e-8)
+        assert summ["static_layer_slope"][j] == pytest.approx(lr.slope, rel=1e-8)
+    assert summ["froude_slope"][1] == pytest.approx(4 * summ["froude_slope"][0], rel=1e-9)
+    # the profiles' distance from a straight line above z_stat, from the written profiles
+    ps = _read_table(out / "velocity_profiles_summary.csv")
+    prof = _read_table(out / "velocity_profiles.csv")
+    for i in range(len(ps["h"])):
+        sel = (prof["variant"] == ps["variant"][i]) & np.isclose(prof["h"], ps["h"][i])
+        z, vel = prof["z"][sel], prof["velocity"][sel]
+        above = z >= ps["static_layer"][i]
+        A = np.column_stack([z[above], np.ones(above.sum())])
+        c = np.linalg.lstsq(A, vel[above], rcond=None)[0]
+        dev = np.max(np.abs(A @ c - vel[above])) / vel[np.argmax(z)]
+        assert ps["linear_deviation"][i] == pytest.approx(dev, rel=1e-6)
+        assert 0.0 < ps["linear_deviation"][i] < ps["bagnold_linear_deviation"][i]
+    # Bagnold's profile 1 - (1 - s)^1.5 above s0, where it is 0.1: on a fine grid
+    s0 = 1.0 - 0.9 ** (2.0 / 3.0)
+    s = np.linspace(s0, 1.0, 200_001)
+    vb = 1.0 - (1.0 - s) ** 1.5
+    c = np.polyfit(s, vb, 1)
+    assert ps["bagnold_linear_deviation"][0] == pytest.approx(
+        np.max(np.abs(np.polyval(c, s) - vb)), rel=2e-2)
+    zz = np.linspace(0.0, 5.0, 101)
+    assert linear_deviation(zz, 0.3 * zz, 1.0) == pytest.approx(0.0, abs=1e-12)

@@ -39,6 +39,14 @@ SECTIONS = {
         "degree": Key("int", 2, 1, 2, doc="polynomial degree of the depth elements"),
         "n_elements": Key("int", 0, 0, 100_000, doc="0: automatic (0.25 l for P2)"),
         "modes": Key("int", 3, 1, 50, doc="modes written per wavenumber"),
+        "neutral": Key("bool", True,
+                       doc="also the neutral depth at this slope (where uniform flow turns "
+                           "stable; pft_fem.neutral_depth)"),
+        "scan_h_over_h_stop": Key("range", None,
+                                  doc="also the growth rate at these depths (multiples of "
+                                      "h_stop): depth_scan.csv"),
+        "scan_num_k": Key("int", 12, 2, 1000,
+                          doc="wavenumbers of the depth scan, log-spaced in [k_min, k_max]"),
     },
 }
 
@@ -103,6 +111,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     files = [write_csv(out / "dispersion.csv", header, rows)]
     Jh, Jd = flow_rule_checks(h, slope, m, sc)
     i = int(np.argmax(d.growth_rate))
+    k_lo, k_hi = unstable_band(d)
     summary = {
         "slope": slope, "h": h, "h_stop": hs, "h_over_h_stop": h / hs,
         "froude": d.profile.froude, "mu0": m.mu0, "u": m.u, "tau": sc.tau,
@@ -111,7 +120,17 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         "long_wave_speed_k_min": float(d.long_wave_speed[0]), "kinematic_speed_dJdh": Jh,
         "long_wave_k2_coefficient": float(d.long_wave_growth[0] / d.k[0] ** 2),
         "slope_diffusivity_dJddelta": Jd,
+        "k_unstable_lo": k_lo, "k_unstable_hi": k_hi,
+        "wavelength_unstable_min": 2 * math.pi / k_hi if k_hi > 0 else math.nan,
     }
+    if sec["neutral"]:
+        from ...uniform_stability import neutral_depth
+
+        pt = neutral_depth(slope, m, sc)
+        summary.update(h_neutral=pt.h_neutral, h_neutral_over_h_stop=pt.h_neutral / hs,
+                       froude_neutral=pt.froude)
+    if sec["scan_h_over_h_stop"] is not None:
+        files.append(_depth_scan(sec, slope, hs, m, sc, out, context))
     files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
     files.append(plot_dispersion(d, out / "dispersion.png", title=case.data.get("name", "")))
     lines = [
@@ -123,4 +142,65 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         f"Re sigma / k^2 {d.long_wave_growth[0] / d.k[0] ** 2:.5g} (flow rule -dJ/d(delta) "
         f"{-Jd:.5g}, the difference is the relaxation of rho in time tau)",
     ]
+    if sec["neutral"]:
+        lines.append(f"  neutral depth h_c = {summary['h_neutral']:.6g} "
+                     f"({summary['h_neutral_over_h_stop']:.6g} h_stop, Fr = "
+                     f"{summary['froude_neutral']:.4g}): uniform flow unstable below, stable "
+                     "above")
     return RunResult(KIND, out, files, lines, summary, d)
+
+
+def unstable_band(d):
+    """``(k_lo, k_hi)``: the band of wavenumbers around the fastest-growing one where the
+    leading growth rate is positive, its edges refined by Brent's method between the
+    scanned wavenumbers (``k_lo`` is the smallest scanned k when the band reaches it;
+    nan, nan when no scanned k grows)."""
+    from scipy.optimize import brentq
+
+    from ...uniform_stability import LinearizedFlow
+
+    k, g = d.k, d.growth_rate
+    o = np.argsort(k)
+    k, g = k[o], g[o]
+    i = int(np.argmax(g))
+    if g[i] <= 0:
+        return math.nan, math.nan
+    lin = LinearizedFlow(d.profile)
+
+    def lead(x):
+        return float(lin.eigenvalues(x, vectors=False)[0][0].real)
+
+    lo = i
+    while lo > 0 and g[lo - 1] > 0:
+        lo -= 1
+    hi = i
+    while hi < len(k) - 1 and g[hi + 1] > 0:
+        hi += 1
+    k_lo = float(k[0]) if lo == 0 else brentq(lead, k[lo - 1], k[lo], xtol=1e-12, rtol=1e-10)
+    k_hi = (float(k[-1]) if hi == len(k) - 1
+            else brentq(lead, k[hi], k[hi + 1], xtol=1e-12, rtol=1e-10))
+    return float(k_lo), float(k_hi)
+
+
+def _depth_scan(sec, slope, hs, m, sc, out, context):
+    """``depth_scan.csv``: at each depth of ``scan_h_over_h_stop`` the largest growth rate
+    over ``scan_num_k`` log-spaced wavenumbers, its k, and the long-wave growth rate
+    (at k = 1e-3 / h_stop, :func:`~pft_fem.uniform_stability.long_wave_growth`)."""
+    from ...uniform_stability import long_wave_growth
+
+    ks = np.geomspace(sec["k_min"], sec["k_max"], sec["scan_num_k"])
+    ratios = np.atleast_1d(sec["scan_h_over_h_stop"])
+    rows = []
+    for j, r in enumerate(ratios):
+        h = float(r) * hs
+        dj = dispersion(h, slope, m, ks, sc, sec["branch"], sec["degree"],
+                        sec["n_elements"] or None)
+        i = int(np.argmax(dj.growth_rate))
+        lw = long_wave_growth(h, slope, m, sc, k=1e-3 / hs, branch=sec["branch"],
+                              degree=sec["degree"], n_elements=sec["n_elements"] or None)
+        g = float(dj.growth_rate[i])
+        rows.append([float(r), h, dj.profile.froude, g, float(dj.k[i]), lw,
+                     bool(g <= 0 and lw <= 0)])
+        context.report(j + 1, len(ratios), f"depth scan {r:g} h_stop")
+    return write_csv(out / "depth_scan.csv", ["h_over_h_stop", "h", "froude", "max_growth_rate",
+                                              "k_max_growth", "long_wave_growth", "stable"], rows)

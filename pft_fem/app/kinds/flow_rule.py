@@ -122,7 +122,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         ratios = sec["profiles_h_over_h_stop"]
         if ratios is None:
             ratios = np.array([1.05, 1.5, 2.0, 3.0])
-        sets, prow, hs_prof = [], [], None
+        sets, prow, srow, hs_prof = [], [], [], None
         for v in variants:
             mat = m.replace(**{k: x for k, x in v.items() if k != "label"})
             label = v.get("label") or ", ".join(f"{k}={x:g}" for k, x in v.items()) or "base"
@@ -132,16 +132,33 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
             for p in fr.profiles:
                 prow.extend([[label, p.h, float(z), float(vv)]
                              for z, vv in zip(p.z, p.velocity, strict=True)])
+                lin = linear_deviation(p.z, p.velocity, p.static_layer)
+                bag = linear_deviation(p.z, bagnold_profile(p.z, p.h), None)
+                srow.append([label, s_prof, p.h, p.h / hs_prof, p.static_layer,
+                             p.static_layer / p.h, p.velocity_ratio, lin, bag])
         files.append(plots.plot_velocity_profiles(sets, out / "velocity_profiles.png",
                                                   title=name, h_stop=hs_prof))
         files.append(write_csv(out / "velocity_profiles.csv", ["variant", "h", "z", "velocity"],
                                prow))
+        files.append(write_csv(out / "velocity_profiles_summary.csv",
+                               ["variant", "slope", "h", "h_over_h_stop", "static_layer",
+                                "static_fraction", "velocity_ratio", "linear_deviation",
+                                "bagnold_linear_deviation"], srow))
+    fit_rows, summ_rows = [], []
     for label, t in tables:
         # least-squares slope of Fr vs (h/h_stop - 1) through the origin
-        x = t["h_over_h_stop"] - 1.0
-        a = float(np.sum(x * t["froude"]) / np.sum(x * x))
-        r = t["velocity_ratio"]
+        a = froude_slope(t["h_over_h_stop"], t["froude"])
+        per, fr_rows = _per_slope(label, t)
+        fit_rows += fr_rows
         ref = sec["reference_line"]
+        summ_rows.append([label, len(per["slope"]), len(depths), a, ref,
+                          ref / a if a > 0 else math.nan,
+                          float(np.min(per["froude_slope"])), float(np.max(per["froude_slope"])),
+                          float(np.min(t["velocity_ratio"])), float(np.max(t["velocity_ratio"])),
+                          *static_layer_line(per["h_stop"], per["static_layer_median"]),
+                          float(np.min(per["static_layer_spread"])),
+                          float(np.max(per["static_layer_spread"]))])
+        r = t["velocity_ratio"]
         versus = (f"the paper's dashed line: {ref:g}, {ref / a:.2g} times this" if ref and a > 0
                   else f"the paper's dashed line: {ref:g}")
         lines.append(f"flow rule [{label}]: {len(np.unique(t['slope']))} slopes x {len(depths)} "
@@ -151,4 +168,72 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         lines.append(f"  z_stat in [{np.min(zs):.3g}, {np.max(zs):.3g}] for h_stop in "
                      f"[{np.min(t['h_stop']):.3g}, {np.max(t['h_stop']):.3g}]")
         summ[label] = {"froude_slope": a, "r_min": float(np.min(r)), "r_max": float(np.max(r))}
+    files.append(write_csv(out / "flow_rule_fit.csv", FIT_COLUMNS, fit_rows))
+    files.append(write_csv(out / "flow_rule_summary.csv", SUMMARY_COLUMNS, summ_rows))
     return RunResult("flow_rule", out, files, lines, summ, tables)
+
+
+FIT_COLUMNS = ["variant", "slope", "angle_deg", "h_stop", "froude_slope", "froude_min",
+               "froude_max", "velocity_ratio_min", "velocity_ratio_max", "static_layer_min",
+               "static_layer_max", "static_layer_median", "static_layer_spread"]
+SUMMARY_COLUMNS = ["variant", "slopes", "depths", "froude_slope", "reference_line",
+                   "reference_over_fit", "froude_slope_min", "froude_slope_max",
+                   "velocity_ratio_min", "velocity_ratio_max", "static_layer_intercept",
+                   "static_layer_slope", "static_layer_spread_min", "static_layer_spread_max"]
+
+
+def froude_slope(h_over_h_stop, froude) -> float:
+    """The least-squares slope ``a`` of ``Fr = a (h/h_stop - 1)`` (a line through
+    ``(1, 0)``)."""
+    x = np.asarray(h_over_h_stop, float) - 1.0
+    return float(np.sum(x * np.asarray(froude, float)) / np.sum(x * x))
+
+
+def static_layer_line(h_stop, z_stat):
+    """``(intercept, slope)`` of the least-squares line ``z_stat = a + b h_stop`` (the
+    form of the experiments' fit ``-1.1 + 0.7 h_stop``; nan for fewer than two slopes)."""
+    if len(h_stop) < 2:
+        return math.nan, math.nan
+    b, a = np.polyfit(np.asarray(h_stop, float), np.asarray(z_stat, float), 1)
+    return float(a), float(b)
+
+
+def _per_slope(label, t):
+    """Per slope of one variant: the flow rule's slope, the ranges of Fr, r and z_stat
+    over the depths, the median z_stat and its spread max/min over the depths."""
+    cols = {c: [] for c in FIT_COLUMNS[1:]}
+    rows = []
+    for s in np.unique(t["slope"]):
+        m = t.for_slope(s)
+        zs = t["static_layer"][m]
+        vals = [float(s), float(angle_from_slope(s)), float(t["h_stop"][m][0]),
+                froude_slope(t["h_over_h_stop"][m], t["froude"][m]),
+                float(np.min(t["froude"][m])), float(np.max(t["froude"][m])),
+                float(np.min(t["velocity_ratio"][m])), float(np.max(t["velocity_ratio"][m])),
+                float(np.min(zs)), float(np.max(zs)), float(np.median(zs)),
+                float(np.max(zs) / np.min(zs))]
+        for c, v in zip(FIT_COLUMNS[1:], vals, strict=True):
+            cols[c].append(v)
+        rows.append([label, *vals])
+    return {c: np.array(v) for c, v in cols.items()}, rows
+
+
+def bagnold_profile(z, h):
+    """Bagnold's profile ``1 - (1 - z/h)^(3/2)`` (surface value 1, ratio 3/5)."""
+    return 1.0 - (1.0 - np.clip(np.asarray(z, float) / h, 0.0, 1.0)) ** 1.5
+
+
+def linear_deviation(z, v, z_stat=None, fraction=0.1):
+    """How far a velocity profile is from a straight line above its static layer: the
+    largest ``|v - line|`` over the nodes with ``z >= z_stat``, over the surface value
+    ``V_s``; the line is the least-squares line through those nodes.  ``z_stat = None``:
+    where ``v`` first reaches ``fraction V_s`` (the definition of Sec. IV.B)."""
+    z, v = np.asarray(z, float), np.asarray(v, float)
+    o = np.argsort(z)
+    z, v = z[o], v[o]
+    Vs = v[-1]
+    if z_stat is None:
+        z_stat = float(np.interp(fraction * Vs, v, z))
+    m = z >= z_stat
+    c = np.polyfit(z[m], v[m], 1)
+    return float(np.max(np.abs(np.polyval(c, z[m]) - v[m])) / Vs)

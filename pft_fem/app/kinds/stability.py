@@ -81,6 +81,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
             zip(slopes, angles, hs, hst, strict=True)]
     out.mkdir(parents=True, exist_ok=True)
     files = [write_csv(out / "stability.csv", ["slope", "angle_deg", "h_stop", "h_start"], rows)]
+    files.append(_write_summary(m, sc, out))
     extra = None
     lines = [f"stability diagram: delta_stop = {delta_stop(m):.6g} "
              f"({angle_from_slope(delta_stop(m)):.3f} deg), delta_start = {delta_start(m):.6g} "
@@ -114,6 +115,38 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     return RunResult("stability", out, files, lines,
                      {"delta_stop": delta_stop(m), "delta_start": delta_start(m)},
                      {"slopes": slopes, "h_stop": hs, "h_start": hst})
+
+
+DIVERGENCE_EPS = (1e-12, 1e-11, 1e-10, 1e-9)
+
+
+def log_divergence(m, sc):
+    """``(fitted, derived)``: the coefficient ``c`` of ``h_stop ~ -c ln(delta - delta_stop)``,
+    the slope of the Eq. 24 quadrature's ``h_stop`` against ``ln(delta - delta_stop)`` over
+    ``delta - delta_stop`` = 1e-12 .. 1e-9 (least squares), and the derived
+    ``l / (sqrt(2) (1 - rho_2))`` at the Maxwell point (the saddles' eigenvalue
+    ``sqrt(2) (1 - rho_2)`` at both fixed points)."""
+    from ...laws import roots
+    from ...steady.stability import first_integral
+
+    ds = delta_stop(m)
+    eps = np.array(DIVERGENCE_EPS)
+    hs = np.array([first_integral(ds + e, m, sc).fold()[0] for e in eps])
+    fitted = -float(np.polyfit(np.log(eps), hs, 1)[0])
+    _, r2 = roots(ds, m)
+    return fitted, sc.l_over_d / (math.sqrt(2.0) * (1.0 - float(r2)))
+
+
+def _write_summary(m, sc, out: Path):
+    """``summary.csv``: delta_stop (Eq. 25) and delta_start (f(1, delta) = 0), their
+    angles, and the log divergence of h_stop at delta_stop (fitted and derived)."""
+    fitted, derived = log_divergence(m, sc)
+    ds, dst = delta_stop(m), delta_start(m)
+    row = {"delta_stop": ds, "angle_stop_deg": float(angle_from_slope(ds)),
+           "delta_start": dst, "angle_start_deg": float(angle_from_slope(dst)),
+           "log_divergence_fitted": fitted, "log_divergence_derived": derived,
+           "log_divergence_rel_diff": abs(fitted - derived) / derived}
+    return write_csv(out / "summary.csv", list(row), [list(row.values())])
 
 
 def _neutral(case: Case, slopes, hs, hst, out: Path, context: RunContext):
