@@ -20,7 +20,7 @@ from pft_fem.avalanche.mesh import MeshError, load_reference_mesh, structured_me
 from pft_fem.avalanche.problem import AvalancheProblem, AvalancheState, StepContext
 from pft_fem.avalanche.stepper import SolverStop, TimeStepper
 from pft_fem.cli import main
-from pft_fem.plots.avalanche import wave_frame
+from pft_fem.plots.avalanche import wave_frame, wave_state
 from pft_fem.steady.chute import h_stop
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -215,6 +215,27 @@ def test_wave_tracker_on_a_synthetic_travelling_wave():
     i = int(np.argmin(np.abs((x - snap.x_front % 100.0 + 50.0) % 100.0 - 50.0)))
     assert abs(xs[i]) <= 0.5 * (x[1] - x[0]) + 1e-12
     assert xs.min() >= -75.0 and xs.max() < 25.0
+    # its title: before the lap, the fate of the excess mass over the window
+    assert not snap.lapped
+    said = wave_state(tr)
+    assert said.startswith("on the bed, before its front reaches its own deposit: steady "
+                           "(excess mass ") and said.endswith("per time unit over the last 20)")
+    # ... and once the front has run onto ground it passed over, that it rides it
+    for k in range(25, 36):
+        t = 2.0 * k
+        xf = (30.0 + c * t) % 100.0
+        d = (x - xf + 50.0) % 100.0 - 50.0
+        h = 5.0 + np.where((d <= 0) & (d > -30), 4.0 * (1 + d / 30.0), 0.0)
+        fs = FakeState()
+        fs.t, fs.h = t, h
+        last = tr.observe(fs, {"h": h, "surface_velocity": np.where((d <= 0) & (d > -25), 1.0, 0.0),
+                               "static_layer": 0.5 * h})
+    assert last.lapped and last.width < 0.95 * 100.0
+    t_lap = next(s.t for s in tr.snapshots if s.lapped)
+    dep = last.deposit - 5.0
+    assert wave_state(tr) == ("a wave of the periodic domain on its own deposit (reached at "
+                              f"t = {t_lap:.4g}, deposit\u00a0−\u00a0bed = {dep:+.2g}), "
+                              "not a solitary wave on the bed")
     # what a stationary wave is: solitary, riding its own deposit, or a flowing layer
     solitary = dataclasses.replace(snap, deposit=5.05, width=25.0)
     assert stationary_status(solitary, 100.0, 5.0, 0.1) == "stationary solitary wave"
@@ -280,6 +301,18 @@ def test_small_case_through_the_cli_and_outputs_read_back(tmp_path, capsys):
         assert (out / name).exists(), name
     ts = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
     assert np.max(np.abs(ts["mass_drift"])) < 1e-13
+    # the surface-velocity peak (Fig. 10): its distance behind the front, from the last
+    # recorded profile and the front of the time series
+    import csv
+
+    with open(out / "summary.csv", newline="") as fh:
+        row = next(csv.DictReader(fh))
+    prof = np.load(out / "profiles.npz")
+    assert prof["t"][-1] == pytest.approx(ts["t"][-1])
+    xv = prof["x"][int(np.argmax(prof["surface_velocity"][-1]))]
+    behind = (ts["x_front"][-1] - xv) % float(prof["L"])
+    assert float(row["vmax_behind_front"]) == pytest.approx(behind, abs=1e-6)  # CSV digits
+    assert 0.0 < behind < float(row["width"])
 
 
 def _run_cli(args, **kw):

@@ -282,3 +282,23 @@ def test_ordered_lu_solves_as_the_default_lu():
     assert isinstance(used(sp.eye(n).tocsc()), OrderedLU)  # open P1: in band order
     h_mmd, _ = run(splu)
     assert np.max(np.abs(h_band - h_mmd)) < 1e-8
+
+
+def test_surface_velocity_peak_is_measured_from_the_front_in_the_frame():
+    """summary.csv's ``vmax_behind_front`` on an open domain: the front's lab position
+    minus the frame's travel, minus the column of the largest surface velocity."""
+    import dataclasses
+
+    from pft_fem.app.kinds.avalanche import _vmax_behind_front
+
+    prob = _open(L=60.0, nx=120)
+    st = initial_state(prob, None, 4.0, 4.0, 30.0)
+    tr = WaveTracker(prob, HS, HS)
+    snap = tr.observe(st, column_profiles_of(prob, st), (12.5, 0.8, None, 0.0, 0.0))
+    vs = column_profiles_of(prob, st)["surface_velocity"]
+    xv = prob.ref.x_col[int(np.argmax(vs))]
+    assert snap.exists and snap.x_front > 12.5 + xv  # lab coordinates, ahead of the peak
+    got = _vmax_behind_front(prob, st, snap)
+    assert got == pytest.approx(snap.x_front - 12.5 - xv, abs=1e-12)
+    assert 0.0 < got < snap.width
+    assert np.isnan(_vmax_behind_front(prob, st, dataclasses.replace(snap, exists=False)))

@@ -3,10 +3,14 @@ off-screen pyvista rendering of rho on the deformed domain."""
 
 from __future__ import annotations
 
+import math
 import os
+import textwrap
 
 import numpy as np
 
+from ..avalanche.diagnostics import fate, static_layer_where_moving
+from ..avalanche.observers import grid_fields, vertical_exaggeration
 from ..io import atomic_path
 from .common import caption, new_figure, save
 
@@ -14,7 +18,37 @@ EXPERIMENT_SPEED = 1.9  # the experiment's avalanche speed, sqrt(g d) (the paper
 TIME = r"time $t$ ($\sqrt{d/g}$)"
 
 __all__ = ["plot_wave", "plot_wave_history", "plot_timeseries", "plot_spacetime", "render_rho",
-           "wave_frame"]
+           "wave_frame", "wave_state"]
+
+
+def wave_state(tracker) -> str:
+    """What the last state of a run is, in words, from its tracker: a wave of the
+    periodic domain on its own deposit (once its front has reached ground it passed
+    over), or the fate of the wave on a fresh bed over the last ``[wave] window``
+    (:func:`~pft_fem.avalanche.diagnostics.fate`); "" before the first output."""
+    if not tracker.snapshots:
+        return ""
+    last, w = tracker.snapshots[-1], tracker.window
+    t = tracker.series("t")
+    name, rate, _ = fate(tracker, w)
+    if name in ("arrested", "whole layer flows"):
+        return {"arrested": "arrested: no moving layer left",
+                "whole layer flows": "the whole layer flows: no solitary wave"}[name]
+    if last.lapped:
+        t_lap = next(s.t for s in tracker.snapshots if s.lapped)
+        dep = last.deposit - tracker.h_bed
+        dep = f", deposit\u00a0−\u00a0bed = {dep:+.2g}" if math.isfinite(dep) else ""
+        return (f"a wave of the periodic domain on its own deposit (reached at t = {t_lap:.4g}"
+                f"{dep}), not a solitary wave on the bed")
+    bed = "on a fresh bed" if not tracker.problem.ref.periodic else \
+        "on the bed, before its front reaches its own deposit"
+    if t[-1] - t[0] < w:
+        return f"{bed}; its fate is not decided yet (the run is shorter than {w:g} time units)"
+    if name == "undecided":
+        return f"{bed}; fate undecided (the wave's extent jumped within the last {w:g} time units)"
+    how = (f"excess mass {100 * rate:+.2g} % per time unit over the last {w:g}"
+           if math.isfinite(rate) else f"over the last {w:g} time units")
+    return f"{bed}: {name} ({how})"
 
 
 def wave_frame(prob, tracker):
@@ -38,20 +72,11 @@ def _shifted(x, x0, L, periodic=True):
     return (x - x0 + 0.75 * L) % L - 0.75 * L
 
 
-def _moving_only(z_stat, v_surface, fraction=0.01):
-    """z_stat where the column moves (surface velocity above ``fraction`` of the
-    largest), NaN elsewhere: in a jammed column v = 0.1 V_s has no meaning."""
-    z = np.array(z_stat, float)
-    v = np.asarray(v_surface, float)
-    z[~(v > fraction * max(float(np.nanmax(v)), 1e-300))] = np.nan
-    return z
-
-
 def _draw_wave(a, x, h, z_stat, v_surface, h_stop, top):
     """h, z_stat (under moving columns), h_stop on ``a`` and the surface velocity on
     a twin axis, which is returned."""
     a.plot(x, h, "k-", label="h(x)")
-    a.plot(x, _moving_only(z_stat, v_surface), "C0--", label=r"$z_{stat}(x)$")
+    a.plot(x, static_layer_where_moving(z_stat, v_surface), "C0--", label=r"$z_{stat}(x)$")
     a.axhline(h_stop, color="0.6", lw=0.8, ls=":", label=r"$h_{stop}$")
     a.set_ylim(0, top)
     a.grid(alpha=0.3)
@@ -78,8 +103,9 @@ def plot_wave(prob, state, cols, tracker, path, title=""):
     h1, l1 = a.get_legend_handles_labels()
     h2, l2 = b.get_legend_handles_labels()
     a.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
-    a.set_title(fr"the wave at t = {state.t:.5g}: thickness h, static layer $z_{{stat}}$, "
-                "surface velocity", fontsize=10)
+    what = textwrap.fill(f"the wave at t = {state.t:.5g}: {wave_state(tracker)}", 100)
+    a.set_title(what + "\n" + r"thickness h, static layer $z_{stat}$, surface velocity",
+                fontsize=9)
     caption(fig, title)
     return save(fig, path)
 
@@ -207,7 +233,10 @@ def plot_spacetime(profiles_npz, path, title=""):
 
 
 def render_rho(prob, state, path, tracker=None, zscale=None):
-    """Off-screen pyvista rendering of rho on the deformed mesh (PNG)."""
+    """Off-screen pyvista rendering of rho on the deformed mesh (PNG), the vertical drawn
+    ``zscale`` times exaggerated (default :func:`~pft_fem.avalanche.observers.
+    vertical_exaggeration`, the rule of ``open_in_paraview.py``), with rulers of x and z
+    in grains (unexaggerated)."""
     os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
     import pyvista as pv
 
@@ -218,33 +247,62 @@ def render_rho(prob, state, path, tracker=None, zscale=None):
     except ImportError:  # pragma: no cover
         pass
 
-    from ..avalanche.observers import grid_fields
-
     pts, (kind, conn), data, *_ = grid_fields(prob, state)
+    L = prob.ref.L
+    hmax = float(np.max(state.h))
+    zscale = float(zscale or vertical_exaggeration(L, hmax))
     vtk_type = {"triangle": pv.CellType.TRIANGLE, "triangle6": pv.CellType.QUADRATIC_TRIANGLE,
                 "quad": pv.CellType.QUAD, "quad9": pv.CellType.BIQUADRATIC_QUAD}[kind]
     cells = np.hstack([np.full((len(conn), 1), conn.shape[1]), conn]).ravel()
-    grid = pv.UnstructuredGrid(cells, np.full(len(conn), vtk_type), pts)
+    grid = pv.UnstructuredGrid(cells, np.full(len(conn), vtk_type), pts * [1.0, zscale, 1.0])
     grid.point_data["rho"] = data["rho"]
-    L = prob.ref.L
-    hmax = float(np.max(state.h))
-    zscale = zscale or max(1.0, 0.15 * L / hmax)
-    pl = pv.Plotter(off_screen=True, window_size=(1600, 500))
+    pl = pv.Plotter(off_screen=True, window_size=(1600, 480))
     pl.add_mesh(grid, scalars="rho", cmap="viridis", clim=(0.0, 1.0),
-                scalar_bar_args={"title": "", "n_labels": 5, "fmt": "%.2f"})
-    pl.set_scale(zscale=1.0, yscale=zscale)
+                scalar_bar_args={"title": "rho", "n_labels": 5, "fmt": "%.2f",
+                                 "position_x": 0.3, "position_y": 0.03, "width": 0.4})
+    top = _rulers(pl, L, hmax, zscale)
     pl.enable_parallel_projection()
     pl.view_xy()
-    # fit the domain's width to the window (the scalar bar sits below it)
+    # the whole length in view, the bed at 35 % of the height (the rulers and the colour
+    # bar below it), the domain in at most half the height
     w, hgt = pl.window_size
-    pl.camera.parallel_scale = 0.5 * L / (w / hgt) * 1.08
-    pl.camera.focal_point = (0.5 * L, 0.5 * zscale * hmax - 0.1 * L / (w / hgt), 0.0)
-    pl.camera.position = (0.5 * L, 0.5 * zscale * hmax - 0.1 * L / (w / hgt), 10.0 * L)
-    pl.add_text(f"order parameter rho (colour bar: 0 fluidized .. 1 jammed), t = {state.t:.5g};"
-                f" z exaggerated x{zscale:.3g}, lengths in grains", font_size=10)
+    scale = max(0.5 * 1.12 * L * hgt / w, zscale * top)  # half the view's height
+    xc, yc = 0.48 * L, 0.3 * scale
+    pl.camera.focal_point = (xc, yc, 0.0)
+    pl.camera.position = (xc, yc, 10.0 * L)
+    pl.camera.parallel_scale = scale
+    px = 0.5 * w + (-0.012 * L - xc) * 0.5 * hgt / scale  # the z ruler, in pixels
+    py = 0.5 * hgt + (zscale * top - yc) * 0.5 * hgt / scale
+    pl.add_text("z (grains)", position=(max(px - 40, 0), py + 14), font_size=9)
+    z = f"z exaggerated {zscale:g} times" if zscale != 1 else "z not exaggerated"
+    pl.add_text(f"order parameter rho (0 fluidized .. 1 jammed), t = {state.t:.5g}; {z}; "
+                "x and z in grains", font_size=10)
     with atomic_path(path) as tmp:
         pl.screenshot(str(tmp) if str(tmp).endswith(".png") else str(tmp) + ".png")
         if not str(tmp).endswith(".png"):
             os.replace(str(tmp) + ".png", tmp)
     pl.close()
     return path
+
+
+def _nice_step(extent, n=6):
+    """A step of 1, 2 or 5 times a power of ten giving about ``n`` intervals."""
+    raw = max(float(extent), 1e-12) / n
+    p = 10.0 ** np.floor(np.log10(raw))
+    return float(min((m * p for m in (1, 2, 5, 10) if m * p >= raw), default=10 * p))
+
+
+def _rulers(pl, L, hmax, zscale):
+    """x along the bed and z at x = 0, both labelled in grains; returns the z ruler's
+    top (grains)."""
+    gap = 0.012 * L
+    sx = _nice_step(L, 7)
+    pl.add_ruler([0.0, -gap, 0.0], [L, -gap, 0.0], title="x (grains)", label_format="%g",
+                 font_size_factor=0.5, number_labels=int(round(L / sx)) + 1
+                 if abs(L / sx - round(L / sx)) < 1e-9 else None, number_minor_ticks=1)
+    sz = _nice_step(hmax, 4)
+    top = sz * np.ceil(hmax / sz - 1e-9)
+    pl.add_ruler([-gap, zscale * top, 0.0], [-gap, 0.0, 0.0], title="", flip_range=True,
+                 scale=1.0 / zscale, label_format="%g", font_size_factor=0.5,
+                 number_labels=int(round(top / sz)) + 1)
+    return top

@@ -59,6 +59,7 @@ from ...avalanche.observers import (
     ProfileRecorder,
     TimeSeriesWriter,
     VTUSeries,
+    vertical_exaggeration,
 )
 from ...avalanche.problem import SURFACE_CONDITIONS, AvalancheProblem, AvalancheState
 from ...avalanche.run import AvalancheRun
@@ -70,7 +71,7 @@ from ..flowing import check_flowing_slope
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, one_of, section_from, slope_of
 
-__all__ = ["run", "build_problem", "case_hash", "KIND", "SECTIONS"]
+__all__ = ["run", "build_problem", "case_hash", "unused_keys", "KIND", "SECTIONS"]
 
 INF = math.inf
 KIND = "avalanche"
@@ -316,13 +317,32 @@ def _mesh(case: Case):
     if a["mesh"]:
         return load_reference_mesh(a["mesh"], a["L"], a["degree"], periodic=periodic)
     levels = np.linspace(0, 1, a["Nz"] + 1) ** a["grading"]
-    xv = None
-    if a["x_grading"] == "front":
-        target = case.section("frame")["target"] * a["L"]
-        xv = front_graded_vertices(a["L"], target, a["dx_front"], a["dx_far"], a["front_behind"],
-                                   a["front_ahead"], a["growth"])
+    xv = _front_vertices(case) if a["x_grading"] == "front" else None
     return structured_mesh(a["L"], a["Nx"], a["Nz"], a["cells"], a["degree"], levels,
                            periodic=periodic, x_vertices=xv)
+
+
+def unused_keys(case: Case) -> dict:
+    """``{"section.key": why}`` of the keys that have no effect on this case's mesh: Nx
+    (and Nz, cells, grading, x_grading) under a mesh file, Nx under ``x_grading =
+    "front"`` (which sets the columns).  ``case.toml`` writes them as comments."""
+    a = case.section("avalanche")
+    if a.get("mesh"):
+        why = f"the mesh file {Path(a['mesh']).name} sets the cells"
+        return {f"avalanche.{k}": why for k in ("Nx", "Nz", "cells", "grading", "x_grading")}
+    if a.get("x_grading") == "front":
+        try:
+            n = f" ({len(_front_vertices(case)) - 1} here)"
+        except MeshError:
+            n = ""
+        return {"avalanche.Nx": f'x_grading = "front" sets the cells along x{n}'}
+    return {}
+
+
+def _front_vertices(case: Case):
+    a = case.section("avalanche")
+    return front_graded_vertices(a["L"], case.section("frame")["target"] * a["L"], a["dx_front"],
+                                 a["dx_far"], a["front_behind"], a["front_ahead"], a["growth"])
 
 
 def case_hash(case: Case) -> str:
@@ -387,8 +407,10 @@ def _assemble_run(case: Case, out: Path, context: RunContext):
     stepper = TimeStepper(prob, state0, options=_options(case, StepperOptions, "time",
                                                          exclude=("t_end",)), frame=frame)
     h = case_hash(case)
+    # one vertical exaggeration for open_in_paraview.py and rho.png (from the first state)
+    info["exaggeration"] = vertical_exaggeration(prob.ref.L, float(np.max(state0.h)))
     observers = [VTUSeries(out, every=o["vtu_every"], parameters=vtu_parameters(case, prob, info),
-                           paraview_script=True),
+                           paraview_script=True, exaggeration=info["exaggeration"]),
                  TimeSeriesWriter(out / "timeseries.csv"),
                  ProfileRecorder(out / "profiles.npz"), FinalState(out / "final_state.npz"),
                  Checkpointer(out / "checkpoint.npz", case.section("checkpoint")["every"],
@@ -396,6 +418,9 @@ def _assemble_run(case: Case, out: Path, context: RunContext):
     run = _Run(prob, stepper, tracker, case.section("time")["t_end"], o["interval"],
                observers, context.progress, w["stop_when_stationary"],
                log_steps=o["log"] == "steps")
+    run.log(f"mesh: {prob.ref.describe()}" + "".join(
+        f"; [{k.split('.')[0]}] {k.split('.')[1]} not used: {why}"
+        for k, why in unused_keys(case).items()))
     ck = Checkpoint(out / "checkpoint.npz")
     if context.resume and ck.exists():
         data, extra = _load_checkpoint(ck, out)
@@ -464,7 +489,7 @@ class _Run(AvalancheRun):
         return outcome
 
 
-def _plots(case, run, out, files):
+def _plots(case, run, out, files, zscale=None):
     from ...plots.avalanche import (
         plot_spacetime,
         plot_timeseries,
@@ -482,7 +507,7 @@ def _plots(case, run, out, files):
     files.append(plot_wave_history(out / "profiles.npz", out / "wave_history.png",
                                    tracker.h_stop, title=title))
     try:
-        files.append(render_rho(prob, final_state, out / "rho.png", tracker))
+        files.append(render_rho(prob, final_state, out / "rho.png", tracker, zscale))
     except Exception as e:  # no rendering back end: say so, keep the run
         run.log(f"pyvista rendering skipped: {e}")
 
@@ -503,7 +528,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     files.append(write_csv(out / "summary.csv", list(row), [list(row.values())]))
     if case.section("output")["plots"]:
         try:
-            _plots(case, run_, out, files)
+            _plots(case, run_, out, files, info.get("exaggeration"))
         except Exception as e:
             if outcome.error is None:
                 raise
@@ -573,6 +598,7 @@ def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_
         "excess_mass": last.excess_mass,
         "fluidized_fraction": last.fluidized_fraction,
         "surface_velocity_max": last.surface_velocity_max,
+        "vmax_behind_front": _vmax_behind_front(prob, stepper.state, last),
         "max_relative_mass_error": float(np.nanmax(np.abs(tracker.series("mass_drift")))),
         "front_acceleration": rates.get("front_acceleration", math.nan),
         "dh_max_dt": rates.get("dh_max_dt", math.nan),
@@ -597,6 +623,18 @@ def _summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_
     s["undefined"] = "; ".join(f"{k}: {v}" for k, v in notes.items())
     s["_notes"] = notes
     return s
+
+
+def _vmax_behind_front(prob, state, last) -> float:
+    """How far behind the front the surface velocity of ``state`` is largest (grains;
+    NaN without a wave): the surface-velocity peak of Fig. 10."""
+    if not last.exists:
+        return math.nan
+    x = prob.ref.x_col
+    xv = float(x[int(np.argmax(column_profiles_of(prob, state)["surface_velocity"]))])
+    if prob.ref.periodic:
+        return float((last.x_front - xv) % prob.ref.L)
+    return float(last.x_front - last.frame_position - xv)
 
 
 def _parameters(case, prob) -> dict:
