@@ -221,3 +221,42 @@ def test_soft_grain_law_parameters_need_the_soft_law():
     assert res.value("mu0") == pytest.approx(2.0, rel=1e-6)
     with pytest.raises(ParameterError, match="did not use"):
         res.value("alpha")
+
+
+def test_the_fit_summary_and_the_tables_are_those_of_the_residuals(tmp_path):
+    """``fit.csv`` (start cost, cost, misfits) and ``tables.csv`` (each table's count,
+    rms, sum of squares, extremes) against ``residuals.csv`` and ``history.csv`` of the
+    same run (a linear loss: the cost of least squares is half the sum of squared
+    residuals, and the optimum the cheapest evaluation; with a robust loss the cost is
+    that loss's)."""
+    import csv
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "cal"
+    assert main(["calibrate", str(root / "cases" / "calibration" / "fig6_fit.toml"), "--out",
+                 str(out), "-q"]) == 0
+
+    def rows(name):
+        with open(out / name) as fh:
+            return list(csv.DictReader(fh))
+
+    res = rows("residuals.csv")
+    fit, = rows("fit.csv")
+    tables = rows("tables.csv")
+    assert [t["file"] for t in tables] == ["synthetic_stability.csv"]
+    for t in tables:
+        r = np.array([float(x["residual"]) for x in res if x["file"] == t["file"]])
+        assert int(t["residuals"]) == len(r)
+        assert float(t["rms"]) == pytest.approx(np.sqrt(np.mean(r**2)), rel=1e-9)
+        assert float(t["misfit"]) == pytest.approx(r @ r, rel=1e-9)
+        assert (float(t["min"]), float(t["max"])) == (pytest.approx(r.min()),
+                                                      pytest.approx(r.max()))
+    r = np.array([float(x["residual"]) for x in res])
+    assert float(fit["cost"]) == pytest.approx(0.5 * r @ r, rel=1e-6)
+    assert float(fit["steady_misfit"]) == pytest.approx(r @ r, rel=1e-9)
+    assert float(fit["wave_misfit"]) == 0.0 and fit["converged"] == "True"
+    hist = rows("history.csv")
+    assert int(fit["evaluations"]) == len(hist)
+    assert float(fit["start_cost"]) == float(hist[0]["cost"])
+    assert float(fit["cost"]) == pytest.approx(min(float(h["cost"]) for h in hist), rel=1e-12)

@@ -340,3 +340,48 @@ def test_the_upper_start_is_a_second_wave_on_the_same_bed(tmp_path):
     wm = WaveModel.from_file(tmp_path / "upper.npz", 0.633, MU05, mesh=WaveMesh(Nz=8))
     again = wm.solve(0.633, "given_h_bed_over_h_stop", 1.0, MU05)
     assert again.measures()["excess_mass"] == pytest.approx(mu, rel=1e-6)
+
+
+def test_the_flux_balance_is_that_of_the_steady_solver_column_by_column():
+    """``wave_balance.csv``'s flux fraction, c (h - h_bed) / J_s(h) weighted by each
+    column's excess mass, on the shipped start wave (every third column: more columns
+    than the spline's nodes), against J_s from the finite-element steady profile of
+    each column's depth (an independent computation: no quadrature, no spline)."""
+    import numpy as np
+
+    from pft_fem.app.kinds.calibrate import flux_balance
+    from pft_fem.avalanche.frame import front_position
+    from pft_fem.steady.chute import h_stop
+    from pft_fem.steady.profile import steady_profile
+
+    with np.load(START) as z:
+        h, x, c, hb = z["h"][::3], z["x_col"][::3], float(z["speed"]), float(z["h_bed"])
+    b = flux_balance(h, x, c, hb, 0.633, MU05)
+    hs = float(h_stop(0.633, MU05))
+    body = np.flatnonzero((h > max(hs * (1 + 1e-3), hb)) & (x <= front_position(x, h, hb, 0.1)))
+    assert b["columns"] == len(body) > 40 and b["h_stop"] == pytest.approx(hs, rel=1e-12)
+    ratio = np.array([c * (h[i] - hb) / steady_profile(h[i], 0.633, MU05).flux for i in body])
+    wts = (h[body] - hb) * np.gradient(x)[body]
+    assert b["flux_fraction"] == pytest.approx(np.average(ratio, weights=wts), rel=1e-6)
+    assert b["flux_fraction_peak"] == pytest.approx(ratio[np.argmax(h[body])], rel=1e-6)
+    assert b["flux_fraction_max"] == pytest.approx(ratio.max(), rel=1e-6)
+    assert 0.0 < b["flux_fraction_min"] < b["flux_fraction"] < b["flux_fraction_max"] < 1.0
+
+
+def test_the_flux_fraction_a_wave_target_asks_for():
+    """The target row of ``wave_balance.csv``: the experiment's speed times its mean
+    excess (trapped mass over front and body) over the steady flux at the bed (h_stop,
+    as the table gives it) plus that excess, the flux from the steady profile."""
+    from pft_fem.app.kinds.calibrate import BALANCE_COLUMNS, _target_balance
+    from pft_fem.steady.chute import h_stop
+    from pft_fem.steady.profile import steady_profile
+
+    ds = load_dataset(ROOT / "cases" / "paper" / "targets" / "wave.csv", "wave", MU05)
+    row = dict(zip(BALANCE_COLUMNS, _target_balance(ds, 0, MU05, Scales()), strict=True))
+    hs = float(h_stop(0.633, MU05))
+    ebar = 8900.0 / 700.0
+    assert row["mean_excess"] == pytest.approx(ebar, rel=1e-12)
+    assert row["h_bed"] == pytest.approx(hs, rel=1e-12)
+    assert row["flux_fraction"] == pytest.approx(
+        1.9 * ebar / steady_profile(hs + ebar, 0.633, MU05).flux, rel=1e-7)
+    assert row["wave"] == "target" and row["line"] == int(ds.lines[0])

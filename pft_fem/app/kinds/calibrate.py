@@ -7,7 +7,13 @@ evaluation (:class:`~pft_fem.travelling.targets.WaveModel`).  Every evaluation i
 appended to ``evaluations.jsonl`` and the waves to ``wave_model_*.npz``: a killed fit
 run again with ``--resume`` repeats none of them.  ``[calibrate] pareto_weights``
 refits with the wave tables' residuals multiplied by each weight (from the joint
-optimum) and draws the trade-off between the steady targets and the wave targets."""
+optimum) and draws the trade-off between the steady targets and the wave targets.
+
+Besides the values, errors, correlations and residuals: ``fit.csv`` (converged, the
+evaluations, the cost at the start and at the end, the steady and the wave misfits),
+``tables.csv`` (each table's residual count, rms, sum of squares and extremes) and, with
+a wave table, ``waves.csv`` and ``wave_balance.csv`` (the flux fraction of the start
+wave, of each fitted wave and of each target row: :func:`flux_balance`)."""
 
 from __future__ import annotations
 
@@ -257,8 +263,10 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     pareto = _pareto(case, datasets, sec, bounds, res, evaluations, progress, log)
     files = _write(case, out, res, datasets, pareto)
     if model is not None:
-        files += _wave_files(out, res, datasets, case.section("wave_model")["slope_family"],
-                             context, log)
+        wm = case.section("wave_model")
+        files += _wave_files(out, res, datasets, wm["slope_family"], context, log,
+                             start=(wm["start_file"], wm["start_slope"], case.material(),
+                                    case.scales()))
     lines = res.report() + [f"  fitted [material] and [scales] written to "
                             f"{out / 'fitted_material.toml'}",
                             f"  {len(res.history)} evaluations ({evaluations.reused} taken "
@@ -300,6 +308,16 @@ def _misfits(res):
     return steady, wave
 
 
+def _table_row(r):
+    """``residuals, rms, misfit (sum of squares), min, max`` of one table's residuals
+    (in sigmas)."""
+    r = np.asarray(r, float)
+    if not len(r):
+        return [0, math.nan, 0.0, math.nan, math.nan]
+    return [len(r), float(np.sqrt(np.mean(r**2))), float(r @ r), float(r.min()),
+            float(r.max())]
+
+
 def _write(case, out: Path, res, datasets, pareto):
     import tomli_w
 
@@ -312,13 +330,24 @@ def _write(case, out: Path, res, datasets, pareto):
     files.append(write_csv(out / "correlation.csv", ["parameter", *res.free],
                            [[p, *map(float, res.correlation[i])] for i, p in
                             enumerate(res.free)]))
-    rows = []
+    rows, tables = [], []
     for d in datasets:
         r = dataset_residuals(d, res.material, res.fluid_law, res.scales)
         for ln, x in zip(d.residual_lines(), r, strict=True):
             rows.append([Path(d.source).name, d.kind, int(ln), float(x)])
+        tables.append([Path(d.source).name, d.kind, *_table_row(r)])
     files.append(write_csv(out / "residuals.csv", ["file", "kind", "line", "residual"], rows))
     files.append(write_csv(out / "history.csv", ["evaluation", "cost"], res.history))
+    files.append(write_csv(out / "tables.csv", ["file", "kind", "residuals", "rms", "misfit",
+                                                "min", "max"],
+                           tables))
+    steady, wave = _misfits(res)
+    files.append(write_csv(out / "fit.csv", ["converged", "model_evaluations", "evaluations",
+                                             "start_cost", "cost", "steady_misfit",
+                                             "wave_misfit"],
+                           [[bool(res.success), res.nfev, len(res.history),
+                             res.history[0][1] if res.history else math.nan, res.cost,
+                             steady, wave]]))
     if pareto:
         files.append(write_csv(out / "pareto.csv", ["wave_weight", "steady_misfit",
                                                     "wave_misfit", *res.free],
@@ -341,14 +370,121 @@ def _write(case, out: Path, res, datasets, pareto):
     return files
 
 
-def _wave_files(out: Path, res, datasets, slope_family, context, log):
+#: the columns of ``wave_balance.csv`` (see :func:`flux_balance`)
+BALANCE_COLUMNS = ["wave", "index", "file", "line", "slope", "speed", "h_bed", "h_stop",
+                   "excess_mass", "width_no_tail", "mean_excess", "columns", "flux_fraction",
+                   "flux_fraction_peak", "flux_fraction_min", "flux_fraction_max"]
+
+
+#: the depths at which :func:`flux_balance` solves the steady flow (at most)
+_BALANCE_NODES = 32
+
+
+def _steady_flux(h, slope, material, scales):
+    """The flux of uniform steady flow of each depth ``h`` (above h_stop)."""
+    from scipy.interpolate import CubicSpline
+
+    from ...steady.chute import flow_rule
+
+    def flux(d):
+        d = np.asarray(d, float)
+        order = np.argsort(d, kind="stable")  # (flow_rule's rows: by depth)
+        fr = flow_rule([slope], d[order], material, scales, relative=False,
+                       keep_profiles=False)
+        out = np.empty(len(d))
+        cos = 1.0 / math.hypot(1.0, slope)
+        out[order] = np.asarray(fr["froude"]) * np.sqrt(d[order] * cos) * d[order]
+        return out
+
+    h = np.asarray(h, float)
+    lo, hi = float(h.min()), float(h.max())
+    if len(h) <= _BALANCE_NODES + 2 or hi <= lo:
+        return flux(h)
+    n = _BALANCE_NODES
+    nodes = 0.5 * (lo + hi) - 0.5 * (hi - lo) * np.cos(np.pi * (np.arange(n) + 0.5) / n)
+    nodes = np.concatenate([[lo], nodes, [hi]])
+    return CubicSpline(nodes, flux(nodes))(h)
+
+
+def flux_balance(h, x, speed, h_bed, slope, material, scales=None, threshold=0.1):
+    """The mass balance of a travelling wave against the steady flux: in the wave's
+    frame Eq. 31 gives the flux ``J = c (h - h_bed)`` exactly; over the columns behind
+    the front (``h = h_bed + threshold``) above ``h_stop`` and the bed, the ratio
+    ``c (h - h_bed) / J_s(h)`` with ``J_s`` the flux of uniform steady flow of the
+    column's depth.  ``{columns, flux_fraction (weighted by the excess mass of each
+    column), flux_fraction_peak (at the highest column), _min, _max, h_stop}`` (as
+    ``python benchmarks/joint_fit.py balance`` prints them).  ``J_s`` is the steady
+    solver's (:func:`~pft_fem.steady.chute.flow_rule`) at the columns' depths, or, for
+    more than :data:`_BALANCE_NODES` columns, its cubic spline through that many
+    Chebyshev depths spanning them (relative error below 1e-6 on the shipped waves)."""
+    from ...avalanche.frame import front_position
+    from ...steady.chute import h_stop as _h_stop
+
+    h, x = np.asarray(h, float), np.asarray(x, float)
+    hs = float(_h_stop(slope, material, scales))
+    xf = front_position(x, h, h_bed, threshold)
+    body = np.flatnonzero((h > max(hs * (1 + 1e-3), h_bed)) & (x <= xf))
+    out = {"h_stop": hs, "columns": len(body)}
+    if not len(body):
+        return {**out, **dict.fromkeys(("flux_fraction", "flux_fraction_peak",
+                                        "flux_fraction_min", "flux_fraction_max"), math.nan)}
+    ratio = speed * (h[body] - h_bed) / _steady_flux(h[body], slope, material, scales)
+    wts = (h[body] - h_bed) * np.gradient(x)[body]
+    return {**out, "flux_fraction": float(np.average(ratio, weights=wts)),
+            "flux_fraction_peak": float(ratio[np.argmax(h[body])]),
+            "flux_fraction_min": float(ratio.min()), "flux_fraction_max": float(ratio.max())}
+
+
+def _target_balance(d, i, material, scales):
+    """The flux fraction a wave target row asks for: its speed times its mean excess
+    (excess mass over front and body) over the steady flux of uniform flow at the bed
+    plus that excess, for the given material (``None`` where the row lacks a target)."""
+    from ...steady.chute import h_stop as _h_stop
+
+    def col(name):
+        return float(d.columns[name][i]) if name in d.columns else math.nan
+
+    s = float(d.slope[i])
+    c, mass, width = col("speed"), col("excess_mass"), col("width_no_tail")
+    hs = float(_h_stop(s, material, scales))
+    ratio = (col("given_h_bed_over_h_stop") if d.condition == "given_h_bed_over_h_stop"
+             else col("h_bed_over_h_stop"))
+    if not all(map(math.isfinite, (c, mass, width, ratio))):
+        return None
+    h_bed, ebar = ratio * hs, mass / width
+    frac = c * ebar / float(_steady_flux([h_bed + ebar], s, material, scales)[0])
+    return ["target", i, Path(d.source).name, int(d.lines[i]), s, c, h_bed, hs, mass, width,
+            ebar, 0, frac, frac, frac, frac]
+
+
+def _balance_row(what, k, src, line, slope, w, material, scales, threshold, meas=None):
+    b = flux_balance(w["h"], w["x_col"], float(w["speed"]), float(w["h_bed"]), slope,
+                     material, scales, threshold)
+    mass = meas["excess_mass"] if meas else float(
+        np.trapezoid(np.asarray(w["h"]) - float(w["h_bed"]), w["x_col"]))
+    width = meas["width_no_tail"] if meas else math.nan
+    return [what, k, src, line, slope, float(w["speed"]), float(w["h_bed"]), b["h_stop"],
+            mass, width, mass / width if width else math.nan, b["columns"], b["flux_fraction"],
+            b["flux_fraction_peak"], b["flux_fraction_min"], b["flux_fraction_max"]]
+
+
+def _wave_files(out: Path, res, datasets, slope_family, context, log, start=None):
     """``waves.csv`` (each wave target: measured, model, residual) and the fitted waves
     (``fitted_wave_<i>.npz`` and ``.png``, Fig. 10b style), with ``slope_family`` each
-    one's family in the slope (``fitted_family_<i>.csv`` and ``.png``, Fig. 11 style)."""
+    one's family in the slope (``fitted_family_<i>.csv`` and ``.png``, Fig. 11 style);
+    ``wave_balance.csv``: the flux fraction (:func:`flux_balance`) of the start wave
+    (``start``: its file, slope, material and scales), of each fitted wave, and what
+    each target row asks for with the fitted material."""
     from ...avalanche.observers import save_npz
     from ...plots.travelling import plot_travelling_wave
 
     rows, files, k = [], [], 0
+    balance = []
+    if start is not None and start[0]:
+        with np.load(start[0]) as z:
+            w0 = {n: z[n] for n in ("h", "x_col", "speed", "h_bed")}
+        balance.append(_balance_row("start", 0, Path(start[0]).name, 0, float(start[1]), w0,
+                                    start[2], start[3], 0.1))
     for d in datasets:
         if d.kind != "wave":
             continue
@@ -363,7 +499,13 @@ def _wave_files(out: Path, res, datasets, slope_family, context, log):
                     mod = meas.get(t, math.nan)
                     rows.append([Path(d.source).name, int(d.lines[i]), float(s), cond, float(v),
                                  t, float(obs), float(sig), mod, (mod - obs) / sig])
+            tb = _target_balance(d, i, res.material, res.scales)
+            if tb is not None:
+                balance.append(tb)
             if w is not None:
+                balance.append(_balance_row("fitted", k, Path(d.source).name, int(d.lines[i]),
+                                            float(s), w.arrays(), res.material, res.scales,
+                                            d.model.mesh.threshold, meas))
                 files.append(save_npz(out / f"fitted_wave_{k}.npz", **w.arrays()))
                 files.append(plot_travelling_wave(w, out / f"fitted_wave_{k}.png",
                                                   f"fitted material: wave of {Path(d.source).name}"
@@ -379,6 +521,7 @@ def _wave_files(out: Path, res, datasets, slope_family, context, log):
     files.insert(0, write_csv(out / "waves.csv", ["file", "line", "slope", "condition", "given",
                                                   "target", "measured", "sigma", "model",
                                                   "residual"], rows))
+    files.insert(1, write_csv(out / "wave_balance.csv", BALANCE_COLUMNS, balance))
     return files
 
 
