@@ -156,7 +156,10 @@ def _check_read(src, name, read, expr):
         if r.get("reduce") is not None and r["reduce"] not in _REDUCE:
             raise _err(src, name, f"reduce {r['reduce']!r}; valid: {', '.join(_REDUCE)}")
     if expr:
-        _evaluate(expr, {k: 1.0 for k in reads})  # names and syntax
+        try:
+            _evaluate(expr, {k: 1.0 for k in reads})  # names and syntax
+        except (ZeroDivisionError, OverflowError, ValueError):
+            pass  # the arithmetic of the stand-in values, not the expression
 
 
 def _entry(src, table, raw, figures) -> Finding:
@@ -285,11 +288,13 @@ def _read_one(r: dict, folder: Path):
 _OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
         ast.Div: operator.truediv, ast.Pow: operator.pow, ast.USub: operator.neg,
         ast.UAdd: operator.pos}
-_FUNCS = {"abs": abs, "min": min, "max": max}
+_FUNCS = {"abs": abs, "min": min, "max": max, "log": math.log, "exp": math.exp,
+          "sqrt": math.sqrt}
 
 
 def _evaluate(expr: str, names: dict):
-    """``expr`` (+ - * / **, parentheses, numbers, the names, abs/min/max)."""
+    """``expr`` (+ - * / **, parentheses, numbers, the names, abs, min, max, log, exp,
+    sqrt)."""
     def ev(node):
         if isinstance(node, ast.Expression):
             return ev(node.body)
@@ -305,7 +310,7 @@ def _evaluate(expr: str, names: dict):
                 and node.func.id in _FUNCS and not node.keywords:
             return _FUNCS[node.func.id](*[ev(a) for a in node.args])
         raise CaseError(f"expr {expr!r}: {ast.dump(node)[:60]} is not allowed (numbers, the "
-                        f"names {', '.join(names)}, + - * / **, abs, min, max)")
+                        f"names {', '.join(names)}, + - * / **, abs, min, max, log, exp, sqrt)")
     try:
         tree = ast.parse(expr, mode="eval")
     except SyntaxError:

@@ -90,8 +90,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     total = len(variants) * len(slopes)
     done = 0
     for v in variants:
-        mat = m.replace(**{k: x for k, x in v.items() if k != "label"})
-        label = v.get("label") or ", ".join(f"{k}={x:g}" for k, x in v.items()) or "base"
+        mat, label = _variant(m, v)
         parts = []
         for s in slopes:
             parts.append(flow_rule([s], depths, mat, sc, degree=sec["degree"],
@@ -115,35 +114,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     files.append(plots.plot_static_layer(tables, out / "static_layer.png", title=name))
     lines = []
     summ = {}
-    pname, pval = one_of(case, "flow_rule", "profiles_angle_deg", "profiles_slope",
-                         required=False)
-    if pname is not None:
-        s_prof = slope_from_angle(pval) if pname == "profiles_angle_deg" else float(pval)
-        ratios = sec["profiles_h_over_h_stop"]
-        if ratios is None:
-            ratios = np.array([1.05, 1.5, 2.0, 3.0])
-        sets, prow, srow, hs_prof = [], [], [], None
-        for v in variants:
-            mat = m.replace(**{k: x for k, x in v.items() if k != "label"})
-            label = v.get("label") or ", ".join(f"{k}={x:g}" for k, x in v.items()) or "base"
-            fr = flow_rule([s_prof], ratios, mat, sc, degree=sec["degree"], fluid_law=law)
-            sets.append((label, fr.profiles))
-            hs_prof = float(fr["h_stop"][0])
-            for p in fr.profiles:
-                prow.extend([[label, p.h, float(z), float(vv)]
-                             for z, vv in zip(p.z, p.velocity, strict=True)])
-                lin = linear_deviation(p.z, p.velocity, p.static_layer)
-                bag = linear_deviation(p.z, bagnold_profile(p.z, p.h), None)
-                srow.append([label, s_prof, p.h, p.h / hs_prof, p.static_layer,
-                             p.static_layer / p.h, p.velocity_ratio, lin, bag])
-        files.append(plots.plot_velocity_profiles(sets, out / "velocity_profiles.png",
-                                                  title=name, h_stop=hs_prof))
-        files.append(write_csv(out / "velocity_profiles.csv", ["variant", "h", "z", "velocity"],
-                               prow))
-        files.append(write_csv(out / "velocity_profiles_summary.csv",
-                               ["variant", "slope", "h", "h_over_h_stop", "static_layer",
-                                "static_fraction", "velocity_ratio", "linear_deviation",
-                                "bagnold_linear_deviation"], srow))
+    files += _profiles(case, sec, variants, out)
     fit_rows, summ_rows = [], []
     for label, t in tables:
         # least-squares slope of Fr vs (h/h_stop - 1) through the origin
@@ -162,7 +133,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         versus = (f"the paper's dashed line: {ref:g}, {ref / a:.2g} times this" if ref and a > 0
                   else f"the paper's dashed line: {ref:g}")
         lines.append(f"flow rule [{label}]: {len(np.unique(t['slope']))} slopes x {len(depths)} "
-                     f"depths; Fr ~ {a:.4g} (h/h_stop - 1) ({versus}; docs/reproduction.md); "
+                     f"depths; Fr ~ {a:.4g} (h/h_stop - 1) ({versus}; docs/results/steady.md); "
                      f"r in [{np.min(r):.3f}, {np.max(r):.3f}]")
         zs = t["static_layer"]
         lines.append(f"  z_stat in [{np.min(zs):.3g}, {np.max(zs):.3g}] for h_stop in "
@@ -171,6 +142,53 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     files.append(write_csv(out / "flow_rule_fit.csv", FIT_COLUMNS, fit_rows))
     files.append(write_csv(out / "flow_rule_summary.csv", SUMMARY_COLUMNS, summ_rows))
     return RunResult("flow_rule", out, files, lines, summ, tables)
+
+
+def _variant(m, v):
+    """The material of one ``variants`` entry and its label."""
+    mat = m.replace(**{k: x for k, x in v.items() if k != "label"})
+    return mat, v.get("label") or ", ".join(f"{k}={x:g}" for k, x in v.items()) or "base"
+
+
+def _profiles(case, sec, variants, out):
+    """The velocity profiles at ``profiles_angle_deg``/``profiles_slope`` (Fig. 8):
+    their plot, the profiles and their shapes (z_stat/h, the distance from a line,
+    Bagnold's profile for reference); no files when no profile slope is set."""
+    from ...plots import common as plots
+
+    m, sc, law = case.material(), case.scales(), case.fluid_law()
+    name = case.data.get("name", "")
+    files = []
+    pname, pval = one_of(case, "flow_rule", "profiles_angle_deg", "profiles_slope",
+                         required=False)
+    if pname is None:
+        return files
+    s_prof = slope_from_angle(pval) if pname == "profiles_angle_deg" else float(pval)
+    ratios = sec["profiles_h_over_h_stop"]
+    if ratios is None:
+        ratios = np.array([1.05, 1.5, 2.0, 3.0])
+    sets, prow, srow, hs_prof = [], [], [], None
+    for v in variants:
+        mat, label = _variant(m, v)
+        fr = flow_rule([s_prof], ratios, mat, sc, degree=sec["degree"], fluid_law=law)
+        sets.append((label, fr.profiles))
+        hs_prof = float(fr["h_stop"][0])
+        for p in fr.profiles:
+            prow.extend([[label, p.h, float(z), float(vv)]
+                         for z, vv in zip(p.z, p.velocity, strict=True)])
+            lin = linear_deviation(p.z, p.velocity, p.static_layer)
+            bag = linear_deviation(p.z, bagnold_profile(p.z, p.h), None)
+            srow.append([label, s_prof, p.h, p.h / hs_prof, p.static_layer,
+                         p.static_layer / p.h, p.velocity_ratio, lin, bag])
+    files.append(plots.plot_velocity_profiles(sets, out / "velocity_profiles.png",
+                                              title=name, h_stop=hs_prof))
+    files.append(write_csv(out / "velocity_profiles.csv", ["variant", "h", "z", "velocity"],
+                           prow))
+    files.append(write_csv(out / "velocity_profiles_summary.csv",
+                           ["variant", "slope", "h", "h_over_h_stop", "static_layer",
+                            "static_fraction", "velocity_ratio", "linear_deviation",
+                            "bagnold_linear_deviation"], srow))
+    return files
 
 
 FIT_COLUMNS = ["variant", "slope", "angle_deg", "h_stop", "froude_slope", "froude_min",
