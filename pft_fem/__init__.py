@@ -33,7 +33,7 @@ from .steady import (
 )
 from .uniform_stability import Dispersion, NeutralPoint, dispersion, neutral_depth
 
-__version__ = "0.2.0.dev0"
+__version__ = "0.3.0"
 
 __all__ = [
     "Material",

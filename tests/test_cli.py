@@ -79,6 +79,8 @@ EXTRA_SHORTEN: dict = {
                            "bump.height=0.01", "bump.width=46.54", "bump.center=0",
                            "time.t_end=30", "output.interval=2"],
     "solitary_small.toml": ["time.t_end=4"],
+    "dispersion_32deg_depths.toml": ["dispersion.scan_h_over_h_stop=[1.01, 2.0]",
+                                     "dispersion.scan_num_k=4"],
     "fig7_slopes.toml": ['sweep.axes={"flow_rule.slopes" = [0.633, 0.8]}'],
     "material_grid.toml": ['sweep.axes={"material.u" = [0.1, 2.7], "material.mu0" = [0.5, 2.0]}'],
     "fig11_point.toml": ["output.plots=true", "avalanche.slope=0.633"],

@@ -55,3 +55,98 @@ def test_docs_build_with_the_gallery(tmp_path):
     assert "wave.png" in page and "ran in" in page
     imgs = list((html / "_images").glob("*.png"))
     assert len(imgs) > 20
+
+
+# ---- numbers come from the registry and the timings, not from the keyboard ----------------
+
+import re  # noqa: E402
+
+from pft_fem.app import findings as registry  # noqa: E402
+
+ROLE = re.compile(r"\{(finding|timing)\}`([^`]+)`")
+HISTORY = re.compile(r"this stop|in this stop|earlier version|an earlier|was believed|"
+                     r"helper|session|the issue|issue \d|review(?:er|ed)|replace those|"
+                     r"replaces those|was read as|no longer|previous release|first fit",
+                     re.I)
+
+
+def _pages():
+    pages = [ROOT / "README.md"]
+    for p in sorted((ROOT / "docs").rglob("*.md")):
+        rel = p.relative_to(ROOT / "docs")
+        if rel.parts[0] in ("_generated", "_build") or p.name == "research_log.md":
+            continue
+        pages.append(p)
+    return pages
+
+
+def _prose(text: str) -> str:
+    """The text without code, math, roles, generated blocks, links' targets and HTML."""
+    text = re.sub(r"(?ms)^```.*?^```", " ", text)
+    text = re.sub(r"<!-- pft:(\w+).*?<!-- /pft:\1 -->", " ", text, flags=re.S)
+    text = re.sub(r"\$\$.*?\$\$", " ", text, flags=re.S)
+    text = re.sub(r"\$[^$\n]+\$", " ", text)
+    text = ROLE.sub(" ", text)
+    text = re.sub(r"`[^`\n]*`", " ", text)
+    text = re.sub(r"\]\([^)]*\)", "]", text)
+    return re.sub(r"<[^>]+>", " ", text)
+
+
+def test_every_number_role_names_an_entry_of_the_registry_or_the_timings():
+    entries = {f.id: f for f in registry.load_findings()}
+    timings = registry.read_timings()
+    bad = []
+    for page in _pages():
+        for kind, arg in ROLE.findall(page.read_text()):
+            if kind == "timing":
+                try:
+                    registry.timing_text(timings, arg)
+                except Exception as e:
+                    bad.append(f"{page.name}: {e}")
+                continue
+            fid, _, what = arg.partition(":")
+            if fid not in entries:
+                bad.append(f"{page.name}: no finding {fid!r}")
+            else:
+                try:
+                    entries[fid].shown(what or "value")
+                except Exception as e:
+                    bad.append(f"{page.name}: {e}")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_readmes_generated_blocks_are_those_of_the_registry_and_the_timings():
+    text = (ROOT / "README.md").read_text()
+    assert "<!-- pft:findings" in text and "<!-- pft:timing" in text
+    assert registry.render_blocks(text) == text, \
+        "README.md is out of date: pft findings --render README.md"
+
+
+def test_no_page_types_a_value_of_the_registry_by_hand():
+    """A result quoted by hand goes stale: every value of the registry that a page
+    shows must come through a role or a generated block."""
+    values = {}
+    for f in registry.load_findings():
+        if isinstance(f.value, (int, float)) and not isinstance(f.value, bool):
+            for digits in {f.digits, f.digits + 1}:
+                text = registry.format_value(f.value, digits).replace("−", "-")
+                if len(re.sub(r"[^0-9]", "", text).lstrip("0")) >= 3:
+                    values[text] = f.id
+    bad = []
+    for page in _pages():
+        prose = _prose(page.read_text()).replace("−", "-")
+        for number in set(re.findall(r"(?<![\w.])-?\d+(?:\.\d+)?(?:e-?\d+)?(?![\w.])", prose)):
+            if number in values:
+                bad.append(f"{page.relative_to(ROOT)}: {number} is {values[number]!r} "
+                           f"typed by hand (use {{finding}}`{values[number]}`)")
+    assert not bad, "\n".join(sorted(bad))
+
+
+def test_no_page_tells_the_history_of_the_work():
+    bad = []
+    for page in _pages() + [ROOT / "CHANGELOG.md"]:
+        for i, line in enumerate(page.read_text().splitlines(), 1):
+            m = HISTORY.search(_prose(line))
+            if m:
+                bad.append(f"{page.relative_to(ROOT)}:{i}: {m.group(0)!r}: {line[:100]}")
+    assert not bad, "history belongs in docs/research_log.md:\n" + "\n".join(bad[:40])

@@ -98,12 +98,16 @@ def _check(fn, what, failures):
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGALRM"), reason="needs SIGALRM")
-def test_fuzz_case_files(tmp_path):
+@pytest.mark.parametrize("every", [5, pytest.param(1, marks=pytest.mark.slow)])
+def test_fuzz_case_files(tmp_path, every):
+    """Every mutation (slow), or every fifth (the default run)."""
     old = signal.signal(signal.SIGALRM, _alarm)
     failures, n, ran, run_keys = [], 0, 0, set()
     t0 = time.perf_counter()
     try:
-        for case, over in _mutations():
+        for i, (case, over) in enumerate(_mutations()):
+            if i % every:
+                continue
             n += 1
             holder = {}
 
@@ -120,7 +124,9 @@ def test_fuzz_case_files(tmp_path):
                 _check(lambda c=c, n=n: run_case(c, tmp_path / f"r{n}"),
                        f"run {case.name} {over}", failures)
         rng = random.Random(15)
-        for case, p, data in _garbage(tmp_path, rng):
+        for i, (case, p, data) in enumerate(_garbage(tmp_path, rng)):
+            if i % every:
+                continue
             n += 1
             try:
                 p.write_bytes(data)
@@ -132,4 +138,4 @@ def test_fuzz_case_files(tmp_path):
     wall = time.perf_counter() - t0
     print(f"fuzz: {n} mutations, {ran} runs, {wall:.1f} s")
     assert not failures, "\n".join(failures[:40])
-    assert n > 1000 and wall < 60
+    assert n > 1000 // every

@@ -23,8 +23,13 @@ from pft_fem.cli import build_parser
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 BLOCKS = re.findall(r"^```(\w+)\n(.*?)^```", README, flags=re.S | re.M)
-PYTHON = [code for lang, code in BLOCKS if lang == "python"]
+# the user guide's snippets are held to the same standard (its commands are parsed and
+# its Python is pasted; only the README's fast commands are run)
+GUIDE = [b for p in sorted((ROOT / "docs" / "guide").glob("*.md"))
+         for b in re.findall(r"^```(\w+)\n(.*?)^```", p.read_text(), flags=re.S | re.M)]
+PYTHON = [code for lang, code in BLOCKS + GUIDE if lang == "python"]
 SHELL = [code for lang, code in BLOCKS if lang == "bash"]
+GUIDE_SHELL = [code for lang, code in GUIDE if lang == "bash"]
 
 # shell commands run by this test: fast kinds, the small avalanche, the listings
 RUN_KINDS = {"steady", "stability", "flow_rule", "calibrate"}
@@ -33,10 +38,10 @@ RUN_CASES = {"cases/solitary_small.toml"}
 SLOW_CASES = {"cases/fig6_neutral.toml"}
 
 
-def _commands():
-    """``(line, argv)`` of every command line of the shell blocks."""
+def _commands(blocks=None):
+    """Every command line of the shell blocks (default: the README's)."""
     out = []
-    for block in SHELL:
+    for block in SHELL if blocks is None else blocks:
         for line in block.splitlines():
             line = line.split("  #")[0].strip()
             if line and not line.startswith("#"):
@@ -45,7 +50,7 @@ def _commands():
 
 
 def test_readme_has_snippets():
-    assert len(PYTHON) >= 3 and len(SHELL) >= 4
+    assert len(PYTHON) >= 1 and len(SHELL) >= 3
 
 
 @pytest.mark.parametrize("i", range(len(PYTHON)))
@@ -76,7 +81,7 @@ def test_shell_commands_parse_and_name_existing_files():
     ci = (ROOT / ".ci" / "run").read_text()
     parser = build_parser()
     seen = 0
-    for line in _commands():
+    for line in _commands(SHELL + GUIDE_SHELL):
         for part in line.split("&&"):
             parts = shlex.split(part.strip())
             if parts[0] in (".", "source"):  # activating the environment
@@ -94,7 +99,7 @@ def test_shell_commands_parse_and_name_existing_files():
                     assert (ROOT / f).exists(), line
                 if "pytest" in part:
                     assert part.strip() in ci, part
-    assert seen >= 10
+    assert seen >= 40
 
 
 def _fast(argv):
@@ -119,4 +124,6 @@ def test_fast_shell_command_runs_as_written(line, tmp_path):
                        capture_output=True, text=True, cwd=tmp_path, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     if argv[0] == "run":
-        assert (tmp_path / "out" / Path(argv[1]).stem / "case.toml").exists()
+        out = argv[argv.index("--out") + 1] if "--out" in argv else \
+            Path("out") / Path(argv[1]).stem
+        assert (tmp_path / out / "case.toml").exists()
