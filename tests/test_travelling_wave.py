@@ -891,3 +891,85 @@ def test_at_a_high_angle_the_speed_is_the_tangency_speed_of_the_steady_flux():
     xf = front_position(x, wv.h, wv.h_bed, 0.1)
     behind = np.interp(xf - np.array([20.0, 600.0]), x, wv.h)
     assert behind[0] > best.x > behind[1]
+
+
+@pytest.mark.parametrize("mu0,angle,bed", [(2.0, 39.75, 0.98), (0.5, 38.25, 0.9686)])
+def test_the_tangency_speed_is_where_the_line_from_the_bed_touches_the_steady_flux(
+        mu0, angle, bed):
+    """pft_fem.travelling.tangency: at (c*, h*) the line c* (h - h_bed) touches the
+    steady flux J_s (the 1-D solver): J_s(h*) = c* (h* - h_bed) and J_s'(h*) = c* (a
+    central difference), and the secant lies above c* on both sides; mu0 = 0.5 at 38.25
+    deg has a minimum only 2e-6 deep, found by the finer grid."""
+    from pft_fem import steady_profile
+    from pft_fem.travelling.tangency import tangency
+
+    m = Material(mu0=mu0)
+    s = math.tan(math.radians(angle))
+    hs = h_stop(s, m)
+    hb = bed * hs
+    c, hx = tangency(s, hb, m)
+    assert 1.01 * hs < hx < 1.5 * hs
+
+    def flux(y):
+        return steady_profile(y, s, m).flux
+
+    assert flux(hx) == pytest.approx(c * (hx - hb), rel=1e-12)
+    e = 1e-4 * hx
+    assert (flux(hx + e) - flux(hx - e)) / (2 * e) == pytest.approx(c, rel=1e-5)
+    for y in (hx - 2 * e, hx + 2 * e):
+        assert flux(y) / (y - hb) > c
+
+
+def test_the_kind_writes_the_tangency_speed_beside_the_speed(wave, tmp_path):
+    """summary.csv and each family.csv row carry tangency_speed and tangency_h, the
+    tangency of the steady flux from the row's bed; a family.csv written without them
+    gets them when the run resumes (the rows kept, the columns filled)."""
+    import csv
+
+    from pft_fem.avalanche.observers import save_npz
+    from pft_fem.cli import main
+    from pft_fem.travelling.tangency import tangency
+
+    twp, w = wave
+    save_npz(tmp_path / "start.npz", **w.arrays())
+    mass = twp.parameter("excess_mass")
+    (tmp_path / "tw.toml").write_text(f"""kind = "travelling_wave"
+{WAVE_MESH}[frame]
+target = 0.85
+[travelling_wave]
+start = "file"
+start_file = "start.npz"
+fixed = "excess_mass"
+eigenvalues = 0
+[continuation]
+parameter = "excess_mass"
+values = [{0.97 * mass!r}]
+stability_every = 0
+""")
+    out = tmp_path / "a"
+    case = str(tmp_path / "tw.toml")
+    assert main(["run", case, "--out", str(out), "-q"]) == 0
+
+    def read(name):
+        with open(out / name, newline="") as fh:
+            return list(csv.DictReader(fh))
+
+    rows = read("summary.csv") + read("family.csv")
+    assert len(rows) == 2
+    for r in rows:
+        c, hx = tangency(float(r["slope"]), float(r["h_bed"]), M)
+        assert float(r["tangency_speed"]) == pytest.approx(c, rel=1e-9)
+        assert float(r["tangency_h"]) == pytest.approx(hx, abs=1e-6)  # (xatol 1e-7)
+        assert float(r["tangency_h"]) > float(r["h_stop"])
+    fam = read("family.csv")
+    cols = [k for k in fam[0] if not k.startswith("tangency")]
+    with open(out / "family.csv", "w", newline="") as fh:  # as an older release wrote it
+        wr = csv.DictWriter(fh, cols, extrasaction="ignore")
+        wr.writeheader()
+        wr.writerows(fam)
+    assert main(["run", case, "--out", str(out), "-q", "--resume"]) == 0
+    again = read("family.csv")
+    assert "tangency columns of the resumed rows filled" in (out / "run.log").read_text()
+    assert len(again) == 1 and again[0]["speed"] == fam[0]["speed"]
+    assert float(again[0]["tangency_speed"]) == pytest.approx(float(fam[0]["tangency_speed"]),
+                                                              rel=1e-9)

@@ -16,11 +16,14 @@ Outputs: ``summary.csv`` (speed, bed, excess mass, height, widths, deposit, stat
 layer under the peak, the spectrum's stability and growth rate, and the mass mode:
 ``dh_bed_dM``, ``dspeed_dM``, ``mass_mode_rate`` = -c dh_bed/dM and
 ``mass_mode_stable``, whether a wave of another mass on this wave's bed returns to it;
-see :class:`~pft_fem.travelling.stability.MassMode`), ``wave.npz`` (a restart),
+see :class:`~pft_fem.travelling.stability.MassMode`; and ``tangency_speed``,
+``tangency_h``: the speed the wave's bed selects through the steady flux,
+:func:`~pft_fem.travelling.tangency.tangency`), ``wave.npz`` (a restart),
 ``spectrum.csv``, ``wave.pvd`` (the wave; and its leading mode if unstable),
 ``wave.png`` (Fig. 10b style), ``spectrum.png``; with continuation
 ``family.csv`` and ``family.png``, written point by point (``points/``), and a killed
-continuation resumes from its last point.
+continuation resumes from its last point (rows of a family written without the
+tangency columns get them when it resumes).
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from ...nonlinear import ConvergenceError
 from ...params import Material, Scales, StepperOptions
 from ...travelling.continuation import CORRECTORS, Family, continue_family, family_at
 from ...travelling.stability import mass_mode, spectrum
+from ...travelling.tangency import tangency
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, vanishes
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key
@@ -264,6 +268,39 @@ def _mass_row(twp, wave, lu=None, log=None):
             "mass_mode_rate": mm.rate, "mass_mode_stable": mm.stable}
 
 
+TANGENCY = ("tangency_speed", "tangency_h")
+
+
+def _tangency_row(slope, h_bed, material, scales):
+    """The tangency speed of the steady flux from the bed and its depth
+    (:func:`~pft_fem.travelling.tangency.tangency`; NaN where there is none)."""
+    return dict(zip(TANGENCY, tangency(slope, h_bed, material, scales), strict=True))
+
+
+def _wave_tangency(wave):
+    p = wave.problem
+    return _tangency_row(p.slope, wave.h_bed, p.material, p.scales)
+
+
+def _fill_tangency(rows, name, problem, skip=()):
+    """The tangency columns of the family rows that lack them (rows resumed from a
+    ``family.csv`` written without them, or NaN there), the row's own slope or
+    material parameter taken from the row; True if any row was filled."""
+    filled = False
+    for i, r in enumerate(rows):
+        if i in skip or all(isinstance(r.get(k), float) and math.isfinite(r[k])
+                            for k in TANGENCY):
+            continue
+        material, scales, slope = problem.material, problem.scales, float(r["slope"])
+        if name in material.as_dict():
+            material = material.replace(**{name: float(r[name])})
+        elif name in scales.as_dict():
+            scales = scales.replace(**{name: float(r[name])})
+        r.update(_tangency_row(slope, float(r["h_bed"]), material, scales))
+        filled = True
+    return filled
+
+
 def _write_wave(out: Path, wave, sp, name="wave", parameters=None):
     """``wave.npz`` (a restart) and the wave (and its leading mode) as VTU/PVD."""
     from ...avalanche.observers import VTUSeries
@@ -302,6 +339,7 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
         steps -= len(rows)
 
     clock = [time.perf_counter()]
+    computed = set()  # rows whose tangency this run computed (NaN there: none)
 
     def on_point(pt):
         m = pt.wave.measures(twp.threshold)
@@ -310,7 +348,8 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
                  else (dict(NOT_COMPUTED), None))
         took, clock[0] = time.perf_counter() - clock[0], time.perf_counter()  # with its spectrum
         row = {name: pt.parameter, **m, **st, **_mass_row(twp, pt.wave, log=log),
-               "fold_before": pt.fold_before}
+               **_wave_tangency(pt.wave), "fold_before": pt.fold_before}
+        computed.add(len(rows))
         rows.append(row)
         save_npz(out / "points" / f"{len(rows):04d}.npz", **pt.wave.arrays(),
                  parameter=pt.parameter, dp_ds=pt.dp_ds, ds_next=pt.ds_next, pscale=pscale)
@@ -322,14 +361,18 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
 
     left = len(cont["values"]) - len(rows) if cont["values"] else steps
     if left <= 0:
-        return rows, Family(name, stopped=f"{len(rows)} points (resumed: nothing left)")
-    if cont["values"]:  # the given values left after the points already written
+        fam = Family(name, stopped=f"{len(rows)} points (resumed: nothing left)")
+    elif cont["values"]:  # the given values left after the points already written
         fam = family_at(twp, wave, name, cont["values"][len(rows):], on_point=on_point,
                         leaves=_leaves, corrector=cont["corrector"])
     else:
         fam = continue_family(twp, wave, name, ds, steps, (cont["min"], cont["max"]),
                               direction, ds_max=8.0 * cont["ds"], on_point=on_point,
                               leaves=_leaves, pscale=pscale, corrector=cont["corrector"])
+    if rows and _fill_tangency(rows, name, twp.problem, skip=computed):
+        cols = list(rows[-1]) + [k for k in TANGENCY if k not in rows[-1]]
+        write_csv(out / "family.csv", cols, [[r.get(c, math.nan) for c in cols] for r in rows])
+        log("family.csv: the tangency columns of the resumed rows filled")
     log(f"continuation: {fam.stopped}; folds after points {fam.folds}")
     return rows, fam
 
@@ -396,8 +439,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
             f"{sp.growth_rate:.4g}")
     m = wave.measures(twp.threshold)
     mm = _mass_row(twp, wave, twp.last_lu if twp.fixed == "excess_mass" else None, log)
-    summary = {**m, **st, **mm, "fixed": tw["fixed"], "mesh": prob.ref.describe(),
-               "surface_condition": prob.surface_condition,
+    summary = {**m, **st, **mm, **_wave_tangency(wave), "fixed": tw["fixed"],
+               "mesh": prob.ref.describe(), "surface_condition": prob.surface_condition,
                "newton_iterations": wave.newton.iterations if wave.newton else 0,
                "start_seconds": t_start, "newton_seconds": t_newton}
     params = {**aval.vtu_parameters(case, prob, info), "speed [sqrt(g d)]": wave.speed}
