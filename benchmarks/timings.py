@@ -10,9 +10,9 @@ is measured.  ``reproduce_full`` is not run here (it takes an hour or more): wit
 recorded in the ``provenance.toml`` of every figure of DIR (default out/reproduction),
 plus the check itself.  Keys measured before and not measured now keep their entry.
 
-Every entry records the seconds, the command, the git commit, the date and the load
-average of the machine before and after (a busy machine is slower: the docs say the
-times are for the machine recorded here, 2 cores).
+Every entry records the seconds, the command and its exit code, the git commit, the
+date and the load average of the machine before and after (a busy machine is slower:
+the docs say the times are for the machine recorded here, 2 cores).
 """
 
 from __future__ import annotations
@@ -92,12 +92,12 @@ def run_one(key: str, tmp: Path) -> dict:
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
-    if r.returncode != 0:
-        tail = (r.stdout + r.stderr)[-2000:]
-        raise SystemExit(f"{key}: {' '.join(cmd)} failed (exit {r.returncode}):\n{tail}")
+    if r.returncode != 0:  # timed all the same; the entry says it failed
+        tail = (r.stdout + r.stderr)[-1500:]
+        print(f"  warning: {key} exited with {r.returncode}:\n{tail}", flush=True)
     return {"what": what, "seconds": round(seconds, 1), "command": " ".join(
         c.replace(str(tmp), "TMP").replace(PY, "python") for c in cmd),
-        "load_before": before, "load_after": _load()}
+        "exit_code": r.returncode, "load_before": before, "load_after": _load()}
 
 
 def from_reproduction(folder: Path) -> dict:
@@ -170,6 +170,7 @@ def main(argv=None):
             e = entries[key]
             print(f"  {e['seconds']:.1f} s (load {e['load_before']} -> {e['load_after']})",
                   flush=True)
+            write(Path(args.out), {key: e})  # each key as soon as it is measured
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if args.reproduction:

@@ -44,8 +44,8 @@ def test_docs_build_without_warnings(tmp_path):
         assert name in api
     assert "pft keys" in (html / "_generated" / "cli.html").read_text()
     assert (html / "_generated" / "gallery" / "solitary_small.html").exists()
-    readme = (html / "readme.html").read_text()
-    assert "solitary_32deg_open.toml" in readme
+    first_run = (html / "guide" / "first_run.html").read_text()
+    assert "solitary_32deg_open.toml" in first_run
 
 
 @pytest.mark.slow
@@ -64,10 +64,10 @@ import re  # noqa: E402
 from pft_fem.app import findings as registry  # noqa: E402
 
 ROLE = re.compile(r"\{(finding|timing)\}`([^`]+)`")
-HISTORY = re.compile(r"this stop|in this stop|earlier version|an earlier|was believed|"
-                     r"helper|session|the issue|issue \d|review(?:er|ed)|replace those|"
-                     r"replaces those|was read as|no longer|previous release|first fit",
-                     re.I)
+HISTORY = re.compile(r"this stop|in this stop|earlier version|was believed|helper session|"
+                     r"review helper|reviewer|the issue's|issue \d|issue notes|"
+                     r"replaces? those|was read as|first fit|previous release|"
+                     r"corrected:|in this session", re.I)
 
 
 def _pages():

@@ -158,6 +158,8 @@ def _check_read(src, name, read, expr):
     if expr:
         try:
             _evaluate(expr, {k: 1.0 for k in reads})  # names and syntax
+        except CaseError:
+            raise
         except (ZeroDivisionError, OverflowError, ValueError):
             pass  # the arithmetic of the stand-in values, not the expression
 
