@@ -262,7 +262,8 @@ class StepperOptions(Parameters):
     """Options of the avalanche time stepper (:class:`~pft_fem.avalanche.stepper.TimeStepper`).
 
     These are the defaults of the ``[time]`` section of an avalanche case and
-    of the Python API alike (see ``docs/avalanche.md``, *Time stepping*)."""
+    of the Python API alike (see ``docs/numerics.md``, *Time stepping and the coupled Newton
+    solve*)."""
 
     scheme: str = param("bdf2", choices=SCHEME_NAMES, doc="time scheme")
     dt: float = param(0.05, 0.0, INF, low_open=True, high_open=True, doc="first step")

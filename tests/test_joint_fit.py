@@ -317,7 +317,7 @@ def test_the_upper_start_is_a_second_wave_on_the_same_bed(tmp_path):
     upper wave of the start material both ride a bed at h_stop (from the first
     integral, not the wave solver), the upper one heavier than the lower one; both run
     at one speed, the bed's (on a given bed the speed is set by the bed,
-    docs/travelling_waves.md); the file starts the wave model on the upper wave."""
+    docs/results/travelling_waves.md); the file starts the wave model on the upper wave."""
     import importlib.util
 
     import numpy as np

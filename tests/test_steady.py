@@ -312,7 +312,7 @@ def test_soft_grain_law_branch_switch_is_integrated_exactly():
     (a fixed Gauss rule across the jump made Fr jump by 9e-4 under A x (1 + 1e-6); on
     the upper side of the jump the rate has the square root of a fold, I - I_b ~
     sqrt(mu_f - mu_min), and at the surface that of the pressure).
-    The material is the soft-law steady fit of docs/reproduction.md."""
+    The material is the first soft-law steady fit (docs/research_log.md, 2026-12-17)."""
     m = Material(A=5.473435322378423, delta0=0.5996203401445405, u=0.587737952249466,
                  mu0=1.1633609622768086)
     law = SoftGrainLaw(beta=0.5641209532872589)

@@ -666,8 +666,8 @@ def test_on_a_given_bed_the_columns_move_the_mass_and_not_the_speed(wave):
     """On one bed the wave's speed is set by the bed (c = F(h_bed)), not by the
     resolution of its front: halving every column twice moves the excess mass by more
     than 5 % and 2 % and the speed by less than 3e-5 (1.1e-5 measured), while doubling
-    the levels moves the speed by more than 1 % (docs/travelling_waves.md, "The speed is
-    set by the bed"). All columns are halved here, the far ones too (their 1e-5)."""
+    the levels moves the speed by more than 1 % (docs/results/travelling_waves.md, "Speed
+    selection"). All columns are halved here, the far ones too (their 1e-5)."""
     twp, w = wave
     ref = twp.problem.ref
     nx = len(ref.x_col) - 1
@@ -685,7 +685,7 @@ def test_on_its_bed_a_heavier_wave_grows_and_a_lighter_one_decays(wave):
     heavier and 2 % lighter, put on the bed of the wave and followed in its frame, gain
     and lose mass, at first at the rate the mass budget gives from their own deposit,
     c (h_bed - h_bed of the other wave), then exponentially at one rate for both signs
-    (docs/travelling_waves.md, "Stability on a given bed"). On 0.25-grain columns: on the
+    (docs/results/travelling_waves_methods.md, "The mass mode"). On 0.25-grain columns: on the
     fixture's 1-grain ones the front is pinned to the columns and the lighter wave stops
     on a neighbouring discrete wave."""
     from pft_fem.avalanche.frame import front_position
@@ -852,12 +852,13 @@ def test_the_family_plot_marks_only_known_mass_mode_verdicts(tmp_path):
 
 
 def test_at_a_high_angle_the_speed_is_the_tangency_speed_of_the_steady_flux():
-    """What selects the speed on a given bed at the higher angles (docs/travelling_waves.md,
-    "What selects the speed"): the wave of excess mass 130, continued in the slope to
-    39.7 deg (mu0 = 2, a 1300-grain open mesh with 1-grain front columns and 12 levels),
-    runs at the secant slope of the 1-D steady flux from its bed, J_s(h) / (h - h_bed),
-    at its local minimum above h_stop -- the critical point of a depth-averaged wave -- to the
-    mesh's error (its 12 levels: about 1 %), and its body passes through that depth h*."""
+    """What selects the speed on a given bed at the higher angles
+    (docs/results/travelling_waves_methods.md, "The tangency speed"): the wave of excess
+    mass 130, continued in the slope to 39.7 deg (mu0 = 2, a 1300-grain open mesh with
+    1-grain front columns and 12 levels), runs at the secant slope of the 1-D steady flux
+    from its bed, J_s(h) / (h - h_bed), at its local minimum above h_stop -- the critical
+    point of a depth-averaged wave -- to the mesh's error (its 12 levels: about 1 %), and
+    its body passes through that depth h*."""
     from scipy.optimize import minimize_scalar
 
     from pft_fem import steady_profile

@@ -17,7 +17,7 @@ from the fluid law:
 
 The flux is :math:`J = \int_0^h v\,dz = \int_0^h\dot\gamma\,(h-z)\,dz` and the
 mean velocity :math:`U_f = J/h` (Eq. 28 with its missing :math:`1/h`
-restored, see ``model.md``).
+restored, see ``docs/model.md``, *The paper's slips*).
 
 Integrals are taken element by element in the scaled coordinate
 :math:`s = z/h` with rules that absorb the end-point singularities: the

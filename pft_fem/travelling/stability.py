@@ -125,11 +125,12 @@ def leading_eigenvalues(A, M, k: int = 10, shift: float = 0.01, tol: float = 1e-
     of further shift-invert passes that cover the real axis up to ``scan_to``.
 
     The nearest-``shift`` pass alone sees only its disc: an unstable eigenvalue farther
-    from the shift than the ``k``-th nearest one is missed (the upper mu0 = 0.5 wave of
-    docs/reproduction.md has +0.55 outside the disc of radius 0.04 of its 10 nearest
-    ones).  Each further pass is shifted to the right end ``b`` of the stretch of the real
-    axis not yet covered, ``[a, b]`` (first ``b = scan_to``), and finds the ``k_scan``
-    eigenvalues nearest ``b`` (a shift far right of a cluster separates them well: an
+    from the shift than the ``k``-th nearest one is missed (the upper mu0 = 0.5 wave on a
+    bed at h_stop, docs/results/joint_fit.md, has +0.55 on the joint fit's mesh, outside
+    the disc of radius 0.04 of its 10 nearest ones).  Each further pass is shifted to the
+    right end ``b`` of the stretch of the real axis not yet covered, ``[a, b]`` (first
+    ``b = scan_to``), and finds the ``k_scan`` eigenvalues nearest ``b`` (a shift far
+    right of a cluster separates them well: an
     eigenvalue between it and the cluster is found in a few Arnoldi steps); its disc,
     of radius ``r`` the distance of the farthest of them, covers ``[b - r, b + r]``, and
     the next pass is shifted to ``b - r`` until ``b - r <= a`` (at most ``max_passes``).
@@ -187,8 +188,8 @@ class MassMode:
     resolution tried (its value moves, e.g. by 25 % between 0.25- and 0.125-grain fronts
     where it is small), unlike the eigenvalues near zero, which come as a nearly
     defective pair with the translation and scatter with the front's columns
-    (docs/travelling_waves.md, "Stability on a given bed"); time-dependent runs give the
-    same sign and, at 32.3 deg (mu0 = 2), a late
+    (docs/results/travelling_waves_methods.md, "The mass mode"); time-dependent runs give
+    the same sign and, at 32.3 deg (mu0 = 2), a late
     rate about half of ``rate`` (its deposit adjusts part of the way), at 35.25 deg
     within 5-15 %."""
 

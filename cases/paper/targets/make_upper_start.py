@@ -3,8 +3,8 @@ the mu0 = 0.5 material on a bed at h_stop (32.3 deg), on the joint fit's wave me
 
     python cases/paper/targets/make_upper_start.py
 
-On a bed at h_stop this material has two waves (docs/reproduction.md, "The paper's
-open test"): the one of ``wave_start_mu05.npz`` moved onto that bed (excess mass
+On a bed at h_stop this material has two waves (docs/results/joint_fit.md, "How the
+wave evaluations were checked"): the one of ``wave_start_mu05.npz`` moved onto that bed (excess mass
 ~422 d^2, the "lower" branch) and a heavier one (~738 d^2, the "upper" branch).  They
 lie on one family in the excess mass (the bed free): from the lower wave the bed falls
 below h_stop as the mass grows, the family folds (~1345 d^2) and comes back with the
