@@ -394,7 +394,10 @@ def _sigma(ds, name):
 def dataset_residuals(ds: Dataset, m: Material, fluid_law=None, scales: Scales | None = None):
     """``(model - measured) / sigma`` of one data set (``fluid_law``: the soft-grain law
     of the velocities, None for the rigid one; the depths do not depend on it); a wave
-    target where the model has no wave is :data:`WAVE_PENALTY`."""
+    target where the model has no wave is :data:`WAVE_PENALTY`.  Depths of a stability
+    table are compared in their inverse, ``(1/h_model - 1/h) h^2 / sigma`` (to first order
+    ``(h - h_model) / sigma``: the opposite sign), so that an infinite ``h_stop`` or
+    ``h_start`` of the model gives a finite residual."""
     mod = _model(ds, m, fluid_law, scales)
     if ds.kind == "stability":
         res = []

@@ -190,6 +190,34 @@ def _calibration_figure(out):
         assert abs(v - truth[p]) < 3 * e, (p, v, e)
 
 
+def _steady_fit_figure(out):
+    """The h_stop residuals of a fit to the paper's stability targets, recomputed from the
+    fitted material by the Eq. 24 quadrature, row by row: in the inverse depth,
+    (1/h_stop - 1/target) target^2 / sigma (finite where the model's h_stop is not)."""
+    import tomllib
+
+    from pft_fem import h_stop as quadrature
+
+    m = Material(**tomllib.loads((out / "fitted_material.toml").read_text())["material"])
+    lines = (ROOT / "cases" / "paper" / "targets" / "stability.csv").read_text().splitlines()
+    head = next(i for i, x in enumerate(lines) if not x.startswith("#"))
+    cols = lines[head].split(",")
+    res = _csv(out / "residuals.csv")
+    seen = 0
+    for f, line, r in zip(res["file"], res["line"], res["residual"], strict=True):
+        if f != "stability.csv":
+            continue
+        row = dict(zip(cols, lines[int(line) - 1].split(","), strict=True))
+        if row["h_start"] != "":  # lines with h_stop alone
+            continue
+        slope = np.tan(np.radians(float(row["angle_deg"])))
+        obs = float(row["h_stop"])
+        want = (1 / quadrature(slope, m) - 1 / obs) * obs**2 / float(row["sigma_h_stop"])
+        assert r == pytest.approx(want, rel=1e-6, abs=1e-9), row
+        seen += 1
+    assert seen >= 3
+
+
 def _joint_fit_figure(out):
     """Each wave target of the fit, recomputed from the fitted wave written out and the
     fitted material: h_bed / h_stop with h_stop from the first integral (Eqs. 20-25,
@@ -350,6 +378,7 @@ def _surface_wave_figure(out):
 FIGURES = {
     "fig6_neutral.toml": _neutral_figure, "surface_waves.toml": _surface_wave_figure,
     "fate_map.toml": _fate_map_figure, "joint_fit.toml": _joint_fit_figure,
+    "joint_fit_steady.toml": _steady_fit_figure,
     "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
     "steady": _steady_figure, "stability": _stability_figure, "avalanche": _avalanche_figure,
     "calibrate": _calibration_figure, "fig7_flow_rule.toml": _mu0_figure,
