@@ -26,6 +26,7 @@ def _sweep_file(tmp_path, axes, mode="grid", base="steady_32deg.toml", extra="")
     return p
 
 
+@pytest.mark.slow  # a sweep run three times: --runslow
 def test_grid_points_cache_and_partial_rerun(tmp_path):
     p = _sweep_file(tmp_path, {"material.u": [0.5, 2.7], "steady.h_over_h_stop": [1.5, 2.0]})
     case = load_case(p)

@@ -620,6 +620,7 @@ def test_a_wave_placed_on_a_longer_domain_is_the_same_wave(wave, tmp_path):
     assert float(np.max(w2.h)) == pytest.approx(float(np.max(w.h)), rel=1e-9)
 
 
+@pytest.mark.slow  # a minute or more: --runslow
 def test_the_arclength_fallback_reaches_the_wave_at_the_value(wave):
     """Where a natural step fails, family_at goes on by arclength until the family
     passes the value and corrects there: that wave is the one Newton finds at the value
@@ -662,6 +663,7 @@ def _on_the_bed(w, ref, nx, nz):
     return wb.speed, float(r2.column_weights() @ (wb.h - wb.h_bed))
 
 
+@pytest.mark.slow  # a minute or more: --runslow
 def test_on_a_given_bed_the_columns_move_the_mass_and_not_the_speed(wave):
     """On one bed the wave's speed is set by the bed (c = F(h_bed)), not by the
     resolution of its front: halving every column twice moves the excess mass by more
@@ -680,6 +682,7 @@ def test_on_a_given_bed_the_columns_move_the_mass_and_not_the_speed(wave):
     assert abs(c16 / w.speed - 1) > 1e-2
 
 
+@pytest.mark.slow  # a minute or more: --runslow
 def test_on_its_bed_a_heavier_wave_grows_and_a_lighter_one_decays(wave):
     """The wave's stability on its bed is decided by its mass: the family's waves 2 %
     heavier and 2 % lighter, put on the bed of the wave and followed in its frame, gain
@@ -851,6 +854,7 @@ def test_the_family_plot_marks_only_known_mass_mode_verdicts(tmp_path):
     assert plot_family(rows, "excess_mass", tmp_path / "f.png").stat().st_size > 0
 
 
+@pytest.mark.slow  # a minute or more: --runslow
 def test_at_a_high_angle_the_speed_is_the_tangency_speed_of_the_steady_flux():
     """What selects the speed on a given bed at the higher angles
     (docs/results/travelling_waves_methods.md, "The tangency speed"): the wave of excess
