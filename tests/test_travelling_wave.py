@@ -429,6 +429,24 @@ def test_bad_input(start):
     assert math.isfinite(e.value.residuals[0])
 
 
+def _family_case(steps: str) -> str:
+    """A travelling-wave case on the small test mesh from ``start.npz`` beside it, the
+    family in the excess mass with these ``[continuation]`` lines."""
+    return f"""kind = "travelling_wave"
+{WAVE_MESH}[frame]
+target = 0.85
+[travelling_wave]
+start = "file"
+start_file = "start.npz"
+fixed = "excess_mass"
+eigenvalues = 0
+[continuation]
+parameter = "excess_mass"
+{steps}
+stability_every = 0
+"""
+
+
 @pytest.mark.slow  # 15 s
 def test_family_case_resumes_from_its_last_point(wave, tmp_path):
     """A travelling_wave case started from a wave file writes its family point by point;
@@ -441,21 +459,7 @@ def test_family_case_resumes_from_its_last_point(wave, tmp_path):
 
     twp, w = wave
     save_npz(tmp_path / "start.npz", **w.arrays())
-    text = f"""kind = "travelling_wave"
-{WAVE_MESH}[frame]
-target = 0.85
-[travelling_wave]
-start = "file"
-start_file = "start.npz"
-fixed = "excess_mass"
-eigenvalues = 0
-[continuation]
-parameter = "excess_mass"
-ds = 0.05
-direction = -1
-stability_every = 0
-"""
-    (tmp_path / "tw.toml").write_text(text)
+    (tmp_path / "tw.toml").write_text(_family_case("ds = 0.05\ndirection = -1"))
 
     def family(out):
         with open(out / "family.csv", newline="") as fh:
@@ -938,19 +942,7 @@ def test_the_kind_writes_the_tangency_speed_beside_the_speed(wave, tmp_path):
     twp, w = wave
     save_npz(tmp_path / "start.npz", **w.arrays())
     mass = twp.parameter("excess_mass")
-    (tmp_path / "tw.toml").write_text(f"""kind = "travelling_wave"
-{WAVE_MESH}[frame]
-target = 0.85
-[travelling_wave]
-start = "file"
-start_file = "start.npz"
-fixed = "excess_mass"
-eigenvalues = 0
-[continuation]
-parameter = "excess_mass"
-values = [{0.97 * mass!r}]
-stability_every = 0
-""")
+    (tmp_path / "tw.toml").write_text(_family_case(f"values = [{0.97 * mass!r}]"))
     out = tmp_path / "a"
     case = str(tmp_path / "tw.toml")
     assert main(["run", case, "--out", str(out), "-q"]) == 0
