@@ -258,21 +258,15 @@ def _wave_balance(args, hs, cos, ebar):
     have at the experiment's speed on a bed at the rule's h_stop ``hs``."""
     from scipy.optimize import brentq
 
-    from pft_fem import h_stop, steady_profile
-    from pft_fem.avalanche.frame import front_position
+    from pft_fem.travelling.balance import column_flux_fraction
 
     m, sc = _material(args.set)
     with np.load(args.start or START) as z:
         h, c, hb, x = z["h"], float(z["speed"]), float(z["h_bed"]), z["x_col"]
     s = args.slope
-    hs_m = float(h_stop(s, m, sc))
-    xf = front_position(x, h, hb, 0.1)
-    body = np.flatnonzero((h > max(hs_m * (1 + 1e-3), hb)) & (x <= xf))
+    hs_m, xf, body, ratio, wts = column_flux_fraction(h, x, c, hb, s, m, sc)
     if len(body) == 0:
         raise SystemExit(f"{args.start}: no column above h_stop = {hs_m:.4g} and the bed")
-    ratio = np.array([c * (h[i] - hb) / steady_profile(h[i], s, m, scales=sc).flux
-                      for i in body])
-    wts = (h[body] - hb) * np.gradient(x)[body]
     k = int(body[np.argmax(h[body])])
     print(f"model wave {Path(args.start or START).name} at slope {s:g} "
           f"({', '.join(args.set) or 'mu0 = 0.5'}): speed {c:.5f}, bed {hb / hs_m:.4f} "

@@ -349,10 +349,10 @@ def test_the_flux_balance_is_that_of_the_steady_solver_column_by_column():
     each column's depth (an independent computation: no quadrature, no spline)."""
     import numpy as np
 
-    from pft_fem.app.kinds.calibrate import flux_balance
     from pft_fem.avalanche.frame import front_position
     from pft_fem.steady.chute import h_stop
     from pft_fem.steady.profile import steady_profile
+    from pft_fem.travelling.balance import flux_balance
 
     with np.load(START) as z:
         h, x, c, hb = z["h"][::3], z["x_col"][::3], float(z["speed"]), float(z["h_bed"])

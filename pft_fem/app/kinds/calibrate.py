@@ -37,6 +37,7 @@ from ...calibration import (
 from ...io import atomic_write
 from ...nonlinear import ConvergenceError
 from ...params import ParameterError
+from ...travelling.balance import flux_balance, steady_flux
 from ...travelling.targets import WaveMesh, WaveModel
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, suggest
@@ -376,65 +377,6 @@ BALANCE_COLUMNS = ["wave", "index", "file", "line", "slope", "speed", "h_bed", "
                    "flux_fraction_peak", "flux_fraction_min", "flux_fraction_max"]
 
 
-#: the depths at which :func:`flux_balance` solves the steady flow (at most)
-_BALANCE_NODES = 32
-
-
-def _steady_flux(h, slope, material, scales):
-    """The flux of uniform steady flow of each depth ``h`` (above h_stop)."""
-    from scipy.interpolate import CubicSpline
-
-    from ...steady.chute import flow_rule
-
-    def flux(d):
-        d = np.asarray(d, float)
-        order = np.argsort(d, kind="stable")  # (flow_rule's rows: by depth)
-        fr = flow_rule([slope], d[order], material, scales, relative=False,
-                       keep_profiles=False)
-        out = np.empty(len(d))
-        cos = 1.0 / math.hypot(1.0, slope)
-        out[order] = np.asarray(fr["froude"]) * np.sqrt(d[order] * cos) * d[order]
-        return out
-
-    h = np.asarray(h, float)
-    lo, hi = float(h.min()), float(h.max())
-    if len(h) <= _BALANCE_NODES + 2 or hi <= lo:
-        return flux(h)
-    n = _BALANCE_NODES
-    nodes = 0.5 * (lo + hi) - 0.5 * (hi - lo) * np.cos(np.pi * (np.arange(n) + 0.5) / n)
-    nodes = np.concatenate([[lo], nodes, [hi]])
-    return CubicSpline(nodes, flux(nodes))(h)
-
-
-def flux_balance(h, x, speed, h_bed, slope, material, scales=None, threshold=0.1):
-    """The mass balance of a travelling wave against the steady flux: in the wave's
-    frame Eq. 31 gives the flux ``J = c (h - h_bed)`` exactly; over the columns behind
-    the front (``h = h_bed + threshold``) above ``h_stop`` and the bed, the ratio
-    ``c (h - h_bed) / J_s(h)`` with ``J_s`` the flux of uniform steady flow of the
-    column's depth.  ``{columns, flux_fraction (weighted by the excess mass of each
-    column), flux_fraction_peak (at the highest column), _min, _max, h_stop}`` (as
-    ``python benchmarks/joint_fit.py balance`` prints them).  ``J_s`` is the steady
-    solver's (:func:`~pft_fem.steady.chute.flow_rule`) at the columns' depths, or, for
-    more than :data:`_BALANCE_NODES` columns, its cubic spline through that many
-    Chebyshev depths spanning them (relative error below 1e-6 on the shipped waves)."""
-    from ...avalanche.frame import front_position
-    from ...steady.chute import h_stop as _h_stop
-
-    h, x = np.asarray(h, float), np.asarray(x, float)
-    hs = float(_h_stop(slope, material, scales))
-    xf = front_position(x, h, h_bed, threshold)
-    body = np.flatnonzero((h > max(hs * (1 + 1e-3), h_bed)) & (x <= xf))
-    out = {"h_stop": hs, "columns": len(body)}
-    if not len(body):
-        return {**out, **dict.fromkeys(("flux_fraction", "flux_fraction_peak",
-                                        "flux_fraction_min", "flux_fraction_max"), math.nan)}
-    ratio = speed * (h[body] - h_bed) / _steady_flux(h[body], slope, material, scales)
-    wts = (h[body] - h_bed) * np.gradient(x)[body]
-    return {**out, "flux_fraction": float(np.average(ratio, weights=wts)),
-            "flux_fraction_peak": float(ratio[np.argmax(h[body])]),
-            "flux_fraction_min": float(ratio.min()), "flux_fraction_max": float(ratio.max())}
-
-
 def _target_balance(d, i, material, scales):
     """The flux fraction a wave target row asks for: its speed times its mean excess
     (excess mass over front and body) over the steady flux of uniform flow at the bed
@@ -452,7 +394,7 @@ def _target_balance(d, i, material, scales):
     if not all(map(math.isfinite, (c, mass, width, ratio))):
         return None
     h_bed, ebar = ratio * hs, mass / width
-    frac = c * ebar / float(_steady_flux([h_bed + ebar], s, material, scales)[0])
+    frac = c * ebar / float(steady_flux([h_bed + ebar], s, material, scales)[0])
     return ["target", i, Path(d.source).name, int(d.lines[i]), s, c, h_bed, hs, mass, width,
             ebar, 0, frac, frac, frac, frac]
 
