@@ -26,7 +26,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from pft_fem import Material, dispersion, h_stop
-from pft_fem.uniform_stability import LinearizedFlow, neutral_curve, neutral_depth
+from pft_fem.dispersion import LinearizedFlow, neutral_curve, neutral_depth
 
 
 def best(f, repeat):

@@ -31,7 +31,7 @@ from pft_fem.steady import (
     stability,
 )
 from pft_fem.steady.chute import flow_rule
-from pft_fem.steady.stability import FirstIntegral
+from pft_fem.steady.thresholds import FirstIntegral
 
 M = Material()
 SLOPES = np.linspace(0.61, 0.93, 15)

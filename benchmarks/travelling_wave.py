@@ -24,7 +24,7 @@ limit and the error of each mesh against it.
 
 ``speed``: on the shipped mesh, from a wave of the family at a nearby excess mass
 (5 % away): the Newton solve, the spectrum (10 eigenvalues), the mass mode (one linear
-solve, :func:`pft_fem.travelling.stability.mass_mode`), and the co-moving
+solve, :func:`pft_fem.travelling.spectrum.mass_mode`), and the co-moving
 time-dependent run that reaches the same wave from the same start (to the tolerance
 of the wave's height), timed in the same process; the ratios.
 
@@ -96,8 +96,8 @@ import numpy as np
 from pft_fem.app.kinds import avalanche as aval
 from pft_fem.app.runner import load_case
 from pft_fem.nonlinear import ConvergenceError
-from pft_fem.travelling.stability import mass_mode as mass_mode_of
-from pft_fem.travelling.stability import spectrum
+from pft_fem.travelling.spectrum import mass_mode as mass_mode_of
+from pft_fem.travelling.spectrum import spectrum
 from pft_fem.travelling.wave import TravellingWaveProblem, transfer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -534,7 +534,7 @@ def speed(args):
 
 def ordering(args):
     """Newton from a nearby wave and the spectrum with each column ordering."""
-    import pft_fem.travelling.stability as stab
+    import pft_fem.travelling.spectrum as stab
     import pft_fem.travelling.wave as wave_mod
 
     case, prob = problem(0.5, 2.0, 50)

@@ -31,7 +31,7 @@ from .steady import (
     h_stop_quadrature,
     steady_profile,
 )
-from .uniform_stability import Dispersion, NeutralPoint, dispersion, neutral_depth
+from .dispersion import Dispersion, NeutralPoint, dispersion, neutral_depth
 
 __version__ = "0.3.0"
 

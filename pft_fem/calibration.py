@@ -54,7 +54,7 @@ from .params import (
     angle_from_slope,
     slope_from_angle,
 )
-from .steady.stability import delta_stop, first_integral, h_start
+from .steady.thresholds import delta_stop, first_integral, h_start
 from .travelling.targets import WAVE_CONDITIONS, WAVE_TARGETS
 
 __all__ = ["DataError", "Dataset", "load_dataset", "read_csv_rows", "calibrate",

@@ -376,7 +376,7 @@ def main(argv=None) -> int:
     from .io import OutputError, describe_os_error
     from .nonlinear import ConvergenceError
     from .params import ParameterError
-    from .steady.stability import NoFlowError
+    from .steady.thresholds import NoFlowError
     from .threads import keep_freed_memory, limit_blas_threads
 
     parser = build_parser()

@@ -18,7 +18,7 @@ LAYERS = [
     {"fem"},
     {"nonlinear"},
     {"steady"},
-    {"avalanche", "calibration", "travelling", "uniform_stability"},
+    {"avalanche", "calibration", "travelling", "dispersion"},
     {"plots"},
     {"app"},
     {"cli", "__main__"},

@@ -30,7 +30,7 @@ SETS = [
 
 @pytest.mark.parametrize("true", SETS, ids=["paper", "set2", "set3"])
 def test_noise_free_recovery(true):
-    from pft_fem.steady.stability import delta_start, delta_stop
+    from pft_fem.steady.thresholds import delta_start, delta_stop
 
     a0 = np.degrees(np.arctan(delta_stop(true))) + 0.3
     a1 = np.degrees(np.arctan(delta_start(true))) + 6.0

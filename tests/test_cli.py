@@ -226,7 +226,7 @@ def _joint_fit_figure(out):
     import tomllib
 
     from pft_fem import Scales
-    from pft_fem.steady.stability import first_integral
+    from pft_fem.steady.thresholds import first_integral
 
     fitted = tomllib.loads((out / "fitted_material.toml").read_text())
     m, sc = Material(**fitted["material"]), Scales(**fitted["scales"])
@@ -344,7 +344,7 @@ def _dispersion_figure(out):
 def _neutral_figure(out):
     """Fig. 6 and, at each neutral depth, the growth rate maximized over k (the other
     criterion than the long-wave one used to find it) vanishes."""
-    from pft_fem.uniform_stability import max_growth
+    from pft_fem.dispersion import max_growth
 
     _stability_figure(out)
     t = _csv(out / "neutral.csv")

@@ -96,7 +96,7 @@ def test_neutral_curve_continued_equals_full_scans():
     """The continued neutral curve (bracket from the previous slope) finds the same
     thresholds as independent full scans, and between them uniform flow is unstable
     just below and stable just above (sign of the long-wave growth)."""
-    from pft_fem.uniform_stability import long_wave_growth, neutral_curve
+    from pft_fem.dispersion import long_wave_growth, neutral_curve
 
     m = Material(mu0=0.5)
     slopes = [0.64, 0.7, 0.76]
@@ -118,7 +118,7 @@ def test_dispersion_kind_band_neutral_depth_and_depth_scan(tmp_path):
     import csv
 
     from pft_fem.cli import main
-    from pft_fem.uniform_stability import long_wave_growth
+    from pft_fem.dispersion import long_wave_growth
 
     case = tmp_path / "case.toml"
     case.write_text('kind = "dispersion"\n[material]\nmu0 = 0.5\n[dispersion]\nslope = 0.8\n'

@@ -18,7 +18,7 @@ from pft_fem.calibration import DataError
 from pft_fem.io import OutputError
 from pft_fem.nonlinear import ConvergenceError
 from pft_fem.params import ParameterError
-from pft_fem.steady.stability import NoFlowError
+from pft_fem.steady.thresholds import NoFlowError
 
 try:
     import tomllib

@@ -18,7 +18,7 @@ from pft_fem.calibration import (
     load_dataset,
 )
 from pft_fem.params import slope_from_angle
-from pft_fem.steady.stability import first_integral
+from pft_fem.steady.thresholds import first_integral
 from pft_fem.travelling.targets import WaveMesh, WaveModel
 
 ROOT = Path(__file__).resolve().parents[1]

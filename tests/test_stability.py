@@ -9,7 +9,7 @@ from scipy.integrate import quad
 from pft_fem import FirstIntegral, Material, Scales, delta_start, delta_stop, h_start, laws
 from pft_fem.steady import ChuteProblem
 from pft_fem.steady.chute import h_stop
-from pft_fem.steady.stability import NoFlowError
+from pft_fem.steady.thresholds import NoFlowError
 
 M = Material()
 

@@ -18,7 +18,7 @@ from pft_fem.avalanche.stepper import TimeStepper
 from pft_fem.nonlinear import ConvergenceError
 from pft_fem.steady import h_stop
 from pft_fem.travelling.continuation import continue_family, family_at
-from pft_fem.travelling.stability import mass_mode, spectrum
+from pft_fem.travelling.spectrum import mass_mode, spectrum
 from pft_fem.travelling.wave import TravellingWaveProblem
 
 M = Material()
@@ -573,7 +573,7 @@ def test_the_eigenvalue_search_marches_right_to_an_isolated_unstable_one():
     every real eigenvalue between the first disc and scan_to is among those returned."""
     import scipy.sparse as sp_
 
-    from pft_fem.travelling.stability import leading_eigenvalues
+    from pft_fem.travelling.spectrum import leading_eigenvalues
 
     rng = np.random.default_rng(0)
     lam = np.concatenate([-np.linspace(1e-3, 0.05, 40), -np.linspace(0.1, 5.0, 60), [0.55]])
@@ -789,7 +789,7 @@ def test_the_mass_mode_accepts_the_round_off_floor_of_its_own_lu(wave, monkeypat
     every point): with a tolerance no correction meets (not even an exact 0), a reused
     LU is replaced and the exact Jacobian's own LU is accepted once its corrections stop
     halving, with the same derivative; without the floor the solve fails."""
-    from pft_fem.travelling import stability as stab
+    from pft_fem.travelling import spectrum as stab
 
     twp, w = wave
     ref = mass_mode(twp, w)
@@ -830,7 +830,7 @@ def test_a_later_pass_recognizes_an_eigenpair_found_before_by_its_vector():
     """The eigenvalue search's passes: an eigenvalue found again with an error above 1e-8
     (a nearly defective pair's, from a pass shifted far away) is the same one if its
     vector is parallel; a second eigenvalue as near with another vector is new."""
-    from pft_fem.travelling.stability import _found
+    from pft_fem.travelling.spectrum import _found
 
     rng = np.random.default_rng(1)
     V = rng.normal(size=(50, 2))

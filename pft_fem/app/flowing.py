@@ -16,7 +16,7 @@ import warnings
 import numpy as np
 
 from ..params import Material, ParameterError, Scales, angle_from_slope
-from ..steady.stability import NoFlowError, delta_stop, first_integral
+from ..steady.thresholds import NoFlowError, delta_stop, first_integral
 
 __all__ = ["flowing_range", "check_flowing_slope", "flows_at"]
 
@@ -54,7 +54,7 @@ def flowing_range(m: Material, sc: Scales | None = None) -> tuple[float, float]:
 
 
 def check_flowing_slope(case, where: str, slope: float, m: Material | None = None):
-    """Raise a :class:`~pft_fem.steady.stability.NoFlowError` naming ``where`` (e.g.
+    """Raise a :class:`~pft_fem.steady.thresholds.NoFlowError` naming ``where`` (e.g.
     ``[steady] slope``) unless a steady flowing profile exists at ``slope`` (a sweep
     records such a point as failed and goes on)."""
     m = m or case.material()

@@ -14,7 +14,7 @@ from .kinds import (
     calibrate,
     dispersion,
     flow_rule,
-    stability,
+    stability_diagram,
     steady,
     sweep,
     travelling_wave,
@@ -23,7 +23,7 @@ from .schema import COMMON
 
 __all__ = ["KINDS", "SCHEMAS", "kind_module"]
 
-KINDS = {m.KIND: m for m in (steady, stability, flow_rule, dispersion, avalanche, calibrate,
+KINDS = {m.KIND: m for m in (steady, stability_diagram, flow_rule, dispersion, avalanche, calibrate,
                              sweep, travelling_wave)}
 SCHEMAS = {name: {**COMMON, **m.SECTIONS} for name, m in KINDS.items()}
 

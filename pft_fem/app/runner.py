@@ -82,7 +82,7 @@ def _check_material(case: Case, m):
     exponents."""
     import math
 
-    from ..steady.stability import delta_start, delta_stop
+    from ..steady.thresholds import delta_start, delta_stop
 
     for k, top in PRACTICAL_MAX.items():
         if getattr(m, k) > top:

@@ -17,7 +17,7 @@ import numpy as np
 from ..params import ParameterError, Parameters, param
 from ..steady.problem import ChuteProblem, default_elements
 from ..steady.profile import SEED_XTOL, profiles_along, solve_on_branch
-from ..steady.stability import first_integral
+from ..steady.thresholds import first_integral
 from .problem import AvalancheProblem, AvalancheState
 
 __all__ = ["BUMP_SHAPES", "Bump", "bump_profile", "initial_state", "column_profiles"]

@@ -46,7 +46,7 @@ discrete equations, and the error estimate always uses the predictor.
 
 **The kept LU moves with the wave.**  On a mesh invariant under a shift by
 whole columns (period 1 for P1/Q1, 2 for P2/Q2,
-:func:`~pft_fem.avalanche.travelling.column_period`), the
+:func:`~pft_fem.avalanche.shift.column_period`), the
 Jacobian of a state translated by ``m`` periods is the permuted Jacobian
 :math:`S_m J S_m^T`, so a factorization of an earlier state is applied as
 :math:`S_m\,(LU)^{-1} S_m^T` with ``m`` the whole columns the wave moved since
@@ -94,7 +94,7 @@ from ..nonlinear import (
 from ..params import NEWTON_STARTS, StepperOptions
 from .problem import AvalancheProblem, AvalancheState, StepContext
 from .schemes import SCHEMES, Scheme, extrapolation_weights, scheme_by_name
-from .travelling import column_period, periodic_shift, translation
+from .shift import column_period, periodic_shift, translation
 
 STARTS = NEWTON_STARTS
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..params import angle_from_slope, slope_from_angle
-from ..steady.stability import first_integral, h_start
+from ..steady.thresholds import first_integral, h_start
 from .common import new_figure, save
 
 __all__ = ["plot_fits", "plot_pareto"]

@@ -5,7 +5,7 @@ from .chute import FLOW_RULE_COLUMNS, FlowRule, flow_rule, h_stop
 from .continuation import h_stop_continuation
 from .problem import ChuteProblem, default_elements
 from .profile import BRANCHES, SteadyProfile, profiles_along, solve_on_branch, steady_profile
-from .stability import (
+from .thresholds import (
     FirstIntegral,
     NoFlowError,
     delta_start,

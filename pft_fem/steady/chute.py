@@ -20,7 +20,7 @@ from ..io import atomic_write
 from ..params import Material, ParameterError, Scales, SoftGrainLaw, angle_from_slope, check_slope
 from .problem import ChuteProblem, default_elements
 from .profile import BRANCHES, SEED_XTOL, SteadyProfile, profiles_along, solve_on_branch
-from .stability import NoFlowError, first_integral, h_stop_quadrature
+from .thresholds import NoFlowError, first_integral, h_stop_quadrature
 
 __all__ = ["h_stop", "FlowRule", "flow_rule", "FLOW_RULE_COLUMNS"]
 

@@ -15,7 +15,7 @@ import numpy as np
 from ..nonlinear import ConvergenceError, NewtonResult
 from ..params import Material, ParameterError, Scales, SoftGrainLaw, angle_from_slope, check_slope
 from .problem import ChuteProblem, default_elements
-from .stability import FirstIntegral, NoFlowError, first_integral
+from .thresholds import FirstIntegral, NoFlowError, first_integral
 
 __all__ = [
     "SteadyProfile",

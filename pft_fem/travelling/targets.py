@@ -96,7 +96,7 @@ def _material(P):
 
 
 def _h_stop(P) -> float:
-    from ..steady.stability import first_integral
+    from ..steady.thresholds import first_integral
 
     return first_integral(P["slope"], *_material(P)).fold()[0]
 

@@ -8,7 +8,7 @@ enters at :math:`\xi = L`; the deposit leaves at :math:`\xi = 0`), with the wave
 problem (:class:`~pft_fem.avalanche.problem.AvalancheProblem` with a frame speed)
 with the time derivatives set to zero, so a travelling wave is a fixed point of
 the co-moving time stepper and its stability is the spectrum of the same discrete
-operator (:mod:`pft_fem.travelling.stability`).
+operator (:mod:`pft_fem.travelling.spectrum`).
 
 **The thickness equation** is kept in conservation form,
 :math:`\int -(J - c\,h)\,\phi_\xi + \ldots = 0` with the outflow flux at
@@ -56,7 +56,7 @@ from ..nonlinear import (
     splu,
 )
 from ..params import ParameterError
-from ..steady.stability import first_integral
+from ..steady.thresholds import first_integral
 
 __all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS", "transfer", "place_on",
            "vanishes", "chord_solve", "CHORD"]

@@ -19,7 +19,7 @@ import math
 from pathlib import Path
 
 from pft_fem import Material
-from pft_fem.steady.stability import first_integral, h_start
+from pft_fem.steady.thresholds import first_integral, h_start
 
 HERE = Path(__file__).parent
 PAPER_FIT = Material(rho_star=0.6, A=5.5, delta0=0.6, u=2.7, mu0=2.0)

@@ -66,7 +66,7 @@ from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import SolverStop, TimeStepper
 from ...io import atomic_write
 from ...params import ParameterError, StepperOptions, angle_from_slope
-from ...steady.stability import first_integral
+from ...steady.thresholds import first_integral
 from ..flowing import check_flowing_slope
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, one_of, section_from, slope_of

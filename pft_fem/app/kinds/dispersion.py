@@ -1,6 +1,6 @@
 """The ``dispersion`` kind: the dispersion relation of uniform flow (growth rate and
 phase speed against the wavenumber) at one depth and slope, and its checks against
-the flow rule (:mod:`pft_fem.uniform_stability`)."""
+the flow rule (:mod:`pft_fem.dispersion`)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from ...steady.profile import steady_profile
-from ...steady.stability import NoFlowError, first_integral
-from ...uniform_stability import dispersion
+from ...steady.thresholds import NoFlowError, first_integral
+from ...dispersion import dispersion
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, Key, one_of, slope_of
 
@@ -124,7 +124,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         "wavelength_unstable_min": 2 * math.pi / k_hi if k_hi > 0 else math.nan,
     }
     if sec["neutral"]:
-        from ...uniform_stability import neutral_depth
+        from ...dispersion import neutral_depth
 
         pt = neutral_depth(slope, m, sc)
         summary.update(h_neutral=pt.h_neutral, h_neutral_over_h_stop=pt.h_neutral / hs,
@@ -157,7 +157,7 @@ def unstable_band(d):
     nan, nan when no scanned k grows)."""
     from scipy.optimize import brentq
 
-    from ...uniform_stability import LinearizedFlow
+    from ...dispersion import LinearizedFlow
 
     k, g = d.k, d.growth_rate
     o = np.argsort(k)
@@ -185,8 +185,8 @@ def unstable_band(d):
 def _depth_scan(sec, slope, hs, m, sc, out, context):
     """``depth_scan.csv``: at each depth of ``scan_h_over_h_stop`` the largest growth rate
     over ``scan_num_k`` log-spaced wavenumbers, its k, and the long-wave growth rate
-    (at k = 1e-3 / h_stop, :func:`~pft_fem.uniform_stability.long_wave_growth`)."""
-    from ...uniform_stability import long_wave_growth
+    (at k = 1e-3 / h_stop, :func:`~pft_fem.dispersion.long_wave_growth`)."""
+    from ...dispersion import long_wave_growth
 
     ks = np.geomspace(sec["k_min"], sec["k_max"], sec["scan_num_k"])
     ratios = np.atleast_1d(sec["scan_h_over_h_stop"])

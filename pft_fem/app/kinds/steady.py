@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ...params import angle_from_slope
 from ...steady.problem import MAX_ELEMENTS, default_elements
-from ...steady.stability import NoFlowError, delta_stop, first_integral, h_start
+from ...steady.thresholds import NoFlowError, delta_stop, first_integral, h_start
 from ..flowing import check_flowing_slope
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, one_of, slope_of

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ...steady.stability import NoFlowError
+from ...steady.thresholds import NoFlowError
 from ..results import RunContext, RunResult
 from ..schema import Case, CaseError, Key, suggest
 from ..sweep import run_sweep, sweep_points

@@ -16,7 +16,7 @@ Outputs: ``summary.csv`` (speed, bed, excess mass, height, widths, deposit, stat
 layer under the peak, the spectrum's stability and growth rate, and the mass mode:
 ``dh_bed_dM``, ``dspeed_dM``, ``mass_mode_rate`` = -c dh_bed/dM and
 ``mass_mode_stable``, whether a wave of another mass on this wave's bed returns to it;
-see :class:`~pft_fem.travelling.stability.MassMode`; and ``tangency_speed``,
+see :class:`~pft_fem.travelling.spectrum.MassMode`; and ``tangency_speed``,
 ``tangency_h``: the speed the wave's bed selects through the steady flux,
 :func:`~pft_fem.travelling.tangency.tangency`), ``wave.npz`` (a restart),
 ``spectrum.csv``, ``wave.pvd`` (the wave; and its leading mode if unstable),
@@ -44,7 +44,7 @@ from ...io import atomic_write
 from ...nonlinear import ConvergenceError
 from ...params import Material, Scales, StepperOptions
 from ...travelling.continuation import CORRECTORS, Family, continue_family, family_at
-from ...travelling.stability import mass_mode, spectrum
+from ...travelling.spectrum import mass_mode, spectrum
 from ...travelling.tangency import tangency
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, vanishes
 from ..results import RunContext, RunResult, write_csv
@@ -254,7 +254,7 @@ def _spectrum_row(twp, wave, k, shift, scan_to=0.0):
 
 
 def _mass_row(twp, wave, lu=None, log=None):
-    """The mass mode's columns (:class:`~pft_fem.travelling.stability.MassMode`); NaN
+    """The mass mode's columns (:class:`~pft_fem.travelling.spectrum.MassMode`); NaN
     and "not computed" where its linear solve fails (e.g. at a fold in the mass), the
     reason in the log."""
     try:

@@ -12,7 +12,7 @@ import numpy as np
 
 from ...calibration import DataError
 from ...params import angle_from_slope
-from ...steady.stability import delta_start, delta_stop, h_start
+from ...steady.thresholds import delta_start, delta_stop, h_start
 from ..results import RunContext, RunResult, read_numeric_csv, write_csv
 from ..schema import Case, CaseError, Key, slopes_of
 
@@ -127,7 +127,7 @@ def log_divergence(m, sc):
     ``l / (sqrt(2) (1 - rho_2))`` at the Maxwell point (the saddles' eigenvalue
     ``sqrt(2) (1 - rho_2)`` at both fixed points)."""
     from ...laws import roots
-    from ...steady.stability import first_integral
+    from ...steady.thresholds import first_integral
 
     ds = delta_stop(m)
     eps = np.array(DIVERGENCE_EPS)
@@ -152,7 +152,7 @@ def _write_summary(m, sc, out: Path):
 def _neutral(case: Case, slopes, hs, hst, out: Path, context: RunContext):
     """The neutral curves of uniform flow: ``neutral.csv``, ``neutral.png``."""
     from ...plots.dispersion import plot_neutral_curve
-    from ...uniform_stability import neutral_curve
+    from ...dispersion import neutral_curve
 
     m, sc = case.material(), case.scales()
     sec = case.section("stability")

@@ -348,7 +348,7 @@ def neutral_depth(slope, material=None, scales=None, ratios=RATIOS,
     check that both give the same threshold for the paper's materials."""
     from scipy.optimize import brentq
 
-    from .steady.stability import first_integral
+    from .steady.thresholds import first_integral
 
     m, sc = material or Material(), scales or Scales()
     hs = first_integral(slope, m, sc).fold()[0]
