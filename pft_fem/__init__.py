@@ -6,6 +6,7 @@ files, no command line (see ``docs/architecture.md``).
 
 from . import laws
 from .calibration import CalibrationResult, DataError, calibrate, load_dataset
+from .dispersion import Dispersion, NeutralPoint, dispersion, neutral_depth
 from .nonlinear import ConvergenceError, NewtonResult
 from .params import (
     Material,
@@ -31,7 +32,6 @@ from .steady import (
     h_stop_quadrature,
     steady_profile,
 )
-from .dispersion import Dispersion, NeutralPoint, dispersion, neutral_depth
 
 __version__ = "0.3.0"
 

@@ -9,10 +9,10 @@ from pft_fem import Material
 from pft_fem.avalanche.initial import initial_state
 from pft_fem.avalanche.mesh import structured_mesh
 from pft_fem.avalanche.problem import AvalancheProblem, StepContext
-from pft_fem.avalanche.stepper import TimeStepper
 from pft_fem.avalanche.shift import column_period as _column_period
 from pft_fem.avalanche.shift import periodic_shift as _periodic_shift
 from pft_fem.avalanche.shift import translation as _translation
+from pft_fem.avalanche.stepper import TimeStepper
 from pft_fem.nonlinear import Anderson
 
 SLOPE = 0.633

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ...dispersion import dispersion
 from ...steady.profile import steady_profile
 from ...steady.thresholds import NoFlowError, first_integral
-from ...dispersion import dispersion
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, Key, one_of, slope_of
 

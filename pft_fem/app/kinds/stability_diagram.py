@@ -151,8 +151,8 @@ def _write_summary(m, sc, out: Path):
 
 def _neutral(case: Case, slopes, hs, hst, out: Path, context: RunContext):
     """The neutral curves of uniform flow: ``neutral.csv``, ``neutral.png``."""
-    from ...plots.dispersion import plot_neutral_curve
     from ...dispersion import neutral_curve
+    from ...plots.dispersion import plot_neutral_curve
 
     m, sc = case.material(), case.scales()
     sec = case.section("stability")
