@@ -289,7 +289,7 @@ def test_surface_velocity_peak_is_measured_from_the_front_in_the_frame():
     minus the frame's travel, minus the column of the largest surface velocity."""
     import dataclasses
 
-    from pft_fem.app.kinds.avalanche import _vmax_behind_front
+    from pft_fem.app.kinds.avalanche_summary import vmax_behind_front
 
     prob = _open(L=60.0, nx=120)
     st = initial_state(prob, None, 4.0, 4.0, 30.0)
@@ -298,7 +298,7 @@ def test_surface_velocity_peak_is_measured_from_the_front_in_the_frame():
     vs = column_profiles_of(prob, st)["surface_velocity"]
     xv = prob.ref.x_col[int(np.argmax(vs))]
     assert snap.exists and snap.x_front > 12.5 + xv  # lab coordinates, ahead of the peak
-    got = _vmax_behind_front(prob, st, snap)
+    got = vmax_behind_front(prob, st, snap)
     assert got == pytest.approx(snap.x_front - 12.5 - xv, abs=1e-12)
     assert 0.0 < got < snap.width
-    assert np.isnan(_vmax_behind_front(prob, st, dataclasses.replace(snap, exists=False)))
+    assert np.isnan(vmax_behind_front(prob, st, dataclasses.replace(snap, exists=False)))

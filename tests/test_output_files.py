@@ -147,7 +147,7 @@ def test_case_toml_does_not_claim_nx_of_a_front_graded_mesh(open_run):
 
 
 def test_unused_keys_of_other_meshes(tmp_path):
-    from pft_fem.app.kinds.avalanche import unused_keys
+    from pft_fem.app.builder import unused_keys
 
     small = load_case(ROOT / "cases" / "solitary_small.toml")  # uniform: Nx is the mesh's
     assert unused_keys(small) == {}

@@ -613,7 +613,7 @@ def test_a_wave_placed_on_a_longer_domain_is_the_same_wave(wave, tmp_path):
     assert w2.newton.iterations <= 2
     assert w2.speed == pytest.approx(w.speed, rel=1e-9)
     # a start file of the shorter domain is placed the same way
-    from pft_fem.app.kinds.avalanche import read_state_file
+    from pft_fem.app.builder import read_state_file
     from pft_fem.avalanche.observers import save_npz
 
     save_npz(tmp_path / "wave.npz", **w.arrays())
@@ -870,7 +870,7 @@ def test_at_a_high_angle_the_speed_is_the_tangency_speed_of_the_steady_flux():
     from scipy.optimize import minimize_scalar
 
     from pft_fem import steady_profile
-    from pft_fem.app.kinds import avalanche as aval
+    from pft_fem.app import builder as aval
     from pft_fem.app.runner import load_case
     from pft_fem.avalanche.frame import front_position
     from pft_fem.travelling.wave import place_on

@@ -473,7 +473,9 @@ class FinalState(Observer):
 
     def finish(self, run, outcome):
         s = run.stepper.state
-        save_npz(self.path, t=s.t, rho=s.rho, h=s.h)
+        from ..travelling.wavefile import save_state
+
+        save_state(self.path, s.t, s.rho, s.h)
 
 
 def write_timeseries(path, rows, extra_columns=None):

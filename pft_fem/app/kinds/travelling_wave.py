@@ -36,17 +36,19 @@ from pathlib import Path
 import numpy as np
 
 from ...avalanche.diagnostics import WaveTracker
-from ...avalanche.frame import FrameController, FrameOptions
+from ...avalanche.frame import FrameController
 from ...avalanche.observers import save_npz
 from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import TimeStepper
 from ...io import atomic_write
 from ...nonlinear import ConvergenceError
-from ...params import Material, Scales, StepperOptions
+from ...params import Material, Scales
 from ...travelling.continuation import CORRECTORS, Family, continue_family, family_at
 from ...travelling.spectrum import mass_mode, spectrum
 from ...travelling.tangency import tangency
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, vanishes
+from ...travelling.wavefile import WaveFileError, load_wave, save_wave
+from .. import builder
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key
 from . import avalanche as aval
@@ -156,8 +158,8 @@ def start_state(case: Case, prob, state0, info, resumed: Path | None, log):
     tw = case.section("travelling_wave")
     if tw["start"] == "file" or resumed:
         return _start_file(case, prob, tw, resumed or tw["start_file"], log)
-    opts = aval._options(case, StepperOptions, "time", exclude=("t_end",))
-    fo = aval._options(case, FrameOptions, "frame")
+    opts = builder.stepper_options(case)
+    fo = builder.frame_options(case)
     if fo.mode == "lab":
         fo = fo.replace(mode="front", speed=max(fo.speed, 1.0))
     frame = FrameController(fo, prob.ref.x_col, prob.ref.L, info["h_bed"])
@@ -182,7 +184,7 @@ def _start_file(case: Case, prob, tw, path, log):
     """``(rho, h, speed, h_bed)`` of a ``wave.npz`` (``h_bed`` None for a
     ``final_state.npz``, whose speed is ``start_speed``), checked; a state on another
     mesh is interpolated if the file names its columns and levels."""
-    rho, h, speed, hb = aval.read_state_file(
+    rho, h, speed, hb = builder.read_state_file(
         path, f"{case.path}: [travelling_wave] start_file", prob.ref, log,
         default_speed=tw["start_speed"])
     if speed is None:
@@ -305,7 +307,7 @@ def _write_wave(out: Path, wave, sp, name="wave", parameters=None):
     """``wave.npz`` (a restart) and the wave (and its leading mode) as VTU/PVD."""
     from ...avalanche.observers import VTUSeries
 
-    save_npz(out / f"{name}.npz", **wave.arrays())
+    save_wave(out / f"{name}.npz", wave)
     vtu = VTUSeries(out, prefix=name, parameters=parameters, paraview_script=True)
     vtu.write(wave.problem, wave.state())
     files = [out / f"{name}.npz", vtu.pvd]
@@ -351,8 +353,8 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
                **_wave_tangency(pt.wave), "fold_before": pt.fold_before}
         computed.add(len(rows))
         rows.append(row)
-        save_npz(out / "points" / f"{len(rows):04d}.npz", **pt.wave.arrays(),
-                 parameter=pt.parameter, dp_ds=pt.dp_ds, ds_next=pt.ds_next, pscale=pscale)
+        save_wave(out / "points" / f"{len(rows):04d}.npz", pt.wave,
+                  parameter=pt.parameter, dp_ds=pt.dp_ds, ds_next=pt.ds_next, pscale=pscale)
         write_csv(out / "family.csv", list(row),  # (rows resumed from an older release
                   [[r.get(col, math.nan) for col in row] for r in rows])  # lack columns)
         log(f"family point {len(rows)}: {name} = {pt.parameter:.6g}, speed {m['speed']:.6g}, "
@@ -388,12 +390,17 @@ def _resumed_family(twp, name, out: Path, wave, direction, ds, pscale, log):
     last = out / "points" / f"{len(rows):04d}.npz"
     if not rows or not last.exists():
         return [], wave, direction, ds, pscale
-    with np.load(last) as z:
+    try:
+        w = load_wave(last, need=("speed", "h_bed"), kind="wave")
+        z = w.extra
         twp.set_parameter(name, float(z["parameter"]))
-        x0 = twp.pack(z["rho"], z["h"], float(z["speed"]), float(z["h_bed"]))
         direction = float(np.sign(z["dp_ds"])) or direction
-        ds = float(z["ds_next"]) if "ds_next" in z.files else ds
-        pscale = float(z["pscale"]) if "pscale" in z.files else pscale
+        ds = float(z["ds_next"]) if "ds_next" in z else ds
+        pscale = float(z["pscale"]) if "pscale" in z else pscale
+    except (WaveFileError, KeyError, TypeError, ValueError) as e:
+        raise CaseError(f"{last}, the family's last point, is unusable ({e}); run with "
+                        "--overwrite to start the family again") from None
+    x0 = twp.pack(w.rho, w.h, w.speed, w.h_bed)
     if twp.fixed == "excess_mass":
         twp.problem.inflow_thickness = float(x0[-1])
     wave = twp.solve(x0)
@@ -423,7 +430,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     t0 = time.perf_counter()
     log_lines: list[str] = []
     log = log_lines.append
-    prob, state0, info = aval.build_problem(case)
+    prob, state0, info = builder.build_problem(case)
     resume = context.resume and (out / "wave.npz").exists()
     if resume:
         log(f"resumed: the wave of {out / 'wave.npz'}")
@@ -443,7 +450,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
                "mesh": prob.ref.describe(), "surface_condition": prob.surface_condition,
                "newton_iterations": wave.newton.iterations if wave.newton else 0,
                "start_seconds": t_start, "newton_seconds": t_newton}
-    params = {**aval.vtu_parameters(case, prob, info), "speed [sqrt(g d)]": wave.speed}
+    params = {**builder.vtu_parameters(case, prob, info), "speed [sqrt(g d)]": wave.speed}
     files = _write_wave(out, wave, sp, parameters=params)
     if sp is not None:
         files.append(write_csv(out / "spectrum.csv", ["re", "im", "translation", "mass_change"],
