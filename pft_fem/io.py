@@ -107,3 +107,46 @@ def atomic_write(path, mode: str = "w", **kwargs):
         yield fh
         fh.flush()
         os.fsync(fh.fileno())
+
+
+def read_text_file(path, what: str = "file", limit: int = 4_000_000, exc=ValueError) -> str:
+    """The text of ``path`` (UTF-8, a byte-order mark accepted), read with a bound; or
+    one clear ``exc`` (``ValueError`` unless given) naming ``what`` and the file.
+
+    Only a regular file is read: a folder, a FIFO, a device or a socket is refused
+    without opening it (a FIFO would block), and at most ``limit + 1`` bytes are read,
+    so a file larger than ``limit`` is refused even when its size is not known in
+    advance (``st_size`` 0)."""
+    import stat
+
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise exc(f"{what} not found: {path}") from None
+    except OSError as e:
+        raise exc(f"cannot read {what} {path}: {e.strerror or e}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise exc(f"{what} {path} is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise exc(f"{what} {path} is not a regular file (a pipe, device or socket)")
+    if st.st_size > limit:
+        raise exc(f"{what} {path} is {st.st_size} bytes, more than the limit of {limit} "
+                  f"for a {what}")
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as fh:
+            regular = stat.S_ISREG(os.fstat(fh.fileno()).st_mode)  # replaced since the stat?
+            data = fh.read(limit + 1) if regular else b""
+    except OSError as e:
+        raise exc(f"cannot read {what} {path}: {e.strerror or e}") from None
+    if not regular:
+        raise exc(f"{what} {path} is not a regular file (a pipe, device or socket)")
+    if len(data) > limit:
+        raise exc(f"{what} {path} is more than {limit} bytes, the limit for a {what}")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise exc(f"{what} {path}, line {line}: not UTF-8 text (byte 0x{data[e.start]:02x} at "
+                  f"offset {e.start}); save it as UTF-8") from None

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from ..io import read_text_file
 from ..params import Material, ParameterError, Scales, SoftGrainLaw, slope_from_angle
 
 try:  # Python >= 3.11
@@ -304,32 +305,8 @@ MAX_STRING = 4096
 MAX_VALUES = 100_000  # values of one list or range
 
 
-def read_text_file(path: Path, what: str = "case file", exc=None) -> str:
-    """The text of ``path`` (UTF-8, a byte-order mark accepted), or one clear error."""
-    exc = exc or CaseError
-    path = Path(path)
-    if not path.exists():
-        raise exc(f"{what} not found: {path}")
-    if path.is_dir():
-        raise exc(f"{what} {path} is a folder, not a file")
-    try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise exc(f"{what} {path} is {size} bytes, more than the limit of "
-                      f"{MAX_FILE_BYTES} for a {what}")
-        data = path.read_bytes()
-    except OSError as e:
-        raise exc(f"cannot read {what} {path}: {e.strerror or e}") from None
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        line = data[: e.start].count(b"\n") + 1
-        raise exc(f"{what} {path}, line {line}: not UTF-8 text (byte 0x{data[e.start]:02x} at "
-                  f"offset {e.start}); save it as UTF-8") from None
-
-
 def _load_toml(path: Path) -> dict:
-    text = read_text_file(path)
+    text = read_text_file(path, "case file", MAX_FILE_BYTES, CaseError)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
