@@ -33,6 +33,10 @@ __all__ = [
     "angle_from_slope",
     "check_slope",
     "check_value",
+    "check",
+    "brief",
+    "KINDS",
+    "SCALAR_KINDS",
 ]
 
 INF = math.inf
@@ -42,13 +46,24 @@ class ParameterError(ValueError):
     """A parameter outside its valid range (the message names it and the range)."""
 
 
+#: kinds of value :func:`check` converts and validates (scalars)
+SCALAR_KINDS = ("float", "int", "bool", "choice", "str")
+#: every kind a :class:`Spec` may have: the scalars, and the kinds only case files have
+#: (lists of numbers, ranges ``{start, stop, num}``, file paths, tables, anything),
+#: converted by :mod:`pft_fem.app.schema`
+KINDS = SCALAR_KINDS + ("floats", "range", "path", "table", "any")
+
+
 @dataclass(frozen=True)
 class Spec:
     """What a parameter may be: its kind, range or choices, and documentation.
 
-    ``kind`` is ``"float"``, ``"int"``, ``"bool"``, ``"choice"`` or ``"str"``;
-    ``fit`` is the interval a calibration searches (material parameters).
-    ``none_ok`` allows ``None`` (meaning "derived from other parameters").
+    ``kind`` is one of :data:`KINDS` (``"float"``, ``"int"``, ``"bool"``,
+    ``"choice"``, ``"str"``, and for case-file keys also ``"floats"``,
+    ``"range"``, ``"path"``, ``"table"``, ``"any"``); ``fit`` is the interval a
+    calibration searches (material parameters).  ``none_ok`` allows ``None``
+    (meaning "derived from other parameters").  A case file's key is a Spec with a
+    default (:class:`pft_fem.app.schema.Key`).
     """
 
     kind: str = "float"
@@ -60,6 +75,17 @@ class Spec:
     doc: str = ""
     fit: tuple | None = None
     none_ok: bool = False
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown kind {self.kind!r} of a parameter; valid kinds: "
+                             f"{', '.join(KINDS)}")
+
+    @property
+    def bounded(self) -> bool:
+        """Whether the range excludes some real number."""
+        return (math.isfinite(self.low) or math.isfinite(self.high) or self.low_open
+                or self.high_open)
 
     def range_text(self) -> str:
         lb = "(" if self.low_open else "["
@@ -103,40 +129,69 @@ def _is_real(value) -> bool:
         return False
 
 
-def check_value(owner: str, name: str, value, spec: Spec):
-    """Return ``value`` converted to its kind, or raise :class:`ParameterError`."""
-    where = f"{owner}.{name}" if owner else name
+def brief(value, limit: int = 80) -> str:
+    """``repr(value)``, shortened to ``limit`` characters (for error messages)."""
+    r = repr(value)
+    return r if len(r) <= limit else f"{r[: limit - 20]}... ({len(r)} characters)"
+
+
+def _check_number(where: str, value, spec: Spec, error):
+    k = spec.kind
+    within = f" in {spec.range_text()}" if spec.bounded else ""
+    if not _is_real(value):
+        what = "an integer" if k == "int" else "a real number"
+        raise error(f"{where} must be {what}{within}, got {brief(value)}")
+    try:
+        v = float(value)
+    except OverflowError:
+        valid = f"; valid range is {spec.range_text()}" if spec.bounded else ""
+        raise error(f"{where} = {brief(value)} is out of range: too large for a "
+                    f"floating-point number{valid}") from None
+    if k == "int" and math.isfinite(v) and not v.is_integer():
+        raise error(f"{where} must be an integer, got {brief(value)}")
+    if not math.isfinite(v):
+        raise error(f"{where} = {brief(value)} is not a finite number"
+                    + (f"; valid range is {spec.range_text()}" if spec.bounded else ""))
+    below = v < spec.low or (spec.low_open and v == spec.low)
+    above = v > spec.high or (spec.high_open and v == spec.high)
+    if below or above:
+        raise error(f"{where} = {brief(value)} is out of range: valid range is "
+                    f"{spec.range_text()}")
+    if k == "int":
+        return int(value) if isinstance(value, int) else int(v)
+    return v
+
+
+def check(where: str, value, spec: Spec, error=ParameterError):
+    """The one check of a scalar value against its :class:`Spec`: ``value``
+    converted to its kind, or ``error`` (:class:`ParameterError` unless given)
+    whose message names ``where`` and the valid range or values.  Used by the
+    parameter dataclasses and by the case files' schema alike."""
     if value is None and spec.none_ok:
         return None
     k = spec.kind
     if k in ("float", "int"):
-        if not _is_real(value):
-            what = "an integer" if k == "int" else "a real number"
-            raise ParameterError(f"{where} must be {what} in {spec.range_text()}, got {value!r}")
-        v = float(value)
-        if k == "int":
-            if not v.is_integer():
-                raise ParameterError(f"{where} must be an integer, got {value!r}")
-        below = v < spec.low or (spec.low_open and v == spec.low)
-        above = v > spec.high or (spec.high_open and v == spec.high)
-        if not math.isfinite(v) or below or above:
-            raise ParameterError(f"{where} = {value!r} is out of range: valid range is "
-                                 f"{spec.range_text()}")
-        return int(v) if k == "int" else v
+        return _check_number(where, value, spec, error)
     if k == "bool":
         if not isinstance(value, bool):
-            raise ParameterError(f"{where} must be true or false, got {value!r}")
+            raise error(f"{where} must be true or false, got {brief(value)}")
         return value
     if k == "choice":
         if value not in spec.choices:
-            raise ParameterError(f"{where} = {value!r} is not valid; valid values: "
-                                 f"{', '.join(map(repr, spec.choices))}")
+            raise error(f"{where} = {brief(value)} is not valid; valid values: "
+                        f"{', '.join(map(repr, spec.choices))}")
         return value
     if k == "str":
         if not isinstance(value, str):
-            raise ParameterError(f"{where} must be a string, got {value!r}")
+            raise error(f"{where} must be a string, got {brief(value)}")
         return value
-    raise AssertionError(k)
+    raise ValueError(f"{where}: kind {k!r} is not a scalar kind ({', '.join(SCALAR_KINDS)})")
+
+
+def check_value(owner: str, name: str, value, spec: Spec):
+    """Return ``value`` converted to its kind, or raise :class:`ParameterError`
+    naming ``owner.name`` (:func:`check`)."""
+    return check(f"{owner}.{name}" if owner else name, value, spec)
 
 
 class Parameters:

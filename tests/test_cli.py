@@ -420,7 +420,8 @@ def _write(tmp_path, text, name="case.toml"):
 BAD = [
     ('kind = "steady"\n[steady]\nslope = 0.633\nh_over_hstop = 2\n',
      ["unknown key 'h_over_hstop'", "did you mean 'h_over_h_stop'", "valid keys"]),
-    ('kind = "steady"\n[steady]\nslope = "steep"\nh = 10\n', ["[steady] slope must be a number"]),
+    ('kind = "steady"\n[steady]\nslope = "steep"\nh = 10\n',
+     ["[steady] slope must be a real number in (0, inf), got 'steep'"]),
     ('kind = "steady"\n[steady]\nslope = 0.633\nh = 10\ndegree = 3\n',
      ["degree = 3 is out of range", "[1, 2]"]),
     ('kind = "steady"\n[material]\nrho_star = 1.5\n[steady]\nslope = 0.633\nh = 10\n',

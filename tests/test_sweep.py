@@ -57,7 +57,7 @@ def test_failed_point_is_recorded_and_the_sweep_goes_on(tmp_path, capsys):
                  ' "steady.h_over_h_stop" = [false, false] }\n')
     # (h_over_h_stop = false is not a number: the case check refuses it clearly)
     assert main(["run", str(p), "--out", str(tmp_path / "o"), "-q"]) == 2
-    assert "h_over_h_stop must be a number" in capsys.readouterr().err
+    assert "h_over_h_stop must be a real number in [1, inf), got False" in capsys.readouterr().err
     base = tmp_path / "base.toml"
     base.write_text('kind = "steady"\n[steady]\nslope = 0.7\nh = 10.0\n')
     p.write_text(f'kind = "sweep"\n[sweep]\nbase = "{base}"\nmode = "list"\n'

@@ -30,7 +30,17 @@ from typing import Any
 import numpy as np
 
 from ..io import read_text_file
-from ..params import Material, ParameterError, Scales, SoftGrainLaw, slope_from_angle
+from ..params import (
+    SCALAR_KINDS,
+    Material,
+    ParameterError,
+    Scales,
+    SoftGrainLaw,
+    Spec,
+    brief,
+    check,
+    slope_from_angle,
+)
 
 try:  # Python >= 3.11
     import tomllib
@@ -49,18 +59,33 @@ class CaseError(ValueError):
 _REQUIRED = object()
 
 
-@dataclass(frozen=True)
-class Key:
-    """One key of a section: its type, default, range and documentation."""
+@dataclass(frozen=True, init=False)
+class Key(Spec):
+    """One key of a section: a :class:`~pft_fem.params.Spec` (its type, range or
+    choices and documentation) carrying its default; without a default the key is
+    required.  ``Key(type, default, low, high, low_open, high_open, choices, doc)``;
+    ``type`` is one of :data:`~pft_fem.params.KINDS` (``float``, ``int``, ``bool``,
+    ``str``, ``choice``, ``floats``, ``range``, ``path``, ``table``, ``any``)."""
 
-    type: str  # float, int, bool, str, choice, floats, range, path, table, any
     default: Any = _REQUIRED
-    low: float = -math.inf
-    high: float = math.inf
-    low_open: bool = False
-    high_open: bool = False
-    choices: tuple = ()
-    doc: str = ""
+
+    def __init__(self, type: str, default: Any = _REQUIRED, low: float = -math.inf,
+                 high: float = math.inf, low_open: bool = False, high_open: bool = False,
+                 choices=(), doc: str = "", *, fit=None, none_ok: bool = False):
+        super().__init__(type, low, high, low_open, high_open, tuple(choices), doc, fit,
+                         none_ok)
+        object.__setattr__(self, "default", default)
+
+    @classmethod
+    def of(cls, spec: Spec, default: Any = _REQUIRED) -> Key:
+        """The key of a parameter declared by ``spec`` (a dataclass field's)."""
+        return cls(spec.kind, default, spec.low, spec.high, spec.low_open, spec.high_open,
+                   spec.choices, spec.doc, fit=spec.fit, none_ok=spec.none_ok)
+
+    @property
+    def type(self) -> str:
+        """The kind of value (the name case files use: :attr:`Spec.kind`)."""
+        return self.kind
 
     @property
     def required(self):
@@ -70,12 +95,8 @@ class Key:
 def section_from(cls, exclude=(), **extra) -> dict:
     """The keys of a section derived from a :class:`~pft_fem.params.Parameters`
     dataclass (its defaults, ranges, choices and docs), plus ``extra`` keys."""
-    out = {}
-    for name, (spec, default) in cls.specs().items():
-        if name in exclude:
-            continue
-        out[name] = Key(spec.kind, default, spec.low, spec.high, spec.low_open,
-                        spec.high_open, spec.choices, spec.doc)
+    out = {name: Key.of(spec, default) for name, (spec, default) in cls.specs().items()
+           if name not in exclude}
     out.update(extra)
     return out
 
@@ -148,10 +169,7 @@ class Case:
         return conv({"kind": self.kind, **self.data})
 
 
-def _brief(value, limit=80) -> str:
-    """``repr(value)``, shortened to ``limit`` characters."""
-    r = repr(value)
-    return r if len(r) <= limit else f"{r[: limit - 20]}... ({len(r)} characters)"
+_brief = brief  # the shortened repr of error messages (params.brief)
 
 
 def suggest(name, valid):
@@ -167,64 +185,49 @@ def _where(src, section, key):
 
 
 def _convert(src, section, key, spec: Key, value, base_dir: Path | None):
+    """``value`` of ``[section] key`` converted and checked against ``spec``: scalars by
+    :func:`pft_fem.params.check` (the check of the parameter dataclasses), the kinds
+    only case files have here."""
     where = _where(src, section, key)
-    t = spec.type
+    t = spec.kind
+    if t in SCALAR_KINDS:
+        value = check(where, value, spec, CaseError)
+        if t == "str":
+            _check_length(where, value)
+        return value
     if t == "any":
         return value
-    if t in ("float", "int"):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise CaseError(f"{where} must be a number, got {_brief(value)}")
-        if t == "int":
-            if isinstance(value, float) and not value.is_integer():
-                raise CaseError(f"{where} must be an integer, got {_brief(value)}")
-            value = int(value)
-        else:
-            value = float(value)
-        if not math.isfinite(value):
-            raise CaseError(f"{where} = {_brief(value)} must be finite")
-        lo_bad = value < spec.low or (spec.low_open and value == spec.low)
-        hi_bad = value > spec.high or (spec.high_open and value == spec.high)
-        if lo_bad or hi_bad:
-            lb = "(" if spec.low_open else "["
-            hb = ")" if spec.high_open else "]"
-            raise CaseError(f"{where} = {_brief(value)} is out of range: valid range is "
-                            f"{lb}{spec.low:g}, {spec.high:g}{hb}")
-        return value
-    if t == "bool":
-        if not isinstance(value, bool):
-            raise CaseError(f"{where} must be true or false, got {_brief(value)}")
-        return value
-    if t == "str":
-        if not isinstance(value, str):
-            raise CaseError(f"{where} must be a string, got {_brief(value)}")
-        if len(value) > MAX_STRING:
-            raise CaseError(f"{where} is {len(value)} characters long, more than the limit of "
-                            f"{MAX_STRING}")
-        return value
-    if t == "choice":
-        if value not in spec.choices:
-            raise CaseError(f"{where} = {_brief(value)} is not valid; valid values: "
-                            f"{', '.join(map(repr, spec.choices))}")
+    if t == "table":
+        if not isinstance(value, dict):
+            raise CaseError(f"{where} must be a table {{key = value, ...}}, got {_brief(value)}")
         return value
     if t == "path":
-        if isinstance(value, str) and len(value) > MAX_STRING:
-            raise CaseError(f"{where} is {len(value)} characters long, more than the limit of "
-                            f"{MAX_STRING}")
-        if not isinstance(value, str):
-            raise CaseError(f"{where} must be a file path string, got {_brief(value)}")
-        if not value:
-            return ""
-        p = Path(value)
-        if not p.is_absolute() and base_dir is not None:
-            p = base_dir / p
-        if not p.exists():
-            raise CaseError(f"{where}: file not found: {p}")
-        if p.is_dir():
-            raise CaseError(f"{where}: {p} is a folder, not a file")
-        return str(p.resolve())  # the same case from any working folder
+        return _convert_path(where, value, base_dir)
     if t in ("range", "floats"):
         return _parse_range(where, value)
     raise AssertionError(t)
+
+
+def _check_length(where, value):
+    if isinstance(value, str) and len(value) > MAX_STRING:
+        raise CaseError(f"{where} is {len(value)} characters long, more than the limit of "
+                        f"{MAX_STRING}")
+
+
+def _convert_path(where, value, base_dir: Path | None):
+    _check_length(where, value)
+    if not isinstance(value, str):
+        raise CaseError(f"{where} must be a file path string, got {_brief(value)}")
+    if not value:
+        return ""
+    p = Path(value)
+    if not p.is_absolute() and base_dir is not None:
+        p = base_dir / p
+    if not p.exists():
+        raise CaseError(f"{where}: file not found: {p}")
+    if p.is_dir():
+        raise CaseError(f"{where}: {p} is a folder, not a file")
+    return str(p.resolve())  # the same case from any working folder
 
 
 def _number(x) -> bool:
