@@ -2,7 +2,6 @@
 time order, diagnostics, meshes, outputs, resume and bad input."""
 
 import dataclasses
-import math
 import os
 import signal
 import subprocess
@@ -408,4 +407,5 @@ def test_stepper_rejects_unknown_scheme():
     prob, st = _bump_problem(L=10.0, nx=10, nz=2)
     with pytest.raises(ValueError, match="valid values: 'backward_euler', 'bdf2'"):
         TimeStepper(prob, st, "rk4")
-    assert math.isfinite(prob.mass(st.h))
+    for scheme in ("backward_euler", "bdf2"):  # the valid names it lists are accepted
+        assert TimeStepper(prob, st, scheme).scheme.name == scheme

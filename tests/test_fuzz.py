@@ -102,7 +102,7 @@ def _check(fn, what, failures):
 def test_fuzz_case_files(tmp_path, every):
     """Every mutation (slow), or every fifth (the default run)."""
     old = signal.signal(signal.SIGALRM, _alarm)
-    failures, n, ran, run_keys = [], 0, 0, set()
+    failures, n, ran, run_keys, accepted = [], 0, 0, set(), 0
     t0 = time.perf_counter()
     try:
         for i, (case, over) in enumerate(_mutations()):
@@ -116,6 +116,7 @@ def test_fuzz_case_files(tmp_path, every):
 
             _check(load, f"{case.name} {over}", failures)
             c = holder.get("case")
+            accepted += c is not None
             (key, value), = over
             if (c is not None and c.kind in RUN_KINDS and ran < MAX_RUNS
                     and value in EXTREME and tuple(key) not in run_keys):
@@ -136,6 +137,9 @@ def test_fuzz_case_files(tmp_path, every):
     finally:
         signal.signal(signal.SIGALRM, old)
     wall = time.perf_counter() - t0
-    print(f"fuzz: {n} mutations, {ran} runs, {wall:.1f} s")
+    print(f"fuzz: {n} mutations, {accepted} accepted loads, {ran} runs, {wall:.1f} s")
     assert not failures, "\n".join(failures[:40])
     assert n > 1000 // every
+    # neither side may be empty: a loader that refused (or accepted) everything would pass
+    # the checks above; valid values (0.5, 1e-300, a 5000-character string, ...) load
+    assert accepted > n // 20 and n - accepted > n // 20, (accepted, n)

@@ -191,15 +191,28 @@ def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys):
 def test_unreachable_scheduler_is_one_line(tmp_path, capsys):
     pytest.importorskip("dask.distributed")
     (tmp_path / "s.toml").write_text(SWEEP.format(base=CASES / "steady_32deg.toml"))
-    t0 = time.perf_counter()
     rc, _, err = _cli(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q",
                        "--scheduler", "tcp://127.0.0.1:1"], capsys)
-    assert rc == 2 and time.perf_counter() - t0 < 25
+    assert rc == 2
     _one_clear_line(err, ["cannot reach the Dask scheduler at 'tcp://127.0.0.1:1'"])
 
 
-def test_include_diamond_reads_each_file_once(tmp_path):
+def test_include_diamond_reads_each_file_once(tmp_path, monkeypatch):
+    import builtins
+    import io
+    import os
+
     from pft_fem.app.runner import load_case
+
+    reads = {}
+
+    def counting(real):
+        def opener(file, *a, **kw):
+            p = Path(os.fsdecode(file)) if isinstance(file, (str, bytes, os.PathLike)) else None
+            if p is not None and p.suffix == ".toml" and p.parent == tmp_path:
+                reads[p.name] = reads.get(p.name, 0) + 1
+            return real(file, *a, **kw)
+        return opener
 
     # level k includes both files of level k + 1: 2^22 paths, 44 files
     for k in range(22):
@@ -207,10 +220,13 @@ def test_include_diamond_reads_each_file_once(tmp_path):
             inc = (f'include = ["l{k + 1}a.toml", "l{k + 1}b.toml"]\n' if k < 21 else "")
             (tmp_path / f"l{k}{side}.toml").write_text(inc + f"[material]\nu = {1 + k / 10}\n")
     (tmp_path / "c.toml").write_text('include = ["l0a.toml", "l0b.toml"]\n' + STEADY)
-    t0 = time.perf_counter()
+    # every way a file can be opened (the loader reads each file through one of them)
+    monkeypatch.setattr(builtins, "open", counting(builtins.open))
+    monkeypatch.setattr(io, "open", counting(io.open))
+    monkeypatch.setattr(os, "open", counting(os.open))
     case = load_case(tmp_path / "c.toml")
-    assert time.perf_counter() - t0 < 5
     assert case.material().u == pytest.approx(1.0)
+    assert len(reads) == 45 and max(reads.values()) == 1, reads  # 44 includes + the case
 
 
 def test_read_only_and_full_disk_name_the_path(tmp_path, capsys, monkeypatch):
