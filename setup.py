@@ -14,8 +14,8 @@ HERE = Path(__file__).resolve().parent
 
 
 def _gitinfo():
-    """``pft_fem/_gitinfo.py``, loaded by path (the package's dependencies may be absent)."""
-    spec = importlib.util.spec_from_file_location("_pft_gitinfo", HERE / "pft_fem" / "_gitinfo.py")
+    """``pft_fem/buildinfo.py``, loaded by path (the package's dependencies may be absent)."""
+    spec = importlib.util.spec_from_file_location("_pft_gitinfo", HERE / "pft_fem" / "buildinfo.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

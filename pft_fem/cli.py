@@ -22,7 +22,7 @@ __all__ = ["main"]
 _UNITS = {"avalanche": "time units", "sweep": "points"}  # progress units by case kind
 
 
-class _Bar:
+class ProgressBar:
     """tqdm progress bar driven by ``progress(done, total, note)`` callbacks."""
 
     def __init__(self, enabled: bool, unit: str = "items"):
@@ -57,7 +57,7 @@ class _Bar:
         if self.bar is None:
             return
         if self.bar.total and self.bar.n < self.bar.total * (1 - 1e-9):
-            self.bar.set_postfix_str(f"stopped: {_short_status(status) or 'early'}",
+            self.bar.set_postfix_str(f"stopped: {short_status(status) or 'early'}",
                                      refresh=False)
         else:
             self.bar.n = self.bar.total
@@ -72,7 +72,7 @@ def _cmd_run(args) -> int:
     from .app.runner import load_case, run_case
 
     case = load_case(args.case, overrides=args.set or [])
-    bar = _Bar(not args.quiet, unit=_UNITS.get(case.kind, "items"))
+    bar = ProgressBar(not args.quiet, unit=_UNITS.get(case.kind, "items"))
     options = {"resume": bool(getattr(args, "resume", False)),
                "overwrite": bool(getattr(args, "overwrite", False)),
                "scheduler": getattr(args, "scheduler", None),
@@ -91,7 +91,7 @@ def _cmd_run(args) -> int:
     return 0
 
 
-def _short_status(status) -> str:
+def short_status(status) -> str:
     """The first clause of a run's status (``"stationary on its own deposit"``)."""
     text = str(status or "")
     for sep in (" (", ": ", "; "):
@@ -122,7 +122,7 @@ def _cmd_reproduce(args) -> int:
 
     if args.check or args.record:
         return _cmd_check(args)
-    bar = _Bar(not args.quiet)
+    bar = ProgressBar(not args.quiet)
     try:
         out = reproduce_folder(args.out, args.quick)
         results, summary = reproduce(out, quick=args.quick, only=args.only, progress=bar,
@@ -140,7 +140,7 @@ def _cmd_reproduce(args) -> int:
 def _cmd_check(args) -> int:
     from .app.reproduce import reproduce_check
 
-    bar = _Bar(not args.quiet)
+    bar = ProgressBar(not args.quiet)
     try:
         checks, table = reproduce_check(
             reproduce_folder(args.out, args.quick), quick=args.quick, only=args.only,

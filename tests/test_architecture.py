@@ -14,7 +14,7 @@ PKG = ROOT / "pft_fem"
 
 # the layers, lowest first; a module may import only from its own layer or below
 LAYERS = [
-    {"params", "laws", "io", "threads"},
+    {"params", "laws", "io", "threads", "buildinfo"},
     {"fem"},
     {"nonlinear"},
     {"steady"},
@@ -137,20 +137,6 @@ def test_stepper_api_defaults_equal_the_case_defaults():
     assert ts.dt == keys["dt"].default and ts.scheme.name == keys["scheme"].default
 
 
-def test_wave_mesh_defaults_equal_the_case_defaults():
-    """The [wave_model] mesh keys of a calibrate case have WaveMesh's defaults."""
-    import inspect
-
-    from pft_fem.app.registry import SCHEMAS
-    from pft_fem.travelling.targets import WaveMesh, WaveModel
-
-    keys = SCHEMAS["calibrate"]["wave_model"]
-    for f in dataclasses.fields(WaveMesh):
-        assert keys[f.name].default == getattr(WaveMesh(), f.name), f.name
-    assert keys["arclength_points"].default == inspect.signature(
-        WaveModel).parameters["arclength_points"].default
-
-
 def test_material_ranges_and_calibration_bounds_come_from_one_declaration():
     from pft_fem import Material, ParameterError, Scales
     from pft_fem.app.registry import SCHEMAS
@@ -171,3 +157,60 @@ def test_material_ranges_and_calibration_bounds_come_from_one_declaration():
         assert s.low <= lo < hi <= s.high
         with pytest.raises(ParameterError, match=name):
             Material(**{name: s.low - 1.0})
+
+
+def test_no_module_outside_app_imports_from_app():
+    """The physics, plots and file formats never reach into the case machinery (the CLI,
+    above it, may)."""
+    graph = _imports(_modules())
+    bad = [f"{m} -> {t}" for m, targets in graph.items() for t in targets
+           if t.startswith("pft_fem.app") and not m.startswith("pft_fem.app")
+           and m not in ("pft_fem.cli", "pft_fem.__main__")]
+    assert not bad, bad
+
+
+def _private_imports(path: Path):
+    """``(line, name)`` of every name starting with ``_`` that ``path`` imports from
+    pft_fem (``from pft_fem.x import _y``, ``import pft_fem._x``, ``pft_fem.x._y``)."""
+    tree = ast.parse(path.read_text())
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("pft_fem"):
+            mod_parts = node.module.split(".")
+            found += [(node.lineno, f"{node.module}.{a.name}") for a in node.names
+                      if a.name.startswith("_") and a.name != "__version__"]
+            found += [(node.lineno, node.module) for p in mod_parts[1:] if p.startswith("_")]
+        elif isinstance(node, ast.Import):
+            found += [(node.lineno, a.name) for a in node.names if a.name.startswith("pft_fem")
+                      and any(p.startswith("_") for p in a.name.split(".")[1:])]
+    bound = {}  # local name -> what of pft_fem it is bound to
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("pft_fem"):
+            bound.update({a.asname or a.name: f"{node.module}.{a.name}" for a in node.names})
+        elif isinstance(node, ast.Import):
+            bound.update({a.asname: a.name for a in node.names
+                          if a.name.startswith("pft_fem") and a.asname})
+    for node in ast.walk(tree):  # module._name, Class._name
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and node.value.id in bound and node.attr.startswith("_")
+                and not node.attr.startswith("__")):
+            found.append((node.lineno, f"{bound[node.value.id]}.{node.attr}"))
+    return found
+
+
+def test_no_test_or_benchmark_imports_a_private_name():
+    bad = []
+    for folder in ("tests", "benchmarks"):
+        for p in sorted((ROOT / folder).rglob("*.py")):
+            bad += [f"{p.relative_to(ROOT)}:{line} {name}" for line, name in _private_imports(p)]
+    assert not bad, bad
+
+
+def test_the_private_import_check_finds_what_it_looks_for(tmp_path):
+    p = tmp_path / "t.py"
+    p.write_text("from pft_fem.app.kinds.avalanche import _options, run\n"
+                 "import pft_fem._gitinfo\nfrom pft_fem import __version__\n"
+                 "from pft_fem.app import builder as b\nb._wave_start(1)\nb.__doc__\n")
+    assert sorted(n for _, n in _private_imports(p)) == [
+        "pft_fem._gitinfo", "pft_fem.app.builder._wave_start",
+        "pft_fem.app.kinds.avalanche._options"]

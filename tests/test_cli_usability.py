@@ -8,7 +8,7 @@ from pft_fem import __version__
 from pft_fem.app.registry import KINDS, SCHEMAS
 from pft_fem.app.runner import load_case
 from pft_fem.app.schema import TOP
-from pft_fem.cli import _Bar, main
+from pft_fem.cli import ProgressBar, main
 
 try:
     import tomllib
@@ -107,7 +107,7 @@ class _FakeTqdm:
 
 
 def test_progress_bar_ends_at_100_or_says_why():
-    bar = _Bar(True)
+    bar = ProgressBar(True)
     bar.bar = _FakeTqdm()
     bar.bar.total, bar.bar.n = 1000.0, 999.9999999999
     bar.finish("end time reached")
@@ -118,8 +118,8 @@ def test_progress_bar_ends_at_100_or_says_why():
 
 
 def test_progress_bar_of_a_stationary_run(tmp_path, capsys):
-    from pft_fem.cli import _short_status
+    from pft_fem.cli import short_status
 
-    assert _short_status("stationary on its own deposit (deposit - bed = +0.3): a wave of "
+    assert short_status("stationary on its own deposit (deposit - bed = +0.3): a wave of "
                          "the periodic domain") == "stationary on its own deposit"
-    assert _short_status("arrested: no moving layer left") == "arrested"
+    assert short_status("arrested: no moving layer left") == "arrested"

@@ -546,11 +546,11 @@ def _killer_point(raw, base_path, folder):
 
 
 def test_a_killed_worker_fails_its_point_only():
-    from pft_fem.app.sweep import _local_pool
+    from pft_fem.app.sweep import local_pool
 
     jobs = [(i, {}, {"material": {"u": u}}, f"h{i}", f"/nonexistent/{i}")
             for i, u in enumerate([1.0, 2.0, 3.0, 4.0])]
-    rows = {job[0]: row for job, row in _local_pool(jobs, "", 2, _killer_point)}
+    rows = {job[0]: row for job, row in local_pool(jobs, "", 2, _killer_point)}
     assert sorted(rows) == [0, 1, 2, 3]
     assert rows[1]["status"] == "failed" and "died" in rows[1]["error"]
     assert all(rows[i]["status"] == "ok" for i in (0, 2, 3))

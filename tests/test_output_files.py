@@ -59,7 +59,7 @@ def test_commit_of_the_clone_the_package_runs_from(tmp_path):
 @needs_git
 def test_commit_of_a_package_installed_from_a_clone(tmp_path):
     """An installed package (no clone around it) reads the commit it was built from."""
-    from pft_fem._gitinfo import BUILD_INFO, build_info_text
+    from pft_fem.buildinfo import BUILD_INFO, build_info_text
 
     head = _clone(tmp_path / "clone", {"pft_fem/__init__.py": ""})
     site = tmp_path / "site-packages" / "pft_fem"

@@ -234,7 +234,7 @@ def test_the_bordered_lu_solves_as_colamd_without_filling_the_band(wave):
 
     from pft_fem.nonlinear import BORDERED, BorderedLU, splu
     from pft_fem.nonlinear.linear import OrderedLU
-    from pft_fem.travelling.continuation import _bordered
+    from pft_fem.travelling.continuation import bordered
 
     rng = np.random.default_rng(4)
     n, k = 600, 2
@@ -253,7 +253,7 @@ def test_the_bordered_lu_solves_as_colamd_without_filling_the_band(wave):
     twp, w = wave
     xw = twp.pack(w.rho, w.h, w.speed, w.h_bed)
     Aw = twp.jacobian(xw)
-    T = _bordered(Aw, rng.normal(size=Aw.shape[0]), 1e-3 * rng.normal(size=Aw.shape[0]), 0.5)
+    T = bordered(Aw, rng.normal(size=Aw.shape[0]), 1e-3 * rng.normal(size=Aw.shape[0]), 0.5)
     for mat, lu in ((Aw, twp.factorize(xw)), (T, twp.lu_of(T))):
         assert isinstance(lu, BorderedLU)
         r = rng.normal(size=mat.shape[0])
@@ -332,7 +332,7 @@ def test_a_family_that_ends_before_the_value_stops_with_the_reason(wave, monkeyp
     p_end = p0 + 0.0037
     monkeypatch.setattr(cont, "PREDICTOR", {"residual": 1.0, "smallest": 0.5,
                                             "shrinks": 1, "floor": 0.25})
-    calls, real = [], cont._corrector_at
+    calls, real = [], cont.corrector_at
 
     def corrector_at(twp_, name, pn, guess, lu, corr, maxiter, tries=None):
         calls.append(pn)
@@ -342,8 +342,8 @@ def test_a_family_that_ends_before_the_value_stops_with_the_reason(wave, monkeyp
             raise ConvergenceError(f"no wave beyond {p_end}", [1.0], [], guess)
         return real(twp_, name, pn, guess, lu, "newton", maxiter, tries)
 
-    monkeypatch.setattr(cont, "_corrector_at", corrector_at)
-    monkeypatch.setattr(cont, "_arclength_to", lambda *a: (None, "the family ends"))
+    monkeypatch.setattr(cont, "corrector_at", corrector_at)
+    monkeypatch.setattr(cont, "arclength_to", lambda *a: (None, "the family ends"))
     fam = family_at(twp, w, "slope", [p0 + 0.01], max_splits=2, corrector=corrector)
     twp.set_parameter("slope", p0)
     twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
@@ -629,21 +629,21 @@ def test_the_arclength_fallback_reaches_the_wave_at_the_value(wave):
     """Where a natural step fails, family_at goes on by arclength until the family
     passes the value and corrects there: that wave is the one Newton finds at the value
     directly; and a value the family cannot reach within its points is reported."""
-    from pft_fem.travelling.continuation import _arclength_to
+    from pft_fem.travelling.continuation import arclength_to
 
     twp, w = wave
     mass0 = twp.mass
     x = twp.pack(w.rho, w.h, w.speed, w.h_bed)
     target = 0.9 * mass0
     t = np.zeros_like(x)  # (the natural tangent only sizes the first step)
-    got, why = _arclength_to(twp, x, mass0, target, "excess_mass", t, "chord", 12, 1e-6,
+    got, why = arclength_to(twp, x, mass0, target, "excess_mass", t, "chord", 12, 1e-6,
                              None, 12)
     assert why is None and twp.mass == target
     direct = twp.solve(x)
     twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
     assert got.speed == pytest.approx(direct.speed, rel=1e-8)
     assert got.h_bed == pytest.approx(direct.h_bed, rel=1e-8)
-    none, why = _arclength_to(twp, x, mass0, 3.0 * mass0, "excess_mass", t, "chord", 12,
+    none, why = arclength_to(twp, x, mass0, 3.0 * mass0, "excess_mass", t, "chord", 12,
                               1e-6, None, 2)
     twp.mass, twp.problem.inflow_thickness = mass0, w.h_bed
     assert none is None and "2 points, the last at excess_mass" in why
@@ -830,26 +830,27 @@ def test_a_later_pass_recognizes_an_eigenpair_found_before_by_its_vector():
     """The eigenvalue search's passes: an eigenvalue found again with an error above 1e-8
     (a nearly defective pair's, from a pass shifted far away) is the same one if its
     vector is parallel; a second eigenvalue as near with another vector is new."""
-    from pft_fem.travelling.spectrum import _found
+    from pft_fem.travelling.spectrum import already_found
 
     rng = np.random.default_rng(1)
     V = rng.normal(size=(50, 2))
     lam = np.array([1.7184e-4, 2e-14])
-    assert _found(lam, V, 1.7182e-4, 3.0 * V[:, 0])  # 2e-8 off, the same vector
-    assert _found(lam, V, -1.77e-8, -V[:, 1] + 1e-6 * V[:, 0])
-    assert not _found(lam, V, 1.7182e-4, V[:, 1])  # as near, another vector
-    assert not _found(lam, V, 5e-3, V[:, 0])  # the same vector, another eigenvalue
-    assert _found(lam, V, 1.7184e-4 + 1e-13, V[:, 1])  # equal to 1e-8: the same
+    assert already_found(lam, V, 1.7182e-4, 3.0 * V[:, 0])  # 2e-8 off, the same vector
+    assert already_found(lam, V, -1.77e-8, -V[:, 1] + 1e-6 * V[:, 0])
+    assert not already_found(lam, V, 1.7182e-4, V[:, 1])  # as near, another vector
+    assert not already_found(lam, V, 5e-3, V[:, 0])  # the same vector, another eigenvalue
+    assert already_found(lam, V, 1.7184e-4 + 1e-13, V[:, 1])  # equal to 1e-8: the same
 
 
 def test_the_family_plot_marks_only_known_mass_mode_verdicts(tmp_path):
     """Booleans of a family row (Python's, numpy's, or read back from the CSV) mark a
     point; NaN, "not computed" or a missing column (rows of an older release) do not."""
-    from pft_fem.plots.travelling import _flag, plot_family
+    from pft_fem.plots.travelling import flag_value, plot_family
 
-    assert _flag(np.False_) is False and _flag(True) is True and _flag("True") is True
-    assert _flag("False") is False
-    assert all(_flag(v) is None for v in (math.nan, "not computed", None, 1.0))
+    assert flag_value(np.False_) is False and flag_value(True) is True
+    assert flag_value("True") is True
+    assert flag_value("False") is False
+    assert all(flag_value(v) is None for v in (math.nan, "not computed", None, 1.0))
     base = {"speed": 1.0, "h_bed_over_h_stop": 1.0, "h_max": 5.0, "width": 200.0,
             "width_no_tail": 100.0, "stable": "not computed"}
     rows = [{**base, "excess_mass": 1.0},

@@ -67,7 +67,7 @@ def resolved_case_text(case, schema, header=(), unused=None) -> str:
 
 def _git_commit(folder: Path):
     """``(commit, dirty)`` of the clone at ``folder``, or ``(None, None)``."""
-    from .._gitinfo import commit_of
+    from ..buildinfo import commit_of
 
     return commit_of(folder)
 
@@ -101,7 +101,7 @@ def _build_info(package_dir: Path) -> dict:
     read without running it."""
     import ast
 
-    from .._gitinfo import BUILD_INFO
+    from ..buildinfo import BUILD_INFO
 
     path = package_dir / BUILD_INFO
     try:

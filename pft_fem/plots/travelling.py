@@ -58,7 +58,7 @@ LABELS = {"slope": r"chute slope $\tan\varphi$", "excess_mass": r"excess mass (g
           "h_bed": "bed thickness (grains)", "mu0": r"fluid friction $\mu_0$"}
 
 
-def _flag(v):
+def flag_value(v):
     """True / False of a boolean column (also numpy's and the strings a CSV holds);
     None for anything else (NaN, "not computed", missing)."""
     if isinstance(v, (bool, np.bool_)):
@@ -75,8 +75,8 @@ def plot_family(rows, name, path, title="", marks=()):
     panels = [("speed", r"speed ($\sqrt{gd}$)"), ("h_bed_over_h_stop", r"$h_{bed}/h_{stop}$"),
               ("h_max", r"$h_{max}$ (grains)"), ("width", "width (grains)")]
     fig, ax = new_figure(2, 2, size=(4.6, 3.4))
-    stable = np.array([_flag(r.get("stable")) is True for r in rows])
-    unstable = np.array([_flag(r.get("stable")) is False for r in rows])
+    stable = np.array([flag_value(r.get("stable")) is True for r in rows])
+    unstable = np.array([flag_value(r.get("stable")) is False for r in rows])
     for a, (k, lab) in zip(ax.ravel(), panels, strict=True):
         y = np.array([r[k] for r in rows], float)
         a.plot(x, y, ".-", color="0.5", lw=1, ms=3,
@@ -94,7 +94,7 @@ def plot_family(rows, name, path, title="", marks=()):
                 a.errorbar([xm], [ym], yerr=[sm], fmt="s", color="k", ms=4, capsize=3,
                            label=mark)
         if k == "h_bed_over_h_stop":  # (rows without the mass mode, e.g. from an older
-            flag = [_flag(r.get("mass_mode_stable")) for r in rows]  # release: unmarked)
+            flag = [flag_value(r.get("mass_mode_stable")) for r in rows]  # release: unmarked)
             grows = np.array([f is False for f in flag])
             returns = np.array([f is True for f in flag])
             for sel, mk, col, what in ((grows, "^", "C1", "mass grows on its bed"),

@@ -102,7 +102,7 @@ def _dR_dp(twp: TravellingWaveProblem, x, name, p, eps):
     return (up - dn) / (2 * e)
 
 
-def _bordered(A, col, row, corner):
+def bordered(A, col, row, corner):
     n = A.shape[0]
     return sp.bmat([[A, sp.csr_matrix(col.reshape(n, 1))],
                     [sp.csr_matrix(row.reshape(1, n)), sp.csr_matrix([[corner]])]], format="csc")
@@ -115,7 +115,7 @@ def _tangent(twp, x, name, p, t_prev, w, pscale, eps, lu=None):
     if lu is None:
         A = twp.jacobian(x)
         Rp = _dR_dp(twp, x, name, p, eps)
-        lu = twp.lu_of(_bordered(A, Rp, w * tx, tp / pscale**2))
+        lu = twp.lu_of(bordered(A, Rp, w * tx, tp / pscale**2))
     rhs = np.zeros(len(x) + 1)
     rhs[-1] = 1.0
     y = lu.solve(rhs)
@@ -142,7 +142,7 @@ def _correct(twp, name, x_pred, p_pred, t, w, pscale, eps, maxiter, corrector="n
     def jacobian(y, aux=None):
         twp.set_parameter(name, float(y[-1]))
         A = twp.jacobian(y[:-1])
-        return _bordered(A, _dR_dp(twp, y[:-1], name, float(y[-1]), eps), w * tx,
+        return bordered(A, _dR_dp(twp, y[:-1], name, float(y[-1]), eps), w * tx,
                          tp / pscale**2)
 
     y0 = np.concatenate([x_pred, [p_pred]])
@@ -240,10 +240,10 @@ def continue_family(twp: TravellingWaveProblem, wave: TravellingWave, name: str,
 
 
 class _Passed(Exception):
-    """Raised from inside :func:`continue_family` by :func:`_arclength_to`."""
+    """Raised from inside :func:`continue_family` by :func:`arclength_to`."""
 
 
-def _arclength_to(twp, x, p, target, name, t, corrector, maxiter, eps, leaves, points):
+def arclength_to(twp, x, p, target, name, t, corrector, maxiter, eps, leaves, points):
     """From the wave ``x`` at ``p``, pseudo-arclength continuation towards ``target``
     until the family passes it (at most ``points`` points; the first step half the
     arclength of the natural step along ``t = dx/dp``), then the wave at ``target``
@@ -283,12 +283,12 @@ def _arclength_to(twp, x, p, target, name, t, corrector, maxiter, eps, leaves, p
     (xa, pa), (xb, pb) = (seen["x"], seen["p"]), seen["over"]
     guess = xa + (target - pa) / (pb - pa) * (xb - xa)
     try:
-        return _corrector_at(twp, name, target, guess, None, corrector, maxiter), None
+        return corrector_at(twp, name, target, guess, None, corrector, maxiter), None
     except ConvergenceError as e:
         return None, f"no wave at {name} = {target:.6g} between the arclength points ({e.what})"
 
 
-def _corrector_at(twp, name, pn, guess, lu, corrector, maxiter, tries=None):
+def corrector_at(twp, name, pn, guess, lu, corrector, maxiter, tries=None):
     """The wave at ``name = pn`` from ``guess``: chord iterations from the LU ``lu``
     (``TravellingWaveProblem.solve(chord=True)``; they give up after
     ``CHORD["factorizations"]`` LUs), then Newton from the same guess (at most
@@ -381,11 +381,11 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
     The next tangent is solved with the LU the corrector ended with (Newton's: of the
     Jacobian one iteration before the wave; measured at 40.5° on the Fig. 11 family: the
     tangent 5e-6-2e-4 off a fresh one, the next predictor's residual the same to 0.1 %).
-    ``corrector = "chord"`` (default): see :func:`_corrector_at`; once the chord iteration
+    ``corrector = "chord"`` (default): see :func:`corrector_at`; once the chord iteration
     has failed on a step, the further natural steps to the same value go to Newton
     directly (the arclength fallback below keeps the chord).  A step that fails is halved
     twice at most (:data:`CHORD_SPLITS`), then reached by pseudo-arclength continuation
-    (:func:`_arclength_to`: a family that folds back first, or has not passed the value
+    (:func:`arclength_to`: a family that folds back first, or has not passed the value
     in ``arclength_points`` points, e.g. the µ0 = 2 waves of excess mass 130 towards
     31.6° whose bed diverges, ends there).  ``"newton"``: a failed step is halved,
     ``max_splits`` times at most.  Never below ``2^-max_splits`` of the predictor's
@@ -411,12 +411,12 @@ def family_at(twp: TravellingWaveProblem, wave: TravellingWave, name: str, value
             pn, guess, step, r = _predicted(twp, name, x, p, t, prev, target, step, least,
                                             limit)
             try:
-                wn = _corrector_at(twp, name, pn, guess, lu, corrector, maxiter, tries)
+                wn = corrector_at(twp, name, pn, guess, lu, corrector, maxiter, tries)
             except ConvergenceError as e:
                 _back_to(twp, name, p, x)
                 limit = max(min(limit, 0.5 * r), PREDICTOR["residual"] / 50)
                 if corrector == "chord" and splits >= CHORD_SPLITS:
-                    wn, why = _arclength_to(twp, x, p, pn, name, t, corrector, maxiter,
+                    wn, why = arclength_to(twp, x, p, pn, name, t, corrector, maxiter,
                                             eps, leaves, arclength_points)
                     if wn is None:
                         _back_to(twp, name, p, x)

@@ -100,7 +100,7 @@ def _nearest(A, M, k, shift, tol, ncv=None, factorize=None):
     return shift + 1.0 / nu, V
 
 
-def _found(lam, V, mu, v, rtol=1e-5, parallel=1e-3):
+def already_found(lam, V, mu, v, rtol=1e-5, parallel=1e-3):
     """Whether the eigenpair ``(mu, v)`` of a later pass is one of ``(lam, V)`` already
     found: an eigenvalue within ``rtol`` (relative, at least absolute) whose vector is
     parallel to ``v`` to ``parallel``, or an eigenvalue equal to 1e-8.  Near-zero
@@ -146,7 +146,7 @@ def leading_eigenvalues(A, M, k: int = 10, shift: float = 0.01, tol: float = 1e-
                           factorize=factorize)
         r = float(np.max(np.abs(ls - b)))
         searched.append((float(b), r))
-        new = [i for i in range(len(ls)) if not _found(lam, V, ls[i], Vs[:, i])]
+        new = [i for i in range(len(ls)) if not already_found(lam, V, ls[i], Vs[:, i])]
         if new:
             lam, V = np.concatenate([lam, ls[new]]), np.concatenate([V, Vs[:, new]], axis=1)
         b -= max(r, 1e-6 * (1.0 + abs(b)))
