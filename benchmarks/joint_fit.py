@@ -50,8 +50,8 @@ from pathlib import Path
 import numpy as np
 
 from pft_fem import Material, ParameterError, Scales
+from pft_fem.calibration.wave_model import WAVE_TARGETS, WaveMesh, WaveModel
 from pft_fem.travelling.continuation import continue_family
-from pft_fem.travelling.targets import WAVE_TARGETS, WaveMesh, WaveModel
 from pft_fem.travelling.wave import TravellingWave
 
 ROOT = Path(__file__).resolve().parents[1]

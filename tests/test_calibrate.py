@@ -260,3 +260,28 @@ def test_the_fit_summary_and_the_tables_are_those_of_the_residuals(tmp_path):
     assert int(fit["evaluations"]) == len(hist)
     assert float(fit["start_cost"]) == float(hist[0]["cost"])
     assert float(fit["cost"]) == pytest.approx(min(float(h["cost"]) for h in hist), rel=1e-12)
+
+
+def test_every_kind_of_table_has_a_format_a_model_and_a_figure():
+    """The kinds of table are three registries (pft_fem.calibration.data.DATA_KINDS,
+    pft_fem.calibration.models.MODELS, pft_fem.plots.calibration.FIGURES): the same kinds,
+    in the same order, and each model of the interface of TableModel."""
+    from pft_fem.calibration import DATA_KINDS, MODELS, TableModel
+    from pft_fem.plots.calibration import FIGURES
+
+    assert list(MODELS) == list(DATA_KINDS) == list(FIGURES)
+    assert all(isinstance(m, TableModel) for m in MODELS.values())
+
+
+def test_the_wave_mesh_is_checked_where_it_is_declared():
+    """WaveMesh's fields carry their ranges (the [wave_model] keys are derived from
+    them) and it checks the relations between them."""
+    from pft_fem import ParameterError
+    from pft_fem.calibration.wave_model import WaveMesh
+
+    with pytest.raises(ParameterError, match="Nz"):
+        WaveMesh(Nz=0)
+    with pytest.raises(ParameterError, match="dx_front <= dx_far"):
+        WaveMesh(dx_front=9.0)
+    with pytest.raises(ParameterError, match="ahead"):
+        WaveMesh(ahead=5.0)

@@ -17,9 +17,9 @@ from pft_fem.calibration import (
     dataset_residuals,
     load_dataset,
 )
+from pft_fem.calibration.wave_model import WaveMesh, WaveModel
 from pft_fem.params import slope_from_angle
 from pft_fem.steady.thresholds import first_integral
-from pft_fem.travelling.targets import WaveMesh, WaveModel
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -289,7 +289,7 @@ def test_a_wave_moved_onto_its_own_mesh_is_unchanged():
     wave restart far from converged)."""
     import numpy as np
 
-    from pft_fem.travelling.targets import place_on
+    from pft_fem.travelling.wave import place_on
 
     ref = SMALL.build()
     rng = np.random.default_rng(1)
@@ -372,12 +372,12 @@ def test_the_flux_fraction_a_wave_target_asks_for():
     """The target row of ``wave_balance.csv``: the experiment's speed times its mean
     excess (trapped mass over front and body) over the steady flux at the bed (h_stop,
     as the table gives it) plus that excess, the flux from the steady profile."""
-    from pft_fem.app.kinds.calibrate import BALANCE_COLUMNS, _target_balance
+    from pft_fem.app.kinds.calibrate import BALANCE_COLUMNS, target_balance
     from pft_fem.steady.chute import h_stop
     from pft_fem.steady.profile import steady_profile
 
     ds = load_dataset(ROOT / "cases" / "paper" / "targets" / "wave.csv", "wave", MU05)
-    row = dict(zip(BALANCE_COLUMNS, _target_balance(ds, 0, MU05, Scales()), strict=True))
+    row = dict(zip(BALANCE_COLUMNS, target_balance(ds, 0, MU05, Scales()), strict=True))
     hs = float(h_stop(0.633, MU05))
     ebar = 8900.0 / 700.0
     assert row["mean_excess"] == pytest.approx(ebar, rel=1e-12)

@@ -10,7 +10,7 @@ from ..params import angle_from_slope, slope_from_angle
 from ..steady.thresholds import first_integral, h_start
 from .common import new_figure, save
 
-__all__ = ["plot_fits", "plot_pareto"]
+__all__ = ["plot_fits", "plot_pareto", "FIGURES"]
 
 
 def _stability(res, d, path):
@@ -78,24 +78,13 @@ def _curves(res, d, path, key, ylabel):
 
 
 def plot_fits(res, out):
+    """One figure per table of the fit, ``fit_<k>_<kind>.png`` (:data:`FIGURES`)."""
     out = Path(out)
-    files = []
-    for k, d in enumerate(res.datasets):
-        stem = f"fit_{k}_{d.kind}.png"
-        if d.kind == "stability":
-            files.append(_stability(res, d, out / stem))
-        elif d.kind == "flow_rule":
-            files.append(_curves(res, d, out / stem, "froude", r"Fr = $U_f/\sqrt{gh\cos\varphi}$"))
-        elif d.kind == "velocity_ratio":
-            files.append(_curves(res, d, out / stem, "velocity_ratio", r"$r = U_f/V_s$"))
-        elif d.kind == "wave":
-            files.append(_wave_targets(res, d, k, out / stem))
-        else:
-            files.append(_curves(res, d, out / stem, "static_layer", r"$z_{stat}/d$"))
-    return files
+    return [FIGURES[d.kind](res, d, out / f"fit_{k}_{d.kind}.png")
+            for k, d in enumerate(res.datasets)]
 
 
-def _wave_targets(res, d, k, path):
+def _wave_targets(res, d, path):
     """Each wave target of a table: measured (with its sigma) and the fitted model, as
     model / measured."""
     r = res.residuals[f"wave: {Path(d.source).name}"]
@@ -143,3 +132,16 @@ def plot_pareto(res, rows, misfits, path):
     a.legend(fontsize=8)
     a.set_title("trade-off between the steady and the wave targets", fontsize=10)
     return save(fig, path)
+
+
+#: the figure of each kind of table: ``figure(result, table, path)``
+FIGURES = {
+    "stability": _stability,
+    "flow_rule": lambda res, d, path: _curves(res, d, path, "froude",
+                                              r"Fr = $U_f/\sqrt{gh\cos\varphi}$"),
+    "velocity_ratio": lambda res, d, path: _curves(res, d, path, "velocity_ratio",
+                                                   r"$r = U_f/V_s$"),
+    "static_layer": lambda res, d, path: _curves(res, d, path, "static_layer",
+                                                 r"$z_{stat}/d$"),
+    "wave": _wave_targets,
+}

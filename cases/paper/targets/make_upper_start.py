@@ -20,8 +20,8 @@ from pathlib import Path
 
 from pft_fem import Material, Scales
 from pft_fem.avalanche.observers import save_npz
+from pft_fem.calibration.wave_model import WaveMesh, WaveModel, h_stop_of
 from pft_fem.travelling.continuation import continue_family
-from pft_fem.travelling.targets import WaveMesh, WaveModel, _h_stop
 
 HERE = Path(__file__).parent
 START = Material(rho_star=0.6, A=5.5, delta0=0.6, u=2.7, mu0=0.5)
@@ -33,9 +33,9 @@ def main(mesh: WaveMesh | None = None, out: Path = HERE / "wave_start_mu05_upper
     wm = WaveModel.from_file(HERE / "wave_start_mu05.npz", SLOPE, START, mesh=mesh)
     lower = wm.solve(SLOPE, "given_h_bed_over_h_stop", 1.0, START, Scales())
     P = {"slope": SLOPE, **START.as_dict(), **Scales().as_dict()}
-    hs = _h_stop(P)
+    hs = h_stop_of(P)
     mass = lower.measures(mesh.threshold)["excess_mass"]
-    twp = wm._new_problem(P, "excess_mass", mass)
+    twp = wm.new_problem(P, "excess_mass", mass)
     w0 = twp.solve(twp.start_from(lower.rho, lower.h, lower.speed, lower.h_bed))
     seen = {"fold": False, "last": w0}
 
@@ -53,7 +53,7 @@ def main(mesh: WaveMesh | None = None, out: Path = HERE / "wave_start_mu05_upper
     if not seen["fold"] or not fam.stopped.startswith("stopped after"):
         raise SystemExit(f"the family did not come back to h_stop: {fam.stopped}")
     last = seen["last"]
-    twh = wm._new_problem(P, "h_bed")
+    twh = wm.new_problem(P, "h_bed")
     twh.set_parameters(h_bed=hs)
     upper = twh.solve(twh.start_from(last.rho, last.h, last.speed), maxiter=30)
     m = upper.measures(mesh.threshold)

@@ -3,7 +3,7 @@
 
 Tables of kind ``wave`` (solitary-wave targets) are evaluated with the travelling-wave
 solver on the mesh of ``[wave_model]``, continued from the wave of the previous
-evaluation (:class:`~pft_fem.travelling.targets.WaveModel`).  Every evaluation is
+evaluation (:class:`~pft_fem.calibration.wave_model.WaveModel`).  Every evaluation is
 appended to ``evaluations.jsonl`` and the waves to ``wave_model_*.npz``: a killed fit
 run again with ``--resume`` repeats none of them.  ``[calibrate] pareto_weights``
 refits with the wave tables' residuals multiplied by each weight (from the joint
@@ -17,7 +17,6 @@ wave, of each fitted wave and of each target row: :func:`flux_balance`)."""
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
 import math
 from pathlib import Path
@@ -34,40 +33,14 @@ from ...calibration import (
     dataset_residuals,
     load_dataset,
 )
+from ...calibration.wave_model import WaveMesh, WaveModel
 from ...io import atomic_write
 from ...nonlinear import ConvergenceError
 from ...params import ParameterError
 from ...travelling.balance import flux_balance, steady_flux
-from ...travelling.targets import WaveMesh, WaveModel
+from ...travelling.wavefile import load_wave, save_wave
 from ..results import RunContext, RunResult, write_csv
-from ..schema import Case, CaseError, Key, suggest
-
-
-def _mesh_keys():
-    """The ``[wave_model]`` mesh keys, their defaults those of
-    :class:`~pft_fem.travelling.targets.WaveMesh` (declared once)."""
-    d = {f.name: f.default for f in dataclasses.fields(WaveMesh)}
-    spec = {
-        "L": ("float", 0, True, "domain length (grains)"),
-        "Nz": ("int", 1, False, "levels in depth"),
-        "dx_front": ("float", 0, True, "columns at the front"),
-        "dx_far": ("float", 0, True, "columns far from it"),
-        "front_behind": ("float", 0, False, "fine window behind the front"),
-        "front_ahead": ("float", 0, False, "fine window ahead of the front"),
-        "growth": ("float", 1, False, "column growth factor"),
-        "ahead": ("float", 0, True, "bed ahead of the front (grains)"),
-        "threshold": ("float", 0, True, "front: h = h_bed + this"),
-    }
-    keys = {k: (Key("int", d[k], lo, 400, doc=doc) if t == "int" else
-                Key("float", d[k], lo, math.inf, is_open, True, doc=doc))
-            for k, (t, lo, is_open, doc) in spec.items()}
-    keys["surface_condition"] = Key("choice", d["surface_condition"], choices=("dz", "dn"),
-                                    doc="the free-surface condition (the paper's: dz)")
-    return keys
-
-
-_MESH_KEYS = _mesh_keys()
-
+from ..schema import Case, CaseError, Key, section_from, suggest
 
 KIND = "calibrate"
 RESUMABLE = True  # the evaluations already done are read back, not repeated
@@ -103,7 +76,7 @@ SECTIONS = {
                           "run)"),
         "start_slope": Key("float", 0.633, 0, math.inf, True, True,
                            doc="the slope tan(phi) of the start wave"),
-        **_MESH_KEYS,
+        **section_from(WaveMesh),  # the mesh keys, declared once with WaveMesh
         "arclength_points": Key("int", inspect.signature(WaveModel).parameters[
             "arclength_points"].default, 0, 10_000, doc="arclength points past a fold of a "
             "homotopy's path (0: none, no wave there)"),
@@ -192,7 +165,7 @@ def check(case: Case):
 def _wave_model(case: Case, out: Path, resume: bool, log):
     """The wave model of ``[wave_model]`` (with the waves of a resumed fit)."""
     wm = case.section("wave_model")
-    mesh = WaveMesh(**{k: wm[k] for k in _MESH_KEYS})
+    mesh = WaveMesh(**{k: wm[k] for k in WaveMesh.specs()})
     model = WaveModel.from_file(wm["start_file"], wm["start_slope"],
                                 case.material(), case.scales(), mesh=mesh,
                                 arclength_points=wm["arclength_points"], log=log)
@@ -377,7 +350,7 @@ BALANCE_COLUMNS = ["wave", "index", "file", "line", "slope", "speed", "h_bed", "
                    "flux_fraction_peak", "flux_fraction_min", "flux_fraction_max"]
 
 
-def _target_balance(d, i, material, scales):
+def target_balance(d, i, material, scales):
     """The flux fraction a wave target row asks for: its speed times its mean excess
     (excess mass over front and body) over the steady flux of uniform flow at the bed
     plus that excess, for the given material (``None`` where the row lacks a target)."""
@@ -417,14 +390,13 @@ def _wave_files(out: Path, res, datasets, slope_family, context, log, start=None
     ``wave_balance.csv``: the flux fraction (:func:`flux_balance`) of the start wave
     (``start``: its file, slope, material and scales), of each fitted wave, and what
     each target row asks for with the fitted material."""
-    from ...avalanche.observers import save_npz
     from ...plots.travelling import plot_travelling_wave
 
     rows, files, k = [], [], 0
     balance = []
     if start is not None and start[0]:
-        with np.load(start[0]) as z:
-            w0 = {n: z[n] for n in ("h", "x_col", "speed", "h_bed")}
+        z = load_wave(start[0], need=("speed", "h_bed", "grid"))
+        w0 = {"h": z.h, "x_col": z.x_col, "speed": z.speed, "h_bed": z.h_bed}
         balance.append(_balance_row("start", 0, Path(start[0]).name, 0, float(start[1]), w0,
                                     start[2], start[3], 0.1))
     for d in datasets:
@@ -441,14 +413,14 @@ def _wave_files(out: Path, res, datasets, slope_family, context, log, start=None
                     mod = meas.get(t, math.nan)
                     rows.append([Path(d.source).name, int(d.lines[i]), float(s), cond, float(v),
                                  t, float(obs), float(sig), mod, (mod - obs) / sig])
-            tb = _target_balance(d, i, res.material, res.scales)
+            tb = target_balance(d, i, res.material, res.scales)
             if tb is not None:
                 balance.append(tb)
             if w is not None:
                 balance.append(_balance_row("fitted", k, Path(d.source).name, int(d.lines[i]),
                                             float(s), w.arrays(), res.material, res.scales,
                                             d.model.mesh.threshold, meas))
-                files.append(save_npz(out / f"fitted_wave_{k}.npz", **w.arrays()))
+                files.append(save_wave(out / f"fitted_wave_{k}.npz", w))
                 files.append(plot_travelling_wave(w, out / f"fitted_wave_{k}.png",
                                                   f"fitted material: wave of {Path(d.source).name}"
                                                   f", line {int(d.lines[i])}"))

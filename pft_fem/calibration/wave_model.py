@@ -1,6 +1,6 @@
-r"""Travelling waves as calibration targets: the solitary wave of a material at a
-given slope and excess mass, its measures, and their derivatives with respect to the
-material.
+r"""The model of a calibration's wave tables: the solitary wave of a material at a
+given slope and excess mass (or bed), its measures, and their derivatives with respect
+to the material.
 
 :class:`WaveModel` keeps one converged wave per (slope, excess mass) on a fixed open
 mesh (:class:`WaveMesh`) and moves it to a new material by a homotopy: all
@@ -22,6 +22,10 @@ with re-solved waves at perturbed parameters).
 No wave (the homotopy fails, the wave converges to the uniform bed, or its tail
 reaches the outflow so that its measures are those of the domain) is reported as
 ``None``: the calibration turns it into a finite penalty.
+
+The mesh is a :class:`WaveMesh`, its fields declared with
+:func:`~pft_fem.params.param` (the ``[wave_model]`` section of a calibrate case is
+derived from it).
 """
 
 from __future__ import annotations
@@ -35,44 +39,47 @@ import numpy as np
 from ..avalanche.mesh import front_graded_vertices, structured_mesh
 from ..avalanche.problem import AvalancheProblem
 from ..nonlinear import ConvergenceError
-from ..params import Material, ParameterError, Scales
-from .wave import TravellingWaveProblem, place_on, vanishes
+from ..params import INF, Material, ParameterError, Parameters, Scales, param
+from ..travelling.wave import TravellingWaveProblem, place_on, vanishes
+from ..travelling.wavefile import load_wave
+from .data import WAVE_CONDITIONS, WAVE_TARGETS
 
-__all__ = ["WAVE_TARGETS", "WAVE_CONDITIONS", "WaveMesh", "WaveModel", "place_on"]
+__all__ = ["WAVE_TARGETS", "WAVE_CONDITIONS", "WaveMesh", "WaveModel", "h_stop_of"]
 
-#: what a wave target may prescribe (the columns of a ``wave`` data set)
-WAVE_TARGETS = ("speed", "excess_mass", "h_bed_over_h_stop", "h_max", "width",
-                "width_no_tail", "static_layer_peak")
-#: what selects the wave of the one-parameter family: its excess mass (the bed
-#: thickness free) or its bed thickness over h_stop (the excess mass free)
-WAVE_CONDITIONS = ("given_excess_mass", "given_h_bed_over_h_stop")
 _MATERIAL = tuple(Material.specs())
 _SCALES = tuple(Scales.specs())
 
 
 @dataclass(frozen=True)
-class WaveMesh:
+class WaveMesh(Parameters):
     """The open mesh of the wave evaluations: length ``L``, ``Nz`` levels, columns of
     ``dx_front`` around the front (``front_behind`` behind, ``front_ahead`` ahead of
     it) growing by ``growth`` up to ``dx_far``; the front held ``ahead`` grains from
     the inflow; the paper's surface condition by default."""
 
-    L: float = 3000.0
-    Nz: int = 12
-    dx_front: float = 1.0
-    dx_far: float = 8.0
-    front_behind: float = 60.0
-    front_ahead: float = 15.0
-    growth: float = 1.1
-    ahead: float = 100.0
-    threshold: float = 0.1
-    surface_condition: str = "dz"
+    L: float = param(3000.0, 0.0, INF, low_open=True, high_open=True,
+                     doc="domain length (grains)")
+    Nz: int = param(12, 1, 400, doc="levels in depth")
+    dx_front: float = param(1.0, 0.0, INF, low_open=True, high_open=True,
+                            doc="columns at the front")
+    dx_far: float = param(8.0, 0.0, INF, low_open=True, high_open=True,
+                          doc="columns far from it")
+    front_behind: float = param(60.0, 0.0, INF, high_open=True,
+                                doc="fine window behind the front")
+    front_ahead: float = param(15.0, 0.0, INF, high_open=True,
+                               doc="fine window ahead of the front")
+    growth: float = param(1.1, 1.0, INF, high_open=True, doc="column growth factor")
+    ahead: float = param(100.0, 0.0, INF, low_open=True, high_open=True,
+                         doc="bed ahead of the front (grains)")
+    threshold: float = param(0.1, 0.0, INF, low_open=True, high_open=True,
+                             doc="front: h = h_bed + this")
+    surface_condition: str = param("dz", choices=("dz", "dn"),
+                                   doc="the free-surface condition (the paper's: dz)")
 
-    def __post_init__(self):
-        if not (self.L > 0 and self.Nz >= 1 and 0 < self.dx_front <= self.dx_far
-                and self.growth >= 1 and self.threshold > 0):
-            raise ParameterError(f"wave mesh: need L > 0, Nz >= 1, 0 < dx_front <= dx_far, "
-                                 f"growth >= 1, threshold > 0; got {self}")
+    def _check_consistency(self):
+        if not self.dx_front <= self.dx_far:
+            raise ParameterError(f"wave mesh: need dx_front <= dx_far; got dx_front = "
+                                 f"{self.dx_front:g}, dx_far = {self.dx_far:g}")
         if not self.front_ahead < self.ahead < self.L - self.front_behind:
             raise ParameterError(f"wave mesh: the front is held ahead = {self.ahead:g} grains "
                                  f"from the inflow; it must lie in ({self.front_ahead:g}, "
@@ -95,7 +102,8 @@ def _material(P):
     return Material(**{k: P[k] for k in _MATERIAL}), Scales(**{k: P[k] for k in _SCALES})
 
 
-def _h_stop(P) -> float:
+def h_stop_of(P) -> float:
+    """``h_stop`` of a parameter dict (``slope``, the material's and the scales')."""
     from ..steady.thresholds import first_integral
 
     return first_integral(P["slope"], *_material(P)).fold()[0]
@@ -135,18 +143,11 @@ class WaveModel:
 
     @classmethod
     def from_file(cls, path, start_slope, start_material, start_scales=None, **kw):
-        import zipfile
-
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                start = tuple(np.asarray(z[k], float) for k in ("rho", "h", "speed", "h_bed",
-                                                                 "x_col", "s_lev"))
-        except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError) as e:
-            raise ParameterError(f"wave start file {path} is unreadable or not a wave.npz "
-                                 f"(needs rho, h, speed, h_bed, x_col, s_lev): "
-                                 f"{type(e).__name__}: {e}") from None
-        if not all(np.all(np.isfinite(a)) for a in start):
-            raise ParameterError(f"wave start file {path} holds NaN or infinite values")
+        """The model started from a wave file (a ``wave.npz``, read by
+        :func:`~pft_fem.travelling.wavefile.load_wave`: a
+        :class:`~pft_fem.travelling.wavefile.WaveFileError` names what is wrong)."""
+        w = load_wave(path, need=("speed", "h_bed", "grid"))
+        start = (w.rho, w.h, w.speed, w.h_bed, w.x_col, w.s_lev)
         return cls(start, start_slope, start_material, start_scales, **kw)
 
     # -- parameters ----------------------------------------------------------------------
@@ -157,21 +158,23 @@ class WaveModel:
         if cond == "given_excess_mass":
             twp.set_parameters(excess_mass=P[cond])
         else:
-            twp.set_parameters(h_bed=P[cond] * _h_stop(P))
+            twp.set_parameters(h_bed=P[cond] * h_stop_of(P))
 
-    def _new_problem(self, P, fixed, mass=None):
+    def new_problem(self, P, fixed, mass=None):
         """A travelling-wave problem of the parameters ``P`` on this mesh."""
         prob = AvalancheProblem(self.ref, P["slope"], *_material(P),
                                 surface_condition=self.mesh.surface_condition,
                                 inflow_thickness=self.start_h_bed)
         return TravellingWaveProblem(prob, self.mesh.front, self.mesh.threshold, fixed, mass)
 
+    _new_problem = new_problem  # (the name benchmarks/joint_fit.py calls)
+
     def _start(self, key):
         """Parameters, unknowns and problem of the start wave moved to the condition of
         ``key`` (the start material's wave at this slope and condition)."""
         P = dict(self.start_params)
         mass0 = float(self.ref.column_weights() @ (self.start_h - self.start_h_bed))
-        twp = self._new_problem(P, "excess_mass", mass0)
+        twp = self.new_problem(P, "excess_mass", mass0)
         x = twp.start_from(self.start_rho, self.start_h, self.start_speed, self.start_h_bed)
         try:
             wave = twp.solve(x, maxiter=2 * self.maxiter)
@@ -189,7 +192,7 @@ class WaveModel:
         if cond == "given_excess_mass":
             P0 = {**P, cond: mass0}
         else:
-            hs = _h_stop(P)
+            hs = h_stop_of(P)
             phase = twp.phase_col
             twp = TravellingWaveProblem(twp.problem, None, self.mesh.threshold, "h_bed")
             twp.phase_col = phase
@@ -300,7 +303,7 @@ class WaveModel:
         ``s0`` (so that a fold of the path is passed); Newton at ``s = 1`` once the path
         gets there, None if it does not (it turns back, ends, or takes more than
         :attr:`arclength_points` points: a path that long is no nearby wave)."""
-        from .continuation import continue_family
+        from ..travelling.continuation import continue_family
 
         path = _Path(self, twp, P0, P1, cond, s0)
         self._apply(twp, path.at(s0), cond)
@@ -354,7 +357,7 @@ class WaveModel:
         filling three quarters of the mesh behind its front, a fold of the family in
         the slope, or no converged wave); ``ds`` is the first arclength step (the
         steps then adapt, up to 8 ds)."""
-        from .continuation import continue_family
+        from ..travelling.continuation import continue_family
 
         p = wave.problem
         if not low <= p.slope <= high:
@@ -365,7 +368,7 @@ class WaveModel:
         found, stopped = {p.slope: wave}, {}
 
         for direction, name in ((-1.0, "down"), (1.0, "up")):
-            twp = self._new_problem(P, "excess_mass", mass)
+            twp = self.new_problem(P, "excess_mass", mass)
             w0 = twp.solve(twp.start_from(wave.rho, wave.h, wave.speed, wave.h_bed))
             last = {"slope": p.slope}
 
@@ -466,7 +469,7 @@ class WaveModel:
             n_expect = self.ref.N + self.ref.ncol + (2 if fixed == "excess_mass" else 1)
             if x.shape != (n_expect,):
                 continue
-            twp = self._new_problem(P, fixed, P.get("given_excess_mass"))
+            twp = self.new_problem(P, fixed, P.get("given_excess_mass"))
             self._apply(twp, P, cond)
             rho, h, c, hb = twp.split(x)
             twp.start_from(rho, h, c)  # the phase condition at the saved wave's front
