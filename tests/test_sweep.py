@@ -161,6 +161,14 @@ def test_map_of_categories_and_numbers_with_a_failed_point(tmp_path):
         rgb = np.array([int(c[i:i + 2], 16) / 255 for i in (1, 3, 5)])
         assert np.any(np.all(np.abs(img - rgb) < 0.02, axis=-1)), c
     assert plot_map(tmp_path / "none.png", axes, "a.x", "a.y", "absent", rows, "t") is None
+    # the colours are the caller's (pft_fem.plots knows no fates)
+    from pft_fem.plots.sweep import plot_map as draw
+
+    img = imread(draw(tmp_path / "own.png", axes, "a.x", "a.y", "fate", rows, "t",
+                      colours={"grows": "#00ff00"}))[..., :3]
+    assert np.any(np.all(np.abs(img - [0.0, 1.0, 0.0]) < 0.02, axis=-1))
+    rgb = np.array([int(MAP_COLOURS["grows"][i:i + 2], 16) / 255 for i in (1, 3, 5)])
+    assert not np.any(np.all(np.abs(img - rgb) < 0.02, axis=-1))
 
 
 def test_map_axes_are_checked(tmp_path, capsys):

@@ -154,7 +154,7 @@ def _execute(jobs, base_path, scheduler, workers, run_point):
         for i, vals, raw, h, folder in jobs:
             yield i, vals, h, run_point(raw, base_path, folder)
         return
-    for (i, vals, _, h, _), row in _local_pool(jobs, base_path, workers, run_point):
+    for (i, vals, _, h, _), row in local_pool(jobs, base_path, workers, run_point):
         yield i, vals, h, row
 
 
@@ -224,7 +224,7 @@ def _worker(conn, run_point, parent):
         conn.send((key, row))
 
 
-def _local_pool(jobs, base_path, workers, run_point):
+def local_pool(jobs, base_path, workers, run_point):
     """Yield ``(job, row)`` from ``workers`` processes; a point whose process dies
     (killed, out of memory) is a failed point and a new process takes the next one."""
     import multiprocessing as mp
@@ -444,79 +444,17 @@ def curve_axes(axes, px, rows, group=None):
 
 
 def _plot(path, axes, px, py, rows, title, group=None):
-    """``py`` against the axis ``px``, a curve per value of the ``group`` axes (default:
-    every other axis whose value varies)."""
-    from ..plots.common import caption, new_figure, save
+    """``sweep.png``: ``py`` against the axis ``px``, a curve per value of the ``group``
+    axes (default: every other axis whose value varies)."""
+    from ..plots.sweep import plot_sweep
 
-    numeric = [o for o in py if any(isinstance(r.get(o), float) for _, _, r in rows)]
-    if not numeric:
-        return None
-    others = curve_axes(axes, px, rows, group)
-    ncols = min(len(numeric), 2)
-    nrows = -(-len(numeric) // ncols)
-    fig, ax = new_figure(ncols, nrows, size=(4.8, 3.5))
-    for a in ax.ravel()[len(numeric):]:
-        a.set_visible(False)
-    for a, o in zip(ax.ravel(), numeric, strict=False):
-        groups, members = {}, {}
-        for row in rows:
-            vals, _, r = row
-            key = tuple(vals[k] for k in others)
-            groups.setdefault(key, []).append((vals[px], r.get(o, math.nan)))
-            members.setdefault(key, []).append(row)
-        for labs, xs, ys, key in _merged_curves(groups, others):
-            lab = "; ".join(labs) + (" (identical)" if len(labs) > 1 else "")
-            if labs[0] and not np.any(np.isfinite(ys)):
-                lab += ": " + _why_undefined(members[key], o)
-            a.plot(xs, ys, "o-", label=lab if labs[0] else None)
-        if o.rpartition(".")[2] == "front_speed":
-            a.axhline(1.9, color="k", ls="--", lw=1, label=r"experiment: 1.9 $\sqrt{gd}$")
-        y = np.array([r.get(o, math.nan) for _, _, r in rows], float)
-        if not np.any(np.isfinite(y)):
-            xs = [float(vals[px]) for vals, _, _ in rows]
-            pad = 0.05 * (max(xs) - min(xs)) or 0.05 * abs(xs[0]) or 1.0
-            a.set_xlim(min(xs) - pad, max(xs) + pad)
-            a.text(0.5, 0.5, "\n".join(_wrap(_why_undefined(rows, o), 40)),
-                   transform=a.transAxes, ha="center", va="center", fontsize=8, color="0.35")
-        a.set_xlabel(label(px))
-        a.set_ylabel(label(o))
-        a.grid(alpha=0.3)
-        if px.endswith((".slope", ".slopes")):  # the paper's figures are in degrees
-            top = a.secondary_xaxis("top", functions=(
-                lambda t: np.degrees(np.arctan(t)), lambda d: np.tan(np.radians(d))))
-            top.set_xlabel("chute angle (degrees)")
-        if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=7)
-    caption(fig, title or "sweep")
-    return save(fig, path)
+    return plot_sweep(path, px, py, rows, curve_axes(axes, px, rows, group), title,
+                      label=label, lines=REFERENCE_LINES, why_undefined=_why_undefined)
 
 
-def _merged_curves(groups, others):
-    """``[(labels, x, y, key)]`` of the groups' curves; curves that are the same (e.g. a
-    quantity that does not depend on the grouping parameter) are one, with every label."""
-    out = []
-    for key, pts in groups.items():
-        pts = sorted(pts, key=lambda t: t[0])
-        xs = [p[0] for p in pts]
-        ys = np.array([p[1] for p in pts], float)
-        lab = ", ".join(f"{label(k.split('.')[-1])} = {v:g}" if isinstance(v, float)
-                        else f"{label(k.split('.')[-1])} = {v}"
-                        for k, v in zip(others, key, strict=True))
-        for labs, x0, y0, _ in out:
-            if x0 == xs and y0.shape == ys.shape and np.allclose(y0, ys, rtol=1e-9,
-                                                                   equal_nan=True):
-                labs.append(lab)
-                break
-        else:
-            out.append(([lab], xs, ys, key))
-    return out
-
-
-def _wrap(text, width):
-    import textwrap
-
-    return textwrap.wrap(text, width)
-
+#: measured values drawn over an output of the same name: the front speed of the
+#: experiment's avalanche (the paper: 1.9 ± 0.1 sqrt(gd))
+REFERENCE_LINES = {"front_speed": [(1.9, r"experiment: 1.9 $\sqrt{gd}$")]}
 
 # colours of the categories of a map (the fates of an avalanche), the rest in turn
 MAP_COLOURS = {"arrested": "#4d4d4d", "decays": "#6baed6", "steady": "#31a354",
@@ -524,76 +462,10 @@ MAP_COLOURS = {"arrested": "#4d4d4d", "decays": "#6baed6", "steady": "#31a354",
                "failed": "#ffffff"}
 
 
-def _category(r, of):
-    if r.get("status") != "ok":
-        return "failed"
-    v = r.get(of)
-    return v if isinstance(v, str) else None
-
-
 def plot_map(path, axes, px, py, of, rows, title):
     """``map.png``: every point at (``px``, ``py``) coloured by its output ``of`` (a
-    category, e.g. the fate of an avalanche, or a number), one panel per value of
-    the other axes."""
-    from matplotlib.colors import Normalize
-    from matplotlib.patches import Patch
+    category, e.g. the fate of an avalanche, in :data:`MAP_COLOURS`, or a number), one
+    panel per value of the other axes (:func:`pft_fem.plots.sweep.plot_map`)."""
+    from ..plots.sweep import plot_map as draw
 
-    from ..plots.common import caption, new_figure, save
-
-    others = [a for a in axes if a not in (px, py)
-              and len({vals[a] for vals, _, _ in rows}) > 1]  # one panel per value
-    groups = {}
-    for vals, _, r in rows:
-        groups.setdefault(tuple(vals[a] for a in others), []).append((vals, r))
-    ok = [r for _, _, r in rows if r.get("status") == "ok"]
-    numeric = not any(isinstance(r.get(of), str) for r in ok)
-    if not any(isinstance(r.get(of), (str, float)) for r in ok):
-        return None  # no point has this output: the caller says so
-    cats = [c for c in dict.fromkeys(_category(r, of) for _, _, r in rows) if c is not None]
-    if numeric:
-        cats = ["failed"] if "failed" in cats else []
-    palette = iter(["#9e9ac8", "#fdd0a2", "#c7e9c0", "#fa9fb5", "#bcbddc"])
-    colour = {c: MAP_COLOURS.get(c) or next(palette, "#cccccc") for c in cats}
-    ncols = min(len(groups), 3)
-    fig, ax = new_figure(ncols, -(-len(groups) // ncols), size=(4.6, 3.8))
-    for a in ax.ravel()[len(groups):]:
-        a.set_visible(False)
-    vals_all = np.array([r.get(of, math.nan) if isinstance(r.get(of), float) else math.nan
-                         for _, _, r in rows], float)
-    finite = vals_all[np.isfinite(vals_all)]
-    norm = Normalize(*(finite.min(), finite.max()) if finite.size else (0, 1))
-    for a, (key, pts) in zip(ax.ravel(), groups.items(), strict=False):
-        xs = [float(v[px]) for v, _ in pts]
-        ys = [float(v[py]) for v, _ in pts]
-        if numeric:
-            good = [i for i, (_, r) in enumerate(pts) if r.get("status") == "ok"]
-            sc = a.scatter([xs[i] for i in good], [ys[i] for i in good],
-                           c=[pts[i][1].get(of, math.nan) for i in good], cmap="viridis",
-                           norm=norm, s=160, marker="s", edgecolors="k", linewidths=0.4)
-            bad = [i for i in range(len(pts)) if i not in good]
-            a.scatter([xs[i] for i in bad], [ys[i] for i in bad], c="white", s=160,
-                      marker="s", edgecolors="k", linewidths=0.4)
-        else:
-            a.scatter(xs, ys, c=[colour.get(_category(r, of), "#cccccc") for _, r in pts],
-                      s=160, marker="s", edgecolors="k", linewidths=0.4)
-        a.set_xlabel(label(px))
-        a.set_ylabel(label(py))
-        a.set_title(", ".join(f"{label(k.split('.')[-1])} = {v:g}" if isinstance(v, float)
-                              else f"{k} = {v}" for k, v in zip(others, key, strict=True))
-                    or label(of), fontsize=9)
-        a.grid(alpha=0.3)
-        if px.endswith((".slope", ".slopes")):
-            top = a.secondary_xaxis("top", functions=(
-                lambda t: np.degrees(np.arctan(t)), lambda d: np.tan(np.radians(d))))
-            top.set_xlabel("chute angle (degrees)")
-    if numeric:
-        fig.colorbar(sc, ax=ax.ravel().tolist(), label=label(of))
-        if cats:
-            fig.legend(handles=[Patch(facecolor="white", edgecolor="k", label="failed")],
-                       loc="outside lower center", fontsize=8)
-    else:
-        fig.legend(handles=[Patch(facecolor=colour[c], edgecolor="k", label=c) for c in cats],
-                   loc="outside lower center", ncols=min(len(cats), 5), fontsize=8,
-                   title=label(of))
-    caption(fig, title or "sweep")
-    return save(fig, path)
+    return draw(path, axes, px, py, of, rows, title, label=label, colours=MAP_COLOURS)
