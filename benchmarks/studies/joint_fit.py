@@ -1,9 +1,9 @@
 """Figures of the joint fit's wave evaluations (prints figures; not a test).
 
-    python benchmarks/joint_fit.py speed
-    python benchmarks/joint_fit.py family [--nz 12] [--dx-far 8] [--set A=5.4996 ...]
-    python benchmarks/joint_fit.py meshes --start WAVE.npz --set A=... [--meshes 1/8/12,...]
-    python benchmarks/joint_fit.py balance [--start WAVE.npz --set mu0=2 ...]
+    python benchmarks/studies/joint_fit.py speed
+    python benchmarks/studies/joint_fit.py family [--nz 12] [--dx-far 8] [--set A=5.4996 ...]
+    python benchmarks/studies/joint_fit.py meshes --start WAVE.npz --set A=... [--meshes 1/8/12,...]
+    python benchmarks/studies/joint_fit.py balance [--start WAVE.npz --set mu0=2 ...]
 
 ``speed``: on the mesh of cases/paper/joint_fit.toml, from the shipped start wave
 (cases/paper/targets/wave_start_mu05.npz): the first wave on a bed at h_stop (the
@@ -53,8 +53,9 @@ from pft_fem import Material, ParameterError, Scales
 from pft_fem.calibration.wave_model import WAVE_TARGETS, WaveMesh, WaveModel
 from pft_fem.travelling.continuation import continue_family
 from pft_fem.travelling.wave import TravellingWave
+from pft_fem.travelling.wavefile import load_wave
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 START = ROOT / "cases" / "paper" / "targets" / "wave_start_mu05.npz"
 MU05 = Material(rho_star=0.6, A=5.5, delta0=0.6, u=2.7, mu0=0.5)
 FREE = ["A", "delta0", "u", "mu0", "tau"]
@@ -116,7 +117,7 @@ def _start_on_h_stop(args, m, sc, mesh):
     wm = WaveModel.from_file(args.start, 0.633, m, sc, mesh=mesh, log=print)
     w = wm.solve(0.633, "given_h_bed_over_h_stop", 1.0, m, sc)
     mass = w.measures(mesh.threshold)["excess_mass"]
-    twp = wm._new_problem({"slope": 0.633, **m.as_dict(), **sc.as_dict()}, "excess_mass",
+    twp = wm.new_problem({"slope": 0.633, **m.as_dict(), **sc.as_dict()}, "excess_mass",
                           mass)
     return wm, twp, twp.solve(twp.start_from(w.rho, w.h, w.speed, w.h_bed))
 
@@ -172,8 +173,8 @@ def _family_from(args, wm, twp, w, direction):
 def meshes(args):
     m, sc = _material(args.set)
     path = args.start or START
-    with np.load(path) as z:
-        start = tuple(z[k] for k in ("rho", "h", "speed", "h_bed", "x_col", "s_lev"))
+    z = load_wave(path, need=("speed", "h_bed", "grid"))
+    start = (z.rho, z.h, z.speed, z.h_bed, z.x_col, z.s_lev)
     print(f"material {m.as_dict()}, tau {sc.tau:g}; start {path}", flush=True)
     prev = start
     for spec in args.meshes.split(","):
@@ -261,8 +262,8 @@ def _wave_balance(args, hs, cos, ebar):
     from pft_fem.travelling.balance import column_flux_fraction
 
     m, sc = _material(args.set)
-    with np.load(args.start or START) as z:
-        h, c, hb, x = z["h"], float(z["speed"]), float(z["h_bed"]), z["x_col"]
+    z = load_wave(args.start or START, need=("speed", "h_bed", "grid"))
+    h, c, hb, x = z.h, float(z.speed), float(z.h_bed), z.x_col
     s = args.slope
     hs_m, xf, body, ratio, wts = column_flux_fraction(h, x, c, hb, s, m, sc)
     if len(body) == 0:

@@ -1,18 +1,17 @@
-"""Benchmark and mesh study of the travelling-wave solver (prints figures; not a test).
+"""Mesh and solver studies of the travelling-wave solver (prints figures; not a test).
 
-    python benchmarks/travelling_wave.py convergence [--start wave.npz] [--mass 130]
-    python benchmarks/travelling_wave.py speed [--start wave.npz]
-    python benchmarks/travelling_wave.py ordering [--start wave.npz]
-    python benchmarks/travelling_wave.py bed [--start wave.npz] [--set KEY=VALUE]
-    python benchmarks/travelling_wave.py bed-by-mass --start OUT/points/NNNN.npz
+    python benchmarks/studies/travelling_wave.py convergence [--start wave.npz] [--mass 130]
+    python benchmarks/studies/travelling_wave.py ordering [--start wave.npz]
+    python benchmarks/studies/travelling_wave.py bed [--start wave.npz] [--set KEY=VALUE]
+    python benchmarks/studies/travelling_wave.py bed-by-mass --start OUT/points/NNNN.npz
                                                      --set avalanche.slope=S
-    python benchmarks/travelling_wave.py mass-mode [--t-end 3000] [--fronts 0.5,0.25,0.125]
+    python benchmarks/studies/travelling_wave.py mass-mode [--t-end 3000] [--fronts 0.5,0.25,0.125]
                                                    [--rtol 1e-4] [--dt-max 5]
                                                    [--eigenvalues 8] [--factors F1,F2]
-    python benchmarks/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--at 4]
+    python benchmarks/studies/travelling_wave.py fig11 [--t-end 2000] [--angles 15] [--at 4]
                                                [--out DIR]
                                                [--set KEY=VALUE]
-    python benchmarks/travelling_wave.py tangency --family OUT/family.csv [--set KEY=VALUE]
+    python benchmarks/studies/travelling_wave.py tangency --family OUT/family.csv [--set KEY=VALUE]
 
 ``convergence``: one wave of the paper's case (cases/travelling_wave_32deg.toml: 32.3
 deg, mu0 = 2, d rho/dz = 0, excess mass fixed, bed free) on front-graded meshes
@@ -22,11 +21,8 @@ from the shipped mesh; the speed, bed, height, widths, static layer and the lead
 eigenvalue on each; observed orders p = log2(|f1 - f2| / |f2 - f3|), the Richardson
 limit and the error of each mesh against it.
 
-``speed``: on the shipped mesh, from a wave of the family at a nearby excess mass
-(5 % away): the Newton solve, the spectrum (10 eigenvalues), the mass mode (one linear
-solve, :func:`pft_fem.travelling.spectrum.mass_mode`), and the co-moving
-time-dependent run that reaches the same wave from the same start (to the tolerance
-of the wave's height), timed in the same process; the ratios.
+(The timing of Newton, the spectrum, the mass mode and the co-moving run is the
+benchmark ``travelling_wave`` of ``python benchmarks/run.py``.)
 
 ``ordering``: the Newton solve from the wave 5 % lighter and the spectrum (10
 eigenvalues) with the bordered systems factorized after each column ordering (COLAMD,
@@ -93,68 +89,27 @@ from pathlib import Path
 
 import numpy as np
 
-from pft_fem.app.kinds import avalanche as aval
-from pft_fem.app.runner import load_case
-from pft_fem.nonlinear import ConvergenceError
-from pft_fem.travelling.spectrum import mass_mode as mass_mode_of
-from pft_fem.travelling.spectrum import spectrum
-from pft_fem.travelling.wave import TravellingWaveProblem, transfer
+ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
-ROOT = Path(__file__).resolve().parents[1]
-CASE = ROOT / "cases" / "travelling_wave_32deg.toml"
+from benchmarks.suite.travelling_wave import (  # noqa: E402  (the benchmark's helpers)
+    CASE,
+    case_problem,
+    load_start,
+    on_family,
+    problem,
+    solve_on,
+)
+from pft_fem.app import builder  # noqa: E402
+from pft_fem.app.runner import load_case  # noqa: E402
+from pft_fem.nonlinear import ConvergenceError  # noqa: E402
+from pft_fem.travelling.spectrum import mass_mode as mass_mode_of  # noqa: E402
+from pft_fem.travelling.spectrum import spectrum  # noqa: E402
+from pft_fem.travelling.wave import TravellingWaveProblem, transfer  # noqa: E402
+
 QUANTITIES = ("speed", "h_bed_over_h_stop", "h_max", "width", "static_layer_peak",
               "fluidized_fraction", "growth_rate")
-
-
-def case_problem(path, keys):
-    """The case at ``path`` with ``keys`` (KEY=VALUE) set, and its problem."""
-    case = load_case(path, keys)
-    prob, _, _ = aval.build_problem(case)
-    return case, prob
-
-
-def problem(dx_front, dx_far, nz, overrides=()):
-    return case_problem(CASE, [f"avalanche.dx_front={dx_front}", f"avalanche.dx_far={dx_far}",
-                               f"avalanche.Nz={nz}", *overrides])
-
-
-def on_family(prob, start, mass=None, phase=0.85):
-    """The wave of excess mass ``mass`` (None: the start's on this mesh) on ``prob``'s
-    mesh from ``start`` (rho, h, c, h_bed, x_col, s_lev), the phase at ``phase`` L (None:
-    at the start's front): the problem and the wave."""
-    from pft_fem.avalanche.frame import front_position
-
-    rho, h, c, hb, xc, sl = start
-    rho, h = transfer(rho, h, xc, sl, prob.ref)
-    if mass is None:
-        mass = float(prob.ref.column_weights() @ (h - hb))
-    xi = (front_position(prob.ref.x_col, h, hb, 0.1) if phase is None
-          else phase * prob.ref.L)
-    twp = TravellingWaveProblem(prob, xi, 0.1, "excess_mass", mass)
-    return twp, twp.solve(twp.start_from(rho, h, c, hb))
-
-
-def solve_on(prob, start, mass, eigenvalues=6):
-    """The wave of excess mass ``mass`` on ``prob``'s mesh from ``start`` (rho, h, c,
-    h_bed, x_col, s_lev); its measures, leading eigenvalue and timings."""
-    t0 = time.perf_counter()
-    twp, w = on_family(prob, start, mass)
-    t1 = time.perf_counter()
-    sp = spectrum(twp, w, k=eigenvalues) if eigenvalues else None
-    t2 = time.perf_counter()
-    m = w.measures()
-    m["growth_rate"] = sp.growth_rate if sp else math.nan
-    m["second"] = float(sorted(sp.eigenvalues[sp.others].real)[-2]) if sp else math.nan
-    m.update(unknowns=twp.n_unknowns, iterations=w.newton.iterations, newton_s=t1 - t0,
-             spectrum_s=t2 - t1)
-    ref = prob.ref
-    return m, (w.rho, w.h, w.speed, w.h_bed, ref.x_col, ref.s_lev)
-
-
-def load_start(path):
-    with np.load(path) as z:
-        return (z["rho"], z["h"], float(z["speed"]), float(z["h_bed"]), z["x_col"],
-                z["s_lev"])
 
 
 def convergence(args):
@@ -444,7 +399,7 @@ def _settled(p, state, speed, xf, i_rear):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("convergence", "front", "speed", "ordering", "bed",
+    ap.add_argument("what", choices=("convergence", "front", "ordering", "bed",
                                      "bed-by-mass", "mass-mode", "fig11", "tangency"))
     ap.add_argument("--start", default=str(ROOT / "cases" / "waves" /
                                            "travelling_wave_32deg_M130.npz"))
@@ -483,53 +438,9 @@ def main(argv=None):
     if not Path(args.start).exists():
         sys.exit(f"no start wave {args.start}: run `pft run {CASE.relative_to(ROOT)}` first "
                  "or give --start")
-    {"convergence": convergence, "front": front, "speed": speed,
+    {"convergence": convergence, "front": front,
      "ordering": ordering, "bed": bed, "bed-by-mass": bed_by_mass,
      "mass-mode": mass_mode}[args.what](args)
-
-
-def speed(args):
-    """Newton from a nearby wave and from the co-moving run's state, the spectrum, and
-    the co-moving run itself, in this process."""
-    from pft_fem.app.kinds.travelling_wave import start_state
-
-    case, prob = problem(0.5, 2.0, 50)
-    info = aval.build_problem(case)[2]
-    near = load_start(args.start)
-    w0 = prob.ref.column_weights()
-    m_near = float(w0 @ (transfer(*near[:2], *near[4:], prob.ref)[1] - near[3]))
-    m, _ = solve_on(prob, near, 1.05 * m_near, eigenvalues=0)
-    print(f"Newton from the wave 5 % lighter (excess mass {m_near:.4g} -> "
-          f"{1.05 * m_near:.4g}): {m['iterations']} iterations, {m['newton_s']:.2f} s "
-          f"({m['unknowns']} unknowns)", flush=True)
-    twp = TravellingWaveProblem(prob, 0.85 * prob.ref.L, 0.1, "excess_mass", m_near)
-    w = twp.solve(twp.start_from(near[0], near[1], near[2], near[3]))
-    t = time.perf_counter()
-    sp = spectrum(twp, w, k=10)
-    t_sp = time.perf_counter() - t
-    print(f"spectrum, 10 eigenvalues: {t_sp:.2f} s; leading {sp.growth_rate:.4g}", flush=True)
-    t = time.perf_counter()
-    mm = mass_mode_of(twp, w)  # a fresh LU (no Newton step left one)
-    t_mm = time.perf_counter() - t
-    print(f"mass mode (one linear solve): {t_mm:.2f} s, {t_sp / t_mm:.1f}x less than the "
-          f"spectrum; rate -c dh_bed/dM {mm.rate:+.4g}", flush=True)
-    prob2, state0, _ = aval.build_problem(case)
-    t = time.perf_counter()
-    rho, h, c, _ = start_state(case, prob2, state0, info, None, lambda s: None)
-    t_run = time.perf_counter() - t
-    mass = float(w0 @ (h - info["h_bed"]))
-    twp = TravellingWaveProblem(prob2, 0.85 * prob.ref.L, 0.1, "excess_mass", mass)
-    t = time.perf_counter()
-    w = twp.solve(twp.start_from(rho, h, c))
-    t_newton = time.perf_counter() - t
-    gap = float(np.max(np.abs(h - w.h)))
-    print(f"co-moving run of the paper's bump to t = "
-          f"{case.section('travelling_wave')['start_time']:g}: {t_run:.1f} s; its state is "
-          f"{gap:.3g} grains from the wave of its mass (max |h - h_wave|), speed "
-          f"{c:.5g} vs the wave's {w.speed:.5g}")
-    print(f"Newton from that state: {w.newton.iterations} iterations, {t_newton:.2f} s; "
-          f"time-stepping / Newton = {t_run / t_newton:.0f}x "
-          f"(and / (Newton + spectrum) = {t_run / (t_newton + t_sp):.0f}x)")
 
 
 def ordering(args):
@@ -569,11 +480,11 @@ def fig11(args):
     values = cont["values"][: args.angles] if args.angles else cont["values"]
     if len(values) < 4:
         sys.exit("fig11 needs at least 4 angles (--angles)")
-    prob, state0, info = aval.build_problem(case)
+    prob, state0, info = builder.build_problem(case)
     start = start_state(case, prob, state0, info, None, lambda s: None)
 
     def first_wave():
-        p, _, _ = aval.build_problem(case)
+        p, _, _ = builder.build_problem(case)
         twp = TravellingWaveProblem(p, tw["phase"] * p.ref.L, tw["threshold"],
                                     "excess_mass", tw["excess_mass"])
         return twp, twp.solve(twp.start_from(*start))
@@ -618,17 +529,17 @@ def _time_stepping(args, case, twp, fam, k, newton_s, total):
     the wave's, the wave's leading eigenvalue, and the time to within 1 % of the wave's
     height (or, not reached, the family's wave of the run's last mass and the run's
     distance from it: :func:`_same_mass`)."""
-    from pft_fem.avalanche.frame import FrameController, FrameOptions, front_position
+    from pft_fem.avalanche.frame import FrameController, front_position
     from pft_fem.avalanche.problem import AvalancheState
-    from pft_fem.avalanche.stepper import StepperOptions, TimeStepper
+    from pft_fem.avalanche.stepper import TimeStepper
 
     prev, goal = fam.points[k - 1].wave, fam.points[k].wave
     angle = math.degrees(math.atan(fam.points[k].parameter))
     pts = goal.problem.with_parameters()
     pts.velocity_jacobian = False
     pts.inflow_thickness = goal.h_bed
-    opts = aval._options(case, StepperOptions, "time", exclude=("t_end",))
-    fo = aval._options(case, FrameOptions, "frame").replace(mode="front", speed=prev.speed)
+    opts = builder.stepper_options(case)
+    fo = builder.frame_options(case).replace(mode="front", speed=prev.speed)
     frame = FrameController(fo, pts.ref.x_col, pts.ref.L, goal.h_bed)
     stepper = TimeStepper(pts, AvalancheState(0.0, prev.rho.copy(), prev.h.copy()),
                           options=opts, frame=frame)

@@ -1,6 +1,6 @@
 """Mesh convergence of the time-dependent avalanche on the open, front-graded domain.
 
-    python benchmarks/open_mesh_convergence.py [--out DIR] [--t-end 200] [--levels 4]
+    python benchmarks/studies/open_mesh_convergence.py [--out DIR] [--t-end 200] [--levels 4]
 
 Runs ``cases/solitary_32deg_open.toml`` (the paper's case on a fresh bed, the frame
 following the front) to ``--t-end`` on a sequence of front-graded meshes that halve
@@ -32,7 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from pft_fem.travelling.wavefile import load_wave
+
+ROOT = Path(__file__).resolve().parents[2]
 CASE = ROOT / "cases" / "solitary_32deg_open.toml"
 DX_FRONT = [2.0, 1.0, 0.5, 0.25]
 
@@ -54,14 +56,14 @@ def run(out: Path, dx: float, t_end: float) -> float:
 def measure(out: Path, t_end: float) -> dict:
     ts = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
     prof = np.load(out / "profiles.npz")
-    state = np.load(out / "final_state.npz")
+    state = load_wave(out / "final_state.npz")
     i = int(np.argmin(np.abs(ts["t"] - t_end)))
     win = (ts["t"] >= 0.5 * t_end) & (ts["t"] <= t_end)
     j = int(np.argmin(np.abs(prof["t"] - t_end)))
     return {"speed": float(np.polyfit(ts["t"][win], ts["x_front"][win], 1)[0]),
             "h_max": float(ts["h_max"][i]), "x_front": float(ts["x_front"][i]),
             "x": prof["x"] + prof["frame_position"][j], "h": prof["h"][j],
-            "unknowns": int(state["rho"].size)}
+            "unknowns": int(state.rho.size)}
 
 
 def l2_distance(x1, h1, x2, h2, lo, hi) -> float:

@@ -1,7 +1,8 @@
 """Speed of the open-bed avalanche at a stated accuracy of the front speed (prints figures).
 
-    python benchmarks/open_speed.py [--out DIR (out/open_speed)] [--t-end 1000] [--fd-window 10]
-                                    [--reference DIR] [--no-baseline] [--no-fd]
+    python benchmarks/studies/open_speed.py [--out DIR (out/open_speed)] [--t-end 1000]
+                                            [--fd-window 10] [--reference DIR]
+                                            [--no-baseline] [--no-fd]
 
 All in one run, one job at a time:
 
@@ -19,7 +20,7 @@ All in one run, one job at a time:
    band), and the ratio of wall times (``--no-baseline`` skips it).
 4. **Periodic uniform run**: ``cases/solitary_32deg.toml`` (800 x 50 P1, the periodic
    domain of the paper), t = 0-200 (before its first lap): wall time per time unit.
-5. **Explicit finite differences**: ``benchmarks/fd_reference.py`` (an independent numpy
+5. **Explicit finite differences**: ``benchmarks/studies/fd_reference.py`` (an independent numpy
    code of the same equations, Heun, one core) on the cheapest grid measured to give the
    front speed to 0.2 % of its converged value (800 x 25, dt = 0.004; see
    ``fd_reference_results.txt``), the paper's surface condition, every column integrated,
@@ -52,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 OPEN = ROOT / "cases" / "solitary_32deg_open.toml"
 PERIODIC = ROOT / "cases" / "solitary_32deg.toml"
 SPEED_SETTINGS = ["avalanche.dx_front=0.25", "avalanche.Nz=20", "time.rtol=1e-2",
@@ -99,7 +100,7 @@ def speeds(out: Path) -> dict:
 def fd_per_time_unit(window: float, out: Path) -> float:
     """Seconds per time unit of the FD code's time loop (its own ``wall`` figure: the
     start-up, about 12 s of steady profiles for the initial state, is not counted)."""
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "fd_reference.py"), "--nx", "800",
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "studies" / "fd_reference.py"), "--nx", "800",
            "--nz", "25", "--dt", "0.004", "--t-end", str(window), "--surface", "dz",
            "--all-columns", "--quiet", "--window", "0", str(window),
            "--out", str(out / "fd.csv")]
@@ -122,6 +123,7 @@ def _line(label, wall, t_end, sp, ref):
 def main(argv=None):
     from pft_fem.nonlinear.linear import splu
     from pft_fem.threads import keep_freed_memory, limit_blas_threads
+    from pft_fem.travelling.wavefile import load_wave
 
     limit_blas_threads()  # as `pft run` does
     keep_freed_memory()
@@ -151,8 +153,8 @@ def main(argv=None):
                                           for k in s1 if k in s2 for x, y in [k]))
     if not a.no_baseline:
         w_base = pft_run(OPEN, a.out / "open_baseline", a.t_end, factorize=splu)
-        same = np.allclose(np.load(a.out / "open_baseline" / "final_state.npz")["h"],
-                           np.load(a.out / "open_case" / "final_state.npz")["h"],
+        same = np.allclose(load_wave(a.out / "open_baseline" / "final_state.npz").h,
+                           load_wave(a.out / "open_case" / "final_state.npz").h,
                            rtol=0, atol=1e-6)
         print(f"3. baseline (2 with the MMD-ordered LU): {w_base:.1f} s; 2 is "
               f"{w_base / w_case:.2f}x faster; final h the same to 1e-6: {same}")

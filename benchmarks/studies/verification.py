@@ -1,6 +1,6 @@
 """Print the measured verification figures (the tests assert on the same numbers).
 
-    python benchmarks/verification.py
+    python benchmarks/studies/verification.py
 
 Steady: L2 rates of the manufactured solution (P1, P2), h_stop by quadrature vs
 the FEM fold, the log-divergence coefficient at delta_stop, the trivial
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests"))
 
 

@@ -78,8 +78,8 @@ vs_max = max_x v_x(x, h); mass = dx sum h.  Front speed = least-squares slope of
 over a window (default t = 100..200).
 
 Command line (prints the front speed over --window, h_max and the mass drift at t_end):
-    python benchmarks/fd_reference.py --nx 800 --nz 50 --dt 0.0025 --t-end 200 --surface dn \
-        --out /tmp/fd.csv
+    python benchmarks/studies/fd_reference.py --nx 800 --nz 50 --dt 0.0025 --t-end 200 \
+        --surface dn --out /tmp/fd.csv
 Python:
     from fd_reference import run, front_speed
     ts = run(800, 50, 0.0025, 200.0, surface="dn")   # dict of numpy arrays
