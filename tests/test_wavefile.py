@@ -87,10 +87,12 @@ def test_bad_contents_are_refused_by_name(tmp_path, change, message):
     assert "bad.npz" in str(e.value)
 
 
-@pytest.mark.parametrize("content", [b"", b"not a zip file", b"PK\x03\x04truncated"])
-def test_a_file_that_is_no_npz_is_refused(tmp_path, content):
+@pytest.mark.parametrize("content, message", [
+    (b"", "is not an .npz file"), (b"x,h\n1,2\n", "is not an .npz file"),
+    (b"\x93NUMPY\x01\x00", "is not an .npz file"), (b"PK\x03\x04truncated", "unreadable")])
+def test_a_file_that_is_no_npz_is_refused(tmp_path, content, message):
     (tmp_path / "w.npz").write_bytes(content)
-    with pytest.raises(WaveFileError, match="unreadable"):
+    with pytest.raises(WaveFileError, match=message):
         load_wave(tmp_path / "w.npz")
 
 

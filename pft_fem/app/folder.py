@@ -48,9 +48,26 @@ class FolderError(CaseError):
     """An output folder that cannot be used (a file, unwritable, busy, holding a run)."""
 
 
+def _refuse_special(out: Path):
+    """A file-system root or the home folder is never a run folder (a run would lock
+    it and an ``--overwrite`` would judge everything below it)."""
+    try:
+        real = out.resolve()
+        home = Path.home().resolve()
+    except (OSError, RuntimeError):
+        return
+    if real == Path(real.anchor):
+        raise FolderError(f"output folder {out} is the root of the file system: choose a "
+                          "folder of its own for the run (e.g. --out out/run)")
+    if real == home:
+        raise FolderError(f"output folder {out} is the home folder: choose a folder of its "
+                          "own for the run (e.g. --out ~/pft-runs/run)")
+
+
 def prepare_folder(out: Path) -> Path:
     """Create ``out`` (and its parents) or say clearly why it cannot be."""
     out = Path(out)
+    _refuse_special(out)
     if out.exists() and not out.is_dir():
         raise FolderError(f"output folder {out} is a file, not a folder: choose another --out")
     for parent in out.parents:
@@ -72,20 +89,44 @@ def _files(folder: Path, top_only=False):
 
 
 def _remove_temporaries(folder: Path):
-    for root, _, names in os.walk(folder):
-        for n in names:
-            if n.startswith(TMP_PREFIX):
-                with contextlib.suppress(OSError):
-                    os.unlink(os.path.join(root, n))
+    """The temporaries a killed run of this folder left, in the folder itself (not
+    below it: a folder inside may be another run's, writing now)."""
+    for p in folder.iterdir():
+        if p.name.startswith(TMP_PREFIX) and p.is_file():
+            with contextlib.suppress(OSError):
+                p.unlink()
+
+
+def _part_of(run_folder: Path, folder: Path) -> bool:
+    """Whether the run in ``run_folder`` was made as a part of the run of ``folder``
+    (a sweep's point: its record names the sweep's folder, relative to its own)."""
+    try:
+        rec = json.loads((run_folder / RECORD).read_text())
+        parent = rec.get("part_of") if isinstance(rec, dict) else None
+        return (isinstance(parent, str) and bool(parent)
+                and os.path.realpath(run_folder / parent) == os.path.realpath(folder))
+    except (OSError, ValueError):
+        return False
+
+
+def _other_runs(folder: Path):
+    """Folders below ``folder`` that hold a run of their own (a ``.pft_run.json``) that
+    is not a part of the run of ``folder``."""
+    return sorted(Path(root) for root, _, names in os.walk(folder)
+                  if RECORD in names and Path(root) != folder
+                  and not _part_of(Path(root), folder))
 
 
 def _own_files(folder: Path):
-    """The files this package wrote in ``folder`` and in the run folders inside it
-    (listed in their ``.pft_files``), with those bookkeeping files."""
+    """The files this package wrote for the run of ``folder``: those its ``.pft_files``
+    lists and those of the folders inside it that are parts of it (a sweep's points:
+    a ``.pft_files`` and no run record of their own), with the bookkeeping files.
+    A folder inside that holds a run of its own is another run's, never its."""
     own = []
+    others = _other_runs(folder)
     for root, _, names in os.walk(folder):
         r = Path(root)
-        if JOURNAL not in names:
+        if JOURNAL not in names or any(r == o or o in r.parents for o in others):
             continue
         for rel in (r / JOURNAL).read_text(errors="replace").splitlines():
             p = r / rel
@@ -101,6 +142,8 @@ def _foreign_files(folder: Path):
     own = {os.path.abspath(p) for p in _own_files(folder)}
     out = []
     for root, _, names in os.walk(folder):
+        if root != str(folder) and not names and not os.listdir(root):
+            continue
         for n in names:
             p = os.path.join(root, n)
             if os.path.abspath(p) in own or n.startswith(TMP_PREFIX):
@@ -213,11 +256,14 @@ class RunFolder:
 
     ``may_change``: keys (dotted, or whole sections) a resumed run may change;
     ``"*"``: any.  ``rerun``: on ``resume``, the kind has nothing to continue from,
-    so the folder's files are cleared (the case must still be the same)."""
+    so the folder's files are cleared (the case must still be the same).  ``part_of``:
+    the folder of the run this one is a part of (a sweep's point), which an
+    ``--overwrite`` of that run then removes with it."""
 
     def __init__(self, out, kind: str, case: dict, resume=False, overwrite=False,
-                 may_change=(), rerun=False, what=""):
+                 may_change=(), rerun=False, what="", part_of=None):
         self.out = Path(out)
+        self.part_of = part_of  # the folder of the run this one is a part of (a sweep)
         self.kind, self.case = kind, case
         self.resume, self.overwrite = resume, overwrite
         self.may_change = set(may_change) | {"name", "description", "output_dir"}
@@ -274,6 +320,15 @@ class RunFolder:
             return
         shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
         if self.overwrite:
+            if self._record() is None:
+                others = _other_runs(self.out)
+                runs = ", ".join(str(o.relative_to(self.out)) for o in others[:3])
+                what = (f"runs of their own ({runs}{', ...' if len(others) > 3 else ''})"
+                        if others else f"files ({shown})")
+                raise FolderError(
+                    f"output folder {self.out} is not a run's folder: it holds {what} and no "
+                    "run of pft; --overwrite replaces only a run made into that folder: "
+                    "choose a folder of its own (or the run's folder itself)")
             left = _foreign_files(self.out)
             if not left:
                 clear(self.out)
@@ -317,6 +372,9 @@ class RunFolder:
 
     def _write_record(self, status):
         rec = {"kind": self.kind, "status": status, "case": self.case}
+        if self.part_of is not None:
+            rec["part_of"] = os.path.relpath(os.path.abspath(self.part_of),
+                                             os.path.abspath(self.out))
         try:
             with atomic_write(self.out / RECORD, "w") as fh:
                 json.dump(rec, fh, default=str)
@@ -329,8 +387,8 @@ class RunFolder:
         prepare_folder(self.out)
         self._lock()
         try:
-            _remove_temporaries(self.out)
             self._examine()
+            _remove_temporaries(self.out)
             self._write_record("running")
             self._journal = _Journal(self.out)
             add_recorder(self._journal)

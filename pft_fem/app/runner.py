@@ -106,7 +106,8 @@ def validate_point(raw: dict, base_path: str) -> Case:
 
 
 def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = False,
-             overwrite: bool = False, command: str | None = None, **options) -> RunResult:
+             overwrite: bool = False, command: str | None = None, part_of=None,
+             **options) -> RunResult:
     """Run ``case`` with its kind's module; outputs go to ``out``.
 
     The folder policy is the same for every kind (:class:`~pft_fem.app.folder.RunFolder`):
@@ -116,6 +117,7 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
     locked while the run writes it.  Every output folder gets ``case.toml`` (the
     resolved case) and ``provenance.toml`` (command line ``command``, default
     ``sys.argv``; times, host, versions): see :mod:`pft_fem.app.provenance`.
+    ``part_of``: the folder of the run this one is a part of (a sweep's point).
     ``options``: ``scheduler`` and ``workers`` (sweeps only)."""
     module = KINDS.get(case.kind)
     if module is None:
@@ -134,7 +136,7 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
             setattr(ctx, k, options[k])
     with RunFolder(out, case.kind, case.resolved(), resume=resume, overwrite=overwrite,
                    may_change=getattr(module, "RESUME_MAY_CHANGE", ()), rerun=not resumable,
-                   what=f"{case.kind} case {case.path}"):
+                   what=f"{case.kind} case {case.path}", part_of=part_of):
         unused = getattr(module, "unused_keys", lambda case: {})(case)
         with record(case, out, SCHEMAS[case.kind], command, ctx.resume, unused) as rec:
             res = module.run(case, out, ctx)
@@ -158,7 +160,8 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
         (folder / "result.json").unlink(missing_ok=True)  # it is computed again
         case = validate_point(raw, base_path)
         res = run_case(case, folder, None, resume=True,
-                       command=f"sweep point of {base_path} (pft_fem.app.runner.run_point)")
+                       command=f"sweep point of {base_path} (pft_fem.app.runner.run_point)",
+                       part_of=folder.parent.parent)  # out/points/<hash>: the sweep's out
         summary = flatten_summary(res.summary)
         if "status" in summary:  # a run's own status (e.g. "stationary") is an output
             summary["run_status"] = summary.pop("status")

@@ -248,11 +248,17 @@ class VTUSeries(Observer):
                    [(t, f) for t, _, f in self.entries], self._comment("the surface z = h(x, t)"))
 
     def restore(self, entries):
-        """Continue a series after a resume (drops files written after the checkpoint)."""
+        """Continue a series after a resume: drops the series' own files written after
+        the checkpoint (named as :meth:`write` names them, ``<prefix>_NNNNN.vtu`` and
+        ``<prefix>_surface_NNNNN.vtu``; another file such as a ParaView export
+        ``<prefix>_my_edit.vtu`` is left alone)."""
+        import re
+
         self.entries = [tuple(e) for e in entries]
         keep = {f for _, a, b in self.entries for f in (a, b)}
+        own = re.compile(re.escape(self.prefix) + r"_(surface_)?\d{5,}\.vtu")
         for p in self.folder.glob(f"{self.prefix}_*.vtu"):
-            if p.name not in keep:
+            if own.fullmatch(p.name) and p.name not in keep:
                 p.unlink()
         self._index()
 

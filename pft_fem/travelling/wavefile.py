@@ -95,6 +95,11 @@ def save_state(path, t, rho, h, **extra) -> Path:
 def _read(path: Path) -> dict:
     if not path.is_file():
         raise WaveFileError(f"{path} does not exist or is not a file")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":  # every .npz is a zip archive
+        raise WaveFileError(f"{path} is not an .npz file (a wave.npz or a final_state.npz "
+                            "written by pft_fem)")
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: np.asarray(z[k]) for k in z.files}

@@ -1,0 +1,133 @@
+"""Nothing lost, nothing silently wrong, round two: an ``--overwrite`` that removes only
+the files of the run that made the folder, a resume that removes only the run's own
+files, temporaries cleaned only in the run's own folder, no run into a file-system root
+or the home folder."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+from pft_fem.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+CASES = ROOT / "cases"
+SMALL = str(CASES / "solitary_small.toml")
+STEADY = str(CASES / "steady_32deg.toml")
+# a solitary_small run of a few seconds
+QUICK = ["--set", "avalanche.L=30", "--set", "avalanche.Nx=60", "--set", "avalanche.Nz=6",
+         "--set", "bump.center=8", "--set", "bump.width=4", "--set", "time.t_end=2",
+         "--set", "output.interval=0.5", "--set", "output.plots=false",
+         "--set", "checkpoint.every=1", "--set", "output.vtu_every=1"]
+
+
+def _run(args, capsys):
+    rc = main(args)
+    _, err = capsys.readouterr()
+    return rc, err
+
+
+def _tree(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.name != ".pft.lock"}
+
+
+def test_overwrite_of_a_folder_that_holds_only_other_runs_is_refused(tmp_path, capsys):
+    top = tmp_path / "R"
+    for name in ("run1", "run2"):
+        assert main(["run", STEADY, "--out", str(top / name), "-q"]) == 0
+    before = _tree(top)
+    assert len(before) > 10
+    rc, err = _run(["run", STEADY, "--out", str(top), "--overwrite", "-q"], capsys)
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "is not a run's folder" in err and "run1" in err, err
+    assert _tree(top) == before  # nothing of either run removed
+    assert not (top / ".pft_run.json").exists()
+
+
+def test_overwrite_of_a_run_keeps_a_run_made_inside_it(tmp_path, capsys):
+    top = tmp_path / "R"
+    assert main(["run", STEADY, "--out", str(top), "-q"]) == 0
+    assert main(["run", STEADY, "--out", str(top / "inner"), "-q"]) == 0
+    inner = _tree(top / "inner")
+    rc, err = _run(["run", STEADY, "--out", str(top), "--overwrite", "-q"], capsys)
+    assert rc == 2 and "did not write" in err and "inner" in err, err
+    assert _tree(top / "inner") == inner
+
+
+def test_overwrite_of_a_run_replaces_it(tmp_path, capsys):
+    top = tmp_path / "R"
+    assert main(["run", STEADY, "--out", str(top), "-q"]) == 0
+    (top / "profile.csv").write_text("stale")  # a file of the run, changed
+    assert main(["run", STEADY, "--out", str(top), "--overwrite", "-q"]) == 0
+    assert (top / "profile.csv").read_text() != "stale"
+
+
+def test_resume_keeps_a_user_file_named_like_the_outputs(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["run", SMALL, "--out", str(out), *QUICK, "-q"]) == 0
+    mine = out / "avalanche_my_edit.vtu"
+    mine.write_text("a ParaView export")
+    also = out / "avalanche_surface_copy.vtu"
+    also.write_text("another")
+    assert main(["run", SMALL, "--out", str(out), *QUICK, "--set", "time.t_end=3", "--resume",
+                 "-q"]) == 0
+    assert mine.read_text() == "a ParaView export" and also.read_text() == "another"
+    assert "avalanche_my_edit.vtu" not in (out / "avalanche.pvd").read_text()
+
+
+def test_temporaries_of_a_run_inside_are_left_alone(tmp_path, capsys):
+    top = tmp_path / "R"
+    inner = top / "live"
+    inner.mkdir(parents=True)
+    in_flight = inner / ".pft-tmp.profile.csv.abc"
+    in_flight.write_text("being written by another run")
+    (top / "notes.txt").write_text("mine")
+    # a refused run removes nothing
+    rc, err = _run(["run", STEADY, "--out", str(top), "-q"], capsys)
+    assert rc == 2 and in_flight.exists()
+    # a run of its own folder removes its own leftover temporaries, not those below it
+    run = tmp_path / "S"
+    run.mkdir()
+    (run / "live").mkdir()
+    left = run / ".pft-tmp.summary.csv.xyz"
+    left.write_text("left by a killed run")
+    other = run / "live" / ".pft-tmp.x"
+    other.write_text("in flight")
+    assert main(["run", STEADY, "--out", str(run), "-q", "--overwrite"]) == 2  # live/ is not its
+    assert other.exists()
+    (run / "live").rename(tmp_path / "moved")
+    assert main(["run", STEADY, "--out", str(run), "-q"]) == 0
+    assert not left.exists() and (tmp_path / "moved" / ".pft-tmp.x").exists()
+
+
+@pytest.mark.parametrize("where", ["root", "home"])
+def test_a_root_or_home_output_folder_is_refused(tmp_path, capsys, monkeypatch, where):
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    out = Path(os.path.abspath(os.sep)) if where == "root" else home
+    rc, err = _run(["run", STEADY, "--out", str(out), "-q"], capsys)
+    assert rc == 2 and err.count("\n") == 1, err
+    assert ("root of the file system" if where == "root" else "home folder") in err
+    assert not (out / ".pft.lock").exists() or where == "root" and not os.access(out, os.W_OK)
+    assert list(home.iterdir()) == []
+
+
+def test_overwrite_of_a_sweep_replaces_its_points(tmp_path, capsys):
+    (tmp_path / "s.toml").write_text(
+        f'kind = "sweep"\n[sweep]\nbase = "{STEADY}"\nmode = "list"\n'
+        'axes = { "steady.h_over_h_stop" = [1.5, 2.5] }\noutputs = ["surface_velocity"]\n')
+    out = tmp_path / "o"
+    assert main(["run", str(tmp_path / "s.toml"), "--out", str(out), "-q"]) == 0
+    capsys.readouterr()
+    points = sorted(p.parent for p in (out / "points").rglob(".pft_run.json"))
+    assert len(points) == 2
+    rc = main(["run", str(tmp_path / "s.toml"), "--out", str(out), "--overwrite"])
+    text = capsys.readouterr().out
+    assert rc == 0 and "(0 cached, 2 run, 0 failed)" in text, text
+    # a user's file inside a point still makes --overwrite refuse, and survives
+    (points[0] / "mine.txt").write_text("mine")
+    rc, err = _run(["run", str(tmp_path / "s.toml"), "--out", str(out), "--overwrite", "-q"],
+                   capsys)
+    assert rc == 2 and "mine.txt" in err and (points[0] / "mine.txt").exists()
