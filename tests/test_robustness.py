@@ -131,3 +131,38 @@ def test_overwrite_of_a_sweep_replaces_its_points(tmp_path, capsys):
     rc, err = _run(["run", str(tmp_path / "s.toml"), "--out", str(out), "--overwrite", "-q"],
                    capsys)
     assert rc == 2 and "mine.txt" in err and (points[0] / "mine.txt").exists()
+
+
+# -- resume and checkpoints compare the contents of the files a case reads ---------------
+
+def test_resume_refuses_a_data_file_changed_since_the_run(tmp_path, capsys):
+    data = tmp_path / "measured.csv"
+    data.write_text("angle_deg,h_stop,h_start\n32,6.0,\n34,3.0,\n")
+    case = tmp_path / "c.toml"
+    case.write_text('kind = "stability"\n[stability]\nangles_deg = [32.0, 34.0]\n'
+                    'check_continuation = 0\ndata = "measured.csv"\n')
+    out = tmp_path / "o"
+    assert main(["run", str(case), "--out", str(out), "-q"]) == 0
+    assert main(["run", str(case), "--out", str(out), "--resume", "-q"]) == 0  # unchanged
+    data.write_text("angle_deg,h_stop,h_start\n32,6.5,\n34,3.0,\n")  # corrected, same size
+    rc, err = _run(["run", str(case), "--out", str(out), "--resume", "-q"], capsys)
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "measured.csv changed since the run began" in err and "--overwrite" in err
+
+
+def test_a_checkpoint_belongs_to_the_contents_of_its_mesh_file(tmp_path):
+    import shutil
+
+    from pft_fem.app.builder import case_hash
+    from pft_fem.app.runner import load_case
+
+    mesh = tmp_path / "m.vtu"
+    shutil.copy(ROOT / "meshes" / "graded_tri_200x30.vtu", mesh)
+    (tmp_path / "c.toml").write_text(
+        'kind = "avalanche"\n[avalanche]\nslope = 0.633\nL = 100.0\nmesh = "m.vtu"\n')
+    h0 = case_hash(load_case(tmp_path / "c.toml"))
+    assert case_hash(load_case(tmp_path / "c.toml")) == h0
+    raw = bytearray(mesh.read_bytes())
+    raw[-40] ^= 1  # another mesh file of the same size and name
+    mesh.write_bytes(bytes(raw))
+    assert case_hash(load_case(tmp_path / "c.toml")) != h0

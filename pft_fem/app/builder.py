@@ -43,6 +43,7 @@ from ..params import ParameterError, StepperOptions, angle_from_slope
 from ..steady.thresholds import first_integral
 from ..travelling.wavefile import WaveFileError, load_wave
 from .flowing import check_flowing_slope
+from .inputs import input_digests
 from .schema import Case, CaseError, Key, one_of, section_from, slope_of
 
 __all__ = ["SECTIONS", "MAX_CELLS", "build_problem", "case_hash", "check_problem",
@@ -244,12 +245,14 @@ def unused_keys(case: Case) -> dict:
 
 
 def case_hash(case: Case) -> str:
-    """Hash of the resolved case (without output settings), for checkpoints."""
+    """Hash of the resolved case (without output settings) and of the contents of the
+    files it reads, for checkpoints."""
     d = case.resolved()
     for k in ("output", "output_dir", "name", "description", "checkpoint"):
         d.pop(k, None)
     d.get("time", {}).pop("t_end", None)  # a resumed run may be extended
     d.get("wave", {}).pop("stop_when_stationary", None)
+    d["input_files"] = input_digests(case)  # a mesh or wave file replaced by another
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

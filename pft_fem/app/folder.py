@@ -35,13 +35,16 @@ try:
 except ImportError:  # pragma: no cover - not POSIX
     fcntl = None
 
-__all__ = ["RunFolder", "FolderError", "LOCK", "JOURNAL", "RECORD", "journal", "clear",
+__all__ = ["RunFolder", "FolderError", "LOCK", "JOURNAL", "RECORD", "INPUT_FILES", "journal",
+           "clear",
            "changed_keys", "prepare_folder"]
 
 LOCK = ".pft.lock"
 JOURNAL = ".pft_files"
 RECORD = ".pft_run.json"
 OWN = frozenset({LOCK, JOURNAL, RECORD})
+#: the entry of a run's case that holds the content digests of the files it reads
+INPUT_FILES = "input_files"
 
 
 class FolderError(CaseError):
@@ -358,7 +361,17 @@ class RunFolder:
     def _check_same_case(self, rec):
         if "*" in self.may_change:
             return
-        diff = changed_keys(rec.get("case", {}), self.case, self.may_change)
+        old_case = rec.get("case", {})
+        old_files = old_case.get(INPUT_FILES, {}) if isinstance(old_case, dict) else {}
+        files = self.case.get(INPUT_FILES, {})
+        changed = sorted(f for f in set(old_files) & set(files) if old_files[f] != files[f])
+        if changed:
+            raise FolderError(
+                f"--resume: the file {changed[0]} changed since the run began (its contents "
+                f"differ{f'; also {len(changed) - 1} more' if len(changed) > 1 else ''}); "
+                "a resumed run must read what the run it continues read: restore the file, "
+                "or use --overwrite to start again with it")
+        diff = changed_keys(old_case, self.case, self.may_change | {INPUT_FILES})
         if diff:
             k, a, b = diff[0]
             more = f" (and {len(diff) - 1} more: {', '.join(d[0] for d in diff[1:4])})" \

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from ..io import atomic_write
 from ..params import ParameterError
-from .folder import RunFolder, journal
+from .folder import INPUT_FILES, RunFolder, journal
+from .inputs import input_digests
 from .provenance import record
 from .registry import KINDS, SCHEMAS
 from .results import RunContext, RunResult
@@ -134,7 +135,8 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
                 raise CaseError(f"--{k} applies only to sweeps; {case.path} is a case of kind "
                                 f"{case.kind!r}")
             setattr(ctx, k, options[k])
-    with RunFolder(out, case.kind, case.resolved(), resume=resume, overwrite=overwrite,
+    folder_case = {**case.resolved(), INPUT_FILES: input_digests(case)}  # files by content
+    with RunFolder(out, case.kind, folder_case, resume=resume, overwrite=overwrite,
                    may_change=getattr(module, "RESUME_MAY_CHANGE", ()), rerun=not resumable,
                    what=f"{case.kind} case {case.path}", part_of=part_of):
         unused = getattr(module, "unused_keys", lambda case: {})(case)
