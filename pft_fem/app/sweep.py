@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .inputs import file_digests
 from .results import RunContext, RunResult, write_csv
 from .schema import Case, CaseError, read_toml
 
@@ -86,34 +87,9 @@ def point_hash(raw, base_dir=None) -> str:
     d = copy.deepcopy(raw)
     for k in ("name", "output_dir", "description"):
         d.pop(k, None)
-    digests = _file_digests(d, Path(base_dir) if base_dir is not None else None)
+    digests = file_digests(d, Path(base_dir) if base_dir is not None else None)
     text = json.dumps([d, digests], sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _file_digests(value, base_dir, out=None) -> dict:
-    """``{path string: sha256 of the file}`` of the strings in ``value`` that name files."""
-    out = {} if out is None else out
-    if isinstance(value, dict):
-        for v in value.values():
-            _file_digests(v, base_dir, out)
-    elif isinstance(value, list):
-        for v in value:
-            _file_digests(v, base_dir, out)
-    elif isinstance(value, str) and value and len(value) < 4096 and value not in out:
-        p = Path(value)
-        if not p.is_absolute() and base_dir is not None:
-            p = base_dir / p
-        try:
-            if p.is_file():
-                h = hashlib.sha256()
-                with open(p, "rb") as fh:
-                    for block in iter(lambda: fh.read(1 << 20), b""):
-                        h.update(block)
-                out[value] = h.hexdigest()
-        except OSError:
-            pass
-    return out
 
 
 def flatten_summary(summary, prefix=""):
