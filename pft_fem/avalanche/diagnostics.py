@@ -30,7 +30,7 @@ the front speed (from the two half-windows) and ``h_max``, ``width`` and
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -387,8 +387,10 @@ class WaveTracker:
         return (f"{verdict} over the last {self.window:g} time units ({', '.join(parts)}; "
                 f"tolerance {self.tolerance:.2%})")
 
-    def rows(self):
-        return [asdict(s) for s in self.snapshots]
+    def rows(self, start: int = 0):
+        """The snapshots from ``start`` on as dictionaries (field: value; the fields
+        are numbers and flags, so a shallow copy is a copy)."""
+        return [{k: getattr(s, k) for k in SNAPSHOT_FIELDS} for s in self.snapshots[start:]]
 
     def state_dict(self):
         return {"rows": self.rows(), "unwrap": dict(self._unwrap), "mass0": self.mass0}

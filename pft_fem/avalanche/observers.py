@@ -31,14 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path, atomic_write
+from ..io import OutputError, atomic_path, atomic_write, describe_os_error, file_mode, record
 from ..laws import stress_partition
 from .diagnostics import column_profiles_of, static_layer_where_moving
 from .run import Observer
 
 __all__ = ["VTUSeries", "Checkpoint", "Checkpointer", "TimeSeriesWriter", "ProfileRecorder",
            "FinalState", "LogWriter", "solver_cells", "write_paraview_script", "UNITS",
-           "write_timeseries", "grid_fields", "save_npz", "vertical_exaggeration"]
+           "write_timeseries", "append_timeseries", "grid_fields", "save_npz",
+           "vertical_exaggeration"]
 
 
 def save_npz(path, **arrays):
@@ -205,11 +206,11 @@ class VTUSeries(Observer):
         self.entries: list[tuple[float, str, str]] = []
 
     def initial(self, run, out):
-        self.write(run.problem, out.state, out.columns)
+        self.write(run.problem, out.state, out.columns, getattr(run, "writer", None))
 
     def output(self, run, out):
         if (self.every and out.index % self.every == 0) or out.final or out.stopping:
-            self.write(run.problem, out.state, out.columns)
+            self.write(run.problem, out.state, out.columns, getattr(run, "writer", None))
 
     def state_dict(self):
         return {"vtu": [list(e) for e in self.entries]}
@@ -217,23 +218,34 @@ class VTUSeries(Observer):
     def load_state(self, d, t):
         self.restore(d["vtu"])
 
-    def write(self, problem, state, cols=None):
-        import meshio
-
+    def write(self, problem, state, cols=None, writer=None):
+        """Write the state's two VTU files and the PVD indexes (``writer``: a
+        :class:`~pft_fem.avalanche.run.BackgroundWriter` that writes them later, in
+        order; the series' entries are updated at once)."""
         self.folder.mkdir(parents=True, exist_ok=True)
-        pts, cells, data, lp, lines, ld = grid_fields(problem, state, cols)
         k = len(self.entries)
         f2 = f"{self.prefix}_{k:05d}.vtu"
         f1 = f"{self.prefix}_surface_{k:05d}.vtu"
+        entries = [*self.entries, (float(state.t), f2, f1)]
+        if writer is None:
+            self._write_files(problem, state, cols, entries)
+        else:
+            writer.submit(self._write_files, problem, state, cols, entries)
+        self.entries = entries
+        return self.folder / f2
+
+    def _write_files(self, problem, state, cols, entries):
+        import meshio
+
+        _, f2, f1 = entries[-1]
+        pts, cells, data, lp, lines, ld = grid_fields(problem, state, cols)
         fields = {"TimeValue": float(state.t), **self.parameters, **UNITS}
         _write_vtu(self.folder / f2, meshio.Mesh(pts, [cells], point_data=data), fields)
         _write_vtu(self.folder / f1, meshio.Mesh(lp, [("line", lines)], point_data=ld), fields)
-        self.entries.append((float(state.t), f2, f1))
-        self._index()
-        if self.paraview_script and k == 0:
+        self._index(entries)
+        if self.paraview_script and len(entries) == 1:
             write_paraview_script(self.folder, self.prefix, problem.ref.L,
                                   float(np.max(state.h)), self.exaggeration)
-        return self.folder / f2
 
     def _comment(self, what):
         params = ", ".join(f"{k} = {v:.6g}" for k, v in self.parameters.items())
@@ -241,11 +253,12 @@ class VTUSeries(Observer):
                 f"velocities in sqrt(g d). {params}."
                 + (" open_in_paraview.py opens the series. " if self.paraview_script else " "))
 
-    def _index(self):
-        _write_pvd(self.folder / f"{self.prefix}.pvd", [(t, f) for t, f, _ in self.entries],
+    def _index(self, entries=None):
+        entries = self.entries if entries is None else entries
+        _write_pvd(self.folder / f"{self.prefix}.pvd", [(t, f) for t, f, _ in entries],
                    self._comment("fields on the solver's mesh, deformed to z = s h(x, t)"))
         _write_pvd(self.folder / f"{self.prefix}_surface.pvd",
-                   [(t, f) for t, _, f in self.entries], self._comment("the surface z = h(x, t)"))
+                   [(t, f) for t, _, f in entries], self._comment("the surface z = h(x, t)"))
 
     def restore(self, entries):
         """Continue a series after a resume: drops the series' own files written after
@@ -366,8 +379,17 @@ class Checkpoint:
         self.path = Path(path)
 
     def save(self, stepper, extra: dict):
+        self.write(self.data(stepper, extra))
+
+    @staticmethod
+    def data(stepper, extra: dict) -> dict:
+        """The arrays :meth:`write` saves (taken now; the stepper's arrays are never
+        changed in place)."""
         data = {k: np.asarray(v) for k, v in stepper.checkpoint_data().items()}
         data["extra"] = np.array(json.dumps(extra, default=float))
+        return data
+
+    def write(self, data: dict):
         save_npz(self.path, **data)
 
     def load(self):
@@ -380,10 +402,20 @@ class Checkpoint:
         return self.path.exists()
 
 
+def _submit(run, fn, *args):
+    """``fn(*args)`` on the run's background writer (at once without one)."""
+    writer = getattr(run, "writer", None)
+    if writer is None:
+        fn(*args)
+    else:
+        writer.submit(fn, *args)
+
+
 class Checkpointer(Observer):
     """Writes a checkpoint every ``every`` outputs and at the last one; ``meta``
     is stored with it (e.g. the hash of the case, checked on resume).  Attach it
-    after the observers whose state it saves."""
+    after the observers whose state it saves (their files, written before it by the
+    run's writer, are then at least as new as the checkpoint)."""
 
     def __init__(self, path, every: int = 5, meta: dict | None = None):
         self.file = Checkpoint(path)
@@ -393,20 +425,39 @@ class Checkpointer(Observer):
     def output(self, run, out):
         if out.index % self.every == 0 or out.final:
             run.stepper.invalidate_jacobian()  # so that a resumed run is identical
-            self.file.save(run.stepper, {**self.meta, **run.checkpoint_state()})
+            _submit(run, self.file.write,
+                    self.file.data(run.stepper, {**self.meta, **run.checkpoint_state()}))
 
 
 class TimeSeriesWriter(Observer):
-    """``timeseries.csv``: the tracker's snapshots, rewritten whole at each output."""
+    """``timeseries.csv``: the tracker's snapshots.  Each output appends its new rows
+    (one write of whole lines, then ``fsync``: a killed run leaves whole lines); the
+    first output and a resumed run write the file whole."""
 
     def __init__(self, path):
         self.path = Path(path)
+        self._rows = None  # the rows in the file (None: write it whole next)
+
+    def _update(self, run):
+        snaps = run.tracker.snapshots
+        if self._rows is None or self._rows > len(snaps):
+            rows = run.tracker.rows()
+            if rows:
+                _submit(run, write_timeseries, self.path, rows)
+                self._rows = len(rows)
+        elif len(snaps) > self._rows:
+            rows = run.tracker.rows(self._rows)
+            _submit(run, append_timeseries, self.path, rows)
+            self._rows = len(snaps)
 
     def output(self, run, out):
-        write_timeseries(self.path, run.tracker.rows())
+        self._update(run)
 
     def finish(self, run, outcome):
-        write_timeseries(self.path, run.tracker.rows())
+        self._update(run)
+
+    def load_state(self, d, t):
+        self._rows = None
 
 
 class ProfileRecorder(Observer):
@@ -434,7 +485,8 @@ class ProfileRecorder(Observer):
 
     def output(self, run, out):
         self._add(run, out)
-        self.save()
+        _submit(run, self._save, self.x, dict(self.meta),
+                {k: list(v) for k, v in self.data.items()})
 
     def finish(self, run, outcome):
         self.x = run.problem.ref.x_col
@@ -442,8 +494,10 @@ class ProfileRecorder(Observer):
         self.save()
 
     def save(self):
-        save_npz(self.path, x=self.x, **self.meta,
-                 **{k: np.asarray(v) for k, v in self.data.items()})
+        self._save(self.x, self.meta, self.data)
+
+    def _save(self, x, meta, data):
+        save_npz(self.path, x=x, **meta, **{k: np.asarray(v) for k, v in data.items()})
 
     def load_state(self, d, t):
         if self.path.exists():
@@ -454,21 +508,54 @@ class ProfileRecorder(Observer):
 
 class LogWriter(Observer):
     """``run.log``: the run's decisions (:class:`~pft_fem.avalanche.run.AvalancheRun`),
-    rewritten whole at every output, so that a killed run leaves its log."""
+    its new lines appended at every output (one write, then ``fsync``), so that a
+    killed run leaves its log; written whole at the first output, after a resume and
+    at the end."""
 
     def __init__(self, path):
         self.path = Path(path)
+        self._lines = None  # the lines in the file (None: write it whole next)
 
-    def _write(self, run):
+    def _write(self, run, whole=False):
         lines = run.outcome.log
-        with atomic_write(self.path, "w") as fh:
-            fh.write("\n".join(lines) + ("\n" if lines else ""))
+        n = self._lines
+        if whole or n is None or n > len(lines):
+            _submit(run, _write_text, self.path, "\n".join(lines) + ("\n" if lines else ""))
+        elif len(lines) > n:
+            _submit(run, _append_text, self.path, "\n".join(lines[n:]) + "\n")
+        self._lines = len(lines)
 
     def output(self, run, out):
         self._write(run)
 
     def finish(self, run, outcome):
-        self._write(run)
+        self._write(run, whole=True)
+
+    def load_state(self, d, t):
+        self._lines = None
+
+
+def _write_text(path, text):
+    with atomic_write(path, "w") as fh:
+        fh.write(text)
+
+
+def _append_text(path, text, header=""):
+    """Append ``text`` to ``path`` with one write, then ``fsync`` (a killed run leaves
+    the file as before or with the whole text); ``header`` goes first into a file that
+    is missing or empty."""
+    record(path)
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, file_mode())
+    try:
+        data = ((header if os.fstat(fd).st_size == 0 else "") + text).encode("utf-8")
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
+    except OSError as e:
+        raise OutputError(describe_os_error(e, path), e.errno) from e
+    finally:
+        os.close(fd)
 
 
 class FinalState(Observer):
@@ -484,15 +571,31 @@ class FinalState(Observer):
         save_state(self.path, s.t, s.rho, s.h)
 
 
-def write_timeseries(path, rows, extra_columns=None):
+def _csv_lines(rows, cols, header=False) -> str:
     import csv
+    import io
 
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    if header:
+        w.writerow(cols)
+    for r in rows:
+        w.writerow([f"{r[c]:.10g}" if isinstance(r[c], float) else r[c] for c in cols])
+    return buf.getvalue()
+
+
+def write_timeseries(path, rows, extra_columns=None):
     if not rows:
         return path
-    cols = list(rows[0])
     with atomic_write(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(cols)
-        for r in rows:
-            w.writerow([f"{r[c]:.10g}" if isinstance(r[c], float) else r[c] for c in cols])
+        fh.write(_csv_lines(rows, list(rows[0]), header=True))
+    return path
+
+
+def append_timeseries(path, rows):
+    """Append ``rows`` (the columns of the file's header, in its order) to the CSV file
+    ``path`` as whole lines (one write, then ``fsync``)."""
+    if rows:
+        cols = list(rows[0])
+        _append_text(path, _csv_lines(rows, cols), header=_csv_lines([], cols, header=True))
     return path

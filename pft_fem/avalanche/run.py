@@ -12,13 +12,77 @@ asked), when no moving layer is left, or when the solver stops
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from dataclasses import dataclass, field
 
 from .diagnostics import ARREST_VELOCITY, WaveTracker, column_profiles_of, stationary_status
 from .stepper import SolverStop, TimeStepper
 
-__all__ = ["Observer", "Output", "RunOutcome", "AvalancheRun"]
+__all__ = ["Observer", "Output", "RunOutcome", "AvalancheRun", "BackgroundWriter"]
+
+
+class BackgroundWriter:
+    """Runs the observers' file writes on one worker thread, in the order submitted,
+    while the solver goes on (numpy, zlib and the file system release the GIL, so
+    the writes use the second core).  :meth:`flush` waits for everything submitted
+    and re-raises the first error of a write (also raised by the next
+    :meth:`submit`); ``enabled=False`` writes at once, in the caller's thread."""
+
+    def __init__(self, enabled: bool = True):
+        self.enabled = enabled
+        self._queue: queue.Queue | None = None
+        self._error: BaseException | None = None
+
+    def _work(self, jobs: queue.Queue):
+        while True:
+            job = jobs.get()
+            try:
+                if job is not None and self._error is None:
+                    job[0](*job[1])
+            except BaseException as e:  # handed to the main thread by flush/submit
+                self._error = e
+            finally:
+                jobs.task_done()
+            if job is None:
+                return
+
+    def _raise(self):
+        if self._error is not None:
+            e, self._error = self._error, None
+            raise e
+
+    def submit(self, fn, *args):
+        """``fn(*args)`` on the worker (the arguments must not change afterwards)."""
+        self._raise()
+        if not self.enabled:
+            fn(*args)
+            return
+        if self._queue is None:
+            self._queue = queue.Queue()
+            threading.Thread(target=self._work, args=(self._queue,), name="pft-writer",
+                             daemon=True).start()
+        self._queue.put((fn, args))
+
+    def flush(self):
+        """Wait until every submitted write is done; re-raise a write's error."""
+        if self._queue is not None:
+            self._queue.join()
+        self._raise()
+
+    def close(self, raise_error: bool = True):
+        """:meth:`flush`, then end the worker thread (``raise_error=False``: a write's
+        error is dropped, e.g. while another error propagates)."""
+        try:
+            if raise_error:
+                self.flush()
+            elif self._queue is not None:
+                self._queue.join()
+        finally:
+            if self._queue is not None:
+                self._queue.put(None)
+                self._queue = None
 
 
 @dataclass
@@ -90,6 +154,7 @@ class AvalancheRun:
         self.outcome = RunOutcome(log=log if log is not None else [])
         self.log_steps = bool(log_steps)
         self._logged_dt = None
+        self.writer = BackgroundWriter()  # the observers' file writes
         stepper.log = self.log
 
     def log(self, msg: str):
@@ -196,7 +261,14 @@ class AvalancheRun:
             oc.status = "stopped by the solver"
             oc.error = e
             self.log(str(e))
-        oc.wall = time.perf_counter() - wall0
-        for o in self.observers:
-            o.finish(self, oc)
+        except BaseException:
+            self.writer.close(raise_error=False)
+            raise
+        try:
+            self.writer.flush()  # the outputs so far are on disk before the last ones
+            oc.wall = time.perf_counter() - wall0
+            for o in self.observers:
+                o.finish(self, oc)
+        finally:
+            self.writer.close()
         return oc
