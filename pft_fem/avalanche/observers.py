@@ -423,8 +423,8 @@ class Checkpointer(Observer):
         self.meta = dict(meta or {})
 
     def output(self, run, out):
-        if out.index % self.every == 0 or out.final:
-            run.stepper.invalidate_jacobian()  # so that a resumed run is identical
+        if out.index % self.every == 0 or out.final:  # with what rebuilds the stepper's
+            # kept factorization: a resumed run is identical to the uninterrupted one
             _submit(run, self.file.write,
                     self.file.data(run.stepper, {**self.meta, **run.checkpoint_state()}))
 

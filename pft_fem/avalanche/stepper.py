@@ -190,6 +190,7 @@ class TimeStepper:
                                         on_refresh=self._on_refresh)
         self._lu_key = None
         self._lu_step = -10**9
+        self._lu_source = None  # (iterate, step context) of the kept factorization
         self._ctx = None
         # all work, failed and rejected attempts included
         self.frame = frame  # a FrameController (None: the lab frame)
@@ -234,6 +235,9 @@ class TimeStepper:
         self._rn_start = math.inf
 
     def checkpoint_data(self) -> dict:
+        """The stepper's state as arrays, with what rebuilds its kept factorization
+        (:meth:`_lu_data`): a run resumed from it takes the same steps as the one that
+        wrote it, to the last bit."""
         d = {"nstep": self.nstep, "dt": self.dt, "nhist": len(self.history),
              "dt_cap": self.dt_cap, "rates": np.array(self.rates)}
         for i, (t, r, h) in enumerate(self.history):
@@ -247,6 +251,21 @@ class TimeStepper:
             d["frame_samples"] = np.array(fs["samples"], float).reshape(-1, 2)
         for k, v in self.stats.items():
             d[f"stat_{k}"] = v
+        d.update(self._lu_data())
+        return d
+
+    def _lu_data(self) -> dict:
+        """The Newton start's memory and, with a kept factorization, the iterate and
+        step context its Jacobian was assembled at (``lu_*``)."""
+        d = {"start_trust": self._trust, "start_residual": self._rn_start}
+        src = self._lu_source
+        if not self.linear.ready or src is None:  # (a translation of the factorization
+            return d  # is found again from lu_time by the next step)
+        x, ctx = src
+        d.update(lu_x=x, lu_t=ctx.t, lu_dt=ctx.dt, lu_a0=ctx.a0, lu_b_rho=ctx.b_rho,
+                 lu_b_h=ctx.b_h, lu_frame=ctx.frame, lu_key=np.array(self._lu_key, float),
+                 lu_step=self._lu_step, lu_time=self._lu_t,
+                 lu_theta=self.linear.theta_fresh)
         return d
 
     def restore(self, d: dict):
@@ -264,6 +283,27 @@ class TimeStepper:
             if f"stat_{k}" in d:
                 self.stats[k] = int(d[f"stat_{k}"])
         self.invalidate_jacobian()
+        if "start_trust" in d:
+            self._trust = int(d["start_trust"])
+            self._rn_start = float(d["start_residual"])
+        if "lu_x" in d:
+            self._rebuild_lu(d)
+
+    def _rebuild_lu(self, d: dict):
+        """Factorize the Jacobian at the checkpoint's ``lu_x`` and step context again
+        (the same matrix, so the same factorization as the run that wrote it)."""
+        ctx = StepContext(float(d["lu_t"]), float(d["lu_dt"]), float(d["lu_a0"]),
+                          np.array(d["lu_b_rho"]), np.array(d["lu_b_h"]),
+                          frame=float(d["lu_frame"]))
+        x = np.array(d["lu_x"])
+        self._ctx = ctx
+        jacobians = self.stats["jacobians"]
+        self.linear.refresh(x, self._evaluate(x)[1])
+        self.stats["jacobians"] = jacobians
+        self._lu_key = tuple(float(v) for v in d["lu_key"])
+        self._lu_step = int(d["lu_step"])
+        self._lu_t = float(d["lu_time"])
+        self.linear.theta_fresh = float(d["lu_theta"])
 
     # -- following the wave ----------------------------------------------------------
     def _speed(self):
@@ -373,6 +413,7 @@ class TimeStepper:
 
     def _jacobian(self, x, aux):
         p, ctx = self.problem, self._ctx
+        self._lu_source = (np.array(x, copy=True), ctx)  # for a checkpoint (_lu_data)
         F, Ihat = aux
         if p.prescribed.thickness is not None:
             return p.rho_jacobian(x, F, ctx)
