@@ -204,13 +204,14 @@ class TimeStepper:
     @staticmethod
     def _factorizer(problem):
         """The sparse LU of the Jacobians: on an open P1 domain with the unknowns column
-        by column (a band), on a periodic one (and for P2, where the band is five
-        columns wide and MMD measured faster on initial states) with SuperLU's MMD
-        ordering (see :func:`pft_fem.nonlinear.linear.splu`)."""
+        by column (a band), in single precision (the LU is only Newton's linearization:
+        see :class:`~pft_fem.nonlinear.linear.OrderedLU`); on a periodic one (and for
+        P2, where the band is five columns wide and MMD measured faster on initial
+        states) with SuperLU's MMD ordering (see :func:`pft_fem.nonlinear.linear.splu`)."""
         if getattr(problem.ref, "periodic", True) or problem.ref.degree != 1:
             return splu
         order = problem.ref.band_order(thickness=problem.prescribed.thickness is None)
-        return lambda matrix: splu(matrix, order=order)
+        return lambda matrix: splu(matrix, order=order, single=True)
 
     # -- state ----------------------------------------------------------------
     @property

@@ -11,7 +11,7 @@ import scipy.sparse.linalg as spla
 __all__ = ["KeptFactorization", "OrderedLU", "BorderedLU", "bordered_solve", "splu", "BORDERED"]
 
 
-def splu(matrix, ordering: str = "MMD_AT_PLUS_A", order=None):
+def splu(matrix, ordering: str = "MMD_AT_PLUS_A", order=None, single: bool = False):
     """SuperLU with threshold pivoting 0.1 and the column ordering measured best on
     each problem: MMD on A^T + A (symmetric mode) for the time stepper on a periodic
     domain (COLAMD and MMD on A^T A fill 15-18x where this fills 7.5x on the paper's
@@ -25,24 +25,35 @@ def splu(matrix, ordering: str = "MMD_AT_PLUS_A", order=None):
     P1 domain passes its unknowns column by column (:meth:`ReferenceMesh.band_order`),
     which makes the Jacobian a band about three columns wide (on the open paper case, 25 480
     unknowns: 0.29 s against 0.41-1.04 s for MMD on A^T + A, whose fill grows as the
-    wave develops)."""
+    wave develops).  ``single`` (with ``order``): the factorization in single precision
+    (:class:`OrderedLU`)."""
     if order is not None:  # ``ordering`` is then SuperLU's natural one
-        return OrderedLU(matrix, order)
+        return OrderedLU(matrix, order, single=single)
     return spla.splu(sp.csc_matrix(matrix), permc_spec=ordering, diag_pivot_thresh=0.1,
                      options={"SymmetricMode": ordering == "MMD_AT_PLUS_A"})
 
 
 class OrderedLU:
     """LU of ``A[order][:, order]`` (SuperLU, natural column ordering, threshold
-    pivoting 0.1); :meth:`solve` takes and returns vectors in the original numbering."""
+    pivoting 0.1); :meth:`solve` takes and returns vectors in the original numbering.
 
-    def __init__(self, matrix, order):
+    ``single``: factorize and solve in single precision (the solution is returned in
+    double).  For a factorization kept as Newton's linearization this is enough: the
+    residual stays in double, so the converged solution does not change beyond the
+    Newton tolerance, and a single solve's relative error (4e-6 on the open paper
+    case, 25 480 unknowns) is far below the kept Jacobian's own.  Measured there:
+    factorization 196 -> 125 ms, solve 6.7 -> 5.4 ms (half the memory traffic)."""
+
+    def __init__(self, matrix, order, single: bool = False):
         self.order = np.asarray(order)
         n = matrix.shape[0]
         if (self.order.shape != (n,) or not np.issubdtype(self.order.dtype, np.integer)
                 or not np.array_equal(np.sort(self.order), np.arange(n))):
             raise ValueError(f"order must be a permutation of the {n} unknowns")
         A = sp.csr_matrix(matrix)[self.order][:, self.order].tocsc()
+        self.dtype = np.float32 if single else None
+        if single:
+            A = A.astype(np.float32)
         self.lu = spla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.1,
                             options={"SymmetricMode": True})
         self.shape = matrix.shape
@@ -53,8 +64,11 @@ class OrderedLU:
 
     def solve(self, rhs):
         rhs = np.asarray(rhs)
-        y = self.lu.solve(rhs[self.order])
-        x = np.empty_like(y)
+        b = rhs[self.order]
+        if self.dtype is not None:
+            b = b.astype(self.dtype)
+        y = self.lu.solve(b)
+        x = np.empty(y.shape, dtype=rhs.dtype if self.dtype is not None else y.dtype)
         x[self.order] = y
         return x
 
