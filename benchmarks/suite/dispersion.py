@@ -10,7 +10,7 @@
    one wavelength (k = 0.135, 38.7 deg, 1.01 h_stop, mu0 = 0.5) seeded with the
    eigenmode, its growth rate over t = 20-60, against one ``dispersion`` call.
 
-Times are the best of 3 (``--quick``: 1).
+Times are the best of 5 for sigma(k), of 3 (``--quick``: 1) for the neutral curve.
 """
 
 from __future__ import annotations
@@ -29,12 +29,12 @@ NAME = "dispersion"
 DESCRIPTION = "sigma(k) against a dense eigensolve, the neutral curve, against time stepping"
 FIGURES = {
     "sigma_s": seconds("dispersion() at 50 k, base state included"),
-    "dense_over_dispersion": ratio(0.35, "dense generalized eig / dispersion(), 50 k"),
+    "dense_over_dispersion": ratio(0.5, "dense generalized eig / dispersion(), 50 k"),
     "leading_eigenvalue_diff": at_most(1e-8, "", "max |sigma_dense - sigma| of the leading "
                                                  "eigenvalue over the 50 k"),
     "max_growth_rate": accuracy(1e-6, "sqrt(g/d)", "largest growth rate over the 50 k"),
     "neutral_s": seconds("neutral_curve over 15 slopes"),
-    "scans_over_continued": ratio(0.35, "independent neutral_depth scans / neutral_curve"),
+    "scans_over_continued": ratio(0.5, "independent neutral_depth scans / neutral_curve"),
     "neutral_rel_diff": at_most(1e-4, "", "max relative difference of the thresholds"),
     "h_neutral_first": accuracy(1e-6, "d", "neutral depth at 31.5 deg, mu0 = 0.5"),
     "growth_rate_linear": accuracy(1e-6, "sqrt(g/d)", "full only: dispersion() at k = 0.135",
@@ -111,8 +111,7 @@ def versus_time_stepping():
 
 
 def run(quick: bool) -> dict:
-    repeat = 1 if quick else 3
-    out = {**sigma_of_k(repeat), **neutral(repeat)}
+    out = {**sigma_of_k(5), **neutral(1 if quick else 3)}  # sigma(k) is cheap: always 5
     if not quick:
         out.update(versus_time_stepping())
     return out

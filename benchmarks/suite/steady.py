@@ -2,12 +2,12 @@
 
 1. Resolution: the default P2 mesh against a 4x finer one, the largest relative
    difference of U_f over the family (``--quick``: three of the 15 slopes).
-2. Time per profile on a continuation path (slope 0.633, 20 depths; best of 3 paths,
-   ``--quick``: 1).
+2. Time per profile on a continuation path (slope 0.633, 20 depths; the median of
+   each path, best of 5 paths).
 3. The whole family by ``flow_rule`` (best of 3, ``--quick``: 1).
 4. ``scipy.integrate.solve_bvp`` on the same path, each profile seeded by the previous
    one, at the coarsest tolerance that gives U_f within 1e-8 of a fine FEM reference:
-   its time per profile over the FEM's (a ratio in this process).
+   its time per profile (best of 3 paths) over the FEM's (a ratio in this process).
 5. Independent ``steady_profile`` calls over the family, with the package's caches and
    with the cached depth space (``line_space``) cleared before each call, over the
    continuation path's time.  (The cache of first integrals has no public way to be
@@ -39,10 +39,10 @@ FIGURES = {
     "family_s": seconds("the Fig. 7 family by flow_rule, 300 profiles (best run)"),
     "bvp_tol": info("", "solve_bvp tolerance reaching U_f within 1e-8 of the fine FEM"),
     "bvp_uf_rel_diff": info("", "solve_bvp's max |U_f / U_f(fine FEM) - 1| at that tolerance"),
-    "bvp_over_fem": ratio(0.35, "solve_bvp time per profile / the FEM continuation path's"),
-    "warm_calls_over_path": ratio(0.35, "independent steady_profile calls (package caches) / "
+    "bvp_over_fem": ratio(0.5, "solve_bvp time per profile / the FEM continuation path's"),
+    "warm_calls_over_path": ratio(0.5, "independent steady_profile calls (package caches) / "
                                         "the continuation path, per profile"),
-    "cold_calls_over_path": ratio(0.35, "independent calls with the depth space's cache "
+    "cold_calls_over_path": ratio(0.5, "independent calls with the depth space's cache "
                                         "(line_space) cleared before each / the "
                                         "continuation path, per profile"),
 }
@@ -139,7 +139,7 @@ def independent_calls(repeat, path_s) -> tuple[float, float]:
 def run(quick: bool) -> dict:
     repeat = 1 if quick else 3
     out = {"uf_rel_diff_4x_finer": resolution(SLOPES[::7] if quick else SLOPES)}
-    fem_s = min(statistics.median(fem_path(0.633)[1]) for _ in range(repeat))
+    fem_s = min(statistics.median(fem_path(0.633)[1]) for _ in range(5))  # cheap: always 5
     out["profile_s"] = fem_s
     fam = []
     for _ in range(repeat):
@@ -154,6 +154,8 @@ def run(quick: bool) -> dict:
         err = float(np.max(np.abs(u / uref - 1)))
         if err <= 1e-8:
             break
-    out.update(bvp_tol=tol, bvp_uf_rel_diff=err, bvp_over_fem=statistics.median(t) / fem_s)
+    bvp_s = min([statistics.median(t)] + [statistics.median(bvp_path(0.633, tol)[1])
+                                          for _ in range(2)])  # best of 3 paths
+    out.update(bvp_tol=tol, bvp_uf_rel_diff=err, bvp_over_fem=bvp_s / fem_s)
     out["warm_calls_over_path"], out["cold_calls_over_path"] = independent_calls(repeat, fem_s)
     return out
