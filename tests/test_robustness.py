@@ -166,3 +166,54 @@ def test_a_checkpoint_belongs_to_the_contents_of_its_mesh_file(tmp_path):
     raw[-40] ^= 1  # another mesh file of the same size and name
     mesh.write_bytes(bytes(raw))
     assert case_hash(load_case(tmp_path / "c.toml")) != h0
+
+
+# -- a key that cannot act is an error (or, inherited from an include, a warning) --------
+
+TRAVELLING = f'kind = "travelling_wave"\ninclude = ["{CASES / "solitary_32deg_open.toml"}"]\n'
+INERT = [
+    ("dispersion with the soft law", 'kind = "dispersion"\n[dispersion]\nslope = 0.8\n'
+     'h_over_h_stop = 1.5\n[fluid_law]\nkind = "soft"\n', "cannot be applied by a dispersion"),
+    ("dispersion k_min above k_max", 'kind = "dispersion"\n[dispersion]\nslope = 0.8\n'
+     'h_over_h_stop = 1.5\nk_min = 2.0\nk_max = 1.0\n', "k_min = 2 must be below k_max = 1"),
+    ("rigid law with alpha", 'kind = "steady"\n[steady]\nslope = 0.633\nh = 12.0\n'
+     '[fluid_law]\nalpha = 2.0\n', "[fluid_law] alpha has no effect on a steady case"),
+    ("sweep with its own material", f'kind = "sweep"\n[sweep]\nbase = "{STEADY}"\n'
+     'axes = {{ "steady.h_over_h_stop" = [1.5] }}\n[material]\nmu0 = 0.5\n',
+     "[material] mu0 has no effect on a sweep case"),
+    ("travelling wave with t_end", TRAVELLING + "[time]\nt_end = 5.0\n",
+     "[time] t_end has no effect on a travelling_wave case"),
+    ("travelling wave run start with a start file", TRAVELLING
+     + f'[travelling_wave]\nstart_file = "{CASES}/waves/travelling_wave_32deg_M130.npz"\n',
+     "[travelling_wave] start_file has no effect"),
+    ("travelling wave with checkpoints", TRAVELLING + "[checkpoint]\nevery = 2\n",
+     "[checkpoint] every has no effect"),
+    ("avalanche wave start with a bump", 'kind = "avalanche"\n[avalanche]\nslope = 0.633\n'
+     f'domain = "open"\n[initial]\nrho = "wave"\nwave_file = "{CASES}/waves/'
+     'travelling_wave_32deg_M130.npz"\n[bump]\nheight = 3.0\n', "[bump] height has no effect"),
+]
+
+
+@pytest.mark.parametrize("what, text, message", INERT, ids=[c[0] for c in INERT])
+def test_a_key_that_cannot_act_is_an_error(tmp_path, capsys, what, text, message):
+    from pft_fem.app.runner import load_case
+    from pft_fem.app.schema import CaseError
+
+    (tmp_path / "c.toml").write_text(text.replace("{{", "{").replace("}}", "}"))
+    with pytest.raises(CaseError) as e:
+        load_case(tmp_path / "c.toml")
+    assert message in str(e.value), str(e.value)
+    rc, err = _run(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o"), "-q"], capsys)
+    assert rc == 2 and err.count("\n") == 1 and message in err, err
+
+
+def test_an_inert_key_from_an_include_is_a_warning_in_the_output_and_run_log(tmp_path, capsys):
+    (tmp_path / "law.toml").write_text("[fluid_law]\nalpha = 2.0\nbeta = 1.5\n")
+    (tmp_path / "c.toml").write_text('kind = "steady"\ninclude = ["law.toml"]\n[steady]\n'
+                                     'slope = 0.633\nh = 12.0\n')
+    assert main(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    line = ("[fluid_law] alpha, [fluid_law] beta, set by an included file, have no effect on "
+            "this steady case")
+    assert line in out, out
+    assert line in (tmp_path / "o" / "run.log").read_text()

@@ -21,7 +21,15 @@ from .inputs import input_digests
 from .provenance import record
 from .registry import KINDS, SCHEMAS
 from .results import RunContext, RunResult
-from .schema import Case, CaseError, apply_override, parse_override, read_toml, validate
+from .schema import (
+    Case,
+    CaseError,
+    apply_override,
+    dotted_keys,
+    parse_override,
+    read_toml,
+    validate,
+)
 from .sweep import flatten_summary
 
 __all__ = ["load_case", "check_parameters", "run_case", "run_point", "validate_point",
@@ -32,7 +40,7 @@ def case_from_raw(raw: dict, src: str, path: Path | None, overrides=()) -> Case:
     """Validate a raw case dict (defaults filled in, parameters checked)."""
     base_dir = path.parent if path is not None else None
     kind, data = validate(raw, SCHEMAS, src, base_dir)
-    case = Case(kind, data, path, list(overrides))
+    case = Case(kind, data, path, list(overrides), frozenset(dotted_keys(raw)))
     check_parameters(case)
     return case
 
@@ -40,12 +48,16 @@ def case_from_raw(raw: dict, src: str, path: Path | None, overrides=()) -> Case:
 def load_case(path, overrides=(), validate_parameters: bool = True) -> Case:
     """Read, merge includes, apply ``overrides`` and validate a case file."""
     path = Path(path)
-    raw = read_toml(path)
+    own: dict = {}
+    raw = read_toml(path, own=own)
     parsed = [parse_override(o) if isinstance(o, str) else o for o in overrides]
     for parts, val in parsed:
         apply_override(raw, parts, val)
     kind, data = validate(raw, SCHEMAS, str(path), path.parent)
-    case = Case(kind, data, path, list(overrides))
+    given = dotted_keys(raw)
+    mine = dotted_keys(own) | {".".join(map(str, parts)) for parts, _ in parsed}
+    case = Case(kind, data, path, list(overrides), frozenset(given),
+                frozenset(given - mine))
     if validate_parameters:
         check_parameters(case)
     return case
@@ -65,12 +77,49 @@ def check_parameters(case: Case):
     except ParameterError as e:
         raise CaseError(f"{case.path}: {e}") from None
     _check_material(case, m)
+    _check_inert(case)
     check = getattr(KINDS[case.kind], "check", None)
     if check is not None:
         if case.kind == "sweep":
             check(case, _context())
         else:
             check(case)
+
+
+def inert_keys(case: Case) -> dict:
+    """``{"section.key": why}`` of the keys that cannot act on this case: the soft-grain
+    law's coefficients under the rigid law, and what the kind's ``inert_keys`` names."""
+    out = {}
+    if case.section("fluid_law").get("kind", "rigid") == "rigid":
+        out.update({f"fluid_law.{k}": "the fluid law is rigid (Eq. 26); its coefficients "
+                    "act only with [fluid_law] kind = 'soft'" for k in ("alpha", "beta", "xi")})
+    out.update(getattr(KINDS[case.kind], "inert_keys", lambda c: {})(case))
+    return out
+
+
+def _is_default(case: Case, key: str) -> bool:
+    """Whether ``key`` holds its default (set to it, it changes nothing either way)."""
+    sec, _, name = key.rpartition(".")
+    spec = SCHEMAS[case.kind].get(sec, {}).get(name)
+    return (spec is not None and not spec.required
+            and case.section(sec).get(name, spec.default) == spec.default)
+
+
+def _check_inert(case: Case):
+    """A key that cannot act is an error if the case file (or an override) sets it, a
+    warning (``case.warnings``: printed, and in ``run.log``) if an include does."""
+    inert = inert_keys(case)
+    inherited: dict = {}  # why -> the keys
+    for key in sorted(k for k in inert if k in case.given and not _is_default(case, k)):
+        sec, _, name = key.rpartition(".")
+        where = f"[{sec}] {name}" if sec else name
+        if key not in case.inherited:
+            raise CaseError(f"{case.path}: {where} has no effect on a {case.kind} case: "
+                            f"{inert[key]}; remove it")
+        inherited.setdefault(inert[key], []).append(where)
+    case.warnings.extend(f"{', '.join(keys)}, set by an included file, "
+                         f"{'have' if len(keys) > 1 else 'has'} no effect on this {case.kind} "
+                         f"case: {why}" for why, keys in inherited.items())
 
 
 #: material values past which the solvers' arithmetic fails (the exponent of q(rho)
@@ -144,8 +193,23 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
             res = module.run(case, out, ctx)
             status = res.summary.get("status") if isinstance(res.summary, dict) else None
             rec.status = str(status or "done")
+            _report_warnings(case, out, res)
     res.files[:0] = [out / "case.toml", out / "provenance.toml"]
     return res
+
+
+def _report_warnings(case: Case, out: Path, res: RunResult):
+    """The case's warnings in the lines printed and at the end of ``run.log``."""
+    if not case.warnings:
+        return
+    lines = [f"warning: {w}" for w in case.warnings]
+    res.lines.extend(f"  {w}" for w in lines)
+    log = out / "run.log"
+    old = log.read_text(errors="replace") if log.is_file() else ""
+    with atomic_write(log, "w") as fh:
+        fh.write(old + "".join(w + "\n" for w in lines))
+    if log not in res.files:
+        res.files.append(log)
 
 
 def run_point(raw: dict, base_path: str, folder: str) -> dict:

@@ -21,6 +21,7 @@ loading and validated the same way; values are parsed as TOML.
 
 from __future__ import annotations
 
+import copy
 import difflib
 import math
 from dataclasses import dataclass, field
@@ -48,8 +49,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = ["CaseError", "Key", "Case", "section_from", "COMMON", "TOP", "validate",
-           "read_toml", "parse_override", "apply_override", "one_of", "slope_of", "slopes_of",
-           "suggest"]
+           "read_toml", "dotted_keys", "parse_override", "apply_override", "one_of", "slope_of",
+           "slopes_of", "suggest"]
 
 
 class CaseError(ValueError):
@@ -124,6 +125,12 @@ class Case:
     data: dict
     path: Path | None = None
     overrides: list = field(default_factory=list)
+    #: dotted keys (``section.key``) set by the case (anywhere), and those of them set
+    #: only by an included file (not by the file itself or an override)
+    given: frozenset = frozenset()
+    inherited: frozenset = frozenset()
+    #: what the case sets that has no effect (keys inherited from an include)
+    warnings: list = field(default_factory=list)
 
     def section(self, name) -> dict:
         return self.data.get(name, {})
@@ -318,8 +325,9 @@ def _load_toml(path: Path) -> dict:
         raise CaseError(f"{path}: not valid TOML: nested too deeply") from None
 
 
-def read_toml(path: Path, seen=(), _cache=None) -> dict:
-    """The case file ``path`` with its includes merged (each file read once)."""
+def read_toml(path: Path, seen=(), _cache=None, own: dict | None = None) -> dict:
+    """The case file ``path`` with its includes merged (each file read once).
+    ``own``: a dict that receives the file's own keys (without its includes')."""
     path = Path(path)
     cache = {} if _cache is None else _cache
     if len(seen) > MAX_INCLUDE_DEPTH:
@@ -327,6 +335,8 @@ def read_toml(path: Path, seen=(), _cache=None) -> dict:
                         f"(through {seen[0]})")
     raw = _load_toml(path)
     inc = raw.pop("include", [])
+    if own is not None:
+        own.update(copy.deepcopy(raw))
     if isinstance(inc, str):
         inc = [inc]
     if not isinstance(inc, list) or not all(isinstance(x, str) for x in inc):
@@ -348,6 +358,17 @@ def read_toml(path: Path, seen=(), _cache=None) -> dict:
             cache[p] = read_toml(p, seen + (p,), cache)
         merged = _merge(merged, cache[p])
     return _merge(merged, raw)
+
+
+def dotted_keys(raw: dict) -> set:
+    """``{"section.key", "top_key"}`` of a raw case dict (one level of sections)."""
+    out = set()
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            out.update(f"{k}.{sub}" for sub in v)
+        else:
+            out.add(k)
+    return out
 
 
 def parse_override(text: str):

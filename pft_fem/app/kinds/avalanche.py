@@ -104,6 +104,14 @@ def _check_run_length(case: Case):
 unused_keys = builder.unused_keys
 
 
+def inert_keys(case: Case) -> dict:
+    """``[bump]`` under a wave start (the wave is the initial state)."""
+    if case.section("initial")["rho"] != "wave":
+        return {}
+    return {f"bump.{k}": "[initial] rho = 'wave' starts from the wave of wave_file; the "
+            "bump is not used" for k in case.section("bump")}
+
+
 def check(case: Case):
     builder.check_problem(case)
     _check_run_length(case)

@@ -13,7 +13,7 @@ from ...dispersion import dispersion
 from ...steady.profile import steady_profile
 from ...steady.thresholds import NoFlowError, first_integral
 from ..results import RunContext, RunResult, write_csv
-from ..schema import Case, Key, one_of, slope_of
+from ..schema import Case, CaseError, Key, one_of, slope_of
 
 KIND = "dispersion"
 TEMPLATE = {
@@ -52,8 +52,15 @@ SECTIONS = {
 
 
 def check(case: Case):
+    from ..builder import refuse_soft_law
+
+    refuse_soft_law(case)  # the avalanche forms integrate the rigid-grain law
     slope_of(case, "dispersion")
     one_of(case, "dispersion", "h", "h_over_h_stop")
+    d = case.section("dispersion")
+    if d["k_min"] >= d["k_max"]:
+        raise CaseError(f"{case.path}: [dispersion] k_min = {d['k_min']:g} must be below "
+                        f"k_max = {d['k_max']:g}")
 
 
 def _depth(case, slope, m, sc):

@@ -44,6 +44,14 @@ SECTIONS = {
 }
 
 
+
+def inert_keys(case: Case) -> dict:
+    """The sweep file's own material, scales and fluid law: its points are made from
+    the base case and the axes alone."""
+    why = ("a sweep's points take it from the base case ([sweep] base) and the axes: set "
+           "it in the base case or make it an axis")
+    return {k: why for k in case.given if k.split(".")[0] in ("material", "scales", "fluid_law")}
+
 def check(case: Case, context: RunContext | None = None):
     sec = case.section("sweep")
     axes = sec["axes"]

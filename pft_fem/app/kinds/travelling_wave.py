@@ -117,6 +117,28 @@ SECTIONS = {
 }
 
 
+def inert_keys(case: Case) -> dict:
+    """The avalanche keys a travelling wave cannot use, and the start keys of the other
+    start (see :func:`pft_fem.app.runner.inert_keys`)."""
+    from ...avalanche.diagnostics import WaveOptions
+
+    out = {"time.t_end": "the start run ends at [travelling_wave] start_time",
+           "checkpoint.every": "a travelling wave keeps no checkpoints (a family resumes "
+                               "from the points it wrote)",
+           "output.vtu_every": "the wave (and its unstable mode) is written as one VTU",
+           "output.log": "run.log holds the solves of the wave, not the start run's steps"}
+    out.update({f"wave.{k}": "the start run's diagnostics use the default [wave] options "
+                "(the wave's front is [travelling_wave] threshold)"
+                for k in WaveOptions.specs()})
+    if case.section("travelling_wave")["start"] == "run":
+        out.update({f"travelling_wave.{k}": "it is read only with start = 'file' (start is "
+                    "'run')" for k in ("start_file", "start_speed")})
+    else:
+        out.update({k: "there is no start run with start = 'file'"
+                    for k in ("travelling_wave.start_time", "output.interval")})
+    return out
+
+
 def check(case: Case):
     aval.check(case)
     if case.section("avalanche")["domain"] != "open":
