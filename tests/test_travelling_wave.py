@@ -130,7 +130,7 @@ def test_the_columns_carry_the_flux_the_mass_balance_gives(wave):
     """In the wave frame J(xi) = c (h(xi) - h_bed) (Eq. 31, steady): the flux of every
     column behind the front computed from the field (the column integral of v_x, with
     the recovered slope) is the one the thickness and the speed give, to 1e-4 of the
-    largest -- the premise of `benchmarks/joint_fit.py balance`.  (The 10 grains at
+    largest -- the premise of `benchmarks/studies/joint_fit.py balance`.  (The 10 grains at
     the front, where h jumps, are excluded: there the nodal flux is up to 8 % off on
     this 1-grain mesh, 1.4e-3 of the largest 4-6 grains behind.)"""
     from pft_fem.avalanche.frame import front_position

@@ -167,7 +167,6 @@ class WaveModel:
                                 inflow_thickness=self.start_h_bed)
         return TravellingWaveProblem(prob, self.mesh.front, self.mesh.threshold, fixed, mass)
 
-    _new_problem = new_problem  # (the name benchmarks/joint_fit.py calls)
 
     def _start(self, key):
         """Parameters, unknowns and problem of the start wave moved to the condition of

@@ -37,7 +37,7 @@ def default_elements(h: float, degree: int = 2, l_over_d: float = 1.0) -> int:
     """Number of elements for a profile of depth ``h`` (grains).
 
     P2: element size at most 0.06 l (``U_f`` within 1e-8 of a 4x finer mesh over
-    the Fig. 7 family, see ``benchmarks/steady.py``); P1: 0.05 l.  At least 16,
+    the Fig. 7 family: ``python benchmarks/run.py steady``); P1: 0.05 l.  At least 16,
     rounded up to a multiple of 16 (of 32 above 128, of 64 above 512) so that
     profiles of similar depths share one cached space (:func:`~pft_fem.fem.line_space`)."""
     dz = (0.06 if degree == 2 else 0.05) * l_over_d

@@ -4,7 +4,7 @@ In the wave's frame the thickness equation (Eq. 31) gives the flux of every colu
 exactly, ``J = c (h - h_bed)``; divided by the flux ``J_s(h)`` of uniform steady flow of
 the column's depth it says how fully the wave's body flows (1: as uniform flow of its
 depth).  Used by the calibration's ``wave_balance.csv`` and by ``python
-benchmarks/joint_fit.py balance``.
+benchmarks/studies/joint_fit.py balance``.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def flux_balance(h, x, speed, h_bed, slope, material, scales=None, threshold=0.1
     ``c (h - h_bed) / J_s(h)`` with ``J_s`` the flux of uniform steady flow of the
     column's depth.  ``{columns, flux_fraction (weighted by the excess mass of each
     column), flux_fraction_peak (at the highest column), _min, _max, h_stop}`` (as
-    ``python benchmarks/joint_fit.py balance`` prints them).  ``J_s`` is the steady
+    ``python benchmarks/studies/joint_fit.py balance`` prints them).  ``J_s`` is the steady
     solver's (:func:`~pft_fem.steady.chute.flow_rule`) at the columns' depths, or, for
     more than :data:`_BALANCE_NODES` columns, its cubic spline through that many
     Chebyshev depths spanning them (relative error below 1e-6 on the shipped waves)."""

@@ -14,7 +14,7 @@ above it the secant has a pole at :math:`h_{bed}`).
 
 :func:`tangency` gives :math:`(c^*, h^*)`; the ``travelling_wave`` kind writes them
 beside each wave's speed (``tangency_speed``, ``tangency_h`` in ``summary.csv`` and
-``family.csv``).  ``python benchmarks/travelling_wave.py tangency`` prints the same
+``family.csv``).  ``python benchmarks/studies/travelling_wave.py tangency`` prints the same
 for a ``family.csv``.
 """
 
