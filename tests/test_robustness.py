@@ -217,3 +217,29 @@ def test_an_inert_key_from_an_include_is_a_warning_in_the_output_and_run_log(tmp
             "this steady case")
     assert line in out, out
     assert line in (tmp_path / "o" / "run.log").read_text()
+
+
+# -- inputs valid one by one and meaningless together: refused in the case's terms -------
+
+JOINT = [
+    ("bump narrower than the columns", [SMALL, *QUICK, "--set", "bump.width=0.1"],
+     "[bump] width = 0.1 is narrower than two column spacings"),
+    ("bump outside the domain", [SMALL, *QUICK, "--set", "bump.center=45"],
+     "[bump] center = 45 is outside the domain [0, 30]"),
+    ("front grading too fine", [SMALL, "--set", "avalanche.x_grading='front'",
+                                "--set", "avalanche.dx_front=1e-4"],
+     "(dx_front = 0.0001"),
+    ("a fixed step too small", [SMALL, "--set", "time.adaptive=false", "--set", "time.dt=1e-9",
+                                "--set", "time.dt_min=1e-10"],
+     "with a fixed dt = 1e-09 needs more than"),
+    ("a flow rule at h_stop", [str(CASES / "fig7_flow_rule.toml"),
+                               "--set", "flow_rule.h_over_h_stop=[1.0, 2.0]"],
+     "h_over_h_stop values must be above 1"),
+]
+
+
+@pytest.mark.parametrize("what, args, message", JOINT, ids=[c[0] for c in JOINT])
+def test_jointly_meaningless_inputs_are_refused(tmp_path, capsys, what, args, message):
+    rc, err = _run(["run", args[0], "--out", str(tmp_path / "o"), "-q", *args[1:]], capsys)
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert message in err, err

@@ -135,14 +135,35 @@ def refuse_soft_law(case: Case):
                         "(Eq. 26); remove the [fluid_law] section (or set kind = 'rigid')")
 
 
+def _columns(case: Case) -> tuple[int, str]:
+    """The number of cells along x the structured mesh will have, and what sets it."""
+    a = case.section("avalanche")
+    if a["x_grading"] != "front":
+        return a["Nx"], f"Nx = {a['Nx']}"
+    L = a["L"]
+    fine = a["front_behind"] + a["front_ahead"]
+    # the front-graded columns: the fine stretch, and geometric growth to dx_far
+    # (an upper bound computed before the vertices are: a tiny dx_front is refused
+    # without building millions of them)
+    n_fine = min(fine, L) / a["dx_front"]
+    if n_fine > MAX_CELLS:
+        return int(n_fine), f"dx_front = {a['dx_front']:g} over {min(fine, L):g} grains"
+    try:
+        n = len(front_vertices(case)) - 1
+    except MeshError as e:
+        raise CaseError(f"{case.path}: {e}") from None
+    return n, f"x_grading = 'front' (dx_front = {a['dx_front']:g}, dx_far = {a['dx_far']:g})"
+
+
 def _check_cells(case: Case):
     a = case.section("avalanche")
     if not a["mesh"]:
-        cells = a["Nx"] * a["Nz"] * a["degree"] ** 2
+        ncol, what = _columns(case)
+        cells = ncol * a["Nz"] * a["degree"] ** 2
         if cells > MAX_CELLS:
-            raise CaseError(f"{case.path}: [avalanche] Nx = {a['Nx']}, Nz = {a['Nz']}, degree = "
-                            f"{a['degree']} give {cells:.3g} unknowns per field, more than the "
-                            f"limit of {MAX_CELLS:.3g}")
+            raise CaseError(f"{case.path}: [avalanche] {what}, Nz = {a['Nz']}, degree = "
+                            f"{a['degree']} give {cells:.3g} unknowns per field ({ncol} "
+                            f"columns), more than the limit of {MAX_CELLS:.3g}")
     opts = stepper_options(case)
     if opts.dt > opts.dt_max:
         raise CaseError(f"{case.path}: [time] dt = {opts.dt:g} exceeds dt_max = "
@@ -308,6 +329,24 @@ def _wave_start(case: Case, prob_ref):
     return rho, hb + ini["wave_scale"] * (h - hb), speed, hb
 
 
+def _check_bump(case: Case, ref, bump):
+    """The bump must lie in the domain and be resolved by the columns there."""
+    if case.section("initial")["rho"] == "wave" or bump.height == 0:
+        return
+    c = ref.L / 4 if bump.center is None else bump.center
+    if not 0 <= c <= ref.L:
+        raise CaseError(f"{case.path}: [bump] center = {c:g} is outside the domain [0, "
+                        f"{ref.L:g}]")
+    x = np.asarray(ref.x_col, float)
+    i = int(np.argmin(np.abs(x - c)))
+    near = np.diff(x[max(i - 1, 0): i + 2])
+    dx = float(np.max(near)) if near.size else ref.L
+    if bump.width < 2 * dx:
+        raise CaseError(f"{case.path}: [bump] width = {bump.width:g} is narrower than two "
+                        f"column spacings at its center (dx = {dx:.3g} there): the columns "
+                        "cannot represent it; widen the bump or refine the columns")
+
+
 def build_problem(case: Case):
     """``(problem, initial state, info)`` of a case: the mesh, the
     :class:`~pft_fem.avalanche.problem.AvalancheProblem` and its first state; ``info``
@@ -326,6 +365,7 @@ def build_problem(case: Case):
     bump = options(case, Bump, "bump")
     h_bed = (b["thickness"] if b["thickness"] is not None else
              hs * b["thickness_over_h_stop"] if b["thickness_over_h_stop"] is not None else hs)
+    _check_bump(case, ref, bump)
     info = {"slope": slope, "h_stop": hs, "h_bed": h_bed}
     if case.section("initial")["rho"] == "wave":
         rho, h, info["wave_speed"], h_bed = _wave_start(case, ref)

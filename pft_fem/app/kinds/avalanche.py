@@ -91,9 +91,10 @@ SECTIONS = {
 def _check_run_length(case: Case):
     t, o = case.section("time"), case.section("output")
     opts = builder.stepper_options(case)
-    if t["t_end"] / opts.dt_max > MAX_STEPS:
-        raise CaseError(f"{case.path}: [time] t_end = {t['t_end']:g} with dt_max = "
-                        f"{opts.dt_max:g} needs more than {MAX_STEPS:.3g} steps")
+    dt, what = (opts.dt_max, "dt_max") if opts.adaptive else (opts.dt, "a fixed dt")
+    if t["t_end"] / dt > MAX_STEPS:
+        raise CaseError(f"{case.path}: [time] t_end = {t['t_end']:g} with {what} = "
+                        f"{dt:g} needs more than {MAX_STEPS:.3g} steps")
     if t["t_end"] / o["interval"] > MAX_OUTPUTS:
         raise CaseError(f"{case.path}: [output] interval = {o['interval']:g} gives "
                         f"{t['t_end'] / o['interval']:.3g} outputs to t_end = {t['t_end']:g}, "

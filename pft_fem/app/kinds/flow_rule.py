@@ -55,8 +55,10 @@ def check(case: Case):
     hs = case.section("flow_rule").get("h_over_h_stop")
     if hs is None:
         raise CaseError(f"{case.path}: [flow_rule] needs h_over_h_stop")
-    if np.any(hs < 1.0):
-        raise CaseError(f"{case.path}: [flow_rule] h_over_h_stop values must be >= 1")
+    if np.any(hs <= 1.0):
+        raise CaseError(f"{case.path}: [flow_rule] h_over_h_stop values must be above 1 "
+                        f"(got {float(np.min(hs)):g}): at h_stop the layer stops, it has no "
+                        "flow rule (a depth just above, e.g. 1.01, flows)")
     variants = case.section("flow_rule").get("variants") or []
     if not isinstance(variants, list):
         raise CaseError(f"{case.path}: [flow_rule] variants must be a list of tables")
