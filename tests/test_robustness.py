@@ -243,3 +243,32 @@ def test_jointly_meaningless_inputs_are_refused(tmp_path, capsys, what, args, me
     rc, err = _run(["run", args[0], "--out", str(tmp_path / "o"), "-q", *args[1:]], capsys)
     assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert message in err, err
+
+
+def test_a_resumed_run_keeps_every_segment(tmp_path, capsys):
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+
+    out = tmp_path / "o"
+    assert main(["run", SMALL, "--out", str(out), *QUICK, "-q"]) == 0
+    log = out / "run.log"
+    # what a killed segment wrote after its last checkpoint
+    log.write_text(log.read_text() + "t = 2.2: a line written after the last checkpoint\n")
+    assert main(["run", SMALL, "--out", str(out), *QUICK, "--set", "time.t_end=3", "--resume",
+                 "-q"]) == 0
+    text = log.read_text()
+    assert "t = 2.2: a line written after the last checkpoint" in text
+    assert text.index("the previous segment after its last checkpoint") < text.index(
+        "resumed from checkpoint")
+    prov = tomllib.loads((out / "provenance.toml").read_text())
+    first, = prov["earlier_segment"]
+    assert "--resume" not in first["command"] and "--resume" in prov["run"]["command"]
+    assert first["status"] and first["started"] <= prov["run"]["started"]
+    assert first["pft_fem"] == prov["versions"]["pft_fem"]
+    # a third segment keeps both before it
+    assert main(["run", SMALL, "--out", str(out), *QUICK, "--set", "time.t_end=4", "--resume",
+                 "-q"]) == 0
+    prov = tomllib.loads((out / "provenance.toml").read_text())
+    assert len(prov["earlier_segment"]) == 2 and "t_end=3" in prov["earlier_segment"][1]["command"]

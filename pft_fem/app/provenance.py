@@ -161,13 +161,20 @@ class _Record:
                         "cores": os.cpu_count(), "python_executable": sys.executable}
         self.versions = versions()
         self.env = {k: os.environ[k] for k in ENVIRONMENT if k in os.environ}
+        self.earlier = _earlier_segments(out / "provenance.toml") if resume else []
 
     def write(self):
         lines = ["# How this folder was made (pft_fem). case.toml beside it is the resolved",
                  "# case: `pft run case.toml` runs it again."]
+        if self.earlier:
+            lines.append(f"# [run] is the last of {len(self.earlier) + 1} segments (a resumed "
+                         "run); [[earlier_segment]] below are the ones before it, oldest first.")
         lines += _section("run", self.run) + _section("machine", self.machine)
         lines += _section("versions", self.versions) + _section(
             "environment", self.env, f"none of {', '.join(ENVIRONMENT)} is set")
+        for seg in self.earlier:
+            lines += ["", "[[earlier_segment]]"] + [f"{k} = {toml_value(v)}"
+                                                   for k, v in seg.items() if v is not None]
         with atomic_write(self.out / "provenance.toml", "w") as fh:
             fh.write("\n".join(lines) + "\n")
 
@@ -175,6 +182,28 @@ class _Record:
         self.run.update(finished=_now(), wall_seconds=round(time.perf_counter() - self.t0, 3),
                         status=status)
         self.write()
+
+
+#: what each earlier segment of a resumed run keeps of its provenance
+SEGMENT_KEYS = {"run": ("command", "cwd", "started", "finished", "wall_seconds", "status"),
+                "machine": ("host",), "versions": ("pft_fem", "commit", "python")}
+
+
+def _earlier_segments(path: Path) -> list:
+    """The segments recorded in the ``provenance.toml`` of the run being resumed: its
+    earlier segments and its own last one (an unreadable file: none)."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    try:
+        old = tomllib.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    segs = [s for s in old.get("earlier_segment", []) if isinstance(s, dict)]
+    last = {k: old.get(sec, {}).get(k) for sec, keys in SEGMENT_KEYS.items() for k in keys
+            if isinstance(old.get(sec), dict)}
+    return segs + ([last] if any(v is not None for v in last.values()) else [])
 
 
 @contextlib.contextmanager

@@ -158,7 +158,24 @@ def _assemble_run(case: Case, out: Path, context: RunContext):
             run.resume(data, extra)
         except (KeyError, ValueError, TypeError, IndexError) as e:
             raise _unreadable(ck.path, f"{type(e).__name__}: {e}") from None
+        _keep_killed_segment(run.outcome.log, out / "run.log")
     return run, info, ck
+
+
+def _keep_killed_segment(log: list, path: Path):
+    """Put back into the restored ``log`` the lines the previous segment wrote to
+    ``run.log`` after its last checkpoint (the checkpoint's log ends before them; the
+    resume computes those steps again), marked as such."""
+    if not path.is_file():
+        return
+    old = path.read_text(errors="replace").splitlines()
+    kept = log[:-1]  # the checkpoint's lines; the last line is "resumed from checkpoint"
+    if len(old) <= len(kept) or old[:len(kept)] != kept:
+        return
+    log[len(kept):len(kept)] = (
+        ["--- the previous segment after its last checkpoint (the lines it wrote before "
+         "it stopped; the resume below computes these steps again) ---", *old[len(kept):],
+         "--- end of the previous segment ---"])
 
 
 def _unreadable(path, why):
