@@ -114,7 +114,10 @@ def from_reproduction(folder: Path) -> dict:
         prov = folder / fid / "provenance.toml"
         if not prov.exists():
             raise SystemExit(f"{prov}: missing (run pft reproduce --check first)")
-        wall = tomllib.loads(prov.read_text())["run"]["wall_seconds"]
+        doc = tomllib.loads(prov.read_text())
+        # a resumed figure: the wall time of every segment ([[earlier_segment]])
+        wall = float(doc["run"]["wall_seconds"]) + sum(
+            float(s.get("wall_seconds") or 0.0) for s in doc.get("earlier_segment", []))
         parts[fid] = round(float(wall), 1)
         total += float(wall)
     return {"what": "pft reproduce --check (every figure the findings read, one after the "
