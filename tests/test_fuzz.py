@@ -143,3 +143,105 @@ def test_fuzz_case_files(tmp_path, every):
     # neither side may be empty: a loader that refused (or accepted) everything would pass
     # the checks above; valid values (0.5, 1e-300, a 5000-character string, ...) load
     assert accepted > n // 20 and n - accepted > n // 20, (accepted, n)
+
+
+# -- the files a case reads: devices, FIFOs, folders, garbage, truncated copies ------------
+
+def _path_keys(case):
+    """``[(section, key, value)]`` of the path keys a case sets (and its data tables)."""
+    from pft_fem.app.registry import SCHEMAS
+
+    out = []
+    for sec, keys in SCHEMAS[case.kind].items():
+        for k, spec in keys.items():
+            v = case.section(sec).get(k) if isinstance(case.section(sec), dict) else None
+            if spec.type == "path" and v:
+                out.append((sec, k, str(v)))
+    for i, d in enumerate(case.section("calibrate").get("data", []) or []):
+        out.append(("calibrate", f"data[{i}]", str(d["file"])))
+    return out
+
+
+def _hostile_files(tmp_path, original: Path):
+    import os
+
+    fifo = tmp_path / "fifo"
+    if not fifo.exists():
+        os.mkfifo(fifo)
+    yield "/dev/zero", "/dev/zero"
+    yield "a FIFO", str(fifo)
+    yield "a folder", str(tmp_path)
+    yield "an empty file", _write(tmp_path / f"empty{original.suffix}", b"")
+    rng = random.Random(original.name)
+    data = bytearray(original.read_bytes()) if original.is_file() else bytearray(b"x" * 64)
+    yield "garbage", _write(tmp_path / f"garbage{original.suffix}",
+                            bytes(rng.randrange(256) for _ in range(len(data) // 4 + 16)))
+    yield "a truncated copy", _write(tmp_path / f"cut{original.suffix}",
+                                     bytes(data[: len(data) // 2]))
+    flipped = bytearray(data)
+    for _ in range(8):
+        flipped[rng.randrange(len(flipped))] ^= 0xFF
+    yield "a copy with bytes changed", _write(tmp_path / f"flip{original.suffix}",
+                                              bytes(flipped))
+
+
+def _write(p: Path, data: bytes) -> str:
+    p.write_bytes(data)
+    return str(p)
+
+
+def _use_files(case):
+    """Read what the case reads at its start: the problem of the moving-mesh kinds, the
+    tables of a calibration (their check), a stability diagram's overlay."""
+    from pft_fem.app.builder import build_problem
+
+    if case.kind in ("avalanche", "travelling_wave"):
+        build_problem(case)
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGALRM"), reason="needs SIGALRM")
+def test_fuzz_the_files_a_case_reads(tmp_path):
+    """Every path a shipped case names, replaced by a device, a FIFO, a folder, an empty
+    file, garbage, a truncated copy and a copy with bytes changed: the case loads and
+    builds (a changed copy may still be a valid file) or stops with one of the input
+    errors; never another exception, never a hang (a FIFO would block a plain read)."""
+    import shutil
+
+    old = signal.signal(signal.SIGALRM, _alarm)
+    copy = tmp_path / "cases"
+    shutil.copytree(ROOT / "cases", copy)
+    failures, n, accepted = [], 0, 0
+    try:
+        for path in [p for p in sorted(copy.rglob("*.toml")) if "kind" in p.read_text()]:
+            try:
+                case = load_case(path)
+            except INPUT_ERRORS:
+                continue
+            for sec, key, value in _path_keys(case):
+                original = Path(value) if Path(value).is_absolute() else path.parent / value
+                for what, bad in _hostile_files(tmp_path, original):
+                    n += 1
+                    if key.startswith("data["):
+                        shutil.copy(bad, original) if Path(bad).is_file() else None
+                        target = original if Path(bad).is_file() else None
+                        if target is None:
+                            continue
+                        over = []
+                    else:
+                        over = [f"{sec}.{key}={bad!r}"]
+                    holder = {}
+
+                    def use(path=path, over=over):
+                        c = load_case(path, over)
+                        _use_files(c)
+                        holder["ok"] = True
+
+                    _check(use, f"{path.name} {sec}.{key} = {what}", failures)
+                    accepted += holder.get("ok", False)
+                    if key.startswith("data["):
+                        shutil.copy(ROOT / "cases" / original.relative_to(copy), original)
+    finally:
+        signal.signal(signal.SIGALRM, old)
+    print(f"file fuzz: {n} files, {accepted} accepted")
+    assert not failures, "\n".join(failures[:40])
+    assert n > 50 and 0 < accepted < n, (n, accepted)

@@ -272,3 +272,26 @@ def test_a_resumed_run_keeps_every_segment(tmp_path, capsys):
                  "-q"]) == 0
     prov = tomllib.loads((out / "provenance.toml").read_text())
     assert len(prov["earlier_segment"]) == 2 and "t_end=3" in prov["earlier_segment"][1]["command"]
+
+
+def test_the_sweep_cache_sees_a_changed_data_file(tmp_path, capsys):
+    """A sweep's points are cached by what they read: a data file changed under the base
+    case makes new points (computed again), an unchanged one is taken from the cache."""
+    data = tmp_path / "measured.csv"
+    data.write_text("angle_deg,h_stop,h_start\n32,6.0,\n34,3.0,\n")
+    (tmp_path / "base.toml").write_text(
+        'kind = "stability"\n[stability]\nangles_deg = [32.0, 34.0]\ncheck_continuation = 0\n'
+        'data = "measured.csv"\n')
+    (tmp_path / "s.toml").write_text(
+        'kind = "sweep"\n[sweep]\nbase = "base.toml"\nmode = "list"\n'
+        'axes = { "material.mu0" = [2.0, 0.5] }\noutputs = ["delta_stop"]\n')
+    out = tmp_path / "o"
+
+    def sweep():
+        assert main(["run", str(tmp_path / "s.toml"), "--out", str(out), "--resume"]) == 0
+        return capsys.readouterr().out
+
+    assert "(0 cached, 2 run" in sweep()
+    assert "(2 cached, 0 run" in sweep()
+    data.write_text("angle_deg,h_stop,h_start\n32,6.5,\n34,3.0,\n")
+    assert "(0 cached, 2 run" in sweep()
