@@ -295,3 +295,32 @@ def test_the_sweep_cache_sees_a_changed_data_file(tmp_path, capsys):
     assert "(2 cached, 0 run" in sweep()
     data.write_text("angle_deg,h_stop,h_start\n32,6.5,\n34,3.0,\n")
     assert "(0 cached, 2 run" in sweep()
+
+
+# -- verdicts no more confident than their data ---------------------------------------------
+
+def _tracker(periodic, exists, v_surface, t, mass):
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    snap = SimpleNamespace(exists=exists, surface_velocity_max=v_surface, width=20.0,
+                           x_tail=50.0, frame_position=0.0)
+    ref = SimpleNamespace(periodic=periodic, x_col=np.linspace(0.0, 100.0, 101))
+    series = {"t": np.asarray(t, float), "excess_mass": np.asarray(mass, float)}
+    return SimpleNamespace(snapshots=[snap], problem=SimpleNamespace(ref=ref), L=100.0,
+                           tolerance=0.05, series=series.__getitem__)
+
+
+@pytest.mark.parametrize("periodic, exists, v, t, mass, verdict", [
+    (False, True, 0.5, [0.0, 10.0], [5.0, 5.0], "undecided"),  # 2 outputs in the window
+    (False, True, 0.5, [0.0, 5.0, 10.0], [5.0, 5.0, 5.0], "steady"),  # 3: a trend
+    (False, True, 0.5, [0.0, 5.0, 10.0], [5.0, 4.0, 3.0], "decays"),
+    (False, False, 0.5, [0.0, 5.0, 10.0], [0.0, 0.0, 0.0], "decays"),  # a moving remnant
+    (True, False, 0.5, [0.0, 5.0, 10.0], [0.0, 0.0, 0.0], "whole layer flows"),  # uniform
+    (False, False, 1e-5, [0.0, 5.0, 10.0], [0.0, 0.0, 0.0], "arrested"),
+])
+def test_the_fate_says_only_what_its_outputs_show(periodic, exists, v, t, mass, verdict):
+    from pft_fem.avalanche.diagnostics import fate
+
+    assert fate(_tracker(periodic, exists, v, t, mass), window=20.0)[0] == verdict

@@ -424,12 +424,14 @@ def fate(tracker: WaveTracker, window: float, tolerance: float | None = None,
     One of :data:`FATES`, from the last ``window`` time units: *arrested* when no
     moving layer is left (no bump above the bed and the surface slower than
     :data:`ARREST_VELOCITY`); *whole layer flows* when the whole layer moves without a
-    bump above the bed (uniform flow), when the moving layer reaches the rear
-    of an open domain (within ``rear_margin`` grains) or spans a periodic one; else
-    from the relative trend of the excess mass over the window, ``rate`` (least-squares
+    bump above the bed (uniform flow on the periodic domain; on an open bed such a
+    moving remnant below the threshold *decays*: it is what is left of the wave), when
+    the moving layer reaches the rear of an open domain (within ``rear_margin`` grains)
+    or spans a periodic one; else from the relative trend of the excess mass over the window, ``rate`` (least-squares
     slope over the mean): *decays* / *grows* when ``|rate| window > tolerance``, else
     *steady*; ``tolerance`` defaults to the tracker's (``[wave] tolerance``).
-    *undecided* when the excess-mass series jumps within the window (a step between
+    *undecided* with fewer than three outputs in the window, or when the excess-mass
+    series jumps within the window (a step between
     outputs larger than 5 % of its mean and than 4 times its median step): the
     wave's extent changed, not its mass (the end of the moving layer, ``x_tail``,
     moving by hundreds of grains when a long creeping tail crosses the velocity
@@ -438,11 +440,13 @@ def fate(tracker: WaveTracker, window: float, tolerance: float | None = None,
     if tolerance is None:
         tolerance = tracker.tolerance
     last = tracker.snapshots[-1]
+    ref = tracker.problem.ref
     if not last.exists:  # no bump above the bed: arrested, or a layer flowing uniformly
         if last.surface_velocity_max < ARREST_VELOCITY:
             return "arrested", math.nan, math.nan
+        if not ref.periodic:  # a remnant below the threshold that still moves on the
+            return "decays", math.nan, math.nan  # open bed: the wave has decayed into it
         return "whole layer flows", math.nan, math.nan
-    ref = tracker.problem.ref
     if ref.periodic:
         spans = last.width >= 0.95 * tracker.L
     else:
@@ -453,7 +457,7 @@ def fate(tracker: WaveTracker, window: float, tolerance: float | None = None,
     sel = t >= t[-1] - window
     m = tracker.series("excess_mass")[sel]
     if np.count_nonzero(sel) < 3 or not np.all(np.isfinite(m)) or np.mean(m) <= 0:
-        return "steady", math.nan, math.nan
+        return "undecided", math.nan, math.nan  # too few outputs to see a trend
     if excess_mass_jumps(m):
         return "undecided", math.nan, math.nan
     rate = float(np.polyfit(t[sel], m, 1)[0] / np.mean(m))
