@@ -8,29 +8,17 @@ import numpy as np
 import pytest
 
 from pft_fem import Material, h_stop_quadrature, laws, steady_profile
+from pft_fem.app.manifest import read_short_settings, short_settings
 from pft_fem.cli import main
 from pft_fem.steady import default_elements
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = sorted((ROOT / "cases").rglob("*.toml"))
 
-# Shortening of long cases by case parameters (never by detecting CI).
-SHORTEN = {
-    "stability": ["stability.check_continuation=2"],
-    # the paper's avalanche runs take an hour: run them on a small domain, briefly
-    "avalanche": ["avalanche.L=30", "avalanche.Nx=60", "avalanche.Nz=8", "bump.center=8",
-                  "bump.width=4", "bump.height=4", "time.t_end=2", "output.interval=1"],
-    # a small wave on a short open domain (the paper's takes a 10-minute start run)
-    "travelling_wave": ["avalanche.L=150", "avalanche.Nz=6", "avalanche.dx_front=1",
-                        "avalanche.dx_far=2", "avalanche.front_behind=20",
-                        "avalanche.front_ahead=8", "bump.height=3", "bump.width=6",
-                        "bump.center=115", "bed.thickness_over_h_stop=1.045",
-                        "travelling_wave.start_time=100", "continuation.steps=2",
-                        "travelling_wave.eigenvalues=4", "output.interval=5",
-                        "travelling_wave.scan_to=0"],  # the scan: travelling_wave_32deg
-    # long waves far above h_stop (close to it the long-wave limit needs k << 1e-4)
-    "dispersion": ["dispersion.num=8", "dispersion.h_over_h_stop=2", "dispersion.k_min=1e-4"],
-}
+# Every case runs on its short settings (by case parameters, never by detecting CI):
+# cases/short.toml, the one place of them (pft reproduce --quick and the docs' gallery
+# run the same).
+SHORT = read_short_settings()
 
 
 def _kind(path):
@@ -41,78 +29,17 @@ def _kind(path):
 
 
 def short_args(path):
-    return SHORTEN.get(_kind(path), []) + EXTRA_SHORTEN.get(path.name, [])
+    """The ``--set`` overrides of the case file ``path`` in cases/short.toml; a shipped
+    case without an entry there fails (every case needs one, ``set = []`` if its full
+    run is short)."""
+    got = short_settings(path, SHORT)
+    assert got is not None, f"cases/short.toml has no entry for {path.relative_to(ROOT)}"
+    return got
 
-
-# the joint fit's smoke test (as pft reproduce --quick): a small wave mesh, the wave of
-# the start's mass, two evaluations and a one-evaluation trade-off fit
-JOINT_FIT_QUICK = [
-    "calibrate.max_nfev=2", "calibrate.pareto_weights=[10.0]", "calibrate.pareto_max_nfev=1",
-    "wave_model.L=700", "wave_model.Nz=6", "wave_model.dx_front=1.5", "wave_model.dx_far=6",
-    "wave_model.ahead=105", "wave_model.slope_family=[0.628, 0.64]",
-    'calibrate.data=[{file="targets/stability.csv", kind="stability"}, '
-    '{file="targets/flow_rule.csv", kind="flow_rule"}, '
-    '{file="targets/wave_quick.csv", kind="wave"}]']
-
-FATE_POINT_SHORT = ["avalanche.L=60", "avalanche.dx_far=2", "avalanche.dx_front=0.5",
-                    "avalanche.front_behind=20", "bump.center=40", "bump.width=6",
-                    "bump.height=3", "time.t_end=4", "output.plots=true"]
 
 # cases whose shortened run is another's: fig11_open_point.toml is fate_point.toml with
 # the bed at 1.0 h_stop (its default there too)
 SAME_AS = {"fig11_open_point.toml": "sweeps/fate_point.toml"}
-
-EXTRA_SHORTEN: dict = {
-    # the start run of the other travelling-wave cases (the shipped start wave is 700
-    # grains long) and two angles
-    "travelling_wave_fig11.toml": ["travelling_wave.excess_mass=30",
-                                   'travelling_wave.start="run"', "frame.target=0.85",
-                                   "travelling_wave.phase=0.85",
-                                   "continuation.values=[0.64, 0.65]"],
-    "travelling_wave_fig11_mu05.toml": ["travelling_wave.excess_mass=70",
-                                        'travelling_wave.start="run"', "frame.target=0.85",
-                                        "travelling_wave.phase=0.85",
-                                        "continuation.values=[0.636, 0.64]"],
-    "fig6_neutral.toml": ["stability.neutral_points=2", "stability.neutral_u=[2.7]",
-                          "stability.neutral_mu0=[2.0]"],
-    "surface_waves.toml": ["avalanche.L=46.54", "avalanche.Nx=40", "avalanche.Nz=6",
-                           "bump.height=0.01", "bump.width=46.54", "bump.center=0",
-                           "time.t_end=30", "output.interval=2"],
-    "solitary_small.toml": ["time.t_end=4"],
-    "dispersion_32deg_depths.toml": ["dispersion.scan_h_over_h_stop=[1.01, 2.0]",
-                                     "dispersion.scan_num_k=4"],
-    "fig7_slopes.toml": ['sweep.axes={"flow_rule.slopes" = [0.633, 0.8]}'],
-    "material_grid.toml": ['sweep.axes={"material.u" = [0.1, 2.7], "material.mu0" = [0.5, 2.0]}'],
-    "fig11_point.toml": ["output.plots=true", "avalanche.slope=0.633"],
-    "solitary_neighbours.toml": [
-        'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0], "avalanche.L" = [30.0],'
-        ' "avalanche.Nx" = [60], "avalanche.Nz" = [6], "bump.center" = [8.0],'
-        ' "bump.width" = [4.0], "time.t_end" = [2.0]}'],
-    "fig11_width_vs_angle.toml": [
-        'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0], "avalanche.L" = [30.0],'
-        ' "avalanche.Nx" = [60], "avalanche.Nz" = [6], "bump.center" = [8.0],'
-        ' "bump.width" = [4.0], "time.t_end" = [2.0]}'],
-    "fate_map.toml": [
-        'sweep.axes={"avalanche.slope" = [0.633], "bed.thickness_over_h_stop" = [1.0, 1.2],'
-        ' "material.mu0" = [2.0], "avalanche.L" = [60.0], "avalanche.dx_far" = [2.0],'
-        ' "avalanche.dx_front" = [0.5], "avalanche.front_behind" = [20.0],'
-        ' "bump.center" = [40.0], "bump.width" = [6.0],'
-        ' "bump.height" = [3.0], "time.t_end" = [20.0], "wave.window" = [10.0],'
-        ' "output.interval" = [1.0]}',
-        "sweep.workers=1"],
-    "joint_fit.toml": JOINT_FIT_QUICK,
-    "fate_point.toml": FATE_POINT_SHORT,
-    "travelling_wave_32deg.toml": ["travelling_wave.scan_to=1"],
-    # the wave's own domain (its mesh interpolated onto 8 levels), briefly
-    "wave_check_mu05_upper.toml": ["avalanche.L=3000", "time.t_end=1",
-                                   "output.interval=1"],
-    "fig11_open.toml": [
-        'sweep.axes={"avalanche.slope" = [0.633], "material.mu0" = [2.0],'
-        ' "avalanche.L" = [60.0], "avalanche.dx_far" = [2.0], "avalanche.dx_front" = [0.5],'
-        ' "avalanche.front_behind" = [20.0], "bump.center" = [40.0], "bump.width" = [6.0],'
-        ' "bump.height" = [3.0], "time.t_end" = [6.0], "wave.window" = [3.0],'
-        ' "output.interval" = [1.0]}', "sweep.workers=1"],
-}
 
 
 class _Table(dict):
@@ -341,6 +268,25 @@ def _dispersion_figure(out):
     assert s["long_wave_speed_k_min"] == pytest.approx(s["kinematic_speed_dJdh"], rel=1e-3)
 
 
+def _dispersion_depths_figure(out):
+    """Close above h_stop (the long-wave limit needs k far below the case's k_min there):
+    at the neutral depth the case reports, the growth rate maximized over k (the other
+    criterion than the long-wave one used to find it) changes sign; the case's own
+    depth, below it, is unstable, and every depth of the scan above it is stable."""
+    from pft_fem.dispersion import max_growth
+
+    s = {k: v[0] for k, v in _csv(out / "summary.csv").items()}
+    hc, hs = s["h_neutral"], s["h_stop"]
+    assert hs < s["h"] < hc < 1.01 * hs and s["unstable"] == "True"
+    m = Material(mu0=s["mu0"], u=s["u"])
+    assert max_growth(hc - 0.05 * (hc - hs), s["slope"], m)[0] > 0
+    assert max_growth(hc + 0.05 * (hc - hs), s["slope"], m)[0] < 0
+    scan = _csv(out / "depth_scan.csv")
+    above = scan["h"] > hc
+    assert np.any(above) and np.all(scan["stable"][above] == "True")
+    assert np.all(scan["max_growth_rate"][above] < 0)
+
+
 def _neutral_figure(out):
     """Fig. 6 and, at each neutral depth, the growth rate maximized over k (the other
     criterion than the long-wave one used to find it) vanishes."""
@@ -377,6 +323,7 @@ def _surface_wave_figure(out):
 
 FIGURES = {
     "fig6_neutral.toml": _neutral_figure, "surface_waves.toml": _surface_wave_figure,
+    "dispersion_32deg_depths.toml": _dispersion_depths_figure,
     "fate_map.toml": _fate_map_figure, "joint_fit.toml": _joint_fit_figure,
     "joint_fit_steady.toml": _steady_fit_figure,
     "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
@@ -393,12 +340,14 @@ FIGURES = {
 @pytest.mark.parametrize("case", CASES, ids=lambda p: str(p.relative_to(ROOT / "cases")))
 def test_every_case_runs(case, tmp_path, capsys):
     if _kind(case) is None:
-        pytest.skip("not a case file (no kind): the figure manifest")
+        pytest.skip("not a case file (no kind): the figure manifest, the short settings")
     if case.name in SAME_AS:
         pytest.skip(f"the same run as {SAME_AS[case.name]} (it includes it and sets one key)")
     args = ["run", str(case), "--out", str(tmp_path), "-q"]
     for s in short_args(case):
         args += ["--set", s]
+    if _kind(case) == "sweep":
+        args += ["--workers", "1"]  # (as the gallery runs them: how, not what, is computed)
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "outputs in" in out

@@ -5,11 +5,13 @@ When the build starts it writes, under ``docs/_generated/`` (not in git):
 * ``api.md``: an ``automodule`` for every module of ``pft_fem`` (found by walking the
   package, so a new module appears without editing the docs);
 * ``cli.md``: ``pft --help`` of every command and ``pft keys`` of every kind;
-* ``gallery/``: a page per entry of ``docs/gallery.toml`` -- the case file, the command,
-  what the run printed and every figure it made -- and an index with a thumbnail per
-  case.  With ``pft_gallery_run = True`` (the default) each case is *run* on its short
-  settings (``pft_fem.app.runner.run_case``, as ``pft run`` does); a case whose file,
-  settings and pft_fem version are unchanged since the last build is not run again.
+* ``gallery/``: a page per shipped case (and per extra entry of ``docs/gallery.toml``)
+  -- the case file, the command, what the run printed and every figure it made -- and
+  an index with a thumbnail per case.  With ``pft_gallery_run = True`` (the default)
+  each case is *run* on its short settings (``cases/short.toml``, those of ``pft
+  reproduce --quick`` and of the tests; ``pft_fem.app.runner.run_case``, as ``pft run``
+  does); a case whose file, settings and pft_fem version are unchanged since the last
+  build is not run again.
   ``-D pft_gallery_run=0`` builds the pages without running anything (no figures).
 
 It also gives the pages their numbers, so that none is typed by hand:
@@ -208,19 +210,30 @@ def _page(entry, case_path: Path, folder: Path, ran, lines, seconds):
 
 
 def gallery_entries():
-    """Every shipped case with its gallery settings (``docs/gallery.toml``; a case not
-    listed there gets ``{"file": ..., "run": False}``), then the extra entries."""
-    spec = tomllib.loads((DOCS / "gallery.toml").read_text())
-    listed = {e["file"]: e for e in spec["case"] if "id" not in e}
-    out = []
+    """Every shipped case with its short settings (``cases/short.toml``, the settings
+    ``pft reproduce --quick`` and the tests run too; a case without an entry there gets
+    ``{"file": ..., "run": False}``) and what ``docs/gallery.toml`` says of its page
+    (``figure``, ``title``), then the extra entries of ``docs/gallery.toml`` (with an
+    ``id``: a variant of a case, its ``set`` applied after the case's short settings)."""
+    from pft_fem.app.manifest import read_short_settings
     from pft_fem.app.schema import read_toml
 
+    spec = tomllib.loads((DOCS / "gallery.toml").read_text())
+    short = read_short_settings(ROOT / "cases" / "short.toml")
+    pages = {e["file"]: e for e in spec.get("case", []) if "id" not in e}
+    out = []
     for path in sorted((ROOT / "cases").rglob("*.toml")):
         if "kind" not in read_toml(path):  # (with its includes merged)
-            continue  # the figure manifest
-        rel = str(path.relative_to(ROOT / "cases"))
-        out.append(listed.get(rel, {"file": rel, "run": False}))
-    return out + [e for e in spec["case"] if "id" in e]
+            continue  # the figure manifest, the short settings
+        rel = path.relative_to(ROOT / "cases").as_posix()
+        if rel not in short:
+            out.append({"file": rel, "run": False})
+            continue
+        out.append({**pages.get(rel, {}), "file": rel, "set": short[rel]})
+    for e in spec.get("case", []):
+        if "id" in e:
+            out.append({**e, "set": short.get(e["file"], []) + e.get("set", [])})
+    return out
 
 
 def write_gallery(run: bool, log, warn):
@@ -245,7 +258,7 @@ def write_gallery(run: bool, log, warn):
         page = _page(entry, case_path, folder, ran, lines, seconds)
         if run and not ran:
             page += ["*Not run in the gallery: it has no short settings in "
-                     "`docs/gallery.toml`.*", ""]
+                     "`cases/short.toml`.*", ""]
         _write(gdir / f"{cid}.md", "\n".join(page))
         toc.append(cid)
         main = _thumbnail(entry, folder) if ran else None

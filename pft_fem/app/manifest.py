@@ -1,7 +1,14 @@
-"""The figure manifest of ``pft reproduce`` (``cases/paper/manifest.toml``).
+"""The figure manifest of ``pft reproduce`` (``cases/paper/manifest.toml``) and the
+short settings of the shipped cases (``cases/short.toml``).
 
 A light module (TOML only), so that ``pft reproduce --help`` can list the
 figure ids without loading the solvers.
+
+``cases/short.toml`` is the one place of the short (smoke-test) settings: a table per
+case file, keyed by its path under ``cases/``, whose ``set`` is a list of ``--set``
+overrides.  ``pft reproduce --quick`` runs each figure on the short settings of its
+case (:func:`read_manifest` gives them as the figure's ``quick``), the documentation's
+gallery and ``tests/test_cli.py`` run every case on them.
 """
 
 from __future__ import annotations
@@ -15,9 +22,12 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["DEFAULT_MANIFEST", "default_manifest", "read_manifest"]
+__all__ = ["DEFAULT_MANIFEST", "DEFAULT_SHORT", "default_manifest", "read_manifest",
+           "read_short_settings", "short_settings"]
 
-DEFAULT_MANIFEST = Path(__file__).resolve().parents[2] / "cases" / "paper" / "manifest.toml"
+_CASES = Path(__file__).resolve().parents[2] / "cases"
+DEFAULT_MANIFEST = _CASES / "paper" / "manifest.toml"
+DEFAULT_SHORT = _CASES / "short.toml"
 
 
 def default_manifest() -> Path:
@@ -28,8 +38,55 @@ def default_manifest() -> Path:
     return Path.cwd() / "cases" / "paper" / "manifest.toml"
 
 
-def read_manifest(path=None):
-    """The ``[[figure]]`` entries, each with ``case_path`` resolved."""
+def _default_short() -> Path:
+    if DEFAULT_SHORT.exists():
+        return DEFAULT_SHORT
+    return Path.cwd() / "cases" / "short.toml"
+
+
+def read_short_settings(path=None) -> dict:
+    """``{case path under cases/: [--set overrides]}`` of ``cases/short.toml`` (or of
+    ``path``); ``{}`` when there is no such file."""
+    path = Path(path) if path is not None else _default_short()
+    if not path.exists():
+        return {}
+    with open(path, "rb") as fh:
+        try:
+            data = tomllib.load(fh)
+        except tomllib.TOMLDecodeError as e:
+            raise CaseError(f"{path}: not valid TOML: {e}") from None
+    out = {}
+    for rel, entry in data.items():
+        if not isinstance(entry, dict) or set(entry) - {"set"}:
+            raise CaseError(f"{path}: [{rel!r}] must be a table with only the key 'set' "
+                            "(a list of section.key=value overrides)")
+        sets = entry.get("set", [])
+        if not isinstance(sets, list) or not all(isinstance(s, str) for s in sets):
+            raise CaseError(f"{path}: [{rel!r}] set must be a list of section.key=value "
+                            "strings")
+        out[rel] = list(sets)
+    return out
+
+
+def short_settings(case_path, short=None, path=None):
+    """The short settings (a list of ``--set`` overrides) of the case file
+    ``case_path``, or ``None`` when ``cases/short.toml`` has no entry for it.
+    ``short`` is the dict of :func:`read_short_settings` (read from ``path`` if not
+    given)."""
+    file = Path(path) if path is not None else _default_short()
+    short = read_short_settings(file) if short is None else short
+    try:
+        rel = Path(case_path).resolve().relative_to(file.resolve().parent)
+    except ValueError:  # not a case under cases/
+        return None
+    got = short.get(rel.as_posix())
+    return None if got is None else list(got)
+
+
+def read_manifest(path=None, short=None):
+    """The ``[[figure]]`` entries, each with ``case_path`` resolved and ``quick``: the
+    short settings of its case (``cases/short.toml``, or the file ``short``) followed
+    by the figure's own ``quick`` overrides, if it has any."""
     path = Path(path) if path is not None else default_manifest()
     if not path.exists():
         raise CaseError(f"manifest not found: {path} (run pft reproduce in the clone's root "
@@ -37,9 +94,16 @@ def read_manifest(path=None):
     with open(path, "rb") as fh:
         data = tomllib.load(fh)
     figs = data.get("figure", [])
+    short_file = Path(short) if short is not None else _default_short()
+    settings = read_short_settings(short_file)
     for f in figs:
         for k in ("id", "case"):
             if k not in f:
                 raise CaseError(f"{path}: a [[figure]] lacks {k!r}")
         f["case_path"] = (path.parent / f["case"]).resolve()
+        own = f.get("quick", [])
+        if not isinstance(own, list) or not all(isinstance(s, str) for s in own):
+            raise CaseError(f"{path}: figure {f['id']!r}: quick must be a list of "
+                            "section.key=value strings")
+        f["quick"] = (short_settings(f["case_path"], settings, short_file) or []) + own
     return figs
