@@ -387,7 +387,7 @@ BAD = [
     ('kind = "steady"\ninclude = "nothere.toml"\n', ["included file not found"]),
     ('kind = "steady"\n[steady\n', ["not valid TOML"]),
     ('kind = "flow_rule"\n[flow_rule]\nslopes = [0.7]\nh_over_h_stop = [0.5, 2]\n',
-     ["h_over_h_stop values must be >= 1"]),
+     ["h_over_h_stop values must be above 1 (got 0.5)"]),
     ('kind = "flow_rule"\n[flow_rule]\nslopes = [0.7]\nh_over_h_stop = [2]\n'
      'variants = [{ mu = 0.5 }]\n', ["unknown key 'mu'", "did you mean 'mu0'"]),
 ]
