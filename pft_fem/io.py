@@ -22,7 +22,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write", "atomic_path", "OutputError", "TMP_PREFIX", "add_recorder",
+__all__ = ["atomic_write", "atomic_path", "save_npz", "OutputError", "TMP_PREFIX", "add_recorder",
            "remove_recorder", "record", "file_mode", "describe_os_error"]
 
 TMP_PREFIX = ".pft-tmp."
@@ -150,3 +150,15 @@ def read_text_file(path, what: str = "file", limit: int = 4_000_000, exc=ValueEr
         line = data[: e.start].count(b"\n") + 1
         raise exc(f"{what} {path}, line {line}: not UTF-8 text (byte 0x{data[e.start]:02x} at "
                   f"offset {e.start}); save it as UTF-8") from None
+
+
+def save_npz(path, **arrays) -> Path:
+    """``np.savez`` of ``arrays`` written whole (temporary file, then rename)."""
+    import numpy as np
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+    return Path(path)

@@ -314,7 +314,7 @@ def test_a_second_run_into_a_locked_folder_says_who_holds_it(tmp_path, capsys):
 
 
 def test_outputs_are_whole_respect_the_umask_and_stale_temporaries_go(tmp_path, monkeypatch):
-    from pft_fem.avalanche.observers import save_npz
+    from pft_fem.io import save_npz
 
     out = tmp_path / "o"
     (tmp_path / "c.toml").write_text(STEADY)

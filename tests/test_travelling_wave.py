@@ -454,8 +454,8 @@ def test_family_case_resumes_from_its_last_point(wave, tmp_path):
     from the last one (the same points as one uninterrupted run)."""
     import csv
 
-    from pft_fem.avalanche.observers import save_npz
     from pft_fem.cli import main
+    from pft_fem.io import save_npz
 
     twp, w = wave
     save_npz(tmp_path / "start.npz", **w.arrays())
@@ -518,8 +518,8 @@ def test_an_avalanche_case_starts_on_a_wave_file(wave, tmp_path, capsys):
     """[initial] rho = "wave": an avalanche case started on a travelling_wave run's wave
     (the bed and the frame's speed its own) stays on it; wave_scale scales h - h_bed;
     the keys are refused where they cannot apply."""
-    from pft_fem.avalanche.observers import save_npz
     from pft_fem.cli import main
+    from pft_fem.io import save_npz
 
     twp, w = wave
     save_npz(tmp_path / "wave.npz", **w.arrays())
@@ -614,7 +614,7 @@ def test_a_wave_placed_on_a_longer_domain_is_the_same_wave(wave, tmp_path):
     assert w2.speed == pytest.approx(w.speed, rel=1e-9)
     # a start file of the shorter domain is placed the same way
     from pft_fem.app.builder import read_state_file
-    from pft_fem.avalanche.observers import save_npz
+    from pft_fem.io import save_npz
 
     save_npz(tmp_path / "wave.npz", **w.arrays())
     rho3, h3, c3, hb3 = read_state_file(tmp_path / "wave.npz", "start_file", ref2)
@@ -936,8 +936,8 @@ def test_the_kind_writes_the_tangency_speed_beside_the_speed(wave, tmp_path):
     gets them when the run resumes (the rows kept, the columns filled)."""
     import csv
 
-    from pft_fem.avalanche.observers import save_npz
     from pft_fem.cli import main
+    from pft_fem.io import save_npz
     from pft_fem.travelling.tangency import tangency
 
     twp, w = wave

@@ -659,8 +659,7 @@ def _write_series(out, t, d, wall, xf, mass, tol, angle, last):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pft_fem.avalanche.observers import save_npz
-    from pft_fem.io import atomic_write
+    from pft_fem.io import atomic_write, save_npz
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

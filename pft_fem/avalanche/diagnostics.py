@@ -427,11 +427,11 @@ def fate(tracker: WaveTracker, window: float, tolerance: float | None = None,
     bump above the bed (uniform flow on the periodic domain; on an open bed such a
     moving remnant below the threshold *decays*: it is what is left of the wave), when
     the moving layer reaches the rear of an open domain (within ``rear_margin`` grains)
-    or spans a periodic one; else from the relative trend of the excess mass over the window, ``rate`` (least-squares
-    slope over the mean): *decays* / *grows* when ``|rate| window > tolerance``, else
-    *steady*; ``tolerance`` defaults to the tracker's (``[wave] tolerance``).
-    *undecided* with fewer than three outputs in the window, or when the excess-mass
-    series jumps within the window (a step between
+    or spans a periodic one; else from the relative trend of the excess mass over the
+    window, ``rate`` (least-squares slope over the mean): *decays* / *grows* when
+    ``|rate| window > tolerance``, else *steady*; ``tolerance`` defaults to the
+    tracker's (``[wave] tolerance``).  *undecided* with fewer than three outputs in the
+    window, or when the excess-mass series jumps within the window (a step between
     outputs larger than 5 % of its mean and than 4 times its median step): the
     wave's extent changed, not its mass (the end of the moving layer, ``x_tail``,
     moving by hundreds of grains when a long creeping tail crosses the velocity

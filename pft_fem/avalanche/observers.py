@@ -31,25 +31,23 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import OutputError, atomic_path, atomic_write, describe_os_error, file_mode, record
+from ..io import (
+    OutputError,
+    atomic_path,
+    atomic_write,
+    describe_os_error,
+    file_mode,
+    record,
+    save_npz,
+)
 from ..laws import stress_partition
 from .diagnostics import column_profiles_of, static_layer_where_moving
 from .run import Observer
 
 __all__ = ["VTUSeries", "Checkpoint", "Checkpointer", "TimeSeriesWriter", "ProfileRecorder",
            "FinalState", "LogWriter", "solver_cells", "write_paraview_script", "UNITS",
-           "write_timeseries", "append_timeseries", "grid_fields", "save_npz",
+           "write_timeseries", "append_timeseries", "grid_fields",
            "vertical_exaggeration"]
-
-
-def save_npz(path, **arrays):
-    """``np.savez`` written whole (temporary file, then rename)."""
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-    return Path(path)
 
 
 def _x_derivative(f, x, L, periodic):

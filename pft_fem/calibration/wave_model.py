@@ -442,7 +442,7 @@ class WaveModel:
     def save(self, folder):
         """Every converged wave (one ``wave_model_<i>.npz`` per slope and condition), so
         that a resumed fit continues from them."""
-        from ..avalanche.observers import save_npz
+        from ..io import save_npz
 
         folder = Path(folder)
         for i, (key, (P, x, _)) in enumerate(sorted(self.states.items())):

@@ -20,14 +20,13 @@ from 0 to 1 and arrays of matching sizes; every failure is a :class:`WaveFileErr
 from __future__ import annotations
 
 import math
-import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path
+from ..io import save_npz
 from ..params import ParameterError
 
 __all__ = ["FORMATS", "VERSION", "WaveFile", "WaveFileError", "load_wave", "save_state",
@@ -65,15 +64,6 @@ class WaveFile:
         return None if self.x_col is None else (self.x_col, self.s_lev)
 
 
-def _write(path, arrays: dict) -> Path:
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-    return Path(path)
-
-
 def save_wave(path, wave, **extra) -> Path:
     """Write ``wave`` (a :class:`~pft_fem.travelling.wave.TravellingWave` or a dict of
     its :meth:`~pft_fem.travelling.wave.TravellingWave.arrays`) and ``extra`` entries
@@ -82,14 +72,14 @@ def save_wave(path, wave, **extra) -> Path:
     missing = {"rho", "h", "speed", "h_bed", "x_col", "s_lev"} - set(arrays)
     if missing:
         raise ValueError(f"save_wave: the wave lacks {sorted(missing)}")
-    return _write(path, {"format": np.array(FORMATS["wave"]), "version": np.array(VERSION),
-                         **arrays, **extra})
+    return save_npz(path, format=np.array(FORMATS["wave"]), version=np.array(VERSION),
+                    **arrays, **extra)
 
 
 def save_state(path, t, rho, h, **extra) -> Path:
     """Write an avalanche state (``final_state.npz``) to ``path``, whole."""
-    return _write(path, {"format": np.array(FORMATS["state"]), "version": np.array(VERSION),
-                         "t": np.array(float(t)), "rho": rho, "h": h, **extra})
+    return save_npz(path, format=np.array(FORMATS["state"]), version=np.array(VERSION),
+                    t=np.array(float(t)), rho=rho, h=h, **extra)
 
 
 def _read(path: Path) -> dict:

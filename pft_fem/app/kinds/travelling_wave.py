@@ -37,10 +37,9 @@ import numpy as np
 
 from ...avalanche.diagnostics import WaveTracker
 from ...avalanche.frame import FrameController
-from ...avalanche.observers import save_npz
 from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import TimeStepper
-from ...io import atomic_write
+from ...io import atomic_write, save_npz
 from ...nonlinear import ConvergenceError
 from ...params import Material, Scales
 from ...travelling.continuation import CORRECTORS, Family, continue_family, family_at
