@@ -44,7 +44,7 @@ from ..steady.thresholds import first_integral
 from ..travelling.wavefile import WaveFileError, load_wave
 from .flowing import check_flowing_slope
 from .inputs import input_digests
-from .schema import Case, CaseError, Key, one_of, section_from, slope_of
+from .schema import SLOPE_KEYS, Case, CaseError, Key, one_of, section_from, slope_of
 
 __all__ = ["SECTIONS", "MAX_CELLS", "build_problem", "case_hash", "check_problem",
            "front_vertices", "frame_options", "mesh_of", "options", "read_state_file",
@@ -63,8 +63,7 @@ def _k(t, default, low=-INF, high=INF, lo_open=False, hi_open=False, doc="", cho
 #: the sections that describe the problem
 SECTIONS = {
     "avalanche": {
-        "slope": _k("float", None, 0, INF, True, True, "chute slope tan(phi)"),
-        "angle_deg": _k("float", None, 0, 90, True, True, "chute angle in degrees"),
+        **SLOPE_KEYS,
         "L": _k("float", 400.0, 0, 1e7, True, False, "domain length (grains)"),
         "Nx": _k("int", 800, 2, 10**6, doc="cells along x"),
         "Nz": _k("int", 50, 1, 10**5, doc="cells across the depth"),

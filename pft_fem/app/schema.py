@@ -48,7 +48,8 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["CaseError", "Key", "Case", "section_from", "COMMON", "TOP", "validate",
+__all__ = ["CaseError", "Key", "Case", "section_from", "COMMON", "TOP", "SLOPE_KEYS",
+           "DEPTH_KEYS", "validate",
            "read_toml", "dotted_keys", "parse_override", "apply_override", "one_of", "slope_of",
            "slopes_of", "suggest"]
 
@@ -101,6 +102,20 @@ def section_from(cls, exclude=(), **extra) -> dict:
     out.update(extra)
     return out
 
+
+#: the slope of a chute, given as its tangent or its angle (one of the two)
+SLOPE_KEYS = {
+    "slope": Key("float", None, 0.0, math.inf, True, True, doc="chute slope tan(phi); or give "
+                 "angle_deg"),
+    "angle_deg": Key("float", None, 0.0, 90.0, True, True, doc="chute angle in degrees"),
+}
+#: the depth of a uniform layer, in grains or as a multiple of h_stop (one of the two)
+DEPTH_KEYS = {
+    "h": Key("float", None, 0.0, math.inf, True, True, doc="depth in grains; or give "
+             "h_over_h_stop"),
+    "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True,
+                         doc="depth as a multiple of h_stop at this slope; or give h"),
+}
 
 FLUID_LAW = {"kind": Key("choice", "rigid", choices=("rigid", "soft"),
                          doc="Eq. 26 (rigid grains) or Eq. 19 (soft grains)"),

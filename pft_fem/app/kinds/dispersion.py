@@ -13,7 +13,7 @@ from ...dispersion import dispersion
 from ...steady.profile import steady_profile
 from ...steady.thresholds import NoFlowError, first_integral
 from ..results import RunContext, RunResult, write_csv
-from ..schema import Case, CaseError, Key, one_of, slope_of
+from ..schema import DEPTH_KEYS, SLOPE_KEYS, Case, CaseError, Key, one_of, slope_of
 
 KIND = "dispersion"
 TEMPLATE = {
@@ -25,12 +25,8 @@ TEMPLATE = {
 }
 SECTIONS = {
     "dispersion": {
-        "slope": Key("float", None, 0.0, math.inf, True, True, doc="tan(phi); or give angle_deg"),
-        "angle_deg": Key("float", None, 0.0, 90.0, True, True, doc="inclination in degrees"),
-        "h": Key("float", None, 0.0, math.inf, True, True,
-                 doc="depth in grains; or give h_over_h_stop"),
-        "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True,
-                             doc="depth as a multiple of h_stop at this slope; or give h"),
+        **SLOPE_KEYS,
+        **DEPTH_KEYS,
         "k_min": Key("float", 1e-3, 0.0, math.inf, True, True, doc="smallest wavenumber (1/d)"),
         "k_max": Key("float", 3.0, 0.0, math.inf, True, True, doc="largest wavenumber (1/d)"),
         "num": Key("int", 60, 2, 10_000, doc="wavenumbers, log-spaced"),

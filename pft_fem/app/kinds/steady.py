@@ -10,7 +10,7 @@ from ...steady.problem import MAX_ELEMENTS, default_elements
 from ...steady.thresholds import NoFlowError, delta_stop, first_integral, h_start
 from ..flowing import check_flowing_slope
 from ..results import RunContext, RunResult, write_csv
-from ..schema import Case, CaseError, Key, one_of, slope_of
+from ..schema import DEPTH_KEYS, SLOPE_KEYS, Case, CaseError, Key, one_of, slope_of
 
 KIND = "steady"
 TEMPLATE = {
@@ -19,12 +19,8 @@ TEMPLATE = {
 }
 SECTIONS = {
     "steady": {
-        "slope": Key("float", None, 0.0, math.inf, True, True, doc="tan(phi); or give angle_deg"),
-        "angle_deg": Key("float", None, 0.0, 90.0, True, True, doc="inclination in degrees"),
-        "h": Key("float", None, 0.0, math.inf, True, True,
-                 doc="depth in grains; or give h_over_h_stop"),
-        "h_over_h_stop": Key("float", None, 1.0, math.inf, False, True,
-                             doc="depth as a multiple of h_stop; or give h"),
+        **SLOPE_KEYS,
+        **DEPTH_KEYS,
         "branch": Key("choice", "fluidized", choices=("fluidized", "weak"),
                       doc="the stable fluidized branch, or the unstable weak one"),
         "degree": Key("int", 2, 1, 2, doc="finite-element degree"),
