@@ -92,7 +92,7 @@ def _lab_and_comoving(dx=1.0, nz=8, t_end=60.0):
     lap) and in the co-moving open frame."""
     out = {}
     ref = structured_mesh(200.0, int(200 / dx), nz, "tri", 1)
-    lab = AvalancheProblem(ref, SLOPE, M)
+    lab = AvalancheProblem(ref, SLOPE, M, surface_condition="dn")  # as _open
     ts = TimeStepper(lab, initial_state(lab, None, 5.0, 6.0, 40.0), "bdf2", front_cfl=1.0)
     co = _open(L=120.0, nx=int(120 / dx), nz=nz)
     tc, _ = _comoving_run(co, t_end, center=75.0)

@@ -75,7 +75,7 @@ BASELINE = {"newton_start": "extrapolation", "anderson": 0, "front_cfl": 0.0,
 
 def setup(L, nx, nz, degree, center, width=20.0, height=6.0):
     ref = structured_mesh(L, nx, nz, "tri", degree)
-    prob = AvalancheProblem(ref, SLOPE, M)
+    prob = AvalancheProblem(ref, SLOPE, M, surface_condition="dn")  # (its reference figures)
     return prob, initial_state(prob, None, height, width, center)
 
 

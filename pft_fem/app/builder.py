@@ -38,7 +38,12 @@ import numpy as np
 from ..avalanche.frame import FrameOptions
 from ..avalanche.initial import Bump, initial_state
 from ..avalanche.mesh import MeshError, front_graded_vertices, load_reference_mesh, structured_mesh
-from ..avalanche.problem import SURFACE_CONDITIONS, AvalancheProblem, AvalancheState
+from ..avalanche.problem import (
+    SURFACE_CONDITION,
+    SURFACE_CONDITIONS,
+    AvalancheProblem,
+    AvalancheState,
+)
 from ..params import ParameterError, StepperOptions, angle_from_slope
 from ..steady.thresholds import first_integral
 from ..travelling.wavefile import WaveFileError, load_wave
@@ -75,9 +80,9 @@ SECTIONS = {
         "domain": _k("choice", "periodic", choices=("periodic", "open"),
                      doc="periodic in x, or open: the bed enters at x = L, the deposit "
                          "leaves at x = 0"),
-        "surface_condition": _k("choice", "dn", choices=SURFACE_CONDITIONS,
-                                doc="at z = h: dn = zero normal derivative of rho (natural), "
-                                    "dz = zero vertical derivative (the paper's)"),
+        "surface_condition": _k("choice", SURFACE_CONDITION, choices=SURFACE_CONDITIONS,
+                                doc="at z = h: dz = zero vertical derivative of rho (the "
+                                    "paper's), dn = zero normal derivative (natural)"),
         "x_grading": _k("choice", "uniform", choices=("uniform", "front"),
                         doc="columns: uniform (Nx), or fine at the front's target position "
                             "([frame] target) and coarse away from it"),
@@ -174,17 +179,26 @@ def _check_depth(case: Case, slope):
     from ..steady.problem import MAX_ELEMENTS, default_elements
 
     b, bump = case.section("bed"), case.section("bump")
-    if b["thickness"] is None and b["thickness_over_h_stop"] is None:
-        return
     sc = case.scales()
     hs, _ = first_integral(slope, case.material(), sc).fold()
-    key, h_bed = (("thickness", b["thickness"]) if b["thickness"] is not None
-                  else ("thickness_over_h_stop", b["thickness_over_h_stop"] * hs))
-    deepest = h_bed + bump["height"]
-    if math.isfinite(deepest) and default_elements(deepest, 2, sc.l_over_d) > MAX_ELEMENTS:
-        raise CaseError(f"{case.path}: [bed] {key} = {b[key]:g} gives columns {deepest:.4g} "
-                        f"grains deep (with the bump), too deep for the initial steady profiles "
-                        f"(about {MAX_ELEMENTS * 0.06 * sc.l_over_d:.4g} at most)")
+    if not math.isfinite(hs):
+        return  # refused by build_problem: no flow on this slope
+    if b["thickness"] is not None:
+        said, h_bed = f"[bed] thickness = {b['thickness']:g}", b["thickness"]
+    elif b["thickness_over_h_stop"] is not None:
+        said = f"[bed] thickness_over_h_stop = {b['thickness_over_h_stop']:g}"
+        h_bed = b["thickness_over_h_stop"] * hs
+    else:
+        said, h_bed = "a bed of h_stop", hs
+    height = bump["height"] if case.section("initial")["rho"] != "wave" else 0.0
+    if height:
+        said += f" and [bump] height = {height:g}"
+    with np.errstate(over="ignore"):
+        deepest = float(h_bed) + max(float(height), 0.0)
+    limit = MAX_ELEMENTS * 0.06 * sc.l_over_d
+    if not deepest <= limit or default_elements(deepest, 2, sc.l_over_d) > MAX_ELEMENTS:
+        raise CaseError(f"{case.path}: {said} give columns {deepest:.4g} grains deep, too "
+                        f"deep for the initial steady profiles (about {limit:.4g} at most)")
 
 
 def _check_wave_start(case: Case):

@@ -149,15 +149,18 @@ class Prescribed:
     source: object = None
 
 
-SURFACE_CONDITIONS = ("dn", "dz")
+SURFACE_CONDITIONS = ("dz", "dn")
+#: the condition on rho at the free surface unless one is chosen: the paper's (Sec. V)
+SURFACE_CONDITION = "dz"
 
 
 class AvalancheProblem:
     """Spatial discretization of Eqs. (29)-(31) on a :class:`ReferenceMesh`.
 
-    ``surface_condition``: ``"dn"`` (:math:`\\partial_n\rho = 0`, the natural
-    condition of the weak form) or ``"dz"`` (:math:`\\partial_z\rho = 0`, the
-    paper's, Sec. V; :func:`~pft_fem.fem.forms.avalanche.surface_residual`).
+    ``surface_condition``: ``"dz"`` (:math:`\\partial_z\rho = 0`, the paper's,
+    Sec. V; :func:`~pft_fem.fem.forms.avalanche.surface_residual`; the default,
+    :data:`SURFACE_CONDITION`) or ``"dn"`` (:math:`\\partial_n\rho = 0`, the natural
+    condition of the weak form).
     On an open mesh (``ref.periodic`` false) ``inflow_thickness`` is the
     thickness of the jammed bed entering at ``x = L`` (``rho = 1`` there); at
     ``x = 0`` the deposit leaves with the flux of the interior (no condition on
@@ -165,7 +168,7 @@ class AvalancheProblem:
 
     def __init__(self, ref: ReferenceMesh, slope: float, material: Material | None = None,
                  scales: Scales | None = None, prescribed: Prescribed | None = None,
-                 velocity_jacobian: bool = False, surface_condition: str = "dn",
+                 velocity_jacobian: bool = False, surface_condition: str = SURFACE_CONDITION,
                  inflow_thickness: float | None = None):
         if surface_condition not in SURFACE_CONDITIONS:
             raise ParameterError(f"surface_condition = {surface_condition!r} is not valid; "

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from ..avalanche.mesh import front_graded_vertices, structured_mesh
-from ..avalanche.problem import AvalancheProblem
+from ..avalanche.problem import SURFACE_CONDITION, SURFACE_CONDITIONS, AvalancheProblem
 from ..nonlinear import ConvergenceError
 from ..params import INF, Material, ParameterError, Parameters, Scales, param
 from ..travelling.wave import TravellingWaveProblem, place_on, vanishes
@@ -73,7 +73,7 @@ class WaveMesh(Parameters):
                          doc="bed ahead of the front (grains)")
     threshold: float = param(0.1, 0.0, INF, low_open=True, high_open=True,
                              doc="front: h = h_bed + this")
-    surface_condition: str = param("dz", choices=("dz", "dn"),
+    surface_condition: str = param(SURFACE_CONDITION, choices=SURFACE_CONDITIONS,
                                    doc="the free-surface condition (the paper's: dz)")
 
     def _check_consistency(self):
