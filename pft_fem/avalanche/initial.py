@@ -86,10 +86,9 @@ def column_profiles(h_cols, s_lev, slope, material, scales, margin=1e-3, degree=
     depths, inverse = np.unique(h_cols[flowing], return_inverse=True)
     n = default_elements(float(depths[-1]), degree, scales.l_over_d)
     prob = ChuteProblem(slope, material, degree, n, scales)
-    rb = fi.rho_bar_for_height(float(depths[0]), "fluidized", SEED_XTOL)
-    _, pr = fi.profile(rb)
     h0 = float(depths[0])
-    first = solve_on_branch(prob, h0, prob.dof_values_from(lambda s: pr(np.clip(s * h0, 0, h0))),
+    rb, pr = fi.seed(h0, "fluidized", SEED_XTOL)
+    first = solve_on_branch(prob, h0, prob.dof_values_from(lambda s: pr(s * h0)),
                            "fluidized", rb, fi)
     profs = [first] + list(profiles_along(prob, depths[1:], first, "fluidized", fi))
     values = np.array([p.rho_at(s_lev * p.h) for p in profs])

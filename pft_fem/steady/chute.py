@@ -131,10 +131,9 @@ def flow_rule(slopes, depths, material: Material | None = None, scales: Scales |
             raise NoFlowError(f"depths below h_stop = {hs:.8g} at slope {slope:g}", hs)
         n = n_elements or default_elements(float(hh[-1]), degree, scales.l_over_d)
         problem = ChuteProblem(slope, material, degree, n, scales, fluid_law)
-        rb = fi.rho_bar_for_height(float(hh[0]), branch, SEED_XTOL)
-        _, pr = fi.profile(rb)
         h0 = float(hh[0])
-        x0 = problem.dof_values_from(lambda s, pr=pr, h0=h0: pr(np.clip(s * h0, 0, h0)))
+        rb, pr = fi.seed(h0, branch, SEED_XTOL)
+        x0 = problem.dof_values_from(lambda s, pr=pr, h0=h0: pr(s * h0))
         first = solve_on_branch(problem, h0, x0, branch, rb, fi)
         path = [first] + list(profiles_along(problem, hh[1:], first, branch, fi))
         for p in path:

@@ -30,6 +30,10 @@ from .velocity import ColumnIntegrals, make_fluid_law
 
 __all__ = ["ChuteProblem", "default_elements", "MAX_ELEMENTS"]
 
+#: above this many unknowns the stability eigenvalue is found by sparse shift-invert
+#: Lanczos (dense eigh needs 16 n^2 bytes, 6.4 GB at n = 20 000, and seconds from n = 3000;
+#: the two agree to 1e-9: tests/test_steady_deep.py)
+DENSE_EIGEN_MAX = 1000
 MAX_ELEMENTS = 200_000  # a 1-D profile with more elements is a typo, not a request
 
 
@@ -172,10 +176,27 @@ class ChuteProblem:
         A = self.asm.from_local(self._local_jacobian(rho, h))
         M = self.mass_matrix() * (h * h)
         f = self.free
-        Af = A[f][:, f].toarray()
-        Mf = M[f][:, f].toarray()
-        w = sla.eigh(Af, Mf, eigvals_only=True, subset_by_index=[0, k - 1])
-        return -w
+        Af, Mf = A[f][:, f], M[f][:, f]
+        if len(f) <= DENSE_EIGEN_MAX:
+            w = sla.eigh(Af.toarray(), Mf.toarray(), eigvals_only=True,
+                         subset_by_index=[0, k - 1])
+            return -w
+        return -self._lowest_sparse(Af.tocsc(), Mf.tocsc(), rho, h, k)
+
+    def _lowest_sparse(self, A, M, rho, h, k):
+        """The ``k`` lowest eigenvalues of ``A x = w M x`` by shift-invert Lanczos about
+        a shift below them all: the stiffness part is positive and the reaction part's
+        Rayleigh quotient is at least its least quadrature value (the mass matrix uses
+        the same quadrature), so ``w >= min c`` and the eigenvalues nearest a shift
+        below that are the lowest."""
+        from scipy.sparse.linalg import eigsh
+
+        reaction, _ = steady_jacobian_terms(self.asm.values(rho), h, self.slope,
+                                            self.material, self.lam2)
+        low = float(np.min(reaction)) / (h * h)
+        shift = low - max(1.0, 0.1 * abs(low))
+        w = eigsh(A, k=k, M=M, sigma=shift, which="LM", return_eigenvectors=False)
+        return np.sort(w)
 
     def dof_values_from(self, func):
         """Dof vector of the nodal interpolant of ``func(s)``."""

@@ -188,12 +188,11 @@ def steady_profile(h, slope, material: Material | None = None, degree: int = 2,
     n_elements = n_elements or default_elements(h, degree, scales.l_over_d)
     problem = ChuteProblem(slope, material, degree, n_elements, scales, fluid_law)
     fi = first_integral(slope, material, scales)
-    rb = fi.rho_bar_for_height(h, branch, SEED_XTOL)  # raises NoFlowError below h_stop
+    rb, prof = fi.seed(h, branch, SEED_XTOL)  # raises NoFlowError below h_stop
     if guess is not None:
         x0 = np.asarray(guess.rho_at(problem.s * guess.h), dtype=float)
     else:
-        _, prof = fi.profile(rb)
-        x0 = problem.dof_values_from(lambda s: prof(np.clip(s * h, 0.0, h)))
+        x0 = problem.dof_values_from(lambda s: prof(s * h))
     return solve_on_branch(problem, h, x0, branch, rb, fi)
 
 
@@ -254,9 +253,8 @@ def profiles_along(problem: ChuteProblem, depths, first: SteadyProfile, branch: 
             prof = solve_on_branch(problem, h, x0, branch, True, fi)
         except ConvergenceError:
             # restart from the first-integral profile
-            rb = fi.rho_bar_for_height(h, branch, SEED_XTOL)
-            _, pr = fi.profile(rb)
-            x0 = problem.dof_values_from(lambda s, pr=pr, h=h: pr(np.clip(s * h, 0.0, h)))
+            rb, pr = fi.seed(h, branch, SEED_XTOL)
+            x0 = problem.dof_values_from(lambda s, pr=pr, h=h: pr(s * h))
             prof = solve_on_branch(problem, h, x0, branch, rb, fi)
         hist = (hist + [(h, prof._dofs)])[-3:]
         yield prof

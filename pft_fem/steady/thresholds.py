@@ -44,7 +44,12 @@ __all__ = [
     "first_integral",
     "h_stop_quadrature",
     "NoFlowError",
+    "SIGMA_FLOOR",
 ]
+
+#: the closest a fluidized profile's surface value comes to rho_1, as a fraction of the
+#: branch's range (closer, it equals rho_1 in floating point): see FirstIntegral.deepest
+SIGMA_FLOOR = 1e-15
 
 
 class NoFlowError(ValueError):
@@ -189,6 +194,7 @@ class FirstIntegral:
         self.flows = False
         self.rho_bar_max = math.nan
         self._fold = None
+        self._deepest = None
         if math.isfinite(self.rho1):
             if self.C <= 0.0:
                 self.flows = True
@@ -329,7 +335,7 @@ class FirstIntegral:
             def gu(u):
                 return g(math.exp(u))
 
-            floor = math.log(1e-15)  # below, rho_bar = rho_1 in floating point
+            floor = math.log(SIGMA_FLOOR)  # below, rho_bar = rho_1 in floating point
             while a > floor and gu(a) <= 0:
                 a = max(b - 2.0 * (b - a), floor)
             if gu(a) <= 0:
@@ -347,6 +353,31 @@ class FirstIntegral:
             sig = brentq(g, s_fold, hi, xtol=xtol, rtol=max(xtol, 1e-15))
             return float(self._sigma_to_rho(sig))
         raise ParameterError(f"unknown branch {branch!r}; valid branches: 'fluidized', 'weak'")
+
+    def deepest(self):
+        r"""``(h, rho_bar)`` of the deepest fluidized profile the first integral resolves:
+        its surface value is :data:`SIGMA_FLOOR` of the branch's range above
+        :math:`\rho_1` (closer, :math:`\bar\rho = \rho_1` in floating point).  A deeper
+        profile is this one with a layer of uniform :math:`\bar\rho` on top, to within
+        that distance (the trajectory lingers at the fixed point :math:`\rho_1`)."""
+        if self._deepest is None:
+            rb = float(self._sigma_to_rho(SIGMA_FLOOR))
+            self._deepest = (self.height(rb), rb)
+        return self._deepest
+
+    def seed(self, h: float, branch: str, xtol: float = 1e-15):
+        r"""``(rho_bar, rho_of_z)``: the surface value and the profile on ``[0, h]`` of
+        the steady flow of depth ``h`` on ``branch``, from the first integral.  A
+        fluidized profile deeper than :meth:`deepest` is the deepest one with uniform
+        :math:`\bar\rho` above it.  Raises :class:`NoFlowError` below ``h_stop``."""
+        h = float(h)
+        if branch == "fluidized" and self.flows and h > self.deepest()[0]:
+            top, rb = self.deepest()
+        else:
+            rb = self.rho_bar_for_height(h, branch, xtol)
+            top = h
+        _, prof = self.profile(rb)
+        return rb, lambda z: prof(np.clip(z, 0.0, top))
 
     def profile(self, rho_bar, width: float = 0.1):
         r"""Semi-analytic profile :math:`\rho(z)` with surface value ``rho_bar``.
