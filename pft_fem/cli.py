@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -68,10 +69,59 @@ class ProgressBar:
             self.bar.close()
 
 
+def _path_limits(path: Path):
+    """``(NAME_MAX, PATH_MAX)`` of the file system that would hold ``path`` (read at its
+    nearest existing folder; 255 and 4096 where the system does not say)."""
+    where = Path(os.path.abspath(path))
+    for folder in (where, *where.parents):
+        try:
+            if folder.is_dir():
+                return (os.pathconf(folder, "PC_NAME_MAX"), os.pathconf(folder, "PC_PATH_MAX"))
+        except (OSError, ValueError):
+            continue
+    return 255, 4096
+
+
+def check_path_length(path, what: str) -> Path:
+    """``path`` (of the option ``what``, e.g. ``--out``), or a :class:`CaseError` when a
+    name in it or the whole path is longer than the file system allows (the operating
+    system would refuse it with ENAMETOOLONG at the first look)."""
+    from .app.schema import CaseError
+
+    path = Path(path)
+    name_max, path_max = _path_limits(path)
+    for part in path.parts:
+        size = len(os.fsencode(part))
+        if size > name_max:
+            shown = part if len(part) <= 40 else part[:37] + "..."
+            raise CaseError(f"{what}: the name {shown!r} in the path is {size} bytes long, more "
+                            f"than the file system's limit of {name_max} bytes for a name: "
+                            "choose a shorter name")
+    size = len(os.fsencode(os.path.abspath(path)))
+    if size >= path_max:
+        raise CaseError(f"{what}: the path is {size} bytes long (as an absolute path), more "
+                        f"than the system's limit of {path_max - 1} bytes: choose a shorter "
+                        "path")
+    return path
+
+
+def _all_failed(res) -> str:
+    """Why a run that ended must still exit with code 1 (a sweep whose every point
+    failed), or ``""``."""
+    s = res.summary if isinstance(res.summary, dict) else {}
+    if res.kind == "sweep" and s.get("points") and s.get("failed") == s.get("points"):
+        return (f"every point failed ({s['failed']} of {s['points']}; their errors are "
+                f"in {res.output_dir / 'sweep.csv'}, [sweep] retry_failed = true runs them "
+                "again)")
+    return ""
+
+
 def _cmd_run(args) -> int:
     from .app.runner import load_case, run_case
 
     case = load_case(args.case, overrides=args.set or [])
+    if args.out:
+        check_path_length(args.out, "--out")
     bar = ProgressBar(not args.quiet, unit=_UNITS.get(case.kind, "items"))
     options = {"resume": bool(getattr(args, "resume", False)),
                "overwrite": bool(getattr(args, "overwrite", False)),
@@ -88,6 +138,10 @@ def _cmd_run(args) -> int:
     print(f"outputs in {res.output_dir}:")
     for f in res.files:
         print(f"  {f}")
+    failed = _all_failed(res)
+    if failed:
+        print(f"pft: sweep failed: {failed}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -124,7 +178,7 @@ def _cmd_reproduce(args) -> int:
         return _cmd_check(args)
     bar = ProgressBar(not args.quiet)
     try:
-        out = reproduce_folder(args.out, args.quick)
+        out = check_path_length(reproduce_folder(args.out, args.quick), "--out")
         results, summary = reproduce(out, quick=args.quick, only=args.only, progress=bar,
                                      log=lambda m: print(m, flush=True),
                                      overwrite=args.overwrite, manifest=args.manifest,
@@ -143,7 +197,8 @@ def _cmd_check(args) -> int:
     bar = ProgressBar(not args.quiet)
     try:
         checks, table = reproduce_check(
-            reproduce_folder(args.out, args.quick), quick=args.quick, only=args.only,
+            check_path_length(reproduce_folder(args.out, args.quick), "--out"),
+            quick=args.quick, only=args.only,
             manifest=args.manifest, registry_path=args.registry, run=not args.no_run,
             record=args.record, progress=bar, log=lambda m: print(m, flush=True),
             command=args.command_line)
@@ -235,7 +290,7 @@ def _cmd_keys(args) -> int:
 def _cmd_new(args) -> int:
     from .app.registry import KINDS, SCHEMAS
     from .app.schema import CaseError, suggest
-    from .app.templates import template_text
+    from .app.templates import template_text, write_template
 
     if args.kind not in KINDS:
         raise CaseError(f"no kind {args.kind!r}{suggest(args.kind, KINDS)}; valid kinds: "
@@ -245,11 +300,7 @@ def _cmd_new(args) -> int:
     if not args.file:
         sys.stdout.write(text)
         return 0
-    path = Path(args.file)
-    if path.exists():
-        raise CaseError(f"{path} exists: pft new does not overwrite a file; give a new name")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
+    path = write_template(check_path_length(args.file, "pft new"), text)
     print(f"wrote {path}: a template case of kind {args.kind!r}; edit it, then "
           f"pft run {path}")
     return 0
@@ -358,7 +409,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_ENVIRONMENT = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM}
+_ENVIRONMENT = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
+                errno.ENAMETOOLONG}
+#: the values of PFT_DEBUG that show every traceback (anything else, "0" too: off)
+_DEBUG_ON = ("1", "true", "yes")
+
+
+def debug_enabled(environ=None) -> bool:
+    """Whether ``PFT_DEBUG`` asks for tracebacks: ``1``, ``true`` or ``yes`` (any case)."""
+    value = (os.environ if environ is None else environ).get("PFT_DEBUG", "")
+    return value.strip().lower() in _DEBUG_ON
+
+
+def _describe(e: OSError) -> str:
+    """One line for an operating-system error of the environment."""
+    from .io import describe_os_error
+
+    name = str(e.filename or "?")
+    if e.errno == errno.ENAMETOOLONG:
+        shown = name if len(name) <= 80 else name[:77] + "..."
+        return (f"a file name or path is too long for the file system ({len(name)} "
+                f"characters: {shown}): choose a shorter one")
+    return describe_os_error(e, name)
 
 
 def _one_line(e, limit=2000) -> str:
@@ -368,12 +440,10 @@ def _one_line(e, limit=2000) -> str:
 
 
 def main(argv=None) -> int:
-    import os
-
     from .app.schema import CaseError
     from .avalanche.stepper import SolverStop
     from .calibration import DataError
-    from .io import OutputError, describe_os_error
+    from .io import OutputError
     from .nonlinear import ConvergenceError
     from .params import ParameterError
     from .steady.thresholds import NoFlowError
@@ -389,7 +459,7 @@ def main(argv=None) -> int:
         keep_freed_memory()
         return args.func(args)
 
-    if os.environ.get("PFT_DEBUG"):
+    if debug_enabled():
         return run()
     try:
         return run()
@@ -399,7 +469,7 @@ def main(argv=None) -> int:
     except OSError as e:
         if e.errno not in _ENVIRONMENT:
             raise
-        print(f"pft: error: {describe_os_error(e, e.filename or '?')}", file=sys.stderr)
+        print(f"pft: error: {_describe(e)}", file=sys.stderr)
         return 2
     except (ConvergenceError, SolverStop) as e:
         res = getattr(e, "result", None)
@@ -412,8 +482,6 @@ def main(argv=None) -> int:
         print("pft: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # output piped into a closed reader (e.g. head)
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
 

@@ -13,7 +13,12 @@ run of every kind:
   this package wrote there are removed first, listed in ``.pft_files``; files it
   did not write are never removed, and they make the folder unusable) or
   ``resume`` (the folder's run, ``.pft_run.json``, must be of the same kind and
-  case: a key that changed is named, unless the kind lets it change on resume);
+  case: a key that changed is named, unless the kind lets it change on resume); a
+  folder whose run stopped before its first output (refused while reading its
+  inputs, or killed then: only its ``case.toml`` and ``provenance.toml`` are there)
+  is taken by the next run as it is;
+* a bookkeeping file (``.pft.lock``, ``.pft_files``, ``.pft_run.json``) that is a
+  folder, a pipe or a device is a clear :class:`FolderError` naming it;
 * every file written while the run holds the folder is added to ``.pft_files``
   before it is renamed into place (see :func:`pft_fem.io.add_recorder`).
 """
@@ -43,12 +48,54 @@ LOCK = ".pft.lock"
 JOURNAL = ".pft_files"
 RECORD = ".pft_run.json"
 OWN = frozenset({LOCK, JOURNAL, RECORD})
+#: the files that describe a run rather than being its outputs (written by
+#: :func:`pft_fem.app.provenance.record` before the run starts): a folder whose
+#: unfinished run left only these is taken by the next run without ``--overwrite``
+DESCRIPTIONS = frozenset({"case.toml", "provenance.toml"})
 #: the entry of a run's case that holds the content digests of the files it reads
 INPUT_FILES = "input_files"
 
 
 class FolderError(CaseError):
     """An output folder that cannot be used (a file, unwritable, busy, holding a run)."""
+
+
+#: what each bookkeeping file holds (for the messages)
+_HOLDS = {LOCK: "the lock of the folder's run", JOURNAL: "the list of the files a run wrote",
+          RECORD: "the record of the folder's run"}
+
+
+def _bookkeeping(path: Path) -> bool:
+    """Whether the bookkeeping file ``path`` (``.pft.lock``, ``.pft_files``,
+    ``.pft_run.json``) exists; a :class:`FolderError` naming it when it is a folder, a
+    pipe or a device (pft reads and writes only a regular file there, and a pipe would
+    block the read) or cannot be looked at."""
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return False
+    except OSError as e:
+        raise FolderError(f"output folder {path.parent}: cannot read {path}: "
+                          f"{e.strerror or e}") from None
+    if stat.S_ISREG(st.st_mode):
+        return True
+    what = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file (a pipe or device)"
+    raise FolderError(f"output folder {path.parent}: {path.name} is {what}, but pft keeps "
+                      f"{_HOLDS.get(path.name, 'its bookkeeping')} in a file of that name: "
+                      "remove it, or choose another --out")
+
+
+def _read_bookkeeping(path: Path) -> str | None:
+    """The text of a bookkeeping file (None if there is none), or a :class:`FolderError`."""
+    if not _bookkeeping(path):
+        return None
+    try:
+        return path.read_text(errors="replace")
+    except OSError as e:
+        raise FolderError(f"output folder {path.parent}: cannot read {path}: "
+                          f"{e.strerror or e}") from None
 
 
 def _refuse_special(out: Path):
@@ -104,11 +151,11 @@ def _part_of(run_folder: Path, folder: Path) -> bool:
     """Whether the run in ``run_folder`` was made as a part of the run of ``folder``
     (a sweep's point: its record names the sweep's folder, relative to its own)."""
     try:
-        rec = json.loads((run_folder / RECORD).read_text())
+        rec = json.loads(_read_bookkeeping(run_folder / RECORD) or "null")
         parent = rec.get("part_of") if isinstance(rec, dict) else None
         return (isinstance(parent, str) and bool(parent)
                 and os.path.realpath(run_folder / parent) == os.path.realpath(folder))
-    except (OSError, ValueError):
+    except (OSError, ValueError):  # (a FolderError too: not a record of a part)
         return False
 
 
@@ -131,7 +178,7 @@ def _own_files(folder: Path):
         r = Path(root)
         if JOURNAL not in names or any(r == o or o in r.parents for o in others):
             continue
-        for rel in (r / JOURNAL).read_text(errors="replace").splitlines():
+        for rel in (_read_bookkeeping(r / JOURNAL) or "").splitlines():
             p = r / rel
             if rel and ".." not in Path(rel).parts and (p.is_file() or p.is_symlink()):
                 own.append(p)
@@ -199,10 +246,12 @@ class _Journal:
     def __init__(self, folder: Path):
         self.folder = os.path.abspath(folder) + os.sep
         self.path = Path(folder) / JOURNAL
-        self.seen = set()
-        if self.path.exists():
-            self.seen = set(self.path.read_text(errors="replace").splitlines())
-        self.fh = open(self.path, "a")  # noqa: SIM115 - kept open while the run writes
+        self.seen = set((_read_bookkeeping(self.path) or "").splitlines())
+        try:
+            self.fh = open(self.path, "a")  # noqa: SIM115 - kept open while the run writes
+        except OSError as e:
+            raise FolderError(f"output folder {folder}: " + describe_os_error(e, self.path)) \
+                from None
 
     def __call__(self, path):
         p = os.path.abspath(path)
@@ -278,6 +327,7 @@ class RunFolder:
     # -- the lock -------------------------------------------------------------------
     def _lock(self):
         path = self.out / LOCK
+        _bookkeeping(path)
         try:
             fh = open(path, "a+")  # noqa: SIM115 - held for the run
         except OSError as e:
@@ -297,6 +347,12 @@ class RunFolder:
             fh.close()
             raise FolderError(f"output folder {self.out}: " + describe_os_error(e, path)) from None
         self._lock_fh = fh
+        try:  # the other bookkeeping files, before anything reads or replaces them
+            for name in (JOURNAL, RECORD):
+                _bookkeeping(self.out / name)
+        except FolderError:
+            self._unlock()
+            raise
 
     def _unlock(self):
         if self._lock_fh is not None:
@@ -308,12 +364,12 @@ class RunFolder:
 
     # -- what the folder holds --------------------------------------------------------
     def _record(self):
-        p = self.out / RECORD
-        if not p.exists():
+        text = _read_bookkeeping(self.out / RECORD)
+        if text is None:
             return None
         try:
-            rec = json.loads(p.read_text())
-        except (OSError, ValueError):
+            rec = json.loads(text)
+        except ValueError:
             return None
         return rec if isinstance(rec, dict) else None
 
@@ -342,6 +398,9 @@ class RunFolder:
                     "removes only a run's own files: remove them or choose another --out")
             return
         rec = self._record()
+        if not self.resume and self._left_nothing(rec):
+            clear(self.out)  # a run that stopped before any output: nothing to keep
+            return
         if not self.resume:
             state = f"a {rec.get('status', 'unfinished')} run" if rec else "files"
             raise FolderError(f"output folder {self.out} already holds {state} ({shown}): use "
@@ -357,6 +416,16 @@ class RunFolder:
         self._check_same_case(rec)
         if self.rerun:
             clear(self.out)
+
+    def _left_nothing(self, rec) -> bool:
+        """Whether the folder holds only what a run that stopped before its first output
+        left (a run refused while it read its inputs, or killed then): its record says
+        it did not finish, and every file in it is that run's :data:`DESCRIPTIONS`."""
+        if rec is None or rec.get("status") not in ("unfinished", "running"):
+            return False
+        own = {os.path.relpath(p, self.out) for p in _own_files(self.out)}
+        return (not _foreign_files(self.out) and not _other_runs(self.out)
+                and own - OWN <= DESCRIPTIONS)
 
     def _check_same_case(self, rec):
         if "*" in self.may_change:

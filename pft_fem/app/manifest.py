@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..io import read_text_file
 from .schema import CaseError
 
 try:  # Python >= 3.11
@@ -38,6 +39,16 @@ def default_manifest() -> Path:
     return Path.cwd() / "cases" / "paper" / "manifest.toml"
 
 
+def _read_toml(path: Path, what: str) -> dict:
+    """The TOML table of ``path``, or one :class:`CaseError` naming ``what`` and the file
+    (not a file, unreadable, not UTF-8, not valid TOML)."""
+    text = read_text_file(path, what, exc=CaseError)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise CaseError(f"{what} {path}: not valid TOML: {e}") from None
+
+
 def _default_short() -> Path:
     if DEFAULT_SHORT.exists():
         return DEFAULT_SHORT
@@ -50,11 +61,7 @@ def read_short_settings(path=None) -> dict:
     path = Path(path) if path is not None else _default_short()
     if not path.exists():
         return {}
-    with open(path, "rb") as fh:
-        try:
-            data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as e:
-            raise CaseError(f"{path}: not valid TOML: {e}") from None
+    data = _read_toml(path, "short settings file")
     out = {}
     for rel, entry in data.items():
         if not isinstance(entry, dict) or set(entry) - {"set"}:
@@ -91,15 +98,19 @@ def read_manifest(path=None, short=None):
     if not path.exists():
         raise CaseError(f"manifest not found: {path} (run pft reproduce in the clone's root "
                         "folder, or give --manifest)")
-    with open(path, "rb") as fh:
-        data = tomllib.load(fh)
+    data = _read_toml(path, "manifest")
     figs = data.get("figure", [])
+    if not isinstance(figs, list) or not all(isinstance(f, dict) for f in figs):
+        raise CaseError(f"{path}: 'figure' must be a list of [[figure]] tables")
     short_file = Path(short) if short is not None else _default_short()
     settings = read_short_settings(short_file)
     for f in figs:
         for k in ("id", "case"):
             if k not in f:
                 raise CaseError(f"{path}: a [[figure]] lacks {k!r}")
+            if not isinstance(f[k], str) or not f[k]:
+                raise CaseError(f"{path}: a [[figure]]'s {k!r} must be a non-empty string, "
+                                f"got {f[k]!r}")
         f["case_path"] = (path.parent / f["case"]).resolve()
         own = f.get("quick", [])
         if not isinstance(own, list) or not all(isinstance(s, str) for s in own):

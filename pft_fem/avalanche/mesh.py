@@ -283,31 +283,90 @@ def structured_mesh(L: float, Nx: int, Nz: int, kind: str = "tri", degree: int =
     return ReferenceMesh(m, L, degree, intorder, source=f"structured {kind}", periodic=periodic)
 
 
+def _read_meshio(path: Path):
+    """``meshio.read(path)``, or a :class:`MeshError` naming the file.  meshio reports
+    an unreadable file by printing and calling ``sys.exit(1)``: its output is kept for
+    the message and the exit is stopped here."""
+    import contextlib
+    import io
+
+    import meshio
+
+    said = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            return meshio.read(path)
+    except (Exception, SystemExit) as e:  # meshio raises many kinds, or exits
+        why = [line.strip().removeprefix("Error:").strip()
+               for line in said.getvalue().splitlines() if line.strip()]
+        if not isinstance(e, SystemExit) and str(e).strip():
+            why.append(f"{type(e).__name__}: {' '.join(str(e).split())}")
+        text = "; ".join(dict.fromkeys(why)) or type(e).__name__
+        text = text if len(text) <= 300 else text[:297] + "..."
+        raise MeshError(f"cannot read mesh file {path}: {text} (not a mesh meshio can read, "
+                        "or a damaged copy)") from None
+
+
+def _mesh_file(path: Path) -> Path:
+    """``path`` if it is a regular file, else a :class:`MeshError` saying what it is."""
+    import os
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise MeshError(f"mesh file not found: {path}") from None
+    except OSError as e:
+        raise MeshError(f"cannot read mesh file {path}: {e.strerror or e}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise MeshError(f"mesh file {path} is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise MeshError(f"mesh file {path} is not a regular file (a pipe, device or socket)")
+    return path
+
+
+def _mesh_arrays(mio, path: Path):
+    """``(points (n, 2), cell type, cells)`` of a meshio mesh: finite points in at least
+    two coordinates and triangles or quads that index them; else a :class:`MeshError`."""
+    try:
+        pts = np.array(mio.points, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise MeshError(f"{path}: its points are not numbers ({e})") from None
+    if pts.ndim != 2 or pts.shape[0] == 0 or pts.shape[1] < 2:
+        raise MeshError(f"{path}: no points in two coordinates (points of shape "
+                        f"{pts.shape})")
+    pts = pts[:, :2].copy()
+    if not np.all(np.isfinite(pts)):
+        raise MeshError(f"{path}: some point coordinates are not finite numbers")
+    cells = [c for c in mio.cells if c.type in ("triangle", "quad")]
+    if not cells:
+        raise MeshError(f"{path}: no triangle or quad cells")
+    data = np.asarray(cells[0].data)
+    if (data.ndim != 2 or data.size == 0 or not np.issubdtype(data.dtype, np.integer)
+            or data.min() < 0 or data.max() >= len(pts)):
+        raise MeshError(f"{path}: its {cells[0].type} cells do not index its {len(pts)} "
+                        "points")
+    return pts, cells[0].type, data
+
+
 def load_reference_mesh(path, L: float, degree: int = 1, intorder=None,
                         periodic: bool = True) -> ReferenceMesh:
     """Read a reference mesh file with meshio (triangles or quads).
 
     The file's first coordinate may span ``[0, 1]`` (scaled to ``[0, L]``) or
-    ``[0, L]``; the second coordinate is ``s`` in ``[0, 1]``.
+    ``[0, L]``; the second coordinate is ``s`` in ``[0, 1]``.  A file that is missing,
+    not a regular file, unreadable, damaged or without usable cells is a
+    :class:`MeshError` naming it.
     """
     import meshio
     from skfem.io.meshio import from_meshio
 
-    path = Path(path)
-    if not path.exists():
-        raise MeshError(f"mesh file not found: {path}")
-    try:
-        mio = meshio.read(path)
-    except Exception as e:  # meshio raises many kinds
-        raise MeshError(f"cannot read mesh file {path}: {e}") from None
-    pts = np.asarray(mio.points, float)[:, :2]
+    path = _mesh_file(Path(path))
+    pts, kind, data = _mesh_arrays(_read_meshio(path), path)
     xmax = pts[:, 0].max()
     if abs(xmax - 1.0) < 1e-9 and abs(L - 1.0) > 1e-9:
         pts[:, 0] *= L
-    cells = [c for c in mio.cells if c.type in ("triangle", "quad")]
-    if not cells:
-        raise MeshError(f"{path}: no triangle or quad cells")
-    mio = meshio.Mesh(pts, [(cells[0].type, cells[0].data)])
+    mio = meshio.Mesh(pts, [(kind, data)])
     try:
         m = from_meshio(mio)
     except Exception as e:

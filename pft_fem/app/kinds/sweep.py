@@ -8,7 +8,7 @@ from pathlib import Path
 from ...steady.thresholds import NoFlowError
 from ..results import RunContext, RunResult
 from ..schema import Case, CaseError, Key, suggest
-from ..sweep import run_sweep, sweep_points
+from ..sweep import point_hash, run_sweep, sweep_points
 
 KIND = "sweep"
 PARALLEL = True
@@ -101,14 +101,31 @@ def check(case: Case, context: RunContext | None = None):
         if sec["outputs"] and sec["map_of"] not in sec["outputs"]:
             raise CaseError(f"{case.path}: [sweep] map_of {sec['map_of']!r} is not among "
                             f"outputs{suggest(sec['map_of'], sec['outputs'])}")
+    points = sweep_points(case)
+    _refuse_duplicates(case, points)
     # every point must be a valid case: check them all now (cheap)
     if context is not None and context.validate_point is not None:
         base = str(case.section("sweep")["base"])
-        for _, raw in sweep_points(case):
+        for _, raw in points:
             try:
                 context.validate_point(raw, base)
             except NoFlowError:  # a point where nothing flows runs, fails and is recorded
                 pass
+
+
+def _refuse_duplicates(case: Case, points):
+    """Two points that are the same case (the same hash: they would run in one folder,
+    the second refused as in use by the first) are an error naming both."""
+    base_dir = Path(case.section("sweep")["base"]).parent
+    seen: dict = {}
+    for i, (vals, raw) in enumerate(points):
+        h = point_hash(raw, base_dir)
+        if h in seen:
+            shown = ", ".join(f"{k} = {v!r}" for k, v in vals.items())
+            raise CaseError(f"{case.path}: [sweep] points {seen[h]} and {i} (counted from 0, "
+                            f"as in sweep.csv) are the same case ({shown}): a sweep runs "
+                            "each case once; remove the repeated value")
+        seen[h] = i
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:

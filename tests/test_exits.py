@@ -1,0 +1,289 @@
+"""Exit codes and one clear line for the inputs a hostile review found ending in a
+traceback, a wrong exit code or a folder that refuses the corrected rerun: huge bump
+heights, names and paths too long, broken manifests, pft new into a file or an
+unwritable folder, bookkeeping files that are folders, PFT_DEBUG=0, damaged mesh files,
+deep steady profiles, and sweeps whose every point failed or that repeat a point."""
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pft_fem.cli import debug_enabled, main
+
+ROOT = Path(__file__).resolve().parents[1]
+CASES = ROOT / "cases"
+SMALL = str(CASES / "solitary_small.toml")
+MESH = ROOT / "meshes" / "graded_tri_200x30.vtu"
+STEADY = 'kind = "steady"\n[steady]\nslope = 0.633\nh = 10.0\neigenvalue = false\n'
+LONG_NAME = "a" * 300
+LONG_PATH = "/".join(["abcdefgh"] * 600)  # 5399 bytes
+NO_OUT = "<no --out>"
+SWEEP = ('kind = "sweep"\n[sweep]\nbase = "base.toml"\nmode = "{mode}"\nworkers = 1\n'
+         'axes = {axes}\n')
+MESH_CASE = ('kind = "avalanche"\n[avalanche]\nslope = 0.633\nL = 100.0\nmesh = "{mesh}"\n'
+             '[bump]\nheight = 6.0\nwidth = 10.0\ncenter = 25.0\n[time]\nt_end = 0.2\n'
+             '[output]\ninterval = 0.1\nplots = false\nvtu_every = 0\n')
+
+
+def _cli(args, capsys):
+    rc = main(args)
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _one_clear_line(err, fragments):
+    assert "Traceback" not in err
+    assert err.count("\n") == 1, err  # one message
+    for f in fragments:
+        assert f in err, err
+
+
+def _setup(tmp, files):
+    for name, content in files.items():
+        p = tmp / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        if content is None:
+            p.mkdir(exist_ok=True)
+        elif isinstance(content, bytes):
+            p.write_bytes(content)
+        else:
+            p.write_text(content)
+
+
+def _unwritable_folder(tmp):
+    """A folder this process cannot create files in (root ignores the mode bits: /sys)."""
+    if os.geteuid() != 0:
+        d = tmp / "ro"
+        d.mkdir()
+        d.chmod(0o555)
+        return d
+    if not Path("/sys").is_dir():
+        pytest.skip("needs /sys (running as root)")
+    return Path("/sys")
+
+
+# (id, files (None: a folder), arguments ({t}: the test's folder), fragments of the message)
+BAD = [
+    # 1. a bump no steady profile can hold
+    ("bump 1e308 high", {}, ["run", SMALL, "--set", "bump.height=1e308"],
+     ["1e+308", "too deep", "the initial steady profiles"]),
+    ("bump 1e308 on a bed 1e308", {}, ["run", SMALL, "--set", "bump.height=1e308", "--set",
+                                       "bed.thickness=1e308"], ["too deep"]),
+    # 2. names and paths too long for the file system
+    ("--out name of 300 bytes", {"c.toml": STEADY}, ["run", "{t}/c.toml", "--out", LONG_NAME],
+     ["--out: the name 'aaaa", "300 bytes long", "limit of 255"]),
+    ("--out path of 5399 bytes", {"c.toml": STEADY}, ["run", "{t}/c.toml", "--out", LONG_PATH],
+     ["--out: the path is", "bytes long", "limit of 4095"]),
+    ("output_dir name of 300 bytes", {"c.toml": f'output_dir = "{LONG_NAME}"\n' + STEADY},
+     ["run", "{t}/c.toml", NO_OUT], ["too long for the file system", "aaaa"]),
+    ("reproduce --out name of 300 bytes", {}, ["reproduce", "--out", "{t}/" + LONG_NAME],
+     ["--out: the name 'aaaa", "300 bytes long"]),
+    ("new: name of 300 bytes", {}, ["new", "steady", "{t}/" + LONG_NAME],
+     ["pft new: the name 'aaaa", "300 bytes long"]),
+    ("new: path of 5399 bytes", {}, ["new", "steady", LONG_PATH], ["pft new: the path is"]),
+    # 4. a manifest that is not one
+    ("manifest not TOML", {"m.toml": "a = [\n"}, ["reproduce", "--manifest", "{t}/m.toml"],
+     ["manifest", "m.toml: not valid TOML", "Invalid value"]),
+    ("manifest not TOML, --check", {"m.toml": "a = [\n"},
+     ["reproduce", "--check", "--manifest", "{t}/m.toml"], ["m.toml: not valid TOML"]),
+    ("manifest a folder", {"m": None}, ["reproduce", "--manifest", "{t}/m"],
+     ["manifest", "is a folder, not a file"]),
+    ("manifest not UTF-8", {"m.toml": b'[[figure]]\nid = "\x82"\n'},
+     ["reproduce", "--manifest", "{t}/m.toml"], ["m.toml, line 2: not UTF-8"]),
+    ("manifest figure id a number", {"m.toml": '[[figure]]\nid = 3\ncase = "x.toml"\n'},
+     ["reproduce", "--manifest", "{t}/m.toml"], ["a [[figure]]'s 'id' must be a non-empty "
+                                                 "string, got 3"]),
+    ("manifest figure a number", {"m.toml": "figure = 3\n"},
+     ["reproduce", "--manifest", "{t}/m.toml"], ["'figure' must be a list of [[figure]]"]),
+    # 5. pft new where no file can be
+    ("new under a file", {"f": "x"}, ["new", "steady", "{t}/f/c.toml"],
+     ["cannot write", "f/c.toml", "is a file, not a folder"]),
+    ("new two below a file", {"f": "x"}, ["new", "steady", "{t}/f/a/c.toml"],
+     ["is a file, not a folder"]),
+    ("new over a file", {"c.toml": "x"}, ["new", "steady", "{t}/c.toml"],
+     ["c.toml exists: pft new does not overwrite"]),
+    ("new over a folder", {"d": None}, ["new", "steady", "{t}/d"], ["d exists"]),
+]
+# 6. bookkeeping files that are folders, with each folder option
+BAD += [(f"{name} a folder {opt}".strip(), {"c.toml": STEADY, f"o/{name}": None},
+         ["run", "{t}/c.toml", "--out", "{t}/o", *([opt] if opt else [])],
+         [f"{name} is a folder", "pft keeps", "remove it"])
+        for name in (".pft_files", ".pft_run.json", ".pft.lock")
+        for opt in ("", "--overwrite", "--resume")]
+# 10. a sweep that repeats a point
+BAD += [
+    ("sweep list repeats a point", {"base.toml": STEADY, "s.toml": SWEEP.format(
+        mode="list", axes='{ "steady.h" = [10.0, 11.0, 10.0], "steady.degree" = [2, 1, 2] }')},
+     ["run", "{t}/s.toml"], ["[sweep] points 0 and 2", "are the same case",
+                             "steady.h = 10.0, steady.degree = 2"]),
+    ("sweep grid repeats a value", {"base.toml": STEADY, "s.toml": SWEEP.format(
+        mode="grid", axes='{ "steady.h" = [10.0, 10.0] }')},
+     ["run", "{t}/s.toml"], ["[sweep] points 0 and 1", "are the same case"]),
+]
+
+# 11. a stability table whose h_start and h_stop columns are swapped; sweep outputs that
+# no point gives (checked on the first point that ran)
+CALIBRATE = ('kind = "calibrate"\n[calibrate]\nfree = ["A"]\nmax_nfev = 2\n'
+             '[[calibrate.data]]\nfile = "st.csv"\nkind = "stability"\n')
+BAD += [
+    ("stability h_start below h_stop on every row", {"c.toml": CALIBRATE, "st.csv": (
+        "angle_deg,h_stop,h_start\n34.1,8.05,3.58\n34.7,5.53,3.37\n32.0,7.0,\n")},
+     ["calibrate", "{t}/c.toml", "--out", "{t}/o"],
+     ["st.csv, line 2: h_start = 3.58 is below h_stop = 8.05", "look swapped"]),
+    ("sweep outputs no point gives", {"base.toml": STEADY, "s.toml": SWEEP.format(
+        mode="grid", axes='{ "steady.h" = [10.0] }') + 'outputs = ["flux", "fluxx"]\n'},
+     ["run", "{t}/s.toml"], ["[sweep] outputs: 'fluxx' is not in the summary",
+                             "did you mean 'flux'", "they give: A,"]),
+]
+
+
+@pytest.mark.parametrize("files,args,fragments", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
+def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _setup(tmp_path, files)
+    args = [a.replace("{t}", str(tmp_path)) for a in args]
+    if args[0] in ("run", "reproduce") and "--out" not in args and NO_OUT not in args:
+        args += ["--out", str(tmp_path / "out")]
+    args = [a for a in args if a != NO_OUT]  # (the case's own output_dir)
+    rc, _, err = _cli(args + (["-q"] if args[0] != "new" else []), capsys)
+    _one_clear_line(err, fragments)
+    assert rc == 2
+
+
+def test_new_into_an_unwritable_folder(tmp_path, capsys):
+    folder = _unwritable_folder(tmp_path)
+    rc, _, err = _cli(["new", "steady", str(folder / "c.toml")], capsys)
+    _one_clear_line(err, ["cannot write", "c.toml", "permission denied"])
+    assert rc == 2
+    assert not (folder / "c.toml").exists()
+
+
+# -- 7. PFT_DEBUG ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("value,on", [("1", True), ("true", True), ("YES", True),
+                                      (" yes ", True), ("0", False), ("false", False),
+                                      ("no", False), ("", False), ("2", False)])
+def test_debug_only_for_1_true_yes(value, on):
+    assert debug_enabled({"PFT_DEBUG": value}) is on
+    assert debug_enabled({}) is False
+
+
+@pytest.mark.parametrize("value", ["0", "false", "no", "off"])
+def test_debug_off_values_keep_one_line(value, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PFT_DEBUG", value)
+    rc, _, err = _cli(["run", str(tmp_path / "missing.toml"), "-q"], capsys)
+    _one_clear_line(err, ["missing.toml"])
+    assert rc == 2
+
+
+def test_debug_on_shows_the_traceback(tmp_path, monkeypatch):
+    from pft_fem.app.schema import CaseError
+
+    monkeypatch.setenv("PFT_DEBUG", "1")
+    with pytest.raises(CaseError, match="missing.toml"):
+        main(["run", str(tmp_path / "missing.toml"), "-q"])
+
+
+# -- 8. damaged mesh files, and the folder of a run refused while it read them ---------
+
+def _damaged(tmp):
+    good = tmp / "good.vtu"
+    shutil.copy(MESH, good)
+    data = good.read_bytes()
+    (tmp / "trunc.vtu").write_bytes(data[: len(data) // 3])
+    (tmp / "bad.vtu").write_bytes(np.random.default_rng(1).bytes(4000))
+    (tmp / "empty.vtu").write_bytes(b"")
+    (tmp / "folder.vtu").mkdir()
+    return good
+
+
+@pytest.mark.parametrize("name,fragments", [
+    ("trunc.vtu", ["cannot read mesh file", "trunc.vtu", "damaged"]),
+    ("bad.vtu", ["cannot read mesh file", "bad.vtu"]),
+    ("empty.vtu", ["cannot read mesh file", "empty.vtu"]),
+    ("folder.vtu", ["[avalanche] mesh", "folder.vtu is a folder"]),
+    ("missing.vtu", ["[avalanche] mesh", "missing.vtu"]),
+])
+def test_damaged_mesh_one_line(name, fragments, tmp_path, capsys):
+    _damaged(tmp_path)
+    (tmp_path / "c.toml").write_text(MESH_CASE.format(mesh=name))
+    rc, out, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o"), "-q"],
+                        capsys)
+    _one_clear_line(err, fragments)
+    assert rc == 2
+    assert "Error:" not in out  # meshio's own report is in the message, not printed
+
+
+def test_mesh_reader_stops_meshio_exit(tmp_path):
+    from pft_fem.avalanche.mesh import MeshError, load_reference_mesh
+
+    _damaged(tmp_path)
+    for name in ("trunc.vtu", "bad.vtu"):
+        with pytest.raises(MeshError, match=f"cannot read mesh file .*{name}"):
+            load_reference_mesh(tmp_path / name, 100.0)  # not SystemExit
+    ref = load_reference_mesh(tmp_path / "good.vtu", 100.0)
+    assert (ref.Nx, ref.Nz) == (200, 30)
+
+
+def test_rerun_after_a_refused_mesh_takes_the_folder(tmp_path, capsys):
+    """A run refused while it read its mesh leaves only its case.toml and
+    provenance.toml: the corrected rerun into the same --out is accepted (no
+    --overwrite), and the finished run's folder is then refused as before."""
+    _damaged(tmp_path)
+    out = tmp_path / "o"
+    for name in ("trunc.vtu", "bad.vtu"):
+        (tmp_path / "c.toml").write_text(MESH_CASE.format(mesh=name))
+        rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+        _one_clear_line(err, ["cannot read mesh file", name])  # not "already holds"
+        assert rc == 2
+        assert json.loads((out / ".pft_run.json").read_text())["status"] == "unfinished"
+    (tmp_path / "c.toml").write_text(MESH_CASE.format(mesh="good.vtu"))
+    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+    assert rc == 0, err
+    assert (out / "summary.csv").is_file()
+    assert json.loads((out / ".pft_run.json").read_text())["status"] == "finished"
+    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+    _one_clear_line(err, ["already holds a finished run", "--overwrite"])
+    assert rc == 2
+
+
+def test_unfinished_run_with_outputs_is_still_refused(tmp_path, capsys):
+    (tmp_path / "c.toml").write_text(STEADY)
+    out = tmp_path / "o"
+    assert _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)[0] == 0
+    rec = json.loads((out / ".pft_run.json").read_text())
+    rec["status"] = "unfinished"  # as if it had stopped after its first outputs
+    (out / ".pft_run.json").write_text(json.dumps(rec))
+    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+    _one_clear_line(err, ["already holds a unfinished run", "profile.csv"])
+    assert rc == 2
+    (out / "profile.csv").unlink()
+    (out / "mine.txt").write_text("not pft's")  # a file pft did not write: never replaced
+    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+    _one_clear_line(err, ["already holds"])
+    assert rc == 2
+
+
+# -- 10. a sweep whose every point failed ------------------------------------------------
+
+@pytest.mark.parametrize("depths,rc,failed", [([1.0, 2.0], 1, 2), ([1.0, 10.0], 0, 1)])
+def test_sweep_exit_code_counts_failures(depths, rc, failed, tmp_path, capsys):
+    (tmp_path / "base.toml").write_text(STEADY)
+    (tmp_path / "s.toml").write_text(SWEEP.format(mode="list", axes=f'{{ "steady.h" = '
+                                                  f'{depths} }}'))
+    args = ["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"]
+    got, out, err = _cli(args, capsys)
+    assert got == rc
+    assert f"{failed} failed" in out
+    if rc:
+        _one_clear_line(err, ["sweep failed: every point failed (2 of 2", "sweep.csv"])
+        # the cached failures on --resume: still every point failed
+        got, _, err = _cli(args + ["--resume"], capsys)
+        assert got == 1
+        _one_clear_line(err, ["every point failed (2 of 2"])
+    else:
+        assert "Traceback" not in err and "sweep failed" not in err
