@@ -190,6 +190,7 @@ def test_paraview_script_runs_against_paraview_simple(tmp_path, monkeypatch):
 def test_loaded_case_equals_written(tmp_path):
     """Every shipped case's resolved TOML reads back to the same case."""
     from pft_fem.app.provenance import resolved_case_text
+    from pft_fem.app.runner import unused_keys
 
     for path in sorted((ROOT / "cases").rglob("*.toml")):
         raw = tomllib.loads(path.read_text())
@@ -197,10 +198,15 @@ def test_loaded_case_equals_written(tmp_path):
             continue
         case = load_case(path)
         f = tmp_path / f"{path.stem}.toml"
-        f.write_text(resolved_case_text(case, SCHEMAS[case.kind]))
+        unused = unused_keys(case)  # (written as comments: they have no effect)
+        f.write_text(resolved_case_text(case, SCHEMAS[case.kind], unused=unused))
         again = load_case(f)
         a, b = _norm(case.resolved(), path.parent), _norm(again.resolved(), tmp_path)
-        a.pop("output_dir", None), b.pop("output_dir", None)
+        for d in (a, b):
+            d.pop("output_dir", None)
+            for key in unused:
+                sec, _, name = key.rpartition(".")
+                (d.get(sec, {}) if sec else d).pop(name, None)
         assert a == b, path
 
 

@@ -97,6 +97,15 @@ def inert_keys(case: Case) -> dict:
     return out
 
 
+def unused_keys(case: Case) -> dict:
+    """``{"section.key": why}`` of the keys set for this case that have no effect on it:
+    the kind's ``unused_keys`` and the inert keys an include set (written as comments
+    in the run folder's ``case.toml``, so that it runs again as it is)."""
+    out = {k: why for k, why in inert_keys(case).items() if k in case.given}
+    out.update(getattr(KINDS[case.kind], "unused_keys", lambda c: {})(case))
+    return out
+
+
 def _is_default(case: Case, key: str) -> bool:
     """Whether ``key`` holds its default (set to it, it changes nothing either way)."""
     sec, _, name = key.rpartition(".")
@@ -188,7 +197,7 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
     with RunFolder(out, case.kind, folder_case, resume=resume, overwrite=overwrite,
                    may_change=getattr(module, "RESUME_MAY_CHANGE", ()), rerun=not resumable,
                    what=f"{case.kind} case {case.path}", part_of=part_of):
-        unused = getattr(module, "unused_keys", lambda case: {})(case)
+        unused = unused_keys(case)
         with record(case, out, SCHEMAS[case.kind], command, ctx.resume, unused) as rec:
             res = module.run(case, out, ctx)
             status = res.summary.get("status") if isinstance(res.summary, dict) else None

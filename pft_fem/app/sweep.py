@@ -44,7 +44,7 @@ import numpy as np
 
 from .inputs import file_digests
 from .results import RunContext, RunResult, write_csv
-from .schema import Case, CaseError, read_toml
+from .schema import Case, CaseError, read_toml, suggest
 
 __all__ = ["sweep_points", "run_sweep", "point_hash", "flatten_summary"]
 
@@ -298,6 +298,21 @@ def _write_table(path, sec, rows):
     return write_csv(path, header, table), outputs
 
 
+def _check_outputs(case: Case, sec, row):
+    """Every name in ``[sweep] outputs`` must be in a finished point's summary: a name
+    that is not would fill its column with NaN.  Checked on the first point that ran
+    (it stays cached: the corrected sweep does not run it again)."""
+    if row.get("status") != "ok" or not sec["outputs"]:
+        return
+    missing = [o for o in sec["outputs"] if o not in row]
+    if missing:
+        given = sorted(k for k, v in row.items() if isinstance(v, (int, float))
+                       and not isinstance(v, bool))
+        raise CaseError(f"{case.path}: [sweep] outputs: {missing[0]!r} is not in the summary "
+                        f"of the base case's runs{suggest(missing[0], given)}; they give: "
+                        f"{', '.join(given)}")
+
+
 def run_sweep(case: Case, out: Path, context: RunContext) -> RunResult:
     """Run (or resume) a sweep case; ``context.run_point`` runs one point."""
     progress = context.progress
@@ -329,6 +344,7 @@ def run_sweep(case: Case, out: Path, context: RunContext) -> RunResult:
         failed += row.get("status") != "ok"
         _write_table(out / "sweep.csv", sec, rows)
         tick()
+        _check_outputs(case, sec, row)
     wall = time.perf_counter() - t0
     return _result(case, out, sec, rows, cached, len(jobs), wall, scheduler)
 

@@ -96,7 +96,19 @@ class StabilityFormat(TableFormat):
                             f"(columns found: {', '.join(header)})")
 
     def check_rows(self, path, cols, lines, slope, scol, material):
-        """No ``h_stop`` below the :math:`\\delta_{stop}` of the starting parameters."""
+        """``h_start`` above ``h_stop`` on some row that gives both (on every one, the
+        columns are swapped: in the theory and in experiments a layer starts deeper than
+        it stops); no ``h_stop`` below the :math:`\\delta_{stop}` of the starting
+        parameters."""
+        if "h_stop" in cols and "h_start" in cols:
+            both = np.nonzero(np.isfinite(cols["h_stop"]) & np.isfinite(cols["h_start"]))[0]
+            if both.size and np.all(cols["h_start"][both] < cols["h_stop"][both]):
+                i = both[0]
+                raise DataError(
+                    f"{path}, line {lines[i]}: h_start = {cols['h_start'][i]:g} is below "
+                    f"h_stop = {cols['h_stop'][i]:g}, and so on every row that gives both: a "
+                    "layer starts to flow deeper than it stops (h_start >= h_stop), so the "
+                    "two columns look swapped; check the header")
         if "h_stop" not in cols or material is None:
             return
         ds = delta_stop(material)
