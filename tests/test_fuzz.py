@@ -245,3 +245,116 @@ def test_fuzz_the_files_a_case_reads(tmp_path):
     print(f"file fuzz: {n} files, {accepted} accepted")
     assert not failures, "\n".join(failures[:40])
     assert n > 50 and 0 < accepted < n, (n, accepted)
+
+
+# -- joint inconsistency: values valid one by one, set relative to each other -------------
+
+JOINT_FACTORS = (0.0, 0.5, 1.0, 1.0001, 2.0, -1.0)
+JOINT_MUTATIONS = 80
+
+
+def _numeric_keys(case):
+    """``{"section.key": value}`` of the numbers (not booleans) a case resolves to."""
+    out = {}
+    for sec, keys in case.resolved().items():
+        if isinstance(keys, dict):
+            out.update({f"{sec}.{k}": v for k, v in keys.items() if isinstance(v, (int, float))
+                        and not isinstance(v, bool) and math.isfinite(v)})
+    return out
+
+
+def _joint_mutations(rng):
+    """Pairs of a case's numbers set relative to each other (a := b * factor): a bump
+    centre at the domain's end, a width of one column, k_min = k_max, a depth at a
+    threshold, ... each value valid alone."""
+    cases = []
+    for p in CASES:
+        try:
+            c = load_case(p)
+        except INPUT_ERRORS:
+            continue
+        if c.kind in ("avalanche", "dispersion", "steady", "flow_rule", "stability_diagram"):
+            keys = _numeric_keys(c)
+            if len(keys) > 1:
+                cases.append((p, keys))
+    for _ in range(JOINT_MUTATIONS):
+        p, keys = rng.choice(cases)
+        a, b = rng.sample(sorted(keys), 2)
+        f = rng.choice(JOINT_FACTORS)
+        value = keys[b] * f
+        if isinstance(keys[a], int) and not isinstance(keys[a], bool):
+            value = int(round(value))
+        yield p, f"{a}={value!r}"
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGALRM"), reason="needs SIGALRM")
+def test_fuzz_joint_inconsistency():
+    """Each joint mutation loads and builds what the run starts from (the mesh, the
+    problem and its initial state of a moving-mesh case) or stops with one input error
+    of one line; never another exception, never a hang.  Both outcomes must occur."""
+    old = signal.signal(signal.SIGALRM, _alarm)
+    failures, n, accepted = [], 0, 0
+    try:
+        for p, over in _joint_mutations(random.Random(33)):
+            n += 1
+            signal.alarm(int(PER_MUTATION))
+            try:
+                _use_files(load_case(p, [over]))
+                accepted += 1
+            except INPUT_ERRORS as e:
+                if "\n" in str(e).strip() or not str(e).strip():
+                    failures.append(f"{p.name} {over}: not one line: {str(e)[:300]!r}")
+            except Hang:
+                failures.append(f"{p.name} {over}: no answer after {PER_MUTATION:g} s")
+            except Exception as e:  # a traceback: a bug
+                failures.append(f"{p.name} {over}: {type(e).__name__}: {str(e)[:200]}")
+            finally:
+                signal.alarm(0)
+    finally:
+        signal.signal(signal.SIGALRM, old)
+    print(f"joint fuzz: {n} mutations, {accepted} accepted")
+    assert not failures, "\n".join(failures[:40])
+    assert n == JOINT_MUTATIONS and n // 10 < accepted < n - n // 10, (n, accepted)
+
+
+# -- contents changed between runs: the cache and resume compare contents ----------------
+
+BASE = 'kind = "steady"\n[steady]\nslope = 0.633\nh = 10.0\neigenvalue = false\n'
+CONTENT_MUTATIONS = {  # name: the base case's new text
+    "a comment added": "# a note\n" + BASE,
+    "h changed": BASE.replace("h = 10.0", "h = 11.0"),
+    "slope changed": BASE.replace("0.633", "0.64"),
+    "a key added": BASE + "degree = 1\n",
+    "the same value written otherwise": BASE.replace("h = 10.0", "h = 1e1"),
+    "a material section added": BASE + "[material]\nA = 5.0\n",
+}
+
+
+def _numbers(folder):
+    import csv
+
+    with open(folder / "sweep.csv") as fh:
+        rows = [r for r in csv.DictReader(fh)]
+    return [{k: v for k, v in r.items() if k not in ("point", "hash", "error",
+                                                     "wall_seconds_point")} for r in rows]
+
+
+def test_fuzz_contents_changed_between_runs(tmp_path):
+    """The base case of a sweep rewritten between runs of one folder (a comment, new
+    values, a key added, the same value written otherwise): the rerun's table equals
+    that of a fresh sweep of the changed case: a point is taken from the cache only if
+    it is the same computation, and no stale number survives a changed input."""
+    sweep = ('kind = "sweep"\n[sweep]\nbase = "base.toml"\nworkers = 1\n'
+             'axes = { "steady.degree" = [2] }\noutputs = ["flux", "froude"]\n')
+    (tmp_path / "s.toml").write_text(sweep)
+    reused, cached = tmp_path / "reused", 0
+    for i, (what, text) in enumerate(CONTENT_MUTATIONS.items()):
+        (tmp_path / "base.toml").write_text(text)
+        res = run_case(load_case(tmp_path / "s.toml"), reused, resume=i > 0)
+        cached += res.summary["cached"]
+        fresh = run_case(load_case(tmp_path / "s.toml"), tmp_path / f"fresh{i}")
+        assert fresh.summary["cached"] == 0
+        assert _numbers(reused) == _numbers(tmp_path / f"fresh{i}"), what
+    # the same computation is found again (same text: cached), a change recomputed
+    (tmp_path / "base.toml").write_text(CONTENT_MUTATIONS["a material section added"])
+    assert run_case(load_case(tmp_path / "s.toml"), reused, resume=True).summary["cached"] == 1

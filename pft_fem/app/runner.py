@@ -123,7 +123,8 @@ def _check_inert(case: Case):
         sec, _, name = key.rpartition(".")
         where = f"[{sec}] {name}" if sec else name
         if key not in case.inherited:
-            raise CaseError(f"{case.path}: {where} has no effect on a {case.kind} case: "
+            article = "an" if case.kind[0] in "aeiou" else "a"
+            raise CaseError(f"{case.path}: {where} has no effect on {article} {case.kind} case: "
                             f"{inert[key]}; remove it")
         inherited.setdefault(inert[key], []).append(where)
     case.warnings.extend(f"{', '.join(keys)}, set by an included file, "
