@@ -19,11 +19,13 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import stat
 import tempfile
 from pathlib import Path
 
 __all__ = ["atomic_write", "atomic_path", "save_npz", "OutputError", "TMP_PREFIX", "add_recorder",
-           "remove_recorder", "record", "file_mode", "describe_os_error"]
+           "remove_recorder", "record", "file_mode", "describe_os_error", "read_text_file",
+           "regular_file"]
 
 TMP_PREFIX = ".pft-tmp."
 _RECORDERS: list = []
@@ -109,17 +111,11 @@ def atomic_write(path, mode: str = "w", **kwargs):
         os.fsync(fh.fileno())
 
 
-def read_text_file(path, what: str = "file", limit: int = 4_000_000, exc=ValueError) -> str:
-    """The text of ``path`` (UTF-8, a byte-order mark accepted), read with a bound; or
-    one clear ``exc`` (``ValueError`` unless given) naming ``what`` and the file.
+def regular_file(path, what: str = "file", exc=ValueError) -> os.stat_result:
+    """The ``os.stat`` of ``path`` if it is a regular file; else one clear ``exc`` naming
+    ``what`` and the file: not found, unreadable, a folder, a pipe, device or socket
+    (looked at without opening it: opening a FIFO would block)."""
 
-    Only a regular file is read: a folder, a FIFO, a device or a socket is refused
-    without opening it (a FIFO would block), and at most ``limit + 1`` bytes are read,
-    so a file larger than ``limit`` is refused even when its size is not known in
-    advance (``st_size`` 0)."""
-    import stat
-
-    path = Path(path)
     try:
         st = os.stat(path)
     except FileNotFoundError:
@@ -130,6 +126,19 @@ def read_text_file(path, what: str = "file", limit: int = 4_000_000, exc=ValueEr
         raise exc(f"{what} {path} is a folder, not a file")
     if not stat.S_ISREG(st.st_mode):
         raise exc(f"{what} {path} is not a regular file (a pipe, device or socket)")
+    return st
+
+
+def read_text_file(path, what: str = "file", limit: int = 4_000_000, exc=ValueError) -> str:
+    """The text of ``path`` (UTF-8, a byte-order mark accepted), read with a bound; or
+    one clear ``exc`` (``ValueError`` unless given) naming ``what`` and the file.
+
+    Only a regular file is read: a folder, a FIFO, a device or a socket is refused
+    without opening it (a FIFO would block), and at most ``limit + 1`` bytes are read,
+    so a file larger than ``limit`` is refused even when its size is not known in
+    advance (``st_size`` 0)."""
+    path = Path(path)
+    st = regular_file(path, what, exc)
     if st.st_size > limit:
         raise exc(f"{what} {path} is {st.st_size} bytes, more than the limit of {limit} "
                   f"for a {what}")

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clihelp import cli, one_clear_line
 
 from pft_fem.cli import debug_enabled, main
 
@@ -29,17 +30,6 @@ MESH_CASE = ('kind = "avalanche"\n[avalanche]\nslope = 0.633\nL = 100.0\nmesh = 
              '[output]\ninterval = 0.1\nplots = false\nvtu_every = 0\n')
 
 
-def _cli(args, capsys):
-    rc = main(args)
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def _one_clear_line(err, fragments):
-    assert "Traceback" not in err
-    assert err.count("\n") == 1, err  # one message
-    for f in fragments:
-        assert f in err, err
 
 
 def _setup(tmp, files):
@@ -149,15 +139,15 @@ def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys, monk
     if args[0] in ("run", "reproduce") and "--out" not in args and NO_OUT not in args:
         args += ["--out", str(tmp_path / "out")]
     args = [a for a in args if a != NO_OUT]  # (the case's own output_dir)
-    rc, _, err = _cli(args + (["-q"] if args[0] != "new" else []), capsys)
-    _one_clear_line(err, fragments)
+    rc, _, err = cli(args + (["-q"] if args[0] != "new" else []), capsys)
+    one_clear_line(err, fragments)
     assert rc == 2
 
 
 def test_new_into_an_unwritable_folder(tmp_path, capsys):
     folder = _unwritable_folder(tmp_path)
-    rc, _, err = _cli(["new", "steady", str(folder / "c.toml")], capsys)
-    _one_clear_line(err, ["cannot write", "c.toml", "permission denied"])
+    rc, _, err = cli(["new", "steady", str(folder / "c.toml")], capsys)
+    one_clear_line(err, ["cannot write", "c.toml", "permission denied"])
     assert rc == 2
     assert not (folder / "c.toml").exists()
 
@@ -175,8 +165,8 @@ def test_debug_only_for_1_true_yes(value, on):
 @pytest.mark.parametrize("value", ["0", "false", "no", "off"])
 def test_debug_off_values_keep_one_line(value, tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("PFT_DEBUG", value)
-    rc, _, err = _cli(["run", str(tmp_path / "missing.toml"), "-q"], capsys)
-    _one_clear_line(err, ["missing.toml"])
+    rc, _, err = cli(["run", str(tmp_path / "missing.toml"), "-q"], capsys)
+    one_clear_line(err, ["missing.toml"])
     assert rc == 2
 
 
@@ -211,9 +201,9 @@ def _damaged(tmp):
 def test_damaged_mesh_one_line(name, fragments, tmp_path, capsys):
     _damaged(tmp_path)
     (tmp_path / "c.toml").write_text(MESH_CASE.format(mesh=name))
-    rc, out, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o"), "-q"],
+    rc, out, err = cli(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o"), "-q"],
                         capsys)
-    _one_clear_line(err, fragments)
+    one_clear_line(err, fragments)
     assert rc == 2
     assert "Error:" not in out  # meshio's own report is in the message, not printed
 
@@ -237,34 +227,34 @@ def test_rerun_after_a_refused_mesh_takes_the_folder(tmp_path, capsys):
     out = tmp_path / "o"
     for name in ("trunc.vtu", "bad.vtu"):
         (tmp_path / "c.toml").write_text(MESH_CASE.format(mesh=name))
-        rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
-        _one_clear_line(err, ["cannot read mesh file", name])  # not "already holds"
+        rc, _, err = cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+        one_clear_line(err, ["cannot read mesh file", name])  # not "already holds"
         assert rc == 2
         assert json.loads((out / ".pft_run.json").read_text())["status"] == "unfinished"
     (tmp_path / "c.toml").write_text(MESH_CASE.format(mesh="good.vtu"))
-    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+    rc, _, err = cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
     assert rc == 0, err
     assert (out / "summary.csv").is_file()
     assert json.loads((out / ".pft_run.json").read_text())["status"] == "finished"
-    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
-    _one_clear_line(err, ["already holds a finished run", "--overwrite"])
+    rc, _, err = cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+    one_clear_line(err, ["already holds a finished run", "--overwrite"])
     assert rc == 2
 
 
 def test_unfinished_run_with_outputs_is_still_refused(tmp_path, capsys):
     (tmp_path / "c.toml").write_text(STEADY)
     out = tmp_path / "o"
-    assert _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)[0] == 0
+    assert cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)[0] == 0
     rec = json.loads((out / ".pft_run.json").read_text())
     rec["status"] = "unfinished"  # as if it had stopped after its first outputs
     (out / ".pft_run.json").write_text(json.dumps(rec))
-    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
-    _one_clear_line(err, ["already holds a unfinished run", "profile.csv"])
+    rc, _, err = cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+    one_clear_line(err, ["already holds a unfinished run", "profile.csv"])
     assert rc == 2
     (out / "profile.csv").unlink()
     (out / "mine.txt").write_text("not pft's")  # a file pft did not write: never replaced
-    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
-    _one_clear_line(err, ["already holds"])
+    rc, _, err = cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+    one_clear_line(err, ["already holds"])
     assert rc == 2
 
 
@@ -276,14 +266,14 @@ def test_sweep_exit_code_counts_failures(depths, rc, failed, tmp_path, capsys):
     (tmp_path / "s.toml").write_text(SWEEP.format(mode="list", axes=f'{{ "steady.h" = '
                                                   f'{depths} }}'))
     args = ["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"]
-    got, out, err = _cli(args, capsys)
+    got, out, err = cli(args, capsys)
     assert got == rc
     assert f"{failed} failed" in out
     if rc:
-        _one_clear_line(err, ["sweep failed: every point failed (2 of 2", "sweep.csv"])
+        one_clear_line(err, ["sweep failed: every point failed (2 of 2", "sweep.csv"])
         # the cached failures on --resume: still every point failed
-        got, _, err = _cli(args + ["--resume"], capsys)
+        got, _, err = cli(args + ["--resume"], capsys)
         assert got == 1
-        _one_clear_line(err, ["every point failed (2 of 2"])
+        one_clear_line(err, ["every point failed (2 of 2"])
     else:
         assert "Traceback" not in err and "sweep failed" not in err

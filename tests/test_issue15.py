@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clihelp import QUICK, cli, one_clear_line
 
 from pft_fem.cli import main
 
@@ -20,24 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "cases"
 SMALL = str(CASES / "solitary_small.toml")
 STEADY = 'kind = "steady"\n[steady]\nslope = 0.633\nh = 10.0\n'
-# a solitary_small run of a few seconds
-QUICK = ["--set", "avalanche.L=30", "--set", "avalanche.Nx=60", "--set", "avalanche.Nz=6",
-         "--set", "bump.center=8", "--set", "bump.width=4", "--set", "time.t_end=2",
-         "--set", "output.interval=0.5", "--set", "output.plots=false",
-         "--set", "checkpoint.every=1", "--set", "output.vtu_every=1"]
 
 
-def _cli(args, capsys):
-    rc = main(args)
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
-def _one_clear_line(err, fragments):
-    assert "Traceback" not in err
-    assert err.count("\n") == 1, err  # one message
-    for f in fragments:
-        assert f in err, err
 
 
 # -- bad inputs: one clear line, exit 2 ----------------------------------------------------
@@ -182,8 +167,8 @@ def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys):
             for a in args]
     if "--out" not in args:
         args += ["--out", str(tmp_path / "out")]
-    rc, _, err = _cli(args + ["-q"], capsys)
-    _one_clear_line(err, fragments)
+    rc, _, err = cli(args + ["-q"], capsys)
+    one_clear_line(err, fragments)
     assert rc == 2
 
 
@@ -191,10 +176,10 @@ def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys):
 def test_unreachable_scheduler_is_one_line(tmp_path, capsys):
     pytest.importorskip("dask.distributed")
     (tmp_path / "s.toml").write_text(SWEEP.format(base=CASES / "steady_32deg.toml"))
-    rc, _, err = _cli(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q",
+    rc, _, err = cli(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q",
                        "--scheduler", "tcp://127.0.0.1:1"], capsys)
     assert rc == 2
-    _one_clear_line(err, ["cannot reach the Dask scheduler at 'tcp://127.0.0.1:1'"])
+    one_clear_line(err, ["cannot reach the Dask scheduler at 'tcp://127.0.0.1:1'"])
 
 
 def test_include_diamond_reads_each_file_once(tmp_path, monkeypatch):
@@ -239,10 +224,10 @@ def test_read_only_and_full_disk_name_the_path(tmp_path, capsys, monkeypatch):
         return orig_mkdir(self, *a, **k)
 
     monkeypatch.setattr(Path, "mkdir", read_only)
-    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "ro" / "x"),
+    rc, _, err = cli(["run", str(tmp_path / "c.toml"), "--out", str(tmp_path / "ro" / "x"),
                        "-q"], capsys)
     assert rc == 2
-    _one_clear_line(err, ["read-only file system", str(tmp_path / "ro" / "x")])
+    one_clear_line(err, ["read-only file system", str(tmp_path / "ro" / "x")])
     monkeypatch.setattr(Path, "mkdir", orig_mkdir)
     # a full disk: the files written before stay whole, the message names the file
     out = tmp_path / "o"
@@ -254,10 +239,10 @@ def test_read_only_and_full_disk_name_the_path(tmp_path, capsys, monkeypatch):
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(os, "fsync", full)
-    rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q",
+    rc, _, err = cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q",
                        "--overwrite"], capsys)
     assert rc == 2
-    _one_clear_line(err, ["disk full: cannot write", str(out)])
+    one_clear_line(err, ["disk full: cannot write", str(out)])
     assert not list(out.glob(".pft-tmp.*"))
     monkeypatch.undo()
     assert main(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q", "--overwrite"]) == 0
@@ -271,12 +256,12 @@ def test_rerun_is_refused_and_overwrite_clears_the_old_run(tmp_path, capsys):
     assert main(["run", SMALL, "--out", str(out), *QUICK, "-q"]) == 0
     n_first = len(list(out.glob("avalanche_0*.vtu")))
     capsys.readouterr()
-    rc, _, err = _cli(["run", SMALL, "--out", str(out), *QUICK, "--set", "time.t_end=1",
+    rc, _, err = cli(["run", SMALL, "--out", str(out), *QUICK, "--set", "time.t_end=1",
                        "-q"], capsys)
     assert rc == 2
-    _one_clear_line(err, ["already holds a finished run", "--overwrite", "--resume"])
+    one_clear_line(err, ["already holds a finished run", "--overwrite", "--resume"])
     # a different case kind into it: refused too (no mixing)
-    rc, _, err = _cli(["run", str(CASES / "steady_32deg.toml"), "--out", str(out), "-q"], capsys)
+    rc, _, err = cli(["run", str(CASES / "steady_32deg.toml"), "--out", str(out), "-q"], capsys)
     assert rc == 2 and "already holds" in err
     assert main(["run", SMALL, "--out", str(out), *QUICK, "--set", "time.t_end=1",
                  "--overwrite", "-q"]) == 0
@@ -286,7 +271,7 @@ def test_rerun_is_refused_and_overwrite_clears_the_old_run(tmp_path, capsys):
     assert all(v in pvd for v in vtus) and pvd.count("<DataSet") == len(vtus)
     # a file pft did not write is never removed, and it makes --overwrite refuse
     (out / "notes.txt").write_text("mine")
-    rc, _, err = _cli(["run", SMALL, "--out", str(out), *QUICK, "--overwrite", "-q"], capsys)
+    rc, _, err = cli(["run", SMALL, "--out", str(out), *QUICK, "--overwrite", "-q"], capsys)
     assert rc == 2 and "notes.txt" in err and "did not write" in err
     assert (out / "notes.txt").read_text() == "mine" and (out / "avalanche.pvd").exists()
 
@@ -302,9 +287,9 @@ def test_a_second_run_into_a_locked_folder_says_who_holds_it(tmp_path, capsys):
     holder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
-        rc, _, err = _cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
+        rc, _, err = cli(["run", str(tmp_path / "c.toml"), "--out", str(out), "-q"], capsys)
         assert rc == 2
-        _one_clear_line(err, ["is in use by another run", f"pid {holder.pid}", "host"])
+        one_clear_line(err, ["is in use by another run", f"pid {holder.pid}", "host"])
     finally:
         holder.kill()
         holder.wait()
@@ -370,10 +355,10 @@ def test_resume_refuses_changed_outputs_and_gives_the_uninterrupted_summary(tmp_
     first = _summary(out)
     for key, value in (("output.interval", "0.25"), ("output.vtu_every", "2"),
                        ("checkpoint.every", "2"), ("material.mu0", "1.0")):
-        rc, _, err = _cli(["run", SMALL, "--out", str(out), *QUICK, "--set", f"{key}={value}",
+        rc, _, err = cli(["run", SMALL, "--out", str(out), *QUICK, "--set", f"{key}={value}",
                            "--resume", "-q"], capsys)
         assert rc == 2, key
-        _one_clear_line(err, [f"--resume: {key} changed from"])
+        one_clear_line(err, [f"--resume: {key} changed from"])
     # the kill came after the last checkpoint: resuming redoes nothing and reports the same
     (out / "summary.csv").unlink()
     assert main(["run", SMALL, "--out", str(out), *QUICK, "--resume", "-q"]) == 0
@@ -389,9 +374,9 @@ def test_resume_of_a_different_kind_is_refused(tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["run", str(CASES / "steady_32deg.toml"), "--out", str(out), "-q"]) == 0
     capsys.readouterr()
-    rc, _, err = _cli(["run", SMALL, "--out", str(out), *QUICK, "--resume", "-q"], capsys)
+    rc, _, err = cli(["run", SMALL, "--out", str(out), *QUICK, "--resume", "-q"], capsys)
     assert rc == 2
-    _one_clear_line(err, ["holds a run of kind 'steady'", "'avalanche'"])
+    one_clear_line(err, ["holds a run of kind 'steady'", "'avalanche'"])
 
 
 @pytest.fixture(scope="module")
@@ -441,14 +426,14 @@ def test_bad_checkpoint_on_resume(finished_run, tmp_path, capsys, name, damage):
     out = tmp_path / "o"
     shutil.copytree(finished_run, out)
     damage(out / name)
-    rc, _, err = _cli(["run", SMALL, "--out", str(out), *QUICK, "--set", "time.t_end=3",
+    rc, _, err = cli(["run", SMALL, "--out", str(out), *QUICK, "--set", "time.t_end=3",
                        "--resume", "-q"], capsys)
     assert rc == 2
-    _one_clear_line(err, [str(out / name), "unreadable", "--overwrite"])
+    one_clear_line(err, [str(out / name), "unreadable", "--overwrite"])
 
 
 def test_newton_failure_before_the_first_checkpoint(tmp_path, capsys):
-    rc, out, err = _cli(["run", SMALL, "--out", str(tmp_path / "o"), "-q", "--set", "time.dt=1.0",
+    rc, out, err = cli(["run", SMALL, "--out", str(tmp_path / "o"), "-q", "--set", "time.dt=1.0",
                          "--set", "time.dt_min=1.0", "--set", "time.newton_max=2",
                          "--set", "time.newton_tol=1e-14"], capsys)
     assert rc == 1 and "Traceback" not in err

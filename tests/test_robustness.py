@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 import pytest
+from clihelp import QUICK
 
 from pft_fem.cli import main
 
@@ -14,11 +15,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "cases"
 SMALL = str(CASES / "solitary_small.toml")
 STEADY = str(CASES / "steady_32deg.toml")
-# a solitary_small run of a few seconds
-QUICK = ["--set", "avalanche.L=30", "--set", "avalanche.Nx=60", "--set", "avalanche.Nz=6",
-         "--set", "bump.center=8", "--set", "bump.width=4", "--set", "time.t_end=2",
-         "--set", "output.interval=0.5", "--set", "output.plots=false",
-         "--set", "checkpoint.every=1", "--set", "output.vtu_every=1"]
 
 
 def _run(args, capsys):

@@ -309,19 +309,9 @@ def _read_meshio(path: Path):
 
 def _mesh_file(path: Path) -> Path:
     """``path`` if it is a regular file, else a :class:`MeshError` saying what it is."""
-    import os
-    import stat
+    from ..io import regular_file
 
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise MeshError(f"mesh file not found: {path}") from None
-    except OSError as e:
-        raise MeshError(f"cannot read mesh file {path}: {e.strerror or e}") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise MeshError(f"mesh file {path} is a folder, not a file")
-    if not stat.S_ISREG(st.st_mode):
-        raise MeshError(f"mesh file {path} is not a regular file (a pipe, device or socket)")
+    regular_file(path, "mesh file", MeshError)
     return path
 
 
