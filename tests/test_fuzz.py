@@ -250,7 +250,6 @@ def test_fuzz_the_files_a_case_reads(tmp_path):
 # -- joint inconsistency: values valid one by one, set relative to each other -------------
 
 JOINT_FACTORS = (0.0, 0.5, 1.0, 1.0001, 2.0, -1.0)
-JOINT_MUTATIONS = 80
 
 
 def _numeric_keys(case):
@@ -263,7 +262,7 @@ def _numeric_keys(case):
     return out
 
 
-def _joint_mutations(rng):
+def _joint_mutations(rng, count):
     """Pairs of a case's numbers set relative to each other (a := b * factor): a bump
     centre at the domain's end, a width of one column, k_min = k_max, a depth at a
     threshold, ... each value valid alone."""
@@ -277,7 +276,7 @@ def _joint_mutations(rng):
             keys = _numeric_keys(c)
             if len(keys) > 1:
                 cases.append((p, keys))
-    for _ in range(JOINT_MUTATIONS):
+    for _ in range(count):
         p, keys = rng.choice(cases)
         a, b = rng.sample(sorted(keys), 2)
         f = rng.choice(JOINT_FACTORS)
@@ -288,14 +287,15 @@ def _joint_mutations(rng):
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGALRM"), reason="needs SIGALRM")
-def test_fuzz_joint_inconsistency():
+@pytest.mark.parametrize("count", [40, pytest.param(200, marks=pytest.mark.slow)])
+def test_fuzz_joint_inconsistency(count):
     """Each joint mutation loads and builds what the run starts from (the mesh, the
     problem and its initial state of a moving-mesh case) or stops with one input error
     of one line; never another exception, never a hang.  Both outcomes must occur."""
     old = signal.signal(signal.SIGALRM, _alarm)
     failures, n, accepted = [], 0, 0
     try:
-        for p, over in _joint_mutations(random.Random(33)):
+        for p, over in _joint_mutations(random.Random(33), count):
             n += 1
             signal.alarm(int(PER_MUTATION))
             try:
@@ -314,7 +314,7 @@ def test_fuzz_joint_inconsistency():
         signal.signal(signal.SIGALRM, old)
     print(f"joint fuzz: {n} mutations, {accepted} accepted")
     assert not failures, "\n".join(failures[:40])
-    assert n == JOINT_MUTATIONS and n // 10 < accepted < n - n // 10, (n, accepted)
+    assert n == count and n // 10 < accepted < n - n // 10, (n, accepted)
 
 
 # -- contents changed between runs: the cache and resume compare contents ----------------
