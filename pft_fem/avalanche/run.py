@@ -33,6 +33,7 @@ class BackgroundWriter:
     def __init__(self, enabled: bool = True):
         self.enabled = enabled
         self._queue: queue.Queue | None = None
+        self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
 
     def _work(self, jobs: queue.Queue):
@@ -61,8 +62,9 @@ class BackgroundWriter:
             return
         if self._queue is None:
             self._queue = queue.Queue()
-            threading.Thread(target=self._work, args=(self._queue,), name="pft-writer",
-                             daemon=True).start()
+            self._thread = threading.Thread(target=self._work, args=(self._queue,),
+                                            name="pft-writer", daemon=True)
+            self._thread.start()
         self._queue.put((fn, args))
 
     def flush(self):
@@ -72,8 +74,9 @@ class BackgroundWriter:
         self._raise()
 
     def close(self, raise_error: bool = True):
-        """:meth:`flush`, then end the worker thread (``raise_error=False``: a write's
-        error is dropped, e.g. while another error propagates)."""
+        """:meth:`flush`, then end the worker thread and wait for it (``raise_error=False``:
+        a write's error is dropped, e.g. while another error propagates); the process
+        then has no thread of the writer left (the figures fork it)."""
         try:
             if raise_error:
                 self.flush()
@@ -83,6 +86,8 @@ class BackgroundWriter:
             if self._queue is not None:
                 self._queue.put(None)
                 self._queue = None
+                self._thread.join()
+                self._thread = None
 
 
 @dataclass

@@ -233,6 +233,10 @@ class _Run(AvalancheRun):
 
 
 def _plots(case, run, out, files, zscale=None):
+    """The run's figures, drawn on two cores (:func:`pft_fem.plots.parallel.draw`: the
+    time series and the space-time plot in a forked child meanwhile; the pyvista
+    rendering here).
+    A failed pyvista rendering is logged and the run kept; another failure is raised."""
     from ...plots.avalanche import (
         plot_spacetime,
         plot_timeseries,
@@ -240,19 +244,27 @@ def _plots(case, run, out, files, zscale=None):
         plot_wave_history,
         render_rho,
     )
+    from ...plots.parallel import draw
 
     prob, tracker, final_state = run.problem, run.tracker, run.stepper.state
     title = case.data.get("name", "")
     cols = column_profiles_of(prob, final_state)
-    files.append(plot_wave(prob, final_state, cols, tracker, out / "wave.png", title=title))
-    files.append(plot_timeseries(tracker, out / "timeseries.png", title=title))
-    files.append(plot_spacetime(out / "profiles.npz", out / "spacetime.png", title=title))
-    files.append(plot_wave_history(out / "profiles.npz", out / "wave_history.png",
-                                   tracker.h_stop, title=title))
-    try:
-        files.append(render_rho(prob, final_state, out / "rho.png", tracker, zscale))
-    except Exception as e:  # no rendering back end: say so, keep the run
-        run.log(f"pyvista rendering skipped: {e}")
+    jobs = [(plot_wave, (prob, final_state, cols, tracker, out / "wave.png"), {"title": title}),
+            (plot_timeseries, (tracker, out / "timeseries.png"), {"title": title}),
+            (plot_spacetime, (out / "profiles.npz", out / "spacetime.png"), {"title": title}),
+            (plot_wave_history, (out / "profiles.npz", out / "wave_history.png",
+                                 tracker.h_stop), {"title": title}),
+            (render_rho, (prob, final_state, out / "rho.png", tracker, zscale), {})]
+    done = draw(jobs, child_share=(1, 2))
+    for value, error in done[:-1]:
+        if error is not None:
+            raise error
+        files.append(value)
+    value, error = done[-1]
+    if error is None:
+        files.append(value)
+    else:  # no rendering back end: say so, keep the run
+        run.log(f"pyvista rendering skipped: {error}")
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:
