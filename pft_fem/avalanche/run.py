@@ -276,4 +276,5 @@ class AvalancheRun:
                 o.finish(self, oc)
         finally:
             self.writer.close()
+            self.stepper.close()
         return oc

@@ -93,6 +93,7 @@ from ..nonlinear import (
 )
 from ..params import NEWTON_STARTS, StepperOptions
 from .problem import AvalancheProblem, AvalancheState, StepContext
+from .residual import TwoThreadResidual
 from .schemes import SCHEMES, Scheme, extrapolation_weights, scheme_by_name
 from .shift import column_period, periodic_shift, translation
 
@@ -200,6 +201,14 @@ class TimeStepper:
         self.rates = (0.0, 0.0)  # (inflow, outflow) at the newest state
         self.stats = {"jacobians": 0, "newton_iterations": 0, "rejected": 0, "cuts": 0,
                       "travelling_starts": 0, "translated_factorizations": 0}
+        # the residual's work on two threads (the same numbers as the serial one)
+        self.two_threads = (TwoThreadResidual(problem) if TwoThreadResidual.applies(problem)
+                            else None)
+
+    def close(self):
+        """End the residual's worker thread (a later step starts it again)."""
+        if self.two_threads is not None:
+            self.two_threads.close()
 
     @staticmethod
     def _factorizer(problem):
@@ -403,6 +412,9 @@ class TimeStepper:
         N = p.ref.N
         prescribed_h = p.prescribed.thickness is not None
         rho, h = (x, None) if prescribed_h else (x[:N], x[N:])
+        if self.two_threads is not None:
+            R, F, Ihat = self.two_threads.evaluate(rho, h, ctx)
+            return R, (F, Ihat)
         Q = Psi = Ihat = None
         if p.prescribed.velocity is None or not prescribed_h:
             Q, Psi, Ihat = p.column_integrals(rho)
@@ -419,6 +431,8 @@ class TimeStepper:
         if p.prescribed.thickness is not None:
             return p.rho_jacobian(x, F, ctx)
         N = p.ref.N
+        if self.two_threads is not None:
+            return self.two_threads.jacobian(x[:N], x[N:], F, ctx, Ihat)
         return p.coupled_jacobian(x[:N], x[N:], F, ctx, Ihat)
 
     def _on_refresh(self):
