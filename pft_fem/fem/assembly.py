@@ -74,6 +74,7 @@ class Assembler:
         self._vec_index = self.dofs.ravel()
         self._V = None
         self._G = None
+        self._Ge = None
         self._T = None
         self._tables = {}
         # Factorized element matrices.  Lagrange basis values at the quadrature
@@ -141,6 +142,21 @@ class Assembler:
             self._G = [self._operator(self.dphi[d]) for d in range(self.dim)]
         return self._G
 
+    def _element_gradients(self, x, dims=None):
+        """``(ne,)`` gradient components ``dims`` (default all) of P1 on affine cells,
+        where they are constant per element: one row per element instead of one per
+        quadrature point (each row the same entries in the same order as the quadrature
+        points' rows, so the same numbers); None where the gradients vary within an
+        element or on small meshes."""
+        if (self._dphi0 is None or not self.factorized
+                or self.ne * self.nq * self.nloc < 4096):
+            return None
+        if self._Ge is None:
+            rows = np.repeat(np.arange(self.ne), self.nloc)
+            self._Ge = [sp.csr_matrix((self._dphi0[d].ravel(), (rows, self.dofs.ravel())),
+                                      shape=(self.ne, self.N)) for d in range(self.dim)]
+        return [self._Ge[d] @ x for d in (range(self.dim) if dims is None else dims)]
+
     def values(self, x):
         """Values of the finite-element function with dofs ``x`` at the
         quadrature points, shape ``(ne, nq)``."""
@@ -149,15 +165,22 @@ class Assembler:
         return (self.value_operator() @ x).reshape(self.ne, self.nq)
 
     def gradients(self, x):
-        """Gradients at the quadrature points, shape ``(dim, ne, nq)``."""
+        """Gradients at the quadrature points, shape ``(dim, ne, nq)`` (P1 on affine
+        cells: a read-only view of the per-element gradients)."""
         if self.ne * self.nq * self.nloc < 4096:
             return np.einsum("ei,deiq->deq", x[self.dofs], self.dphi)
+        ge = self._element_gradients(x)
+        if ge is not None:  # constant per element: a read-only broadcast view
+            return np.broadcast_to(np.stack(ge)[:, :, None], (self.dim, self.ne, self.nq))
         return np.stack([(G @ x).reshape(self.ne, self.nq) for G in self.gradient_operators()])
 
     def gradient(self, x, d):
         """Component ``d`` of the gradient at the quadrature points, ``(ne, nq)``."""
         if self.ne * self.nq * self.nloc < 4096:
             return np.einsum("ei,eiq->eq", x[self.dofs], self.dphi[d])
+        ge = self._element_gradients(x, (d,))
+        if ge is not None:  # constant per element: a read-only broadcast view
+            return np.broadcast_to(ge[0][:, None], (self.ne, self.nq))
         return (self.gradient_operators()[d] @ x).reshape(self.ne, self.nq)
 
     # -- assembly ------------------------------------------------------------
