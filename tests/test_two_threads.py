@@ -42,6 +42,7 @@ def test_two_threads_give_the_serial_residual_and_jacobian(periodic, surface):
     R2, (F2, I2) = ts._evaluate(x)
     J2 = ts._jacobian(x, (F2, I2))
     two = ts.two_threads
+    assert two.columns is not None  # the representatives' path was taken
     ts.two_threads = None
     R1, (F1, I1) = ts._evaluate(x)
     J1 = ts._jacobian(x, (F1, I1))

@@ -28,7 +28,7 @@ import scipy.sparse as sp
 
 from ..fem.forms import avalanche as forms
 from ..fem.forms.avalanche import Fields
-from ..laws import reaction
+from ..laws import f_coefficients, reaction
 from .problem import AvalancheProblem
 
 __all__ = ["TwoThreadResidual"]
@@ -41,6 +41,40 @@ SERIAL_METHODS = ("column_integrals", "fields", "rho_residual", "h_residual",
 _SERIAL = {name: getattr(AvalancheProblem, name) for name in SERIAL_METHODS}
 
 
+class ColumnFields:
+    """Values at the quadrature points of functions constant along the levels (``h``,
+    its local slope, its time derivative) from one element of each kind: elements whose
+    vertices lie in the same columns, in the same local and dof order, have equal rows
+    of the value operator, so the values are computed on those representatives and
+    copied to the others (the same numbers; checked at construction, else None).
+    ``f_coefficients`` of the local slope likewise."""
+
+    def __init__(self, problem):
+        asm, ref = problem.asm, problem.ref
+        cols = ref.col[asm.dofs]
+        rank = np.argsort(asm.dofs, axis=1, kind="stable")
+        key = np.concatenate([cols, rank], axis=1)
+        _, first, self.inverse = np.unique(key, axis=0, return_index=True,
+                                           return_inverse=True)
+        self.inverse = self.inverse.ravel()
+        rows = (first[:, None] * asm.nq + np.arange(asm.nq)[None, :]).ravel()
+        self.V = asm.value_operator()[rows]
+        self.nrep, self.nq, self.col_of_dof = len(first), asm.nq, ref.col
+        probe = np.cos(np.arange(ref.ncol) * 0.37) + 1.5
+        self.ok = np.array_equal(self.values(probe), asm.values(probe[ref.col]))
+
+    def reduced(self, col_values):
+        """The values of the representatives, ``(nrep, nq)``."""
+        return (self.V @ np.asarray(col_values)[self.col_of_dof]).reshape(self.nrep, self.nq)
+
+    def spread(self, reduced):
+        """Representatives' values to every element, ``(ne, nq)``."""
+        return np.take(reduced, self.inverse, axis=0)
+
+    def values(self, col_values):
+        return self.spread(self.reduced(col_values))
+
+
 class TwoThreadResidual:
     """``evaluate(rho, h, ctx) -> (R, F, Ihat)`` with a worker thread (see the module
     docstring); :meth:`close` ends the worker."""
@@ -50,6 +84,8 @@ class TwoThreadResidual:
         self._pool = None
         a = problem.asm  # the operators, built once here (not by two threads at once)
         a.value_operator(), a.gradient_operators(), a._transposed()
+        cf = ColumnFields(problem)
+        self.columns = cf if cf.ok else None
 
     @staticmethod
     def applies(problem) -> bool:
@@ -73,17 +109,23 @@ class TwoThreadResidual:
         return self._pool.submit(fn, *args)
 
     # -- the worker's parts ---------------------------------------------------------
-    def _geometry(self, rho, h, delta_col, hbq, ctx):
-        """Thickness fields at the quadrature points and rho's gradients (as
+    def _geometry(self, rho, h, delta_col, hb, ctx):
+        """Thickness fields at the quadrature points, the coefficients ``(p, c)`` of the
+        transition function where :class:`ColumnFields` applies, and rho's gradients (as
         :meth:`AvalancheProblem.fields` and :meth:`~AvalancheProblem.rho_residual`)."""
-        p, asm = self.p, self.p.asm
+        p, asm, cf = self.p, self.p.asm, self.columns
         h_dof = p.to_dofs(h)
-        hq = asm.values(h_dof)
         hxq = asm.gradient(h_dof, 0)
-        htq = (ctx.a0 * hq + hbq) / ctx.dt
-        delta_q = asm.values(p.to_dofs(delta_col))
         rx, rs = asm.gradients(rho)
-        return hq, hxq, htq, delta_q, rx, rs
+        if cf is None:
+            hq = asm.values(h_dof)
+            htq = (ctx.a0 * hq + hb) / ctx.dt
+            return hq, hxq, htq, asm.values(p.to_dofs(delta_col)), None, rx, rs
+        hq_r = cf.reduced(h)
+        delta_r = cf.reduced(delta_col)
+        coef = tuple(cf.spread(a) for a in f_coefficients(delta_r, p.material))
+        return (cf.spread(hq_r), hxq, cf.spread((ctx.a0 * hq_r + hb) / ctx.dt),
+                cf.spread(delta_r), coef, rx, rs)
 
     def _flux_and_boundaries(self, rho, h, hq, hxq, rx, rs, ctx, Ihat):
         """The diffusion flux's two vectors (as :meth:`Assembler.vector`), the surface
@@ -105,24 +147,32 @@ class TwoThreadResidual:
     # -- the whole --------------------------------------------------------------------
     def evaluate(self, rho, h, ctx):
         p, asm = self.p, self.p.asm
-        hbq = ctx.at_quadrature("b_h", asm, p.to_dofs(ctx.b_h))
+        if self.columns is None:
+            hb = ctx.at_quadrature("b_h", asm, p.to_dofs(ctx.b_h))
+        else:  # the representatives' values of the history term, once per step
+            hb = ctx.cache.get("b_h_columns")
+            if hb is None:
+                hb = ctx.cache["b_h_columns"] = self.columns.reduced(ctx.b_h)
         rest = ctx.at_quadrature("b_rho", asm, ctx.b_rho) / ctx.dt
         delta_col = p.recovered_slope(h)
-        geo = self._submit(self._geometry, rho, h, delta_col, hbq, ctx)
+        geo = self._submit(self._geometry, rho, h, delta_col, hb, ctx)
         Q, Psi, Ihat = p.column_integrals(rho)
         vx_dofs, psi_dofs = p.velocity_dofs(Q, Psi, h, delta_col)
         vxq = asm.values(vx_dofs)
         psi_x = asm.gradient(psi_dofs, 0)
         r = asm.values(rho)
-        hq, hxq, htq, delta_q, rx, rs = geo.result()
+        hq, hxq, htq, delta_q, coef, rx, rs = geo.result()
         rest_job = self._submit(self._flux_and_boundaries, rho, h, hq, hxq, rx, rs, ctx, Ihat)
         W = forms.contravariant_velocity(psi_x, p.s_q, htq, hxq, hq, ctx.frame)
         extra = {"vx_dofs": vx_dofs, "psi_dofs": psi_dofs, "delta_col": delta_col, "h_col": h}
         F = Fields(hq, hxq, htq, delta_q, vxq, W, p.s_q, ctx.rate, rest, ctx.frame, None,
                    extra)
         rdot = F.rate * r + F.rho_rest  # forms.rho_residual's value, term by term
-        val = F.h * (p.T * (rdot + (F.vx - F.frame) * rx + F.W * rs)
-                     + reaction(r, F.delta, p.material))
+        if coef is None:
+            react = reaction(r, F.delta, p.material)
+        else:  # laws.reaction with f_coefficients of the columns: (r - 1) f
+            react = (r - 1.0) * (r * r - coef[0] * r + coef[1])
+        val = F.h * (p.T * (rdot + (F.vx - F.frame) * rx + F.W * rs) + react)
         R = np.zeros(asm.N)
         R += asm._transposed()[0] @ (np.broadcast_to(val, asm.dx.shape) * asm.dx).ravel()
         u0, u1, surf, Rh = rest_job.result()
