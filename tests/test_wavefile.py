@@ -80,6 +80,9 @@ def _bad(tmp_path, **change):
      "1 column positions for 1 columns"),
     ({"rho": np.ones(7)}, "7 values of rho for 5 columns"),
     ({"rho": np.array([["a", "b"]])}, "rho is not an array of numbers"),
+    ({"rho": np.full(15, -3.0)}, r"rho runs from -3 to -3, outside \(-0.5, 1.5\)"),
+    ({"rho": np.r_[np.full(14, 0.5), 1.5]}, "rho runs from 0.5 to 1.5, outside"),
+    ({"rho": np.full(15, 0.5 + 5j)}, "rho holds complex numbers"),
 ])
 def test_bad_contents_are_refused_by_name(tmp_path, change, message):
     with pytest.raises(WaveFileError, match=message) as e:

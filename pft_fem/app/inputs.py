@@ -1,13 +1,15 @@
 """The files a case reads, by content: ``{path: sha256}`` of every string of the
 resolved case that names an existing regular file (meshes, start waves, data tables,
-a sweep's base).  A resume, a checkpoint and the sweep's point cache compare these
-digests, so that a file replaced by another (even of the same size and name) is seen
-as the change it is.  Included case files need no digest: their contents are merged
-into the case itself."""
+a sweep's base; for a mesh file, the files it includes).  A resume, a checkpoint and
+the sweep's point cache compare these digests, so that a file replaced by another
+(even of the same size and name) is seen as the change it is.  Included case files
+need no digest: their contents are merged into the case itself."""
 
 from __future__ import annotations
 
 import hashlib
+import os
+import re
 import stat
 from pathlib import Path
 
@@ -16,7 +18,23 @@ __all__ = ["file_digests", "input_digests", "MAX_NAME"]
 MAX_NAME = 4096  # longer strings are not file names
 
 
-def _digest(p: Path) -> str | None:
+#: mesh formats whose file names other files that hold part of the mesh, and how:
+#: Abaqus ``*INCLUDE, INPUT=name``, XDMF's heavy data ``name.h5:/path``, the pieces of a
+#: parallel VTK file ``Source="name"``
+_REFERENCES = {
+    ".inp": re.compile(rb"^\*include\s*,.*?input\s*=\s*\"?([^,\"\r\n]+)",
+                       re.IGNORECASE | re.MULTILINE),
+    ".xdmf": re.compile(rb">\s*([^<>:\s]+\.(?:h5|hdf5|hdf))\s*:"),
+    ".xmf": re.compile(rb">\s*([^<>:\s]+\.(?:h5|hdf5|hdf))\s*:"),
+    ".pvtu": re.compile(rb"Source\s*=\s*\"([^\"]+)\""),
+}
+_MAX_REFERENCES = 64
+
+
+def _digest(p: Path, depth: int = 0) -> str | None:
+    """sha256 of the file ``p`` and, for a mesh format that names other files holding
+    part of it (:data:`_REFERENCES`), of those files too (a changed included file is a
+    changed mesh); ``None`` for what is not a regular file."""
     try:
         if not stat.S_ISREG(p.stat().st_mode):  # never a device, a FIFO or a folder
             return None
@@ -24,6 +42,13 @@ def _digest(p: Path) -> str | None:
         with open(p, "rb") as fh:
             for block in iter(lambda: fh.read(1 << 20), b""):
                 h.update(block)
+        pattern = _REFERENCES.get(p.suffix.lower())
+        if pattern is not None and depth < 4:
+            with open(p, "rb") as fh:
+                names = pattern.findall(fh.read(16 << 20))[:_MAX_REFERENCES]
+            for name in names:
+                ref = p.parent / os.fsdecode(name.strip())
+                h.update(b"\0" + name + b"\0" + (_digest(ref, depth + 1) or "-").encode())
         return h.hexdigest()
     except (OSError, ValueError):
         return None

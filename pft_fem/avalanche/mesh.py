@@ -339,6 +339,30 @@ def _mesh_arrays(mio, path: Path):
     return pts, cells[0].type, data
 
 
+def _check_cover(pts, cells, path: Path):
+    """The cells cover their bounding rectangle once: no cell repeated, none of zero
+    area, their areas summing to the rectangle's (a cell missing leaves a hole, one
+    repeated or overlapping counts twice); else a :class:`MeshError`."""
+    key = np.sort(cells, axis=1)
+    n_unique = len(np.unique(key, axis=0))
+    if n_unique < len(cells):
+        raise MeshError(f"{path}: {len(cells) - n_unique} cell(s) repeated (the same "
+                        "vertices listed twice): a damaged mesh")
+    x, y = pts[cells, 0], pts[cells, 1]  # (cells, corners): the shoelace formula
+    area = 0.5 * np.abs(np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y,
+                               axis=1))
+    box = np.ptp(pts[:, 0]) * np.ptp(pts[:, 1])
+    if not box > 0 or np.any(area <= 1e-12 * box):
+        raise MeshError(f"{path}: a cell of zero area (or all points on one line): a "
+                        "damaged mesh")
+    total = float(np.sum(area))
+    if abs(total - box) > 1e-9 * box:
+        what = "leave holes" if total < box else "overlap"
+        raise MeshError(f"{path}: the cells {what}: their areas sum to {total:.10g}, the "
+                        f"domain's is {box:.10g} (a cell missing, or listed twice, or "
+                        "points moved): a damaged mesh")
+
+
 def load_reference_mesh(path, L: float, degree: int = 1, intorder=None,
                         periodic: bool = True) -> ReferenceMesh:
     """Read a reference mesh file with meshio (triangles or quads).
@@ -356,6 +380,7 @@ def load_reference_mesh(path, L: float, degree: int = 1, intorder=None,
     xmax = pts[:, 0].max()
     if abs(xmax - 1.0) < 1e-9 and abs(L - 1.0) > 1e-9:
         pts[:, 0] *= L
+    _check_cover(pts, data, path)
     mio = meshio.Mesh(pts, [(kind, data)])
     try:
         m = from_meshio(mio)

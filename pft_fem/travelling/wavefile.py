@@ -133,6 +133,8 @@ def _scalar(path, z, name):
 
 
 def _vector(path, z, name):
+    if np.iscomplexobj(z[name]):
+        raise WaveFileError(f"{path}: {name} holds complex numbers, not real ones")
     try:
         a = np.asarray(z[name], dtype=float)
     except (TypeError, ValueError):
@@ -145,7 +147,17 @@ def _vector(path, z, name):
     return a
 
 
+#: the order parameter's values a state may hold: 0 (fluid) to 1 (jammed), with the
+#: overshoot solutions show (up to 1.22 on the weak branch of the mu0 = 0.5 family)
+RHO_RANGE = (-0.5, 1.5)
+
+
 def _check_contents(path, w: WaveFile):
+    lo, hi = float(np.min(w.rho)), float(np.max(w.rho))
+    if not (RHO_RANGE[0] < lo and hi < RHO_RANGE[1]):
+        raise WaveFileError(f"{path}: rho runs from {lo:g} to {hi:g}, outside "
+                            f"({RHO_RANGE[0]:g}, {RHO_RANGE[1]:g}): not an order parameter "
+                            "(0 fluid, 1 jammed)")
     if np.any(w.h <= 0):
         raise WaveFileError(f"{path}: h must be positive in every column (its least value "
                             f"is {w.h.min():g})")
