@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .folder import clear
 from .inputs import file_digests
 from .results import RunContext, RunResult, write_csv
 from .schema import Case, CaseError, read_toml, suggest
@@ -271,12 +272,31 @@ def _read_cached(res_file: Path):
     return _upgrade_row(row) if isinstance(row, dict) else None
 
 
+def _points_folder(out: Path, h: str | None = None) -> Path:
+    """The sweep's ``points/`` (made) or, with ``h``, its point's ``points/<hash>``; a
+    :class:`CaseError` naming it when something other than a folder of its own (a file,
+    a symbolic link) is there."""
+    folder = out / "points" if h is None else out / "points" / h
+    if os.path.islink(folder) or os.path.lexists(folder) and not os.path.isdir(folder):
+        what = "a symbolic link" if os.path.islink(folder) else "a file"
+        held = "its points" if h is None else f"the point {h}"
+        raise CaseError(f"sweep folder {out}: {folder} is {what}, but the sweep keeps {held} "
+                        "in a folder of that name: remove it, or choose another --out")
+    if h is None:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise CaseError(f"sweep folder {out}: cannot make {folder}: "
+                            f"{e.strerror or e}") from None
+    return folder
+
+
 def _jobs(case, points, out, retry_failed):
     base_dir = Path(case.section("sweep")["base"]).parent
     jobs, rows = [], [None] * len(points)
     for i, (vals, raw) in enumerate(points):
         h = point_hash(raw, base_dir)
-        folder = out / "points" / h
+        folder = _points_folder(out, h)
         row = _read_cached(folder / "result.json")
         if row is not None and (row.get("status") == "ok" or not retry_failed):
             rows[i] = (vals, h, row)
@@ -299,18 +319,31 @@ def _write_table(path, sec, rows):
 
 
 def _check_outputs(case: Case, sec, row):
-    """Every name in ``[sweep] outputs`` must be in a finished point's summary: a name
-    that is not would fill its column with NaN.  Checked on the first point that ran
-    (it stays cached: the corrected sweep does not run it again)."""
-    if row.get("status") != "ok" or not sec["outputs"]:
+    """Every name in ``[sweep] outputs`` and ``plot_y`` must be in a finished point's
+    summary: a name that is not would fill its column with NaN, or leave its plot out.
+    Checked on the first point that ran (it stays cached: the corrected sweep does not
+    run it again)."""
+    if row.get("status") != "ok":
         return
-    missing = [o for o in sec["outputs"] if o not in row]
-    if missing:
-        given = sorted(k for k, v in row.items() if isinstance(v, (int, float))
-                       and not isinstance(v, bool))
-        raise CaseError(f"{case.path}: [sweep] outputs: {missing[0]!r} is not in the summary "
-                        f"of the base case's runs{suggest(missing[0], given)}; they give: "
-                        f"{', '.join(given)}")
+    for key in ("outputs", "plot_y"):
+        missing = [o for o in sec[key] if o not in row]
+        if missing:
+            name = missing[0]
+            given = sorted(k for k, v in row.items() if isinstance(v, (int, float))
+                           and not isinstance(v, bool))
+            raise CaseError(f"{case.path}: [sweep] {key}: {name!r} is not in the summary "
+                            f"of the base case's runs{suggest(name, given)}; they give: "
+                            f"{', '.join(given)}")
+
+
+def _not_kept(folder: Path, row) -> dict:
+    """The row of a point during whose run a file it reads changed: its result may mix
+    the two files, so its folder is cleared (a later sweep computes it again) and the
+    row says why."""
+    clear(folder)
+    return {**{k: v for k, v in row.items() if k in ("wall_seconds_point",)},
+            "status": "failed", "error": "a file this point reads changed while it ran: "
+            "its result is not kept; run the sweep again (with --resume) to compute it"}
 
 
 def run_sweep(case: Case, out: Path, context: RunContext) -> RunResult:
@@ -318,7 +351,7 @@ def run_sweep(case: Case, out: Path, context: RunContext) -> RunResult:
     progress = context.progress
     sec = case.section("sweep")
     out = Path(out)
-    (out / "points").mkdir(parents=True, exist_ok=True)
+    _points_folder(out)
     points = sweep_points(case)
     jobs, rows = _jobs(case, points, out, sec["retry_failed"])
     total, cached = len(points), len(points) - len(jobs)
@@ -337,8 +370,12 @@ def run_sweep(case: Case, out: Path, context: RunContext) -> RunResult:
     scheduler = context.scheduler or sec["scheduler"] or None
     nw = min(context.workers or sec["workers"] or os.cpu_count() or 1, max(len(jobs), 1))
     _write_table(out / "sweep.csv", sec, rows)
+    raws = {job[0]: job[2] for job in jobs}
+    base_dir = Path(sec["base"]).parent
     for i, vals, h, row in _execute(jobs, str(Path(sec["base"])), scheduler, nw,
                                     context.run_point):
+        if point_hash(raws[i], base_dir) != h:  # a file it reads changed while it ran
+            row = _not_kept(out / "points" / h, row)
         rows[i] = (vals, h, row)
         done += 1
         failed += row.get("status") != "ok"

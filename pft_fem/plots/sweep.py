@@ -79,9 +79,10 @@ def _panel(a, px, o, rows, others, label, lines, why):
         a.axhline(value, color="k", ls="--", lw=1, label=text)
     y = np.array([r.get(o, math.nan) for _, _, r in rows], float)
     if not np.any(np.isfinite(y)):
-        xs = [float(vals[px]) for vals, _, _ in rows]
-        pad = 0.05 * (max(xs) - min(xs)) or 0.05 * abs(xs[0]) or 1.0
-        a.set_xlim(min(xs) - pad, max(xs) + pad)
+        xs = [vals[px] for vals, _, _ in rows]
+        if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs):
+            pad = 0.05 * (max(xs) - min(xs)) or 0.05 * abs(xs[0]) or 1.0
+            a.set_xlim(min(xs) - pad, max(xs) + pad)  # (names on the axis: categories)
         a.text(0.5, 0.5, "\n".join(textwrap.wrap(why(rows, o), 40)),
                transform=a.transAxes, ha="center", va="center", fontsize=8, color="0.35")
     a.set_xlabel(label(px))

@@ -62,6 +62,9 @@ def check(case: Case, context: RunContext | None = None):
     for k, v in axes.items():
         if "." not in k:
             raise CaseError(f"{case.path}: [sweep] axis {k!r} must be 'section.key'")
+        if k.split(".")[0] == "include":
+            raise CaseError(f"{case.path}: [sweep] axis {k!r}: a point's includes are the "
+                            "base case's; sweep the keys they set instead")
         if not isinstance(v, list) or not v:
             raise CaseError(f"{case.path}: [sweep] axis {k!r} must be a non-empty list")
         if sec["mode"] == "list":
@@ -113,13 +116,25 @@ def check(case: Case, context: RunContext | None = None):
                 pass
 
 
+def _canonical(value):
+    """``value`` with every number as the float it is (1 and 1.0, 0.0 and -0.0 alike),
+    for comparing cases."""
+    if isinstance(value, dict):
+        return {k: _canonical(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_canonical(v) for v in value]
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value) + 0.0
+    return value
+
+
 def _refuse_duplicates(case: Case, points):
-    """Two points that are the same case (the same hash: they would run in one folder,
-    the second refused as in use by the first) are an error naming both."""
+    """Two points that are the same case (the same values, however written: they would
+    compute the same twice, or run in one folder) are an error naming both."""
     base_dir = Path(case.section("sweep")["base"]).parent
     seen: dict = {}
     for i, (vals, raw) in enumerate(points):
-        h = point_hash(raw, base_dir)
+        h = point_hash(_canonical(raw), base_dir)
         if h in seen:
             shown = ", ".join(f"{k} = {v!r}" for k, v in vals.items())
             raise CaseError(f"{case.path}: [sweep] points {seen[h]} and {i} (counted from 0, "
