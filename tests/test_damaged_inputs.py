@@ -57,3 +57,12 @@ def test_the_files_a_mesh_file_includes_enter_its_digest(tmp_path, name, text, p
     (tmp_path / part_name).write_text(part + "2")
     after = file_digests({"mesh": name}, tmp_path)
     assert set(before) == set(after) == {name} and before[name] != after[name]
+
+
+def test_a_mesh_file_over_the_cell_limit_is_refused_before_it_is_built(capsys):
+    from pft_fem.app.builder import MAX_ELEMENTS
+
+    with pytest.raises(MeshError, match="12,000 cells, more than the limit of 11,999"):
+        load_reference_mesh(MESH, 400.0, max_cells=11_999)
+    assert load_reference_mesh(MESH, 400.0, max_cells=12_000).N > 0
+    assert MAX_ELEMENTS == 200_000  # the guide's figure (docs/guide/case_files.md)

@@ -51,13 +51,15 @@ from .flowing import check_flowing_slope
 from .inputs import input_digests
 from .schema import SLOPE_KEYS, Case, CaseError, Key, one_of, section_from, slope_of
 
-__all__ = ["SECTIONS", "MAX_CELLS", "build_problem", "case_hash", "check_problem",
+__all__ = ["SECTIONS", "MAX_CELLS", "MAX_ELEMENTS", "build_problem", "case_hash", "check_problem",
            "front_vertices", "frame_options", "mesh_of", "options", "read_state_file",
            "refuse_soft_law", "stepper_options", "unused_keys", "vtu_parameters"]
 
 INF = math.inf
 #: the most unknowns per field a case may ask for (more cannot finish in reasonable time)
-MAX_CELLS = 2_000_000
+#: the most elements (triangles or quads) of a moving mesh, as the case-file guide says
+MAX_ELEMENTS = 200_000
+MAX_CELLS = 2_000_000  # unknowns per field (P2 has four per cell)
 
 
 def _k(t, default, low=-INF, high=INF, lo_open=False, hi_open=False, doc="", choices=()):
@@ -164,6 +166,11 @@ def _check_cells(case: Case):
     if not a["mesh"]:
         ncol, what = _columns(case)
         cells = ncol * a["Nz"] * a["degree"] ** 2
+        elements = ncol * a["Nz"] * (2 if a["cells"] == "tri" else 1)
+        if elements > MAX_ELEMENTS:
+            raise CaseError(f"{case.path}: [avalanche] {what}, Nz = {a['Nz']}, cells = "
+                            f"{a['cells']!r} give {elements:,} elements ({ncol} columns), "
+                            f"more than the limit of {MAX_ELEMENTS:,}")
         if cells > MAX_CELLS:
             raise CaseError(f"{case.path}: [avalanche] {what}, Nz = {a['Nz']}, degree = "
                             f"{a['degree']} give {cells:.3g} unknowns per field ({ncol} "
@@ -247,7 +254,8 @@ def mesh_of(case: Case):
     a = case.section("avalanche")
     periodic = a["domain"] == "periodic"
     if a["mesh"]:
-        return load_reference_mesh(a["mesh"], a["L"], a["degree"], periodic=periodic)
+        return load_reference_mesh(a["mesh"], a["L"], a["degree"], periodic=periodic,
+                                   max_cells=MAX_ELEMENTS)
     levels = np.linspace(0, 1, a["Nz"] + 1) ** a["grading"]
     xv = front_vertices(case) if a["x_grading"] == "front" else None
     return structured_mesh(a["L"], a["Nx"], a["Nz"], a["cells"], a["degree"], levels,

@@ -364,19 +364,21 @@ def _check_cover(pts, cells, path: Path):
 
 
 def load_reference_mesh(path, L: float, degree: int = 1, intorder=None,
-                        periodic: bool = True) -> ReferenceMesh:
+                        periodic: bool = True, max_cells: int | None = None) -> ReferenceMesh:
     """Read a reference mesh file with meshio (triangles or quads).
 
     The file's first coordinate may span ``[0, 1]`` (scaled to ``[0, L]``) or
     ``[0, L]``; the second coordinate is ``s`` in ``[0, 1]``.  A file that is missing,
-    not a regular file, unreadable, damaged or without usable cells is a
-    :class:`MeshError` naming it.
+    not a regular file, unreadable, damaged, without usable cells or with more than
+    ``max_cells`` is a :class:`MeshError` naming it.
     """
     import meshio
     from skfem.io.meshio import from_meshio
 
     path = _mesh_file(Path(path))
     pts, kind, data = _mesh_arrays(_read_meshio(path), path)
+    if max_cells is not None and len(data) > max_cells:
+        raise MeshError(f"{path}: {len(data):,} cells, more than the limit of {max_cells:,}")
     xmax = pts[:, 0].max()
     if abs(xmax - 1.0) < 1e-9 and abs(L - 1.0) > 1e-9:
         pts[:, 0] *= L
