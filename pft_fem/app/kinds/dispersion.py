@@ -9,11 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ...dispersion import dispersion
+from ...dispersion import default_dispersion_elements, dispersion
 from ...steady.profile import steady_profile
 from ...steady.thresholds import NoFlowError, first_integral
 from ..results import RunContext, RunResult, write_csv
 from ..schema import DEPTH_KEYS, SLOPE_KEYS, Case, CaseError, Key, one_of, slope_of
+
+#: the most depth elements of a dispersion analysis: its column operators are dense
+#: (levels squared: 2 x 128 MB at 2000 P2 elements)
+MAX_ELEMENTS = 2000
 
 KIND = "dispersion"
 TEMPLATE = {
@@ -33,7 +37,8 @@ SECTIONS = {
         "branch": Key("choice", "fluidized", choices=("fluidized", "weak"),
                       doc="base state: the stable (fluidized) or the weak steady branch"),
         "degree": Key("int", 2, 1, 2, doc="polynomial degree of the depth elements"),
-        "n_elements": Key("int", 0, 0, 100_000, doc="0: automatic (0.25 l for P2)"),
+        "n_elements": Key("int", 0, 0, MAX_ELEMENTS,
+                          doc="0: automatic (0.25 l for P2)"),
         "modes": Key("int", 3, 1, 50, doc="modes written per wavenumber"),
         "neutral": Key("bool", True,
                        doc="also the neutral depth at this slope (where uniform flow turns "
@@ -57,6 +62,29 @@ def check(case: Case):
     if d["k_min"] >= d["k_max"]:
         raise CaseError(f"{case.path}: [dispersion] k_min = {d['k_min']:g} must be below "
                         f"k_max = {d['k_max']:g}")
+    _check_size(case)
+
+
+def _check_size(case: Case):
+    """The depth mesh of the deepest profile analysed within :data:`MAX_ELEMENTS` (the
+    column operators are dense: levels squared)."""
+    d, sc = case.section("dispersion"), case.scales()
+    if d["n_elements"]:
+        return  # (its range is the limit)
+    slope = slope_of(case, "dispersion")
+    h, hs = _depth(case, slope, case.material(), sc)
+    scan = d["scan_h_over_h_stop"]
+    deepest = max([h] + ([float(np.max(np.atleast_1d(scan))) * hs] if scan is not None
+                         and math.isfinite(hs) else []))
+    if not math.isfinite(deepest):
+        return
+    n = default_dispersion_elements(deepest, d["degree"], sc.l_over_d)
+    if n > MAX_ELEMENTS:
+        raise CaseError(f"{case.path}: [dispersion] the deepest profile ({deepest:.4g} "
+                        f"grains) needs {n:,} depth elements, more than the limit of "
+                        f"{MAX_ELEMENTS:,} (the column operators are dense): about "
+                        f"{MAX_ELEMENTS * (0.25 if d['degree'] == 2 else 0.1) * sc.l_over_d:.4g}"
+                        " grains at most")
 
 
 def _depth(case, slope, m, sc):
