@@ -270,7 +270,7 @@ class Scales(Parameters):
     r"""Scales of the order-parameter equation (Eq. 10) relative to the grain.
 
     ``l_over_d``
-        Order-parameter length over grain diameter, :math:`l/d` (> 0).  With
+        Order-parameter length over grain diameter, :math:`l/d` (in [1e-3, 1e3]).  With
         lengths in grains the steady equation reads
         :math:`(l/d)^2 \rho'' = (\rho - 1) f`, so every length of the steady
         problem (``h_stop``, ``h_start``, ``z_stat``) scales with ``l/d`` and
@@ -281,8 +281,10 @@ class Scales(Parameters):
         not enter steady problems.
     """
 
-    l_over_d: float = param(1.0, 0.0, 1e6, low_open=True,
-                            doc="order-parameter length over grain diameter", fit=(0.1, 10.0))
+    l_over_d: float = param(1.0, 1e-3, 1e3,
+                            doc="order-parameter length over grain diameter (every length "
+                                "of the profiles scales with it; the range keeps them "
+                                "within 1000 times a grain either way)", fit=(0.1, 10.0))
     tau: float = param(1.0, 0.0, 1e6, low_open=True, doc="relaxation time tau * sqrt(g/d)",
                        fit=(0.01, 100.0))
 
