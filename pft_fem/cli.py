@@ -105,6 +105,17 @@ def check_path_length(path, what: str) -> Path:
     return path
 
 
+def check_workers(value) -> int:
+    """``--workers``, checked as the ``[sweep] workers`` key is (its range), or a
+    :class:`CaseError`."""
+    from .app.registry import SCHEMAS
+    from .app.schema import CaseError
+    from .params import check
+
+    spec = SCHEMAS["sweep"]["sweep"]["workers"]
+    return check("--workers", value, spec, CaseError)
+
+
 def _all_failed(res) -> str:
     """Why a run that ended must still exit with code 1 (a sweep whose every point
     failed), or ``""``."""
@@ -117,11 +128,17 @@ def _all_failed(res) -> str:
 
 
 def _cmd_run(args) -> int:
+    from .app.provenance import check_recordable
+    from .app.registry import SCHEMAS
     from .app.runner import load_case, run_case
 
     case = load_case(args.case, overrides=args.set or [])
     if args.out:
         check_path_length(args.out, "--out")
+    if case.kind in SCHEMAS:
+        check_recordable(case, SCHEMAS[case.kind])  # before the run claims its folder
+    if getattr(args, "workers", None) is not None:
+        check_workers(args.workers)
     bar = ProgressBar(not args.quiet, unit=_UNITS.get(case.kind, "items"))
     options = {"resume": bool(getattr(args, "resume", False)),
                "overwrite": bool(getattr(args, "overwrite", False)),
@@ -233,10 +250,7 @@ def _cmd_findings(args) -> int:
     entries = registry.load_findings(args.registry)
     if args.render:
         for path in args.render:
-            text = Path(path).read_text()
-            new = registry.render_blocks(text, entries)
-            if new != text:
-                Path(path).write_text(new)
+            if registry.render_file(path, entries):
                 print(f"{path}: generated blocks written again")
             else:
                 print(f"{path}: up to date")
@@ -295,8 +309,10 @@ def _cmd_new(args) -> int:
     if args.kind not in KINDS:
         raise CaseError(f"no kind {args.kind!r}{suggest(args.kind, KINDS)}; valid kinds: "
                         f"{', '.join(sorted(KINDS))}")
+    from .app.tomlout import escape_undecodable
+
     text = template_text(args.kind, KINDS[args.kind], SCHEMAS[args.kind],
-                         Path(args.file).name if args.file else "case.toml")
+                         escape_undecodable(Path(args.file).name) if args.file else "case.toml")
     if not args.file:
         sys.stdout.write(text)
         return 0
@@ -409,6 +425,43 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: the arguments that name files: bytes that are not UTF-8 are allowed there (a file's
+#: name may hold them; records of it write them escaped), not in the other arguments
+_PATH_ARGUMENTS = {"case": "CASE", "out": "--out", "manifest": "--manifest",
+                   "registry": "--registry", "render": "--render", "file": "FILE"}
+
+
+def check_text_arguments(args):
+    """A :class:`CaseError` naming the first argument that is not a file name and holds
+    bytes that are not UTF-8 (a ``--set`` value, say: the case file written into the
+    output folder is UTF-8 TOML and could not hold it)."""
+    from .app.schema import CaseError
+    from .app.tomlout import escape_undecodable, undecodable
+
+    options = {"set": "--set", "only": "--only", "scheduler": "--scheduler"}
+    for name, value in vars(args).items():
+        if name in _PATH_ARGUMENTS or name in ("command_line", "func"):
+            continue
+        for text in value if isinstance(value, list) else [value]:
+            byte = undecodable(text) if isinstance(text, str) else None
+            if byte is not None:
+                raise CaseError(f"argument {options.get(name, name.upper())} "
+                                f"'{escape_undecodable(text)}': the byte {byte} is not UTF-8 "
+                                "text; give UTF-8 characters (a case file and its record are "
+                                "UTF-8)")
+
+
+def _tolerant_stdout():
+    """Standard output that prints any file name: a name with bytes that are not UTF-8
+    (or characters the terminal's encoding lacks) is written with escapes, never an
+    encoding error after a finished run."""
+    if getattr(sys.stdout, "errors", None) == "strict":
+        try:
+            sys.stdout.reconfigure(errors="backslashreplace")
+        except (AttributeError, ValueError, OSError):  # not a text file (a test's capture)
+            pass
+
+
 _ENVIRONMENT = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
                 errno.ENAMETOOLONG}
 #: the values of PFT_DEBUG that show every traceback (anything else, "0" too: off)
@@ -434,12 +487,74 @@ def _describe(e: OSError) -> str:
 
 
 def _one_line(e, limit=2000) -> str:
-    """The message of ``e`` on one line, at most ``limit`` characters."""
-    text = " ".join(str(e).split("\n"))
+    """The message of ``e`` on one line, at most ``limit`` characters (bytes of names
+    that are not UTF-8 written ``\\xNN``)."""
+    from .app.tomlout import escape_undecodable
+
+    text = escape_undecodable(" ".join(str(e).split("\n")))
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+#: the exit code when the reader of the output went away (a shell's 128 + SIGPIPE)
+BROKEN_PIPE = 141
+
+
+def _reader_gone() -> bool:
+    """Whether the reader of standard output or error has closed its end of the pipe
+    (the write end then polls as an error); ``True`` where that cannot be asked."""
+    import select
+
+    if not hasattr(select, "poll"):
+        return True
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            poller = select.poll()
+            poller.register(stream.fileno(), select.POLLOUT)
+            if any(event & select.POLLERR for _, event in poller.poll(0)):
+                return True
+        except (OSError, ValueError, AttributeError):  # no file descriptor
+            continue
+    return False
+
+
+def _flush():
+    """Flush standard output (there is none when the command ran with it closed)."""
+    if sys.stdout is not None:
+        sys.stdout.flush()
+
+
+def _silence_output():
+    """Standard output and error to ``/dev/null``: what is left in their buffers (the
+    reader of the pipe has gone) is then dropped at exit without another error."""
+    null = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            os.dup2(null, stream.fileno())
+        except (OSError, ValueError, AttributeError):  # no file descriptor (a test's capture)
+            pass
+    os.close(null)
+
+
 def main(argv=None) -> int:
+    """``pft ARGS``: the exit code (see the module docstring).  Output piped into a
+    reader that closed early (``pft keys | head -1``) ends quietly with
+    :data:`BROKEN_PIPE`, also when the pipe breaks only as the output is flushed."""
+    try:
+        try:
+            code = _main(argv)
+        except SystemExit:  # argparse: --help, --version, a usage error
+            _flush()
+            raise
+        _flush()  # here, not at exit, where a broken pipe could not be caught
+        return code
+    except BrokenPipeError:  # output piped into a closed reader (e.g. head)
+        if not _reader_gone():  # another pipe (a worker's?): not the output's reader
+            raise
+        _silence_output()
+        return BROKEN_PIPE
+
+
+def _main(argv=None) -> int:
     from .app.schema import CaseError
     from .avalanche.stepper import SolverStop
     from .calibration import DataError
@@ -453,8 +568,10 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     args.command_line = shlex.join(["pft", *argv])
+    _tolerant_stdout()
 
     def run():
+        check_text_arguments(args)
         limit_blas_threads()
         keep_freed_memory()
         return args.func(args)
@@ -463,6 +580,8 @@ def main(argv=None) -> int:
         return run()
     try:
         return run()
+    except BrokenPipeError:  # an OSError, but not the input's: main() ends quietly
+        raise
     except (CaseError, NoFlowError, ParameterError, DataError, OutputError) as e:  # the input
         print(f"pft: error: {_one_line(e)}", file=sys.stderr)
         return 2
@@ -481,9 +600,6 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("pft: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # output piped into a closed reader (e.g. head)
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

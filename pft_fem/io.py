@@ -25,7 +25,7 @@ from pathlib import Path
 
 __all__ = ["atomic_write", "atomic_path", "save_npz", "OutputError", "TMP_PREFIX", "add_recorder",
            "remove_recorder", "record", "file_mode", "describe_os_error", "read_text_file",
-           "regular_file"]
+           "read_bytes_file", "regular_file"]
 
 TMP_PREFIX = ".pft-tmp."
 _RECORDERS: list = []
@@ -129,9 +129,9 @@ def regular_file(path, what: str = "file", exc=ValueError) -> os.stat_result:
     return st
 
 
-def read_text_file(path, what: str = "file", limit: int = 4_000_000, exc=ValueError) -> str:
-    """The text of ``path`` (UTF-8, a byte-order mark accepted), read with a bound; or
-    one clear ``exc`` (``ValueError`` unless given) naming ``what`` and the file.
+def read_bytes_file(path, what: str = "file", limit: int = 4_000_000, exc=ValueError) -> bytes:
+    """The bytes of ``path``, read with a bound; or one clear ``exc`` (``ValueError``
+    unless given) naming ``what`` and the file.
 
     Only a regular file is read: a folder, a FIFO, a device or a socket is refused
     without opening it (a FIFO would block), and at most ``limit + 1`` bytes are read,
@@ -153,6 +153,17 @@ def read_text_file(path, what: str = "file", limit: int = 4_000_000, exc=ValueEr
         raise exc(f"{what} {path} is not a regular file (a pipe, device or socket)")
     if len(data) > limit:
         raise exc(f"{what} {path} is more than {limit} bytes, the limit for a {what}")
+    return data
+
+
+def read_text_file(path, what: str = "file", limit: int = 4_000_000, exc=ValueError) -> str:
+    """The text of ``path`` (UTF-8, a byte-order mark accepted), read with a bound; or
+    one clear ``exc`` (``ValueError`` unless given) naming ``what`` and the file.
+
+    The bytes are those of :func:`read_bytes_file` (a regular file only, at most
+    ``limit`` bytes); text that is not UTF-8 is refused naming its line."""
+    path = Path(path)
+    data = read_bytes_file(path, what, limit, exc)
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:

@@ -331,7 +331,7 @@ class StepperOptions(Parameters):
     error_norm: str = param("rms", choices=("rms", "max"), doc="norm of the error estimate")
     dt_min: float = param(1e-5, 0.0, INF, low_open=True, high_open=True,
                           doc="smallest step before the run stops")
-    dt_max: float = param(5.0, 0.0, INF, low_open=True, doc="largest step")
+    dt_max: float = param(5.0, 0.0, INF, low_open=True, high_open=True, doc="largest step")
     newton_tol: float = param(1e-4, 0.0, 1.0, low_open=True, high_open=True,
                               doc="max-norm Newton update at convergence (rho, relative h)")
     newton_max: int = param(15, 2, 1000, doc="Newton iterations per step attempt")

@@ -5,8 +5,11 @@ unwritable folder, bookkeeping files that are folders, PFT_DEBUG=0, damaged mesh
 deep steady profiles, and sweeps whose every point failed or that repeat a point."""
 
 import json
+import math
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -131,6 +134,98 @@ BAD += [
 ]
 
 
+# 12. inputs read without a bound or a check of what they are (F16, F27): devices, and
+# files that are not there
+STABILITY = ('kind = "stability"\n[stability]\nangles_deg = [33.0, 35.0]\n'
+             'check_continuation = 0\n')
+FIG6 = str(CASES / "fig6_stability.toml")
+FIG6_SHORT = ["--set", "stability.angles_deg=[33,35]", "--set", "stability.check_continuation=0"]
+ST_CSV = "angle_deg,h_stop,sigma_h_stop\n34.1,3.58,{sigma}\n34.7,{h},0.1\n"
+BAD += [
+    ("stability data a device", {}, ["run", FIG6, *FIG6_SHORT, "--set",
+                                     'stability.data="/dev/zero"'],
+     ["data file /dev/zero is not a regular file"]),
+    ("calibrate data a device", {"c.toml": CALIBRATE.replace("st.csv", "/dev/zero")},
+     ["calibrate", "{t}/c.toml", "--out", "{t}/o"], ["data file /dev/zero is not a regular file"]),
+    ("findings --registry a device", {}, ["findings", "--registry", "/dev/zero"],
+     ["findings registry /dev/zero is not a regular file"]),
+    ("findings --render a device", {}, ["findings", "--render", "/dev/zero"],
+     ["file to render /dev/zero is not a regular file"]),
+    ("findings --render a missing file", {}, ["findings", "--render", "{t}/nonexist.md"],
+     ["file to render not found", "nonexist.md"]),
+    ("findings --render a folder", {"d": None}, ["findings", "--render", "{t}/d"],
+     ["file to render", "is a folder"]),
+    ("findings --render not UTF-8", {"r.md": b"<!-- pft:finding x -->\xff<!-- /pft:finding -->"},
+     ["findings", "--render", "{t}/r.md"], ["r.md, line 1: not UTF-8"]),
+    ("findings --registry missing", {}, ["findings", "--registry", "{t}/f.toml"],
+     ["findings registry not found", "f.toml"]),
+]
+# 13. bytes that are not UTF-8 where no file name is (F22): the argument is named
+BAD += [
+    ("--set value not UTF-8", {"c.toml": STEADY}, ["run", "{t}/c.toml", "--set",
+                                                   "name=" + os.fsdecode(b"\xff")],
+     ["argument --set 'name=\\xff'", "the byte 0xff is not UTF-8"]),
+    ("--set string value not UTF-8", {"c.toml": STEADY}, ["run", "{t}/c.toml", "--set",
+                                                        'description="' + os.fsdecode(b"a\xe9")
+                                                        + '"'], ["argument --set", "0xe9"]),
+    ("--only not UTF-8", {}, ["reproduce", "--only", os.fsdecode(b"f\xff")],
+     ["argument --only 'f\\xff'"]),
+    ("data path under a folder whose name is not UTF-8",
+     {os.fsdecode(b"d\xff/c.toml"): STABILITY + 'data = "m.csv"\n',
+      os.fsdecode(b"d\xff/m.csv"): "angle_deg,h_stop\n33,5\n"},
+     ["run", "{t}/" + os.fsdecode(b"d\xff/c.toml")],
+     ["[stability] data = '", "d\\xff/m.csv' holds the byte 0xff", "case.toml"]),
+]
+# 14. manifest figure ids that are not plain names, or repeat (F20, F21)
+FIGURE = '[[figure]]\nid = {id}\ncase = "c.toml"\n'
+BAD += [(f"manifest figure id {fid}", {"m.toml": FIGURE.format(id=json.dumps(fid)),
+                                        "c.toml": STEADY},
+         ["reproduce", "--manifest", "{t}/m.toml"],
+         [f"figure id {fid!r} is not a plain name", "OUT/<id>"])
+        for fid in ("../../escaped_run", ".", "..", "a/b", "/abs", ".hidden", "x" * 101)]
+BAD += [
+    ("manifest figure id reserved", {"m.toml": FIGURE.format(id='"findings_check.csv"'),
+                                     "c.toml": STEADY}, ["reproduce", "--manifest", "{t}/m.toml"],
+     ["'findings_check.csv' is the name of a file pft reproduce writes"]),
+    ("manifest figure id twice", {"m.toml": FIGURE.format(id='"a"') + FIGURE.format(id='"b"')
+                                  + FIGURE.format(id='"a"'), "c.toml": STEADY},
+     ["reproduce", "--manifest", "{t}/m.toml"], ["figure id 'a' appears twice",
+                                                 "replace the first's outputs"]),
+    ("manifest figure ids differ in case", {"m.toml": FIGURE.format(id='"a"')
+                                            + FIGURE.format(id='"A"'), "c.toml": STEADY},
+     ["reproduce", "--manifest", "{t}/m.toml"], ["figure ids 'a' and 'A' differ only in case"]),
+    ("manifest figure id twice, --check", {"m.toml": FIGURE.format(id='"a"') * 2,
+                                           "c.toml": STEADY},
+     ["reproduce", "--check", "--manifest", "{t}/m.toml"], ["figure id 'a' appears twice"]),
+]
+# 15. messages (F29): sigmas whose weight overflows and values too large, named with
+# file, line and column and without warnings before; inf where the range is open
+BAD += [
+    ("stability sigma 1e-308", {"c.toml": CALIBRATE, "st.csv": ST_CSV.format(sigma="1e-308",
+                                                                             h=3.37)},
+     ["calibrate", "{t}/c.toml", "--out", "{t}/o"],
+     ["st.csv, line 2, column 'sigma_h_stop': 1e-308 is too small", "at least 1e-50"]),
+    ("stability sigma 1e-60", {"c.toml": CALIBRATE, "st.csv": ST_CSV.format(sigma="1e-60",
+                                                                            h=3.37)},
+     ["calibrate", "{t}/c.toml", "--out", "{t}/o"], ["line 2, column 'sigma_h_stop'"]),
+    ("stability h_stop 1e300", {"c.toml": CALIBRATE, "st.csv": ST_CSV.format(sigma="1",
+                                                                             h="1e300")},
+     ["calibrate", "{t}/c.toml", "--out", "{t}/o"],
+     ["st.csv, line 3, column 'h_stop': 1e+300 is too large"]),
+    ("dt_max inf", {}, ["run", SMALL, "--set", "time.dt_max=inf"],
+     ["[time] dt_max = inf is not a finite number", "valid range is (0, inf)"]),
+    ("scan_to inf", {}, ["run", str(CASES / "travelling_wave_32deg.toml"), "--set",
+                         "travelling_wave.scan_to=inf"],
+     ["[travelling_wave] scan_to = inf", "valid range is [0, inf)"]),
+]
+# 16. --workers checked as the [sweep] workers key (F30)
+SWEEP_ONE = {"base.toml": STEADY, "s.toml": SWEEP.format(mode="list",
+                                                         axes='{ "steady.h" = [10.0] }')}
+BAD += [(f"--workers {w}", SWEEP_ONE, ["run", "{t}/s.toml", "--workers", w],
+         [f"--workers = {w} is out of range", "[0, 4096]"])
+        for w in ("-1", "4097", "99999999999999999999")]
+
+
 @pytest.mark.parametrize("files,args,fragments", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
 def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -139,7 +234,8 @@ def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys, monk
     if args[0] in ("run", "reproduce") and "--out" not in args and NO_OUT not in args:
         args += ["--out", str(tmp_path / "out")]
     args = [a for a in args if a != NO_OUT]  # (the case's own output_dir)
-    rc, _, err = cli(args + (["-q"] if args[0] != "new" else []), capsys)
+    quiet = ["-q"] if args[0] in ("run", "reproduce", "calibrate") else []
+    rc, _, err = cli(args + quiet, capsys)
     one_clear_line(err, fragments)
     assert rc == 2
 
@@ -277,3 +373,113 @@ def test_sweep_exit_code_counts_failures(depths, rc, failed, tmp_path, capsys):
         one_clear_line(err, ["every point failed (2 of 2"])
     else:
         assert "Traceback" not in err and "sweep failed" not in err
+
+
+# -- 12. FIFOs are refused, not read (a read would block): in a subprocess, with a timeout -
+
+def _pft(args, cwd, timeout=120, **kw):
+    """``pft ARGS`` in a child process: ``(exit code, stderr)``."""
+    p = subprocess.run([sys.executable, "-m", "pft_fem", *args], cwd=cwd, timeout=timeout,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, **kw)
+    return p.returncode, p.stderr
+
+
+@pytest.mark.parametrize("what,args,fragment", [
+    ("registry", ["findings", "--registry", "{fifo}"], "findings registry"),
+    ("render", ["findings", "--render", "{fifo}"], "file to render"),
+    ("stability data", ["run", FIG6, *FIG6_SHORT, "--set", 'stability.data="{fifo}"', "--out",
+                        "o", "-q"], "data file"),
+    ("calibrate data", ["calibrate", "c.toml", "--out", "o", "-q"], "data file"),
+])
+def test_fifo_input_refused_without_blocking(what, args, fragment, tmp_path):
+    fifo = tmp_path / "ff"
+    os.mkfifo(fifo)
+    (tmp_path / "c.toml").write_text(CALIBRATE.replace("st.csv", str(fifo)))
+    rc, err = _pft([a.replace("{fifo}", str(fifo)) for a in args], tmp_path, timeout=60)
+    one_clear_line(err, [f"{fragment} {fifo} is not a regular file"])
+    assert rc == 2
+
+
+def test_registry_output_fifo_refused(tmp_path):
+    """A value the registry reads from an output that is a FIFO: refused, not read."""
+    from pft_fem.app import findings as registry
+    from pft_fem.app.schema import CaseError
+
+    os.mkfifo(tmp_path / "summary.csv")
+    f = registry.Finding("x", "result", "steady", 1.0, "fig", {"file": "summary.csv",
+                                                               "column": "h"}, tolerance=0.1)
+    with pytest.raises(CaseError, match="output file .*summary.csv is not a regular file"):
+        registry.read_value(f, tmp_path)
+
+
+# -- 13. output piped into a reader that has gone (F25) ---------------------------------
+
+@pytest.mark.parametrize("args", [["keys"], ["keys", "steady"], ["new", "steady"], ["--help"],
+                                  ["run", str(CASES / "steady_32deg.toml"), "--out", "o", "-q"]],
+                         ids=["keys", "keys steady", "new", "--help", "run"])
+def test_closed_pipe_ends_quietly(args, tmp_path):
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before pft writes a byte
+    try:
+        p = subprocess.run([sys.executable, "-m", "pft_fem", *args], cwd=tmp_path, timeout=120,
+                           stdout=write, stderr=subprocess.PIPE, text=True)
+    finally:
+        os.close(write)
+    assert p.stderr == ""  # no traceback, no "Exception ignored"
+    assert p.returncode in (0, 141)
+
+
+def test_other_broken_pipe_is_a_bug(monkeypatch, capsys):
+    """A BrokenPipeError that is not the output's (its reader is there) is not hidden."""
+    import pft_fem.app.tomlout as tomlout
+
+    def broken(*args, **kwargs):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(tomlout, "key_line", broken)  # as pft keys writes its first key
+    with pytest.raises(BrokenPipeError):
+        main(["keys"])
+
+
+# -- 14. file names with bytes that are not UTF-8 (F22): the run works, records escaped -
+
+def test_names_not_utf8_run_and_are_recorded_escaped(tmp_path, capsys, monkeypatch):
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+
+    monkeypatch.chdir(tmp_path)
+    case = tmp_path / os.fsdecode(b"s\xff.toml")
+    case.write_text(STEADY)
+    out = tmp_path / os.fsdecode(b"o/\xfe")
+    rc, _, err = cli(["run", str(case), "--out", str(out), "-q"], capsys)
+    assert rc == 0, err
+    prov = (out / "provenance.toml").read_text(encoding="utf-8")
+    run = tomllib.loads(prov)["run"]
+    assert run["case_file"].endswith("s\\xff.toml")
+    assert run["output_folder"].endswith("o/\\xfe")
+    assert "\\xff" in run["command"]
+    # case.toml runs the same case again
+    rc, _, err = cli(["run", str(out / "case.toml"), "--out", str(tmp_path / "again"), "-q"],
+                     capsys)
+    assert rc == 0, err
+    new = tmp_path / os.fsdecode(b"n\xff.toml")
+    rc, out_text, err = cli(["new", "steady", str(new)], capsys)
+    assert rc == 0, err
+    assert "pft run n\\xff.toml" in new.read_text(encoding="utf-8")
+
+
+# -- 15. every printed range is the range checked (F29): an infinite bound is open ------
+
+def test_infinite_bounds_are_open():
+    """A number key's check refuses inf (and nan): where a bound is infinite, the key
+    declares it open, so `pft keys` and the error print the range that is checked."""
+    from pft_fem.app.registry import SCHEMAS
+
+    closed = [f"{kind}: [{sec}] {k} {spec.range_text()}"
+              for kind, secs in SCHEMAS.items() for sec, keys in secs.items()
+              for k, spec in keys.items() if spec.type in ("float", "int") and spec.bounded
+              and ((math.isinf(spec.high) and not spec.high_open)
+                   or (math.isinf(spec.low) and not spec.low_open))]
+    assert not closed

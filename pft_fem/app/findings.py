@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import ast
 import csv
+import io
 import json
 import math
 import operator
@@ -35,6 +36,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..io import read_bytes_file, read_text_file
 from .manifest import default_manifest, read_manifest
 from .schema import CaseError, suggest
 
@@ -45,7 +47,7 @@ except ModuleNotFoundError:  # pragma: no cover
 
 __all__ = ["Finding", "Check", "VERDICTS", "TOPICS", "default_registry", "load_findings",
            "read_value", "check", "format_value", "findings_table", "render_blocks",
-           "record_values", "read_timings", "format_seconds", "default_timings"]
+           "record_values", "read_timings", "format_seconds", "default_timings", "render_file"]
 
 VERDICTS = ("reproduced", "explained discrepancy", "contradicted", "open")
 TOPICS = ("steady", "dispersion", "solitary", "travelling", "joint_fit")
@@ -63,6 +65,8 @@ _REQUIRED = {
 }
 _READ_KEYS = {"file", "column", "key", "row", "index", "reduce"}
 _QUICK_KEYS = {"value", "tolerance", "abs_tolerance"}
+#: the largest output file a read of the registry takes (bytes)
+OUTPUT_LIMIT = 200_000_000
 _REDUCE = {"max": max, "min": min, "first": lambda v: v[0], "last": lambda v: v[-1],
            "mean": lambda v: sum(v) / len(v), "count": len}
 
@@ -198,11 +202,9 @@ def load_findings(path=None, manifest=None) -> list:
     """Every entry of the registry, validated (unknown keys, verdicts, topics,
     figures not in the manifest and duplicate ids are :class:`CaseError`)."""
     path = Path(path) if path is not None else default_registry()
-    if not path.exists():
-        raise CaseError(f"findings registry not found: {path}")
+    text = read_text_file(path, "findings registry", exc=CaseError)
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise CaseError(f"{path}: not valid TOML: {e}") from None
     bad = sorted(set(data) - set(_KEYS))
@@ -238,9 +240,16 @@ def _same(a, b) -> bool:
     return str(a) == str(b)
 
 
+def _output_text(path: Path) -> str:
+    """The text of an output file a read names (a regular file, read with a bound)."""
+    return read_text_file(path, "output file", OUTPUT_LIMIT, CaseError)
+
+
 def _csv_value(path: Path, r: dict):
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    try:
+        rows = list(csv.DictReader(io.StringIO(_output_text(path), newline="")))
+    except csv.Error as e:
+        raise CaseError(f"{path}: not a valid CSV file ({e})") from None
     col = r["column"]
     if rows and col not in rows[0]:
         raise CaseError(f"{path}: no column {col!r}{suggest(col, list(rows[0]))}; columns: "
@@ -266,11 +275,12 @@ def _csv_value(path: Path, r: dict):
 
 
 def _key_value(path: Path, key: str):
-    if path.suffix == ".json":
-        data = json.loads(path.read_text())
-    else:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+    text = _output_text(path)
+    try:
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except ValueError as e:  # json.JSONDecodeError, tomllib.TOMLDecodeError
+        raise CaseError(f"{path}: not valid {'JSON' if path.suffix == '.json' else 'TOML'}: "
+                        f"{e}") from None
     for part in key.split("."):
         if not isinstance(data, dict) or part not in data:
             raise CaseError(f"{path}: no key {key!r}")
@@ -412,7 +422,7 @@ def record_values(path, measured: dict, quick=False) -> list:
     (the ``value`` line of each entry, or the ``value`` of its ``quick`` table); the
     rest of the file is kept as it is.  Returns the ids written."""
     path = Path(path)
-    text = path.read_text()
+    text = read_text_file(path, "findings registry", exc=CaseError)
     blocks = re.split(r"(?m)^(?=\[\[(?:finding|result)\]\])", text)
     done = []
     for i, block in enumerate(blocks):
@@ -494,8 +504,11 @@ def read_timings(path=None) -> dict:
     path = Path(path) if path is not None else default_timings()
     if not path.exists():
         raise CaseError(f"timings not found: {path} (python benchmarks/timings.py writes it)")
-    with open(path, "rb") as fh:
-        return tomllib.load(fh)
+    text = read_text_file(path, "timings file", exc=CaseError)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise CaseError(f"timings file {path}: not valid TOML: {e}") from None
 
 
 def format_seconds(seconds: float) -> str:
@@ -555,3 +568,26 @@ def render_blocks(text: str, findings=None, timings=None) -> str:
         return f"<!-- pft:{what}{m.group('arg')} -->{body}<!-- /pft:{what} -->"
 
     return _BLOCK.sub(sub, text)
+
+
+def render_file(path, findings=None, timings=None) -> bool:
+    """Make the generated blocks of the file ``path`` again (:func:`render_blocks`);
+    ``True`` if it changed (and was written back), ``False`` if it was up to date.
+
+    The file is read like every input (a regular file, UTF-8, with a bound: a folder,
+    a FIFO or a device is one clear :class:`CaseError`); its line endings and a
+    byte-order mark are kept."""
+    path = Path(path)
+    data = read_bytes_file(path, "file to render", exc=CaseError)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[: e.start].count(b"\n") + 1
+        raise CaseError(f"file to render {path}, line {line}: not UTF-8 text (byte "
+                        f"0x{data[e.start]:02x} at offset {e.start}); save it as UTF-8") from None
+    new = render_blocks(text, findings, timings)
+    if new == text:
+        return False
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write(new)
+    return True

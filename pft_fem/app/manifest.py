@@ -13,6 +13,7 @@ gallery and ``tests/test_cli.py`` run every case on them.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from ..io import read_text_file
@@ -26,6 +27,12 @@ except ModuleNotFoundError:  # pragma: no cover
 __all__ = ["DEFAULT_MANIFEST", "DEFAULT_SHORT", "default_manifest", "read_manifest",
            "read_short_settings", "short_settings"]
 
+#: a figure id: the name of its run's folder ``OUT/<id>``, so a plain name (letters, digits,
+#: ``_ - .``, not starting with a dot: not ``.``, ``..`` or a hidden name), at most 100
+#: characters
+FIGURE_ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}")
+#: what ``pft reproduce`` writes into ``OUT`` itself (no figure's folder may take it)
+RESERVED_IDS = ("reproduction_summary.md", "findings_check.csv")
 _CASES = Path(__file__).resolve().parents[2] / "cases"
 DEFAULT_MANIFEST = _CASES / "paper" / "manifest.toml"
 DEFAULT_SHORT = _CASES / "short.toml"
@@ -90,6 +97,31 @@ def short_settings(case_path, short=None, path=None):
     return None if got is None else list(got)
 
 
+def _check_ids(path, figs):
+    """Every figure id a plain name (:data:`FIGURE_ID`), none reserved, none twice (not
+    even in another case: a case-insensitive file system would give them one folder)."""
+    seen = {}
+    for f in figs:
+        fid = f["id"]
+        if not FIGURE_ID.fullmatch(fid):
+            raise CaseError(f"{path}: figure id {fid!r} is not a plain name: it names the "
+                            "folder OUT/<id> of the figure's run, so it takes letters, digits, "
+                            "'_', '-' and '.', does not start with '.' (not '.' or '..') and "
+                            "has at most 100 characters")
+        if fid in RESERVED_IDS:
+            raise CaseError(f"{path}: figure id {fid!r} is the name of a file pft reproduce "
+                            f"writes into its output folder ({', '.join(RESERVED_IDS)}); "
+                            "choose another id")
+        other = seen.get(fid.lower())
+        if other is not None:
+            same = (f"figure id {fid!r} appears twice" if other == fid else
+                    f"figure ids {other!r} and {fid!r} differ only in case")
+            raise CaseError(f"{path}: {same}: each figure runs into the folder OUT/<id>, so "
+                            "the second would replace the first's outputs; give each figure "
+                            "its own id")
+        seen[fid.lower()] = fid
+
+
 def read_manifest(path=None, short=None):
     """The ``[[figure]]`` entries, each with ``case_path`` resolved and ``quick``: the
     short settings of its case (``cases/short.toml``, or the file ``short``) followed
@@ -117,4 +149,5 @@ def read_manifest(path=None, short=None):
             raise CaseError(f"{path}: figure {f['id']!r}: quick must be a list of "
                             "section.key=value strings")
         f["quick"] = (short_settings(f["case_path"], settings, short_file) or []) + own
+    _check_ids(path, figs)
     return figs

@@ -30,9 +30,10 @@ import time
 from pathlib import Path
 
 from ..io import atomic_write
-from .tomlout import case_text, toml_value
+from .tomlout import case_text, escape_undecodable, toml_value, undecodable
 
-__all__ = ["record", "resolved_case_text", "versions", "package_commit", "DEPENDENCIES"]
+__all__ = ["record", "resolved_case_text", "check_recordable", "versions", "package_commit",
+           "DEPENDENCIES"]
 
 DEPENDENCIES = ("numpy", "scipy", "scikit-fem", "meshio", "matplotlib", "pyvista", "vtk",
                 "tqdm", "tomli-w", "threadpoolctl", "dask", "distributed")
@@ -55,13 +56,57 @@ def _absolute_paths(case, schema, data):
     return data
 
 
+def _undecodable_value(data, where=""):
+    """``(where, text, byte)`` of the first string in ``data`` (a case's values) that
+    holds bytes that are not UTF-8, or ``None``."""
+    if isinstance(data, str):
+        byte = undecodable(data)
+        return None if byte is None else (where, data, byte)
+    items = data.items() if isinstance(data, dict) else enumerate(data) \
+        if isinstance(data, (list, tuple)) else ()
+    for k, v in items:
+        name = (f"{where} #{k + 1}" if isinstance(k, int) else f"{where} {k}" if "[" in where
+                else f"[{where}] {k}" if where else k)
+        got = _undecodable_value(v, name)
+        if got is not None:
+            return got
+    return None
+
+
+def _resolved_data(case, schema) -> dict:
+    """The case's values with its paths absolute, or a :class:`CaseError` naming the
+    key whose value (a path under a folder whose name is not UTF-8, say) case.toml
+    could not hold: a TOML file is UTF-8, and a name written with escapes would be
+    another file when the case runs again."""
+    import copy
+
+    from .schema import CaseError
+
+    data = _absolute_paths(case, schema, copy.deepcopy(case.data))
+    bad = _undecodable_value(data)
+    if bad is not None:
+        where, text, byte = bad
+        raise CaseError(f"{escape_undecodable(str(case.path or 'the case'))}: {where} = "
+                        f"'{escape_undecodable(text)}' holds the byte {byte}, which is not "
+                        "UTF-8 text: case.toml (TOML, UTF-8) cannot record it, so the run could "
+                        "not be repeated; rename the file or folder with UTF-8 characters")
+    return data
+
+
+def check_recordable(case, schema):
+    """A :class:`CaseError` if case.toml could not record ``case`` (see
+    :func:`resolved_case_text`): asked before a run claims its folder."""
+    _resolved_data(case, schema)
+
+
 def resolved_case_text(case, schema, header=(), unused=None) -> str:
     """The commented TOML of the validated ``case`` (see the module docstring);
     ``unused``: ``{"section.key": why}`` of keys that have no effect (written as
-    comments that say why)."""
-    import copy
-
-    data = _absolute_paths(case, schema, copy.deepcopy(case.data))
+    comments that say why).  A value holding bytes that are not UTF-8 (a path under
+    such a folder) is a :class:`CaseError` naming its key; the header's names are
+    written with ``\\xNN`` escapes."""
+    data = _resolved_data(case, schema)
+    header = [escape_undecodable(h) for h in header]
     return case_text(case.kind, data, schema, header, unused=unused)
 
 
@@ -136,8 +181,19 @@ def _now() -> str:
     return _dt.datetime.now().astimezone().isoformat(timespec="seconds")
 
 
+def _escaped(v):
+    """``v`` with the bytes that are not UTF-8 in its strings written ``\\xNN``."""
+    if isinstance(v, str):
+        return escape_undecodable(v)
+    if isinstance(v, (list, tuple)):
+        return [_escaped(x) for x in v]
+    if isinstance(v, dict):
+        return {escape_undecodable(str(k)): _escaped(x) for k, x in v.items()}
+    return v
+
+
 def _section(name, d, empty="") -> list:
-    rows = [f"{k} = {toml_value(v)}" for k, v in d.items() if v is not None]
+    rows = [f"{k} = {toml_value(_escaped(v))}" for k, v in d.items() if v is not None]
     return ["", f"[{name}]"] + (rows or [f"# {empty}"])
 
 
@@ -166,6 +222,8 @@ class _Record:
     def write(self):
         lines = ["# How this folder was made (pft_fem). case.toml beside it is the resolved",
                  "# case: `pft run case.toml` runs it again."]
+        if _undecodable_value([self.run, self.machine, self.env]) is not None:
+            lines.append("# Bytes of names and arguments that are not UTF-8 are written \\xNN.")
         if self.earlier:
             lines.append(f"# [run] is the last of {len(self.earlier) + 1} segments (a resumed "
                          "run); [[earlier_segment]] below are the ones before it, oldest first.")
@@ -173,7 +231,7 @@ class _Record:
         lines += _section("versions", self.versions) + _section(
             "environment", self.env, f"none of {', '.join(ENVIRONMENT)} is set")
         for seg in self.earlier:
-            lines += ["", "[[earlier_segment]]"] + [f"{k} = {toml_value(v)}"
+            lines += ["", "[[earlier_segment]]"] + [f"{k} = {toml_value(_escaped(v))}"
                                                    for k, v in seg.items() if v is not None]
         with atomic_write(self.out / "provenance.toml", "w") as fh:
             fh.write("\n".join(lines) + "\n")

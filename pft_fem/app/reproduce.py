@@ -16,6 +16,7 @@ from . import findings as registry
 from .manifest import DEFAULT_MANIFEST, read_manifest
 from .runner import load_case, run_case
 from .schema import CaseError
+from .tomlout import escape_undecodable
 
 __all__ = ["read_manifest", "reproduce", "reproduce_check", "DEFAULT_MANIFEST"]
 
@@ -68,8 +69,8 @@ def reproduce(out=None, quick=False, only=None, manifest=None,
         lines.extend(f"- `{Path(p).name}`" for p in res.files)
         lines.append("")
     out.mkdir(parents=True, exist_ok=True)
-    with atomic_write(out / "reproduction_summary.md", "w") as fh:
-        fh.write("\n".join(lines) + "\n")
+    with atomic_write(out / "reproduction_summary.md", "w") as fh:  # names written \xNN
+        fh.write(escape_undecodable("\n".join(lines) + "\n"))
     return results, out / "reproduction_summary.md"
 
 
@@ -111,7 +112,8 @@ def reproduce_check(out=None, quick=False, only=None, manifest=None, registry_pa
     out.mkdir(parents=True, exist_ok=True)
     table = write_csv(out / "findings_check.csv",
                       ["id", "figure", "registry", "measured", "tolerance", "status",
-                       "message"], [c.row() for c in checks])
+                       "message"], [[escape_undecodable(x) if isinstance(x, str) else x
+                                     for x in c.row()] for c in checks])
     if log:
         log(f"checked {len(checks)} finding(s) of {len(figures)} figure(s) in "
             f"{time.perf_counter() - t0:.1f} s")

@@ -20,9 +20,35 @@ import numpy as np
 
 from .schema import TOP, Key
 
-__all__ = ["toml_value", "key_line", "unused_line", "describe_key", "case_text"]
+__all__ = ["toml_value", "key_line", "unused_line", "describe_key", "case_text",
+           "undecodable", "escape_undecodable"]
 
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
+#: the lone surrogates by which Python gives bytes that are not UTF-8 in file names and
+#: arguments (U+DC80..U+DCFF for the bytes 0x80..0xff), and any other lone surrogate
+_SURROGATE = re.compile("[\ud800-\udfff]")
+
+
+def undecodable(text: str):
+    """The first byte of ``text`` that is not UTF-8 (as ``"0xff"``), or ``None``: a file
+    name or argument Python read with such bytes holds them as lone surrogates, which
+    no UTF-8 file (a TOML file) can hold."""
+    m = _SURROGATE.search(text)
+    if m is None:
+        return None
+    code = ord(m.group())
+    return f"0x{code - 0xDC00:02x}" if 0xDC80 <= code <= 0xDCFF else f"U+{code:04X}"
+
+
+def escape_undecodable(text: str) -> str:
+    """``text`` with each byte that is not UTF-8 written ``\\xNN`` (the way Python shows
+    it in a bytes value; another lone surrogate ``\\uNNNN``): text a UTF-8 file can
+    hold, for a record (a command line, a folder) rather than for a value to read back."""
+    def sub(m):
+        code = ord(m.group())
+        return f"\\x{code - 0xDC00:02x}" if 0xDC80 <= code <= 0xDCFF else f"\\u{code:04x}"
+
+    return _SURROGATE.sub(sub, text)
 
 
 def toml_value(v) -> str:

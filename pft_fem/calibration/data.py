@@ -44,6 +44,14 @@ WAVE_TARGETS = ("speed", "excess_mass", "h_bed_over_h_stop", "h_max", "width",
 WAVE_CONDITIONS = ("given_excess_mass", "given_h_bed_over_h_stop")
 
 MAX_CSV_BYTES = 50_000_000
+#: the smallest standard deviation a ``sigma`` column may give: the fit divides each
+#: residual by its sigma, squares it and differentiates it, which overflows for smaller
+#: ones (1/sigma^2 alone is infinite below about 1.3e-154); no measurement is known to
+#: 50 digits
+MIN_SIGMA = 1e-50
+#: the largest measured value (a depth in grains, a Froude number, ...): larger is a
+#: typo, and its residual (the h_stop one grows as its square) would overflow in the fit
+MAX_VALUE = 1e15
 
 
 class DataError(ValueError):
@@ -241,16 +249,11 @@ def _parse_float(path, line, col, text, allow_empty):
 
 
 def _read_bytes(path: Path) -> bytes:
-    if not path.exists():
-        raise DataError(f"data file not found: {path}")
-    if path.is_dir():
-        raise DataError(f"data file {path} is a folder, not a file")
-    try:
-        if path.stat().st_size > MAX_CSV_BYTES:
-            raise DataError(f"data file {path} is larger than {MAX_CSV_BYTES} bytes")
-        return path.read_bytes()
-    except OSError as e:
-        raise DataError(f"cannot read data file {path}: {e.strerror or e}") from None
+    """The bytes of a data file: a regular file only (a folder, a FIFO, a device or a
+    socket is refused without reading it), at most :data:`MAX_CSV_BYTES` bytes."""
+    from ..io import read_bytes_file
+
+    return read_bytes_file(path, "data file", MAX_CSV_BYTES, DataError)
 
 
 def read_csv_rows(path) -> list:
@@ -353,6 +356,26 @@ _SIGNED = ("h_stop", "h_start", "static_layer", "sigma", "sigma_h_stop", "sigma_
            *(f"sigma_{t}" for t in WAVE_TARGETS))
 
 
+def _check_sigma(path, name, v, lines):
+    """No standard deviation below :data:`MIN_SIGMA` (its weight would overflow)."""
+    with np.errstate(all="ignore"):
+        bad = np.nonzero(np.isfinite(v) & (v > 0) & (v < MIN_SIGMA))[0]
+    if bad.size:
+        i = bad[0]
+        raise DataError(f"{path}, line {lines[i]}, column {name!r}: {v[i]:g} is too small for a "
+                        f"standard deviation (at least {MIN_SIGMA:g}: the fit weighs each "
+                        "residual by 1/sigma^2, and its sums overflow for so small a sigma)")
+
+
+def _check_size(path, name, v, lines):
+    """No measured value larger than :data:`MAX_VALUE` in magnitude."""
+    bad = np.nonzero(np.isfinite(v) & (np.abs(v) > MAX_VALUE))[0]
+    if bad.size:
+        i = bad[0]
+        raise DataError(f"{path}, line {lines[i]}, column {name!r}: {v[i]:g} is too large (at "
+                        f"most {MAX_VALUE:g} in magnitude: the fit's residuals would overflow)")
+
+
 def _check_values(path, cols, lines):
     for name in _SIGNED:
         if name in cols:
@@ -363,12 +386,17 @@ def _check_values(path, cols, lines):
             if bad.size:
                 raise DataError(f"{path}, line {lines[bad[0]]}, column {name!r}: {v[bad[0]]:g} "
                                 "must be positive")
+            if name.startswith("sigma"):
+                _check_sigma(path, name, v, lines)
+            else:
+                _check_size(path, name, v, lines)
     if "h_over_h_stop" in cols:
         v = cols["h_over_h_stop"]
         bad = np.nonzero(v < 1.0)[0]
         if bad.size:
             raise DataError(f"{path}, line {lines[bad[0]]}, column 'h_over_h_stop': {v[bad[0]]:g} "
                             "is below 1 (no steady flow below h_stop)")
+        _check_size(path, "h_over_h_stop", v, lines)
 
 
 def load_dataset(path, kind: str, material: Material | None = None) -> Dataset:

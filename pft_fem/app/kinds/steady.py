@@ -24,7 +24,7 @@ SECTIONS = {
         "branch": Key("choice", "fluidized", choices=("fluidized", "weak"),
                       doc="the stable fluidized branch, or the unstable weak one"),
         "degree": Key("int", 2, 1, 2, doc="finite-element degree"),
-        "n_elements": Key("int", 0, 0, 200_000, doc="0: automatic"),
+        "n_elements": Key("int", 0, 0, 200_000, doc="0: automatic; else 2 to 200000 elements"),
         "eigenvalue": Key("bool", True, doc="compute the leading eigenvalue"),
     },
 }

@@ -89,12 +89,11 @@ SECTIONS = {
         "threshold": Key("float", 0.1, 0, INF, True, True, doc="front: h = h_bed + threshold"),
         "eigenvalues": Key("int", 10, 0, 100, doc="leading eigenvalues computed (0: none)"),
         "shift": Key("float", 0.01, -INF, INF, doc="shift of the eigenvalue search"),
-        "scan_to": Key("float", 1.0, 0, INF, doc="eigenvalues searched along the real axis "
-                                                 "up to this growth rate (1/time): passes "
-                                                 "shifted to it and stepping back to the "
-                                                 "first one's disc "
-                                                 "(0: the first pass only, the eigenvalues "
-                                                 "nearest shift)"),
+        "scan_to": Key("float", 1.0, 0, INF, False, True,
+                       doc="eigenvalues searched along the real axis up to this growth rate "
+                           "(1/time): passes shifted to it and stepping back to the first "
+                           "one's disc (0: the first pass only, the eigenvalues nearest "
+                           "shift)"),
     },
     "continuation": {
         "parameter": Key("choice", "", choices=("",) + PARAMETERS,
