@@ -22,6 +22,7 @@ from pft_fem.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+PYPROJECT = (ROOT / "pyproject.toml").read_text()  # (its pytest markers)
 BLOCKS = re.findall(r"^```(\w+)\n(.*?)^```", README, flags=re.S | re.M)
 # the user guide's snippets are held to the same standard (its commands are parsed and
 # its Python is pasted; only the README's fast commands are run)
@@ -97,8 +98,11 @@ def test_shell_commands_parse_and_name_existing_files():
                 files = [p for p in parts if p.endswith(".py") or p.startswith("benchmarks/")]
                 for f in files:
                     assert (ROOT / f).exists(), line
-                if "pytest" in part:
+                if "pytest" in part and "pip install" in line:  # the test command
                     assert part.strip() in ci, part
+                elif "pytest" in part:  # another run of the tests: a tier by its marker
+                    marks = [parts[i + 1] for i, p in enumerate(parts[:-1]) if p == "-m"]
+                    assert all(m in PYPROJECT for m in marks), line
     assert seen >= 40
 
 
