@@ -125,8 +125,11 @@ def options(case: Case, cls, section, exclude=()):
 
 
 def stepper_options(case: Case) -> StepperOptions:
-    """The stepper's options of ``[time]`` (without the run's end time)."""
-    return options(case, StepperOptions, "time", exclude=("t_end",))
+    """The stepper's options of ``[time]`` (without the run's end time).  With fixed
+    steps (``adaptive = false``) the largest step is ``dt`` itself: the stepper never
+    lengthens a fixed step, so ``dt_max`` cannot act (:func:`time_inert`)."""
+    opts = options(case, StepperOptions, "time", exclude=("t_end",))
+    return opts if opts.adaptive else opts.replace(dt_max=opts.dt)
 
 
 def frame_options(case: Case) -> FrameOptions:
@@ -176,7 +179,7 @@ def _check_cells(case: Case):
                             f"{a['degree']} give {cells:.3g} unknowns per field ({ncol} "
                             f"columns), more than the limit of {MAX_CELLS:.3g}")
     opts = stepper_options(case)
-    if opts.dt > opts.dt_max:
+    if opts.adaptive and opts.dt > opts.dt_max:
         raise CaseError(f"{case.path}: [time] dt = {opts.dt:g} exceeds dt_max = "
                         f"{opts.dt_max:g}: need dt_min <= dt <= dt_max")
 
@@ -284,6 +287,71 @@ def unused_keys(case: Case) -> dict:
             n = ""
         return {"avalanche.Nx": f'x_grading = "front" sets the cells along x{n}'}
     return {}
+
+
+#: the keys of the front grading of the columns (``x_grading = "front"``)
+FRONT_GRADING = ("dx_front", "dx_far", "front_behind", "front_ahead", "growth")
+
+
+def mesh_inert(case: Case) -> dict:
+    """``{"avalanche.key": why}`` of the mesh keys that cannot act: the structured
+    mesh's under a mesh file, the front grading's under uniform columns (see
+    :func:`pft_fem.app.runner.inert_keys`).  (``Nx`` under the front grading stays a
+    key without effect that ``case.toml`` comments, :func:`unused_keys`.)"""
+    a = case.section("avalanche")
+    if a["mesh"]:
+        why = (f"the mesh file {Path(a['mesh']).name} ([avalanche] mesh) sets the cells; the "
+               "structured mesh's keys act only without one")
+        return {f"avalanche.{k}": why
+                for k in ("Nx", "Nz", "cells", "grading", "x_grading", *FRONT_GRADING)}
+    if a["x_grading"] == "front":
+        return {}
+    why = ("x_grading = 'uniform' makes Nx equal columns; the front grading's keys act only "
+           "with x_grading = 'front'")
+    return {f"avalanche.{k}": why for k in FRONT_GRADING}
+
+
+def frame_inert(case: Case, mode: str) -> dict:
+    """``{"frame.key": why}`` of the frame keys that cannot act on a run whose frame
+    has ``mode`` (:class:`~pft_fem.avalanche.frame.FrameController`: only ``front``
+    reads target, gain, window and threshold, ``lab`` not even speed; target also
+    places the fine columns of ``x_grading = "front"``).  (A wave start's moving frame
+    starts at the wave's speed, not at ``speed``: not refused here, as the tests of
+    that start set it to show it is not used.)"""
+    a = case.section("avalanche")
+    out = {}
+    if mode != "front":
+        why = (f"only a frame that follows the front (mode = 'front') reads it; the frame "
+               f"here is {'the lab' if mode == 'lab' else 'fixed'} (mode = {mode!r})")
+        out.update({f"frame.{k}": why for k in ("gain", "window", "threshold")})
+        if a["mesh"] or a["x_grading"] != "front":
+            out["frame.target"] = (why + ", and no front grading of the columns "
+                                   "(x_grading = 'front') is placed by it")
+    if mode == "lab":
+        out["frame.speed"] = ("the lab frame does not move (mode = 'lab'); speed acts with "
+                              "mode = 'fixed' or 'front'")
+    return out
+
+
+def time_inert(case: Case) -> dict:
+    """``{"time.key": why}`` of the stepper's keys that cannot act
+    (:class:`~pft_fem.avalanche.stepper.TimeStepper`): the error control's with fixed
+    steps; on an open domain the keys of the wave's measured translation (it needs
+    periodic, equally spaced columns), on a periodic one ``max_undershoot``."""
+    t, a = case.section("time"), case.section("avalanche")
+    out = {}
+    if not t["adaptive"]:
+        why = ("adaptive = false: every step is dt (cut only when Newton fails, down to "
+               "dt_min); the error control's keys act only with adaptive = true")
+        out.update({f"time.{k}": why for k in ("rtol", "atol", "error_norm", "dt_max")})
+    if a["domain"] == "open":
+        why = ("the wave's translation, which it uses, is measured only on a periodic domain "
+               "of equally spaced columns (domain here: 'open')")
+        out.update({f"time.{k}": why for k in ("front_cfl", "translate_lu", "newton_start")})
+    else:
+        out["time.max_undershoot"] = ("it stops a front falling below the bed that enters an "
+                                      "open domain; the domain here is periodic")
+    return out
 
 
 def case_hash(case: Case) -> str:

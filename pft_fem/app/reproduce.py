@@ -18,7 +18,8 @@ from .runner import load_case, run_case
 from .schema import CaseError
 from .tomlout import escape_undecodable
 
-__all__ = ["read_manifest", "reproduce", "reproduce_check", "DEFAULT_MANIFEST"]
+__all__ = ["read_manifest", "reproduce", "reproduce_check", "stale_figures",
+           "DEFAULT_MANIFEST"]
 
 
 def reproduce(out=None, quick=False, only=None, manifest=None,
@@ -74,6 +75,53 @@ def reproduce(out=None, quick=False, only=None, manifest=None,
     return results, out / "reproduction_summary.md"
 
 
+def stale_figures(out, figures, quick=False, manifest=None):
+    """``(stale, unverified)``: ``{figure id: why}`` of the figures whose folder
+    ``OUT/<id>`` holds no finished run of their case file as it is now (with the short
+    settings if ``quick``): its record (``.pft_run.json``) is unreadable, its run did
+    not finish, or the case it records (the resolved case and the digests of the files
+    it reads) differs from the case file's now; their outputs cannot be judged without
+    running again.  ``unverified``: the folders without a record (outputs that pft did
+    not record, e.g. copied there): read, and said to be unverified."""
+    import json
+
+    from .folder import INPUT_FILES, RECORD, changed_keys
+    from .runner import folder_case
+
+    out = Path(out)
+    by_id = {f["id"]: f for f in read_manifest(manifest)}
+    stale, unverified = {}, {}
+    for fid in figures:
+        f, folder = by_id[fid], out / fid
+        again = f"run it again (without --no-run{', with --quick' if quick else ''})"
+        if not (folder / RECORD).exists():
+            unverified[fid] = (f"not verified: {folder} holds no record of the run that "
+                               f"wrote it ({RECORD}), so not that it is of {f['case']} now")
+            continue
+        try:
+            rec = json.loads((folder / RECORD).read_text())
+            old = rec["case"]
+        except (OSError, ValueError, KeyError, TypeError):
+            stale[fid] = f"the record {folder / RECORD} is unreadable: {again}"
+            continue
+        if rec.get("status") != "finished":
+            stale[fid] = (f"the run in {folder} did not finish (its record says "
+                          f"{rec.get('status')!r}): {again}")
+            continue
+        case = load_case(f["case_path"], list(f.get("quick", [])) if quick else [])
+        new = json.loads(json.dumps(folder_case(case), default=str))
+        files = [k for k in set(old.get(INPUT_FILES, {})) | set(new[INPUT_FILES])
+                 if old.get(INPUT_FILES, {}).get(k) != new[INPUT_FILES].get(k)]
+        diff = changed_keys(old, new, {"name", "description", "output_dir", INPUT_FILES})
+        if files or diff:
+            what = (f"the file {sorted(files)[0]} changed since" if files else
+                    f"{diff[0][0]} is {json.dumps(diff[0][2], default=str)} in {f['case']} "
+                    f"now, {json.dumps(diff[0][1], default=str)} in")
+            stale[fid] = (f"the outputs in {folder} are of another case: {what} the run that "
+                          f"wrote them: {again}")
+    return stale, unverified
+
+
 def reproduce_check(out=None, quick=False, only=None, manifest=None, registry_path=None,
                     run=True, record=False, progress=None, log=None, command=None):
     """Recompute the findings of the registry (all, or those whose id or figure is in
@@ -105,7 +153,16 @@ def reproduce_check(out=None, quick=False, only=None, manifest=None, registry_pa
     if run:
         reproduce(out, quick=quick, only=figures, manifest=manifest, progress=progress,
                   log=log, command=command)
-    checks = registry.check(entries, {fid: out / fid for fid in figures}, quick=quick)
+        stale, unverified = {}, {}
+    else:  # the outputs already there: of the case files as they are now
+        stale, unverified = stale_figures(out, figures, quick=quick, manifest=manifest)
+    checks = registry.check(entries, {fid: out / fid for fid in figures if fid not in stale},
+                            quick=quick)
+    for c in checks:
+        if c.finding.figure in stale:
+            c.measured, c.ok, c.message = None, False, stale[c.finding.figure]
+        elif c.finding.figure in unverified and c.ok and not c.message:
+            c.message = unverified[c.finding.figure]
     if record:
         measured = {c.finding.id: c.measured for c in checks if c.measured is not None}
         registry.record_values(path, measured, quick=quick)

@@ -33,7 +33,7 @@ from .schema import (
 from .sweep import flatten_summary
 
 __all__ = ["load_case", "check_parameters", "run_case", "run_point", "validate_point",
-           "case_from_raw"]
+           "case_from_raw", "folder_case"]
 
 
 def case_from_raw(raw: dict, src: str, path: Path | None, overrides=()) -> Case:
@@ -50,17 +50,33 @@ def load_case(path, overrides=(), validate_parameters: bool = True) -> Case:
     path = Path(path)
     own: dict = {}
     raw = read_toml(path, own=own)
+    base = copy.deepcopy(raw) if overrides else None
     parsed = [parse_override(o) if isinstance(o, str) else o for o in overrides]
+    set_here: dict = {}  # what the overrides set (a section's table: its keys)
     for parts, val in parsed:
         apply_override(raw, parts, val)
+        apply_override(set_here, parts, copy.deepcopy(val))
     kind, data = validate(raw, SCHEMAS, str(path), path.parent)
     given = dotted_keys(raw)
-    mine = dotted_keys(own) | {".".join(map(str, parts)) for parts, _ in parsed}
+    mine = dotted_keys(own) | dotted_keys(set_here)
     case = Case(kind, data, path, list(overrides), frozenset(given),
-                frozenset(given - mine))
+                frozenset(given - mine), overridden=frozenset(dotted_keys(set_here)),
+                base_inert=_base_inert(base, path))
     if validate_parameters:
         check_parameters(case)
     return case
+
+
+def _base_inert(raw: dict | None, path: Path):
+    """The inert keys of the case file without its overrides (``raw``), or None when
+    there are no overrides or the file alone is no valid case."""
+    if raw is None:
+        return None
+    try:
+        kind, data = validate(raw, SCHEMAS, str(path), path.parent)
+        return frozenset(inert_keys(Case(kind, data, path)))
+    except (CaseError, ParameterError, KeyError, TypeError, ValueError):
+        return None
 
 
 def _context(**kw) -> RunContext:
@@ -99,8 +115,9 @@ def inert_keys(case: Case) -> dict:
 
 def unused_keys(case: Case) -> dict:
     """``{"section.key": why}`` of the keys set for this case that have no effect on it:
-    the kind's ``unused_keys`` and the inert keys an include set (written as comments
-    in the run folder's ``case.toml``, so that it runs again as it is)."""
+    the kind's ``unused_keys`` and the inert keys set (by an include, or by the case
+    file and made inert by its overrides; written as comments in the run folder's
+    ``case.toml``, so that it runs again as it is)."""
     out = {k: why for k, why in inert_keys(case).items() if k in case.given}
     out.update(getattr(KINDS[case.kind], "unused_keys", lambda c: {})(case))
     return out
@@ -116,20 +133,51 @@ def _is_default(case: Case, key: str) -> bool:
 
 def _check_inert(case: Case):
     """A key that cannot act is an error if the case file (or an override) sets it, a
-    warning (``case.warnings``: printed, and in ``run.log``) if an include does."""
+    warning (``case.warnings``: printed, and in ``run.log``) if an include does, or if
+    the case file does and only its overrides made it inert (:func:`_who_set`).  An
+    inert entry of a table-valued key (``section.key.entry``, e.g. the bounds of a
+    parameter that is not free) that is only warned about is removed from the case
+    (``case.toml`` then runs again as it is: it has no effect either way)."""
     inert = inert_keys(case)
-    inherited: dict = {}  # why -> the keys
+    warned: dict = {}  # (who set them, why) -> the keys
     for key in sorted(k for k in inert if k in case.given and not _is_default(case, k)):
-        sec, _, name = key.rpartition(".")
-        where = f"[{sec}] {name}" if sec else name
-        if key not in case.inherited:
+        head, _, name = key.rpartition(".")
+        where = f"[{head}] {name}" if head else name
+        who = _who_set(case, key)
+        if who is None:
             article = "an" if case.kind[0] in "aeiou" else "a"
             raise CaseError(f"{case.path}: {where} has no effect on {article} {case.kind} case: "
                             f"{inert[key]}; remove it")
-        inherited.setdefault(inert[key], []).append(where)
-    case.warnings.extend(f"{', '.join(keys)}, set by an included file, "
-                         f"{'have' if len(keys) > 1 else 'has'} no effect on this {case.kind} "
-                         f"case: {why}" for why, keys in inherited.items())
+        warned.setdefault((who, inert[key]), []).append(where)
+        if head.count(".") == 1:  # an entry of a table: dropped (case.toml reruns)
+            sec, _, k = head.partition(".")
+            table = case.section(sec).get(k)
+            if isinstance(table, dict):
+                case.data[sec][k] = {e: v for e, v in table.items() if e != name}
+    case.warnings.extend(
+        f"{', '.join(keys)}, set by {'an included file' if who == _INCLUDED else 'the case file'}"
+        f", {'have' if len(keys) > 1 else 'has'} no effect on this {case.kind} case"
+        f"{'' if who == _INCLUDED else ' with ' + who}: {why}"
+        for (who, why), keys in warned.items())
+
+
+_INCLUDED = "include"
+
+
+def _who_set(case: Case, key: str):
+    """Who set the inert ``key``, when that makes it a warning: an included file
+    (:data:`_INCLUDED`), or the case file when only the overrides (or a sweep point's
+    axis values) made it inert, the file alone using it (then what made it inert,
+    ``--set ...``); None (an error) when the case file or an override set it to no
+    effect."""
+    if key in case.inherited:
+        return _INCLUDED
+    if (key not in case.overridden and case.base_inert is not None
+            and key not in case.base_inert):
+        return " ".join(f"--set {o if isinstance(o, str) else '.'.join(map(str, o[0]))}"
+                        f"{'' if isinstance(o, str) else '=' + repr(o[1])}"
+                        for o in case.overrides) or "the sweep point's axis values"
+    return None
 
 
 #: material values past which the solvers' arithmetic fails (the exponent of q(rho)
@@ -160,9 +208,58 @@ def _check_material(case: Case, m):
 
 
 def validate_point(raw: dict, base_path: str) -> Case:
-    """The validated case of one sweep point (its base file's folder resolves paths)."""
+    """The validated case of one sweep point (its base file's folder resolves paths).
+    Its keys are told apart as a run of the base file with the axis values as
+    overrides would tell them (:func:`_check_inert`): those of the base's includes, and
+    the base file's own that only the axis values made inert, are warnings."""
     base = Path(base_path)
-    return case_from_raw(copy.deepcopy(raw), f"{base} (sweep point)", base)
+    raw = copy.deepcopy(raw)
+    kind, data = validate(raw, SCHEMAS, f"{base} (sweep point)", base.parent)
+    given = dotted_keys(raw)
+    try:
+        own, base_raw = _base_file(base)
+    except (CaseError, OSError):  # (the base changed since the sweep began: every key its own)
+        own, base_raw = raw, raw
+    axes = frozenset(k for k in given if _at(raw, k) != _at(base_raw, k))
+    case = Case(kind, data, base, [], frozenset(given),
+                frozenset(given - dotted_keys(own) - axes), overridden=axes,
+                base_inert=_base_inert(copy.deepcopy(base_raw), base) if axes else None)
+    check_parameters(case)
+    return case
+
+
+_MISSING = object()
+
+
+def _at(raw: dict, key: str):
+    """The value of the dotted ``key`` (``section.key`` or ``section.key.entry``)."""
+    v = raw
+    for part in key.split(".", 2):
+        if not isinstance(v, dict) or part not in v:
+            return _MISSING
+        v = v[part]
+    return v
+
+
+_BASES: dict = {}  # (path, mtime, size) -> (own keys, merged raw) of a sweep's base file
+
+
+def _base_file(path: Path):
+    """``(own, raw)`` of a sweep's base file: its own keys and the file with its includes
+    merged (read once per process while it is unchanged)."""
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _BASES:
+        own: dict = {}
+        _BASES.clear()
+        _BASES[key] = (own, read_toml(path, own=own))
+    return _BASES[key]
+
+
+def folder_case(case: Case) -> dict:
+    """What a run folder's record (``.pft_run.json``) keeps of the case it was run with:
+    the resolved case and the digests of the files it reads (files by content)."""
+    return {**case.resolved(), INPUT_FILES: input_digests(case)}
 
 
 def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = False,
@@ -178,7 +275,9 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
     resolved case) and ``provenance.toml`` (command line ``command``, default
     ``sys.argv``; times, host, versions): see :mod:`pft_fem.app.provenance`.
     ``part_of``: the folder of the run this one is a part of (a sweep's point).
-    ``options``: ``scheduler`` and ``workers`` (sweeps only)."""
+    ``options``: ``scheduler`` and ``workers`` (sweeps only).  A kind's
+    ``check_resume(case, out)`` refuses a resume the folder's run cannot give (e.g. an
+    end time before the time it reached) before the folder is touched."""
     module = KINDS.get(case.kind)
     if module is None:
         raise CaseError(f"no kind {case.kind!r}; valid kinds: {', '.join(sorted(KINDS))}")
@@ -194,8 +293,9 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
                 raise CaseError(f"--{k} applies only to sweeps; {case.path} is a case of kind "
                                 f"{case.kind!r}")
             setattr(ctx, k, options[k])
-    folder_case = {**case.resolved(), INPUT_FILES: input_digests(case)}  # files by content
-    with RunFolder(out, case.kind, folder_case, resume=resume, overwrite=overwrite,
+    if ctx.resume and getattr(module, "check_resume", None) is not None:
+        module.check_resume(case, out)  # before the folder's record is touched
+    with RunFolder(out, case.kind, folder_case(case), resume=resume, overwrite=overwrite,
                    may_change=getattr(module, "RESUME_MAY_CHANGE", ()), rerun=not resumable,
                    what=f"{case.kind} case {case.path}", part_of=part_of):
         unused = unused_keys(case)

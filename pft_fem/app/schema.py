@@ -16,7 +16,11 @@ merges other files first (paths relative to the including file); keys of the
 including file win.
 
 Overrides ``section.key=value`` (the CLI's ``--set``) are applied after
-loading and validated the same way; values are parsed as TOML.
+loading and validated the same way; values are parsed as TOML.  A table given to a
+whole section (``--set 'material={u = 3.0, mu0 = 0.5}'``) merges into it key by key,
+as ``--set material.u=3.0 --set material.mu0=0.5`` would: the section's other keys
+keep their values (:data:`SET_HELP`); a table given to a key (``--set
+'calibrate.bounds={u = [0.1, 10.0]}'``) is that key's new value.
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 __all__ = ["CaseError", "Key", "Case", "section_from", "COMMON", "TOP", "SLOPE_KEYS",
            "DEPTH_KEYS", "validate",
            "read_toml", "dotted_keys", "parse_override", "apply_override", "one_of", "slope_of",
-           "slopes_of", "suggest"]
+           "slopes_of", "suggest", "SET_HELP"]
 
 
 class CaseError(ValueError):
@@ -144,6 +148,10 @@ class Case:
     #: only by an included file (not by the file itself or an override)
     given: frozenset = frozenset()
     inherited: frozenset = frozenset()
+    #: the dotted keys the overrides set, and the inert keys of the case file without
+    #: them (None: no overrides, or the file alone is no valid case)
+    overridden: frozenset = frozenset()
+    base_inert: frozenset | None = None
     #: what the case sets that has no effect (keys inherited from an include)
     warnings: list = field(default_factory=list)
 
@@ -376,11 +384,16 @@ def read_toml(path: Path, seen=(), _cache=None, own: dict | None = None) -> dict
 
 
 def dotted_keys(raw: dict) -> set:
-    """``{"section.key", "top_key"}`` of a raw case dict (one level of sections)."""
+    """``{"section.key", "top_key"}`` of a raw case dict (one level of sections), and
+    ``"section.key.entry"`` of the entries of a key whose value is a table (e.g. the
+    parameters of ``[calibrate] bounds``)."""
     out = set()
     for k, v in raw.items():
         if isinstance(v, dict):
-            out.update(f"{k}.{sub}" for sub in v)
+            for sub, x in v.items():
+                out.add(f"{k}.{sub}")
+                if isinstance(x, dict):
+                    out.update(f"{k}.{sub}.{e}" for e in x)
         else:
             out.add(k)
     return out
@@ -402,10 +415,27 @@ def parse_override(text: str):
     return parts, val
 
 
+#: what ``--set`` does (the CLI's help text of the option)
+SET_HELP = ("override a case parameter: SECTION.KEY=VALUE, the value in TOML syntax; a table "
+            "given to a whole section (SECTION={KEY = VALUE, ...}) merges into it key by key, "
+            "the section's other keys kept; repeatable")
+
+
 def apply_override(data: dict, parts, value):
+    """Set the key ``parts`` (``["section", "key"]``) of the raw case ``data`` to
+    ``value``.  A table given to a whole section (``parts == ["section"]``) merges into
+    it key by key (the section's other keys keep their values); an empty one sets
+    nothing and is refused."""
     if parts[0] == "include":
         raise CaseError("override include=...: includes are merged when the case file is read; "
                         "--set cannot add one: write include = [...] in the case file")
+    if len(parts) == 1 and isinstance(value, dict) and isinstance(data.get(parts[0], {}), dict):
+        if not value:
+            raise CaseError(f"override {parts[0]}={{}}: an empty table sets no key of "
+                            f"[{parts[0]}]; give {parts[0]}.KEY=VALUE")
+        for k, v in value.items():
+            apply_override(data, [parts[0], k], v)
+        return
     d = data
     for p in parts[:-1]:
         nxt = d.get(p)

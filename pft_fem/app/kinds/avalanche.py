@@ -46,7 +46,7 @@ from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, section_from
 from . import avalanche_summary
 
-__all__ = ["run", "check", "unused_keys", "KIND", "SECTIONS"]
+__all__ = ["run", "check", "check_resume", "inert_keys", "unused_keys", "KIND", "SECTIONS"]
 
 INF = math.inf
 KIND = "avalanche"
@@ -106,11 +106,52 @@ unused_keys = builder.unused_keys
 
 
 def inert_keys(case: Case) -> dict:
-    """``[bump]`` under a wave start (the wave is the initial state)."""
-    if case.section("initial")["rho"] != "wave":
-        return {}
-    return {f"bump.{k}": "[initial] rho = 'wave' starts from the wave of wave_file; the "
-            "bump is not used" for k in case.section("bump")}
+    """The keys that cannot act on this avalanche run: the mesh's, the frame's and the
+    stepper's of :mod:`pft_fem.app.builder` (:func:`~pft_fem.app.builder.mesh_inert`,
+    :func:`~pft_fem.app.builder.frame_inert`, :func:`~pft_fem.app.builder.time_inert`),
+    ``[bump]`` under a wave start (the wave is the initial state) and the bump's shape,
+    width and center when its height is 0."""
+    out = {**builder.mesh_inert(case), **builder.time_inert(case),
+           **builder.frame_inert(case, case.section("frame")["mode"])}
+    out.update(bump_inert(case))
+    return out
+
+
+def bump_inert(case: Case) -> dict:
+    """``[bump]`` under a wave start; its shape, width and center at height 0."""
+    if case.section("initial")["rho"] == "wave":
+        return {f"bump.{k}": "[initial] rho = 'wave' starts from the wave of wave_file; the "
+                "bump is not used" for k in case.section("bump")}
+    if case.section("bump")["height"] == 0:
+        return {f"bump.{k}": "[bump] height = 0: there is no bump" for k in
+                ("shape", "width", "center")}
+    return {}
+
+
+def check_resume(case: Case, out: Path):
+    """A resumed run goes on from its last checkpoint: an end time before the time that
+    checkpoint reached cannot be given (the outputs would stay at the later time while
+    ``case.toml`` says the earlier one).  Refused before the folder is touched; a
+    missing or unreadable checkpoint, or one of another case, is left to the run."""
+    import json
+
+    path = Path(out) / "checkpoint.npz"
+    if not path.is_file():
+        return
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            extra = json.loads(str(z["extra"]))
+        reached = float(extra["t"])
+    except Exception:  # noqa: BLE001 - the run names what is wrong with it
+        return
+    t_end = case.section("time")["t_end"]
+    if extra.get("case_hash") != builder.case_hash(case) or not math.isfinite(reached):
+        return
+    if reached > t_end + 1e-9 * max(1.0, abs(t_end)):
+        raise CaseError(f"{case.path}: --resume: the run in {out} has reached t = "
+                        f"{reached:.6g} (its last checkpoint); [time] t_end = {t_end:g} is "
+                        "earlier, and a resumed run only goes on: give t_end >= "
+                        f"{reached:.6g}, or --overwrite to run again to t = {t_end:g}")
 
 
 def check(case: Case):

@@ -92,6 +92,31 @@ def _data_path(case: Case, d: dict) -> Path:
     return case.path.parent / p if not p.is_absolute() and case.path is not None else p
 
 
+def inert_keys(case: Case) -> dict:
+    """The keys that cannot act on this fit: ``f_scale`` with the linear loss,
+    ``pareto_max_nfev`` without ``pareto_weights``, ``[wave_model]`` without a wave
+    table, and the ``bounds`` of a parameter that is not free
+    (``calibrate.bounds.<name>``)."""
+    sec = case.section("calibrate")
+    out = {}
+    if sec["loss"] == "linear":
+        out["calibrate.f_scale"] = ("it is where a robust loss sets in, and loss = 'linear' "
+                                    "has none (scipy's least_squares ignores it)")
+    if sec["pareto_weights"] == []:
+        out["calibrate.pareto_max_nfev"] = ("it bounds the trade-off fits, and "
+                                            "pareto_weights asks for none")
+    data = sec["data"] if isinstance(sec["data"], list) else []
+    if not any(isinstance(d, dict) and d.get("kind") == "wave" for d in data):
+        out.update({f"wave_model.{k}": "it sets the travelling-wave model of the wave "
+                    "tables, and [[calibrate.data]] holds none" for k in SECTIONS["wave_model"]})
+    free, bounds = sec["free"], sec["bounds"]
+    if isinstance(free, list) and isinstance(bounds, dict):
+        out.update({f"calibrate.bounds.{p}": f"{p} is not a free parameter ([calibrate] free "
+                    f"= {free}): only the free ones are searched within bounds"
+                    for p in bounds if p in PARAMETERS and p not in free})
+    return out
+
+
 def check(case: Case):
     sec = case.section("calibrate")
     free = sec["free"]

@@ -52,6 +52,14 @@ SECTIONS = {
 }
 
 
+def inert_keys(case: Case) -> dict:
+    """``scan_num_k`` without the depth scan (``scan_h_over_h_stop``)."""
+    if case.section("dispersion")["scan_h_over_h_stop"] is not None:
+        return {}
+    return {"dispersion.scan_num_k": "it sets the wavenumbers of the depth scan, and "
+            "scan_h_over_h_stop asks for none"}
+
+
 def check(case: Case):
     from ..builder import refuse_soft_law
 

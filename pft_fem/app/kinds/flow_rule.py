@@ -41,6 +41,15 @@ SECTIONS = {
 }
 
 
+def inert_keys(case: Case) -> dict:
+    """``profiles_h_over_h_stop`` without a profile slope (no velocity profiles)."""
+    sec = case.section("flow_rule")
+    if sec["profiles_angle_deg"] is not None or sec["profiles_slope"] is not None:
+        return {}
+    return {"flow_rule.profiles_h_over_h_stop": "it sets the depths of the velocity "
+            "profiles, and none is drawn without profiles_angle_deg or profiles_slope"}
+
+
 def check(case: Case):
     slopes = slopes_of(case, "flow_rule")
     sec = case.section("flow_rule")
@@ -74,10 +83,27 @@ def check(case: Case):
                                 f"{', '.join(sorted(MATERIAL))}")
             _convert(str(case.path), "flow_rule", f"variants[{i}].{k}", MATERIAL[k], x,
                      None)
+        if not isinstance(v.get("label", ""), str):
+            raise CaseError(f"{case.path}: [flow_rule] variants[{i}]: label must be a "
+                            f"string, got {v['label']!r}")
         try:
             case.material().replace(**{k: x for k, x in v.items() if k != "label"})
         except ValueError as e:
             raise CaseError(f"{case.path}: [flow_rule] variants[{i}]: {e}") from None
+    _refuse_duplicate_labels(case, variants)
+
+
+def _refuse_duplicate_labels(case: Case, variants):
+    """Two variants of one label would share the rows, the curves and the summary's
+    entry of that label (the second hiding the first): an error naming both."""
+    seen: dict = {}
+    for i, v in enumerate(variants):
+        label = _variant(case.material(), v)[1]
+        if label in seen:
+            raise CaseError(f"{case.path}: [flow_rule] variants[{seen[label]}] and "
+                            f"variants[{i}] have the same label {label!r}: give each "
+                            "variant a label of its own")
+        seen[label] = i
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:

@@ -42,6 +42,27 @@ SECTIONS = {
 }
 
 
+def inert_keys(case: Case) -> dict:
+    """``n_elements`` without a FEM fold (``method = "quadrature"``, no
+    ``check_continuation``); ``check_continuation`` with ``method = "continuation"`` (it
+    would compare the fold with itself); the neutral curve's keys without it."""
+    sec = case.section("stability")
+    out = {}
+    if sec["method"] == "quadrature" and not sec["check_continuation"]:
+        out["stability.n_elements"] = ("it sets the elements of the FEM fold, and none is "
+                                       "computed (method = 'quadrature', "
+                                       "check_continuation = 0)")
+    if sec["method"] == "continuation":
+        out["stability.check_continuation"] = (
+            "it checks the FEM fold against the Eq. 24 quadrature, and with method = "
+            "'continuation' h_stop is the FEM fold already (it would be compared with itself)")
+    if not sec["neutral_curve"]:
+        out.update({f"stability.{k}": "neutral_curve = false: no neutral curve is computed"
+                    for k in ("neutral_points", "neutral_mu0", "neutral_u",
+                              "neutral_criterion")})
+    return out
+
+
 def check(case: Case):
     slopes_of(case, "stability")
     if case.section("fluid_law").get("kind", "rigid") != "rigid":

@@ -131,10 +131,58 @@ def inert_keys(case: Case) -> dict:
     if case.section("travelling_wave")["start"] == "run":
         out.update({f"travelling_wave.{k}": "it is read only with start = 'file' (start is "
                     "'run')" for k in ("start_file", "start_speed")})
+        mode = case.section("frame")["mode"]
+        # (the start run's frame: a lab frame becomes one that follows the front)
+        out.update(builder.frame_inert(case, "front" if mode == "lab" else mode))
+        out.update(aval.bump_inert(case))
     else:
         out.update({k: "there is no start run with start = 'file'"
                     for k in ("travelling_wave.start_time", "output.interval")})
+    out.update(builder.mesh_inert(case))
+    out.update(builder.time_inert(case))
+    out.update(_continuation_inert(case))
     return out
+
+
+def _continuation_inert(case: Case) -> dict:
+    """The arclength keys of ``[continuation]`` when ``values`` gives the family's
+    parameter values (natural continuation, :func:`family_at`)."""
+    cont = case.section("continuation")
+    if not (cont["parameter"] and isinstance(cont["values"], list) and cont["values"]):
+        return {}
+    why = ("values gives the family's parameter values (natural continuation); the "
+           "arclength keys act only with values = []")
+    return {f"continuation.{k}": why for k in ("ds", "steps", "direction", "min", "max")}
+
+
+def check_resume(case: Case, out: Path):
+    """A resumed family goes on from the points it wrote: ``steps`` fewer than them, or
+    ``min``/``max`` that leave some of them outside, cannot be given (``family.csv``
+    would keep them while ``case.toml`` says otherwise).  Refused before the folder is
+    touched; a family of another parameter is left to the folder's check."""
+    cont = case.section("continuation")
+    name, path = cont["parameter"], Path(out) / "family.csv"
+    if not name or not path.is_file():
+        return
+    try:
+        with open(path, newline="") as fh:
+            got = [float(r[name]) for r in csv.DictReader(fh)]
+    except (OSError, KeyError, TypeError, ValueError, csv.Error):
+        return
+    if not got:
+        return
+    if not cont["values"] and cont["steps"] < len(got):
+        raise CaseError(f"{case.path}: --resume: the family in {out} has {len(got)} points; "
+                        f"[continuation] steps = {cont['steps']} is fewer, and a resumed "
+                        f"family only goes on: give steps >= {len(got)}, or --overwrite to "
+                        "compute it again")
+    # (the point that left the bounds ends the family and is kept: the last one)
+    out_of = [p for p in got[:-1] if not cont["min"] <= p <= cont["max"]]
+    if not cont["values"] and out_of:
+        raise CaseError(f"{case.path}: --resume: the family in {out} has points at {name} = "
+                        f"{out_of[0]:.6g}, outside [continuation] min = {cont['min']:g}, max "
+                        f"= {cont['max']:g}, and a resumed family only goes on: widen them, "
+                        "or --overwrite to compute it again")
 
 
 def check(case: Case):
