@@ -343,7 +343,7 @@ def _run_parsers(sub):
     r.add_argument("--out", help="output folder (default: the case's output_dir, else "
                                  "out/<case file stem>)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
-                   help="override a case parameter (value in TOML syntax); repeatable")
+                   help=_set_help())
     r.add_argument("--resume", action="store_true",
                    help="continue the run in the output folder (from its last checkpoint; "
                         "kinds without checkpoints run again); the case must be the same")
@@ -358,7 +358,7 @@ def _run_parsers(sub):
     cal.add_argument("case", help="calibration case file (TOML)")
     cal.add_argument("--out", help="output folder")
     cal.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
-                     help="override a case parameter (value in TOML syntax); repeatable")
+                     help=_set_help())
     cal.add_argument("--overwrite", action="store_true",
                      help="replace the run in the output folder (its files are removed first)")
     cal.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -413,6 +413,12 @@ def _other_parsers(sub):
     n.add_argument("kind", help="case kind (pft keys lists them)")
     n.add_argument("file", nargs="?", help="file to write (never overwritten)")
     n.set_defaults(func=_cmd_new)
+
+
+def _set_help() -> str:
+    from .app.schema import SET_HELP
+
+    return SET_HELP
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -20,6 +20,9 @@ CASES = Path(__file__).resolve().parents[1] / "cases"
      ["Nx = 2000, Nz = 101, cells = 'tri' give 404,000 elements", "limit of 200,000"]),
     ("solitary_small.toml", ["avalanche.Nx=2000", "avalanche.Nz=101", 'avalanche.cells="quad"'],
      ["give 202,000 elements"]),
+    ("steady_32deg.toml", ["steady.n_elements=1"],
+     ["[steady] n_elements = 1: give 0 (automatic) or 2 to 200000"]),
+    ("fig7_flow_rule.toml", ["flow_rule.n_elements=1"], ["[flow_rule] n_elements = 1"]),
     ("steady_32deg.toml", ["scales.l_over_d=1e-300"],  # (a singular profile matrix)
      ["[scales] l_over_d = 1e-300 is out of range: valid range is [0.001, 1000]"]),
 ])

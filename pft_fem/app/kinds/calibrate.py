@@ -41,6 +41,7 @@ from ...travelling.balance import flux_balance, steady_flux
 from ...travelling.wavefile import load_wave, save_wave
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, section_from, suggest
+from ..tomlout import escape_undecodable
 
 KIND = "calibrate"
 RESUMABLE = True  # the evaluations already done are read back, not repeated
@@ -273,8 +274,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     if model is not None:
         lines.append(f"  wave model: {model.ref.describe()}, {model.solves} Newton solves")
     lines += [f"  {x}" for x in log_lines]
-    with atomic_write(out / "run.log", "w") as fh:
-        fh.write("\n".join(lines) + "\n")
+    with atomic_write(out / "run.log", "w") as fh:  # (names not UTF-8 escaped: \xff)
+        fh.write(escape_undecodable("\n".join(lines) + "\n"))
     summary = {"values": res.values, "stderr": res.stderr, "undetermined": res.undetermined,
                "cost": res.cost, "evaluations": len(res.history), "fit_seconds": fit_seconds}
     return RunResult("calibrate", out, files, lines, summary, res)
@@ -354,7 +355,7 @@ def _write(case, out: Path, res, datasets, pareto):
                                 for w, a, b, r in pareto]))
     toml_path = out / "fitted_material.toml"
     with atomic_write(toml_path, "w") as fh:
-        fh.write(f"# fitted by pft calibrate from {case.path}\n")
+        fh.write(escape_undecodable(f"# fitted by pft calibrate from {case.path}\n"))
         fh.write("# include it in a case file:  include = [\"" + toml_path.name + "\"]\n")
         fitted = {"material": res.material.as_dict(), "scales": res.scales.as_dict()}
         if res.fluid_law is not None:

@@ -50,7 +50,15 @@ def inert_keys(case: Case) -> dict:
             "profiles, and none is drawn without profiles_angle_deg or profiles_slope"}
 
 
+def _check_elements(case: Case):
+    """``n_elements``: 0 (automatic) or 2 and more (one element is not a profile)."""
+    if case.section("flow_rule")["n_elements"] == 1:
+        raise CaseError(f"{case.path}: [flow_rule] n_elements = 1: give 0 (automatic) or 2 to "
+                        "200000 elements")
+
+
 def check(case: Case):
+    _check_elements(case)
     slopes = slopes_of(case, "flow_rule")
     sec = case.section("flow_rule")
     key = "slopes" if sec.get("slopes") is not None else "angles_deg"

@@ -30,7 +30,15 @@ SECTIONS = {
 }
 
 
+def _check_elements(case: Case):
+    """``n_elements``: 0 (automatic) or 2 and more (one element is not a profile)."""
+    if case.section("steady")["n_elements"] == 1:
+        raise CaseError(f"{case.path}: [steady] n_elements = 1: give 0 (automatic) or 2 to "
+                        "200000 elements")
+
+
 def check(case: Case):
+    _check_elements(case)
     slope = slope_of(case, "steady")
     one_of(case, "steady", "h", "h_over_h_stop")
     sec = case.section("steady")
