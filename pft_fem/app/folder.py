@@ -16,11 +16,21 @@ run of every kind:
   case: a key that changed is named, unless the kind lets it change on resume); a
   folder whose run stopped before its first output (refused while reading its
   inputs, or killed then: only its ``case.toml`` and ``provenance.toml`` are there)
-  is taken by the next run as it is;
+  is taken by the next run as it is; a resumed run is refused before it writes
+  anything when a file its run wrote is now a folder or a pipe, or when a file it
+  would write (``case.toml``, ``provenance.toml``, and the kind's ``writes``) is there
+  and not its run's;
+* only the entries of ``.pft_files`` that lie inside the folder (not absolute, not
+  through ``..`` or a symbolic link to another folder) are the run's; an
+  ``--overwrite`` removes them and then only the folders that held them and are left
+  empty (a user's empty folder is kept);
 * a bookkeeping file (``.pft.lock``, ``.pft_files``, ``.pft_run.json``) that is a
-  folder, a pipe or a device is a clear :class:`FolderError` naming it;
+  symbolic link, a folder, a pipe or a device (or, the lock and the list, written in
+  place, has another hard link) is a clear :class:`FolderError` naming it;
 * every file written while the run holds the folder is added to ``.pft_files``
-  before it is renamed into place (see :func:`pft_fem.io.add_recorder`).
+  before it is renamed into place (see :func:`pft_fem.io.add_recorder`); a write over
+  a file that is there and not in that list (the run did not write it) is refused
+  then, a :class:`FolderError` naming it, and the file is left as it was.
 """
 
 from __future__ import annotations
@@ -67,24 +77,48 @@ _HOLDS = {LOCK: "the lock of the folder's run", JOURNAL: "the list of the files 
 
 def _bookkeeping(path: Path) -> bool:
     """Whether the bookkeeping file ``path`` (``.pft.lock``, ``.pft_files``,
-    ``.pft_run.json``) exists; a :class:`FolderError` naming it when it is a folder, a
-    pipe or a device (pft reads and writes only a regular file there, and a pipe would
-    block the read) or cannot be looked at."""
+    ``.pft_run.json``) exists; a :class:`FolderError` naming it when it is a symbolic
+    link (pft would write the lock or the list through it, into the file it points at),
+    a folder, a pipe or a device (pft reads and writes only a regular file there, and a
+    pipe would block the read) or cannot be looked at."""
     import stat
 
     try:
-        st = os.stat(path)
+        st = os.lstat(path)
     except FileNotFoundError:
         return False
     except OSError as e:
         raise FolderError(f"output folder {path.parent}: cannot read {path}: "
                           f"{e.strerror or e}") from None
-    if stat.S_ISREG(st.st_mode):
+    if stat.S_ISREG(st.st_mode) and (st.st_nlink == 1 or path.name == RECORD):
         return True
-    what = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file (a pipe or device)"
+    if stat.S_ISREG(st.st_mode):  # the lock and the list are written in place
+        holds = _HOLDS.get(path.name, "its bookkeeping")
+        raise FolderError(f"output folder {path.parent}: {path.name} has {st.st_nlink - 1} "
+                          "other hard link(s): it is also another file, which pft would "
+                          f"write {holds} into; replace it by a copy of its own (cp, then "
+                          "mv over it), or choose another --out")
+    what = ("a symbolic link" if stat.S_ISLNK(st.st_mode) else
+            "a folder" if stat.S_ISDIR(st.st_mode) else
+            "not a regular file (a pipe or device)")
     raise FolderError(f"output folder {path.parent}: {path.name} is {what}, but pft keeps "
                       f"{_HOLDS.get(path.name, 'its bookkeeping')} in a file of that name: "
                       "remove it, or choose another --out")
+
+
+def _open_bookkeeping(path: Path, mode: str):
+    """``path`` opened for appending (``mode`` ``"a"`` or ``"a+"``), created if missing,
+    never through a symbolic link (``O_NOFOLLOW``) and never blocking on a pipe put
+    there since :func:`_bookkeeping` looked; an ``OSError`` else."""
+    import stat
+
+    flags = (os.O_CREAT | os.O_APPEND | (os.O_RDWR if "+" in mode else os.O_WRONLY)
+             | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    fd = os.open(path, flags, 0o666)
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise OSError(0, "not a regular file")
+    return os.fdopen(fd, mode)
 
 
 def _read_bookkeeping(path: Path) -> str | None:
@@ -179,12 +213,27 @@ def _own_files(folder: Path):
         if JOURNAL not in names or any(r == o or o in r.parents for o in others):
             continue
         for rel in (_read_bookkeeping(r / JOURNAL) or "").splitlines():
-            p = r / rel
-            if rel and ".." not in Path(rel).parts and (p.is_file() or p.is_symlink()):
+            p = _entry(r, rel)
+            if p is not None and (p.is_file() or p.is_symlink()):
                 own.append(p)
         keep = (LOCK,) if r == folder else ()  # the top folder's lock is held by this run
         own += [r / n for n in (RECORD, JOURNAL, LOCK) if n in names and n not in keep]
     return own
+
+
+def _entry(folder: Path, rel: str):
+    """The file a line ``rel`` of ``folder``'s ``.pft_files`` names, or None when it does
+    not name a file inside ``folder``: empty, absolute, through ``..``, or through a
+    folder that is a symbolic link to somewhere else (the folder that holds it must
+    resolve inside ``folder``; the file itself may be a link, removed as a link)."""
+    if not rel or "\0" in rel or os.path.isabs(rel) or ".." in Path(rel).parts:
+        return None
+    p = folder / rel
+    top = os.path.realpath(folder)
+    where = os.path.realpath(p.parent)
+    if where != top and not where.startswith(top.rstrip(os.sep) + os.sep):
+        return None
+    return p
 
 
 def _foreign_files(folder: Path):
@@ -206,15 +255,21 @@ def _foreign_files(folder: Path):
 
 def clear(folder: Path):
     """Remove the files this package wrote in ``folder`` (and in the run folders
-    inside it), as listed in their ``.pft_files``; then the empty folders."""
+    inside it), as listed in their ``.pft_files``; then the folders that held them
+    and are left empty (a folder the run did not put a file in is kept, even empty)."""
     folder = Path(folder)
+    top = os.path.abspath(folder)
+    held = set()
     for p in _own_files(folder):
         with contextlib.suppress(OSError):
             p.unlink()
-    for root, dirs, _ in os.walk(folder, topdown=False):
-        for d in dirs:
-            with contextlib.suppress(OSError):
-                (Path(root) / d).rmdir()  # only if empty
+        d = os.path.dirname(os.path.abspath(p))
+        while d != top and d.startswith(top + os.sep) and d not in held:
+            held.add(d)  # the file's folder, and the folders above it up to ``folder``
+            d = os.path.dirname(d)
+    for d in sorted(held, key=len, reverse=True):  # the deepest first
+        with contextlib.suppress(OSError):
+            os.rmdir(d)  # only if empty
 
 
 def _flatten(d, prefix=""):
@@ -241,14 +296,18 @@ def changed_keys(old: dict, new: dict, may_change=()) -> list:
 
 
 class _Journal:
-    """Appends the paths written under ``folder`` to its ``.pft_files``."""
+    """Appends the paths written under ``folder`` to its ``.pft_files``; and refuses (a
+    :class:`FolderError` naming it, raised before the file is replaced) a write over a
+    file that is there and is not in that list: the run did not write it (a folder
+    below with a ``.pft_files`` of its own is that folder's run's to judge)."""
 
     def __init__(self, folder: Path):
-        self.folder = os.path.abspath(folder) + os.sep
+        self.top = os.path.abspath(folder)
+        self.folder = self.top + os.sep
         self.path = Path(folder) / JOURNAL
         self.seen = set((_read_bookkeeping(self.path) or "").splitlines())
         try:
-            self.fh = open(self.path, "a")  # noqa: SIM115 - kept open while the run writes
+            self.fh = _open_bookkeeping(self.path, "a+")  # kept open while the run writes
         except OSError as e:
             raise FolderError(f"output folder {folder}: " + describe_os_error(e, self.path)) \
                 from None
@@ -260,9 +319,32 @@ class _Journal:
         rel = p[len(self.folder):]
         if rel in self.seen or os.path.basename(rel) in OWN:
             return
+        if os.path.lexists(p) and not self._listed(rel) and not self._nested(p):
+            raise FolderError(
+                f"output folder {self.top}: {rel} is there but this run did not write it "
+                f"(it is not in the folder's {JOURNAL}), and the run would replace it: move "
+                "it away (or choose another --out); pft replaces only its own files")
         self.seen.add(rel)
         self.fh.write(rel + "\n")
         self.fh.flush()
+
+    def _listed(self, rel) -> bool:
+        """Whether ``rel`` is in the list on disk (a forked child of this run, drawing
+        figures, appends there)."""
+        with contextlib.suppress(OSError, ValueError):  # (pread: the offset is shared)
+            fd = self.fh.fileno()
+            text = os.pread(fd, os.fstat(fd).st_size, 0).decode(errors="replace")
+            self.seen |= set(text.splitlines())
+        return rel in self.seen
+
+    def _nested(self, p) -> bool:
+        """Whether ``p`` lies in a folder below this one that keeps a list of its own."""
+        d = os.path.dirname(p)
+        while d.startswith(self.folder):
+            if os.path.lexists(os.path.join(d, JOURNAL)):
+                return True
+            d = os.path.dirname(d)
+        return False
 
     def close(self):
         self.fh.close()
@@ -310,11 +392,16 @@ class RunFolder:
     ``"*"``: any.  ``rerun``: on ``resume``, the kind has nothing to continue from,
     so the folder's files are cleared (the case must still be the same).  ``part_of``:
     the folder of the run this one is a part of (a sweep's point), which an
-    ``--overwrite`` of that run then removes with it."""
+    ``--overwrite`` of that run then removes with it.  ``writes``: whether the run
+    writes (or removes) a file of a given name in the folder; on ``resume`` a file of
+    such a name that the folder's run did not write is refused before anything is
+    written (without ``writes``, only ``case.toml`` and ``provenance.toml`` are known
+    in advance; any other such file is refused when the run comes to write it)."""
 
     def __init__(self, out, kind: str, case: dict, resume=False, overwrite=False,
-                 may_change=(), rerun=False, what="", part_of=None):
+                 may_change=(), rerun=False, what="", part_of=None, writes=None):
         self.out = Path(out)
+        self.writes = writes  # name -> whether the run writes (or removes) a file of that name
         self.part_of = part_of  # the folder of the run this one is a part of (a sweep)
         self.kind, self.case = kind, case
         self.resume, self.overwrite = resume, overwrite
@@ -329,7 +416,7 @@ class RunFolder:
         path = self.out / LOCK
         _bookkeeping(path)
         try:
-            fh = open(path, "a+")  # noqa: SIM115 - held for the run
+            fh = _open_bookkeeping(path, "a+")  # held for the run
         except OSError as e:
             raise FolderError(f"output folder {self.out}: " + describe_os_error(e, path)) from None
         if fcntl is not None and not _try_flock(fh):
@@ -414,8 +501,38 @@ class RunFolder:
                               f"{rec.get('kind')!r}, this case is of kind {self.kind!r}: use "
                               "--overwrite to replace it or choose another --out")
         self._check_same_case(rec)
+        self._check_resumed_files()
         if self.rerun:
             clear(self.out)
+
+    def _check_resumed_files(self):
+        """Before a resumed run writes anything: every file the folder's run wrote that
+        is still there is a regular file (a pipe put in its place would block the
+        resume reading it), and no file the run will write or remove is one it did not
+        write (a user's ``wave.png``)."""
+        import stat
+
+        listed = [rel for rel in (_read_bookkeeping(self.out / JOURNAL) or "").splitlines()
+                  if _entry(self.out, rel) is not None]
+        for rel in listed:
+            try:
+                st = os.stat(self.out / rel)
+            except OSError:  # gone (the run writes it again) or a dangling link
+                continue
+            if not stat.S_ISREG(st.st_mode):
+                what = "a folder" if stat.S_ISDIR(st.st_mode) else \
+                    "not a regular file (a pipe, device or socket)"
+                raise FolderError(f"--resume: {self.out / rel}, a file of the run in "
+                                  f"{self.out}, is {what} now: the resume would read or "
+                                  "replace it; remove it (or choose another --out)")
+        own = set(listed) | OWN
+        writes = self.writes or (lambda name: False)
+        for name in _files(self.out):
+            if name not in own and (name in DESCRIPTIONS or writes(name)):
+                raise FolderError(f"--resume: {self.out / name} is not a file of the run "
+                                  f"in {self.out} (it is not in its {JOURNAL}), and the "
+                                  "resumed run would replace or remove it: move it away, "
+                                  "or choose another --out; pft replaces only its own files")
 
     def _left_nothing(self, rec) -> bool:
         """Whether the folder holds only what a run that stopped before its first output

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..io import atomic_write
 from ..params import ParameterError
-from .folder import INPUT_FILES, RunFolder, journal
+from .folder import INPUT_FILES, RunFolder, journal, prepare_folder
 from .inputs import input_digests
 from .provenance import record
 from .registry import KINDS, SCHEMAS
@@ -297,7 +297,8 @@ def run_case(case: Case, out: Path | None = None, progress=None, resume: bool = 
         module.check_resume(case, out)  # before the folder's record is touched
     with RunFolder(out, case.kind, folder_case(case), resume=resume, overwrite=overwrite,
                    may_change=getattr(module, "RESUME_MAY_CHANGE", ()), rerun=not resumable,
-                   what=f"{case.kind} case {case.path}", part_of=part_of):
+                   what=f"{case.kind} case {case.path}", part_of=part_of,
+                   writes=getattr(module, "writes", lambda c: None)(case)):
         unused = unused_keys(case)
         with record(case, out, SCHEMAS[case.kind], command, ctx.resume, unused) as rec:
             res = module.run(case, out, ctx)
@@ -349,9 +350,13 @@ def run_point(raw: dict, base_path: str, folder: str) -> dict:
         if limiter is not None:  # a point run in the caller's process leaves it as it was
             limiter.restore_original_limits()
     row["wall_seconds_point"] = time.perf_counter() - t0
-    folder.mkdir(parents=True, exist_ok=True)
-    with journal(folder), atomic_write(folder / "result.json", "w") as fh:
-        json.dump(row, fh, default=float)
+    try:
+        prepare_folder(folder)
+        with journal(folder), atomic_write(folder / "result.json", "w") as fh:
+            json.dump(row, fh, default=float)
+    except (OSError, CaseError) as e:  # (not a folder: the row, unsaved, says why)
+        if row["status"] == "ok":
+            row.update(status="failed", error=f"{type(e).__name__}: {e}")
     return row
 
 

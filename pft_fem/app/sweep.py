@@ -288,6 +288,10 @@ def _points_folder(out: Path, h: str | None = None) -> Path:
         except OSError as e:
             raise CaseError(f"sweep folder {out}: cannot make {folder}: "
                             f"{e.strerror or e}") from None
+    elif os.path.exists(folder / "result.json") and not os.path.isfile(folder / "result.json"):
+        raise CaseError(f"sweep folder {out}: {folder / 'result.json'}, the point's result, "
+                        "is not a regular file (a folder, a pipe or a device; reading a pipe "
+                        "would block): remove it, or choose another --out")
     return folder
 
 

@@ -20,6 +20,7 @@ The summary of a run is :mod:`pft_fem.app.kinds.avalanche_summary`'s.
 from __future__ import annotations
 
 import math
+import os
 import re
 import time
 from pathlib import Path
@@ -40,7 +41,7 @@ from ...avalanche.observers import (
 )
 from ...avalanche.run import AvalancheRun
 from ...avalanche.stepper import SolverStop, TimeStepper
-from ...io import atomic_write
+from ...io import atomic_write, regular_file
 from .. import builder
 from ..results import RunContext, RunResult, write_csv
 from ..schema import Case, CaseError, Key, section_from
@@ -203,6 +204,25 @@ def _assemble_run(case: Case, out: Path, context: RunContext):
     return run, info, ck
 
 
+#: the files an avalanche run writes in its folder (with ``case.toml`` and
+#: ``provenance.toml``), the figures if ``[output] plots``, and its VTU series, whose
+#: files a resumed run also removes after the checkpoint's (VTUSeries.restore)
+OUTPUT_FILES = frozenset({"avalanche.pvd", "avalanche_surface.pvd", "open_in_paraview.py",
+                          "timeseries.csv", "profiles.npz", "final_state.npz",
+                          "checkpoint.npz", "run.log", "summary.csv"})
+PLOT_FILES = frozenset({"wave.png", "timeseries.png", "spacetime.png", "wave_history.png",
+                        "rho.png"})
+VTU_FILE = re.compile(r"avalanche_(surface_)?\d{5,}\.vtu")
+
+
+def writes(case: Case):
+    """Whether a run of ``case`` (resumed or not) writes or removes a file of the given
+    name in its folder: the run folder refuses such a file that the folder's run did
+    not write before a resume writes anything (:class:`~pft_fem.app.folder.RunFolder`)."""
+    names = OUTPUT_FILES | (PLOT_FILES if case.section("output")["plots"] else frozenset())
+    return lambda name: name in names or VTU_FILE.fullmatch(name) is not None
+
+
 def _keep_killed_segment(log: list, path: Path):
     """Put back into the restored ``log`` the lines the previous segment wrote to
     ``run.log`` after its last checkpoint (the checkpoint's log ends before them; the
@@ -229,6 +249,10 @@ def _load_checkpoint(ck, out: Path):
     clear error naming the file."""
     import zipfile
 
+    prof = out / "profiles.npz"
+    for path, what in ((ck.path, "checkpoint"), (prof, "profile file")):
+        if path == ck.path or os.path.lexists(path):  # a pipe would block the read
+            regular_file(path, what, CaseError)
     try:
         data, extra = ck.load()
         if not isinstance(extra, dict) or "tracker" not in extra or "nhist" not in data:
@@ -240,7 +264,6 @@ def _load_checkpoint(ck, out: Path):
             raise ValueError(f"{bad[0]} holds NaN or infinite values")
     except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError, TypeError) as e:
         raise _unreadable(ck.path, f"{type(e).__name__}: {e}") from None
-    prof = out / "profiles.npz"
     if prof.exists():
         try:
             with np.load(prof) as z:
