@@ -40,6 +40,9 @@ def short_args(path):
 # cases whose shortened run is another's: fig11_open_point.toml is fate_point.toml with
 # the bed at 1.0 h_stop (its default there too)
 SAME_AS = {"fig11_open_point.toml": "sweeps/fate_point.toml"}
+# in the default run one case per figure check (the first of each, as sorted); the
+# others, which repeat a check on another case of the same kind, with --runslow
+_FIRST: dict = {}
 
 
 class _Table(dict):
@@ -337,7 +340,18 @@ FIGURES = {
 }
 
 
-@pytest.mark.parametrize("case", CASES, ids=lambda p: str(p.relative_to(ROOT / "cases")))
+def _case_params():
+    out = []
+    for case in CASES:
+        kind = _kind(case)
+        check = FIGURES.get(case.name) or (FIGURES.get(kind) if kind else None)
+        repeat = check is not None and _FIRST.setdefault(check, case) != case
+        out.append(pytest.param(case, marks=pytest.mark.slow) if repeat else case)
+    return out
+
+
+@pytest.mark.parametrize("case", _case_params(),
+                         ids=lambda p: str(p.relative_to(ROOT / "cases")))
 def test_every_case_runs(case, tmp_path, capsys):
     if _kind(case) is None:
         pytest.skip("not a case file (no kind): the figure manifest, the short settings")

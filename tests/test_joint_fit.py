@@ -312,6 +312,7 @@ def test_the_residual_count_of_a_table_is_that_of_its_residuals(name, kind):
     assert d.n_residuals() == len(r) == len(d.residual_lines())
 
 
+@pytest.mark.slow  # 15 s: the wave_check_mu05_upper figure checks the same branch
 def test_the_upper_start_is_a_second_wave_on_the_same_bed(tmp_path):
     """cases/paper/targets/make_upper_start.py (on an 8-level mesh): the lower and the
     upper wave of the start material both ride a bed at h_stop (from the first

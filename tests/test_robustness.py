@@ -112,7 +112,7 @@ def test_a_root_or_home_output_folder_is_refused(tmp_path, capsys, monkeypatch, 
 
 def test_overwrite_of_a_sweep_replaces_its_points(tmp_path, capsys):
     (tmp_path / "s.toml").write_text(
-        f'kind = "sweep"\n[sweep]\nbase = "{STEADY}"\nmode = "list"\n'
+        f'kind = "sweep"\n[sweep]\nbase = "{STEADY}"\nmode = "list"\nworkers = 1\n'
         'axes = { "steady.h_over_h_stop" = [1.5, 2.5] }\noutputs = ["surface_velocity"]\n')
     out = tmp_path / "o"
     assert main(["run", str(tmp_path / "s.toml"), "--out", str(out), "-q"]) == 0
@@ -279,7 +279,7 @@ def test_the_sweep_cache_sees_a_changed_data_file(tmp_path, capsys):
         'kind = "stability"\n[stability]\nangles_deg = [32.0, 34.0]\ncheck_continuation = 0\n'
         'data = "measured.csv"\n')
     (tmp_path / "s.toml").write_text(
-        'kind = "sweep"\n[sweep]\nbase = "base.toml"\nmode = "list"\n'
+        'kind = "sweep"\n[sweep]\nbase = "base.toml"\nmode = "list"\nworkers = 1\n'
         'axes = { "material.mu0" = [2.0, 0.5] }\noutputs = ["delta_stop"]\n')
     out = tmp_path / "o"
 
