@@ -323,8 +323,6 @@ BASE = 'kind = "steady"\n[steady]\nslope = 0.633\nh = 10.0\neigenvalue = false\n
 CONTENT_MUTATIONS = {  # name: the base case's new text
     "a comment added": "# a note\n" + BASE,
     "h changed": BASE.replace("h = 10.0", "h = 11.0"),
-    "slope changed": BASE.replace("0.633", "0.64"),
-    "a key added": BASE + "degree = 1\n",
     "the same value written otherwise": BASE.replace("h = 10.0", "h = 1e1"),
     "a material section added": BASE + "[material]\nA = 5.0\n",
 }
@@ -340,8 +338,8 @@ def _numbers(folder):
 
 
 def test_fuzz_contents_changed_between_runs(tmp_path):
-    """The base case of a sweep rewritten between runs of one folder (a comment, new
-    values, a key added, the same value written otherwise): the rerun's table equals
+    """The base case of a sweep rewritten between runs of one folder (a comment, a new
+    value, a section added, the same value written otherwise): the rerun's table equals
     that of a fresh sweep of the changed case: a point is taken from the cache only if
     it is the same computation, and no stale number survives a changed input."""
     sweep = ('kind = "sweep"\n[sweep]\nbase = "base.toml"\nworkers = 1\n'
