@@ -92,6 +92,7 @@ def test_neutral_depth_two_ways():
     assert 0.01 < a.k_unstable < 1.0
 
 
+@pytest.mark.slow  # 5 s
 def test_neutral_curve_continued_equals_full_scans():
     """The continued neutral curve (bracket from the previous slope) finds the same
     thresholds as independent full scans, and between them uniform flow is unstable

@@ -356,7 +356,8 @@ def test_unfinished_run_with_outputs_is_still_refused(tmp_path, capsys):
 
 # -- 10. a sweep whose every point failed ------------------------------------------------
 
-@pytest.mark.parametrize("depths,rc,failed", [([1.0, 2.0], 1, 2), ([1.0, 10.0], 0, 1)])
+@pytest.mark.parametrize("depths,rc,failed", [([1.0, 2.0], 1, 2), pytest.param(
+    [1.0, 10.0], 0, 1, marks=pytest.mark.slow)])  # (one point runs: 5 s)
 def test_sweep_exit_code_counts_failures(depths, rc, failed, tmp_path, capsys):
     (tmp_path / "base.toml").write_text(STEADY)
     (tmp_path / "s.toml").write_text(SWEEP.format(mode="list", axes=f'{{ "steady.h" = '

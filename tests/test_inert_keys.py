@@ -349,6 +349,7 @@ def test_a_no_run_check_refuses_an_unfinished_run_and_notes_an_unrecorded_folder
     assert "not verified" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # 6 s
 def test_a_sweep_point_tells_its_keys_apart_as_an_override_would(tmp_path, capsys):
     """An axis value that makes a key of the base file inert: a warning in the point's
     run.log (as --set would); an axis of a key that cannot act: the sweep refused."""

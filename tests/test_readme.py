@@ -36,7 +36,8 @@ GUIDE_SHELL = [code for lang, code in GUIDE if lang == "bash"]
 RUN_KINDS = {"steady", "stability", "flow_rule", "calibrate"}
 RUN_CASES = {"cases/solitary_small.toml"}
 # cases of those kinds that take minutes (the neutral curves of four materials: 2 min)
-SLOW_CASES = {"cases/fig6_neutral.toml"}
+SLOW_CASES = {"cases/fig6_neutral.toml",
+              "cases/fig7_flow_rule.toml"}  # (8 s; test_cli runs it on short settings)
 
 
 def _commands(blocks=None):

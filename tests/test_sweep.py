@@ -185,6 +185,7 @@ def test_map_axes_are_checked(tmp_path, capsys):
         assert msg in capsys.readouterr().err
 
 
+@pytest.mark.slow  # 6 s
 def test_plot_group_separates_the_curves_by_the_chosen_axes_only(tmp_path, capsys,
                                                                 monkeypatch):
     """A list sweep whose points also differ in a resolution key: with plot_group the

@@ -930,6 +930,7 @@ def test_the_tangency_speed_is_where_the_line_from_the_bed_touches_the_steady_fl
         assert flux(y) / (y - hb) > c
 
 
+@pytest.mark.slow  # 7 s
 def test_the_kind_writes_the_tangency_speed_beside_the_speed(wave, tmp_path):
     """summary.csv and each family.csv row carry tangency_speed and tangency_h, the
     tangency of the steady flux from the row's bed; a family.csv written without them
