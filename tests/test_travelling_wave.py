@@ -482,13 +482,16 @@ def test_family_case_resumes_from_its_last_point(wave, tmp_path):
     for r, s in zip(resumed, straight, strict=True):
         assert r["excess_mass"] == pytest.approx(s["excess_mass"], rel=1e-6)
         assert r["speed"] == pytest.approx(s["speed"], rel=1e-8)
-    # the mass mode of each point is the family's slope between its neighbours
+    # the mass mode of each point is the family's slope between its neighbours, to the
+    # family's own steps (ds = 0.05: 5.6 % at point 1 with the paper's dz condition, 3 %
+    # at ds = 0.02; the exact check, at +-1 % of the mass with the phase column held, is
+    # test_the_mass_mode_is_the_slope_of_the_family_of_re_solved_waves)
     with open(tmp_path / "b" / "family.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     m, hb, dh = ([float(r[k]) for r in rows] for k in ("excess_mass", "h_bed", "dh_bed_dM"))
     for i in (1, 2):
         assert dh[i] == pytest.approx((hb[i + 1] - hb[i - 1]) / (m[i + 1] - m[i - 1]),
-                                      rel=0.03)
+                                      rel=0.08)
     for r in rows:
         assert float(r["mass_mode_rate"]) == pytest.approx(-float(r["speed"]) *
                                                            float(r["dh_bed_dM"]))
