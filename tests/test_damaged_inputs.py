@@ -23,7 +23,9 @@ def triangles():
 @pytest.mark.parametrize("change, message", [
     (lambda t: np.r_[t, t[:3]], "3 cell.s. repeated"),
     (lambda t: np.r_[t, t[:1, ::-1]], "1 cell.s. repeated"),  # the same cell, other order
-    (lambda t: t[1:], "the cells leave holes: their areas sum to"),
+    (lambda t: t[1:], "an inner edge of a single cell near .*: the cells leave a hole"),
+    # a hole and an overlap of the same area (the areas' sum unchanged): the edges tell
+    (lambda t: np.r_[t[1:], [[t[0, 0], t[0, 1], t[1, 2]]]], "overlap|repeated|single cell"),
     (lambda t: np.r_[t, [[t[0, 0], t[0, 1], t[5, 2]]]], "overlap|repeated|zero area"),
 ])
 def test_a_mesh_whose_cells_do_not_cover_the_domain_once_is_refused(tmp_path, triangles,
@@ -66,3 +68,15 @@ def test_a_mesh_file_over_the_cell_limit_is_refused_before_it_is_built(capsys):
         load_reference_mesh(MESH, 400.0, max_cells=11_999)
     assert load_reference_mesh(MESH, 400.0, max_cells=12_000).N > 0
     assert MAX_ELEMENTS == 200_000  # the guide's figure (docs/guide/case_files.md)
+
+
+def test_an_include_chain_of_any_depth_and_a_cycle(tmp_path):
+    names = [f"c{i}.inp" for i in range(8)]
+    for a, b in zip(names, names[1:]):
+        (tmp_path / a).write_text(f"*INCLUDE,INPUT={b}\n")
+    (tmp_path / names[-1]).write_text("*NODE\n1, 0.0, 0.0\n")
+    before = file_digests({"mesh": names[0]}, tmp_path)[names[0]]
+    (tmp_path / names[-1]).write_text("*NODE\n1, 0.0, 1.0\n")  # seven includes down
+    assert file_digests({"mesh": names[0]}, tmp_path)[names[0]] != before
+    (tmp_path / names[-1]).write_text(f"*INCLUDE,INPUT={names[0]}\n")  # a cycle: it ends
+    assert file_digests({"mesh": names[0]}, tmp_path)[names[0]]

@@ -29,9 +29,10 @@ _REFERENCES = {
     ".pvtu": re.compile(rb"Source\s*=\s*\"([^\"]+)\""),
 }
 _MAX_REFERENCES = 64
+_MAX_DEPTH = 32  # includes nested deeper are followed no further (a cycle stops at once)
 
 
-def _digest(p: Path, depth: int = 0) -> str | None:
+def _digest(p: Path, depth: int = 0, seen=None) -> str | None:
     """sha256 of the file ``p`` and, for a mesh format that names other files holding
     part of it (:data:`_REFERENCES`), of those files too (a changed included file is a
     changed mesh); ``None`` for what is not a regular file."""
@@ -43,12 +44,19 @@ def _digest(p: Path, depth: int = 0) -> str | None:
             for block in iter(lambda: fh.read(1 << 20), b""):
                 h.update(block)
         pattern = _REFERENCES.get(p.suffix.lower())
-        if pattern is not None and depth < 4:
+        seen = set() if seen is None else seen
+        key = os.path.realpath(p)
+        if pattern is not None and depth < _MAX_DEPTH and key not in seen:
+            seen.add(key)
             with open(p, "rb") as fh:
                 names = pattern.findall(fh.read(16 << 20))[:_MAX_REFERENCES]
             for name in names:
-                ref = p.parent / os.fsdecode(name.strip())
-                h.update(b"\0" + name + b"\0" + (_digest(ref, depth + 1) or "-").encode())
+                name = name.strip()
+                # meshio's Abaqus reader looks in the working folder first, then beside
+                # the file: both enter the digest
+                for ref in (Path(os.fsdecode(name)), p.parent / os.fsdecode(name)):
+                    d = _digest(ref, depth + 1, seen) or "-"
+                    h.update(b"\0" + name + b"\0" + d.encode())
         return h.hexdigest()
     except (OSError, ValueError):
         return None

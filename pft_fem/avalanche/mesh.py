@@ -339,6 +339,29 @@ def _mesh_arrays(mio, path: Path):
     return pts, cells[0].type, data
 
 
+def _check_edges(pts, cells, path: Path):
+    """Each edge of the cells is shared by two cells, or lies on the rectangle's side
+    and belongs to one: an edge of three cells is an overlap, an inner edge of one a
+    hole (together they can keep the areas' sum)."""
+    edges = np.sort(np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2),
+                    axis=1)
+    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    if np.any(count > 2):
+        raise MeshError(f"{path}: an edge shared by {int(count.max())} cells: the cells "
+                        "overlap (a damaged mesh)")
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    tol = 1e-9 * np.maximum(hi - lo, 1e-300)
+    ends = pts[uniq[count == 1]]  # (edges, 2 ends, 2 coordinates)
+    on_side = np.zeros(len(ends), bool)
+    for d in range(2):
+        for v in (lo[d], hi[d]):
+            on_side |= np.all(np.abs(ends[:, :, d] - v) <= tol[d], axis=1)
+    if not np.all(on_side):
+        x, y = ends[~on_side][0].mean(axis=0)
+        raise MeshError(f"{path}: an inner edge of a single cell near ({x:.6g}, {y:.6g}): "
+                        "the cells leave a hole or overlap there (a damaged mesh)")
+
+
 def _check_cover(pts, cells, path: Path):
     """The cells cover their bounding rectangle once: no cell repeated, none of zero
     area, their areas summing to the rectangle's (a cell missing leaves a hole, one
@@ -355,6 +378,7 @@ def _check_cover(pts, cells, path: Path):
     if not box > 0 or np.any(area <= 1e-12 * box):
         raise MeshError(f"{path}: a cell of zero area (or all points on one line): a "
                         "damaged mesh")
+    _check_edges(pts, cells, path)
     total = float(np.sum(area))
     if abs(total - box) > 1e-9 * box:
         what = "leave holes" if total < box else "overlap"
