@@ -23,6 +23,8 @@ CASES = Path(__file__).resolve().parents[1] / "cases"
     ("steady_32deg.toml", ["steady.n_elements=1"],
      ["[steady] n_elements = 1: give 0 (automatic) or 2 to 200000"]),
     ("fig7_flow_rule.toml", ["flow_rule.n_elements=1"], ["[flow_rule] n_elements = 1"]),
+    ("dispersion_32deg.toml", ["dispersion.n_elements=1"],
+     ["[dispersion] n_elements = 1: give 0 (automatic) or 2 to 2000"]),
     ("steady_32deg.toml", ["scales.l_over_d=1e-300"],  # (a singular profile matrix)
      ["[scales] l_over_d = 1e-300 is out of range: valid range is [0.001, 1000]"]),
 ])

@@ -77,6 +77,9 @@ def _check_size(case: Case):
     """The depth mesh of the deepest profile analysed within :data:`MAX_ELEMENTS` (the
     column operators are dense: levels squared)."""
     d, sc = case.section("dispersion"), case.scales()
+    if d["n_elements"] == 1:
+        raise CaseError(f"{case.path}: [dispersion] n_elements = 1: give 0 (automatic) or 2 "
+                        f"to {MAX_ELEMENTS} elements")
     if d["n_elements"]:
         return  # (its range is the limit)
     slope = slope_of(case, "dispersion")
