@@ -281,7 +281,9 @@ def test_the_checkpoint_reader_refuses_a_pipe(runs, tmp_path, capsys, monkeypatc
 
 # -- F26: a sweep's points folder replaced by a file ------------------------------------
 
-POINTS = ["points/<hash> a file", "points a file", "points a link", "points/<hash> a link"]
+POINTS = ["points/<hash> a file", "points a file",  # (the links: 4 s each, with --runslow)
+          pytest.param("points a link", marks=pytest.mark.slow),
+          pytest.param("points/<hash> a link", marks=pytest.mark.slow)]
 
 
 def _sweep(tmp_path, capsys):

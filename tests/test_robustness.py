@@ -270,6 +270,7 @@ def test_a_resumed_run_keeps_every_segment(tmp_path, capsys):
     assert len(prov["earlier_segment"]) == 2 and "t_end=3" in prov["earlier_segment"][1]["command"]
 
 
+@pytest.mark.slow  # 8 s: test_fuzz_contents_changed_between_runs and test_sweep_integrity
 def test_the_sweep_cache_sees_a_changed_data_file(tmp_path, capsys):
     """A sweep's points are cached by what they read: a data file changed under the base
     case makes new points (computed again), an unchanged one is taken from the cache."""
