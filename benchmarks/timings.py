@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -30,6 +29,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from benchmarks.benchlib import machine  # noqa: E402  (one description of the machine)
 
 PY = sys.executable
 COMMANDS = {  # key: (what, command)
@@ -53,19 +54,6 @@ COMMANDS = {  # key: (what, command)
                 None),
 }
 DEFAULT = [k for k in COMMANDS if k not in ("install",)]
-
-
-def machine() -> dict:
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cores": os.cpu_count() or 0, "cpu": model or platform.processor(),
-            "platform": platform.platform(), "python": platform.python_version()}
 
 
 def commit() -> str:

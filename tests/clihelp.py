@@ -1,6 +1,6 @@
 """Helpers of the tests that drive the CLI: a run of ``pft`` in-process with its exit
-code and output, the one-clear-line rule of an input error, and a few-second
-``solitary_small`` run."""
+code and output, the one-clear-line rule of an input error, the input files of a test,
+and a few-second ``solitary_small`` run."""
 
 from pft_fem.cli import main
 
@@ -16,6 +16,19 @@ def cli(args, capsys):
     rc = main(args)
     out, err = capsys.readouterr()
     return rc, out, err
+
+
+def make_files(tmp, files):
+    """Write ``{name: content}`` under ``tmp`` (``None``: a folder; bytes or text)."""
+    for name, content in files.items():
+        p = tmp / name
+        p.parent.mkdir(parents=True, exist_ok=True)
+        if content is None:
+            p.mkdir(exist_ok=True)
+        elif isinstance(content, bytes):
+            p.write_bytes(content)
+        else:
+            p.write_text(content)
 
 
 def one_clear_line(err, fragments):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clihelp import cli, one_clear_line
+from clihelp import cli, make_files, one_clear_line
 
 from pft_fem.cli import debug_enabled, main
 
@@ -33,18 +33,6 @@ MESH_CASE = ('kind = "avalanche"\n[avalanche]\nslope = 0.633\nL = 100.0\nmesh = 
              '[output]\ninterval = 0.1\nplots = false\nvtu_every = 0\n')
 
 
-
-
-def _setup(tmp, files):
-    for name, content in files.items():
-        p = tmp / name
-        p.parent.mkdir(parents=True, exist_ok=True)
-        if content is None:
-            p.mkdir(exist_ok=True)
-        elif isinstance(content, bytes):
-            p.write_bytes(content)
-        else:
-            p.write_text(content)
 
 
 def _unwritable_folder(tmp):
@@ -229,7 +217,7 @@ BAD += [(f"--workers {w}", SWEEP_ONE, ["run", "{t}/s.toml", "--workers", w],
 @pytest.mark.parametrize("files,args,fragments", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
 def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    _setup(tmp_path, files)
+    make_files(tmp_path, files)
     args = [a.replace("{t}", str(tmp_path)) for a in args]
     if args[0] in ("run", "reproduce") and "--out" not in args and NO_OUT not in args:
         args += ["--out", str(tmp_path / "out")]

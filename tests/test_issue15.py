@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clihelp import QUICK, cli, one_clear_line
+from clihelp import QUICK, cli, make_files, one_clear_line
 
 from pft_fem.cli import main
 
@@ -33,18 +33,6 @@ def _chain(tmp, n):
         inc = f'include = ["c{i + 1}.toml"]\n' if i + 1 < n else STEADY
         (tmp / f"c{i}.toml").write_text(inc)
     return "c0.toml"
-
-
-def _setup(tmp, files):
-    for name, content in files.items():
-        p = tmp / name
-        p.parent.mkdir(parents=True, exist_ok=True)
-        if content is None:
-            p.mkdir(exist_ok=True)
-        elif isinstance(content, bytes):
-            p.write_bytes(content)
-        else:
-            p.write_text(content)
 
 
 CAL = 'kind = "calibrate"\n[calibrate]\nfree = {free}\n[[calibrate.data]]\nfile = "{file}"\n' \
@@ -161,7 +149,7 @@ BAD = [
 
 @pytest.mark.parametrize("files,args,fragments", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
 def test_bad_input_one_clear_line(files, args, fragments, tmp_path, capsys):
-    _setup(tmp_path, files)
+    make_files(tmp_path, files)
     chain = _chain(tmp_path, 1200) if "{t}/CHAIN" in args else ""
     args = [a.replace("{t}/CHAIN", str(tmp_path / chain)).replace("{t}", str(tmp_path))
             for a in args]
