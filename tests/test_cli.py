@@ -43,6 +43,8 @@ SAME_AS = {"fig11_open_point.toml": "sweeps/fate_point.toml"}
 # in the default run one case per figure check (the first of each, as sorted); the
 # others, which repeat a check on another case of the same kind, with --runslow
 _FIRST: dict = {}
+# the joint fits (7 and 12 s): their machinery is tests/test_joint_fit.py's, in the default run
+LONG_FITS = {"joint_fit.toml", "joint_fit_steady.toml"}
 
 
 class _Table(dict):
@@ -346,7 +348,8 @@ def _case_params():
         kind = _kind(case)
         check = FIGURES.get(case.name) or (FIGURES.get(kind) if kind else None)
         repeat = check is not None and _FIRST.setdefault(check, case) != case
-        out.append(pytest.param(case, marks=pytest.mark.slow) if repeat else case)
+        slow = repeat or case.name in LONG_FITS
+        out.append(pytest.param(case, marks=pytest.mark.slow) if slow else case)
     return out
 
 
