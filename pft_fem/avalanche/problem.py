@@ -326,13 +326,24 @@ class AvalancheProblem:
         """The streamline-upwind term of the thickness equation in a moving frame
         (:func:`~pft_fem.fem.forms.avalanche.h_supg`)."""
         hasm = self.hasm
+        return forms.h_supg(hasm.values(h), hdot, hasm.gradient(h, 0), hasm.values(Ihat_col),
+                            hasm.gradient(Ihat_col, 0), self.C, self.slope, ctx.frame,
+                            self.element_size(), ctx.rate)
+
+    def element_size(self):
+        """The thickness mesh's element lengths at its quadrature points."""
         if self._element_size is None:
             m = self.th.basis.mesh
             size = np.abs(m.p[0, m.t[1]] - m.p[0, m.t[0]])
-            self._element_size = np.broadcast_to(size[:, None], hasm.dx.shape).copy()
-        return forms.h_supg(hasm.values(h), hdot, hasm.gradient(h, 0), hasm.values(Ihat_col),
-                            hasm.gradient(Ihat_col, 0), self.C, self.slope, ctx.frame,
-                            self._element_size, ctx.rate)
+            self._element_size = np.broadcast_to(size[:, None], self.hasm.dx.shape).copy()
+        return self._element_size
+
+    def upwind_weight(self, h, Ihat_col, frame: float):
+        r"""The weight :math:`\tau a` of the thickness equation's upwind term at its
+        quadrature points (:func:`~pft_fem.fem.forms.avalanche.upwind_weight`)."""
+        hasm = self.hasm
+        return forms.upwind_weight(hasm.values(h), hasm.gradient(h, 0), hasm.values(Ihat_col),
+                                   self.C, self.slope, frame, self.element_size())
 
     def h_jacobian(self, h, ctx: StepContext, Ihat_col):
         _, dJh, dJhx, _ = self.flux_at_quadrature(h, Ihat_col)

@@ -89,14 +89,15 @@ class Spectrum:
         return self.eigenvalues[i], self.vectors[:, i]
 
 
-def _nearest(A, M, k, shift, tol, ncv=None, factorize=None):
+def _nearest(A, M, k, shift, tol, ncv=None, factorize=None, v0=None):
     """The ``k`` eigenvalues of ``sigma M q = A q`` nearest ``shift`` and their vectors
-    (shift-invert Arnoldi, ``ncv`` Lanczos vectors; ``factorize``: the LU of
-    ``A - shift M``, default SuperLU with the :data:`BORDERED` ordering)."""
+    (shift-invert Arnoldi, ``ncv`` Lanczos vectors, starting vector ``v0``;
+    ``factorize``: the LU of ``A - shift M``, default SuperLU with the :data:`BORDERED`
+    ordering)."""
     S = (A - shift * M).tocsc()
     lu = factorize(S) if factorize else splu(S, BORDERED)
     op = spla.LinearOperator(A.shape, matvec=lambda v: lu.solve(M @ v), dtype=float)
-    nu, V = spla.eigs(op, k=k, which="LM", tol=tol, ncv=ncv)
+    nu, V = spla.eigs(op, k=k, which="LM", tol=tol, ncv=ncv, v0=v0)
     return shift + 1.0 / nu, V
 
 
@@ -120,7 +121,7 @@ def already_found(lam, V, mu, v, rtol=1e-5, parallel=1e-3):
 
 def leading_eigenvalues(A, M, k: int = 10, shift: float = 0.01, tol: float = 1e-10,
                         scan_to: float = 0.0, k_scan: int = 2, max_passes: int = 8,
-                        factorize=None):
+                        factorize=None, ncv=None, v0=None):
     r"""Eigenvalues of :math:`\sigma M q = A q`: the ``k`` nearest ``shift``, then those
     of further shift-invert passes that cover the real axis up to ``scan_to``.
 
@@ -136,8 +137,8 @@ def leading_eigenvalues(A, M, k: int = 10, shift: float = 0.01, tol: float = 1e-
     the next pass is shifted to ``b - r`` until ``b - r <= a`` (at most ``max_passes``).
     Returns ``(eigenvalues, vectors, searched)``, ``searched`` the ``(shift, radius)`` of
     each pass, in order; every eigenvalue inside the discs is among those returned.
-    ``factorize``: as in :func:`_nearest`."""
-    lam, V = _nearest(A, M, k, shift, tol, factorize=factorize)
+    ``factorize``, and the first pass's ``ncv`` and ``v0``: as in :func:`_nearest`."""
+    lam, V = _nearest(A, M, k, shift, tol, ncv=ncv, factorize=factorize, v0=v0)
     searched = [(float(shift), float(np.max(np.abs(lam - shift))))]
     a, b = shift + searched[0][1], scan_to
     while b > a and len(searched) <= max_passes:

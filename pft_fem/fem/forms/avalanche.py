@@ -57,6 +57,7 @@ __all__ = [
     "h_residual",
     "h_jacobian",
     "h_supg",
+    "upwind_weight",
     "surface_residual",
     "surface_jacobian",
 ]
@@ -192,6 +193,32 @@ def h_jacobian(rate, dJ_dh, dJ_dhx, frame: float = 0.0) -> dict:
     return {"mass": rate, "test_gradient": -(dJ_dh - frame)[None], "diffusion": -dJ_dhx}
 
 
+def _upwind_parts(h, hx, Ihat, C, slope, frame, size):
+    """The intermediate fields of :func:`h_supg`, ending with its weight ``tau a``."""
+    hp = np.maximum(h, 0.0)
+    k = C / slope
+    delta = slope - hx
+    J_h = k * Ihat * delta * 2.5 * hp**1.5
+    J_I = k * delta * hp**2.5
+    D = np.maximum(k * Ihat * hp**2.5, 1e-300)
+    a = J_h - frame
+    absa = np.abs(a)
+    P = absa * size / (2.0 * D)
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        Pc = np.minimum(P, 350.0)
+        g = np.where(P > 1e-3, 1.0 / np.tanh(Pc) - 1.0 / P, P / 3.0)
+        dg = np.where(P > 1e-3, 1.0 / P**2 - 1.0 / np.sinh(Pc) ** 2, 1.0 / 3.0)
+    sgn = np.sign(a)
+    ta = size / 2.0 * sgn * g  # tau * a
+    return hp, k, delta, J_h, J_I, D, a, P, Pc, g, dg, sgn, ta
+
+
+def upwind_weight(h, hx, Ihat, C: float, slope: float, frame: float, size):
+    r"""The weight :math:`\tau a` with which :func:`h_supg` tests its residual (the
+    upwind residual's test function is :math:`\tau a\,\phi_\xi`)."""
+    return _upwind_parts(h, hx, Ihat, C, slope, frame, size)[-1]
+
+
 def h_supg(h, hdot, hx, Ihat, Ix, C: float, slope: float, frame: float, size, rate: float):
     r"""Streamline-upwind Petrov-Galerkin term of the thickness equation in a moving
     frame: ``(grad coefficient, Jacobian coefficients)``.
@@ -210,21 +237,8 @@ def h_supg(h, hdot, hx, Ihat, Ix, C: float, slope: float, frame: float, size, ra
     The Jacobian is exact: keys ``h`` (value trial, gradient test), ``hx`` (gradient
     trial), ``I`` and ``Ix`` (the column integral :math:`\hat I` and its slope) and
     ``c`` (the frame speed)."""
-    hp = np.maximum(h, 0.0)
-    k = C / slope
-    delta = slope - hx
-    J_h = k * Ihat * delta * 2.5 * hp**1.5
-    J_I = k * delta * hp**2.5
-    D = np.maximum(k * Ihat * hp**2.5, 1e-300)
-    a = J_h - frame
-    absa = np.abs(a)
-    P = absa * size / (2.0 * D)
-    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-        Pc = np.minimum(P, 350.0)
-        g = np.where(P > 1e-3, 1.0 / np.tanh(Pc) - 1.0 / P, P / 3.0)
-        dg = np.where(P > 1e-3, 1.0 / P**2 - 1.0 / np.sinh(Pc) ** 2, 1.0 / 3.0)
-    sgn = np.sign(a)
-    ta = size / 2.0 * sgn * g  # tau * a
+    hp, k, delta, J_h, J_I, D, a, P, Pc, g, dg, sgn, ta = _upwind_parts(
+        h, hx, Ihat, C, slope, frame, size)
     ta_a = size / 2.0 * dg * size / (2.0 * D)  # d(tau a)/da
     ta_D = -size / 2.0 * sgn * dg * P / D  # d(tau a)/dD
     r = hdot + a * hx + J_I * Ix
