@@ -267,6 +267,15 @@ def _travelling_wave_figure(out):
                               np.atleast_1d(t["mass_mode_rate"]) < 0)
 
 
+def _transverse_figure(out):
+    """The bending branch starts at the translation mode (0 at k = 0) and follows the
+    law -D_b k^2 of first-order perturbation theory (the null vectors) at small k."""
+    s = _csv(out / "summary.csv")
+    assert s["k"][0] == 0 and abs(s["bending_rate"][0]) < 1e-7
+    assert s["bending_rate"][1] == pytest.approx(s["bending_law"][1], rel=0.1)
+    assert np.all(s["bending_law"][1:] < 0)  # and the front straightens (D_b > 0)
+
+
 def _dispersion_figure(out):
     """Long waves travel at the kinematic speed dJ/dh of the steady flow rule."""
     s = {k: v[0] for k, v in _csv(out / "summary.csv").items()}
@@ -332,6 +341,7 @@ FIGURES = {
     "fate_map.toml": _fate_map_figure, "joint_fit.toml": _joint_fit_figure,
     "joint_fit_steady.toml": _steady_fit_figure,
     "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
+    "transverse": _transverse_figure,
     "steady": _steady_figure, "stability": _stability_figure, "avalanche": _avalanche_figure,
     "calibrate": _calibration_figure, "fig7_flow_rule.toml": _mu0_figure,
     "fig8_profiles.toml": _mu0_figure, "fig9_velocity_ratio.toml": _ratio_figure,

@@ -17,6 +17,7 @@ from .kinds import (
     stability_diagram,
     steady,
     sweep,
+    transverse,
     travelling_wave,
 )
 from .schema import COMMON
@@ -24,7 +25,7 @@ from .schema import COMMON
 __all__ = ["KINDS", "SCHEMAS", "kind_module"]
 
 KINDS = {m.KIND: m for m in (steady, stability_diagram, flow_rule, dispersion, avalanche, calibrate,
-                             sweep, travelling_wave)}
+                             sweep, travelling_wave, transverse)}
 SCHEMAS = {name: {**COMMON, **m.SECTIONS} for name, m in KINDS.items()}
 
 

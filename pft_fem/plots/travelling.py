@@ -114,3 +114,78 @@ def plot_family(rows, name, path, title="", marks=()):
     ax[0, 0].legend(fontsize=7)
     fig.suptitle(title or f"family of travelling waves in {name.replace('_', ' ')}")
     return save(fig, path)
+
+
+def plot_transverse(ts, path, bending_coefficient=None, mass_mode_rate=None, title=""):
+    r"""Transverse stability: :math:`\mathrm{Re}\,\sigma(k)` of the eigenvalues found at each
+    wavenumber (dots), the leading one (line) and the bending branch (the translation mode
+    at k = 0); the long-wave law :math:`-D_b k^2` (dashed) and the 2-D mass mode's rate at
+    k = 0 (its quasi-static rate, marked) where given."""
+    fig, ax = new_figure(size=(6.0, 4.2))
+    a = ax[0, 0]
+    k = ts.k
+    for i, lam in enumerate(ts.eigenvalues):
+        a.plot(np.full(len(lam), k[i]), lam.real, ".", color="0.75", ms=3,
+               label="eigenvalues found" if i == 0 else None)
+    a.plot(k, ts.growth_rate, "-", color="C0", lw=1.5, label="leading mode")
+    a.plot(k, ts.bending_rate, "--", color="C1", lw=1.2, label="bending branch")
+    if bending_coefficient is not None and np.isfinite(bending_coefficient):
+        kk = np.linspace(0.0, float(k[-1]), 100)
+        ok = -bending_coefficient * kk**2 >= 1.5 * np.nanmin(ts.bending_rate)
+        a.plot(kk[ok], -bending_coefficient * kk[ok] ** 2, ":", color="C3", lw=1.2,
+               label=rf"$-D_b k^2$ (first order), $D_b$ = {bending_coefficient:.3g}")
+    if mass_mode_rate is not None and np.isfinite(mass_mode_rate):
+        a.plot([0.0], [mass_mode_rate], "s", color="C2", ms=6,
+               label=f"2-D mass mode, quasi-static rate {mass_mode_rate:+.3g}")
+    a.plot([0.0], [ts.growth_rate[0]], "o", color="C0", ms=6,
+           label=f"2-D leading eigenvalue {ts.growth_rate[0]:+.3g}")
+    a.axhline(0.0, color="0.4", lw=0.8)
+    lo = min(np.nanmin(ts.growth_rate), np.nanmin(ts.bending_rate))
+    hi = max(np.nanmax(ts.growth_rate), 0.0)
+    pad = 0.08 * (hi - lo or 1.0)
+    a.set_ylim(lo - pad, hi + pad)
+    a.set_xlabel(r"transverse wavenumber $k$ (1/grain)")
+    a.set_ylabel(r"growth rate Re $\sigma$ (1/time, time in $\sqrt{d/g}$)")
+    a.grid(alpha=0.3)
+    a.legend(fontsize=7, loc="lower left")
+    a.set_title(title or "transverse stability of the travelling wave", fontsize=10)
+    return save(fig, path)
+
+
+def plot_transverse_family(rows, name, path, title=""):
+    """The transverse stability along a family: the bending coefficient D_b (a bent
+    front straightens where it is positive), the leading growth rate at k = 0 and the
+    largest over k, and the unstable band's cut-off wavenumber."""
+    rows = [r for r in rows if np.isfinite(float(r.get("bending_fit", np.nan)))]
+    fig, ax = new_figure(3, size=(4.2, 3.6))
+    a, b, c = ax[0]
+    x = np.array([float(r[name]) for r in rows])
+    if name == "slope":
+        x, xlabel = np.degrees(np.arctan(x)), "angle (deg)"
+    else:
+        xlabel = LABELS.get(name, name)
+    col = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
+    k1 = col("bending_fit_k")
+    a.plot(x, col("bending_fit"), "o-", color="C1",
+           label=rf"$-\sigma_b/k^2$ at k = {k1[0]:.3g}" if len(k1) else None)
+    a.plot(x, col("bending_coefficient"), "x", color="C3", ms=7,
+           label="first-order $D_b$ (where it holds)")
+    a.legend(fontsize=7)
+    a.set_yscale("symlog", linthresh=1e-2)
+    a.axhline(0.0, color="0.4", lw=0.8)
+    a.set_ylabel(r"bending coefficient (grains$^2$/time)")
+    b.plot(x, col("transverse_growth_rate_2d"), "s-", color="C2", label="k = 0 (2-D)")
+    b.plot(x, col("transverse_max_growth_rate"), "o--", color="C0", ms=4,
+           label="largest over k")
+    b.axhline(0.0, color="0.4", lw=0.8)
+    b.set_ylabel(r"growth rate (1/time)")
+    b.legend(fontsize=7)
+    c.plot(x, col("transverse_cutoff_k"), "o-", color="C3", label="cut-off k")
+    c.plot(x, col("transverse_most_unstable_k"), "x", color="C0", label="most unstable k")
+    c.set_ylabel("wavenumber (1/grain)")
+    c.legend(fontsize=7)
+    for p in (a, b, c):
+        p.set_xlabel(xlabel)
+        p.grid(alpha=0.3)
+    a.set_title(title or "transverse stability along the family", fontsize=9)
+    return save(fig, path)

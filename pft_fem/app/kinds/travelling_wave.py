@@ -23,7 +23,10 @@ see :class:`~pft_fem.travelling.spectrum.MassMode`; and ``tangency_speed``,
 ``wave.png`` (Fig. 10b style), ``spectrum.png``; with continuation
 ``family.csv`` and ``family.png``, written point by point (``points/``), and a killed
 continuation resumes from its last point (rows of a family written without the
-tangency columns get them when it resumes).
+tangency columns get them when it resumes); with ``[continuation] transverse_every``,
+the transverse stability of every n-th point as ``[transverse]`` says
+(:mod:`pft_fem.travelling.transverse`: the ``transverse_*`` and
+``bending_coefficient`` columns, ``transverse_family.png``).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from ...params import Material, Scales
 from ...travelling.continuation import CORRECTORS, Family, continue_family, family_at
 from ...travelling.spectrum import mass_mode, spectrum
 from ...travelling.tangency import tangency
+from ...travelling.transverse import K_MAX, ROW_NAN, analyse
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, vanishes
 from ...travelling.wavefile import WaveFileError, load_wave, save_wave
 from .. import builder
@@ -108,16 +112,43 @@ SECTIONS = {
         "values": Key("any", [], doc="the family at these parameter values only, in order "
                       "(natural continuation with a tangent predictor; ds, steps, direction, "
                       "min and max are then not used; empty: arclength)"),
+        "transverse_every": Key("int", 0, 0, 100_000,
+                                doc="transverse spectrum ([transverse]) of every n-th point "
+                                    "(0: none)"),
         "corrector": Key("choice", "chord", choices=CORRECTORS,
                          doc="chord = iterate with a kept LU (Anderson-accelerated, Newton "
                          "if it fails), newton = a fresh Jacobian every iteration"),
+    },
+    "transverse": {
+        "k_min": Key("float", 0.0, 0.0, K_MAX, doc="smallest transverse wavenumber (1/grain)"),
+        "k_max": Key("float", 1.0, 0.0, K_MAX, True, doc="largest transverse wavenumber "
+                     "(1/grain)"),
+        "num": Key("int", 30, 2, 1000, doc="wavenumbers, evenly spaced"),
+        "eigenvalues": Key("int", 10, 2, 100, doc="eigenvalues per wavenumber (nearest shift)"),
+        "shift": Key("float", 0.01, -INF, INF, doc="shift of the eigenvalue search"),
+        "scan_to": Key("float", 0.0, 0.0, INF, False, True,
+                       doc="also every real eigenvalue up to this growth rate (1/time; "
+                           "0: the eigenvalues nearest shift only)"),
     },
 }
 
 
 def inert_keys(case: Case) -> dict:
-    """The avalanche keys a travelling wave cannot use, and the start keys of the other
-    start (see :func:`pft_fem.app.runner.inert_keys`)."""
+    """The avalanche keys a travelling wave cannot use, the start keys of the other
+    start and the arclength keys of a natural continuation (see
+    :func:`pft_fem.app.runner.inert_keys`)."""
+    out = wave_inert(case)
+    out.update(_continuation_inert(case))
+    cont = case.section("continuation")
+    if not (cont["parameter"] and cont["transverse_every"]):
+        out.update({f"transverse.{k}": "it sets the transverse spectrum of a family's points, "
+                    "and [continuation] transverse_every (with a parameter) asks for none"
+                    for k in SECTIONS["transverse"]})
+    return out
+
+
+def wave_inert(case: Case) -> dict:
+    """The inert keys of the sections that set the wave (all but ``[continuation]``)."""
     from ...avalanche.diagnostics import WaveOptions
 
     out = {"time.t_end": "the start run ends at [travelling_wave] start_time",
@@ -140,7 +171,6 @@ def inert_keys(case: Case) -> dict:
                     for k in ("travelling_wave.start_time", "output.interval")})
     out.update(builder.mesh_inert(case))
     out.update(builder.time_inert(case))
-    out.update(_continuation_inert(case))
     return out
 
 
@@ -186,16 +216,48 @@ def check_resume(case: Case, out: Path):
 
 
 def check(case: Case):
+    check_wave(case)
+    _check_continuation(case)
+    check_transverse(case)
+
+
+def check_wave(case: Case):
+    """The checks of the sections that set the wave (all but ``[continuation]``)."""
     aval.check(case)
     if case.section("avalanche")["domain"] != "open":
         raise CaseError(f"{case.path}: a travelling wave needs [avalanche] domain = 'open'")
-    tw, cont = case.section("travelling_wave"), case.section("continuation")
+    tw = case.section("travelling_wave")
     if tw["start"] == "file" and not tw["start_file"]:
         raise CaseError(f"{case.path}: [travelling_wave] start = 'file' needs start_file")
     if case.section("initial")["rho"] == "wave":
         raise CaseError(f"{case.path}: [initial] rho = 'wave' is for avalanche runs; a "
                         "travelling wave starts from a wave with [travelling_wave] start = "
                         "'file' and start_file")
+
+
+def check_transverse(case: Case):
+    """``[transverse]``: a range of wavenumbers."""
+    t = case.section("transverse")
+    if t["k_min"] >= t["k_max"]:
+        raise CaseError(f"{case.path}: [transverse] k_min = {t['k_min']:g} must be below "
+                        f"k_max = {t['k_max']:g}")
+
+
+def wavenumbers(case: Case) -> np.ndarray:
+    """The wavenumbers of ``[transverse]``."""
+    t = case.section("transverse")
+    return np.linspace(t["k_min"], t["k_max"], t["num"])
+
+
+def transverse_of(case: Case, twp, wave, progress=None):
+    """:func:`~pft_fem.travelling.transverse.analyse` of a wave as ``[transverse]`` says."""
+    t = case.section("transverse")
+    return analyse(twp, wave, wavenumbers(case), t["eigenvalues"], t["shift"], t["scan_to"],
+                   progress)
+
+
+def _check_continuation(case: Case):
+    tw, cont = case.section("travelling_wave"), case.section("continuation")
     fixed = tw["fixed"]
     if (fixed, cont["parameter"]) in (("excess_mass", "h_bed"), ("h_bed", "excess_mass")):
         raise CaseError(f"{case.path}: [continuation] parameter = {cont['parameter']!r} is an "
@@ -380,18 +442,27 @@ def _write_wave(out: Path, wave, sp, name="wave", parameters=None):
     vtu.write(wave.problem, wave.state())
     files = [out / f"{name}.npz", vtu.pvd]
     if sp is not None and not sp.stable:
-        lam, v = sp.leading_mode()
-        v = np.real(v * np.exp(-1j * np.angle(v[np.argmax(np.abs(v))])))
-        v = v / np.max(np.abs(v))
-        p = wave.problem
-        mode = VTUSeries(out, prefix=f"{name}_unstable_mode", parameters=parameters)
-        st = wave.state()
-        st.rho = wave.rho + 0.05 * v[: p.ref.N]  # the wave plus 5 % of the mode (shape)
-        st.h = wave.h + 0.05 * v[p.ref.N: p.ref.N + p.ref.ncol]
-        mode.write(p, st)
-        save_npz(out / f"{name}_unstable_mode.npz", mode=v, eigenvalue=np.array(lam))
-        files += [mode.pvd, out / f"{name}_unstable_mode.npz"]
+        files += write_mode(out, wave, *sp.leading_mode(), f"{name}_unstable_mode", parameters)
     return files
+
+
+def write_mode(out: Path, wave, lam, v, prefix: str, parameters=None, **extra):
+    """An eigenvector ``v`` (``[rho; h]``, eigenvalue ``lam``) of the wave's
+    linearization as ``PREFIX.pvd`` (the wave plus 5 % of the mode, its phase turned so
+    that its largest entry is real, scaled to 1: the mode's shape) and ``PREFIX.npz``
+    (the mode, its eigenvalue and ``extra`` arrays); the files written."""
+    from ...avalanche.observers import VTUSeries
+
+    v = np.real(v * np.exp(-1j * np.angle(v[np.argmax(np.abs(v))])))
+    v = v / np.max(np.abs(v))
+    p = wave.problem
+    mode = VTUSeries(out, prefix=prefix, parameters=parameters)
+    st = wave.state()
+    st.rho = wave.rho + 0.05 * v[: p.ref.N]
+    st.h = wave.h + 0.05 * v[p.ref.N: p.ref.N + p.ref.ncol]
+    mode.write(p, st)
+    save_npz(out / f"{prefix}.npz", mode=v, eigenvalue=np.array(lam), **extra)
+    return [mode.pvd, out / f"{prefix}.npz"]
 
 
 def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0):
@@ -399,7 +470,7 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
     it goes on from the last point written."""
     cont = case.section("continuation")
     name = cont["parameter"]
-    rows, every = [], cont["stability_every"]
+    rows, every, t_every = [], cont["stability_every"], cont["transverse_every"]
     (out / "points").mkdir(exist_ok=True)
     direction, steps, ds = float(cont["direction"]), cont["steps"], cont["ds"]
     pscale = max(abs(twp.parameter(name)), 1e-3)
@@ -416,9 +487,12 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
         st, _ = (_spectrum_row(twp, pt.wave, k, shift, scan_to)
                  if every and len(rows) % every == 0
                  else (dict(NOT_COMPUTED), None))
-        took, clock[0] = time.perf_counter() - clock[0], time.perf_counter()  # with its spectrum
+        tr = (transverse_of(case, twp, pt.wave).row() if t_every and len(rows) % t_every == 0
+              else dict(ROW_NAN))
+        took, clock[0] = time.perf_counter() - clock[0], time.perf_counter()  # with its spectra
         row = {name: pt.parameter, **m, **st, **_mass_row(twp, pt.wave, log=log),
-               **_wave_tangency(pt.wave), "fold_before": pt.fold_before}
+               **_wave_tangency(pt.wave), **(tr if t_every else {}),
+               "fold_before": pt.fold_before}
         computed.add(len(rows))
         rows.append(row)
         save_wave(out / "points" / f"{len(rows):04d}.npz", pt.wave,
@@ -427,7 +501,13 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
                   [[r.get(col, math.nan) for col in row] for r in rows])  # lack columns)
         log(f"family point {len(rows)}: {name} = {pt.parameter:.6g}, speed {m['speed']:.6g}, "
             f"h_bed/h_stop {m['h_bed_over_h_stop']:.5f}, width {m['width']:.4g}, stable "
-            f"{st['stable']} ({took:.1f} s)")
+            f"{st['stable']}" + (f", transverse: D_b {tr['bending_coefficient']:.4g} "
+                                 f"(-sigma_b/k^2 {tr['bending_fit']:.4g} at k = "
+                                 f"{tr['bending_fit_k']:.3g}), largest rate "
+                                 f"{tr['transverse_max_growth_rate']:.3g} at k = "
+                                 f"{tr['transverse_most_unstable_k']:.3g}" if t_every and
+                                 math.isfinite(tr["bending_fit"]) else "")
+            + f" ({took:.1f} s)")
 
     left = len(cont["values"]) - len(rows) if cont["values"] else steps
     if left <= 0:
@@ -565,12 +645,19 @@ def _lines(s, log_lines):
 
 
 def _plots(case, wave, sp, rows, out):
-    from ...plots.travelling import plot_family, plot_spectrum, plot_travelling_wave
+    from ...plots.travelling import (
+        plot_family,
+        plot_spectrum,
+        plot_transverse_family,
+        plot_travelling_wave,
+    )
 
     files = [plot_travelling_wave(wave, out / "wave.png", case.data.get("name", ""))]
     if sp is not None:
         files.append(plot_spectrum(sp, out / "spectrum.png"))
     if rows:
-        files.append(plot_family(rows, case.section("continuation")["parameter"],
-                                 out / "family.png"))
+        name = case.section("continuation")["parameter"]
+        files.append(plot_family(rows, name, out / "family.png"))
+        if case.section("continuation")["transverse_every"]:
+            files.append(plot_transverse_family(rows, name, out / "transverse_family.png"))
     return files
