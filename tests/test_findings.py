@@ -160,7 +160,7 @@ def test_the_registry_loads_and_covers_the_papers_statements():
     covered = {c for f in found for c in f.claims}
     rows = {int(m) for m in re.findall(r"(?m)^\| (\d+) \|", PAPER_CLAIMS.read_text())} \
         if PAPER_CLAIMS.exists() else set(range(1, 24))
-    addressed = set(range(1, 22)) & rows  # 22 (the DEM fit) and 23 (3-D) are not addressed
+    addressed = (set(range(1, 24)) - {22}) & rows  # 22 (the DEM fit) is not addressed
     assert addressed <= covered, f"paper statements without a finding: {addressed - covered}"
     topics = {f.topic for f in found}
     assert topics == set(reg.TOPICS)

@@ -50,7 +50,7 @@ __all__ = ["Finding", "Check", "VERDICTS", "TOPICS", "default_registry", "load_f
            "record_values", "read_timings", "format_seconds", "default_timings", "render_file"]
 
 VERDICTS = ("reproduced", "explained discrepancy", "contradicted", "open")
-TOPICS = ("steady", "dispersion", "solitary", "travelling", "joint_fit")
+TOPICS = ("steady", "dispersion", "solitary", "travelling", "transverse", "joint_fit")
 _KEYS = {
     "finding": {"id", "topic", "claims", "where", "paper", "paper_value", "answer", "value",
                 "unit", "digits", "tolerance", "abs_tolerance", "figure", "read", "expr",
