@@ -29,7 +29,9 @@ a positive one a front that straightens.
 :func:`transverse_spectrum` computes the leading eigenvalues at each ``k`` with
 :func:`~pft_fem.travelling.spectrum.leading_eigenvalues` (one factorization per ``k``
 of the same sparsity pattern) and follows the bending branch from ``k = 0`` by the
-overlap of its eigenvectors.
+overlap of its eigenvectors with the previous wavenumber's (lost where that overlap falls
+below :data:`MIN_OVERLAP`: steps in ``k`` too large to follow it; the branch's rate is
+then NaN).
 """
 
 from __future__ import annotations
@@ -51,6 +53,33 @@ __all__ = ["TransverseOperator", "TransverseSpectrum", "TransverseResult", "tran
 
 #: the largest wavenumber (1/grain) a transverse analysis accepts: a wavelength of 2 grains
 K_MAX = math.pi
+#: the overlap |v_k . v_prev| (unit vectors) with which the bending branch is followed
+#: from one wavenumber to the next: measured 0.999 for steps of 0.035 on the small test
+#: wave, the next mode's 0.86 (the operator is far from normal); a smaller one halves the
+#: step (at most FOLLOW_DEPTH times), and the branch is lost (NaN from there) if that
+#: does not get there
+MIN_OVERLAP = 0.95
+FOLLOW_DEPTH = 5
+
+
+def _follow(eig, track, k1, V1, depth):
+    """The index among the eigenvectors ``V1`` at ``k1`` of the branch whose unit vector
+    at ``track[0]`` is ``track[1]``, halving the step in ``k`` where the overlap is below
+    :data:`MIN_OVERLAP` (``eig(k, start, count)``: the eigenpairs at ``k``); None if
+    lost."""
+    k0, v = track
+    ov = np.abs(np.conj(V1).T @ v) / np.linalg.norm(V1, axis=0)
+    j = int(np.argmax(ov))
+    if ov[j] >= MIN_OVERLAP:
+        return j
+    if depth == 0:
+        return None
+    km = 0.5 * (k0 + k1)
+    _, Vm, _ = eig(km, np.real(v), 6)
+    jm = _follow(eig, track, km, Vm, depth - 1)
+    if jm is None:
+        return None
+    return _follow(eig, (km, Vm[:, jm] / np.linalg.norm(Vm[:, jm])), k1, V1, depth - 1)
 
 
 @dataclass
@@ -133,7 +162,8 @@ class TransverseSpectrum:
     eigenvalues: list
     #: eigenvectors at each k (``[rho; h]`` columns), same order
     vectors: list = field(repr=False)
-    #: index, at each k, of the bending branch (the translation mode at k = 0)
+    #: index, at each k, of the bending branch (the translation mode at k = 0; None where
+    #: it was lost: an overlap below MIN_OVERLAP with the previous wavenumber's)
     bending: list = field(default_factory=list)
     #: the 2-D translation eigenvalue (k = 0)
     translation: complex = 0.0
@@ -205,23 +235,27 @@ def transverse_spectrum(twp: TravellingWaveProblem, wave: TravellingWave, ks,
     ks = np.unique(np.concatenate([[0.0], ks]))
     op = transverse_operator(twp, wave)
     lams, vecs, bending, searched = [], [], [], []
-    prev = v0 = None
-    for i, k in enumerate(ks):
+    v0 = None
+    ncv = min(op.M.shape[0] - 1, max(3 * n, 2 * n + 1))
+
+    def eig(k, start=None, count=n):
         # (3n Arnoldi vectors: 2.3x fewer solves than ARPACK's 2n + 1 on the paper's wave
         # mesh; the start: the previous wavenumber's eigenvectors)
-        lam, V, disc = leading_eigenvalues(-op.jacobian(k), op.M, n, shift, tol, scan_to,
-                                           factorize=twp.lu_of,
-                                           ncv=min(op.M.shape[0] - 1, max(3 * n, 2 * n + 1)),
-                                           v0=v0)
-        v0 = np.real(V).sum(axis=1)
+        lam, V, disc = leading_eigenvalues(-op.jacobian(k), op.M, count, shift, tol,
+                                           scan_to if count == n else 0.0,
+                                           factorize=twp.lu_of, ncv=ncv, v0=start)
         order = np.argsort(-lam.real)
-        lam, V = lam[order], V[:, order]
-        if prev is None:
+        return lam[order], V[:, order], disc
+
+    track = None  # (k, unit vector) of the bending branch at the last wavenumber
+    for i, k in enumerate(ks):
+        lam, V, disc = eig(k, v0)
+        v0 = np.real(V).sum(axis=1)
+        if track is None and i == 0:
             j = int(np.argmin(np.abs(lam)))
         else:
-            ov = np.abs(np.conj(V).T @ prev) / np.linalg.norm(V, axis=0)
-            j = int(np.argmax(ov))
-        prev = V[:, j] / np.linalg.norm(V[:, j])
+            j = _follow(eig, track, k, V, FOLLOW_DEPTH) if track is not None else None
+        track = (k, V[:, j] / np.linalg.norm(V[:, j])) if j is not None else None
         lams.append(lam)
         vecs.append(V)
         bending.append(j)
