@@ -73,6 +73,17 @@ def test_values_are_read_from_rows_reductions_keys_and_expressions(tmp_path):
     assert reg.read_value(f, folder) == 3
 
 
+def test_finite_reductions_skip_nan_and_refuse_all_nan(tmp_path):
+    (tmp_path / "n.csv").write_text("a,b\nnan,nan\n2.5,nan\n-1,nan\nnan,nan\n")
+    get = lambda col, how: reg.read_value(reg.Finding(  # noqa: E731
+        "c", "result", "steady", 0, "fig6", {"file": "n.csv", "column": col, "reduce": how}),
+        tmp_path)
+    assert get("a", "finite_min") == -1 and get("a", "finite_max") == 2.5
+    assert get("a", "finite_count") == 2 and get("b", "finite_count") == 0
+    with pytest.raises(CaseError, match="no finite value"):
+        get("b", "finite_max")
+
+
 def test_a_read_that_does_not_match_one_row_says_why(tmp_path):
     folder = _folder(tmp_path)
     many = reg.Finding("c", "result", "steady", 1, "fig6", {"file": "t.csv", "column": "h"})

@@ -67,8 +67,19 @@ _READ_KEYS = {"file", "column", "key", "row", "index", "reduce"}
 _QUICK_KEYS = {"value", "tolerance", "abs_tolerance"}
 #: the largest output file a read of the registry takes (bytes)
 OUTPUT_LIMIT = 200_000_000
+def _finite(values):
+    out = [v for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
+    if not out:
+        raise CaseError("no finite value among the rows read")
+    return out
+
+
 _REDUCE = {"max": max, "min": min, "first": lambda v: v[0], "last": lambda v: v[-1],
-           "mean": lambda v: sum(v) / len(v), "count": len}
+           "mean": lambda v: sum(v) / len(v), "count": len,
+           # the same over the finite values only (a column NaN where it does not apply)
+           "finite_max": lambda v: max(_finite(v)), "finite_min": lambda v: min(_finite(v)),
+           "finite_count": lambda v: len([x for x in v if isinstance(x, (int, float))
+                                          and math.isfinite(x)])}
 
 
 def default_registry() -> Path:

@@ -166,10 +166,10 @@ def plot_transverse_family(rows, name, path, title=""):
         xlabel = LABELS.get(name, name)
     col = lambda k: np.array([float(r[k]) for r in rows])  # noqa: E731
     k1 = col("bending_fit_k")
-    a.plot(x, col("bending_fit"), "o-", color="C1",
-           label=rf"$-\sigma_b/k^2$ at k = {k1[0]:.3g}" if len(k1) else None)
-    a.plot(x, col("bending_coefficient"), "x", color="C3", ms=7,
-           label="first-order $D_b$ (where it holds)")
+    a.plot(x, col("bending_coefficient"), "o-", color="C1",
+           label="$D_b$ (first order, where it holds)")
+    a.plot(x, col("bending_fit"), "x--", color="0.5", ms=5, lw=0.8,
+           label=rf"$-\sigma_b/k^2$ of the branch at k = {k1[0]:.3g}" if len(k1) else None)
     a.legend(fontsize=7)
     a.set_yscale("symlog", linthresh=1e-2)
     a.axhline(0.0, color="0.4", lw=0.8)

@@ -131,17 +131,17 @@ def _lines(s, log_lines):
     else:
         verdict = f"stable at every k in [0, {s['k_max']:g}] (largest rate {g_star:.4g})"
     Db, fit, k1 = s["bending_coefficient"], s["bending_fit"], s["bending_fit_k"]
-    bend = ("a bent front straightens" if fit > 0 else "a bent front bends further")
-    law = (f"sigma = -D_b k^2 with D_b = {Db:.4g}" if math.isfinite(Db) else
-           f"the first-order law ({s['bending_perturbation_theory']:.4g}) does not hold: the "
-           "translation mode is nearly degenerate with the mass mode")
+    law = (f"sigma = -D_b k^2 with D_b = {Db:.4g} (a bent front "
+           + ("straightens)" if Db > 0 else "bends further)") if math.isfinite(Db) else
+           f"the first-order law (D_b = {s['bending_perturbation_theory']:.4g}) does not hold "
+           "at k = 0.01: the translation mode is nearly degenerate with the mass mode")
     lines = [f"transverse stability: slope {s['slope']:.6g}, mu0 = {s['mu0']:g}; {s['mesh']}",
              f"  wave: speed {s['speed']:.6g}, bed {s['h_bed_over_h_stop']:.5f} h_stop, excess "
              f"mass {s['excess_mass']:.5g}, h_max {s['h_max']:.5g}",
              f"  2-D (k = 0): leading eigenvalue {s['transverse_growth_rate_2d']:+.4g}, mass "
              f"mode's quasi-static rate {s['mass_mode_rate']:+.4g}",
-             f"  bending of the front: {law}; -sigma_b/k^2 = {fit:.4g} at k = {k1:.4g} "
-             f"({bend})",
+             f"  bending of the front: {law}; the branch at k = {k1:.4g}: -sigma_b/k^2 = "
+             f"{fit:.4g}",
              f"  {verdict}",
              f"  {s['wavenumbers']} wavenumbers in {s['spectrum_seconds']:.1f} s"]
     return lines + [f"  {x}" for x in log_lines]
