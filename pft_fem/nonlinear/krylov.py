@@ -1,0 +1,160 @@
+r"""An iterative linear solve behind the interface of the sparse LU: GMRES preconditioned
+by an exact solve of each column's block.
+
+In a depth-resolved granular layer the unknowns of one column (the levels of
+:math:`\rho` and the column's thickness) are coupled strongly through the vertical
+diffusion :math:`l^2 \partial_z^2 \rho` over a few grains, and weakly to the next
+columns, a column spacing (half a grain to several grains) away.  A sparse LU of the
+whole Jacobian costs little in 2-D (a band of about three columns), but in 3-D its
+fill grows with the cross-section: measured on a 120 x 60 x 20 Q1 hexahedral mesh
+(155 000 unknowns) of a convection-diffusion-reaction operator, the LU took 119 s with
+4.7e8 fill entries.  A preconditioner that factorizes each column alone
+(:class:`ColumnBlocks`: block Jacobi over the columns, an LU of a block-diagonal matrix
+whose fill stays inside the blocks) captures the strong coupling, and GMRES takes care
+of the weak one; its iteration count depends on the columns' coupling (a Courant number
+of the advection and the horizontal diffusion over a column spacing, per time step), not
+on the number of columns.
+
+:func:`krylov` returns a ``factorize(matrix)`` callable that
+:class:`~pft_fem.nonlinear.linear.KeptFactorization` and
+:class:`~pft_fem.nonlinear.newton.DirectSolve` take in place of
+:func:`~pft_fem.nonlinear.linear.splu`: the object it returns has the LU's
+``solve(rhs)``, so a Newton iteration does not know which one it uses.  A GMRES solve
+that does not reach its tolerance raises :class:`LinearSolveError` (a
+:class:`~pft_fem.nonlinear.newton.ConvergenceError`) with its residual history and
+iteration count; it never returns an unconverged solution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .newton import ConvergenceError
+
+__all__ = ["ColumnBlocks", "KrylovSolver", "LinearSolveError", "krylov", "column_blocks"]
+
+
+class LinearSolveError(ConvergenceError):
+    """A Krylov solve did not reach its tolerance: ``residuals`` holds the residual
+    norms of its iterations (preconditioned, relative to the right-hand side's),
+    ``iterations`` their count."""
+
+
+def column_blocks(order, block_size: int) -> np.ndarray:
+    """The block of each unknown from an ordering that lists the unknowns block by
+    block, ``block_size`` at a time (e.g. :meth:`ReferenceMesh.band_order`, each
+    column's levels and then its thickness): ``blocks[order[i]] = i // block_size``."""
+    order = np.asarray(order)
+    if block_size < 1 or order.size % block_size:
+        raise ValueError(f"{order.size} unknowns do not split into blocks of {block_size}")
+    blocks = np.empty(order.size, dtype=np.int64)
+    blocks[order] = np.arange(order.size) // block_size
+    return blocks
+
+
+class ColumnBlocks:
+    """Block Jacobi over the columns: the exact solve of each block's diagonal matrix
+    ``A[b][:, b]``, the coupling between blocks dropped.
+
+    ``blocks``: the block of each unknown (:func:`column_blocks`).  The diagonal blocks
+    are gathered into one block-diagonal matrix (the unknowns sorted by block) and
+    factorized once by SuperLU with its natural ordering, so its fill stays inside each
+    block (a column of L levels fills at most L^2 entries) and the memory of the
+    preconditioner grows with the number of unknowns, not with the cross-section."""
+
+    def __init__(self, matrix, blocks):
+        A = sp.csr_matrix(matrix)
+        n = A.shape[0]
+        blocks = np.asarray(blocks)
+        if A.shape != (n, n) or blocks.shape != (n,):
+            raise ValueError(f"blocks must give the block of each of the {n} unknowns")
+        self.order = np.argsort(blocks, kind="stable")
+        P = A[self.order][:, self.order].tocoo()
+        b = blocks[self.order]
+        keep = b[P.row] == b[P.col]
+        D = sp.csc_matrix((P.data[keep], (P.row[keep], P.col[keep])), shape=(n, n))
+        self.count = int(np.unique(blocks).size)
+        self.lu = spla.splu(D, permc_spec="NATURAL", diag_pivot_thresh=0.1,
+                            options={"SymmetricMode": True})
+        self.shape = (n, n)
+
+    @property
+    def nnz(self) -> int:
+        return self.lu.nnz
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs)
+        x = np.empty_like(rhs, dtype=np.result_type(rhs, float))
+        x[self.order] = self.lu.solve(rhs[self.order])
+        return x
+
+    def operator(self) -> spla.LinearOperator:
+        return spla.LinearOperator(self.shape, matvec=self.solve, dtype=float)
+
+
+@dataclass
+class KrylovSolver:
+    """``solve(rhs)`` by restarted GMRES (scipy's, left-preconditioned), to
+    ``|rhs - A x| <= rtol |rhs|``, at most ``max_iterations`` iterations;
+    ``iterations`` and ``histories`` record each solve's count and the norms GMRES
+    minimizes (the preconditioned residual, relative to ``|rhs|``)."""
+
+    matrix: sp.spmatrix
+    preconditioner: ColumnBlocks
+    rtol: float = 1e-10
+    restart: int = 60
+    max_iterations: int = 600
+    iterations: list = field(default_factory=list)
+    histories: list = field(default_factory=list)
+
+    @property
+    def nnz(self) -> int:
+        return self.preconditioner.nnz
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs, dtype=float)
+        if rhs.ndim == 2:
+            return np.column_stack([self.solve(col) for col in rhs.T])
+        norm = float(np.linalg.norm(rhs))
+        if norm == 0.0:
+            self.iterations.append(0)
+            self.histories.append([0.0])
+            return np.zeros_like(rhs)
+        history = [float(np.linalg.norm(self.preconditioner.solve(rhs))) / norm]
+        M = self.preconditioner.operator()
+        cycles = -(-self.max_iterations // self.restart)
+        x, info = spla.gmres(self.matrix, rhs, rtol=self.rtol, atol=0.0, M=M,
+                             restart=self.restart, maxiter=cycles,
+                             callback=history.append, callback_type="pr_norm")
+        true = float(np.linalg.norm(rhs - self.matrix @ x)) / norm
+        self.iterations.append(len(history) - 1)
+        self.histories.append(history)
+        if info != 0 or not np.isfinite(true) or true > 10.0 * self.rtol:
+            why = ("did not converge" if info > 0 else "broke down") if info else \
+                "stopped with a true residual above its tolerance"
+            raise LinearSolveError(
+                f"GMRES {why}: relative residual {true:.3e} > {self.rtol:.1e} after "
+                f"{len(history) - 1} iterations ({self.matrix.shape[0]} unknowns, "
+                f"{self.preconditioner.count} column blocks)",
+                residuals=history, iterations=len(history) - 1, last=12)
+        return x
+
+
+def krylov(blocks, rtol: float = 1e-10, restart: int = 60, max_iterations: int = 600):
+    """A ``factorize(matrix)`` callable (the interface of
+    :func:`~pft_fem.nonlinear.linear.splu`) that returns a :class:`KrylovSolver`
+    preconditioned by :class:`ColumnBlocks` over ``blocks``."""
+    blocks = np.asarray(blocks)
+    if not 0.0 < rtol < 1.0:
+        raise ValueError(f"rtol = {rtol} must lie in (0, 1)")
+
+    def factorize(matrix):
+        A = sp.csr_matrix(matrix)
+        return KrylovSolver(A, ColumnBlocks(A, blocks), rtol=rtol, restart=restart,
+                            max_iterations=max_iterations)
+
+    return factorize

@@ -1,0 +1,101 @@
+"""The Krylov linear solve (GMRES preconditioned by the columns' blocks): the blocks'
+exact solve against dense solves of each block, GMRES against SuperLU on a 3-D Q1
+operator, an iteration count flat under refinement in x and y, the error of a solve
+that does not converge, and the 2-D time stepper run with it in place of the LU."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from benchmarks.suite.linear_solvers import operator
+from pft_fem import Material
+from pft_fem.avalanche.initial import initial_state
+from pft_fem.avalanche.mesh import structured_mesh
+from pft_fem.avalanche.problem import AvalancheProblem
+from pft_fem.avalanche.stepper import TimeStepper
+from pft_fem.nonlinear import ConvergenceError
+from pft_fem.nonlinear.krylov import ColumnBlocks, LinearSolveError, column_blocks, krylov
+
+
+def test_column_blocks_solve_each_block_exactly():
+    A, cols, _ = operator(4, 3, nz=6)
+    rhs = np.random.default_rng(1).standard_normal(A.shape[0])
+    x = ColumnBlocks(A, cols).solve(rhs)
+    A = A.toarray()
+    for c in np.unique(cols):  # the independent computation: one dense solve per column
+        i = np.flatnonzero(cols == c)
+        assert np.allclose(x[i], np.linalg.solve(A[np.ix_(i, i)], rhs[i]), rtol=1e-12,
+                           atol=1e-12)
+
+
+def test_column_blocks_from_a_column_by_column_order():
+    order = np.random.default_rng(2).permutation(12)
+    blocks = column_blocks(order, 4)
+    assert [sorted(np.flatnonzero(blocks == b)) for b in range(3)] == \
+        [sorted(order[4 * b:4 * b + 4]) for b in range(3)]
+    with pytest.raises(ValueError, match="blocks of 5"):
+        column_blocks(order, 5)
+
+
+def test_gmres_equals_lu_and_its_iterations_do_not_grow_with_the_columns():
+    its = []
+    for nx, spacing in [(8, 2.0), (16, 1.0)]:  # one plane 16 x 12 grains, levels 0.5 apart
+        A, cols, _ = operator(nx, 3 * nx // 4, nz=20, spacing=spacing)
+        rhs = np.random.default_rng(nx).standard_normal(A.shape[0])
+        solver = krylov(cols, rtol=1e-10)(A)
+        x = solver.solve(rhs)
+        exact = spla.splu(A.tocsc()).solve(rhs)
+        assert np.linalg.norm(x - exact) <= 1e-8 * np.linalg.norm(exact)
+        its.append(solver.iterations[0])
+        assert len(solver.histories[0]) == its[-1] + 1
+    # the columns twice as close: the count stays (measured 38 -> 34 iterations)
+    assert its[1] <= 1.2 * its[0], its
+    # the same operator without the preconditioner needs twice as many (measured 70)
+    counts = []
+    spla.gmres(A, np.ones(A.shape[0]), rtol=1e-10, restart=60, maxiter=20,
+               callback=counts.append, callback_type="pr_norm")
+    assert len(counts) > 1.8 * its[1]
+
+
+def test_a_gmres_that_does_not_converge_raises_with_its_history():
+    A, cols, _ = operator(8, 6, nz=10)
+    solver = krylov(cols, rtol=1e-14, restart=3, max_iterations=3)(A)
+    with pytest.raises(LinearSolveError, match="residual history") as err:
+        solver.solve(np.ones(A.shape[0]))
+    e = err.value
+    assert isinstance(e, ConvergenceError)
+    assert e.iterations == 3 and len(e.residuals) == 4
+    assert "3 iterations" in str(e) and "column blocks" in str(e)
+    with pytest.raises(ValueError, match="rtol"):
+        krylov(cols, rtol=2.0)
+
+
+def test_zero_right_hand_side_and_several_columns():
+    A = sp.diags([2.0, 3.0, 4.0, 5.0]).tocsr()
+    s = krylov(np.array([0, 0, 1, 1]))(A)
+    assert np.array_equal(s.solve(np.zeros(4)), np.zeros(4)) and s.iterations == [0]
+    X = s.solve(np.eye(4))
+    assert np.allclose(X, np.diag([1 / 2, 1 / 3, 1 / 4, 1 / 5]))
+
+
+def test_the_2d_stepper_with_gmres_equals_the_stepper_with_lu():
+    """The interface: the time stepper's kept factorization takes the Krylov solver in
+    place of the LU and reaches the same state (to the Newton tolerance)."""
+    ref = structured_mesh(40.0, 80, 10, "tri", 1)
+    prob = AvalancheProblem(ref, 0.633, Material())
+    st = initial_state(prob, None, 4.0, 5.0, 10.0)
+    runs = []
+    for use_krylov in (False, True):
+        ts = TimeStepper(prob, st, "bdf2", dt=0.1, adaptive=False)
+        if use_krylov:
+            ts.linear.factorize = krylov(column_blocks(ref.band_order(), ref.nlev + 1),
+                                         rtol=1e-11)
+        for _ in ts.advance(3.0):
+            pass
+        runs.append(ts.state)
+    lu, gm = runs
+    assert gm.t == pytest.approx(3.0) and lu.t == pytest.approx(3.0)
+    assert np.max(np.abs(gm.h - lu.h)) < 1e-7
+    assert np.max(np.abs(gm.rho - lu.rho)) < 1e-7
+    assert np.max(np.abs(gm.h - st.h)) > 1e-2  # the bump moved
