@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from pft_fem import Material, ParameterError
+from pft_fem.nonlinear import ConvergenceError
 from pft_fem.avalanche.frame import FrameController, FrameOptions
 from pft_fem.avalanche.initial import initial_state
 from pft_fem.avalanche.mesh import structured_mesh
@@ -279,3 +280,76 @@ def test_transverse_keys_without_transverse_every_are_inert(tmp_path, capsys):
                      capsys)
     assert rc == 2
     one_clear_line(err, ["[transverse] num", "transverse_every"])
+
+
+def test_an_arnoldi_pass_that_does_not_converge_is_retried_then_named(monkeypatch):
+    """ARPACK's restarts are bounded: a pass that does not converge is tried again with
+    twice the Arnoldi vectors, and one that never converges raises EigenvalueError
+    naming the shift (the unbounded pass restarted for over 20 minutes)."""
+    import scipy.sparse as sp
+
+    from pft_fem.travelling import spectrum as spec
+
+    rng = np.random.default_rng(5)
+    n = 400
+    A = sp.diags(-np.linspace(0.0, 1.0, n)) + sp.random(n, n, 0.01, random_state=rng) * 1e-3
+    Mm = sp.identity(n, format="csr")
+    calls = []
+    eigs = spec.spla.eigs
+
+    def counted(*a, **kw):
+        calls.append(kw["ncv"])
+        return eigs(*a, **kw)
+
+    monkeypatch.setattr(spec.spla, "eigs", counted)
+    lam, V = spec._nearest(A, Mm, 4, 0.01, 1e-10)
+    want = np.sort(np.linalg.eigvals(A.toarray()))
+    want = want[np.argsort(np.abs(want - 0.01))][:4]
+    assert np.allclose(np.sort_complex(lam), np.sort_complex(want), atol=1e-8)
+    assert calls == [20]  # converged at once: nothing changes where ARPACK converges
+    calls.clear()
+    monkeypatch.setattr(spec, "ARPACK_RESTARTS", 1)  # a cluster: 400 eigenvalues in 0.01
+    cluster = sp.diags(-0.01 * np.linspace(0.0, 1.0, n)).tocsr()
+    with pytest.raises(spec.EigenvalueError, match=r"^the 4 eigenvalues nearest 0\.01 not "
+                                                   r"found to 1e-14 within 1 restarts") as e:
+        spec._nearest(cluster, Mm, 4, 0.01, 1e-14, ncv=9)
+    assert calls == [9, 18, 36]  # doubled twice
+    assert "residual history" not in str(e.value) and isinstance(e.value, ConvergenceError)
+
+
+def test_a_family_point_whose_eigenvalues_are_not_found_keeps_its_row(tmp_path, capsys,
+                                                                      monkeypatch):
+    """The first point's check at k = 0.01 fails: its D_b is not reported (the law is
+    unchecked), the rest of its row is; the second point's whole transverse spectrum
+    fails: its row stays with the transverse columns empty and run.log says why."""
+    from pft_fem.travelling import transverse as tr
+    from pft_fem.travelling.spectrum import EigenvalueError
+
+    real, calls = tr.transverse_spectrum, []
+
+    def failing(*a, **kw):
+        calls.append(1)
+        if len(calls) > 1:
+            raise EigenvalueError("the 6 eigenvalues nearest 0.01 not found (a test)")
+        return real(*a, **kw)
+
+    monkeypatch.setattr(tr, "transverse_spectrum", failing)
+    text = CASE.format(hb=HB, transverse="k_max = 0.2\nnum = 3\neigenvalues = 6").replace(
+        'kind = "transverse"', 'kind = "travelling_wave"')
+    text += ('[continuation]\nparameter = "slope"\nvalues = [0.634, 0.636]\n'
+             'transverse_every = 1\nstability_every = 0\ncorrector = "newton"\n')
+    (tmp_path / "f.toml").write_text(text)
+    rc, _, err = cli(["run", str(tmp_path / "f.toml"), "--out", str(tmp_path / "o"), "-q"],
+                     capsys)
+    assert rc == 0, err
+    rows = list(csv.DictReader(open(tmp_path / "o" / "family.csv")))
+    assert len(rows) == 2
+    first, second = rows
+    assert math.isnan(float(first["bending_coefficient"]))
+    assert math.isnan(float(first["bending_check_rate"]))
+    assert float(first["bending_perturbation_theory"]) > 0
+    assert math.isfinite(float(first["transverse_growth_rate_2d"]))
+    assert second["transverse_unstable"] == "not computed"
+    assert math.isnan(float(second["bending_perturbation_theory"]))
+    log = (tmp_path / "o" / "run.log").read_text()
+    assert "family point 2: transverse stability not computed: the 6 eigenvalues" in log

@@ -39,7 +39,26 @@ import scipy.sparse.linalg as spla
 from ..nonlinear import BORDERED, ConvergenceError, splu
 from .wave import TravellingWave, TravellingWaveProblem
 
-__all__ = ["Spectrum", "spectrum", "leading_eigenvalues", "MassMode", "mass_mode"]
+__all__ = ["Spectrum", "spectrum", "leading_eigenvalues", "MassMode", "mass_mode",
+           "EigenvalueError", "ARPACK_RESTARTS"]
+
+#: ARPACK's restarts before a shift-invert pass is tried again with twice the Arnoldi
+#: vectors (twice at most) (the transverse spectra of the paper's 32.3 deg wave need at most 11; a pair
+#: within 1e-7 of each other, a wave's translation and mass mode, kept one pass of the
+#: mu0 = 0.5 Fig. 11 family at 40.5 deg restarting for over 20 minutes without a bound)
+ARPACK_RESTARTS = 200
+
+
+class EigenvalueError(ConvergenceError):
+    """A shift-invert Arnoldi pass did not converge, with every number of Arnoldi vectors
+    it was given (no residual history: ARPACK reports how many eigenvalues converged)."""
+
+    def __init__(self, message: str):
+        super().__init__(message)
+        self.args = (message,)
+
+    def __str__(self) -> str:
+        return self.what
 
 
 @dataclass
@@ -97,8 +116,21 @@ def _nearest(A, M, k, shift, tol, ncv=None, factorize=None, v0=None):
     S = (A - shift * M).tocsc()
     lu = factorize(S) if factorize else splu(S, BORDERED)
     op = spla.LinearOperator(A.shape, matvec=lambda v: lu.solve(M @ v), dtype=float)
-    nu, V = spla.eigs(op, k=k, which="LM", tol=tol, ncv=ncv, v0=v0)
-    return shift + 1.0 / nu, V
+    n = A.shape[0]
+    ncv = ncv or min(n - 1, max(2 * k + 1, 20))  # ARPACK's default
+    tried = []
+    while True:
+        try:
+            nu, V = spla.eigs(op, k=k, which="LM", tol=tol, ncv=ncv, v0=v0,
+                              maxiter=ARPACK_RESTARTS)
+            return shift + 1.0 / nu, V
+        except spla.ArpackNoConvergence as e:
+            tried.append(f"{len(e.eigenvalues)} with {ncv} vectors")
+        if len(tried) == 3 or ncv >= n - 1:  # with 1, 2 and 4 times the vectors
+            raise EigenvalueError(
+                f"the {k} eigenvalues nearest {shift:.4g} not found to {tol:.0e} within "
+                f"{ARPACK_RESTARTS} restarts of ARPACK (converged: {', '.join(tried)})")
+        ncv = min(n - 1, 2 * ncv)
 
 
 def already_found(lam, V, mu, v, rtol=1e-5, parallel=1e-3):

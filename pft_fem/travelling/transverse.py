@@ -44,7 +44,7 @@ import scipy.sparse as sp
 
 from ..fem.forms import avalanche3d as forms3d
 from ..params import ParameterError
-from .spectrum import leading_eigenvalues
+from .spectrum import EigenvalueError, leading_eigenvalues
 from .wave import TravellingWave, TravellingWaveProblem
 
 __all__ = ["TransverseOperator", "TransverseSpectrum", "TransverseResult", "transverse_operator",
@@ -344,7 +344,8 @@ class TransverseResult:
                 f"{prefix}finger_k": self.most_unstable_k if self.fingers else 0.0,
                 "bending_coefficient": self.bending_coefficient,
                 "bending_fit": self.bending_fit, "bending_fit_k": self.bending_fit_k,
-                "bending_perturbation_theory": self.perturbation_theory}
+                "bending_perturbation_theory": self.perturbation_theory,
+                "bending_check_rate": self.check_rate}
 
 
 #: :meth:`TransverseResult.row`'s columns, NaN where no transverse spectrum was computed
@@ -352,7 +353,8 @@ ROW_NAN = {"transverse_growth_rate_2d": math.nan, "transverse_most_unstable_k": 
            "transverse_max_growth_rate": math.nan, "transverse_cutoff_k": math.nan,
            "transverse_unstable": "not computed", "transverse_finger_k": math.nan,
            "bending_coefficient": math.nan, "bending_fit": math.nan,
-           "bending_fit_k": math.nan, "bending_perturbation_theory": math.nan}
+           "bending_fit_k": math.nan, "bending_perturbation_theory": math.nan,
+           "bending_check_rate": math.nan}
 
 
 def analyse(twp: TravellingWaveProblem, wave: TravellingWave, ks, n: int = 10,
@@ -365,6 +367,9 @@ def analyse(twp: TravellingWaveProblem, wave: TravellingWave, ks, n: int = 10,
         Db = bending_coefficient(transverse_operator(twp, wave))
     except ValueError:
         Db = math.nan
-    check = transverse_spectrum(twp, wave, [CHECK_K], min(n, 6), shift)
-    return TransverseResult(ts, Db, *band(ts.k, ts.growth_rate),
-                            check_rate=float(check.bending_rate[1]))
+    try:
+        check = float(transverse_spectrum(twp, wave, [CHECK_K], min(n, 6), shift)
+                      .bending_rate[1])
+    except EigenvalueError:  # the law is then unchecked: D_b is not reported
+        check = math.nan
+    return TransverseResult(ts, Db, *band(ts.k, ts.growth_rate), check_rate=check)

@@ -133,8 +133,10 @@ def _lines(s, log_lines):
     Db, fit, k1 = s["bending_coefficient"], s["bending_fit"], s["bending_fit_k"]
     law = (f"sigma = -D_b k^2 with D_b = {Db:.4g} (a bent front "
            + ("straightens)" if Db > 0 else "bends further)") if math.isfinite(Db) else
-           f"the first-order law (D_b = {s['bending_perturbation_theory']:.4g}) does not hold "
-           "at k = 0.01: the translation mode is nearly degenerate with the mass mode")
+           f"the first-order law (D_b = {s['bending_perturbation_theory']:.4g}) "
+           + ("does not hold at k = 0.01: the translation mode is nearly degenerate with the "
+              "mass mode" if math.isfinite(s["bending_check_rate"]) else
+              "is unchecked: the eigenvalues at k = 0.01 were not found"))
     lines = [f"transverse stability: slope {s['slope']:.6g}, mu0 = {s['mu0']:g}; {s['mesh']}",
              f"  wave: speed {s['speed']:.6g}, bed {s['h_bed_over_h_stop']:.5f} h_stop, excess "
              f"mass {s['excess_mass']:.5g}, h_max {s['h_max']:.5g}",

@@ -46,7 +46,7 @@ from ...io import atomic_write, save_npz
 from ...nonlinear import ConvergenceError
 from ...params import Material, Scales
 from ...travelling.continuation import CORRECTORS, Family, continue_family, family_at
-from ...travelling.spectrum import mass_mode, spectrum
+from ...travelling.spectrum import EigenvalueError, mass_mode, spectrum
 from ...travelling.tangency import tangency
 from ...travelling.transverse import K_MAX, ROW_NAN, analyse
 from ...travelling.wave import PARAMETERS, TravellingWaveProblem, vanishes
@@ -487,8 +487,12 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
         st, _ = (_spectrum_row(twp, pt.wave, k, shift, scan_to)
                  if every and len(rows) % every == 0
                  else (dict(NOT_COMPUTED), None))
-        tr = (transverse_of(case, twp, pt.wave).row() if t_every and len(rows) % t_every == 0
-              else dict(ROW_NAN))
+        tr = dict(ROW_NAN)
+        if t_every and len(rows) % t_every == 0:
+            try:
+                tr = transverse_of(case, twp, pt.wave).row()
+            except EigenvalueError as e:  # the point stays, its transverse columns empty
+                log(f"family point {len(rows) + 1}: transverse stability not computed: {e}")
         took, clock[0] = time.perf_counter() - clock[0], time.perf_counter()  # with its spectra
         row = {name: pt.parameter, **m, **st, **_mass_row(twp, pt.wave, log=log),
                **_wave_tangency(pt.wave), **(tr if t_every else {}),
