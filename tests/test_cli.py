@@ -265,6 +265,10 @@ def _travelling_wave_figure(out):
         assert np.allclose(t["mass_mode_rate"], -t["speed"] * t["dh_bed_dM"], rtol=1e-12)
         assert np.array_equal(np.atleast_1d(t["mass_mode_stable"]) == "True",
                               np.atleast_1d(t["mass_mode_rate"]) < 0)
+    if "transverse_growth_rate_2d" in fam:  # [continuation] transverse_every = 1
+        assert np.all(np.isfinite(fam["transverse_growth_rate_2d"]))
+        assert np.all(np.isfinite(fam["bending_perturbation_theory"]))
+        assert (out / "transverse_family.png").stat().st_size > 0
 
 
 def _transverse_figure(out):

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from pft_fem import Material, ParameterError
-from pft_fem.nonlinear import ConvergenceError
 from pft_fem.avalanche.frame import FrameController, FrameOptions
 from pft_fem.avalanche.initial import initial_state
 from pft_fem.avalanche.mesh import structured_mesh
@@ -17,6 +16,7 @@ from pft_fem.avalanche.problem import AvalancheProblem
 from pft_fem.avalanche.stepper import TimeStepper
 from pft_fem.fem.forms import avalanche as f2
 from pft_fem.fem.forms import avalanche3d as f3
+from pft_fem.nonlinear import ConvergenceError
 from pft_fem.steady import h_stop
 from pft_fem.travelling.spectrum import spectrum
 from pft_fem.travelling.transverse import (
@@ -244,6 +244,8 @@ def test_wavenumbers_out_of_range_are_refused(wave):
         transverse_spectrum(twp, w, [0.1, 5.0])
 
 
+@pytest.mark.slow  # 8 s; the family with transverse_every runs in the default run through
+# tests/test_cli.py (cases/transverse_fig11.toml, its columns and figure checked)
 def test_a_family_gets_the_transverse_columns_and_figure(tmp_path, capsys):
     """[continuation] transverse_every = 1: every point of the family has its band, the
     bending coefficient of each point equals the transverse kind's on that point's wave."""
@@ -302,7 +304,7 @@ def test_an_arnoldi_pass_that_does_not_converge_is_retried_then_named(monkeypatc
         return eigs(*a, **kw)
 
     monkeypatch.setattr(spec.spla, "eigs", counted)
-    lam, V = spec._nearest(A, Mm, 4, 0.01, 1e-10)
+    lam, V, _ = spec.leading_eigenvalues(A, Mm, 4, 0.01, 1e-10)
     want = np.sort(np.linalg.eigvals(A.toarray()))
     want = want[np.argsort(np.abs(want - 0.01))][:4]
     assert np.allclose(np.sort_complex(lam), np.sort_complex(want), atol=1e-8)
@@ -312,7 +314,7 @@ def test_an_arnoldi_pass_that_does_not_converge_is_retried_then_named(monkeypatc
     cluster = sp.diags(-0.01 * np.linspace(0.0, 1.0, n)).tocsr()
     with pytest.raises(spec.EigenvalueError, match=r"^the 4 eigenvalues nearest 0\.01 not "
                                                    r"found to 1e-14 within 1 restarts") as e:
-        spec._nearest(cluster, Mm, 4, 0.01, 1e-14, ncv=9)
+        spec.leading_eigenvalues(cluster, Mm, 4, 0.01, 1e-14, ncv=9)
     assert calls == [9, 18, 36]  # doubled twice
     assert "residual history" not in str(e.value) and isinstance(e.value, ConvergenceError)
 

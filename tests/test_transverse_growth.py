@@ -45,6 +45,7 @@ def setup():
     return twp, w, op, ts
 
 
+@pytest.mark.slow  # 9-16 s; J2 against the same independent 3-D residual: test_transverse_fd
 def test_a_seeded_3d_run_grows_at_sigma(setup):
     twp, w, op, ts = setup
     i = int(np.argmin(np.abs(ts.k - K)))

@@ -43,9 +43,10 @@ __all__ = ["Spectrum", "spectrum", "leading_eigenvalues", "MassMode", "mass_mode
            "EigenvalueError", "ARPACK_RESTARTS"]
 
 #: ARPACK's restarts before a shift-invert pass is tried again with twice the Arnoldi
-#: vectors (twice at most) (the transverse spectra of the paper's 32.3 deg wave need at most 11; a pair
-#: within 1e-7 of each other, a wave's translation and mass mode, kept one pass of the
-#: mu0 = 0.5 Fig. 11 family at 40.5 deg restarting for over 20 minutes without a bound)
+#: vectors (twice at most).  The transverse spectra of the paper's 32.3 deg wave need
+#: at most 11; a pair within 1e-7 of each other, a wave's translation and mass mode,
+#: kept one pass of the mu0 = 0.5 Fig. 11 family at 40.5 deg restarting for over 20
+#: minutes without a bound.
 ARPACK_RESTARTS = 200
 
 

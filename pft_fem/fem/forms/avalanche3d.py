@@ -27,7 +27,7 @@ the Jacobian ``h`` of the map has the weak form
 :math:`s h_y v_y` of :math:`\partial_x\psi_x|_z`, :math:`\partial_y\psi_y|_z` cancel those
 of the mesh's slope), and the thickness equation in conservation form
 :math:`\int \dot h\,\phi - (J_x - c\,h)\phi_\xi - J_y\phi_y = 0`.  With
-:math:`h_y = \rho_y = 0` every term is the 2-D one of :mod:`.avalanche`
+:math:`h_y = \rho_y = 0` every term is the 2-D one of :mod:`pft_fem.fem.forms.avalanche`
 (``tests/test_transverse.py`` checks it term by term).
 
 **One Fourier mode.**  About a state uniform in ``y`` (the 2-D solution:
