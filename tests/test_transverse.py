@@ -8,12 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from benchmarks.studies.transverse_growth import small_wave
 from pft_fem import Material, ParameterError
-from pft_fem.avalanche.frame import FrameController, FrameOptions
-from pft_fem.avalanche.initial import initial_state
-from pft_fem.avalanche.mesh import structured_mesh
-from pft_fem.avalanche.problem import AvalancheProblem
-from pft_fem.avalanche.stepper import TimeStepper
 from pft_fem.fem.forms import avalanche as f2
 from pft_fem.fem.forms import avalanche3d as f3
 from pft_fem.nonlinear import ConvergenceError
@@ -25,7 +21,6 @@ from pft_fem.travelling.transverse import (
     transverse_operator,
     transverse_spectrum,
 )
-from pft_fem.travelling.wave import TravellingWaveProblem
 from tests.clihelp import cli, one_clear_line
 
 M = Material()
@@ -37,18 +32,7 @@ HB = 1.045 * h_stop(SLOPE, M)
 def wave():
     """The small wave of tests/test_travelling_wave.py (250-grain open mesh, 1-grain
     columns, 8 levels): a co-moving run of a bump to t = 200, then Newton."""
-    ref = structured_mesh(250.0, 250, 8, "tri", 1, periodic=False)
-    prob = AvalancheProblem(ref, SLOPE, M, inflow_thickness=HB)
-    st = initial_state(prob, HB, 4.0, 10.0, 190.0)
-    fc = FrameController(FrameOptions(mode="front", speed=1.0, target=0.85), ref.x_col, ref.L,
-                         HB)
-    ts = TimeStepper(prob, st, "bdf2", frame=fc, rtol=3e-3, atol=3e-3)
-    for _ in ts.advance(200.0):
-        pass
-    s = ts.state
-    mass = float(ref.column_weights() @ (s.h - HB))
-    twp = TravellingWaveProblem(prob, fixed="excess_mass", mass=mass)
-    return twp, twp.solve(twp.start_from(s.rho, s.h, ts.frame_speed))
+    return small_wave()
 
 
 def _fields(n=40, seed=3):
@@ -244,16 +228,21 @@ def test_wavenumbers_out_of_range_are_refused(wave):
         transverse_spectrum(twp, w, [0.1, 5.0])
 
 
-@pytest.mark.slow  # 8 s; the family with transverse_every runs in the default run through
-# tests/test_cli.py (cases/transverse_fig11.toml, its columns and figure checked)
-def test_a_family_gets_the_transverse_columns_and_figure(tmp_path, capsys):
-    """[continuation] transverse_every = 1: every point of the family has its band, the
-    bending coefficient of each point equals the transverse kind's on that point's wave."""
+def _family_case(tmp_path):
+    """``f.toml``: a family of two points (slope 0.634, 0.636) with transverse_every = 1."""
     text = CASE.format(hb=HB, transverse="k_max = 0.2\nnum = 3\neigenvalues = 6").replace(
         'kind = "transverse"', 'kind = "travelling_wave"')
     text += ('[continuation]\nparameter = "slope"\nvalues = [0.634, 0.636]\n'
              'transverse_every = 1\nstability_every = 0\ncorrector = "newton"\n')
     (tmp_path / "f.toml").write_text(text)
+
+
+@pytest.mark.slow  # 8 s; the family with transverse_every runs in the default run through
+# tests/test_cli.py (cases/transverse_fig11.toml, its columns and figure checked)
+def test_a_family_gets_the_transverse_columns_and_figure(tmp_path, capsys):
+    """[continuation] transverse_every = 1: every point of the family has its band, the
+    bending coefficient of each point equals the transverse kind's on that point's wave."""
+    _family_case(tmp_path)
     rc, _, err = cli(["run", str(tmp_path / "f.toml"), "--out", str(tmp_path / "o"), "-q"],
                      capsys)
     assert rc == 0, err
@@ -336,11 +325,7 @@ def test_a_family_point_whose_eigenvalues_are_not_found_keeps_its_row(tmp_path, 
         return real(*a, **kw)
 
     monkeypatch.setattr(tr, "transverse_spectrum", failing)
-    text = CASE.format(hb=HB, transverse="k_max = 0.2\nnum = 3\neigenvalues = 6").replace(
-        'kind = "transverse"', 'kind = "travelling_wave"')
-    text += ('[continuation]\nparameter = "slope"\nvalues = [0.634, 0.636]\n'
-             'transverse_every = 1\nstability_every = 0\ncorrector = "newton"\n')
-    (tmp_path / "f.toml").write_text(text)
+    _family_case(tmp_path)
     rc, _, err = cli(["run", str(tmp_path / "f.toml"), "--out", str(tmp_path / "o"), "-q"],
                      capsys)
     assert rc == 0, err

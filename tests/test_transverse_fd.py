@@ -39,17 +39,12 @@ central difference along :math:`\epsilon\,q\cos ky`, projected on :math:`\cos ky
 import numpy as np
 import pytest
 
+from benchmarks.studies.transverse_growth import small_wave
 from pft_fem import Material
-from pft_fem.avalanche.frame import FrameController, FrameOptions
-from pft_fem.avalanche.initial import initial_state
-from pft_fem.avalanche.mesh import structured_mesh
-from pft_fem.avalanche.problem import AvalancheProblem
-from pft_fem.avalanche.stepper import TimeStepper
 from pft_fem.fem.forms import avalanche as forms2d
 from pft_fem.laws import reaction
 from pft_fem.steady import h_stop
 from pft_fem.travelling.transverse import transverse_operator
-from pft_fem.travelling.wave import TravellingWaveProblem
 
 M = Material()
 SLOPE = 0.633
@@ -76,20 +71,7 @@ TOL_K2 = 1e-4
 def wave():
     """A co-moving run of a bump on a small open domain (1 grain, 8 levels) to t = 200,
     then Newton onto the travelling wave of its excess mass."""
-    ref = structured_mesh(250.0, 250, 8, "tri", 1, periodic=False)
-    prob = AvalancheProblem(ref, SLOPE, M, inflow_thickness=HB)
-    st = initial_state(prob, HB, 4.0, 10.0, 190.0)
-    fc = FrameController(FrameOptions(mode="front", speed=1.0, target=0.85), ref.x_col, ref.L,
-                         HB)
-    ts = TimeStepper(prob, st, "bdf2", frame=fc, rtol=3e-3, atol=3e-3)
-    for _ in ts.advance(200.0):
-        pass
-    s = ts.state
-    mass = float(ref.column_weights() @ (s.h - HB))
-    twp = TravellingWaveProblem(prob, fixed="excess_mass", mass=mass)
-    w = twp.solve(twp.start_from(s.rho, s.h, ts.frame_speed))
-    twp.problem.inflow_thickness = w.h_bed  # (solve leaves it at its last iterate's)
-    return twp, w
+    return small_wave()
 
 
 # -- the 3-D residual, pseudo-spectral in y ----------------------------------------------

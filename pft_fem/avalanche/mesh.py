@@ -32,7 +32,7 @@ import skfem as fem
 from ..fem.assembly import Assembler
 
 __all__ = ["ReferenceMesh", "structured_mesh", "load_reference_mesh", "MeshError", "ThicknessMesh",
-           "front_graded_vertices"]
+           "front_graded_vertices", "trapezoid_weights"]
 
 
 class MeshError(ValueError):
@@ -201,16 +201,7 @@ class ReferenceMesh:
     def column_weights(self):
         """Weights ``w`` with ``sum(w * f(x_col))`` the trapezoid rule of ``f`` over the
         domain (periodic: wrapping)."""
-        x = self.x_col
-        if self.periodic:
-            xe = np.append(x, self.L)
-            d = np.diff(xe)
-            return 0.5 * (d + np.roll(d, 1))
-        d = np.diff(x)
-        w = np.zeros(len(x))
-        w[:-1] += 0.5 * d
-        w[1:] += 0.5 * d
-        return w
+        return trapezoid_weights(self.x_col, self.L, self.periodic)
 
     def physical_points(self, h_col):
         """Physical (x, z) of every reduced dof for column thicknesses ``h_col``."""
@@ -223,6 +214,19 @@ class ReferenceMesh:
         return (f"{self.Nx} x {self.Nz} {self.kind} cells, {el[(self.kind, self.degree)]}, "
                 f"{self.N} dofs ({self.ncol} columns x {self.nlev} levels), "
                 f"{'periodic' if self.periodic else 'open'}{grading}, {self.source}")
+
+
+def trapezoid_weights(x, length: float, periodic: bool) -> np.ndarray:
+    """Weights of the trapezoid rule on the increasing points ``x`` of ``[0, length]``
+    (``periodic``: ``x`` in ``[0, length)``, the last interval wrapping to the first)."""
+    if periodic:
+        d = np.diff(np.append(x, length))
+        return 0.5 * (d + np.roll(d, 1))
+    d = np.diff(x)
+    w = np.zeros(len(x))
+    w[:-1] += 0.5 * d
+    w[1:] += 0.5 * d
+    return w
 
 
 def front_graded_vertices(L: float, front: float, dx_front: float, dx_far: float,

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 import skfem as fem
 
-from .mesh import MeshError
+from .mesh import MeshError, trapezoid_weights
 
 __all__ = ["ReferenceMesh3D", "Y_BOUNDARIES", "MAX_UNKNOWNS_3D", "extruded_mesh"]
 
@@ -55,19 +55,6 @@ def _positions(vertices, degree):
     out = np.empty(2 * vertices.size - 1)
     out[0::2], out[1::2] = vertices, mid
     return out
-
-
-def _trapezoid(x, length, periodic):
-    """Weights of the trapezoid rule on the points ``x`` (periodic: wrapping to
-    ``length``), the 2-D :meth:`ReferenceMesh.column_weights` along one direction."""
-    if periodic:
-        d = np.diff(np.append(x, length))
-        return 0.5 * (d + np.roll(d, 1))
-    d = np.diff(x)
-    w = np.zeros(len(x))
-    w[:-1] += 0.5 * d
-    w[1:] += 0.5 * d
-    return w
 
 
 class ReferenceMesh3D:
@@ -164,8 +151,8 @@ class ReferenceMesh3D:
         """Weights ``w`` (one per column) with ``sum(w * f(x_col, y_col))`` the
         tensor trapezoid rule of ``f`` over the bed: the mass ``sum(w * h)``, as in 2-D
         (:meth:`ReferenceMesh.column_weights`) times the width."""
-        wx = _trapezoid(self.x_col, self.Lx, self.periodic_x)
-        wy = _trapezoid(self.y_col, self.Ly, self.periodic_y)
+        wx = trapezoid_weights(self.x_col, self.Lx, self.periodic_x)
+        wy = trapezoid_weights(self.y_col, self.Ly, self.periodic_y)
         return np.outer(wx, wy).ravel()
 
     def band_order(self, thickness: bool = True):
