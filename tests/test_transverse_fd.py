@@ -2,8 +2,9 @@ r"""An independent check of the transverse operator's k**2 terms (J2 of
 :func:`pft_fem.travelling.transverse.transverse_operator`) by finite differences of a
 nonlinear 3-D residual.
 
-The residual here is written from ``model.md`` ("Three dimensions"), not from
-:mod:`pft_fem.fem.forms.avalanche3d`: the 2-D mesh of the wave times a periodic
+The residual (``residual3d`` of ``benchmarks/studies/transverse_growth.py``, which the
+seeded 3-D runs integrate in time) is written from ``model.md`` ("Three dimensions"),
+not from :mod:`pft_fem.fem.forms.avalanche3d`: the 2-D mesh of the wave times a periodic
 ``y``-interval of length ``2 pi / k`` sampled at ``NY`` equal points, the state
 ``rho(xi, s, y_j)``, ``h(xi, y_j)``, and at each sample the 3-D weak form tested with
 the 2-D test functions; every ``y``-derivative is an FFT derivative in ``y``.  With
@@ -39,10 +40,8 @@ central difference along :math:`\epsilon\,q\cos ky`, projected on :math:`\cos ky
 import numpy as np
 import pytest
 
-from benchmarks.studies.transverse_growth import small_wave
+from benchmarks.studies.transverse_growth import residual3d, small_wave
 from pft_fem import Material
-from pft_fem.fem.forms import avalanche as forms2d
-from pft_fem.laws import reaction
 from pft_fem.steady import h_stop
 from pft_fem.travelling.transverse import transverse_operator
 
@@ -74,88 +73,7 @@ def wave():
     return small_wave()
 
 
-# -- the 3-D residual, pseudo-spectral in y ----------------------------------------------
-
-def ddy(a, k):
-    """FFT derivative along axis 0 of samples at ``y_j = 2 pi j / (k NY)`` (the Nyquist
-    mode dropped)."""
-    n = a.shape[0]
-    m = np.fft.fftfreq(n, 1.0 / n)
-    if n % 2 == 0:
-        m[n // 2] = 0.0
-    shape = (n,) + (1,) * (a.ndim - 1)
-    return np.real(np.fft.ifft(1j * k * m.reshape(shape) * np.fft.fft(a, axis=0), axis=0))
-
-
-def residual3d(p, RHO, H, c, k, upwind_y=True):
-    """``(NY, N + nc)``: the steady 3-D residual at every ``y``-sample of the state
-    ``RHO (NY, N)``, ``H (NY, nc)`` in the frame moving at ``c`` (see the module
-    docstring).  ``upwind_y``: with :math:`\\partial_y J_y` in the upwind residual."""
-    asm, hasm, ref = p.asm, p.hasm, p.ref
-    T, lam2, m, C, d0 = p.T, p.lam2, p.material, p.C, p.slope
-    ny = RHO.shape[0]
-    RHOy, Hy = ddy(RHO, k), ddy(H, k)
-    sq = p.s_q
-    dof = p.to_dofs
-    parts, psiy, gy, Jy = [], [], [], []
-    for j in range(ny):
-        rho, h, hy, rhoy = RHO[j], H[j], Hy[j], RHOy[j]
-        Q, Psi, Ihat = p.column_integrals(rho)  # q(rho) integrated along each column
-        sx = d0 - p.slope_op @ h  # the recovered slope of the columns, as in 2-D
-        sy = -hy
-        delta_col = np.hypot(sx, sy)
-        vx = ((C / d0) * sx * h**1.5)[:, None] * Q
-        vy = ((C / d0) * sy * h**1.5)[:, None] * Q
-        px = ((C / d0) * sx * h**2.5)[:, None] * Psi
-        py = ((C / d0) * sy * h**2.5)[:, None] * Psi
-        hq, hxq, hyq = asm.values(dof(h)), asm.gradient(dof(h), 0), asm.values(dof(hy))
-        r = asm.values(rho)
-        rx, rs = asm.gradients(rho)
-        ry = asm.values(rhoy)
-        A11, A13, A22, A23 = hq, -sq * hxq, hq, -sq * hyq
-        A33 = (1.0 + (sq * hxq) ** 2 + (sq * hyq) ** 2) / hq
-        gx = lam2 * (A11 * rx + A13 * rs)
-        gs = lam2 * (A13 * rx + A23 * ry + A33 * rs)
-        gy.append(lam2 * (A22 * ry + A23 * rs))
-        psiy.append(py.ravel())
-        # the 1-D thickness mesh
-        h1, hx1, hy1 = hasm.values(h), hasm.gradient(h, 0), hasm.values(hy)
-        I1, Ix1 = hasm.values(Ihat), hasm.gradient(Ihat, 0)
-        K = C / d0 * I1 * np.maximum(h1, 0.0) ** 2.5
-        Jy.append(-K * hy1)
-        parts.append(dict(rho=rho, h=h, hq=hq, hxq=hxq, r=r, rx=rx, rs=rs, ry=ry, gx=gx,
-                          gs=gs, vx=asm.values(vx.ravel()), vy=asm.values(vy.ravel()),
-                          psix_x=asm.gradient(px.ravel(), 0), delta=asm.values(dof(delta_col)),
-                          h1=h1, hx1=hx1, hy1=hy1, I1=I1, Ix1=Ix1, Jx=K * (d0 - hx1),
-                          Ihat=Ihat, rhoy=rhoy, hy=hy))
-    psiy_y = ddy(np.array(psiy), k)
-    gy_y = ddy(np.array(gy), k)
-    Jy_y = ddy(np.array(Jy), k)
-    out = []
-    for j, P in enumerate(parts):
-        rho, h = P["rho"], P["h"]
-        hdot = 0.0  # steady in the wave's frame
-        W = -(P["psix_x"] + asm.values(psiy_y[j]) + sq * (hdot - c * P["hxq"])) / P["hq"]
-        val = P["hq"] * (T * ((P["vx"] - c) * P["rx"] + P["vy"] * P["ry"] + W * P["rs"])
-                         + reaction(P["r"], P["delta"], m))
-        val = val - gy_y[j]  # int g_y phi_y dy = -int (d_y g_y) phi dy
-        Rr = asm.vector(value=val, grad=np.stack([P["gx"], P["gs"]]))
-        top, topy = rho[ref.surface], P["rhoy"][ref.surface]
-        Rr[ref.surface] += hasm.vector(value=lam2 * (P["hx1"] * hasm.gradient(top, 0)
-                                                     + P["hy1"] * hasm.values(topy)))
-        d = p.rho_dirichlet
-        Rr[d] = rho[d] - 1.0
-        # thickness: conservation form, the 2-D upwind residual plus d_y J_y
-        ta_r = forms2d.h_supg(P["h1"], np.zeros_like(P["h1"]), P["hx1"], P["I1"], P["Ix1"],
-                              C, d0, c, p.element_size(), 0.0)[0]
-        ta = forms2d.upwind_weight(P["h1"], P["hx1"], P["I1"], C, d0, c, p.element_size())
-        grd = -(P["Jx"] - c * P["h1"]) + ta_r + (ta * Jy_y[j] if upwind_y else 0.0)
-        Rh = hasm.vector(value=hdot + Jy_y[j], grad=grd[None])
-        Rh[0] -= p.outflow_flux(h, P["Ihat"], c)[0]  # J_x - c h leaving at xi = 0
-        Rh[p.h_in_col] = h[p.h_in_col] - p.inflow_thickness
-        out.append(np.concatenate([Rr, Rh]))
-    return np.array(out)
-
+# -- the 3-D residual, pseudo-spectral in y: its samples and its differences ------------
 
 def samples(k):
     return 2.0 * np.pi / k * np.arange(NY) / NY
