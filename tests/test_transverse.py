@@ -21,6 +21,7 @@ from pft_fem.travelling.transverse import (
     transverse_operator,
     transverse_spectrum,
 )
+from pft_fem.travelling.wavefile import save_wave
 from tests.clihelp import cli, one_clear_line
 
 M = Material()
@@ -228,10 +229,15 @@ def test_wavenumbers_out_of_range_are_refused(wave):
         transverse_spectrum(twp, w, [0.1, 5.0])
 
 
-def _family_case(tmp_path):
-    """``f.toml``: a family of two points (slope 0.634, 0.636) with transverse_every = 1."""
+def _family_case(tmp_path, start=None):
+    """``f.toml``: a family of two points (slope 0.634, 0.636) with transverse_every = 1,
+    from a co-moving run or (``start``, a wave) from that wave's file."""
     text = CASE.format(hb=HB, transverse="k_max = 0.2\nnum = 3\neigenvalues = 6").replace(
         'kind = "transverse"', 'kind = "travelling_wave"')
+    if start is not None:
+        path = save_wave(tmp_path / "start.npz", start)
+        text = text.replace('start = "run"', f'start = "file"\nstart_file = "{path}"').replace(
+            "start_time = 200.0\n", "")
     text += ('[continuation]\nparameter = "slope"\nvalues = [0.634, 0.636]\n'
              'transverse_every = 1\nstability_every = 0\ncorrector = "newton"\n')
     (tmp_path / "f.toml").write_text(text)
@@ -309,7 +315,7 @@ def test_an_arnoldi_pass_that_does_not_converge_is_retried_then_named(monkeypatc
 
 
 def test_a_family_point_whose_eigenvalues_are_not_found_keeps_its_row(tmp_path, capsys,
-                                                                      monkeypatch):
+                                                                      monkeypatch, wave):
     """The first point's check at k = 0.01 fails: its D_b is not reported (the law is
     unchecked), the rest of its row is; the second point's whole transverse spectrum
     fails: its row stays with the transverse columns empty and run.log says why."""
@@ -325,7 +331,7 @@ def test_a_family_point_whose_eigenvalues_are_not_found_keeps_its_row(tmp_path, 
         return real(*a, **kw)
 
     monkeypatch.setattr(tr, "transverse_spectrum", failing)
-    _family_case(tmp_path)
+    _family_case(tmp_path, start=wave[1])
     rc, _, err = cli(["run", str(tmp_path / "f.toml"), "--out", str(tmp_path / "o"), "-q"],
                      capsys)
     assert rc == 0, err
