@@ -188,6 +188,12 @@ class ReferenceMesh:
         return ThicknessMesh(b, asm, idx, self.x_col.copy(), self.ncol)
 
     @property
+    def area(self) -> float:
+        """The bed's measure, ``L`` (the name the time stepper reads on 2-D and 3-D
+        meshes alike)."""
+        return self.L
+
+    @property
     def dx(self):
         """The mean column spacing (the spacing of a uniform mesh)."""
         return self.L / self.Nx

@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 import skfem as fem
 
+from ..fem.assembly import Assembler
 from .mesh import MeshError, trapezoid_weights
 
 __all__ = ["ReferenceMesh3D", "Y_BOUNDARIES", "MAX_UNKNOWNS_3D", "extruded_mesh"]
@@ -83,6 +84,16 @@ class ReferenceMesh3D:
     bed_mesh, bed_basis, bed_map
         The bed's ``MeshQuad`` on ``(x, y)`` with the Q1/Q2 basis of ``h`` and the
         column of each of its dofs.
+    asm, bed_asm
+        The pattern-reusing :class:`~pft_fem.fem.assembly.Assembler` of rho (on the
+        reduced unknowns) and of ``h`` (on the columns).
+    x_dof, y_dof, s_dof
+        Reference coordinates of each unknown; ``x_q, y_q, s_q`` of the quadrature points.
+    L, area, periodic
+        The length along the slope, the bed's area and whether ``x`` is periodic (the
+        names the time stepper reads on 2-D and 3-D meshes alike).
+    inflow
+        The unknowns of the column plane ``x = L_x`` on an open domain (None if periodic).
     """
 
     def __init__(self, x_vertices, y_vertices, s_vertices, degree: int = 1, *,
@@ -136,6 +147,15 @@ class ReferenceMesh3D:
         B = np.asarray(self.bed_basis.doflocs)
         self.bed_map = (self._index(B[0], xs, ncx, self.periodic_x, "x") * ncy
                         + self._index(B[1], ys, ncy, self.periodic_y, "y"))
+        self.asm = Assembler(self.basis, dof_map=self.dof_map)
+        self.bed_asm = Assembler(self.bed_basis, dof_map=self.bed_map)
+        self.L, self.area, self.periodic = self.Lx, self.Lx * self.Ly, self.periodic_x
+        self.x_dof = self.x_col[self.ix][self.col]
+        self.y_dof = self.y_col[self.iy][self.col]
+        self.s_dof = self.s_lev[self.lev]
+        self.x_q, self.y_q, self.s_q = np.asarray(self.basis.global_coordinates())
+        self.inflow = (None if self.periodic_x
+                       else self.grid[self.ix == ncx - 1].ravel().copy())
 
     @staticmethod
     def _index(values, positions, count, periodic, name):
@@ -168,6 +188,14 @@ class ReferenceMesh3D:
         :func:`pft_fem.nonlinear.krylov.krylov`."""
         cols = self.col if not thickness else np.concatenate([self.col, np.arange(self.ncol)])
         return cols.copy()
+
+    def row_blocks(self, thickness: bool = True):
+        """The row of columns along the slope (``iy``) of each unknown (rho, then with
+        ``thickness`` h): blocks of :func:`pft_fem.nonlinear.krylov.krylov` that each hold
+        a 2-D slab ``x``-``s`` at one ``y``, exact for everything that runs along the
+        slope (the advection by the flow, the front), with only the transverse coupling
+        left to the Krylov iteration."""
+        return self.iy[self.column_blocks(thickness)]
 
     def y_uniform(self, rho2d, h2d):
         """Fields uniform across the slope from 2-D ones on the columns ``x_col`` with the

@@ -176,7 +176,9 @@ class TimeStepper:
         self._speed_cache = (None, None)
         xc = problem.ref.x_col
         self._dx = problem.ref.L / len(xc)
-        self._uniform_columns = bool(getattr(problem.ref, "periodic", True) and np.allclose(
+        # (a travelling start and a translated LU need one row of columns along x)
+        self._uniform_columns = bool(getattr(problem.ref, "periodic", True)
+                                     and getattr(problem.ref, "ncy", 1) == 1 and np.allclose(
             np.diff(np.append(xc, problem.ref.L)), self._dx, rtol=1e-9, atol=0.0))
         self._period = column_period(problem.ref) if self._uniform_columns else None
         self._lu_t = None  # time of the state whose Jacobian is factorized
@@ -217,6 +219,9 @@ class TimeStepper:
         see :class:`~pft_fem.nonlinear.linear.OrderedLU`); on a periodic one (and for
         P2, where the band is five columns wide and MMD measured faster on initial
         states) with SuperLU's MMD ordering (see :func:`pft_fem.nonlinear.linear.splu`)."""
+        own = getattr(problem, "factorizer", None)
+        if own is not None:  # the problem's own linear solver (the 3-D Krylov solve)
+            return own()
         if getattr(problem.ref, "periodic", True) or problem.ref.degree != 1:
             return splu
         order = problem.ref.band_order(thickness=problem.prescribed.thickness is None)
@@ -386,7 +391,7 @@ class TimeStepper:
         if i is None:
             return None
         if i >= p.ref.N:
-            return float(p.ref.x_col[i - p.ref.N]), 0.0
+            return float(p.ref.x_dof[p.ref.grid[i - p.ref.N, 0]]), 0.0
         return float(p.ref.x_dof[i]), float(p.ref.s_dof[i] * h[p.ref.col[i]])
 
     def _context(self, dt):
@@ -516,7 +521,7 @@ class TimeStepper:
                 return x
             x = x.copy()
             if p.ref.periodic:
-                x[N:] += (mass0 - p.mass(x[N:])) / p.ref.L  # mass to round-off
+                x[N:] += (mass0 - p.mass(x[N:])) / p.ref.area  # mass to round-off
             else:  # the thickness equation summed over its free rows to round-off
                 x[N:] = p.restore_conservation(x[:N], x[N:], self._ctx)
             return x
@@ -636,8 +641,9 @@ class TimeStepper:
             i = int(np.argmin(h0))
             raise SolverStop(f"run stopped at t = {self.t:.6g}: collapsing mesh: h = "
                              f"{float(h0[i]):.3g} <= h_min = {o.h_min:g} at x = "
-                             f"{float(self.problem.ref.x_col[i]):.4g}, z = 0", self.t,
-                             (float(self.problem.ref.x_col[i]), 0.0))
+                             f"{float(self.problem.ref.x_dof[self.problem.ref.grid[i, 0]]):.4g}"
+                             ", z = 0", self.t,
+                             (float(self.problem.ref.x_dof[self.problem.ref.grid[i, 0]]), 0.0))
         stops = sorted(t for t in stop_times if t > self.t + 1e-12)
         while self.t < t_end - 1e-12 * max(1.0, abs(t_end)):
             target = min([t_end] + [s for s in stops if s > self.t + 1e-12])

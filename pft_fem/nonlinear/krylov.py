@@ -64,15 +64,25 @@ class ColumnBlocks:
     are gathered into one block-diagonal matrix (the unknowns sorted by block) and
     factorized once by SuperLU with its natural ordering, so its fill stays inside each
     block (a column of L levels fills at most L^2 entries) and the memory of the
-    preconditioner grows with the number of unknowns, not with the cross-section."""
+    preconditioner grows with the number of unknowns, not with the cross-section.
+    ``order``: the order of the unknowns within each block (default their numbering):
+    a block of several columns listed column by column
+    (:meth:`~pft_fem.avalanche.mesh3d.ReferenceMesh3D.band_order`) is a band, whose
+    fill stays within a few columns."""
 
-    def __init__(self, matrix, blocks):
+    def __init__(self, matrix, blocks, order=None):
         A = sp.csr_matrix(matrix)
         n = A.shape[0]
         blocks = np.asarray(blocks)
         if A.shape != (n, n) or blocks.shape != (n,):
             raise ValueError(f"blocks must give the block of each of the {n} unknowns")
-        self.order = np.argsort(blocks, kind="stable")
+        if order is None:
+            self.order = np.argsort(blocks, kind="stable")
+        else:
+            order = np.asarray(order)
+            if order.shape != (n,) or not np.array_equal(np.sort(order), np.arange(n)):
+                raise ValueError(f"order must be a permutation of the {n} unknowns")
+            self.order = order[np.argsort(blocks[order], kind="stable")]
         P = A[self.order][:, self.order].tocoo()
         b = blocks[self.order]
         keep = b[P.row] == b[P.col]
@@ -144,17 +154,18 @@ class KrylovSolver:
         return x
 
 
-def krylov(blocks, rtol: float = 1e-10, restart: int = 60, max_iterations: int = 600):
+def krylov(blocks, rtol: float = 1e-10, restart: int = 60, max_iterations: int = 600,
+           order=None):
     """A ``factorize(matrix)`` callable (the interface of
     :func:`~pft_fem.nonlinear.linear.splu`) that returns a :class:`KrylovSolver`
-    preconditioned by :class:`ColumnBlocks` over ``blocks``."""
+    preconditioned by :class:`ColumnBlocks` over ``blocks`` (in ``order`` within each)."""
     blocks = np.asarray(blocks)
     if not 0.0 < rtol < 1.0:
         raise ValueError(f"rtol = {rtol} must lie in (0, 1)")
 
     def factorize(matrix):
         A = sp.csr_matrix(matrix)
-        return KrylovSolver(A, ColumnBlocks(A, blocks), rtol=rtol, restart=restart,
+        return KrylovSolver(A, ColumnBlocks(A, blocks, order), rtol=rtol, restart=restart,
                             max_iterations=max_iterations)
 
     return factorize

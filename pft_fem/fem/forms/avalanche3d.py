@@ -54,7 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...laws import reaction
+from ...laws import reaction, reaction_derivative
 from ...params import Material
 
 __all__ = [
@@ -65,6 +65,12 @@ __all__ = [
     "rho_residual3d",
     "flux3d",
     "h_residual3d",
+    "rho_jacobian_rho3d",
+    "rho_jacobian_h3d",
+    "rho_jacobian_velocity3d",
+    "h_jacobian3d",
+    "surface_residual3d",
+    "surface_jacobian3d",
     "rho_y_derivatives",
     "h_y_derivatives",
     "transverse_rho_terms",
@@ -133,6 +139,77 @@ def flux3d(h, hx, hy, Ihat, C: float, slope: float):
 def h_residual3d(hdot, Jx, Jy, h, frame: float = 0.0):
     """``(value, (grad_x, grad_y))`` coefficients of the 3-D thickness residual."""
     return hdot, (-(Jx - frame * h), -Jy)
+
+
+def rho_jacobian_rho3d(r, F: Fields3D, m: Material, T: float, lam2: float) -> dict:
+    """Derivative of :func:`rho_residual3d` with respect to rho (velocity held fixed)."""
+    A11, A12, A13, A22, A23, A33 = metric3d(F.h, F.hx, F.hy, F.s)
+    return {
+        "mass": F.h * (T * F.rate + reaction_derivative(r, F.delta, m)),
+        "advection": T * F.h * np.stack([F.vx - F.frame, F.vy, F.W]),
+        "diffusion": lam2 * np.array([[A11, A12, A13], [A12, A22, A23], [A13, A23, A33]]),
+    }
+
+
+def rho_jacobian_h3d(r, rx, ry, rs, F: Fields3D, m: Material, T: float, lam2: float) -> dict:
+    r"""Derivative of :func:`rho_residual3d` with respect to the thickness field through the
+    geometry (``h``, its two slopes, the mesh velocity :math:`s\dot h` and the frame term
+    of ``W``), the trial field constant in ``s``.  With :math:`hW = -(\partial_\xi\psi_x
+    + \partial_y\psi_y + s(\dot h - c h_\xi))` the value is :math:`hT(\dot\rho + (v_x -
+    c)\rho_\xi + v_y\rho_y) - T\rho_s(\ldots) + h(\rho - 1)f`; the local slope and the
+    velocity are separate (:func:`~pft_fem.fem.forms.avalanche.rho_jacobian_delta`,
+    :func:`rho_jacobian_velocity3d`).  Keys as :func:`rho_jacobian_rho3d`'s; the
+    ``diffusion`` entry ``[a, b]`` is the gradient test ``a`` against the trial's slope
+    ``b`` (``b = 2``, along ``s``, is zero)."""
+    s, hx, hy, hq = F.s, F.hx, F.hy, F.h
+    rdot = F.rate * r + F.rho_rest
+    out = {
+        "mass": (T * (rdot + (F.vx - F.frame) * rx + F.vy * ry) + reaction(r, F.delta, m)
+                 - F.rate * T * s * rs),
+        "test_gradient": lam2 * np.stack([rx, ry, -(1.0 + (s * hx) ** 2 + (s * hy) ** 2)
+                                          / hq**2 * rs]),
+    }
+    D = np.zeros((3, 3) + np.shape(s))
+    D[0, 0] = -lam2 * s * rs
+    D[1, 1] = -lam2 * s * rs
+    D[2, 0] = lam2 * (-s * rx + 2.0 * s * s * hx * rs / hq)
+    D[2, 1] = lam2 * (-s * ry + 2.0 * s * s * hy * rs / hq)
+    out["diffusion"] = D
+    if F.frame:
+        zero = np.zeros_like(rs)
+        out["advection"] = np.stack([T * s * F.frame * rs, zero, zero])
+    return out
+
+
+def rho_jacobian_velocity3d(rx, ry, rs, F: Fields3D, T: float):
+    r"""Coefficients of a change of the velocity in :func:`rho_residual3d`:
+    ``(mass of v_x, mass of v_y, advection of psi_x, advection of psi_y)`` -- the values
+    :math:`v_x, v_y` and, through ``W``, the divergence of the stream function."""
+    zero = np.zeros_like(rs)
+    return (T * F.h * rx, T * F.h * ry, np.stack([-T * rs, zero, zero]),
+            np.stack([zero, -T * rs, zero]))
+
+
+def h_jacobian3d(rate, K, K_h, sx, sy, frame: float = 0.0) -> dict:
+    r"""Derivative of :func:`h_residual3d` with respect to ``h`` (:math:`\mathbf J = K\mathbf
+    s`, ``K_h`` its derivative in ``h``): the time term, the flux's value dependence
+    (gradient test) and its slope dependence, an isotropic diffusion ``K``."""
+    return {"mass": rate, "test_gradient": -np.stack([K_h * sx - frame, K_h * sy]),
+            "diffusion": K}
+
+
+def surface_residual3d(hx, hy, top_x, top_y, lam2: float):
+    r"""The 3-D :func:`~pft_fem.fem.forms.avalanche.surface_residual`: on :math:`s = 1` the
+    conormal flux of the weak form is :math:`-h_\xi\rho_\xi - h_y\rho_y + (1 + |\nabla
+    h|^2)\rho_s/h`; prescribing it as its value at :math:`\partial_z\rho = 0` adds
+    :math:`\lambda^2\int_{s=1}\phi\,(h_\xi\rho_\xi + h_y\rho_y)`."""
+    return lam2 * (hx * top_x + hy * top_y)
+
+
+def surface_jacobian3d(hx, hy, top_x, top_y, lam2: float):
+    """``(d/d rho_top, d/d h)`` advection coefficients (bed gradients x, y) of
+    :func:`surface_residual3d`."""
+    return lam2 * np.stack([hx, hy]), lam2 * np.stack([top_x, top_y])
 
 
 def rho_y_derivatives(rs, F: Fields3D, T: float, lam2: float):

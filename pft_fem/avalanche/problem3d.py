@@ -1,0 +1,330 @@
+r"""The coupled (rho, h) avalanche problem in three dimensions: a layer on an inclined
+plane, ``x`` down the slope, ``y`` across it (``model.md``, "Three dimensions").
+
+Unknowns :math:`\rho(x, y, z, t)` on :math:`0 < z < h(x, y, t)` and :math:`h(x, y, t)`, on
+the reference domain :math:`(x, y, s)`, :math:`z = s\,h`, of a
+:class:`~pft_fem.avalanche.mesh3d.ReferenceMesh3D` (hexahedra, Q1/Q2).  The equations are
+the 2-D solver's (:mod:`pft_fem.avalanche.problem`) with the local slope vector
+:math:`\mathbf s = (\delta_0 - \partial_x h, -\partial_y h)`, :math:`\delta = |\mathbf s|`,
+the horizontal velocity and the flux parallel to it, the full Laplacian and the
+transverse flux in the thickness equation; their pointwise terms and Jacobian terms are
+the pure functions of :mod:`pft_fem.fem.forms.avalanche3d`, which reduce to the 2-D ones
+of :mod:`pft_fem.fem.forms.avalanche` term by term where nothing varies in ``y``.  This
+module supplies the geometry, the column velocity and the assembly, as the 2-D problem
+does:
+
+* the velocity at the dof grid from the exact column integrals
+  (:class:`~pft_fem.avalanche.columns.ColumnWeights`) with the local slope vector at the
+  columns from the lumped :math:`L^2` projections of :math:`\partial_x h` and
+  :math:`\partial_y h` onto the bed's space (the same smooth slope enters ``f``);
+* the flux with the exact slopes of the finite-element ``h`` at the bed's quadrature
+  points;
+* the coupled Jacobian exact except for the velocity's dependence on rho (lagged, as in
+  2-D), so Newton converges linearly but fast.
+
+So a state uniform in ``y`` evolves as the 2-D solver's state of the same columns and
+levels on quadrilaterals (``tests/test_problem3d.py`` checks residual, Jacobian and 50
+time steps).
+
+Across the slope (``ReferenceMesh3D.y_boundary``): periodic, or sides with the natural
+conditions of both weak forms, :math:`\partial_n\rho = 0` and :math:`J_y = 0` (a symmetry
+plane; a wall without friction, which the model does not have, is the same condition).
+Along the slope the domain is periodic (lab frame).
+
+The linear solves of the Newton iterations are GMRES preconditioned by an exact solve of
+each row of columns along the slope (:func:`~pft_fem.nonlinear.krylov.krylov`,
+:meth:`AvalancheProblem3D.factorizer`): a sparse LU of the whole does not fit in 3-D at
+useful sizes, and the slabs hold everything that runs along the slope.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..fem import set_dirichlet_rows
+from ..fem.forms import avalanche as forms2d
+from ..fem.forms import avalanche3d as forms
+from ..fem.forms.avalanche3d import Fields3D
+from ..laws import stress_partition, stress_partition_derivative
+from ..nonlinear.krylov import krylov
+from ..params import Material, ParameterError, Scales, check_slope
+from .columns import ColumnWeights
+from .mesh3d import ReferenceMesh3D
+from .problem import SURFACE_CONDITION, SURFACE_CONDITIONS, Prescribed, StepContext
+
+__all__ = ["AvalancheProblem3D", "KRYLOV_RTOL", "PRECONDITIONERS"]
+
+#: the relative residual of the Newton iterations' GMRES solves
+KRYLOV_RTOL = 1e-8
+#: the blocks the GMRES preconditioner solves exactly: each row of columns along the
+#: slope (a 2-D slab at one y: the default; the flow's advection and the front run along
+#: it) or each column alone (its levels and its h)
+PRECONDITIONERS = ("rows", "columns")
+
+
+class AvalancheProblem3D:
+    """Spatial discretization of the 3-D equations on a :class:`ReferenceMesh3D`.
+
+    The interface of :class:`~pft_fem.avalanche.problem.AvalancheProblem` (what the time
+    stepper :class:`~pft_fem.avalanche.stepper.TimeStepper` calls): ``fields``,
+    ``rho_residual``, ``h_residual``, ``coupled_jacobian``, ``mass``, ...  ``prescribed``
+    (:class:`~pft_fem.avalanche.problem.Prescribed`) takes ``thickness(x, y, t) -> (h,
+    h_x, h_y, h_t)``, ``velocity(x, y, z, t) -> (v_x, v_y, v_z)`` and ``source(x, y, z,
+    t)`` (manufactured solutions)."""
+
+    velocity_jacobian = False  # the velocity's rho-dependence is lagged (module docstring)
+
+    def __init__(self, ref: ReferenceMesh3D, slope: float, material: Material | None = None,
+                 scales: Scales | None = None, prescribed: Prescribed | None = None,
+                 surface_condition: str = SURFACE_CONDITION, krylov_rtol: float = KRYLOV_RTOL,
+                 preconditioner: str = "rows"):
+        if preconditioner not in PRECONDITIONERS:
+            raise ParameterError(f"preconditioner = {preconditioner!r} is not valid; valid "
+                                 f"values: {', '.join(map(repr, PRECONDITIONERS))}")
+        self.preconditioner = preconditioner
+        if surface_condition not in SURFACE_CONDITIONS:
+            raise ParameterError(f"surface_condition = {surface_condition!r} is not valid; "
+                                 f"valid values: {', '.join(map(repr, SURFACE_CONDITIONS))}")
+        if not ref.periodic_x:
+            raise ParameterError("the 3-D solver runs on a domain periodic along the slope "
+                                 "(an open bed in a moving frame is a 2-D case: domain = "
+                                 "'open' needs the 2-D [avalanche] mesh)")
+        self.ref = ref
+        self.surface_condition = surface_condition
+        self.inflow_thickness = None
+        self.krylov_rtol = float(krylov_rtol)
+        self.slope = check_slope(slope)
+        self.material = material or Material()
+        self.scales = scales or Scales()
+        self.T = self.scales.tau
+        self.lam2 = self.scales.l_over_d ** 2
+        phi = math.atan(self.slope)
+        self.C = math.sin(phi) / (self.material.mu0 * math.sqrt(math.cos(phi)))
+        self.k = self.C / self.slope  # the factor of the velocity per unit slope
+        self.prescribed = prescribed or Prescribed()
+        self.weights = ColumnWeights(ref.s_lev, ref.degree)
+        self.asm = ref.asm
+        self.hasm = ref.bed_asm
+        self.rho_dirichlet = ref.bed
+        self._bed_rows = self.asm.row_positions(self.rho_dirichlet)
+        N, nc = ref.N, ref.ncol
+        self.S = sp.csr_matrix((np.ones(N), (np.arange(N), ref.col)), shape=(N, nc))
+        mask = np.ones(N)
+        mask[self.rho_dirichlet] = 0.0
+        self._interior_rows = sp.diags(mask)
+        self.col_of_dof = ref.col
+        self.s_q = ref.s_q
+        hq = self.hasm
+        lumped = np.asarray(hq.matrix(mass=1.0).sum(axis=1)).ravel()
+        one, zero = np.ones(hq.dx.shape), np.zeros(hq.dx.shape)
+        self.slope_ops = tuple(  # h -> nodal dh/dx, dh/dy (lumped L2 projections)
+            (sp.diags(1.0 / lumped) @ hq.matrix(advection=np.stack(d))).tocsr()
+            for d in ((one, zero), (zero, one)))
+        self.P_top = sp.csr_matrix((np.ones(nc), (ref.surface, np.arange(nc))), shape=(N, nc))
+        self.x_hq, self.y_hq = np.asarray(hq.basis.global_coordinates())
+
+    def factorizer(self):
+        """The linear solver of the Newton iterations: GMRES to ``krylov_rtol``
+        preconditioned by the exact solve of each block of :data:`PRECONDITIONERS`
+        (``preconditioner``), its unknowns column by column."""
+        th = self.prescribed.thickness is None
+        ref = self.ref
+        blocks = ref.row_blocks(th) if self.preconditioner == "rows" else ref.column_blocks(th)
+        return krylov(blocks, rtol=self.krylov_rtol, order=ref.band_order(th))
+
+    # -- thickness-related fields --------------------------------------------------
+    def to_dofs(self, col_values):
+        """Broadcast column values to every dof of the column."""
+        return np.asarray(col_values)[self.col_of_dof]
+
+    def recovered_slope(self, h):
+        r"""The local slope vector at the columns, :math:`(\delta_0 - \Pi\partial_x h,
+        -\Pi\partial_y h)`, and its length."""
+        return forms.local_slope(self.slope_ops[0] @ h, self.slope_ops[1] @ h, self.slope)
+
+    def column_integrals(self, rho):
+        """``(Q, Psi, I)`` of every column: arrays ``(ncol, nlev)`` twice and ``(ncol,)``."""
+        q = stress_partition(rho[self.ref.grid], self.material.u)
+        return self.weights.apply(q)
+
+    def velocity_dofs(self, Q, Psi, h, sx, sy):
+        """Nodal ``(v_x, v_y, psi_x, psi_y)`` on the dof grid and the factors per unit
+        slope ``(G, Phi)``: :math:`\\mathbf v = \\mathbf s\\,G`, :math:`\\boldsymbol\\psi =
+        \\mathbf s\\,\\Phi`."""
+        G = ((self.k * h**1.5)[:, None] * Q).ravel()
+        Phi = ((self.k * h**2.5)[:, None] * Psi).ravel()
+        sxd, syd = self.to_dofs(sx), self.to_dofs(sy)
+        return sxd * G, syd * G, sxd * Phi, syd * Phi, G, Phi
+
+    # -- fields at the quadrature points -----------------------------------------------
+    def fields(self, rho_cols, h, ctx: StepContext, Q=None, Psi=None) -> Fields3D:
+        """Coefficients of the rho equation for the current (rho, h) iterate (``Q``,
+        ``Psi`` the column integrals of rho, ``h`` at the columns)."""
+        asm, pre, sq, ref = self.asm, self.prescribed, self.s_q, self.ref
+        extra = {}
+        if pre.thickness is not None:
+            hq, hxq, hyq, htq = (np.broadcast_to(a, sq.shape)
+                                 for a in pre.thickness(ref.x_q, ref.y_q, ctx.t))
+            delta_q = forms.local_slope(hxq, hyq, self.slope)[2]
+        else:
+            h_dof = self.to_dofs(h)
+            hq = asm.values(h_dof)
+            hxq, hyq = asm.gradient(h_dof, 0), asm.gradient(h_dof, 1)
+            hbq = ctx.at_quadrature("b_h", asm, self.to_dofs(ctx.b_h))
+            htq = (ctx.a0 * hq + hbq) / ctx.dt
+            sx, sy, delta = self.recovered_slope(h)
+            delta_q = asm.values(self.to_dofs(delta))
+            extra.update(sx=sx, sy=sy, delta_col=delta, h_col=h)
+        if pre.velocity is not None:
+            vxq, vyq, vzq = pre.velocity(ref.x_q, ref.y_q, sq * hq, ctx.t)
+            W = (vzq - sq * hxq * (vxq - ctx.frame) - sq * hyq * vyq - sq * htq) / hq
+        else:
+            vx, vy, px, py, G, Phi = self.velocity_dofs(Q, Psi, h, extra["sx"], extra["sy"])
+            vxq, vyq = asm.values(vx), asm.values(vy)
+            W = forms.contravariant_velocity3d(asm.gradient(px, 0), asm.gradient(py, 1), sq,
+                                               htq, hxq, hq, ctx.frame)
+            extra.update(vx_dofs=vx, vy_dofs=vy, psix_dofs=px, psiy_dofs=py, G=G, Phi=Phi)
+        rest = ctx.at_quadrature("b_rho", asm, ctx.b_rho) / ctx.dt
+        F = Fields3D(hq, hxq, hyq, htq, delta_q, vxq, vyq, W, sq, ctx.rate, rest, ctx.frame)
+        F.extra = extra
+        F.source = (None if pre.source is None
+                    else pre.source(ref.x_q, ref.y_q, sq * hq, ctx.t))
+        return F
+
+    def _surface_slopes(self, F: Fields3D, ctx: StepContext):
+        """``(h_x, h_y)`` at the bed's quadrature points (the surface term's)."""
+        hcol = F.extra.get("h_col")
+        if hcol is not None:
+            return self.hasm.gradient(hcol, 0), self.hasm.gradient(hcol, 1)
+        _, hx, hy, _ = self.prescribed.thickness(self.x_hq, self.y_hq, ctx.t)
+        shape = self.hasm.dx.shape
+        return np.broadcast_to(hx, shape), np.broadcast_to(hy, shape)
+
+    # -- the rho equation ----------------------------------------------------------------
+    def rho_residual(self, rho, F: Fields3D, ctx: StepContext):
+        asm = self.asm
+        r = asm.values(rho)
+        rx, ry, rs = asm.gradients(rho)
+        val, grd = forms.rho_residual3d(r, rx, ry, rs, F, self.material, self.T, self.lam2)
+        if F.source is not None:
+            val = val - F.h * F.source
+        R = asm.vector(value=val, grad=np.stack(grd))
+        if self.surface_condition == "dz":
+            top = rho[self.ref.surface]
+            hx, hy = self._surface_slopes(F, ctx)
+            R[self.ref.surface] += self.hasm.vector(value=forms.surface_residual3d(
+                hx, hy, self.hasm.gradient(top, 0), self.hasm.gradient(top, 1), self.lam2))
+        d = self.rho_dirichlet
+        R[d] = rho[d] - 1.0
+        return R
+
+    def _surface_blocks(self, rho, F: Fields3D, ctx: StepContext):
+        """``(d/d rho, d/d h)`` of the surface term of the ``dz`` condition (the second
+        None with a prescribed thickness)."""
+        top = rho[self.ref.surface]
+        hasm = self.hasm
+        hx, hy = self._surface_slopes(F, ctx)
+        a_rho, a_h = forms.surface_jacobian3d(hx, hy, hasm.gradient(top, 0),
+                                              hasm.gradient(top, 1), self.lam2)
+        P, rows = self.P_top, self._interior_rows
+        A = rows @ (P @ hasm.matrix(advection=a_rho) @ P.T)
+        B = None if F.extra.get("h_col") is None else rows @ (P @ hasm.matrix(advection=a_h))
+        return A, B
+
+    def rho_jacobian(self, rho, F: Fields3D, ctx: StepContext) -> sp.csr_matrix:
+        terms = forms.rho_jacobian_rho3d(self.asm.values(rho), F, self.material, self.T,
+                                         self.lam2)
+        J = set_dirichlet_rows(self.asm.matrix(**terms), self._bed_rows)
+        if self.surface_condition == "dz":
+            J = J + self._surface_blocks(rho, F, ctx)[0]
+        return J.tocsr()
+
+    def _rho_h_block(self, rho, h, F: Fields3D):
+        """``dR_rho/dh``: through the geometry, the local slope in ``f`` and the
+        velocity's ``h``-factors and slopes."""
+        asm, m, T, S = self.asm, self.material, self.T, self.S
+        r = asm.values(rho)
+        rx, ry, rs = asm.gradients(rho)
+        e = F.extra
+        K_h = asm.matrix(**forms.rho_jacobian_h3d(r, rx, ry, rs, F, m, T, self.lam2))
+        Px, Py = self.slope_ops
+        sx, sy, delta = e["sx"], e["sy"], e["delta_col"]
+        # d(sx)/dh = -Px, d(sy)/dh = -Py; d(delta) = (sx d(sx) + sy d(sy)) / delta
+        SDx, SDy = S @ Px, S @ Py
+        d_delta = -(sp.diags(self.to_dofs(sx / delta)) @ SDx
+                    + sp.diags(self.to_dofs(sy / delta)) @ SDy)
+        Jrh = K_h @ S + asm.matrix(mass=forms2d.rho_jacobian_delta(r, F, m)) @ d_delta
+        hd = self.to_dofs(h)
+        kvx, kvy, kpx, kpy = forms.rho_jacobian_velocity3d(rx, ry, rs, F, T)
+        G, Phi = sp.diags(e["G"]), sp.diags(e["Phi"])
+        for vel, stream, k_v, k_p, SD in ((e["vx_dofs"], e["psix_dofs"], kvx, kpx, SDx),
+                                          (e["vy_dofs"], e["psiy_dofs"], kvy, kpy, SDy)):
+            dv = sp.diags(1.5 * vel / hd) @ S - G @ SD
+            dp = sp.diags(2.5 * stream / hd) @ S - Phi @ SD
+            Jrh = Jrh + asm.matrix(mass=k_v) @ dv + asm.matrix(advection=k_p) @ dp
+        return self._interior_rows @ Jrh
+
+    # -- the thickness equation ----------------------------------------------------------
+    def flux_at_quadrature(self, h, Ihat_col):
+        """``(J_x, J_y, K, s_x, s_y)`` at the bed's quadrature points: :math:`\\mathbf J =
+        K\\mathbf s` with the exact slopes of ``h``."""
+        hasm = self.hasm
+        hx, hy = hasm.gradient(h, 0), hasm.gradient(h, 1)
+        Jx, Jy, K = forms.flux3d(hasm.values(h), hx, hy, hasm.values(Ihat_col), self.C,
+                                 self.slope)
+        sx, sy, _ = forms.local_slope(hx, hy, self.slope)
+        return Jx, Jy, K, sx, sy
+
+    def h_residual(self, h, ctx: StepContext, Ihat_col):
+        hasm = self.hasm
+        Jx, Jy, _, _, _ = self.flux_at_quadrature(h, Ihat_col)
+        hb = ctx.at_quadrature("b_h_bed", hasm, ctx.b_h)
+        hdot = (ctx.a0 * hasm.values(h) + hb) / ctx.dt
+        val, grd = forms.h_residual3d(hdot, Jx, Jy, hasm.values(h), ctx.frame)
+        return hasm.vector(value=val, grad=np.stack(grd))
+
+    def h_jacobian(self, h, ctx: StepContext, Ihat_col):
+        hasm = self.hasm
+        _, _, K, sx, sy = self.flux_at_quadrature(h, Ihat_col)
+        K_h = 2.5 * K / np.maximum(hasm.values(h), 1e-300)
+        return hasm.matrix(**forms.h_jacobian3d(ctx.rate, K, K_h, sx, sy, ctx.frame)).tocsc()
+
+    def _h_rho_block(self, rho, h, Ihat):
+        """``dR_h/drho``: through I-hat of the columns."""
+        hasm = self.hasm
+        _, _, _, sx, sy = self.flux_at_quadrature(h, Ihat)
+        K_I = self.k * np.maximum(hasm.values(h), 0.0) ** 2.5  # dK/dI
+        G = hasm.matrix(test_gradient=np.stack([K_I * sx, K_I * sy]))
+        qp = stress_partition_derivative(rho, self.material.u) * self.weights.I[self.ref.lev]
+        Sw = sp.csr_matrix((qp, (self.ref.col, np.arange(self.ref.N))),
+                           shape=(self.ref.ncol, self.ref.N))
+        return -(G @ Sw)
+
+    def coupled_jacobian(self, rho, h, F: Fields3D, ctx: StepContext, Ihat) -> sp.csc_matrix:
+        """Jacobian of ``[R_rho; R_h]`` with respect to ``[rho; h]`` (the velocity's
+        dependence on rho lagged)."""
+        Jrr = self.rho_jacobian(rho, F, ctx)
+        Jrh = self._rho_h_block(rho, h, F)
+        if self.surface_condition == "dz":
+            Jrh = Jrh + self._surface_blocks(rho, F, ctx)[1]
+        Jhr = self._h_rho_block(rho, h, Ihat)
+        Jhh = self.h_jacobian(h, ctx, Ihat)
+        return sp.bmat([[Jrr, Jrh], [Jhr, Jhh]], format="csc")
+
+    # -- the budget -------------------------------------------------------------------------
+    def mass(self, h) -> float:
+        r""":math:`\int\int h\,dx\,dy`."""
+        return float(np.sum(self.hasm.values(h) * self.hasm.dx))
+
+    def boundary_rates(self, rho, h, ctx: StepContext):
+        """``(inflow, outflow)``: zero (periodic along the slope; the sides carry no
+        flux)."""
+        return 0.0, 0.0
+
+    def restore_conservation(self, rho, h, ctx: StepContext, iterations: int = 2):
+        """``h`` unchanged: on a domain periodic along the slope the stepper restores the
+        mass itself."""
+        return h
