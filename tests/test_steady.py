@@ -37,7 +37,13 @@ def test_assembler_matches_scikit_fem_forms():
                        (fem.MeshTri.init_tensor(np.linspace(0, 2, 5), np.linspace(0, 1, 4)),
                         fem.ElementTriP2()),
                        (fem.MeshQuad.init_tensor(np.linspace(0, 2, 4), np.linspace(0, 1, 3)),
-                        fem.ElementQuad2())]:
+                        fem.ElementQuad2()),
+                       (fem.MeshQuad.init_tensor(np.linspace(0, 2, 5) ** 1.3,
+                                                 np.linspace(0, 1, 3)), fem.ElementQuad1()),
+                       (fem.MeshHex.init_tensor(np.linspace(0, 2, 4) ** 1.4, np.linspace(0, 1, 3),
+                                                np.linspace(0, 1, 3) ** 2), fem.ElementHex1()),
+                       (fem.MeshHex.init_tensor(np.linspace(0, 2, 3) ** 1.4, np.linspace(0, 1, 3),
+                                                np.linspace(0, 1, 3)), fem.ElementHex2())]:
         b = fem.Basis(mesh, elem)
         A = Assembler(b)
         rng = np.random.default_rng(0)
@@ -48,8 +54,10 @@ def test_assembler_matches_scikit_fem_forms():
         D = np.zeros((dim, dim) + c.shape)
         for i in range(dim):
             D[i, i] = 1.0 + i + c
-        if dim == 2:
+        if dim >= 2:
             D[0, 1] = D[1, 0] = 0.3 * c
+        if dim == 3:
+            D[0, 2], D[2, 0], D[1, 2] = 0.2 * c, -0.1 * c, 0.25
 
         @fem.BilinearForm
         def ref(u, v, w):
@@ -74,7 +82,10 @@ def test_assembler_matches_scikit_fem_forms():
         assert np.max(np.abs(Kt - Kref)) < 1e-12 * np.max(np.abs(Kref))
         assert A._phi0 is not None  # Lagrange values never depend on the element
         assert (A._dphi0 is not None) == (elem.maxdeg == 1 and not isinstance(
-            elem, fem.ElementQuad1))
+            elem, (fem.ElementQuad1, fem.ElementHex1)))
+        # axis-aligned boxes: the gradients are the reference element's scaled per element
+        boxes = isinstance(mesh, (fem.MeshLine, fem.MeshQuad, fem.MeshHex))
+        assert (A._gscale is not None) == (boxes and A._dphi0 is None)
         xq = A.values(x)
         assert np.allclose(xq, np.asarray(b.interpolate(x)))
         assert np.allclose(A.gradients(x), b.interpolate(x).grad)

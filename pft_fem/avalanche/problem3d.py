@@ -243,29 +243,37 @@ class AvalancheProblem3D:
         return J.tocsr()
 
     def _rho_h_block(self, rho, h, F: Fields3D):
-        """``dR_rho/dh``: through the geometry, the local slope in ``f`` and the
-        velocity's ``h``-factors and slopes."""
+        r"""``dR_rho/dh``: through the geometry, the local slope in ``f`` and the
+        velocity's ``h``-factors and slopes.  The matrices of the rho space share one pattern
+        (:meth:`~pft_fem.fem.assembly.Assembler.matrix_data`), so they combine entry by
+        entry into three, of
+        the trial ``h`` (at the dofs), :math:`\Pi\partial_x h` and :math:`\Pi\partial_y
+        h`, before the products with the column maps."""
         asm, m, T, S = self.asm, self.material, self.T, self.S
         r = asm.values(rho)
         rx, ry, rs = asm.gradients(rho)
         e = F.extra
-        K_h = asm.matrix(**forms.rho_jacobian_h3d(r, rx, ry, rs, F, m, T, self.lam2))
-        Px, Py = self.slope_ops
-        sx, sy, delta = e["sx"], e["sy"], e["delta_col"]
-        # d(sx)/dh = -Px, d(sy)/dh = -Py; d(delta) = (sx d(sx) + sy d(sy)) / delta
-        SDx, SDy = S @ Px, S @ Py
-        d_delta = -(sp.diags(self.to_dofs(sx / delta)) @ SDx
-                    + sp.diags(self.to_dofs(sy / delta)) @ SDy)
-        Jrh = K_h @ S + asm.matrix(mass=forms2d.rho_jacobian_delta(r, F, m)) @ d_delta
-        hd = self.to_dofs(h)
+        col = asm.pattern[1]  # the column of each entry of the shared pattern
+        data = asm.matrix_data
+        K_h = data(**forms.rho_jacobian_h3d(r, rx, ry, rs, F, m, T, self.lam2))
+        M_delta = data(mass=forms2d.rho_jacobian_delta(r, F, m))
         kvx, kvy, kpx, kpy = forms.rho_jacobian_velocity3d(rx, ry, rs, F, T)
-        G, Phi = sp.diags(e["G"]), sp.diags(e["Phi"])
-        for vel, stream, k_v, k_p, SD in ((e["vx_dofs"], e["psix_dofs"], kvx, kpx, SDx),
-                                          (e["vy_dofs"], e["psiy_dofs"], kvy, kpy, SDy)):
-            dv = sp.diags(1.5 * vel / hd) @ S - G @ SD
-            dp = sp.diags(2.5 * stream / hd) @ S - Phi @ SD
-            Jrh = Jrh + asm.matrix(mass=k_v) @ dv + asm.matrix(advection=k_p) @ dp
-        return self._interior_rows @ Jrh
+        inv_h = 1.0 / self.to_dofs(h)
+        sx, sy, delta = e["sx"], e["sy"], e["delta_col"]
+        # d(sx)/dh = -Px, d(sy)/dh = -Py; d(delta) = (sx d(sx) + sy d(sy)) / delta;
+        # v = s G, psi = s Phi with G ~ h^1.5, Phi ~ h^2.5 at fixed slope; a diagonal
+        # scaling of the trial functions is a scaling of the entries by their column
+        B = [K_h, -M_delta * self.to_dofs(sx / delta)[col],
+             -M_delta * self.to_dofs(sy / delta)[col]]
+        for d, (v, p, kv, kp) in enumerate(((e["vx_dofs"], e["psix_dofs"], kvx, kpx),
+                                            (e["vy_dofs"], e["psiy_dofs"], kvy, kpy))):
+            M_v, A_p = data(mass=kv), data(advection=kp)
+            B[0] += M_v * (1.5 * v * inv_h)[col] + A_p * (2.5 * p * inv_h)[col]
+            B[1 + d] -= M_v * e["G"][col] + A_p * e["Phi"][col]
+        mats = [self._interior_rows @ sp.csr_matrix((b, col, asm.pattern[0]),
+                                                    shape=(asm.N, asm.N)) for b in B]
+        Px, Py = self.slope_ops
+        return mats[0] @ S + (mats[1] @ S) @ Px + (mats[2] @ S) @ Py
 
     # -- the thickness equation ----------------------------------------------------------
     def flux_at_quadrature(self, h, Ihat_col):

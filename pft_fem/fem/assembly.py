@@ -98,6 +98,20 @@ class Assembler:
         # along the elements, not along 2-3 local dofs (4-10x faster for P1 triangles)
         self._dphi0_T = (None if self._dphi0 is None
                          else np.ascontiguousarray(self._dphi0.transpose(0, 2, 1)))
+        # On axis-aligned boxes (rectangles, the tensor hexahedra of the 3-D layer) each
+        # gradient component is the reference element's times a factor per element
+        # (1 / the box's side): dphi[d][e] = scale[d, e] * G0[d].  Then a term with
+        # gradients is also a dense product with reference tables (below).
+        self._gscale = self._G0 = None
+        if self._phi0 is not None and self._dphi0 is None:
+            G0 = self.dphi[:, 0]  # (dim, nloc, nq)
+            norm = np.einsum("diq,diq->d", G0, G0)
+            if np.all(norm > 0):
+                scale = np.einsum("deiq,diq->de", self.dphi, G0) / norm[:, None]
+                if np.allclose(self.dphi, scale[:, :, None, None] * G0[:, None], rtol=0,
+                               atol=1e-12 * gscale):
+                    self._gscale, self._G0 = scale, G0
+        self._ref_tables = {}
         self._pos_T = None
         self.factorized = True  # set False to force the table path (tests)
 
@@ -247,7 +261,7 @@ class Assembler:
         if (va or vb) and self._phi0 is None:
             return None
         if (not va or not vb) and self._dphi0 is None:
-            return None
+            return self._separable_term_T(a, b, cwT)
         n = self.nloc
         if va and vb:
             return (self._PP.T @ cwT).reshape(n, n, self.ne)
@@ -257,6 +271,45 @@ class Assembler:
             return self._dphi0_T[a][:, None, :] * (self._PT.T @ cwT)[None, :, :]
         w = cwT.sum(axis=0)
         return (self._dphi0_T[a] * w)[:, None, :] * self._dphi0_T[b][None, :, :]
+
+    def _ref_table(self, a, b):
+        """The reference element's ``A_a[i, q] B_b[j, q]`` as ``(nloc * nloc, nq)`` (``a``,
+        ``b`` as in :meth:`_table`; gradients of the separable case, ``_G0``)."""
+        key = (a, b)
+        if key not in self._ref_tables:
+            A = self._phi0 if a < 0 else self._G0[a]
+            B = self._phi0 if b < 0 else self._G0[b]
+            self._ref_tables[key] = np.ascontiguousarray(
+                (A[:, None, :] * B[None, :, :]).reshape(self.nloc * self.nloc, self.nq))
+        return self._ref_tables[key]
+
+    def _scale(self, a, b):
+        """The elements' factor of the reference table ``(a, b)`` (separable case)."""
+        return (self._gscale[a] if a >= 0 else 1.0) * (self._gscale[b] if b >= 0 else 1.0)
+
+    def _separable_term_T(self, a, b, cwT):
+        """:meth:`_factorized_term_T` where the gradients are the reference element's
+        scaled per element (``_gscale``): one product with the reference table
+        ``A_a[i, q] B_b[j, q]`` and the elements' scale factors; None elsewhere."""
+        if self._gscale is None:
+            return None
+        n = self.nloc
+        return (self._ref_table(a, b) @ cwT).reshape(n, n, self.ne) * self._scale(a, b)
+
+    def _separable_locals(self, terms):
+        """All terms at once in the separable case: one product of the reference tables
+        side by side with the coefficients (times weights and scale factors) stacked,
+        ``(nloc, nloc, ne)``."""
+        dxT = self.dx.T
+        tables = [self._ref_table(a, b) for a, b, _ in terms]
+        coefs = np.empty((len(terms) * self.nq, self.ne))
+        for k, (a, b, coef) in enumerate(terms):
+            c = coefs[k * self.nq:(k + 1) * self.nq]
+            np.multiply(np.broadcast_to(coef, self.dx.shape).T, dxT, out=c)
+            if a >= 0 or b >= 0:
+                c *= self._scale(a, b)
+        n = self.nloc
+        return (np.concatenate(tables, axis=1) @ coefs).reshape(n, n, self.ne)
 
     def _terms(self, mass, advection, diffusion, test_gradient):
         """The ``(a, b, coef)`` terms of :meth:`local_matrices` (identically zero
@@ -283,7 +336,7 @@ class Assembler:
         if not self.factorized or self._phi0 is None:
             return None
         if self._dphi0 is None and any(a >= 0 or b >= 0 for a, b, _ in terms):
-            return None
+            return None if self._gscale is None else self._separable_locals(terms)
         loc = np.zeros((self.nloc, self.nloc, self.ne))
         dxT = self.dx.T
         for a, b, coef in terms:
@@ -333,16 +386,23 @@ class Assembler:
         ``test_gradient``: ``(dim, ne, nq)``, the term
         :math:`\int (\mathbf g\cdot\nabla\phi_i)\phi_j`.
         """
+        return sp.csr_matrix((self.matrix_data(mass, advection, diffusion, test_gradient),
+                              self._indices.copy(), self._indptr.copy()),
+                             shape=(self.N, self.N))
+
+    def matrix_data(self, mass=None, advection=None, diffusion=None,
+                    test_gradient=None) -> np.ndarray:
+        """The CSR data array of :meth:`matrix` (in the shared :attr:`pattern`): matrices
+        of one assembler combine entry by entry, and a column scaling is
+        ``data * d[pattern[1]]``."""
         loc, transposed = self._locals(self._terms(mass, advection, diffusion,
                                                     test_gradient))
         if not transposed:
-            return self.from_local(loc)
+            return np.bincount(self._pos, loc.ravel(), minlength=self.nnz)
         if self._pos_T is None:
             self._pos_T = np.ascontiguousarray(
                 self._pos.reshape(self.ne, self.nloc, self.nloc).transpose(1, 2, 0)).ravel()
-        data = np.bincount(self._pos_T, loc.ravel(), minlength=self.nnz)
-        return sp.csr_matrix((data, self._indices.copy(), self._indptr.copy()),
-                             shape=(self.N, self.N))
+        return np.bincount(self._pos_T, loc.ravel(), minlength=self.nnz)
 
     def from_local(self, loc) -> sp.csr_matrix:
         """Scatter element matrices ``(ne, nloc, nloc)`` into the CSR pattern."""

@@ -1,0 +1,107 @@
+"""One Newton step of the 3-D avalanche problem (:mod:`pft_fem.avalanche.problem3d`): the
+residual, the coupled Jacobian, the preconditioner's set-up and the GMRES solve, on a
+bump finite across the slope (slope 0.633, the default material, a Gaussian of height 4
+and half-width about 20 grains on a bed at h_stop), a BDF step of dt = 1, Q1 hexahedra
+with 20 levels, periodic along the slope and a symmetry plane across it.
+
+* the iteration count of GMRES (to 1e-8) with each row of columns along the slope solved
+  exactly (the default preconditioner) on a plane 60 x 30 grains with columns 2 grains
+  apart and 1 grain apart, and their ratio (flat under refinement in x and y: 1);
+* the same with each column alone solved (``preconditioner = "columns"``), and the ratio
+  of the two counts on the finer mesh;
+* the step's parts on the finer mesh (about 40 000 unknowns) and, full only, on a plane
+  120 x 60 grains (161 040 unknowns) with the process's peak memory.
+
+Every part after the first call of each (the operators are built once per mesh).
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import numpy as np
+
+from benchmarks.benchlib import accuracy, at_most, info, seconds
+from pft_fem.avalanche.mesh3d import ReferenceMesh3D
+from pft_fem.avalanche.problem import StepContext
+from pft_fem.avalanche.problem3d import AvalancheProblem3D
+
+NAME = "newton3d"
+DESCRIPTION = "one Newton step of the 3-D problem: residual, Jacobian, preconditioner, GMRES"
+FIGURES = {
+    "unknowns_coarse": info("", "unknowns, plane 60 x 30 grains, columns 2 grains apart"),
+    "unknowns_fine": info("", "unknowns, the same plane, columns 1 grain apart"),
+    "iterations_coarse": accuracy(0.25, "", "GMRES iterations (rows preconditioner), coarse"),
+    "iterations_fine": accuracy(0.25, "", "GMRES iterations (rows preconditioner), fine"),
+    "iterations_fine_over_coarse": accuracy(0.25, "", "their ratio (flat: 1)"),
+    "iterations_columns_fine": accuracy(0.25, "", "GMRES iterations, each column alone, fine"),
+    "columns_over_rows": accuracy(0.25, "", "iterations: columns / rows preconditioner, fine"),
+    "residual_fine": at_most(1e-7, "", "relative residual of the fine solve"),
+    "residual_s": seconds("residual (both equations), fine"),
+    "jacobian_s": seconds("coupled Jacobian, fine"),
+    "preconditioner_s": seconds("preconditioner set-up (LU of the row blocks), fine"),
+    "gmres_s": seconds("GMRES solve, fine"),
+    "newton_step_s": seconds("their sum, fine"),
+    "unknowns_161k": info("", "full only: unknowns, plane 120 x 60 grains",
+                          optional=True),
+    "iterations_161k": accuracy(0.25, "", "full only: GMRES iterations, 120 x 60",
+                                optional=True),
+    "newton_step_161k_s": seconds("full only: one Newton step, 120 x 60", optional=True),
+    "jacobian_161k_s": seconds("full only: the Jacobian's part of it", optional=True),
+    "peak_memory_gb": info("GB", "full only: the process's peak resident memory",
+                           optional=True),
+}
+
+
+def step(nx: int, ny: int, spacing: float, preconditioner: str = "rows") -> dict:
+    """One Newton step on ``nx x ny`` columns ``spacing`` grains apart: the parts' wall
+    times (second call of each), the unknowns, iterations and residual."""
+    Lx, Ly = nx * spacing, ny * spacing
+    ref = ReferenceMesh3D(np.linspace(0.0, Lx, nx + 1), np.linspace(0.0, Ly, ny + 1),
+                          np.linspace(0.0, 1.0, 21), 1, periodic_x=True,
+                          y_boundary="symmetry")
+    p = AvalancheProblem3D(ref, 0.633, preconditioner=preconditioner)
+    X, Y = ref.x_col[ref.ix], ref.y_col[ref.iy]
+    h = 5.78 + 4.0 * np.exp(-((X - 0.5 * Lx) / 10.0) ** 2 - (Y / 20.0) ** 2)
+    rho = 1.0 - 0.8 * np.maximum(h[ref.col] - 5.78, 0.0) / 4.0 * np.sin(np.pi * ref.s_dof / 2)
+    ctx = StepContext(1.0, 1.0, 1.5, -2.0 * rho, -2.0 * h)
+    times = {}
+    for _ in range(2):  # the second pass: operators built
+        t = time.perf_counter()
+        Q, Psi, Ihat = p.column_integrals(rho)
+        F = p.fields(rho, h, ctx, Q, Psi)
+        R = np.concatenate([p.rho_residual(rho, F, ctx), p.h_residual(h, ctx, Ihat)])
+        times["residual_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        J = p.coupled_jacobian(rho, h, F, ctx, Ihat)
+        times["jacobian_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        solver = p.factorizer()(J)
+        times["preconditioner_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        x = solver.solve(R)
+        times["gmres_s"] = time.perf_counter() - t
+    times["newton_step_s"] = sum(times.values())
+    res = float(np.linalg.norm(R - J @ x) / np.linalg.norm(R))
+    return {**times, "unknowns": R.size, "iterations": solver.iterations[-1], "residual": res}
+
+
+def run(quick: bool) -> dict:
+    coarse = step(30, 15, 2.0)
+    fine = step(60, 30, 1.0)
+    columns = step(60, 30, 1.0, "columns")
+    out = {"unknowns_coarse": coarse["unknowns"], "unknowns_fine": fine["unknowns"],
+           "iterations_coarse": coarse["iterations"], "iterations_fine": fine["iterations"],
+           "iterations_fine_over_coarse": fine["iterations"] / coarse["iterations"],
+           "iterations_columns_fine": columns["iterations"],
+           "columns_over_rows": columns["iterations"] / fine["iterations"],
+           "residual_fine": fine["residual"],
+           **{k: fine[k] for k in ("residual_s", "jacobian_s", "preconditioner_s", "gmres_s",
+                                   "newton_step_s")}}
+    if not quick:
+        big = step(120, 60, 1.0)
+        out.update(unknowns_161k=big["unknowns"], iterations_161k=big["iterations"],
+                   newton_step_161k_s=big["newton_step_s"], jacobian_161k_s=big["jacobian_s"],
+                   peak_memory_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6)
+    return out
