@@ -219,6 +219,7 @@ def _mms_error(n, degree, dt, t_end=0.2):
     return math.sqrt(float(np.sum(err * hq * p.asm.dx)))
 
 
+@pytest.mark.slow  # 5 s and 9 s
 @pytest.mark.parametrize("degree,rate,sizes", [(1, 2.0, (4, 8, 16)), (2, 3.0, (4, 6, 8))])
 def test_manufactured_solution_converges_at_the_elements_rate_in_3d(degree, rate, sizes):
     errs = [_mms_error(n, degree, dt=0.01 if degree == 1 else 0.0025) for n in sizes]
