@@ -238,3 +238,29 @@ def test_bad_3d_settings_are_clear_errors():
         AvalancheProblem3D(ref, SLOPE, preconditioner="ilu")
     with pytest.raises(ParameterError, match="surface_condition"):
         AvalancheProblem3D(ref, SLOPE, surface_condition="dx")
+
+
+def test_a_symmetry_plane_is_half_of_the_mirrored_periodic_domain():
+    """A bump symmetric about y = 0 on a plane periodic across the slope (width 2 W) and
+    the half plane 0 < y < W with symmetry planes at both sides: the same evolution on
+    the half, h to 1e-10 after 10 steps (measured 2e-12): the natural conditions of both
+    weak forms are the mirror's, and the projected transverse slope vanishes on the
+    planes (a one-sided projection there differed by 2e-4)."""
+    W, n = 12.0, 6
+    runs = []
+    for y_vertices, boundary in ((np.linspace(-W, W, 2 * n + 1), "periodic"),
+                                 (np.linspace(0.0, W, n + 1), "symmetry")):
+        ref = ReferenceMesh3D(np.linspace(0, 40, 21), y_vertices - y_vertices[0],
+                              np.linspace(0, 1, 7), 1, periodic_x=True, y_boundary=boundary)
+        p = AvalancheProblem3D(ref, SLOPE, krylov_rtol=1e-12)
+        X, Y = ref.x_col[ref.ix], ref.y_col[ref.iy] + y_vertices[0]
+        h = 5.8 + 4.0 * np.exp(-((X - 20.0) / 6.0) ** 2 - (Y / 5.0) ** 2)
+        rho = 1.0 - 0.2 * (h[ref.col] - 5.8) * np.sin(np.pi * ref.s_dof / 2.0)
+        ts = TimeStepper(p, AvalancheState(0.0, rho, h), "bdf2", dt=0.5, adaptive=False,
+                         newton_tol=1e-11, newton_max=40)
+        for _ in ts.advance(5.0):
+            pass
+        runs.append((ref, ts.state.h.reshape(ref.ncx, ref.ncy), h.reshape(ref.ncx, ref.ncy)))
+    (_, H_full, h_full), (_, H_half, _) = runs
+    np.testing.assert_allclose(H_full[:, n:], H_half[:, :n], rtol=0, atol=1e-10)
+    assert np.max(np.abs(H_full - h_full)) > 0.1  # the bump flowed

@@ -16,7 +16,8 @@ does:
 * the velocity at the dof grid from the exact column integrals
   (:class:`~pft_fem.avalanche.columns.ColumnWeights`) with the local slope vector at the
   columns from the lumped :math:`L^2` projections of :math:`\partial_x h` and
-  :math:`\partial_y h` onto the bed's space (the same smooth slope enters ``f``);
+  :math:`\partial_y h` onto the bed's space (the same smooth slope enters ``f``;
+  :math:`\partial_y h = 0` on the columns of a symmetry plane or a wall);
 * the flux with the exact slopes of the finite-element ``h`` at the bed's quadrature
   points;
 * the coupled Jacobian exact except for the velocity's dependence on rho (lagged, as in
@@ -123,6 +124,11 @@ class AvalancheProblem3D:
         self.slope_ops = tuple(  # h -> nodal dh/dx, dh/dy (lumped L2 projections)
             (sp.diags(1.0 / lumped) @ hq.matrix(advection=np.stack(d))).tocsr()
             for d in ((one, zero), (zero, one)))
+        if not ref.periodic_y:  # on a symmetry plane or a wall dh/dy = 0 (the mirror's
+            # value; a one-sided projection there would give the flow a v_y through it)
+            side = (ref.iy == 0) | (ref.iy == ref.ncy - 1)
+            self.slope_ops = (self.slope_ops[0],
+                              (sp.diags((~side).astype(float)) @ self.slope_ops[1]).tocsr())
         self.P_top = sp.csr_matrix((np.ones(nc), (ref.surface, np.arange(nc))), shape=(N, nc))
         self.x_hq, self.y_hq = np.asarray(hq.basis.global_coordinates())
 
