@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import sympy as sy
 
-from pft_fem import Material, Scales
+from pft_fem import Material, Scales, h_stop
+from pft_fem.avalanche.frame import FrameController, FrameOptions
 from pft_fem.avalanche.initial import initial_state
 from pft_fem.avalanche.mesh import structured_mesh
 from pft_fem.avalanche.mesh3d import ReferenceMesh3D, extruded_mesh
@@ -43,29 +44,41 @@ def _layer(ref, X, Y=None):
 
 
 @pytest.mark.parametrize("degree", [1, 2])
-def test_a_y_uniform_state_has_the_2d_residual_and_jacobian(degree):
+@pytest.mark.parametrize("open_bed", [False, True])
+def test_a_y_uniform_state_has_the_2d_residual_and_jacobian(degree, open_bed):
     """Every row of a y-uniform state's 3-D residual, and of its Jacobian applied to a
-    y-uniform vector, is the 2-D solver's on quadrilaterals times the row's width."""
-    ref2 = structured_mesh(30.0, 10, 4, "quad", degree)
+    y-uniform vector, is the 2-D solver's on quadrilaterals times the row's width; on an
+    open bed in a moving frame (the upwind term, the inflow plane, the outflow line) and
+    the boundary rates too."""
+    ref2 = structured_mesh(30.0, 10, 4, "quad", degree, periodic=not open_bed)
     ref3 = extruded_mesh(ref2, np.linspace(0.0, 3.0, 4))
-    p2 = AvalancheProblem(ref2, SLOPE, surface_condition="dz")
-    p3 = AvalancheProblem3D(ref3, SLOPE, surface_condition="dz")
+    bed = {"inflow_thickness": 3.0} if open_bed else {}
+    p2 = AvalancheProblem(ref2, SLOPE, surface_condition="dz", **bed)
+    p3 = AvalancheProblem3D(ref3, SLOPE, surface_condition="dz", **bed)
     rho2, h2 = _layer(ref2, ref2.x_col)
     b_rho, b_h = -0.9 * rho2, -0.95 * h2
     rho3, h3 = ref3.y_uniform(rho2.reshape(ref2.ncol, ref2.nlev), h2)
     br3, bh3 = ref3.y_uniform(b_rho.reshape(ref2.ncol, ref2.nlev), b_h)
-    R2, F2, I2 = _residual(p2, rho2, h2, StepContext(1.0, 0.5, 1.0, b_rho, b_h))
-    ctx3 = StepContext(1.0, 0.5, 1.0, br3, bh3)
+    frame = 0.7 if open_bed else 0.0
+    ctx2 = StepContext(1.0, 0.5, 1.0, b_rho, b_h, frame=frame)
+    ctx3 = StepContext(1.0, 0.5, 1.0, br3, bh3, frame=frame)
+    R2, F2, I2 = _residual(p2, rho2, h2, ctx2)
     R3, F3, I3 = _residual(p3, rho3, h3, ctx3)
     v2 = np.random.default_rng(3).standard_normal(R2.size)
     v3 = np.concatenate(ref3.y_uniform(v2[:ref2.N].reshape(ref2.ncol, ref2.nlev), v2[ref2.N:]))
-    w2 = p2.coupled_jacobian(rho2, h2, F2, StepContext(1.0, 0.5, 1.0, b_rho, b_h), I2) @ v2
+    w2 = p2.coupled_jacobian(rho2, h2, F2, ctx2, I2) @ v2
     w3 = p3.coupled_jacobian(rho3, h3, F3, ctx3, I3) @ v3
+    if open_bed:  # the plane is 3 wide
+        np.testing.assert_allclose(p3.boundary_rates(rho3, h3, ctx3),
+                                   3.0 * np.array(p2.boundary_rates(rho2, h2, ctx2)),
+                                   rtol=1e-12)
     for iy in range(ref3.ncy):
         # the integral of the row's basis function across the slope (cells 1 wide): 1 for
         # Q1; Simpson's 1/3 (vertex) and 2/3 (midpoint) for Q2
         width = np.full(R2.size, 1.0 if degree == 1 else (1 / 3 if iy % 2 == 0 else 2 / 3))
-        width[ref2.bed] = 1.0  # the rows rho = 1 on the bed
+        width[p2.rho_dirichlet] = 1.0  # the rows rho = 1 on the bed (and the inflow)
+        if open_bed:
+            width[ref2.N + p2.h_in_col] = 1.0  # the inflow's h
         rows = np.concatenate([ref3.grid[ref3.iy == iy].ravel(),
                                ref3.N + np.nonzero(ref3.iy == iy)[0]])
         np.testing.assert_allclose(R3[rows], width * R2, rtol=0, atol=1e-12 * np.abs(R2).max())
@@ -74,22 +87,27 @@ def test_a_y_uniform_state_has_the_2d_residual_and_jacobian(degree):
 
 @pytest.mark.parametrize("y_boundary", ["periodic", "symmetry"])
 @pytest.mark.parametrize("degree", [1, 2])
-@pytest.mark.parametrize("condition", ["dz", "dn"])
-def test_the_3d_jacobian_is_the_derivative_of_the_residual(y_boundary, degree, condition):
+@pytest.mark.parametrize("condition,open_bed", [("dz", False), ("dn", False), ("dz", True)])
+def test_the_3d_jacobian_is_the_derivative_of_the_residual(y_boundary, degree, condition,
+                                                           open_bed):
     """Central differences of the residual of a state varying in x, y and s, in a random
     direction of rho and h, with the velocity's column integrals held (the part the
-    Jacobian lags): equal to the assembled Jacobian to 1e-8."""
+    Jacobian lags): equal to the assembled Jacobian to 1e-8 (also on an open bed in a
+    moving frame)."""
     ref = ReferenceMesh3D(np.linspace(0, 30, 7), np.linspace(0, 12, 4), np.linspace(0, 1, 4),
-                          degree, periodic_x=True, y_boundary=y_boundary)
-    p = AvalancheProblem3D(ref, SLOPE, surface_condition=condition)
+                          degree, periodic_x=not open_bed, y_boundary=y_boundary)
+    p = AvalancheProblem3D(ref, SLOPE, surface_condition=condition,
+                           inflow_thickness=3.0 if open_bed else None)
     rho, h = _layer(ref, ref.x_col[ref.ix], ref.y_col[ref.iy])
-    ctx = StepContext(1.0, 0.5, 1.0, -0.9 * rho, -0.95 * h)
+    ctx = StepContext(1.0, 0.5, 1.0, -0.9 * rho, -0.95 * h, frame=0.7 if open_bed else 0.0)
     Q, Psi, _ = p.column_integrals(rho)
     x = np.concatenate([rho, h])
     _, F, Ihat = _residual(p, rho, h, ctx)
     J = p.coupled_jacobian(rho, h, F, ctx, Ihat)
     d = np.random.default_rng(1).standard_normal(x.size)
-    d[ref.bed] = 0.0
+    d[p.rho_dirichlet] = 0.0
+    if open_bed:
+        d[ref.N + p.h_in] = 0.0
     eps = 1e-6
     N = ref.N
     Rp = _residual(p, (x + eps * d)[:N], (x + eps * d)[N:], ctx, (Q, Psi))[0]
@@ -230,7 +248,7 @@ def test_manufactured_solution_converges_at_the_elements_rate_in_3d(degree, rate
 def test_bad_3d_settings_are_clear_errors():
     ref = ReferenceMesh3D(np.linspace(0, 10, 4), np.linspace(0, 4, 3), np.linspace(0, 1, 3),
                           periodic_x=False)
-    with pytest.raises(ParameterError, match="periodic along the slope"):
+    with pytest.raises(ParameterError, match="inflow_thickness"):
         AvalancheProblem3D(ref, SLOPE)
     ref = ReferenceMesh3D(np.linspace(0, 10, 4), np.linspace(0, 4, 3), np.linspace(0, 1, 3),
                           periodic_x=True)
@@ -264,3 +282,35 @@ def test_a_symmetry_plane_is_half_of_the_mirrored_periodic_domain():
     (_, H_full, h_full), (_, H_half, _) = runs
     np.testing.assert_allclose(H_full[:, n:], H_half[:, :n], rtol=0, atol=1e-10)
     assert np.max(np.abs(H_full - h_full)) > 0.1  # the bump flowed
+
+
+def test_a_y_uniform_3d_run_on_the_open_bed_is_the_2d_run():
+    """30 steps of a bump on the open bed in a frame that follows the centreline front:
+    the 3-D run (symmetry planes, GMRES) is the 2-D run (band LU in single precision), h
+    and the frame's position to 1e-9, and its mass equals its budget of inflow and
+    outflow to 1e-10."""
+    hb = h_stop(SLOPE)
+    ref2 = structured_mesh(120.0, 60, 10, "quad", 1, periodic=False)
+    p2 = AvalancheProblem(ref2, SLOPE, surface_condition="dz", inflow_thickness=hb)
+    s2 = initial_state(p2, height=5.0, width=10.0, center=70.0)
+    ref3 = extruded_mesh(ref2, np.linspace(0.0, 4.0, 3), "symmetry")
+    p3 = AvalancheProblem3D(ref3, SLOPE, surface_condition="dz", inflow_thickness=hb)
+    s3 = AvalancheState(0.0, *ref3.y_uniform(s2.rho.reshape(ref2.ncol, ref2.nlev), s2.h))
+    fo = FrameOptions(mode="front", speed=0.8, target=0.75)
+    opts = dict(dt=0.5, adaptive=False, newton_tol=1e-10, newton_max=40,
+                newton_start="extrapolation", translate_lu=False)
+    runs = []
+    for p, s, profile in ((p2, s2, None), (p3, s3, ref3.centreline)):
+        frame = FrameController(fo, ref2.x_col, p.ref.L, hb, profile=profile)
+        ts = TimeStepper(p, s, "bdf2", frame=frame, **opts)
+        for _ in ts.advance(15.0):
+            pass
+        runs.append(ts)
+    ts2, ts3 = runs
+    H = ts3.state.h.reshape(ref3.ncx, ref3.ncy)
+    assert np.max(np.abs(H - ts2.state.h[:, None])) < 1e-9
+    assert np.max(np.abs(ts2.state.h - s2.h)) > 1.0 and ts2.frame_position > 10.0
+    assert ts3.frame_position == pytest.approx(ts2.frame_position, abs=1e-9)
+    m3 = p3.mass(ts3.state.h)
+    assert abs(ts3.budget[0] - m3) < 1e-10 * m3
+    assert ts3.rates[0] > 0 and ts3.rates[1] > 0  # bed entering, deposit leaving

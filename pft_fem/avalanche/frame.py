@@ -71,8 +71,12 @@ def front_position(x, h, h_bed, threshold):
 class FrameController:
     """The frame speed before each step, and the frame position ``X(t)``."""
 
-    def __init__(self, options: FrameOptions, x_col, L, h_bed):
+    def __init__(self, options: FrameOptions, x_col, L, h_bed, profile=None):
+        """``profile`` maps the thickness at the columns to the profile along ``x`` whose
+        front the frame follows (default: the columns are one row along ``x``; on a 3-D
+        bed, e.g. :meth:`~pft_fem.avalanche.mesh3d.ReferenceMesh3D.centreline`)."""
         self.options = options
+        self.profile = profile if profile is not None else (lambda h: h)
         self.x = np.asarray(x_col, float)
         self.L = float(L)
         self.h_bed = float(h_bed)
@@ -88,7 +92,7 @@ class FrameController:
         """Record the front of an accepted state (mode ``front``)."""
         if self.options.mode != "front":
             return
-        xi = front_position(self.x, h, self.h_bed, self.options.threshold)
+        xi = front_position(self.x, self.profile(h), self.h_bed, self.options.threshold)
         if math.isfinite(xi):
             self.samples.append((float(t), xi + self.position))
         w = self.options.window
@@ -102,7 +106,7 @@ class FrameController:
             return 0.0
         if o.mode == "fixed":
             return o.speed
-        xi = front_position(self.x, h, self.h_bed, o.threshold)
+        xi = front_position(self.x, self.profile(h), self.h_bed, o.threshold)
         if not math.isfinite(xi):
             return self.speed
         if len(self.samples) >= 3 and self.samples[-1][0] - self.samples[0][0] > 0:

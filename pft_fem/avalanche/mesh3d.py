@@ -197,6 +197,11 @@ class ReferenceMesh3D:
         left to the Krylov iteration."""
         return self.iy[self.column_blocks(thickness)]
 
+    def centreline(self, h):
+        """The thickness along the row of columns at ``y = 0`` (the centreline of an
+        avalanche symmetric about the plane ``y = 0``), shape ``(ncx,)``."""
+        return np.asarray(h).reshape(self.ncx, self.ncy)[:, 0]
+
     def y_uniform(self, rho2d, h2d):
         """Fields uniform across the slope from 2-D ones on the columns ``x_col`` with the
         same levels: ``rho2d`` of shape ``(ncx, nlev)``, ``h2d`` of ``(ncx,)``."""

@@ -92,7 +92,8 @@ from ..params import Material, ParameterError, Scales, check_slope
 from .columns import ColumnWeights
 from .mesh import ReferenceMesh
 
-__all__ = ["AvalancheState", "AvalancheProblem", "StepContext", "Prescribed", "Fields"]
+__all__ = ["AvalancheState", "AvalancheProblem", "StepContext", "Prescribed", "Fields",
+           "conservation_shift"]
 
 
 @dataclass
@@ -147,6 +148,22 @@ class Prescribed:
     thickness: object = None
     velocity: object = None
     source: object = None
+
+
+def conservation_shift(total, area: float, ctx: StepContext, iterations: int = 2) -> float:
+    """The uniform shift ``d`` of the free columns' ``h`` with ``total(d) = 0`` (the
+    thickness equation summed over them), by a secant iteration from the time term's
+    estimate (the bed's ``area`` times ``a0 / dt``)."""
+    d0, s0 = 0.0, total(0.0)
+    d1 = -s0 * ctx.dt / (max(ctx.a0, 1e-300) * area)  # the time term alone
+    for _ in range(iterations):
+        if d1 == d0:
+            break
+        s1 = total(d1)
+        if s1 == s0 or not np.isfinite(s1):
+            break
+        d0, s0, d1 = d1, s1, d1 - s1 * (d1 - d0) / (s1 - s0)
+    return d1
 
 
 SURFACE_CONDITIONS = ("dz", "dn")
@@ -373,16 +390,7 @@ class AvalancheProblem:
             hh = h + d * free
             return float(np.sum(self.h_residual(hh, ctx, Ihat)[free]))
 
-        d0, s0 = 0.0, total(0.0)
-        d1 = -s0 * ctx.dt / (max(ctx.a0, 1e-300) * self.ref.L)  # the time term alone
-        for _ in range(iterations):
-            if d1 == d0:
-                break
-            s1 = total(d1)
-            if s1 == s0 or not np.isfinite(s1):
-                break
-            d0, s0, d1 = d1, s1, d1 - s1 * (d1 - d0) / (s1 - s0)
-        return h + d1 * free
+        return h + conservation_shift(total, self.ref.L, ctx, iterations) * free
 
     def _supg_jacobian(self, h, ctx: StepContext, Ihat_col):
         hbq = ctx.at_quadrature("b_h_1d", self.hasm, ctx.b_h)

@@ -30,7 +30,13 @@ time steps).
 Across the slope (``ReferenceMesh3D.y_boundary``): periodic, or sides with the natural
 conditions of both weak forms, :math:`\partial_n\rho = 0` and :math:`J_y = 0` (a symmetry
 plane; a wall without friction, which the model does not have, is the same condition).
-Along the slope the domain is periodic (lab frame).
+Along the slope the domain is periodic, or open in a frame moving down the slope as in
+2-D: the jammed bed of ``inflow_thickness`` enters through the plane ``x = L_x``
+(:math:`\rho = 1` and :math:`h = h_{in}` there), the deposit leaves through the line
+``x = 0`` with the flux of the interior, and the thickness equation has the 2-D
+streamline-upwind term along the frame's motion, its residual with the transverse
+divergence (:func:`~pft_fem.fem.forms.avalanche.h_supg`).  A frame that follows the
+front follows the centreline's (:meth:`ReferenceMesh3D.centreline`).
 
 The linear solves of the Newton iterations are GMRES preconditioned by an exact solve of
 each row of columns along the slope (:func:`~pft_fem.nonlinear.krylov.krylov`,
@@ -54,7 +60,13 @@ from ..nonlinear.krylov import krylov
 from ..params import Material, ParameterError, Scales, check_slope
 from .columns import ColumnWeights
 from .mesh3d import ReferenceMesh3D
-from .problem import SURFACE_CONDITION, SURFACE_CONDITIONS, Prescribed, StepContext
+from .problem import (
+    SURFACE_CONDITION,
+    SURFACE_CONDITIONS,
+    Prescribed,
+    StepContext,
+    conservation_shift,
+)
 
 __all__ = ["AvalancheProblem3D", "KRYLOV_RTOL", "PRECONDITIONERS"]
 
@@ -81,7 +93,7 @@ class AvalancheProblem3D:
     def __init__(self, ref: ReferenceMesh3D, slope: float, material: Material | None = None,
                  scales: Scales | None = None, prescribed: Prescribed | None = None,
                  surface_condition: str = SURFACE_CONDITION, krylov_rtol: float = KRYLOV_RTOL,
-                 preconditioner: str = "rows"):
+                 preconditioner: str = "rows", inflow_thickness: float | None = None):
         if preconditioner not in PRECONDITIONERS:
             raise ParameterError(f"preconditioner = {preconditioner!r} is not valid; valid "
                                  f"values: {', '.join(map(repr, PRECONDITIONERS))}")
@@ -89,13 +101,11 @@ class AvalancheProblem3D:
         if surface_condition not in SURFACE_CONDITIONS:
             raise ParameterError(f"surface_condition = {surface_condition!r} is not valid; "
                                  f"valid values: {', '.join(map(repr, SURFACE_CONDITIONS))}")
-        if not ref.periodic_x:
-            raise ParameterError("the 3-D solver runs on a domain periodic along the slope "
-                                 "(an open bed in a moving frame is a 2-D case: domain = "
-                                 "'open' needs the 2-D [avalanche] mesh)")
+        if not ref.periodic_x and inflow_thickness is None:
+            raise ParameterError("an open domain needs the inflow_thickness of the bed")
         self.ref = ref
         self.surface_condition = surface_condition
-        self.inflow_thickness = None
+        self.inflow_thickness = None if inflow_thickness is None else float(inflow_thickness)
         self.krylov_rtol = float(krylov_rtol)
         self.slope = check_slope(slope)
         self.material = material or Material()
@@ -109,7 +119,10 @@ class AvalancheProblem3D:
         self.weights = ColumnWeights(ref.s_lev, ref.degree)
         self.asm = ref.asm
         self.hasm = ref.bed_asm
-        self.rho_dirichlet = ref.bed
+        self.rho_dirichlet = (ref.bed if ref.periodic_x
+                              else np.union1d(ref.bed, ref.inflow))  # rows set to rho = 1
+        # the inflow plane's columns (x = L_x), where h is the bed's
+        self.h_in = None if ref.periodic_x else np.nonzero(ref.ix == ref.ncx - 1)[0]
         self._bed_rows = self.asm.row_positions(self.rho_dirichlet)
         N, nc = ref.N, ref.ncol
         self.S = sp.csr_matrix((np.ones(N), (np.arange(N), ref.col)), shape=(N, nc))
@@ -131,6 +144,38 @@ class AvalancheProblem3D:
                               (sp.diags((~side).astype(float)) @ self.slope_ops[1]).tocsr())
         self.P_top = sp.csr_matrix((np.ones(nc), (ref.surface, np.arange(nc))), shape=(N, nc))
         self.x_hq, self.y_hq = np.asarray(hq.basis.global_coordinates())
+        bm = ref.bed_mesh  # the bed cells' lengths along the slope (the upwind term's)
+        xs = bm.p[0, bm.t]
+        self._element_size = np.broadcast_to((xs.max(axis=0) - xs.min(axis=0))[:, None],
+                                             hq.dx.shape).copy()
+        self._outflow_operators()
+
+    def _outflow_operators(self):
+        r"""On an open domain, the outflow line ``x = 0`` of the bed: value and slope
+        operators from the columns to its quadrature points (``V, Gx``) and the test
+        operator ``W`` (:math:`\int_{x=0}\phi_i\,\cdot\,dy`)."""
+        self.outflow = None
+        ref = self.ref
+        if ref.periodic_x:
+            return
+        import skfem as fem
+
+        bm, bb = ref.bed_mesh, ref.bed_basis
+        facets = bm.facets_satisfying(lambda x: x[0] < 1e-9 * max(ref.Lx, 1.0))
+        fb = fem.FacetBasis(bm, bb.elem, facets=facets, intorder=2 * ref.degree + 2)
+        dofs = ref.bed_map[np.asarray(fb.element_dofs)]  # (nloc, nfacets) -> columns
+        nf, nq = np.asarray(fb.dx).shape
+        rows = np.arange(nf * nq).reshape(nf, nq)
+
+        def operator(table):
+            r = np.broadcast_to(rows[None], (dofs.shape[0], nf, nq)).ravel()
+            c = np.broadcast_to(dofs[:, :, None], (dofs.shape[0], nf, nq)).ravel()
+            return sp.csr_matrix((table.ravel(), (r, c)), shape=(nf * nq, ref.ncol))
+
+        V = operator(np.stack([np.asarray(b[0]) for b in fb.basis]))
+        Gx = operator(np.stack([np.asarray(b[0].grad[0]) for b in fb.basis]))
+        W = (sp.diags(np.asarray(fb.dx).ravel()) @ V).T.tocsr()
+        self.outflow = (V, Gx, W)
 
     def factorizer(self):
         """The linear solver of the Newton iterations: GMRES to ``krylov_rtol``
@@ -292,30 +337,97 @@ class AvalancheProblem3D:
         sx, sy, _ = forms.local_slope(hx, hy, self.slope)
         return Jx, Jy, K, sx, sy
 
-    def h_residual(self, h, ctx: StepContext, Ihat_col):
+    def outflow_flux(self, h, Ihat_col, frame):
+        r"""The flux :math:`J_x - c\,h` through the outflow line at its quadrature points
+        and its derivatives ``(F, dF/dh, dF/dh_x, dF/dI)`` (open domain)."""
+        V, Gx, _ = self.outflow
+        hq, hx, Iq = V @ h, Gx @ h, V @ Ihat_col
+        K = self.k * Iq * np.maximum(hq, 0.0) ** 2.5
+        sx = self.slope - hx
+        K_h = 2.5 * self.k * Iq * np.maximum(hq, 0.0) ** 1.5
+        return K * sx - frame * hq, K_h * sx - frame, -K, self.k * np.maximum(hq, 0.0) ** 2.5 * sx
+
+    def _supg(self, h, hdot, ctx: StepContext, Ihat_col):
+        """The streamline-upwind term of the thickness equation in a moving frame
+        (:func:`~pft_fem.fem.forms.avalanche.h_supg` with the transverse divergence)."""
+        hasm = self.hasm
+        return forms2d.h_supg(hasm.values(h), hdot, hasm.gradient(h, 0), hasm.values(Ihat_col),
+                              hasm.gradient(Ihat_col, 0), self.C, self.slope, ctx.frame,
+                              self._element_size, ctx.rate, hy=hasm.gradient(h, 1),
+                              Iy=hasm.gradient(Ihat_col, 1))
+
+    def _hdot(self, h, ctx: StepContext):
+        hb = ctx.at_quadrature("b_h_bed", self.hasm, ctx.b_h)
+        return (ctx.a0 * self.hasm.values(h) + hb) / ctx.dt
+
+    def h_residual(self, h, ctx: StepContext, Ihat_col, raw=False):
+        """Residual of the thickness equation; ``raw``: without the inflow rows'
+        replacement (their values are then the inflow rates)."""
         hasm = self.hasm
         Jx, Jy, _, _, _ = self.flux_at_quadrature(h, Ihat_col)
-        hb = ctx.at_quadrature("b_h_bed", hasm, ctx.b_h)
-        hdot = (ctx.a0 * hasm.values(h) + hb) / ctx.dt
+        hdot = self._hdot(h, ctx)
         val, grd = forms.h_residual3d(hdot, Jx, Jy, hasm.values(h), ctx.frame)
-        return hasm.vector(value=val, grad=np.stack(grd))
+        grd = np.stack(grd)
+        if ctx.frame:
+            grd[0] += self._supg(h, hdot, ctx, Ihat_col)[0]
+        R = hasm.vector(value=val, grad=grd)
+        if self.outflow is not None:
+            R -= self.outflow[2] @ self.outflow_flux(h, Ihat_col, ctx.frame)[0]
+            if not raw:
+                R[self.h_in] = h[self.h_in] - self.inflow_thickness
+        return R
+
+    def _supg_jacobian(self, h, ctx: StepContext, Ihat_col):
+        return self._supg(h, self._hdot(h, ctx), ctx, Ihat_col)[1]
+
+    @staticmethod
+    def _x_test(a, b=None):
+        """Coefficients of a term tested with the x-slope only: ``(test_gradient,
+        diffusion)`` from the value coefficient ``a`` and the trial-slope coefficients
+        ``b = (b_x, b_y)``."""
+        zero = np.zeros_like(a)
+        tg = np.stack([a, zero])
+        if b is None:
+            return tg, None
+        D = np.zeros((2, 2) + a.shape)
+        D[0, 0], D[0, 1] = b
+        return tg, D
 
     def h_jacobian(self, h, ctx: StepContext, Ihat_col):
         hasm = self.hasm
         _, _, K, sx, sy = self.flux_at_quadrature(h, Ihat_col)
         K_h = 2.5 * K / np.maximum(hasm.values(h), 1e-300)
-        return hasm.matrix(**forms.h_jacobian3d(ctx.rate, K, K_h, sx, sy, ctx.frame)).tocsc()
+        J = hasm.matrix(**forms.h_jacobian3d(ctx.rate, K, K_h, sx, sy, ctx.frame))
+        if ctx.frame:
+            jac = self._supg_jacobian(h, ctx, Ihat_col)
+            tg, D = self._x_test(jac["h"], (jac["hx"], jac["hy"]))
+            J = J + hasm.matrix(test_gradient=tg, diffusion=D)
+        if self.outflow is not None:
+            V, Gx, W = self.outflow
+            _, dF_h, dF_hx, _ = self.outflow_flux(h, Ihat_col, ctx.frame)
+            J = (J - W @ (sp.diags(dF_h) @ V + sp.diags(dF_hx) @ Gx)).tolil()
+            J[self.h_in, :] = 0.0
+            J[self.h_in, self.h_in] = 1.0
+        return J.tocsc()
 
-    def _h_rho_block(self, rho, h, Ihat):
+    def _h_rho_block(self, rho, h, Ihat, ctx: StepContext):
         """``dR_h/drho``: through I-hat of the columns."""
         hasm = self.hasm
         _, _, _, sx, sy = self.flux_at_quadrature(h, Ihat)
         K_I = self.k * np.maximum(hasm.values(h), 0.0) ** 2.5  # dK/dI
         G = hasm.matrix(test_gradient=np.stack([K_I * sx, K_I * sy]))
+        if ctx.frame:  # the upwind term, through I and its slopes
+            jac = self._supg_jacobian(h, ctx, Ihat)
+            tg, D = self._x_test(jac["I"], (jac["Ix"], jac["Iy"]))
+            G = G - hasm.matrix(test_gradient=tg, diffusion=D)
+        if self.outflow is not None:
+            V, _, W = self.outflow
+            G = (G + W @ sp.diags(self.outflow_flux(h, Ihat, ctx.frame)[3]) @ V).tolil()
+            G[self.h_in, :] = 0.0
         qp = stress_partition_derivative(rho, self.material.u) * self.weights.I[self.ref.lev]
         Sw = sp.csr_matrix((qp, (self.ref.col, np.arange(self.ref.N))),
                            shape=(self.ref.ncol, self.ref.N))
-        return -(G @ Sw)
+        return -(sp.csr_matrix(G) @ Sw)
 
     def coupled_jacobian(self, rho, h, F: Fields3D, ctx: StepContext, Ihat) -> sp.csc_matrix:
         """Jacobian of ``[R_rho; R_h]`` with respect to ``[rho; h]`` (the velocity's
@@ -324,7 +436,7 @@ class AvalancheProblem3D:
         Jrh = self._rho_h_block(rho, h, F)
         if self.surface_condition == "dz":
             Jrh = Jrh + self._surface_blocks(rho, F, ctx)[1]
-        Jhr = self._h_rho_block(rho, h, Ihat)
+        Jhr = self._h_rho_block(rho, h, Ihat, ctx)
         Jhh = self.h_jacobian(h, ctx, Ihat)
         return sp.bmat([[Jrr, Jrh], [Jhr, Jhh]], format="csc")
 
@@ -334,11 +446,28 @@ class AvalancheProblem3D:
         return float(np.sum(self.hasm.values(h) * self.hasm.dx))
 
     def boundary_rates(self, rho, h, ctx: StepContext):
-        """``(inflow, outflow)``: zero (periodic along the slope; the sides carry no
-        flux)."""
-        return 0.0, 0.0
+        r"""``(inflow, outflow)``: the rates at which thickness enters through the plane
+        ``x = L_x`` and leaves through the line ``x = 0`` (zero when periodic; the sides
+        carry no flux).  With them :math:`\frac{d}{dt}\iint h = \mathrm{inflow} -
+        \mathrm{outflow}` holds for the discrete equations exactly."""
+        if self.outflow is None:
+            return 0.0, 0.0
+        Ihat = self.column_integrals(rho)[2]
+        R = self.h_residual(h, ctx, Ihat, raw=True)
+        F = self.outflow_flux(h, Ihat, ctx.frame)[0]
+        return float(np.sum(R[self.h_in])), -float(np.sum(self.outflow[2] @ F))
 
     def restore_conservation(self, rho, h, ctx: StepContext, iterations: int = 2):
-        """``h`` unchanged: on a domain periodic along the slope the stepper restores the
-        mass itself."""
-        return h
+        """``h`` shifted uniformly in its free columns so that the thickness equation
+        summed over them vanishes to round-off (open domain; a secant iteration, as in
+        2-D); unchanged on a periodic one, where the stepper restores the mass itself."""
+        if self.outflow is None:
+            return h
+        Ihat = self.column_integrals(rho)[2]
+        free = np.ones(len(h), dtype=bool)
+        free[self.h_in] = False
+
+        def total(d):
+            return float(np.sum(self.h_residual(h + d * free, ctx, Ihat)[free]))
+
+        return h + conservation_shift(total, self.ref.area, ctx, iterations) * free

@@ -219,7 +219,8 @@ def upwind_weight(h, hx, Ihat, C: float, slope: float, frame: float, size):
     return _upwind_parts(h, hx, Ihat, C, slope, frame, size)[-1]
 
 
-def h_supg(h, hdot, hx, Ihat, Ix, C: float, slope: float, frame: float, size, rate: float):
+def h_supg(h, hdot, hx, Ihat, Ix, C: float, slope: float, frame: float, size, rate: float,
+           hy=None, Iy=None):
     r"""Streamline-upwind Petrov-Galerkin term of the thickness equation in a moving
     frame: ``(grad coefficient, Jacobian coefficients)``.
 
@@ -236,7 +237,14 @@ def h_supg(h, hdot, hx, Ihat, Ix, C: float, slope: float, frame: float, size, ra
 
     The Jacobian is exact: keys ``h`` (value trial, gradient test), ``hx`` (gradient
     trial), ``I`` and ``Ix`` (the column integral :math:`\hat I` and its slope) and
-    ``c`` (the frame speed)."""
+    ``c`` (the frame speed).
+
+    In 3-D (``hy``, ``Iy``: the slopes across the slope) the residual gains the
+    divergence of the transverse flux :math:`J_y = -K h_y`,
+    :math:`\partial_y J_y = s_y(K_h h_y + K_I I_y)` (:math:`s_y = -h_y`; the term
+    :math:`-K h_{yy}` dropped as :math:`-K h_{\xi\xi}` is), so that the upwind term
+    still vanishes with the residual; the weight, along the frame's motion, is the
+    same, and the Jacobian gains the keys ``hy`` and ``Iy``."""
     hp, k, delta, J_h, J_I, D, a, P, Pc, g, dg, sgn, ta = _upwind_parts(
         h, hx, Ihat, C, slope, frame, size)
     ta_a = size / 2.0 * dg * size / (2.0 * D)  # d(tau a)/da
@@ -247,11 +255,27 @@ def h_supg(h, hdot, hx, Ihat, Ix, C: float, slope: float, frame: float, size, ra
         k * delta * 2.5 * hp**1.5
     D_h, D_I = k * Ihat * 2.5 * hp**1.5, k * hp**2.5
     JI_h, JI_hx = k * delta * 2.5 * hp**1.5, -k * hp**2.5
+    if hy is None:
+        jac = {
+            "h": (ta_a * a_h + ta_D * D_h) * r + ta * (rate + a_h * hx + JI_h * Ix),
+            "hx": ta_a * a_hx * r + ta * (a + a_hx * hx + JI_hx * Ix),
+            "I": (ta_a * a_I + ta_D * D_I) * r + ta * a_I * hx,
+            "Ix": ta * J_I,
+            "c": -ta_a * r - ta * hx,
+        }
+        return ta * r, jac
+    # the transverse divergence s_y (K_h h_y + K_I I_y), K_h = D_h, K_I = D_I
+    sy = -hy
+    r = r + sy * (D_h * hy + D_I * Iy)
+    K_hh, K_hI = k * Ihat * 3.75 * hp**0.5, k * 2.5 * hp**1.5
     jac = {
-        "h": (ta_a * a_h + ta_D * D_h) * r + ta * (rate + a_h * hx + JI_h * Ix),
+        "h": (ta_a * a_h + ta_D * D_h) * r + ta * (rate + a_h * hx + JI_h * Ix
+                                                   + sy * (K_hh * hy + K_hI * Iy)),
         "hx": ta_a * a_hx * r + ta * (a + a_hx * hx + JI_hx * Ix),
-        "I": (ta_a * a_I + ta_D * D_I) * r + ta * a_I * hx,
+        "hy": ta * (-2.0 * D_h * hy - D_I * Iy),
+        "I": (ta_a * a_I + ta_D * D_I) * r + ta * (a_I * hx + sy * K_hI * hy),
         "Ix": ta * J_I,
+        "Iy": ta * sy * D_I,
         "c": -ta_a * r - ta * hx,
     }
     return ta * r, jac
