@@ -195,6 +195,23 @@ def _avalanche_figure(out):
     assert _csv(out / "summary.csv")["t"][0] == pytest.approx(ts["t"][-1])
 
 
+def _avalanche3d_figure(out):
+    """The mass balances its budget to round-off and the run reached its end time; a bump
+    uniform across the slope (no half_width) stays uniform to round-off."""
+    import tomllib
+
+    s = {k: v[0] for k, v in _csv(out / "summary.csv").items()}
+    assert s["max_relative_mass_error"] < 1e-12
+    assert s["t"] == pytest.approx(_csv(out / "timeseries.csv")["t"][-1])
+    resolved = tomllib.loads((out / "case.toml").read_text())
+    with np.load(out / "maps.npz") as z:
+        spread = float(np.max(np.ptp(z["h"], axis=2)))
+    if resolved["width"].get("half_width") is None:
+        assert spread < 1e-10
+    else:
+        assert spread > 0.1 and np.isfinite(s["half_width"])
+
+
 def _sweep_mu0_figure(out):
     """Each point's flow-rule slope scales as 1/mu0 (Eq. 27)."""
     t = _csv(out / "sweep.csv")
@@ -347,6 +364,7 @@ FIGURES = {
     "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
     "transverse": _transverse_figure,
     "steady": _steady_figure, "stability": _stability_figure, "avalanche": _avalanche_figure,
+    "avalanche3d": _avalanche3d_figure,
     "calibrate": _calibration_figure, "fig7_flow_rule.toml": _mu0_figure,
     "fig8_profiles.toml": _mu0_figure, "fig9_velocity_ratio.toml": _ratio_figure,
     "fig7_slopes.toml": _sweep_mu0_figure, "material_grid.toml": _sweep_grid_figure,

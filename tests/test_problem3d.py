@@ -32,10 +32,10 @@ def _residual(p, rho, h, ctx, frozen=None):
     return np.concatenate([p.rho_residual(rho, F, ctx), p.h_residual(h, ctx, Ihat)]), F, Ihat
 
 
-def _layer(ref, X, Y=None):
+def _layer(ref, X, Y=None, height=2.0, width=5.0):
     """A thickness with a bump and an order parameter flowing near the surface."""
     across = 0.0 if Y is None else ((Y - 5.0) / 4.0) ** 2
-    h = 3.0 + 2.0 * np.exp(-((X - 15.0) / 5.0) ** 2 - across)
+    h = 3.0 + height * np.exp(-((X - 15.0) / width) ** 2 - across)
     rng = np.random.default_rng(0)
     rho = 1.0 - 0.6 * np.sin(np.pi * ref.s_dof / 2) * h[ref.col] / 5.0
     rho = np.clip(rho + 0.02 * rng.standard_normal(ref.N), 0.0, 1.0)
@@ -55,7 +55,9 @@ def test_a_y_uniform_state_has_the_2d_residual_and_jacobian(degree, open_bed):
     bed = {"inflow_thickness": 3.0} if open_bed else {}
     p2 = AvalancheProblem(ref2, SLOPE, surface_condition="dz", **bed)
     p3 = AvalancheProblem3D(ref3, SLOPE, surface_condition="dz", **bed)
-    rho2, h2 = _layer(ref2, ref2.x_col)
+    # a bump steeper than the plane at its rear (there delta = slope - h_x < 0)
+    rho2, h2 = _layer(ref2, ref2.x_col, height=4.0, width=3.0)
+    assert np.min(p2.recovered_slope(h2)) < 0
     b_rho, b_h = -0.9 * rho2, -0.95 * h2
     rho3, h3 = ref3.y_uniform(rho2.reshape(ref2.ncol, ref2.nlev), h2)
     br3, bh3 = ref3.y_uniform(b_rho.reshape(ref2.ncol, ref2.nlev), b_h)

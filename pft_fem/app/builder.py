@@ -166,13 +166,14 @@ def _columns(case: Case) -> tuple[int, str]:
 
 def _check_cells(case: Case):
     a = case.section("avalanche")
-    if not a["mesh"]:
+    if not a.get("mesh"):  # (a 3-D case's section has neither mesh nor cells: quads)
         ncol, what = _columns(case)
         cells = ncol * a["Nz"] * a["degree"] ** 2
-        elements = ncol * a["Nz"] * (2 if a["cells"] == "tri" else 1)
+        kind = a.get("cells", "quad")
+        elements = ncol * a["Nz"] * (2 if kind == "tri" else 1)
         if elements > MAX_ELEMENTS:
             raise CaseError(f"{case.path}: [avalanche] {what}, Nz = {a['Nz']}, cells = "
-                            f"{a['cells']!r} give {elements:,} elements ({ncol} columns), "
+                            f"{kind!r} give {elements:,} elements ({ncol} columns), "
                             f"more than the limit of {MAX_ELEMENTS:,}")
         if cells > MAX_CELLS:
             raise CaseError(f"{case.path}: [avalanche] {what}, Nz = {a['Nz']}, degree = "
@@ -217,7 +218,7 @@ def _check_wave_start(case: Case):
     ini, b = case.section("initial"), case.section("bed")
     if ini["rho"] != "wave":
         for key, default in (("wave_file", ""), ("wave_scale", 1.0)):
-            if ini[key] != default:
+            if ini.get(key, default) != default:
                 raise CaseError(f"{case.path}: [initial] {key} is used only with "
                                 f"rho = 'wave' (rho is {ini['rho']!r})")
         return
@@ -253,16 +254,17 @@ def check_problem(case: Case):
 
 def mesh_of(case: Case):
     """The reference mesh of ``[avalanche]``: a mesh file, or the structured mesh
-    (uniform or front-graded columns, graded levels)."""
+    (uniform or front-graded columns, graded levels; quadrilaterals where the section has
+    no ``cells``, as a 3-D case's, whose columns and levels it extrudes)."""
     a = case.section("avalanche")
     periodic = a["domain"] == "periodic"
-    if a["mesh"]:
+    if a.get("mesh"):
         return load_reference_mesh(a["mesh"], a["L"], a["degree"], periodic=periodic,
                                    max_cells=MAX_ELEMENTS)
     levels = np.linspace(0, 1, a["Nz"] + 1) ** a["grading"]
     xv = front_vertices(case) if a["x_grading"] == "front" else None
-    return structured_mesh(a["L"], a["Nx"], a["Nz"], a["cells"], a["degree"], levels,
-                           periodic=periodic, x_vertices=xv)
+    return structured_mesh(a["L"], a["Nx"], a["Nz"], a.get("cells", "quad"), a["degree"],
+                           levels, periodic=periodic, x_vertices=xv)
 
 
 def front_vertices(case: Case):
@@ -299,7 +301,7 @@ def mesh_inert(case: Case) -> dict:
     :func:`pft_fem.app.runner.inert_keys`).  (``Nx`` under the front grading stays a
     key without effect that ``case.toml`` comments, :func:`unused_keys`.)"""
     a = case.section("avalanche")
-    if a["mesh"]:
+    if a.get("mesh"):
         why = (f"the mesh file {Path(a['mesh']).name} ([avalanche] mesh) sets the cells; the "
                "structured mesh's keys act only without one")
         return {f"avalanche.{k}": why
@@ -324,7 +326,7 @@ def frame_inert(case: Case, mode: str) -> dict:
         why = (f"only a frame that follows the front (mode = 'front') reads it; the frame "
                f"here is {'the lab' if mode == 'lab' else 'fixed'} (mode = {mode!r})")
         out.update({f"frame.{k}": why for k in ("gain", "window", "threshold")})
-        if a["mesh"] or a["x_grading"] != "front":
+        if a.get("mesh") or a["x_grading"] != "front":
             out["frame.target"] = (why + ", and no front grading of the columns "
                                    "(x_grading = 'front') is placed by it")
     if mode == "lab":
@@ -436,15 +438,16 @@ def _check_bump(case: Case, ref, bump):
                         "cannot represent it; widen the bump or refine the columns")
 
 
-def build_problem(case: Case):
-    """``(problem, initial state, info)`` of a case: the mesh, the
-    :class:`~pft_fem.avalanche.problem.AvalancheProblem` and its first state; ``info``
-    holds the slope, ``h_stop``, ``h_bed`` and, for a wave start, ``wave_speed``."""
+def build_problem(case: Case, ref=None):
+    """``(problem, initial state, info)`` of a case: the mesh (``ref``, default
+    :func:`mesh_of`), the :class:`~pft_fem.avalanche.problem.AvalancheProblem` and its
+    first state; ``info`` holds the slope, ``h_stop``, ``h_bed`` and, for a wave start,
+    ``wave_speed``."""
     a = case.section("avalanche")
     slope = slope_of(case, "avalanche")
     m, sc = case.material(), case.scales()
     try:
-        ref = mesh_of(case)
+        ref = mesh_of(case) if ref is None else ref
     except MeshError as e:
         raise CaseError(f"{case.path}: {e}") from None
     hs, _ = first_integral(slope, m, sc).fold()

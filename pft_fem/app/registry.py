@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from .kinds import (
     avalanche,
+    avalanche3d,
     calibrate,
     dispersion,
     flow_rule,
@@ -25,7 +26,7 @@ from .schema import COMMON
 __all__ = ["KINDS", "SCHEMAS", "kind_module"]
 
 KINDS = {m.KIND: m for m in (steady, stability_diagram, flow_rule, dispersion, avalanche, calibrate,
-                             sweep, travelling_wave, transverse)}
+                             sweep, travelling_wave, transverse, avalanche3d)}
 SCHEMAS = {name: {**COMMON, **m.SECTIONS} for name, m in KINDS.items()}
 
 

@@ -20,7 +20,8 @@ from ..steady.profile import SEED_XTOL, profiles_along, solve_on_branch
 from ..steady.thresholds import first_integral
 from .problem import AvalancheProblem, AvalancheState
 
-__all__ = ["BUMP_SHAPES", "Bump", "bump_profile", "initial_state", "column_profiles"]
+__all__ = ["BUMP_SHAPES", "Bump", "bump_profile", "initial_state", "initial_rho",
+           "column_profiles"]
 
 # rho = "bump": columns flow where the bump adds more than this fraction of its height
 BUMP_FLOWING = 0.01
@@ -112,13 +113,18 @@ def initial_state(problem: AvalancheProblem, h_bed=None, height=5.0, width=20.0,
     h_bed = hs if h_bed is None else float(h_bed)
     center = 0.25 * ref.L if center is None else float(center)
     h = bump_profile(ref.x_col, ref.L, h_bed, height, width, center, shape, ref.periodic)
+    return AvalancheState(t0, initial_rho(problem, h, h_bed, height, rho).ravel(), h)
+
+
+def initial_rho(problem, h, h_bed: float, height: float, rho: str = "profile"):
+    """rho ``(ncol, nlev)`` on the columns of thickness ``h`` of ``problem``'s mesh (2-D
+    or 3-D): the choice ``rho`` of :func:`initial_state`."""
+    ref = problem.ref
     if rho in ("profile", "bump"):
         r, _ = column_profiles(h, ref.s_lev, problem.slope, problem.material, problem.scales)
         if rho == "bump":  # flowing only where the bump adds 1 % of its height to the bed
             r[h <= h_bed + BUMP_FLOWING * abs(height)] = 1.0
-    elif rho == "jammed":
-        r = np.ones((ref.ncol, ref.nlev))
-    else:
-        raise ParameterError(f"unknown initial rho {rho!r}; valid: 'profile', 'bump', "
-                             "'jammed'")
-    return AvalancheState(t0, r.ravel(), h)
+        return r
+    if rho == "jammed":
+        return np.ones((ref.ncol, ref.nlev))
+    raise ParameterError(f"unknown initial rho {rho!r}; valid: 'profile', 'bump', 'jammed'")

@@ -47,7 +47,7 @@ from .run import Observer
 __all__ = ["VTUSeries", "Checkpoint", "Checkpointer", "TimeSeriesWriter", "ProfileRecorder",
            "FinalState", "LogWriter", "solver_cells", "write_paraview_script", "UNITS",
            "write_timeseries", "append_timeseries", "grid_fields",
-           "vertical_exaggeration"]
+           "vertical_exaggeration", "write_vtu", "write_pvd"]
 
 
 def _x_derivative(f, x, L, periodic):
@@ -161,7 +161,7 @@ def _field_data_xml(fields: dict) -> str:
     return f"<FieldData>{arrays}</FieldData>"
 
 
-def _write_vtu(path, mesh, fields: dict):
+def write_vtu(path, mesh, fields: dict):
     """``mesh`` (meshio) as VTU with ``fields`` as VTK field data, written whole."""
     import meshio
 
@@ -174,7 +174,8 @@ def _write_vtu(path, mesh, fields: dict):
             tmp.write_text(text)
 
 
-def _write_pvd(path, entries, comment=""):
+def write_pvd(path, entries, comment=""):
+    """The PVD index of ``entries`` ``(time, file name)``, written whole."""
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
     if comment:
         root.append(ET.Comment(comment))
@@ -238,8 +239,8 @@ class VTUSeries(Observer):
         _, f2, f1 = entries[-1]
         pts, cells, data, lp, lines, ld = grid_fields(problem, state, cols)
         fields = {"TimeValue": float(state.t), **self.parameters, **UNITS}
-        _write_vtu(self.folder / f2, meshio.Mesh(pts, [cells], point_data=data), fields)
-        _write_vtu(self.folder / f1, meshio.Mesh(lp, [("line", lines)], point_data=ld), fields)
+        write_vtu(self.folder / f2, meshio.Mesh(pts, [cells], point_data=data), fields)
+        write_vtu(self.folder / f1, meshio.Mesh(lp, [("line", lines)], point_data=ld), fields)
         self._index(entries)
         if self.paraview_script and len(entries) == 1:
             write_paraview_script(self.folder, self.prefix, problem.ref.L,
@@ -253,9 +254,9 @@ class VTUSeries(Observer):
 
     def _index(self, entries=None):
         entries = self.entries if entries is None else entries
-        _write_pvd(self.folder / f"{self.prefix}.pvd", [(t, f) for t, f, _ in entries],
+        write_pvd(self.folder / f"{self.prefix}.pvd", [(t, f) for t, f, _ in entries],
                    self._comment("fields on the solver's mesh, deformed to z = s h(x, t)"))
-        _write_pvd(self.folder / f"{self.prefix}_surface.pvd",
+        write_pvd(self.folder / f"{self.prefix}_surface.pvd",
                    [(t, f) for t, _, f in entries], self._comment("the surface z = h(x, t)"))
 
     def restore(self, entries):

@@ -5,7 +5,8 @@ Unknowns :math:`\rho(x, y, z, t)` on :math:`0 < z < h(x, y, t)` and :math:`h(x, 
 the reference domain :math:`(x, y, s)`, :math:`z = s\,h`, of a
 :class:`~pft_fem.avalanche.mesh3d.ReferenceMesh3D` (hexahedra, Q1/Q2).  The equations are
 the 2-D solver's (:mod:`pft_fem.avalanche.problem`) with the local slope vector
-:math:`\mathbf s = (\delta_0 - \partial_x h, -\partial_y h)`, :math:`\delta = |\mathbf s|`,
+:math:`\mathbf s = (\delta_0 - \partial_x h, -\partial_y h)`, :math:`\delta = |\mathbf s|`
+(signed by :math:`s_x` at the columns, :meth:`AvalancheProblem3D._signed`),
 the horizontal velocity and the flux parallel to it, the full Laplacian and the
 transverse flux in the thickness equation; their pointwise terms and Jacobian terms are
 the pure functions of :mod:`pft_fem.fem.forms.avalanche3d`, which reduce to the 2-D ones
@@ -191,10 +192,21 @@ class AvalancheProblem3D:
         """Broadcast column values to every dof of the column."""
         return np.asarray(col_values)[self.col_of_dof]
 
+    @staticmethod
+    def _signed(sx, delta):
+        r"""The length of the slope vector signed by its component down the slope: ``f``
+        depends on :math:`\delta^2` only, but between two columns whose surfaces are
+        steeper and less steep than the plane the interpolated signed length passes
+        through 0, as the 2-D :math:`\delta = \delta_0 - h_x` does (so that a state
+        uniform in ``y`` has the 2-D fields)."""
+        return np.copysign(delta, sx)
+
     def recovered_slope(self, h):
         r"""The local slope vector at the columns, :math:`(\delta_0 - \Pi\partial_x h,
-        -\Pi\partial_y h)`, and its length."""
-        return forms.local_slope(self.slope_ops[0] @ h, self.slope_ops[1] @ h, self.slope)
+        -\Pi\partial_y h)`, and its length (signed: :meth:`_signed`)."""
+        sx, sy, delta = forms.local_slope(self.slope_ops[0] @ h, self.slope_ops[1] @ h,
+                                          self.slope)
+        return sx, sy, self._signed(sx, delta)
 
     def column_integrals(self, rho):
         """``(Q, Psi, I)`` of every column: arrays ``(ncol, nlev)`` twice and ``(ncol,)``."""
@@ -219,7 +231,8 @@ class AvalancheProblem3D:
         if pre.thickness is not None:
             hq, hxq, hyq, htq = (np.broadcast_to(a, sq.shape)
                                  for a in pre.thickness(ref.x_q, ref.y_q, ctx.t))
-            delta_q = forms.local_slope(hxq, hyq, self.slope)[2]
+            sxq, _, delta_q = forms.local_slope(hxq, hyq, self.slope)
+            delta_q = self._signed(sxq, delta_q)
         else:
             h_dof = self.to_dofs(h)
             hq = asm.values(h_dof)
@@ -314,8 +327,9 @@ class AvalancheProblem3D:
         # d(sx)/dh = -Px, d(sy)/dh = -Py; d(delta) = (sx d(sx) + sy d(sy)) / delta;
         # v = s G, psi = s Phi with G ~ h^1.5, Phi ~ h^2.5 at fixed slope; a diagonal
         # scaling of the trial functions is a scaling of the entries by their column
-        B = [K_h, -M_delta * self.to_dofs(sx / delta)[col],
-             -M_delta * self.to_dofs(sy / delta)[col]]
+        safe = np.where(delta != 0.0, delta, 1.0)  # (at delta = 0: d(delta) = d(sx))
+        B = [K_h, -M_delta * self.to_dofs(np.where(delta != 0.0, sx / safe, 1.0))[col],
+             -M_delta * self.to_dofs(np.where(delta != 0.0, sy / safe, 0.0))[col]]
         for d, (v, p, kv, kp) in enumerate(((e["vx_dofs"], e["psix_dofs"], kvx, kpx),
                                             (e["vy_dofs"], e["psiy_dofs"], kvy, kpy))):
             M_v, A_p = data(mass=kv), data(advection=kp)

@@ -368,12 +368,13 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
                  f"{run_.tracker.snapshots[-1].t:.6g} are valid")
         lines.append(f"  {valid}")
         res.summary["error"] = str(error)
-        raise _RunFailed(str(error), res, error.time, error.place) from None
+        raise RunFailed(str(error), res, error.time, error.place) from None
     return res
 
 
-class _RunFailed(SolverStop):
-    """A run stopped by the solver; ``result`` holds what was written."""
+class RunFailed(SolverStop):
+    """A run stopped by the solver; ``result`` holds what was written (the avalanche
+    kinds raise it)."""
 
     def __init__(self, message, result, time=math.nan, place=None):
         super().__init__(message, time, place)
