@@ -36,7 +36,8 @@ def test_a_uniform_3d_case_is_the_2d_case_on_quadrilaterals(tmp_path):
     the same Newton tolerance)."""
     out3, out2 = tmp_path / "3d", tmp_path / "2d"
     tight = ["--set", "time.newton_tol=1e-10"]
-    assert main(["run", str(UNIFORM), "--out", str(out3), "-q", *_short(UNIFORM), *tight]) == 0
+    assert main(["run", str(UNIFORM), "--out", str(out3), "-q", *_short(UNIFORM), *tight,
+                 "--set", "output.plots=false"]) == 0
     text = UNIFORM.read_text().replace('kind = "avalanche3d"', 'kind = "avalanche"')
     start, end = text.index("[width]"), text.index("[frame]")
     case2 = tmp_path / "case2d.toml"
@@ -62,12 +63,16 @@ def _template(tmp_path, name="t.toml"):
     return path
 
 
+@pytest.mark.slow  # 6 s
 def test_a_resumed_3d_run_is_the_uninterrupted_one(tmp_path):
     """A run to t = 10 resumed to t = 20 ends where a run straight to t = 20 does (the
     checkpoint keeps the stepper's state and its kept Jacobian), with one row per
-    output in timeseries.csv, and the figures and VTU files are there."""
+    output in timeseries.csv, and the figures and VTU files are there (a coarse mesh:
+    40 x 6 columns, 7 levels)."""
     case = _template(tmp_path)
-    common = ["--set", "output.interval=5", "--set", "checkpoint.every=1"]
+    common = ["--set", "output.interval=5", "--set", "checkpoint.every=1",
+              "--set", "avalanche.Nx=40", "--set", "avalanche.Nz=6", "--set", "width.Ny=5",
+              "--set", "width.W=25"]
     straight, split = tmp_path / "straight", tmp_path / "split"
     assert main(["run", str(case), "--out", str(straight), "-q", *common]) == 0
     assert main(["run", str(case), "--out", str(split), "-q", *common,

@@ -281,7 +281,8 @@ def test_the_checkpoint_reader_refuses_a_pipe(runs, tmp_path, capsys, monkeypatc
 
 # -- F26: a sweep's points folder replaced by a file ------------------------------------
 
-POINTS = ["points/<hash> a file", "points a file",  # (the links: 4 s each, with --runslow)
+POINTS = ["points/<hash> a file",  # (the others: 4 s each, with --runslow)
+          pytest.param("points a file", marks=pytest.mark.slow),
           pytest.param("points a link", marks=pytest.mark.slow),
           pytest.param("points/<hash> a link", marks=pytest.mark.slow)]
 
@@ -325,7 +326,7 @@ def test_a_point_whose_folder_is_a_file_fails_without_raising(tmp_path):
     assert folder.read_text() == "mine"
 
 
-@pytest.mark.parametrize("kind", ["fifo", "folder"])
+@pytest.mark.parametrize("kind", ["fifo", pytest.param("folder", marks=pytest.mark.slow)])
 def test_a_sweep_refuses_a_points_result_that_is_not_a_file(tmp_path, capsys, no_hang, kind):
     """As a sweep run on several processes leaves it: the sweep's own list does not
     name its points' files (each point's folder lists them)."""

@@ -61,6 +61,7 @@ def test_open_in_paraview_saves_a_picture(tmp_path):
     _shows_something(img)
 
 
+@pytest.mark.slow  # 6 s
 def test_a_3d_runs_script_saves_a_picture_of_its_surface(tmp_path):
     """The avalanche3d kind's own script: the layer and its surface series load (the
     hexahedra and quadrilaterals of the VTU files) and the surface is drawn."""

@@ -136,7 +136,7 @@ def _uniform_runs(steps=50):
         ts = TimeStepper(p, s, "bdf2", **opts)
         for _ in ts.advance(0.5 * steps):
             pass
-        assert ts.nstep == steps
+        assert ts.nstep == steps  # (no step cut: fixed steps that Newton solves)
         out.append((ts, p.mass(s.h), s.h))
     return ref3, out
 
@@ -154,6 +154,7 @@ def test_a_y_uniform_3d_run_is_the_2d_run():
     assert ts3.stats["newton_iterations"] == ts2.stats["newton_iterations"]
 
 
+@pytest.mark.slow  # 2 s (the y-uniform runs check the mass in the default run)
 def test_a_3d_bump_conserves_its_mass_and_spreads():
     """A bump finite across the slope on a y-periodic bed: the integral of h is
     conserved to round-off while the bump spreads sideways."""
@@ -260,6 +261,7 @@ def test_bad_3d_settings_are_clear_errors():
         AvalancheProblem3D(ref, SLOPE, surface_condition="dx")
 
 
+@pytest.mark.slow  # 4 s
 def test_a_symmetry_plane_is_half_of_the_mirrored_periodic_domain():
     """A bump symmetric about y = 0 on a plane periodic across the slope (width 2 W) and
     the half plane 0 < y < W with symmetry planes at both sides: the same evolution on
@@ -286,6 +288,7 @@ def test_a_symmetry_plane_is_half_of_the_mirrored_periodic_domain():
     assert np.max(np.abs(H_full - h_full)) > 0.1  # the bump flowed
 
 
+@pytest.mark.slow  # 5 s (tests/test_avalanche3d.py runs the open bed through the CLI)
 def test_a_y_uniform_3d_run_on_the_open_bed_is_the_2d_run():
     """30 steps of a bump on the open bed in a frame that follows the centreline front:
     the 3-D run (symmetry planes, GMRES) is the 2-D run (band LU in single precision), h
