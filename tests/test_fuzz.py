@@ -337,6 +337,7 @@ def _numbers(folder):
                                                      "wall_seconds_point")} for r in rows]
 
 
+@pytest.mark.slow  # 6 s
 def test_fuzz_contents_changed_between_runs(tmp_path):
     """The base case of a sweep rewritten between runs of one folder (a comment, a new
     value, a section added, the same value written otherwise): the rerun's table equals

@@ -541,6 +541,7 @@ def _children(pid):
     return out
 
 
+@pytest.mark.slow  # 4 s
 @pytest.mark.skipif(not Path("/proc").exists(), reason="needs /proc")
 def test_workers_end_with_the_sweep_and_sweep_csv_grows(tmp_path):
     p = tmp_path / "s.toml"

@@ -5,6 +5,7 @@ names outputs the points give, and an axis of names plots."""
 
 import csv
 
+import pytest
 from clihelp import cli, one_clear_line
 
 from pft_fem.app import runner
@@ -80,6 +81,7 @@ def test_plot_y_naming_no_output_is_refused(tmp_path, capsys):
     assert rc == 2
 
 
+@pytest.mark.slow  # 4 s
 def test_an_axis_of_names_plots(tmp_path, capsys):
     """The branches as an axis, with the default outputs (h_start = inf has no finite
     value): the plot has the names on its axis."""
