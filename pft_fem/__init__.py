@@ -33,7 +33,7 @@ from .steady import (
     steady_profile,
 )
 
-__version__ = "0.5.0"
+__version__ = "0.6.0"
 
 __all__ = [
     "Material",
