@@ -81,9 +81,10 @@ KEYS_32 = ("avalanche.Nz=12", "avalanche.dx_far=4")
 
 # -- the waves ----------------------------------------------------------------------------
 
-def small_wave():
+def small_wave(cells: str = "tri"):
     """``(twp, wave)``: a co-moving run of a bump on the small open domain to t = 200,
-    then Newton onto the travelling wave of its excess mass (as tests/test_transverse.py)."""
+    then Newton onto the travelling wave of its excess mass (as tests/test_transverse.py);
+    ``cells = "quad"``: on quadrilaterals (the columns and levels the 3-D solver extrudes)."""
     from pft_fem import Material
     from pft_fem.avalanche.frame import FrameController, FrameOptions
     from pft_fem.avalanche.initial import initial_state
@@ -95,7 +96,7 @@ def small_wave():
 
     m, slope = Material(), 0.633
     hb = 1.045 * h_stop(slope, m)
-    ref = structured_mesh(SMALL["L"], SMALL["Nx"], SMALL["Nz"], "tri", 1, periodic=False)
+    ref = structured_mesh(SMALL["L"], SMALL["Nx"], SMALL["Nz"], cells, 1, periodic=False)
     prob = AvalancheProblem(ref, slope, m, inflow_thickness=hb)
     st = initial_state(prob, hb, *SMALL["bump"])
     fc = FrameController(FrameOptions(mode="front", speed=1.0, target=0.85), ref.x_col,

@@ -48,6 +48,23 @@ def _vertices(name, v, length):
     return v
 
 
+def line_derivative(vertices, positions, degree: int, periodic: bool):
+    r"""The lumped :math:`L^2` projection of :math:`d/dx` on the 1-D P1/P2 space of a line
+    with ``vertices``, on the dofs at ``positions`` (periodic: the last vertex is the
+    first position): ``diag(1 / sum_j M_ij) B``, :math:`B_{ij} = \int\phi_i\phi_j'`, as
+    the 2-D problem's slope of ``h``."""
+    import scipy.sparse as sp
+
+    m = fem.MeshLine(np.asarray(vertices, float))
+    b = fem.Basis(m, fem.ElementLineP1() if degree == 1 else fem.ElementLineP2(),
+                  intorder=2 * degree + 2)
+    dof = ReferenceMesh3D._index(np.asarray(b.doflocs[0]), positions, len(positions) -
+                                 (1 if periodic else 0), periodic, "x")
+    asm = Assembler(b, dof_map=dof)
+    lumped = np.asarray(asm.matrix(mass=1.0).sum(axis=1)).ravel()
+    return (sp.diags(1.0 / lumped) @ asm.matrix(advection=np.ones((1,) + asm.dx.shape))).tocsr()
+
+
 def _positions(vertices, degree):
     """The dof positions along one direction: the vertices, and the midpoints for Q2."""
     if degree == 1:
@@ -196,6 +213,21 @@ class ReferenceMesh3D:
         slope (the advection by the flow, the front), with only the transverse coupling
         left to the Krylov iteration."""
         return self.iy[self.column_blocks(thickness)]
+
+    def slope_operators(self):
+        """``(Px, Py)``: the column values of ``h`` to its slopes along and across the slope
+        at the columns, the 1-D lumped projection of :func:`line_derivative` along each row
+        (and each line across) of columns, so that every row's slope along ``x`` is the
+        2-D problem's of that row, whatever the other rows hold (a lumped projection on
+        the bed's quadrilaterals would average the rows with the consistent mass across
+        the slope, a factor (2 + cos k dy)/3 on a mode of wavenumber k)."""
+        import scipy.sparse as sp
+
+        xs, ys = (_positions(v, self.degree) for v in (self.x_vertices, self.y_vertices))
+        Dx = line_derivative(self.x_vertices, xs, self.degree, self.periodic_x)
+        Dy = line_derivative(self.y_vertices, ys, self.degree, self.periodic_y)
+        return (sp.kron(Dx, sp.identity(self.ncy)).tocsr(),
+                sp.kron(sp.identity(self.ncx), Dy).tocsr())
 
     def centreline(self, h):
         """The thickness along the row of columns at ``y = 0`` (the centreline of an

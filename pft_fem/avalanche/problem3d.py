@@ -16,8 +16,9 @@ does:
 
 * the velocity at the dof grid from the exact column integrals
   (:class:`~pft_fem.avalanche.columns.ColumnWeights`) with the local slope vector at the
-  columns from the lumped :math:`L^2` projections of :math:`\partial_x h` and
-  :math:`\partial_y h` onto the bed's space (the same smooth slope enters ``f``;
+  columns from the 2-D problem's lumped :math:`L^2` projection of :math:`\partial_x h`
+  along each row of columns and its like across the slope
+  (:meth:`ReferenceMesh3D.slope_operators`; the same smooth slope enters ``f``;
   :math:`\partial_y h = 0` on the columns of a symmetry plane or a wall);
 * the flux with the exact slopes of the finite-element ``h`` at the bed's quadrature
   points;
@@ -133,11 +134,7 @@ class AvalancheProblem3D:
         self.col_of_dof = ref.col
         self.s_q = ref.s_q
         hq = self.hasm
-        lumped = np.asarray(hq.matrix(mass=1.0).sum(axis=1)).ravel()
-        one, zero = np.ones(hq.dx.shape), np.zeros(hq.dx.shape)
-        self.slope_ops = tuple(  # h -> nodal dh/dx, dh/dy (lumped L2 projections)
-            (sp.diags(1.0 / lumped) @ hq.matrix(advection=np.stack(d))).tocsr()
-            for d in ((one, zero), (zero, one)))
+        self.slope_ops = ref.slope_operators()  # h -> nodal dh/dx, dh/dy
         if not ref.periodic_y:  # on a symmetry plane or a wall dh/dy = 0 (the mirror's
             # value; a one-sided projection there would give the flow a v_y through it)
             side = (ref.iy == 0) | (ref.iy == ref.ncy - 1)
