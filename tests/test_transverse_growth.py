@@ -75,3 +75,30 @@ def test_a_seeded_3d_run_grows_at_sigma(setup):
               ts.eigenvalues[i][1].real]
     for other in others:
         assert abs(got[DT / 2] / other - 1.0) > 6 * TOL, (got, others)
+
+
+@pytest.fixture(scope="module")
+def quad_wave():
+    """The small wave on quadrilaterals: the columns and levels the 3-D solver extrudes
+    (its spectrum differs from the triangles' one: unstable at k < 0.06)."""
+    twp, w = small_wave("quad")
+    return twp, w, transverse_spectrum(twp, w, [0.03, 0.1], n=10)
+
+
+@pytest.mark.slow  # 45 s and 115 s
+@pytest.mark.parametrize("k,ny", [(0.03, 8), (0.1, 16)])
+def test_the_3d_solver_seeded_with_the_mode_grows_at_sigma(quad_wave, k, ny):
+    """The 3-D finite-element solver (avalanche.problem3d on the wave's columns and
+    levels over one period across the slope), seeded with the leading mode at k, grows at
+    sigma(k) within 5 %: at the unstable k = 0.03 (sigma = +0.00200, measured +0.00197)
+    and the stable k = 0.1 (-0.00428, measured -0.00436; Q1 across the slope with 8 and
+    16 cells per wavelength)."""
+    from benchmarks.studies.transverse_growth import fit, run3d_fem
+
+    twp, w, ts = quad_wave
+    t, a, sigma = run3d_fem(twp, w, k, 10.0, 400.0, ny, ts=ts)
+    rate = fit(t, a, (100.0, 400.0))[0]
+    assert (sigma.real > 0) == (k < 0.05) and abs(sigma.imag) < 1e-12
+    assert abs(rate / sigma.real - 1.0) < TOL, (k, rate, sigma)
+    # the test can fail: the rate is far from the 2-D (k = 0) leading eigenvalue's
+    assert abs(rate / ts.leading(0)[0].real - 1.0) > 0.2

@@ -410,6 +410,51 @@ def run3d(twp, w, k, dt, t_end, ny=8, scheme="bdf2", amplitude=1e-4, mode="leadi
     return run
 
 
+def run3d_fem(twp, w, k, dt, t_end, ny=16, amplitude=1e-4, mode="leading", ts=None):
+    """The same seeded run with the 3-D finite-element solver
+    (:class:`~pft_fem.avalanche.problem3d.AvalancheProblem3D` on the wave's columns and
+    levels extruded over one period ``2 pi / k`` with ``ny`` Q1 cells, periodic across
+    the slope, the frame fixed at the wave's speed, BDF2 steps of ``dt``): ``(t, a,
+    sigma)``, ``a`` the L2 norm over the columns of the ``cos/sin ky`` coefficient of
+    ``h`` (:func:`mode_coefficient`).  The wave must be on quadrilaterals
+    (``small_wave("quad")``)."""
+    from pft_fem.avalanche.frame import FrameController, FrameOptions
+    from pft_fem.avalanche.mesh3d import extruded_mesh
+    from pft_fem.avalanche.problem import AvalancheState
+    from pft_fem.avalanche.problem3d import AvalancheProblem3D
+    from pft_fem.avalanche.stepper import TimeStepper
+    from pft_fem.travelling.transverse import transverse_spectrum
+
+    p2 = twp.problem
+    ref2 = p2.ref
+    if ts is None:
+        ts = transverse_spectrum(twp, w, [k], n=10)
+    sigma, q = pick_mode(ts, int(np.argmin(np.abs(ts.k - k))), mode)
+    q = normalized(np.asarray(q, complex), ref2.N)
+    ref = extruded_mesh(ref2, np.linspace(0.0, 2.0 * np.pi / k, ny + 1), "periodic")
+    p = AvalancheProblem3D(ref, p2.slope, p2.material, p2.scales,
+                           surface_condition=p2.surface_condition, inflow_thickness=w.h_bed)
+    eps = amplitude / float(np.max(np.abs(q[ref2.N:])))
+    E = np.exp(1j * k * ref.y_col)
+    qr = q[:ref2.N].reshape(ref2.ncol, 1, ref2.nlev)
+    rho = (w.rho.reshape(ref2.ncol, 1, ref2.nlev) + eps * np.real(qr * E[None, :, None]))
+    h = w.h[:, None] + eps * np.real(q[ref2.N:, None] * E[None, :])
+    frame = FrameController(FrameOptions(mode="fixed", speed=w.speed), ref.x_col, ref.L,
+                            w.h_bed)
+    stepper = TimeStepper(p, AvalancheState(0.0, rho.ravel(), h.ravel()), "bdf2",
+                          frame=frame, dt=dt, adaptive=False, newton_tol=1e-12,
+                          newton_max=30)
+
+    def amplitude_of(hh):
+        return float(np.linalg.norm(mode_coefficient(hh.reshape(ref.ncx, ny).T, ny)))
+
+    t, a = [0.0], [amplitude_of(h.ravel())]
+    for _ in stepper.advance(t_end):
+        t.append(stepper.t)
+        a.append(amplitude_of(stepper.state.h))
+    return np.array(t), np.array(a), complex(sigma)
+
+
 def fit(t, a, window):
     """``(rate, intercept)`` of the least-squares line of ``log a`` against ``t`` in
     ``window = (t0, t1)``."""
