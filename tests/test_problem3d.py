@@ -319,3 +319,20 @@ def test_a_y_uniform_3d_run_on_the_open_bed_is_the_2d_run():
     m3 = p3.mass(ts3.state.h)
     assert abs(ts3.budget[0] - m3) < 1e-10 * m3
     assert ts3.rates[0] > 0 and ts3.rates[1] > 0  # bed entering, deposit leaving
+
+
+def test_an_unresolved_3d_front_stops_the_run_naming_its_row():
+    """The stepper's check of a front undershooting the bed ahead of it looks along every
+    row of columns of a 3-D bed and names the place (x and y)."""
+    from pft_fem.avalanche.stepper import SolverStop
+
+    ref = ReferenceMesh3D(np.linspace(0, 30, 31), np.linspace(0, 8, 5), np.linspace(0, 1, 4),
+                          periodic_x=False, y_boundary="symmetry")
+    p = AvalancheProblem3D(ref, SLOPE, inflow_thickness=5.8)
+    h = np.full(ref.ncol, 5.8)
+    H = h.reshape(ref.ncx, ref.ncy)
+    H[10, :] = 8.0  # a bump at x = 10 ...
+    H[20, 3] = 5.0  # ... and, ahead of it in the row y = 6, the bed 0.8 too thin
+    ts = TimeStepper(p, AvalancheState(0.0, np.ones(ref.N), H.ravel()), "bdf2")
+    with pytest.raises(SolverStop, match=r"front is not resolved: h = 5 at x = 20, y = 6"):
+        ts._check_front(H.ravel())

@@ -674,16 +674,23 @@ class TimeStepper:
         hb, lim = self.problem.inflow_thickness, self.options.max_undershoot
         if hb is None or lim <= 0.0 or self.problem.prescribed.thickness is not None:
             return
-        ip = int(np.argmax(h))
-        j = ip + int(np.argmin(h[ip:]))
-        if hb - float(h[j]) > lim:
-            x = self.problem.ref.x_col
-            raise SolverStop(
-                f"run stopped at t = {self.t:.6g}: the front is not resolved: h = "
-                f"{float(h[j]):.4g} at x = {float(x[j]):.4g}, ahead of the highest column "
-                f"(x = {float(x[ip]):.4g}), falls {hb - float(h[j]):.3g} below the bed "
-                f"h_bed = {hb:.4g} (max_undershoot = {lim:g}): refine the columns at the "
-                "front (dx_front) or its levels (Nz)", self.t, (float(x[j]), 0.0))
+        ref = self.problem.ref
+        ny = getattr(ref, "ncy", 1)  # a 3-D bed: each row of columns along x
+        rows = np.asarray(h).reshape(-1, ny)
+        for iy in range(ny):
+            row = rows[:, iy]
+            ip = int(np.argmax(row))
+            j = ip + int(np.argmin(row[ip:]))
+            if hb - float(row[j]) > lim:
+                x = ref.x_col
+                where = "" if ny == 1 else f", y = {float(ref.y_col[iy]):.4g}"
+                raise SolverStop(
+                    f"run stopped at t = {self.t:.6g}: the front is not resolved: h = "
+                    f"{float(row[j]):.4g} at x = {float(x[j]):.4g}{where}, ahead of the "
+                    f"highest column (x = {float(x[ip]):.4g}), falls "
+                    f"{hb - float(row[j]):.3g} below the bed h_bed = {hb:.4g} "
+                    f"(max_undershoot = {lim:g}): refine the columns at the front "
+                    "(dx_front) or its levels (Nz)", self.t, (float(x[j]), 0.0))
 
     def _accept(self, att: _Attempt):
         """The attempt becomes the newest state: history, frame, mass budget."""

@@ -155,6 +155,9 @@ def check(case: Case):
     of the mesh before anything is built."""
     builder.check_problem(case)
     w, t, o = case.section("width"), case.section("time"), case.section("output")
+    if w["W"] / w["Ny"] < 1e-3:
+        raise CaseError(f"{case.path}: [width] W / Ny = {w['W'] / w['Ny']:.3g} grains: the "
+                        "cells across the slope must be at least 0.001 grain wide")
     if w["y_boundary"] == "periodic" and w["Ny"] < 2:
         raise CaseError(f"{case.path}: [width] y_boundary = 'periodic' needs Ny >= 2 (got "
                         f"{w['Ny']})")
@@ -196,10 +199,12 @@ def check_resume(case: Case, out: Path):
     ck = Checkpoint(Path(out) / "checkpoint.npz")
     if ck.exists():
         try:
-            data, _ = ck.load()
+            data, extra = ck.load()
+            t = float(data["t0"])
         except Exception:  # the run reports an unreadable checkpoint itself
             return
-        t = float(data["t0"])
+        if extra.get("case_hash") != builder.case_hash(case):
+            return  # the run refuses a checkpoint of another case, naming both hashes
         if case.section("time")["t_end"] < t - 1e-9:
             raise CaseError(f"{case.path}: [time] t_end = {case.section('time')['t_end']:g} "
                             f"is before the checkpoint's time {t:.6g}")
@@ -280,7 +285,7 @@ class _Run:
 
     def _vtu(self):
         st = self.stepper
-        stem = f"layer_{self.n_out:05d}"
+        stem = f"layer_{len(self.entries):05d}"  # (a solver stop's state gets its own)
         names = write_layer_vtu(self.out, stem, self.prob, st.state, st.frame_position,
                                 {"TimeValue": st.t, **self.fields})
         self.entries.append((st.t, *names))
@@ -332,6 +337,8 @@ class _Run:
         for f in self.out.glob("layer_*.vtu"):  # files written after the checkpoint
             if not any(f.name in e[1:] for e in self.entries):
                 f.unlink()
+        write_pvd(self.out / "layer.pvd", [(t, a) for t, a, _ in self.entries])
+        write_pvd(self.out / "layer_surface.pvd", [(t, b) for t, _, b in self.entries])
         self.log(f"resumed from checkpoint at t = {self.stepper.t:.6g}")
 
     # -- the loop ---------------------------------------------------------------------
