@@ -336,3 +336,23 @@ def test_an_unresolved_3d_front_stops_the_run_naming_its_row():
     ts = TimeStepper(p, AvalancheState(0.0, np.ones(ref.N), H.ravel()), "bdf2")
     with pytest.raises(SolverStop, match=r"front is not resolved: h = 5 at x = 20, y = 6"):
         ts._check_front(H.ravel())
+
+
+def test_the_front_line_is_unwrapped_on_a_periodic_bed():
+    """A bump moving through x = L on a bed periodic along the slope: the front found a
+    whole period ahead of the highest column and unwrapped from the last output, so it
+    moves on past L (7.5 grains ahead of the centre each time)."""
+    from pft_fem.avalanche.layer3d import layer_snapshot
+
+    ref = ReferenceMesh3D(np.linspace(0, 100, 101), np.linspace(0, 4, 3), np.linspace(0, 1, 3),
+                          periodic_x=True)
+    p = AvalancheProblem3D(ref, SLOPE)
+    X, prev, fronts = ref.x_col[ref.ix], None, []
+    for centre in (80.0, 90.0, 95.0, 99.0, 103.0):
+        d = (X - centre + 50.0) % 100.0 - 50.0
+        h = 5.8 + 3.0 * np.exp(-(d / 4.0) ** 2)
+        prev = layer_snapshot(p, AvalancheState(0.0, np.ones(ref.N), h), 5.8, 0.1, 0.0, 0.0,
+                              prev)
+        fronts.append(prev["x_front"] - centre)
+    np.testing.assert_allclose(fronts, fronts[0], atol=1e-9)
+    assert 7.0 < fronts[0] < 8.0

@@ -60,14 +60,32 @@ def initial_state3d(problem, h_bed: float, height: float, width: float, center, 
     return AvalancheState(t0, initial_rho(problem, h, h_bed, height, rho).ravel(), h)
 
 
+def _row_front(ref, row, h_bed, threshold, previous):
+    """The front of one row of columns; on a periodic domain searched over a whole period
+    ahead of the highest column and unwrapped to the multiple of ``L`` nearest
+    ``previous`` (the row's front at the last output, NaN: none)."""
+    if not ref.periodic_x:
+        return front_position(ref.x_col, row, h_bed, threshold)
+    n, ip = len(row), int(np.argmax(row))
+    idx = (ip + np.arange(n)) % n
+    x = ref.x_col[idx] + ref.L * ((ip + np.arange(n)) >= n)
+    xf = front_position(x, row[idx], h_bed, threshold)
+    if math.isfinite(xf) and previous is not None and math.isfinite(previous):
+        xf += ref.L * round((previous - xf) / ref.L)
+    return xf
+
+
 def layer_snapshot(problem, state, h_bed: float, threshold: float, frame_position=0.0,
-                   frame_speed=0.0) -> dict:
+                   frame_speed=0.0, previous=None) -> dict:
     """The measures of the module docstring at ``state`` (lab frame: the frame has moved
-    ``frame_position`` down the slope)."""
+    ``frame_position`` down the slope); ``previous``: the last snapshot, whose front line
+    unwraps this one's on a domain periodic along the slope."""
     ref = problem.ref
     H = np.asarray(state.h).reshape(ref.ncx, ref.ncy)
-    X = ref.x_col
-    line = np.array([front_position(X, H[:, j], h_bed, threshold) for j in range(ref.ncy)])
+    last = (np.full(ref.ncy, np.nan) if previous is None
+            else np.asarray(previous["front_line"]) - frame_position)
+    line = np.array([_row_front(ref, H[:, j], h_bed, threshold, last[j])
+                     for j in range(ref.ncy)])
     excess = np.max(H, axis=0) - h_bed
     dist = transverse_distance(ref)
     order = np.argsort(dist, kind="stable")

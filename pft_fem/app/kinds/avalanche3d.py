@@ -275,9 +275,10 @@ class _Run:
     # -- outputs ----------------------------------------------------------------------
     def _snapshot(self):
         st = self.stepper
+        last = None if not self.lines else {"front_line": self.lines[-1]}
         snap = layer_snapshot(self.prob, st.state, self.info["h_bed"],
                               self.case.section("frame")["threshold"], st.frame_position,
-                              st.frame_speed)
+                              st.frame_speed, last)
         self.rows.append({k: snap[k] for k in SNAPSHOT_COLUMNS})
         self.maps.append(np.asarray(st.state.h).reshape(self.prob.ref.ncx, self.prob.ref.ncy))
         self.lines.append(snap["front_line"])
