@@ -6,7 +6,9 @@ the reference domain :math:`(x, y, s)`, :math:`z = s\,h`, of a
 :class:`~pft_fem.avalanche.mesh3d.ReferenceMesh3D` (hexahedra, Q1/Q2).  The equations are
 the 2-D solver's (:mod:`pft_fem.avalanche.problem`) with the local slope vector
 :math:`\mathbf s = (\delta_0 - \partial_x h, -\partial_y h)`, :math:`\delta = |\mathbf s|`
-(signed by :math:`s_x` at the columns, :meth:`AvalancheProblem3D._signed`),
+(of the slope vector interpolated to the quadrature points: ``f`` depends on
+:math:`\delta^2`, which is then the 2-D :math:`(\delta_0 - h_x)^2` where nothing varies
+in ``y``, and smooth where :math:`s_x` changes sign),
 the horizontal velocity and the flux parallel to it, the full Laplacian and the
 transverse flux in the thickness equation; their pointwise terms and Jacobian terms are
 the pure functions of :mod:`pft_fem.fem.forms.avalanche3d`, which reduce to the 2-D ones
@@ -189,21 +191,10 @@ class AvalancheProblem3D:
         """Broadcast column values to every dof of the column."""
         return np.asarray(col_values)[self.col_of_dof]
 
-    @staticmethod
-    def _signed(sx, delta):
-        r"""The length of the slope vector signed by its component down the slope: ``f``
-        depends on :math:`\delta^2` only, but between two columns whose surfaces are
-        steeper and less steep than the plane the interpolated signed length passes
-        through 0, as the 2-D :math:`\delta = \delta_0 - h_x` does (so that a state
-        uniform in ``y`` has the 2-D fields)."""
-        return np.copysign(delta, sx)
-
     def recovered_slope(self, h):
         r"""The local slope vector at the columns, :math:`(\delta_0 - \Pi\partial_x h,
-        -\Pi\partial_y h)`, and its length (signed: :meth:`_signed`)."""
-        sx, sy, delta = forms.local_slope(self.slope_ops[0] @ h, self.slope_ops[1] @ h,
-                                          self.slope)
-        return sx, sy, self._signed(sx, delta)
+        -\Pi\partial_y h)`, and its length."""
+        return forms.local_slope(self.slope_ops[0] @ h, self.slope_ops[1] @ h, self.slope)
 
     def column_integrals(self, rho):
         """``(Q, Psi, I)`` of every column: arrays ``(ncol, nlev)`` twice and ``(ncol,)``."""
@@ -228,17 +219,17 @@ class AvalancheProblem3D:
         if pre.thickness is not None:
             hq, hxq, hyq, htq = (np.broadcast_to(a, sq.shape)
                                  for a in pre.thickness(ref.x_q, ref.y_q, ctx.t))
-            sxq, _, delta_q = forms.local_slope(hxq, hyq, self.slope)
-            delta_q = self._signed(sxq, delta_q)
+            delta_q = forms.local_slope(hxq, hyq, self.slope)[2]
         else:
             h_dof = self.to_dofs(h)
             hq = asm.values(h_dof)
             hxq, hyq = asm.gradient(h_dof, 0), asm.gradient(h_dof, 1)
             hbq = ctx.at_quadrature("b_h", asm, self.to_dofs(ctx.b_h))
             htq = (ctx.a0 * hq + hbq) / ctx.dt
-            sx, sy, delta = self.recovered_slope(h)
-            delta_q = asm.values(self.to_dofs(delta))
-            extra.update(sx=sx, sy=sy, delta_col=delta, h_col=h)
+            sx, sy, _ = self.recovered_slope(h)
+            sxq, syq = asm.values(self.to_dofs(sx)), asm.values(self.to_dofs(sy))
+            delta_q = np.hypot(sxq, syq)
+            extra.update(sx=sx, sy=sy, sxq=sxq, syq=syq, h_col=h)
         if pre.velocity is not None:
             vxq, vyq, vzq = pre.velocity(ref.x_q, ref.y_q, sq * hq, ctx.t)
             W = (vzq - sq * hxq * (vxq - ctx.frame) - sq * hyq * vyq - sq * htq) / hq
@@ -317,16 +308,17 @@ class AvalancheProblem3D:
         col = asm.pattern[1]  # the column of each entry of the shared pattern
         data = asm.matrix_data
         K_h = data(**forms.rho_jacobian_h3d(r, rx, ry, rs, F, m, T, self.lam2))
-        M_delta = data(mass=forms2d.rho_jacobian_delta(r, F, m))
+        f_delta = forms2d.rho_jacobian_delta(r, F, m)  # h (rho - 1) df/d(delta)
         kvx, kvy, kpx, kpy = forms.rho_jacobian_velocity3d(rx, ry, rs, F, T)
         inv_h = 1.0 / self.to_dofs(h)
-        sx, sy, delta = e["sx"], e["sy"], e["delta_col"]
-        # d(sx)/dh = -Px, d(sy)/dh = -Py; d(delta) = (sx d(sx) + sy d(sy)) / delta;
+        sxq, syq, dq = e["sxq"], e["syq"], F.delta
+        # d(sx)/dh = -Px, d(sy)/dh = -Py at the columns, interpolated; at the quadrature
+        # points d(delta) = (sx d(sx) + sy d(sy)) / delta;
         # v = s G, psi = s Phi with G ~ h^1.5, Phi ~ h^2.5 at fixed slope; a diagonal
         # scaling of the trial functions is a scaling of the entries by their column
-        safe = np.where(delta != 0.0, delta, 1.0)  # (at delta = 0: d(delta) = d(sx))
-        B = [K_h, -M_delta * self.to_dofs(np.where(delta != 0.0, sx / safe, 1.0))[col],
-             -M_delta * self.to_dofs(np.where(delta != 0.0, sy / safe, 0.0))[col]]
+        safe = np.where(dq != 0.0, dq, 1.0)  # (at delta = 0: d(delta) = d(sx))
+        B = [K_h, -data(mass=f_delta * np.where(dq != 0.0, sxq / safe, 1.0)),
+             -data(mass=f_delta * np.where(dq != 0.0, syq / safe, 0.0))]
         for d, (v, p, kv, kp) in enumerate(((e["vx_dofs"], e["psix_dofs"], kvx, kpx),
                                             (e["vy_dofs"], e["psiy_dofs"], kvy, kpy))):
             M_v, A_p = data(mass=kv), data(advection=kp)
