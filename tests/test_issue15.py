@@ -499,7 +499,8 @@ def test_sweep_cache_follows_the_data_files(tmp_path, capsys):
     assert "(0 cached, 1 run" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("cached", ["[1, 2]",  # the other two damages: slow (15 s each)
+@pytest.mark.parametrize("cached", [pytest.param("[1, 2]", marks=pytest.mark.slow),  # 8 s
+                                    # the other two damages: 15 s each
                                     pytest.param("{not json", marks=pytest.mark.slow),
                                     pytest.param("", marks=pytest.mark.slow)])
 def test_unreadable_cached_point_is_computed_again(tmp_path, capsys, cached):
