@@ -171,7 +171,34 @@ SURFACE_CONDITIONS = ("dz", "dn")
 SURFACE_CONDITION = "dz"
 
 
-class AvalancheProblem:
+class AvalancheBase:
+    """What the 2-D and 3-D avalanche problems share: the surface condition and the bed
+    entering an open domain, checked, and the parameters derived from the slope, the
+    material and the scales."""
+
+    def _set_boundaries(self, surface_condition: str, periodic: bool, inflow_thickness):
+        if surface_condition not in SURFACE_CONDITIONS:
+            raise ParameterError(f"surface_condition = {surface_condition!r} is not valid; "
+                                 f"valid values: {', '.join(map(repr, SURFACE_CONDITIONS))}")
+        if not periodic and inflow_thickness is None:
+            raise ParameterError("an open domain needs the inflow_thickness of the bed")
+        self.surface_condition = surface_condition
+        self.inflow_thickness = None if inflow_thickness is None else float(inflow_thickness)
+
+    def _set_parameters(self, slope, material: Material, scales: Scales):
+        """The slope, material and scales and what is derived from them (nothing
+        else of the problem depends on them: the operators are the mesh's)."""
+        self.slope = check_slope(slope)
+        self.material = material
+        self.scales = scales
+        self.T = self.scales.tau
+        self.lam2 = self.scales.l_over_d ** 2
+        phi = math.atan(self.slope)
+        self.cos_phi = math.cos(phi)
+        self.C = math.sin(phi) / (self.material.mu0 * math.sqrt(self.cos_phi))
+
+
+class AvalancheProblem(AvalancheBase):
     """Spatial discretization of Eqs. (29)-(31) on a :class:`ReferenceMesh`.
 
     ``surface_condition``: ``"dz"`` (:math:`\\partial_z\rho = 0`, the paper's,
@@ -187,13 +214,7 @@ class AvalancheProblem:
                  scales: Scales | None = None, prescribed: Prescribed | None = None,
                  velocity_jacobian: bool = False, surface_condition: str = SURFACE_CONDITION,
                  inflow_thickness: float | None = None):
-        if surface_condition not in SURFACE_CONDITIONS:
-            raise ParameterError(f"surface_condition = {surface_condition!r} is not valid; "
-                                 f"valid values: {', '.join(map(repr, SURFACE_CONDITIONS))}")
-        if not ref.periodic and inflow_thickness is None:
-            raise ParameterError("an open domain needs the inflow_thickness of the bed")
-        self.surface_condition = surface_condition
-        self.inflow_thickness = None if inflow_thickness is None else float(inflow_thickness)
+        self._set_boundaries(surface_condition, ref.periodic, inflow_thickness)
         self.ref = ref
         self._set_parameters(slope, material or Material(), scales or Scales())
         self.prescribed = prescribed or Prescribed()
@@ -226,18 +247,6 @@ class AvalancheProblem:
         self.P_top = sp.csr_matrix((np.ones(nc), (ref.surface, np.arange(nc))), shape=(N, nc))
         self._element_size = None
         self._open_boundary_operators()
-
-    def _set_parameters(self, slope, material: Material, scales: Scales):
-        """The slope, material and scales and what is derived from them (nothing
-        else of the problem depends on them: the operators are the mesh's)."""
-        self.slope = check_slope(slope)
-        self.material = material
-        self.scales = scales
-        self.T = self.scales.tau
-        self.lam2 = self.scales.l_over_d ** 2
-        phi = math.atan(self.slope)
-        self.cos_phi = math.cos(phi)
-        self.C = math.sin(phi) / (self.material.mu0 * math.sqrt(self.cos_phi))
 
     def with_parameters(self, slope: float | None = None, material: Material | None = None,
                         scales: Scales | None = None) -> AvalancheProblem:

@@ -50,8 +50,6 @@ useful sizes, and the slabs hold everything that runs along the slope.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import scipy.sparse as sp
 
@@ -61,12 +59,12 @@ from ..fem.forms import avalanche3d as forms
 from ..fem.forms.avalanche3d import Fields3D
 from ..laws import stress_partition, stress_partition_derivative
 from ..nonlinear.krylov import krylov
-from ..params import Material, ParameterError, Scales, check_slope
+from ..params import Material, ParameterError, Scales
 from .columns import ColumnWeights
 from .mesh3d import ReferenceMesh3D
 from .problem import (
     SURFACE_CONDITION,
-    SURFACE_CONDITIONS,
+    AvalancheBase,
     Prescribed,
     StepContext,
     conservation_shift,
@@ -82,7 +80,7 @@ KRYLOV_RTOL = 1e-8
 PRECONDITIONERS = ("rows", "columns")
 
 
-class AvalancheProblem3D:
+class AvalancheProblem3D(AvalancheBase):
     """Spatial discretization of the 3-D equations on a :class:`ReferenceMesh3D`.
 
     The interface of :class:`~pft_fem.avalanche.problem.AvalancheProblem` (what the time
@@ -102,22 +100,10 @@ class AvalancheProblem3D:
             raise ParameterError(f"preconditioner = {preconditioner!r} is not valid; valid "
                                  f"values: {', '.join(map(repr, PRECONDITIONERS))}")
         self.preconditioner = preconditioner
-        if surface_condition not in SURFACE_CONDITIONS:
-            raise ParameterError(f"surface_condition = {surface_condition!r} is not valid; "
-                                 f"valid values: {', '.join(map(repr, SURFACE_CONDITIONS))}")
-        if not ref.periodic_x and inflow_thickness is None:
-            raise ParameterError("an open domain needs the inflow_thickness of the bed")
+        self._set_boundaries(surface_condition, ref.periodic_x, inflow_thickness)
         self.ref = ref
-        self.surface_condition = surface_condition
-        self.inflow_thickness = None if inflow_thickness is None else float(inflow_thickness)
         self.krylov_rtol = float(krylov_rtol)
-        self.slope = check_slope(slope)
-        self.material = material or Material()
-        self.scales = scales or Scales()
-        self.T = self.scales.tau
-        self.lam2 = self.scales.l_over_d ** 2
-        phi = math.atan(self.slope)
-        self.C = math.sin(phi) / (self.material.mu0 * math.sqrt(math.cos(phi)))
+        self._set_parameters(slope, material or Material(), scales or Scales())
         self.k = self.C / self.slope  # the factor of the velocity per unit slope
         self.prescribed = prescribed or Prescribed()
         self.weights = ColumnWeights(ref.s_lev, ref.degree)
