@@ -62,6 +62,38 @@ def test_moving_frame_jacobian_is_exact(surface):
     assert errs[-1] < 1e-5 and errs[0] / errs[1] == pytest.approx(4.0, rel=0.2), errs
 
 
+def test_upwind_jacobian_stays_finite_on_jammed_columns():
+    """Where a column is jammed (its integral I -> 0) the upwind weight's Peclet number
+    P -> infinity; its derivatives reach their limits (d(tau a)/dD -> -sgn(a)/|a|)
+    instead of 1e296 from 1/sinh^2 of the capped P (a singular Q2 Jacobian in a moving
+    frame).  Checked against central differences at a moderate P and for continuity
+    down to I = 0."""
+    from pft_fem.fem import forms
+    h, hdot, hx, Ix = np.array([5.8]), np.array([0.02]), np.array([-0.05]), np.array([0.0])
+    C, size, c, rate = 0.4, 0.5, 0.9, 1.5
+
+    def supg(I):
+        return forms.avalanche.h_supg(h, hdot, hx, np.array([I]), Ix, C, SLOPE, c, size, rate)
+
+    I0, e = 1e-4, 1e-7
+    fd = (supg(I0 + e)[0] - supg(I0 - e)[0]) / (2 * e)
+    assert supg(I0)[1]["I"] == pytest.approx(fd, rel=1e-6)
+    limit = supg(0.0)[1]["I"]
+    assert np.all(np.isfinite(limit))
+    assert supg(1e-9)[1]["I"] == pytest.approx(limit, rel=1e-6)
+    assert supg(1e-9)[1]["h"] == pytest.approx(supg(0.0)[1]["h"], rel=1e-6)
+
+
+def test_q2_moving_frame_jacobian_is_exact():
+    """Q2 quadrilaterals on the open bed in a moving frame, a bump on a jammed bed (the
+    columns ahead have I = 0 at some quadrature points)."""
+    ref = structured_mesh(40.0, 20, 3, "quad", 2, periodic=False)
+    prob = AvalancheProblem(ref, SLOPE, M, surface_condition="dz", inflow_thickness=HS)
+    st = initial_state(prob, None, 3.0, 4.0, 20.0)
+    errs = _taylor(prob, st, StepContext(0.3, 0.3, 1.0, -st.rho, -st.h, frame=0.9))
+    assert errs[-1] < 1e-5 and errs[0] / errs[1] == pytest.approx(4.0, rel=0.2), errs
+
+
 def _comoving_run(prob, t_end, fo=None, center=20.0, tol=3e-3):
     st = initial_state(prob, None, 5.0, 6.0, center)
     fc = FrameController(fo or FrameOptions(mode="front", speed=1.0), prob.ref.x_col,

@@ -321,6 +321,34 @@ def test_a_y_uniform_3d_run_on_the_open_bed_is_the_2d_run():
     assert ts3.rates[0] > 0 and ts3.rates[1] > 0  # bed entering, deposit leaving
 
 
+def test_q2_on_the_open_bed_in_a_moving_frame_steps_as_the_2d_run():
+    """Q2 hexahedra on the open bed, a bump on a jammed bed, a frame moving at 0.8: the
+    upwind weight's derivatives stay finite where the columns' interpolated I is zero or
+    undershoots (they were 1e293 there: a singular Jacobian), and ten steps of the 3-D
+    run are the 2-D Q2 run's to 1e-9."""
+    hb = h_stop(SLOPE)
+    ref2 = structured_mesh(60.0, 20, 4, "quad", 2, periodic=False)
+    p2 = AvalancheProblem(ref2, SLOPE, surface_condition="dz", inflow_thickness=hb)
+    s2 = initial_state(p2, height=4.0, width=8.0, center=35.0)
+    ref3 = extruded_mesh(ref2, np.linspace(0.0, 4.0, 2), "symmetry")
+    p3 = AvalancheProblem3D(ref3, SLOPE, surface_condition="dz", inflow_thickness=hb)
+    s3 = AvalancheState(0.0, *ref3.y_uniform(s2.rho.reshape(ref2.ncol, ref2.nlev), s2.h))
+    fo = FrameOptions(mode="fixed", speed=0.8)
+    opts = dict(dt=0.5, adaptive=False, newton_tol=1e-10, newton_max=40,
+                newton_start="extrapolation", translate_lu=False)
+    runs = []
+    for p, s in ((p2, s2), (p3, s3)):
+        ts = TimeStepper(p, s, "bdf2", frame=FrameController(fo, ref2.x_col, p.ref.L, hb),
+                         **opts)
+        for _ in ts.advance(5.0):
+            pass
+        runs.append(ts)
+    ts2, ts3 = runs
+    H = ts3.state.h.reshape(ref3.ncx, ref3.ncy)
+    assert np.max(np.abs(H - ts2.state.h[:, None])) < 1e-9
+    assert np.max(np.abs(ts2.state.h - s2.h)) > 0.1
+
+
 def test_an_unresolved_3d_front_stops_the_run_naming_its_row():
     """The stepper's check of a front undershooting the bed ahead of it looks along every
     row of columns of a 3-D bed and names the place (x and y)."""

@@ -207,10 +207,25 @@ def _upwind_parts(h, hx, Ihat, C, slope, frame, size):
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
         Pc = np.minimum(P, 350.0)
         g = np.where(P > 1e-3, 1.0 / np.tanh(Pc) - 1.0 / P, P / 3.0)
-        dg = np.where(P > 1e-3, 1.0 / P**2 - 1.0 / np.sinh(Pc) ** 2, 1.0 / 3.0)
+        # 1/sinh^2 P, zero in double precision beyond P = 350 (not 1/sinh^2 350)
+        s2 = np.where(P < 350.0, 1.0 / np.sinh(Pc) ** 2, 0.0)
     sgn = np.sign(a)
     ta = size / 2.0 * sgn * g  # tau * a
-    return hp, k, delta, J_h, J_I, D, a, P, Pc, g, dg, sgn, ta
+    return hp, k, delta, J_h, J_I, D, a, P, s2, g, sgn, ta
+
+
+def _upwind_weight_derivatives(D, a, P, s2, sgn, size):
+    """``(d(tau a)/da, d(tau a)/dD)`` with :math:`g' = 1/P^2 - 1/\sinh^2 P`, written so
+    that they stay finite as ``D -> 0`` (a jammed column, ``P -> infinity``): there
+    :math:`1/(P^2 D) = 4D/(a\ell)^2` and :math:`1/(P D) = 2/(|a|\ell)`, so the limits
+    ``D/a^2 -> 0`` and ``-sgn(a)/|a|`` are reached, not ``0 * inf``."""
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        big = P > 1e-3
+        absa = np.where(big, np.abs(a), 1.0)
+        ta_a = np.where(big, D / absa**2 - size**2 / 4.0 * s2 / D, size**2 / (12.0 * D))
+        ta_D = np.where(big, -sgn / absa + size / 2.0 * sgn * P * s2 / D,
+                        -size / 2.0 * sgn * P / (3.0 * D))
+    return ta_a, ta_D
 
 
 def upwind_weight(h, hx, Ihat, C: float, slope: float, frame: float, size):
@@ -245,21 +260,25 @@ def h_supg(h, hdot, hx, Ihat, Ix, C: float, slope: float, frame: float, size, ra
     :math:`-K h_{yy}` dropped as :math:`-K h_{\xi\xi}` is), so that the upwind term
     still vanishes with the residual; the weight, along the frame's motion, is the
     same, and the Jacobian gains the keys ``hy`` and ``Iy``."""
-    hp, k, delta, J_h, J_I, D, a, P, Pc, g, dg, sgn, ta = _upwind_parts(
+    hp, k, delta, J_h, J_I, D, a, P, s2, g, sgn, ta = _upwind_parts(
         h, hx, Ihat, C, slope, frame, size)
-    ta_a = size / 2.0 * dg * size / (2.0 * D)  # d(tau a)/da
-    ta_D = -size / 2.0 * sgn * dg * P / D  # d(tau a)/dD
+    ta_a, ta_D = _upwind_weight_derivatives(D, a, P, s2, sgn, size)
     r = hdot + a * hx + J_I * Ix
     # derivatives of a, D and J_I
     a_h, a_hx, a_I = k * Ihat * delta * 3.75 * hp**0.5, -k * Ihat * 2.5 * hp**1.5, \
         k * delta * 2.5 * hp**1.5
     D_h, D_I = k * Ihat * 2.5 * hp**1.5, k * hp**2.5
     JI_h, JI_hx = k * delta * 2.5 * hp**1.5, -k * hp**2.5
+    # the weight's D is clamped at 1e-300: where I < 0 (a P2/Q2 interpolation of the
+    # columns' I undershooting next to a jammed column) it does not vary; at I = 0
+    # (a jammed column, which I leaves only upwards) the limit from I > 0
+    live = Ihat >= 0.0
+    wD_h, wD_I = ta_D * np.where(live, D_h, 0.0), ta_D * np.where(live, D_I, 0.0)
     if hy is None:
         jac = {
-            "h": (ta_a * a_h + ta_D * D_h) * r + ta * (rate + a_h * hx + JI_h * Ix),
+            "h": (ta_a * a_h + wD_h) * r + ta * (rate + a_h * hx + JI_h * Ix),
             "hx": ta_a * a_hx * r + ta * (a + a_hx * hx + JI_hx * Ix),
-            "I": (ta_a * a_I + ta_D * D_I) * r + ta * a_I * hx,
+            "I": (ta_a * a_I + wD_I) * r + ta * a_I * hx,
             "Ix": ta * J_I,
             "c": -ta_a * r - ta * hx,
         }
@@ -269,11 +288,11 @@ def h_supg(h, hdot, hx, Ihat, Ix, C: float, slope: float, frame: float, size, ra
     r = r + sy * (D_h * hy + D_I * Iy)
     K_hh, K_hI = k * Ihat * 3.75 * hp**0.5, k * 2.5 * hp**1.5
     jac = {
-        "h": (ta_a * a_h + ta_D * D_h) * r + ta * (rate + a_h * hx + JI_h * Ix
+        "h": (ta_a * a_h + wD_h) * r + ta * (rate + a_h * hx + JI_h * Ix
                                                    + sy * (K_hh * hy + K_hI * Iy)),
         "hx": ta_a * a_hx * r + ta * (a + a_hx * hx + JI_hx * Ix),
         "hy": ta * (-2.0 * D_h * hy - D_I * Iy),
-        "I": (ta_a * a_I + ta_D * D_I) * r + ta * (a_I * hx + sy * K_hI * hy),
+        "I": (ta_a * a_I + wD_I) * r + ta * (a_I * hx + sy * K_hI * hy),
         "Ix": ta * J_I,
         "Iy": ta * sy * D_I,
         "c": -ta_a * r - ta * hx,
