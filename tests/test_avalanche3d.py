@@ -55,6 +55,13 @@ def test_a_uniform_3d_case_is_the_2d_case_on_quadrilaterals(tmp_path):
         assert float(z3["frame_position"]) == pytest.approx(float(s2["frame_position"]),
                                                             abs=1e-7)
     assert float(s3["max_relative_mass_error"]) < 1e-12
+    # the summary's figure is the largest departure of any output, the 2-D kind's too
+    drift = [abs(float(r["mass_drift"])) for r in csv.DictReader(
+        open(out3 / "timeseries.csv", newline=""))]
+    assert len(drift) > 2 and float(s3["max_relative_mass_error"]) >= max(drift)
+    d2 = [abs(float(r["mass_drift"])) for r in csv.DictReader(
+        open(out2 / "timeseries.csv", newline=""))]
+    assert float(s2["max_relative_mass_error"]) == pytest.approx(max(d2), rel=1e-9)
 
 
 def _template(tmp_path, name="t.toml"):

@@ -349,6 +349,41 @@ def test_q2_on_the_open_bed_in_a_moving_frame_steps_as_the_2d_run():
     assert np.max(np.abs(ts2.state.h - s2.h)) > 0.1
 
 
+def test_a_prescribed_velocity_with_a_free_thickness_steps_as_the_2d_run():
+    """A prescribed velocity (the order parameter carried by a given field) with the
+    thickness evolving: uniform across the slope, ten steps of the 3-D run are the 2-D
+    run's (it raised a KeyError in the Jacobian); a prescribed thickness without a
+    prescribed velocity is refused in both, naming why."""
+    vel2 = Prescribed(velocity=lambda x, z, t: (0.3 * z / 5.0 + 0.0 * x, 0.02 * np.sin(x / 5.0)))
+    vel3 = Prescribed(velocity=lambda x, y, z, t: (0.3 * z / 5.0 + 0.0 * x, 0.0 * y,
+                                                   0.02 * np.sin(x / 5.0)))
+    ref2 = structured_mesh(30.0, 15, 4, "quad", 1)
+    p2 = AvalancheProblem(ref2, SLOPE, prescribed=vel2)
+    s2 = initial_state(p2, height=3.0, width=6.0, center=15.0)
+    ref3 = extruded_mesh(ref2, np.linspace(0.0, 4.0, 3))
+    p3 = AvalancheProblem3D(ref3, SLOPE, prescribed=vel3)
+    s3 = AvalancheState(0.0, *ref3.y_uniform(s2.rho.reshape(ref2.ncol, ref2.nlev), s2.h))
+    opts = dict(dt=0.5, adaptive=False, newton_tol=1e-11, newton_max=40,
+                newton_start="extrapolation", translate_lu=False)
+    out = []
+    for p, s in ((p2, s2), (p3, s3)):
+        ts = TimeStepper(p, s, "bdf2", **opts)
+        for _ in ts.advance(5.0):
+            pass
+        out.append(ts.state)
+    R = out[1].rho.reshape(ref2.ncol, ref3.ncy, ref2.nlev)
+    np.testing.assert_allclose(R, out[0].rho.reshape(ref2.ncol, 1, ref2.nlev)
+                               * np.ones((1, ref3.ncy, 1)), atol=1e-9)
+    assert np.max(np.abs(out[0].h - s2.h)) > 1e-3  # the thickness evolved
+    th3 = Prescribed(thickness=lambda x, y, t: (5.0 + 0 * x, 0 * x, 0 * x, 0 * x))
+    with pytest.raises(ParameterError, match="prescribed thickness needs a prescribed "
+                                             "velocity"):
+        AvalancheProblem3D(ref3, SLOPE, prescribed=th3)
+    with pytest.raises(ParameterError, match="prescribed thickness needs a prescribed "
+                                             "velocity"):
+        AvalancheProblem(ref2, SLOPE, prescribed=Prescribed(thickness=lambda x, t: (x,) * 3))
+
+
 def test_an_unresolved_3d_front_stops_the_run_naming_its_row():
     """The stepper's check of a front undershooting the bed ahead of it looks along every
     row of columns of a 3-D bed and names the place (x and y)."""

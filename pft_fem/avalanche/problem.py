@@ -185,6 +185,13 @@ class AvalancheBase:
         self.surface_condition = surface_condition
         self.inflow_thickness = None if inflow_thickness is None else float(inflow_thickness)
 
+    def _set_prescribed(self, prescribed):
+        self.prescribed = prescribed or Prescribed()
+        if self.prescribed.thickness is not None and self.prescribed.velocity is None:
+            raise ParameterError("a prescribed thickness needs a prescribed velocity too: "
+                                 "the model velocity is computed from the thickness of "
+                                 "the columns, which a prescribed thickness replaces")
+
     def _set_parameters(self, slope, material: Material, scales: Scales):
         """The slope, material and scales and what is derived from them (nothing
         else of the problem depends on them: the operators are the mesh's)."""
@@ -217,7 +224,7 @@ class AvalancheProblem(AvalancheBase):
         self._set_boundaries(surface_condition, ref.periodic, inflow_thickness)
         self.ref = ref
         self._set_parameters(slope, material or Material(), scales or Scales())
-        self.prescribed = prescribed or Prescribed()
+        self._set_prescribed(prescribed)
         self.weights = ColumnWeights(ref.s_lev, ref.degree)
         self.velocity_jacobian = velocity_jacobian
         self._velocity_blocks()

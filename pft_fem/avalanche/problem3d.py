@@ -105,7 +105,7 @@ class AvalancheProblem3D(AvalancheBase):
         self.krylov_rtol = float(krylov_rtol)
         self._set_parameters(slope, material or Material(), scales or Scales())
         self.k = self.C / self.slope  # the factor of the velocity per unit slope
-        self.prescribed = prescribed or Prescribed()
+        self._set_prescribed(prescribed)
         self.weights = ColumnWeights(ref.s_lev, ref.degree)
         self.asm = ref.asm
         self.hasm = ref.bed_asm
@@ -305,8 +305,10 @@ class AvalancheProblem3D(AvalancheBase):
         safe = np.where(dq != 0.0, dq, 1.0)  # (at delta = 0: d(delta) = d(sx))
         B = [K_h, -data(mass=f_delta * np.where(dq != 0.0, sxq / safe, 1.0)),
              -data(mass=f_delta * np.where(dq != 0.0, syq / safe, 0.0))]
-        for d, (v, p, kv, kp) in enumerate(((e["vx_dofs"], e["psix_dofs"], kvx, kpx),
-                                            (e["vy_dofs"], e["psiy_dofs"], kvy, kpy))):
+        terms = (((e["vx_dofs"], e["psix_dofs"], kvx, kpx),
+                  (e["vy_dofs"], e["psiy_dofs"], kvy, kpy)) if "vx_dofs" in e
+                 else ())  # a prescribed velocity does not depend on h
+        for d, (v, p, kv, kp) in enumerate(terms):
             M_v, A_p = data(mass=kv), data(advection=kp)
             B[0] += M_v * (1.5 * v * inv_h)[col] + A_p * (2.5 * p * inv_h)[col]
             B[1 + d] -= M_v * e["G"][col] + A_p * e["Phi"][col]

@@ -18,7 +18,8 @@ same conditions, without friction), ``half_width`` (the bump's height times
 
 Outputs: ``timeseries.csv`` (``t, x_front`` -- the centreline's front, lab frame --
 ``h_max, h_max_centreline, mass, excess_mass, half_width, frame_position,
-frame_speed``: :func:`~pft_fem.avalanche.layer3d.layer_snapshot`), ``maps.npz`` (``h``
+frame_speed``: :func:`~pft_fem.avalanche.layer3d.layer_snapshot`; ``mass_drift``, the
+mass's relative departure from its budget of inflow and outflow), ``maps.npz`` (``h``
 at every output, the front line ``x_f(y)``, the frame's position), ``layer.pvd`` and
 ``layer_surface.pvd`` with their VTU files (the layer's hexahedra and its surface, lab
 ``x``), ``open_in_paraview.py``, ``summary.csv``, ``run.log``, ``checkpoint.npz``,
@@ -61,6 +62,8 @@ __all__ = ["run", "check", "check_resume", "inert_keys", "KIND", "SECTIONS", "wr
 
 INF = math.inf
 KIND = "avalanche3d"
+#: the columns of ``timeseries.csv``
+COLUMNS = (*SNAPSHOT_COLUMNS, "mass_drift")
 RESUMABLE = True
 RESUME_MAY_CHANGE = ("time.t_end", "output.plots")
 #: peak memory per unknown of a run, measured with ``benchmarks/run.py newton3d`` (3.6 GB
@@ -279,7 +282,10 @@ class _Run:
         snap = layer_snapshot(self.prob, st.state, self.info["h_bed"],
                               self.case.section("frame")["threshold"], st.frame_position,
                               st.frame_speed, last)
-        self.rows.append({k: snap[k] for k in SNAPSHOT_COLUMNS})
+        row = {k: snap[k] for k in SNAPSHOT_COLUMNS}
+        mass0 = self.rows[0]["mass"] if self.rows else row["mass"]
+        row["mass_drift"] = (row["mass"] - st.budget[0]) / mass0  # against its budget
+        self.rows.append(row)
         self.maps.append(np.asarray(st.state.h).reshape(self.prob.ref.ncx, self.prob.ref.ncy))
         self.lines.append(snap["front_line"])
         self.positions.append(st.frame_position)
@@ -294,8 +300,8 @@ class _Run:
         write_pvd(self.out / "layer_surface.pvd", [(t, b) for t, _, b in self.entries])
 
     def _write_tables(self):
-        write_csv(self.out / "timeseries.csv", list(SNAPSHOT_COLUMNS),
-                  [[r[k] for k in SNAPSHOT_COLUMNS] for r in self.rows])
+        write_csv(self.out / "timeseries.csv", list(COLUMNS),
+                  [[r.get(k, math.nan) for k in COLUMNS] for r in self.rows])
         ref = self.prob.ref
         save_npz(self.out / "maps.npz", t=np.array([r["t"] for r in self.rows]),
                  h=np.array(self.maps), front_line=np.array(self.lines),
@@ -427,7 +433,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
                "x_front": last["x_front"], "h_max": last["h_max"],
                "h_max_centreline": last["h_max_centreline"], "half_width": last["half_width"],
                "mass": last["mass"], "excess_mass": last["excess_mass"],
-               "max_relative_mass_error": abs(st.budget[0] - last["mass"]) / mass0,
+               "max_relative_mass_error": max(abs(st.budget[0] - last["mass"]) / mass0,
+                                              *(abs(x.get("mass_drift", 0.0)) for x in r.rows)),
                "steps": st.nstep, "newton_iterations": st.stats["newton_iterations"],
                "jacobians": st.stats["jacobians"], "rejected_steps": st.stats["rejected"],
                "step_cuts": st.stats["cuts"], "wall_seconds": wall,
