@@ -55,6 +55,13 @@ def test_a_uniform_3d_case_is_the_2d_case_on_quadrilaterals(tmp_path):
         assert float(z3["frame_position"]) == pytest.approx(float(s2["frame_position"]),
                                                             abs=1e-7)
     assert float(s3["max_relative_mass_error"]) < 1e-12
+    # the 3-D run's own 2-D twin (output.twin, run after it) is that 2-D run
+    with np.load(out3 / "twin.npz") as tw, np.load(out2 / "final_state.npz") as z2:
+        assert float(tw["t"][-1]) == float(s3["t"])
+        assert np.max(np.abs(tw["h"][-1] - z2["h"])) < 1e-9
+        assert float(tw["frame_position"][-1]) == pytest.approx(float(s2["frame_position"]),
+                                                                 abs=1e-9)
+    assert float(s3["twin_h_max"]) == pytest.approx(float(s2["h_max"]), rel=1e-9)
     # the summary's figure is the largest departure of any output, the 2-D kind's too
     drift = [abs(float(r["mass_drift"])) for r in csv.DictReader(
         open(out3 / "timeseries.csv", newline=""))]
@@ -91,7 +98,8 @@ def test_a_resumed_3d_run_is_the_uninterrupted_one(tmp_path):
     rows = list(csv.DictReader(open(split / "timeseries.csv", newline="")))
     assert [float(r["t"]) for r in rows] == [0, 5, 10, 15, 20]
     for f in ("h_maps.png", "front_lines.png", "timeseries.png", "layer.pvd",
-              "layer_surface.pvd", "open_in_paraview.py", "maps.npz"):
+              "layer_surface.pvd", "open_in_paraview.py", "maps.npz", "centreline.png",
+              "twin.npz"):
         assert (straight / f).is_file(), f
     with np.load(straight / "maps.npz") as z:
         assert z["h"].shape[0] == len(rows) and np.all(np.isfinite(z["front_line"][:, 0]))

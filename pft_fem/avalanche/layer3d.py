@@ -27,7 +27,7 @@ from .frame import front_position
 from .initial import bump_profile, initial_rho
 
 __all__ = ["initial_state3d", "layer_snapshot", "transverse_distance", "write_layer_vtu",
-           "write_layer_paraview_script", "SNAPSHOT_COLUMNS"]
+           "write_layer_paraview_script", "SNAPSHOT_COLUMNS", "row_front", "twin_run"]
 
 #: the scalar measures of :func:`layer_snapshot`, in ``timeseries.csv``'s order
 SNAPSHOT_COLUMNS = ("t", "x_front", "h_max", "h_max_centreline", "mass", "excess_mass",
@@ -60,7 +60,7 @@ def initial_state3d(problem, h_bed: float, height: float, width: float, center, 
     return AvalancheState(t0, initial_rho(problem, h, h_bed, height, rho).ravel(), h)
 
 
-def _row_front(ref, row, h_bed, threshold, previous):
+def row_front(ref, row, h_bed, threshold, previous):
     """The front of one row of columns; on a periodic domain searched over a whole period
     ahead of the highest column and unwrapped to the multiple of ``L`` nearest
     ``previous`` (the row's front at the last output, NaN: none)."""
@@ -84,7 +84,7 @@ def layer_snapshot(problem, state, h_bed: float, threshold: float, frame_positio
     H = np.asarray(state.h).reshape(ref.ncx, ref.ncy)
     last = (np.full(ref.ncy, np.nan) if previous is None
             else np.asarray(previous["front_line"]) - frame_position)
-    line = np.array([_row_front(ref, H[:, j], h_bed, threshold, last[j])
+    line = np.array([row_front(ref, H[:, j], h_bed, threshold, last[j])
                      for j in range(ref.ncy)])
     excess = np.max(H, axis=0) - h_bed
     dist = transverse_distance(ref)
@@ -230,3 +230,25 @@ def write_layer_paraview_script(folder, L: float, W: float, h_max: float, excess
     with atomic_write(path, "w") as fh:
         fh.write(text)
     return path
+
+
+def twin_run(stepper, ref3d, times, h_bed: float, threshold: float) -> dict:
+    """The 2-D twin of a 3-D run: ``stepper`` (a 2-D :class:`TimeStepper` on the 3-D
+    mesh's columns and levels, started from the centreline's bump) advanced through
+    ``times``; ``{"t", "h"`` (at the columns, one row per time)``, "frame_position",
+    "x_front"`` (lab frame, unwrapped as the 3-D centreline's)``}``."""
+    out = {"t": [], "h": [], "frame_position": [], "x_front": []}
+    previous = None
+    for t in times:
+        if t > stepper.t + 1e-12:
+            for _ in stepper.advance(t):
+                pass
+        h = np.array(stepper.state.h, dtype=float)
+        fp = float(stepper.frame_position)
+        xf = row_front(ref3d, h, h_bed, threshold,
+                       None if previous is None else previous - fp) + fp
+        previous = xf if math.isfinite(xf) else previous
+        for k, v in (("t", float(stepper.t)), ("h", h), ("frame_position", fp),
+                     ("x_front", xf)):
+            out[k].append(v)
+    return {k: np.array(v) for k, v in out.items()}

@@ -1,5 +1,6 @@
 """Figures of a 3-D avalanche run (``avalanche3d`` kind): maps of ``h(x, y)``, the front
-line across the slope, and the time series of the centreline front, heights and width."""
+line across the slope, the time series of the centreline front, heights and width, and
+the centreline against the 2-D twin."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 
 from .common import new_figure, save
 
-__all__ = ["plot_maps", "plot_front_lines", "plot_layer_timeseries"]
+__all__ = ["plot_maps", "plot_front_lines", "plot_layer_timeseries", "plot_centreline"]
 
 
 def plot_maps(x_col, y_col, times, maps, positions, h_bed, path, title=""):
@@ -68,6 +69,35 @@ def plot_layer_timeseries(rows, path, title=""):
     axes[2].plot(t, [v if math.isfinite(v) else np.nan for v in hw], "g-")
     axes[2].set_ylabel("half-width (d)")
     axes[2].set_xlabel("t (sqrt(d/g))")
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return save(fig, path)
+
+
+def plot_centreline(x_col, times, centre, positions, fronts, twin, h_bed, path, title=""):
+    """The centreline ``h(x)`` of the 3-D run (solid) against its 2-D twin (dashed) at up
+    to four output ``times`` (lab ``x``), and both fronts against time.  ``centre``: the
+    centreline's ``h`` per output; ``fronts``: its front positions; ``twin``: the
+    :func:`~pft_fem.avalanche.layer3d.twin_run` record at the same times."""
+    n = len(times)
+    pick = sorted({0, n - 1, n // 3, (2 * n) // 3}) if n > 1 else [0]
+    fig, axes = new_figure(2, 1, size=(5.0, 3.6))
+    ax, bx = axes[0, 0], axes[0, 1]
+    cmap = __import__("matplotlib").colormaps["viridis"]
+    x = np.asarray(x_col, float)
+    for k, i in enumerate(pick):
+        c = cmap(k / max(len(pick) - 1, 1))
+        ax.plot(x + positions[i], centre[i], color=c, lw=1.2, label=f"t = {times[i]:.4g}")
+        ax.plot(x + twin["frame_position"][i], twin["h"][i], color=c, lw=1.0, ls="--")
+    ax.axhline(h_bed, color="0.6", lw=0.6)
+    ax.set_xlabel("x, lab frame (d)")
+    ax.set_ylabel("h on the centreline (d)")
+    ax.legend(fontsize=7, title="solid 3-D, dashed 2-D twin", title_fontsize=7)
+    bx.plot(times, fronts, color="C0", lw=1.2, label="3-D centreline")
+    bx.plot(twin["t"], twin["x_front"], color="C1", lw=1.0, ls="--", label="2-D twin")
+    bx.set_xlabel("t (sqrt(d/g))")
+    bx.set_ylabel("front position x_f (d), lab frame")
+    bx.legend(fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9)
     return save(fig, path)

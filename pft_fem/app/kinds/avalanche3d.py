@@ -24,7 +24,11 @@ at every output, the front line ``x_f(y)``, the frame's position), ``layer.pvd``
 ``layer_surface.pvd`` with their VTU files (the layer's hexahedra and its surface, lab
 ``x``), ``open_in_paraview.py``, ``summary.csv``, ``run.log``, ``checkpoint.npz``,
 ``final_state.npz``, and the figures ``h_maps.png``, ``front_lines.png``,
-``timeseries.png``.
+``timeseries.png``; with ``[output] twin`` (the default) the run's 2-D twin, the
+centreline's bump uniform across the slope on the same columns, levels and frame, run
+to the same times after it: ``twin.npz`` (its ``h`` and lab front at every output),
+``centreline.png`` (the centreline against it) and ``twin_front_speed``,
+``twin_h_max`` in ``summary.csv``.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from ...avalanche.layer3d import (
     SNAPSHOT_COLUMNS,
     initial_state3d,
     layer_snapshot,
+    twin_run,
     write_layer_paraview_script,
     write_layer_vtu,
 )
@@ -65,7 +70,7 @@ KIND = "avalanche3d"
 #: the columns of ``timeseries.csv``
 COLUMNS = (*SNAPSHOT_COLUMNS, "mass_drift")
 RESUMABLE = True
-RESUME_MAY_CHANGE = ("time.t_end", "output.plots")
+RESUME_MAY_CHANGE = ("time.t_end", "output.plots", "output.twin")
 #: peak memory per unknown of a run, measured with ``benchmarks/run.py newton3d`` (3.6 GB
 #: at 161 040 unknowns: the Jacobian, the preconditioner's LU of the rows of columns,
 #: GMRES's 60 vectors and the operators)
@@ -110,6 +115,11 @@ SECTIONS = {
         "interval": _k("float", 10.0, 0, INF, True, True, "time between outputs"),
         "vtu_every": _k("int", 1, 0, 10**6, doc="a VTU every n outputs (0: first/last)"),
         "plots": _k("bool", True, doc="write the PNG figures at the end"),
+        "twin": _k("bool", True, doc="after the run, run its 2-D twin (the centreline's "
+                                     "bump uniform across the slope, the same columns, "
+                                     "levels and frame) to the same times: twin.npz, "
+                                     "centreline.png and the twin's front speed and "
+                                     "height in summary.csv"),
     },
     "checkpoint": {"every": _k("int", 5, 1, 10**6, doc="outputs between checkpoints")},
 }
@@ -405,8 +415,35 @@ def _front_speed(rows):
     return float(np.polyfit(t[keep], x[keep], 1)[0])
 
 
-def _plots(run, files):
-    from ...plots.layer3d import plot_front_lines, plot_layer_timeseries, plot_maps
+def _twin(run):
+    """The 2-D twin of the run (:func:`~pft_fem.avalanche.layer3d.twin_run`) through the
+    run's output times, and its figures for ``summary.csv``."""
+    case, info = run.case, run.info
+    prob2, state2, _ = builder.build_problem(case, ref=builder.mesh_of(case))
+    fo = builder.frame_options(case)
+    frame = (FrameController(fo, prob2.ref.x_col, prob2.ref.L, info["h_bed"])
+             if fo.mode != "lab" else None)
+    stepper = TimeStepper(prob2, state2, options=builder.stepper_options(case), frame=frame)
+    wall = time.perf_counter()
+    try:
+        rec = twin_run(stepper, run.prob.ref, [r["t"] for r in run.rows], info["h_bed"],
+                       case.section("frame")["threshold"])
+    except SolverStop as e:
+        run.log(f"2-D twin: stopped ({e}); no comparison")
+        return None, {}
+    finally:
+        stepper.close()
+    save_npz(run.out / "twin.npz", x_col=prob2.ref.x_col, **rec)
+    rows = [{"t": t, "x_front": x} for t, x in zip(rec["t"], rec["x_front"], strict=True)]
+    speed = _front_speed(rows)
+    figures = {"twin_front_speed": speed, "twin_h_max": float(rec["h"][-1].max())}
+    run.log(f"2-D twin to t = {rec['t'][-1]:.6g} ({time.perf_counter() - wall:.1f} s): front "
+            f"speed {speed:.4g}, h_max {figures['twin_h_max']:.4g}")
+    return rec, figures
+
+
+def _plots(run, files, twin=None):
+    from ...plots.layer3d import plot_centreline, plot_front_lines, plot_layer_timeseries, plot_maps
 
     ref, out = run.prob.ref, run.out
     title = run.case.data.get("name", "")
@@ -415,6 +452,11 @@ def _plots(run, files):
                            run.info["h_bed"], out / "h_maps.png", title))
     files.append(plot_front_lines(ref.y_col, times, run.lines, out / "front_lines.png", title))
     files.append(plot_layer_timeseries(run.rows, out / "timeseries.png", title))
+    if twin is not None:
+        centre = [ref.centreline(H.ravel()) for H in run.maps]
+        files.append(plot_centreline(ref.x_col, times, centre, run.positions,
+                                     [r["x_front"] for r in run.rows], twin, run.info["h_bed"],
+                                     out / "centreline.png", title))
 
 
 def run(case: Case, out: Path, context: RunContext) -> RunResult:
@@ -424,6 +466,7 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
     if context.resume and r.ck.exists():
         r.resume()
     error, wall = r.run()
+    twin, twin_figures = _twin(r) if case.section("output")["twin"] else (None, {})
     st, last = r.stepper, r.rows[-1]
     mass0 = r.rows[0]["mass"]
     summary = {"status": "stopped by the solver" if error else "end time reached",
@@ -438,15 +481,18 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
                "steps": st.nstep, "newton_iterations": st.stats["newton_iterations"],
                "jacobians": st.stats["jacobians"], "rejected_steps": st.stats["rejected"],
                "step_cuts": st.stats["cuts"], "wall_seconds": wall,
-               "resumed_from": math.nan if r.resumed_from is None else r.resumed_from}
+               "resumed_from": math.nan if r.resumed_from is None else r.resumed_from,
+               **twin_figures}
     files = [out / n for n in ("layer.pvd", "layer_surface.pvd", "timeseries.csv",
                                "maps.npz", "final_state.npz", "run.log")]
     files.append(write_csv(out / "summary.csv", list(summary), [list(summary.values())]))
     files.append(write_layer_paraview_script(out, r.prob.ref.L, r.prob.ref.Ly,
                                              float(np.max(st.state.h)),
                                              max(x["h_max"] for x in r.rows) - r.info["h_bed"]))
+    if twin is not None:
+        files.append(out / "twin.npz")
     if case.section("output")["plots"]:
-        _plots(r, files)
+        _plots(r, files, twin)
     lines = [f"  t = {st.t:.6g} ({summary['status']}), {st.nstep} steps, "
              f"{summary['newton_iterations']} Newton iterations, {wall:.1f} s",
              f"  mesh: {summary['mesh']}",
@@ -454,6 +500,9 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
              f" sqrt(gd); h_max {last['h_max']:.4g}; half-width {last['half_width']:.4g} d",
              f"  mass {last['mass']:.10g} (relative budget error "
              f"{summary['max_relative_mass_error']:.2g})"]
+    if twin_figures:
+        lines.append(f"  2-D twin: front speed {twin_figures['twin_front_speed']:.4g} "
+                     f"sqrt(gd), h_max {twin_figures['twin_h_max']:.4g} (centreline.png)")
     res = RunResult(KIND, out, files, lines, summary, (r.prob, st.state))
     if error is not None:
         lines.append(f"  ERROR: {error}")

@@ -215,7 +215,7 @@ def _upwind_parts(h, hx, Ihat, C, slope, frame, size):
 
 
 def _upwind_weight_derivatives(D, a, P, s2, sgn, size):
-    """``(d(tau a)/da, d(tau a)/dD)`` with :math:`g' = 1/P^2 - 1/\sinh^2 P`, written so
+    r"""``(d(tau a)/da, d(tau a)/dD)`` with :math:`g' = 1/P^2 - 1/\sinh^2 P`, written so
     that they stay finite as ``D -> 0`` (a jammed column, ``P -> infinity``): there
     :math:`1/(P^2 D) = 4D/(a\ell)^2` and :math:`1/(P D) = 2/(|a|\ell)`, so the limits
     ``D/a^2 -> 0`` and ``-sgn(a)/|a|`` are reached, not ``0 * inf``."""
