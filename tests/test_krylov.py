@@ -15,7 +15,14 @@ from pft_fem.avalanche.mesh import structured_mesh
 from pft_fem.avalanche.problem import AvalancheProblem
 from pft_fem.avalanche.stepper import TimeStepper
 from pft_fem.nonlinear import ConvergenceError
-from pft_fem.nonlinear.krylov import ColumnBlocks, LinearSolveError, column_blocks, krylov
+from pft_fem.nonlinear.krylov import (
+    ColumnBlocks,
+    LinearSolveError,
+    Multiplicative,
+    Subspace,
+    column_blocks,
+    krylov,
+)
 
 
 def test_column_blocks_solve_each_block_exactly():
@@ -99,3 +106,68 @@ def test_the_2d_stepper_with_gmres_equals_the_stepper_with_lu():
     assert np.max(np.abs(gm.h - lu.h)) < 1e-7
     assert np.max(np.abs(gm.rho - lu.rho)) < 1e-7
     assert np.max(np.abs(gm.h - st.h)) > 1e-2  # the bump moved
+
+
+def test_a_subspace_solve_is_exact_on_its_unknowns_and_zero_elsewhere():
+    A, _, _ = operator(4, 3, nz=6)
+    n = A.shape[0]
+    idx = np.random.default_rng(3).choice(n, size=n // 3, replace=False)
+    rhs = np.random.default_rng(4).standard_normal(n)
+    x = Subspace(A, idx).solve(rhs)
+    D = A.toarray()
+    assert np.allclose(x[idx], np.linalg.solve(D[np.ix_(idx, idx)], rhs[idx]), rtol=1e-12,
+                       atol=1e-12)
+    rest = np.setdiff1d(np.arange(n), idx)
+    assert np.all(x[rest] == 0.0)
+
+
+def test_multiplicative_stages_apply_to_the_residual_left():
+    """z = B1 r, z += B2 (r - A z), z += B3 (r - A z), checked with dense inverses of the
+    blocks, the independent computation."""
+    A, cols, _ = operator(4, 3, nz=6)
+    n = A.shape[0]
+    D = A.toarray()
+    halves = (np.arange(n) % 2).astype(int)
+    idx = np.arange(0, n, 3)
+    stages = [ColumnBlocks(A, cols), ColumnBlocks(A, halves), Subspace(A, idx)]
+    r = np.random.default_rng(5).standard_normal(n)
+
+    def dense(blocks):
+        B = np.zeros((n, n))
+        for b in np.unique(blocks):
+            i = np.flatnonzero(blocks == b)
+            B[np.ix_(i, i)] = np.linalg.inv(D[np.ix_(i, i)])
+        return B
+
+    B1, B2 = dense(cols), dense(halves)
+    B3 = np.zeros((n, n))
+    B3[np.ix_(idx, idx)] = np.linalg.inv(D[np.ix_(idx, idx)])
+    z = B1 @ r
+    z = z + B2 @ (r - D @ z)
+    z = z + B3 @ (r - D @ z)
+    M = Multiplicative(A, stages)
+    assert np.allclose(M.solve(r), z, rtol=1e-10, atol=1e-12)
+    assert M.nnz == sum(s.nnz for s in stages) and M.count == stages[0].count
+
+
+def test_3d_preconditioners_solve_and_the_plane_cuts_the_count():
+    """On a 3-D Jacobian (a bump finite across the slope, columns 2 grains apart): each
+    choice solves to its tolerance (the true residual, by a product with the matrix);
+    the thickness plane's exact solve after the blocks takes fewer iterations than the
+    blocks alone (measured: columns 23 -> 15, rows 13 -> 10), and the lines across the
+    slope after the rows fewer still (9)."""
+    from benchmarks.suite.newton3d import jacobian_of
+
+    p, J, R = jacobian_of(30, 15, 2.0)
+    ref, counts = p.ref, {}
+    for pc in ("columns", "rows", "lines"):
+        p.preconditioner = pc
+        solver = p.factorizer()(J)
+        x = solver.solve(R)
+        assert np.linalg.norm(R - J @ x) <= 2 * p.krylov_rtol * np.linalg.norm(R)
+        counts[pc] = solver.iterations[-1]
+    for pc, blocks in (("columns", ref.column_blocks()), ("rows", ref.row_blocks())):
+        alone = krylov(blocks, rtol=p.krylov_rtol, order=ref.band_order())(J)
+        alone.solve(R)
+        assert counts[pc] < 0.85 * alone.iterations[-1], (pc, counts, alone.iterations)
+    assert counts["lines"] < counts["rows"] < counts["columns"], counts

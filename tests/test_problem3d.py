@@ -255,7 +255,7 @@ def test_bad_3d_settings_are_clear_errors():
         AvalancheProblem3D(ref, SLOPE)
     ref = ReferenceMesh3D(np.linspace(0, 10, 4), np.linspace(0, 4, 3), np.linspace(0, 1, 3),
                           periodic_x=True)
-    with pytest.raises(ParameterError, match="preconditioner.*'rows', 'columns'"):
+    with pytest.raises(ParameterError, match="preconditioner.*'rows', 'columns', 'lines'"):
         AvalancheProblem3D(ref, SLOPE, preconditioner="ilu")
     with pytest.raises(ParameterError, match="surface_condition"):
         AvalancheProblem3D(ref, SLOPE, surface_condition="dx")

@@ -4,13 +4,14 @@ bump finite across the slope (slope 0.633, the default material, a Gaussian of h
 and half-width about 20 grains on a bed at h_stop), a BDF step of dt = 1, Q1 hexahedra
 with 20 levels, periodic along the slope and a symmetry plane across it.
 
-* the iteration count of GMRES (to 1e-8) with each row of columns along the slope solved
-  exactly (the default preconditioner) on a plane 60 x 30 grains with columns 2 grains
-  apart and 1 grain apart, and their ratio (flat under refinement in x and y: 1);
-* the same with each column alone solved (``preconditioner = "columns"``), and the ratio
-  of the two counts on the finer mesh;
-* the step's parts on the finer mesh (about 40 000 unknowns) and, full only, on a plane
-  120 x 60 grains (161 040 unknowns) with the process's peak memory.
+* the iteration count of GMRES (to 1e-8) on a plane 60 x 30 grains with columns 2 grains
+  apart and 1 grain apart, and their ratio (flat under refinement in x and y: 1), for
+  each preconditioner (:data:`~pft_fem.avalanche.problem3d.PRECONDITIONERS`, each
+  followed by the exact solve of the thickness plane): the rows of columns along the
+  slope (the default), each column alone, the rows and then the lines across the slope;
+* the step's parts on the finer mesh (about 40 000 unknowns) with the default and, full
+  only, on a plane 120 x 60 grains (161 040 unknowns) with the default and with each
+  column alone, and the process's peak memory.
 
 Every part after the first call of each (the operators are built once per mesh).
 """
@@ -29,18 +30,18 @@ from pft_fem.avalanche.problem3d import AvalancheProblem3D
 
 NAME = "newton3d"
 DESCRIPTION = "one Newton step of the 3-D problem: residual, Jacobian, preconditioner, GMRES"
+PRECONDITIONERS = ("rows", "columns", "lines")
 FIGURES = {
     "unknowns_coarse": info("", "unknowns, plane 60 x 30 grains, columns 2 grains apart"),
     "unknowns_fine": info("", "unknowns, the same plane, columns 1 grain apart"),
-    "iterations_coarse": accuracy(0.25, "", "GMRES iterations (rows preconditioner), coarse"),
-    "iterations_fine": accuracy(0.25, "", "GMRES iterations (rows preconditioner), fine"),
-    "iterations_fine_over_coarse": accuracy(0.25, "", "their ratio (flat: 1)"),
-    "iterations_columns_fine": accuracy(0.25, "", "GMRES iterations, each column alone, fine"),
-    "columns_over_rows": accuracy(0.25, "", "iterations: columns / rows preconditioner, fine"),
+    **{f"iterations_{pc}_{m}": accuracy(0.25, "", f"GMRES iterations ({pc}, plane), {m}")
+       for pc in PRECONDITIONERS for m in ("coarse", "fine")},
+    **{f"iterations_{pc}_fine_over_coarse": accuracy(0.25, "", f"their ratio, {pc} (flat: 1)")
+       for pc in PRECONDITIONERS},
     "residual_fine": at_most(1e-7, "", "relative residual of the fine solve"),
     "residual_s": seconds("residual (both equations), fine"),
     "jacobian_s": seconds("coupled Jacobian, fine"),
-    "preconditioner_s": seconds("preconditioner set-up (LU of the row blocks), fine"),
+    "preconditioner_s": seconds("preconditioner set-up (LU of the rows and the plane), fine"),
     "gmres_s": seconds("GMRES solve, fine"),
     "newton_step_s": seconds("their sum, fine"),
     "unknowns_161k": info("", "full only: unknowns, plane 120 x 60 grains",
@@ -49,14 +50,18 @@ FIGURES = {
                                 optional=True),
     "newton_step_161k_s": seconds("full only: one Newton step, 120 x 60", optional=True),
     "jacobian_161k_s": seconds("full only: the Jacobian's part of it", optional=True),
+    "iterations_161k_columns": accuracy(0.25, "", "full only: GMRES iterations, 120 x 60, "
+                                        "each column alone", optional=True),
+    "newton_step_161k_columns_s": seconds("full only: one Newton step, 120 x 60, each "
+                                          "column alone", optional=True),
     "peak_memory_gb": info("GB", "full only: the process's peak resident memory",
                            optional=True),
 }
 
 
-def step(nx: int, ny: int, spacing: float, preconditioner: str = "rows") -> dict:
-    """One Newton step on ``nx x ny`` columns ``spacing`` grains apart: the parts' wall
-    times (second call of each), the unknowns, iterations and residual."""
+def _setup(nx: int, ny: int, spacing: float, preconditioner: str):
+    """The problem on ``nx x ny`` columns ``spacing`` grains apart, the bump's state and
+    the step's context."""
     Lx, Ly = nx * spacing, ny * spacing
     ref = ReferenceMesh3D(np.linspace(0.0, Lx, nx + 1), np.linspace(0.0, Ly, ny + 1),
                           np.linspace(0.0, 1.0, 21), 1, periodic_x=True,
@@ -65,7 +70,22 @@ def step(nx: int, ny: int, spacing: float, preconditioner: str = "rows") -> dict
     X, Y = ref.x_col[ref.ix], ref.y_col[ref.iy]
     h = 5.78 + 4.0 * np.exp(-((X - 0.5 * Lx) / 10.0) ** 2 - (Y / 20.0) ** 2)
     rho = 1.0 - 0.8 * np.maximum(h[ref.col] - 5.78, 0.0) / 4.0 * np.sin(np.pi * ref.s_dof / 2)
-    ctx = StepContext(1.0, 1.0, 1.5, -2.0 * rho, -2.0 * h)
+    return p, rho, h, StepContext(1.0, 1.0, 1.5, -2.0 * rho, -2.0 * h)
+
+
+def jacobian_of(nx: int, ny: int, spacing: float, preconditioner: str = "rows"):
+    """``(problem, Jacobian, residual)`` of the benchmark's state (for tests)."""
+    p, rho, h, ctx = _setup(nx, ny, spacing, preconditioner)
+    Q, Psi, Ihat = p.column_integrals(rho)
+    F = p.fields(rho, h, ctx, Q, Psi)
+    R = np.concatenate([p.rho_residual(rho, F, ctx), p.h_residual(h, ctx, Ihat)])
+    return p, p.coupled_jacobian(rho, h, F, ctx, Ihat), R
+
+
+def step(nx: int, ny: int, spacing: float, preconditioner: str = "rows") -> dict:
+    """One Newton step on ``nx x ny`` columns ``spacing`` grains apart: the parts' wall
+    times (second call of each), the unknowns, iterations and residual."""
+    p, rho, h, ctx = _setup(nx, ny, spacing, preconditioner)
     times = {}
     for _ in range(2):  # the second pass: operators built
         t = time.perf_counter()
@@ -88,20 +108,23 @@ def step(nx: int, ny: int, spacing: float, preconditioner: str = "rows") -> dict
 
 
 def run(quick: bool) -> dict:
-    coarse = step(30, 15, 2.0)
-    fine = step(60, 30, 1.0)
-    columns = step(60, 30, 1.0, "columns")
-    out = {"unknowns_coarse": coarse["unknowns"], "unknowns_fine": fine["unknowns"],
-           "iterations_coarse": coarse["iterations"], "iterations_fine": fine["iterations"],
-           "iterations_fine_over_coarse": fine["iterations"] / coarse["iterations"],
-           "iterations_columns_fine": columns["iterations"],
-           "columns_over_rows": columns["iterations"] / fine["iterations"],
-           "residual_fine": fine["residual"],
-           **{k: fine[k] for k in ("residual_s", "jacobian_s", "preconditioner_s", "gmres_s",
-                                   "newton_step_s")}}
+    out = {}
+    for pc in PRECONDITIONERS:
+        coarse, fine = step(30, 15, 2.0, pc), step(60, 30, 1.0, pc)
+        out.update({f"iterations_{pc}_coarse": coarse["iterations"],
+                    f"iterations_{pc}_fine": fine["iterations"],
+                    f"iterations_{pc}_fine_over_coarse": (fine["iterations"]
+                                                          / coarse["iterations"])})
+        if pc == "rows":
+            out.update(unknowns_coarse=coarse["unknowns"], unknowns_fine=fine["unknowns"],
+                       residual_fine=fine["residual"],
+                       **{k: fine[k] for k in ("residual_s", "jacobian_s", "preconditioner_s",
+                                               "gmres_s", "newton_step_s")})
     if not quick:
-        big = step(120, 60, 1.0)
+        big, cols = step(120, 60, 1.0), step(120, 60, 1.0, "columns")
         out.update(unknowns_161k=big["unknowns"], iterations_161k=big["iterations"],
                    newton_step_161k_s=big["newton_step_s"], jacobian_161k_s=big["jacobian_s"],
+                   iterations_161k_columns=cols["iterations"],
+                   newton_step_161k_columns_s=cols["newton_step_s"],
                    peak_memory_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6)
     return out

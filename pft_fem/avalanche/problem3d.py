@@ -74,10 +74,15 @@ __all__ = ["AvalancheProblem3D", "KRYLOV_RTOL", "PRECONDITIONERS"]
 
 #: the relative residual of the Newton iterations' GMRES solves
 KRYLOV_RTOL = 1e-8
-#: the blocks the GMRES preconditioner solves exactly: each row of columns along the
-#: slope (a 2-D slab at one y: the default; the flow's advection and the front run along
-#: it) or each column alone (its levels and its h)
-PRECONDITIONERS = ("rows", "columns")
+#: the blocks the GMRES preconditioner solves exactly, one after the other
+#: (multiplicative), each followed by the exact solve of the thickness plane (every
+#: column's h: the coupling of h across the slope): each row of columns along the slope
+#: (a 2-D slab at one y, exact along the flow's advection and the front; the default,
+#: the fastest on cases/solitary_3d_32deg.toml), each column alone (its levels and its h:
+#: the cheapest set-up and solve, more iterations as the time step grows), or the rows
+#: and then the lines of columns across the slope (the fewest iterations as the columns
+#: close up, the dearest set-up)
+PRECONDITIONERS = ("rows", "columns", "lines")
 
 
 class AvalancheProblem3D(AvalancheBase):
@@ -168,9 +173,12 @@ class AvalancheProblem3D(AvalancheBase):
         preconditioned by the exact solve of each block of :data:`PRECONDITIONERS`
         (``preconditioner``), its unknowns column by column."""
         th = self.prescribed.thickness is None
-        ref = self.ref
-        blocks = ref.row_blocks(th) if self.preconditioner == "rows" else ref.column_blocks(th)
-        return krylov(blocks, rtol=self.krylov_rtol, order=ref.band_order(th))
+        ref, pc = self.ref, self.preconditioner
+        blocks = ref.column_blocks(th) if pc == "columns" else ref.row_blocks(th)
+        lines = ref.ix[ref.column_blocks(th)] if pc == "lines" else None
+        plane = ref.N + np.arange(ref.ncol) if th else None
+        return krylov(blocks, rtol=self.krylov_rtol, order=ref.band_order(th), lines=lines,
+                      subspace=plane)
 
     # -- thickness-related fields --------------------------------------------------
     def to_dofs(self, col_values):

@@ -84,6 +84,7 @@ import numpy as np
 
 from ..nonlinear import (
     Anderson,
+    ContractionRate,
     ConvergenceError,
     KeptFactorization,
     LineSearch,
@@ -203,6 +204,9 @@ class TimeStepper:
         self.rates = (0.0, 0.0)  # (inflow, outflow) at the newest state
         self.stats = {"jacobians": 0, "newton_iterations": 0, "rejected": 0, "cuts": 0,
                       "travelling_starts": 0, "translated_factorizations": 0}
+        # the kept factorization's measured contraction: a step whose first full update
+        # leaves an error below newton_tol by it ends there (one solve, not two)
+        self.rate = ContractionRate()
         # the residual's work on two threads (the same numbers as the serial one)
         self.two_threads = (TwoThreadResidual(problem) if TwoThreadResidual.applies(problem)
                             else None)
@@ -245,6 +249,7 @@ class TimeStepper:
         """Drop the kept factorization (the next step refactors) and what the
         Newton start learnt (the next step compares both starts again)."""
         self.linear.invalidate()
+        self.rate.reset()
         self._lu_key = None
         self._trust = 0
         self._rn_start = math.inf
@@ -254,7 +259,8 @@ class TimeStepper:
         (:meth:`_lu_data`): a run resumed from it takes the same steps as the one that
         wrote it, to the last bit."""
         d = {"nstep": self.nstep, "dt": self.dt, "nhist": len(self.history),
-             "dt_cap": self.dt_cap, "rates": np.array(self.rates)}
+             "dt_cap": self.dt_cap, "rates": np.array(self.rates),
+             "contraction_rate": self.rate.value}
         for i, (t, r, h) in enumerate(self.history):
             d[f"t{i}"] = t
             d[f"rho{i}"] = r
@@ -287,6 +293,7 @@ class TimeStepper:
         self.nstep = int(d["nstep"])
         self.dt = float(d["dt"])
         self.dt_cap = float(d.get("dt_cap", math.inf))
+        self.rate.value = float(d.get("contraction_rate", 1.0))
         self.history = [(float(d[f"t{i}"]), np.array(d[f"rho{i}"]), np.array(d[f"h{i}"]))
                         for i in range(int(d["nhist"]))]
         self.budget = [float(d[f"budget{i}"]) for i in range(int(d["nhist"]))]
@@ -534,7 +541,7 @@ class TimeStepper:
                     raise state.fail(f"collapsing mesh: h = {hmin:.3g} <= h_min = {o.h_min:g}",
                                      N + i, fatal=True)
 
-        return UpdateTest(o.newton_tol, size), limit, weights, finalize, check
+        return UpdateTest(o.newton_tol, size, self.rate), limit, weights, finalize, check
 
     def _attempt(self, dt) -> _Attempt:
         p, o = self.problem, self.options
@@ -576,6 +583,7 @@ class TimeStepper:
         """A failed attempt: cut the step by 4, or stop the run at ``dt_min``."""
         o = self.options
         self.linear.invalidate()
+        self.rate.reset()
         self._trust = 0  # compare both starts again
         t_new = self.t + dt
         place = self._where(e.where)

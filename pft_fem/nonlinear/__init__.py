@@ -4,6 +4,7 @@ the avalanche time stepper, travelling waves)."""
 from .linear import BORDERED, BorderedLU, KeptFactorization, bordered_solve, splu
 from .newton import (
     Anderson,
+    ContractionRate,
     ConvergenceError,
     DirectSolve,
     LineSearch,
@@ -16,6 +17,7 @@ from .newton import (
     sparse_solve,
 )
 
-__all__ = ["Anderson", "ConvergenceError", "DirectSolve", "LineSearch", "NewtonResult",
-           "ResidualTest", "UpdateTest", "newton", "newton_direct", "residual_history_text",
-           "sparse_solve", "KeptFactorization", "BorderedLU", "bordered_solve", "splu", "BORDERED"]
+__all__ = ["Anderson", "ContractionRate", "ConvergenceError", "DirectSolve", "LineSearch",
+           "NewtonResult", "ResidualTest", "UpdateTest", "newton", "newton_direct",
+           "residual_history_text", "sparse_solve", "KeptFactorization", "BorderedLU",
+           "bordered_solve", "splu", "BORDERED"]

@@ -35,7 +35,8 @@ import scipy.sparse.linalg as spla
 
 from .newton import ConvergenceError
 
-__all__ = ["ColumnBlocks", "KrylovSolver", "LinearSolveError", "krylov", "column_blocks"]
+__all__ = ["ColumnBlocks", "KrylovSolver", "LinearSolveError", "Multiplicative", "Subspace",
+           "krylov", "column_blocks"]
 
 
 class LinearSolveError(ConvergenceError):
@@ -106,6 +107,62 @@ class ColumnBlocks:
         return spla.LinearOperator(self.shape, matvec=self.solve, dtype=float)
 
 
+class Subspace:
+    """The exact solve on a subset of the unknowns, ``index``: the LU of
+    ``A[index][:, index]`` (SuperLU, COLAMD), its correction zero elsewhere.  On the
+    thickness plane of a 3-D layer (one unknown per column, a 2-D sparse matrix) it
+    carries the coupling of ``h`` across every column that a block preconditioner
+    drops: the thickness equation's diffusion across the slope, large where the layer
+    flows."""
+
+    def __init__(self, matrix, index):
+        A = sp.csr_matrix(matrix)
+        self.index = np.asarray(index)
+        self.lu = spla.splu(A[self.index][:, self.index].tocsc(), permc_spec="COLAMD")
+        self.shape = A.shape
+        self.count = 1
+
+    @property
+    def nnz(self) -> int:
+        return self.lu.nnz
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs)
+        x = np.zeros_like(rhs, dtype=np.result_type(rhs, float))
+        x[self.index] = self.lu.solve(rhs[self.index])
+        return x
+
+
+class Multiplicative:
+    """Stages applied one after the other, each to the residual the previous ones left
+    (multiplicative Schwarz): ``z = B1 r``, then ``z += B2 (r - A z)``, ...  E.g. the
+    rows of columns along the slope, then the lines of columns across it, then the
+    thickness plane (:class:`Subspace`): each stage solves exactly a coupling the others
+    drop."""
+
+    def __init__(self, matrix, stages):
+        self.matrix = sp.csr_matrix(matrix)
+        self.stages = list(stages)
+        if not self.stages:
+            raise ValueError("a multiplicative preconditioner needs at least one stage")
+        self.shape = self.matrix.shape
+        self.count = self.stages[0].count
+
+    @property
+    def nnz(self) -> int:
+        return sum(b.nnz for b in self.stages)
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs)
+        z = self.stages[0].solve(rhs)
+        for b in self.stages[1:]:
+            z = z + b.solve(rhs - self.matrix @ z)
+        return z
+
+    def operator(self) -> spla.LinearOperator:
+        return spla.LinearOperator(self.shape, matvec=self.solve, dtype=float)
+
+
 @dataclass
 class KrylovSolver:
     """``solve(rhs)`` by restarted GMRES (scipy's, left-preconditioned), to
@@ -114,7 +171,7 @@ class KrylovSolver:
     minimizes (the preconditioned residual, relative to ``|rhs|``)."""
 
     matrix: sp.spmatrix
-    preconditioner: ColumnBlocks
+    preconditioner: ColumnBlocks | Multiplicative
     rtol: float = 1e-10
     restart: int = 60
     max_iterations: int = 600
@@ -155,17 +212,26 @@ class KrylovSolver:
 
 
 def krylov(blocks, rtol: float = 1e-10, restart: int = 60, max_iterations: int = 600,
-           order=None):
+           order=None, lines=None, subspace=None):
     """A ``factorize(matrix)`` callable (the interface of
     :func:`~pft_fem.nonlinear.linear.splu`) that returns a :class:`KrylovSolver`
-    preconditioned by :class:`ColumnBlocks` over ``blocks`` (in ``order`` within each)."""
+    preconditioned by :class:`ColumnBlocks` over ``blocks`` (in ``order`` within each),
+    followed (:class:`Multiplicative`), if given, by :class:`ColumnBlocks` over
+    ``lines`` (a second set of blocks, e.g. the lines of columns across the slope, in
+    the same ``order``) and
+    by the exact solve on the unknowns ``subspace`` (:class:`Subspace`)."""
     blocks = np.asarray(blocks)
     if not 0.0 < rtol < 1.0:
         raise ValueError(f"rtol = {rtol} must lie in (0, 1)")
 
     def factorize(matrix):
         A = sp.csr_matrix(matrix)
-        return KrylovSolver(A, ColumnBlocks(A, blocks, order), rtol=rtol, restart=restart,
-                            max_iterations=max_iterations)
+        stages = [ColumnBlocks(A, blocks, order)]
+        if lines is not None:
+            stages.append(ColumnBlocks(A, lines, order))
+        if subspace is not None:
+            stages.append(Subspace(A, subspace))
+        M = stages[0] if len(stages) == 1 else Multiplicative(A, stages)
+        return KrylovSolver(A, M, rtol=rtol, restart=restart, max_iterations=max_iterations)
 
     return factorize

@@ -31,9 +31,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["ConvergenceError", "NewtonResult", "newton", "newton_direct", "sparse_solve",
-           "residual_history_text", "DirectSolve", "LineSearch", "ResidualTest", "UpdateTest",
-           "Anderson"]
+__all__ = ["ConvergenceError", "ContractionRate", "NewtonResult", "newton", "newton_direct",
+           "sparse_solve", "residual_history_text", "DirectSolve", "LineSearch", "ResidualTest",
+           "UpdateTest", "Anderson"]
 
 
 def residual_history_text(residuals, last=None) -> str:
@@ -178,15 +178,44 @@ class ResidualTest:
         return len(hist) >= 3 and rn >= 0.5 * hist[-2] and step <= 1e3 * self.xtol * scale
 
 
+class ContractionRate:
+    r"""The contraction :math:`\theta` of a kept factorization's Newton iteration,
+    measured over the solves that use it and kept across them (a time stepper's steps):
+    after one full step :math:`d_1`, the error left is about
+    :math:`\theta/(1 - \theta)\,|d_1|` (Hairer & Wanner, *Solving ODEs II*, IV.8), so an
+    :class:`UpdateTest` that holds one accepts the first iterate when that is below its
+    tolerance, without a second solve to show it.  Each measured ratio of successive
+    updates raises the estimate to it; between measurements it relaxes by 0.3 per ratio
+    (as CVODE's ``crate``); a new factorization makes it unknown (1: no early
+    acceptance) until measured."""
+
+    def __init__(self):
+        self.value = 1.0
+
+    def reset(self):
+        self.value = 1.0
+
+    def observe(self, ratio: float):
+        if math.isfinite(ratio):
+            self.value = min(1.0, max(0.3 * self.value, ratio))
+
+    def accepts(self, size: float, tol: float) -> bool:
+        th = self.value
+        return th < 1.0 and th / (1.0 - th) * size <= tol
+
+
 @dataclass(frozen=True)
 class UpdateTest:
     """Converged when the (scaled) update is below ``tol``: ``size(d, x)`` is the
     update's size in the test's norm (e.g. max-norm of rho and relative max-norm
     of h).  Checked on the plain update before the line search from the second
-    iteration on, and on a full accepted step; a residual tolerance is not used."""
+    iteration on, and on a full accepted step; a residual tolerance is not used.
+    ``rate`` (:class:`ContractionRate`): also on the first full step, by the error the
+    measured contraction leaves after it."""
 
     tol: float
     size: Callable
+    rate: ContractionRate | None = None
 
     def small(self, d, x) -> bool:
         return self.size(d, x) <= self.tol
@@ -263,6 +292,7 @@ class _Iteration:
         self.rn = self.norm(self.r)
         self.hist = [self.rn]
         self.it = 0
+        self.last_size = None  # the size of the last plain update (a ContractionRate's)
 
     def evaluate(self, x):
         out = self.residual(x)
@@ -283,6 +313,10 @@ class _Iteration:
             raise self.fail(f"singular Jacobian ({e})") from None
         self.factorizations += 1
         self.anderson.clear()  # the preconditioned map changed
+        rate = getattr(self.criterion, "rate", None)
+        if rate is not None:
+            rate.reset()
+        self.last_size = None
 
     def direction(self):
         try:
@@ -321,6 +355,12 @@ class _Iteration:
             fresh = True
         while True:
             d = self.direction()
+            rate = None if self.residual_test else crit.rate
+            if rate is not None:
+                size = crit.size(d, self.x)
+                if self.last_size:
+                    rate.observe(size / self.last_size)
+                self.last_size = size
             if not self.residual_test and it > 1 and crit.small(d, self.x):
                 return self.result(self.x + d)
             xt, rt, auxt, rnt, alpha, ok = self.line_search(d)
@@ -331,6 +371,8 @@ class _Iteration:
         if not ok:
             self._accept_failed_search(rnt)
         self.anderson.record(self.x, d)
+        if alpha != 1.0:
+            self.last_size = None  # a damped step: the next ratio is not the contraction
         if not math.isfinite(rnt):
             self.hist.append(rnt)
             raise self.fail(f"non-finite residual at iteration {it} (NaN)", _where(rt))
@@ -346,6 +388,9 @@ class _Iteration:
                                     self.damp):
                 return self.result(self.x)
         elif alpha == 1.0 and it > 1 and crit.small(alpha * d, self.x):
+            return self.result(self.x)
+        elif (alpha == 1.0 and it == 1 and not fresh and crit.rate is not None
+              and crit.rate.accepts(self.last_size, crit.tol)):
             return self.result(self.x)
         self.linear.observe(contraction, fresh)
         if it == 1:

@@ -99,8 +99,10 @@ SECTIONS = {
                          "the bump's height times exp(-(y / half_width)^2), y from the "
                          "centreline y = 0 (not set: uniform across the slope)"),
         "preconditioner": _k("choice", "rows", choices=PRECONDITIONERS,
-                             doc="the blocks GMRES's preconditioner solves exactly: each row "
-                                 "of columns along the slope, or each column alone"),
+                             doc="the blocks GMRES's preconditioner solves exactly, each "
+                                 "followed by the exact solve of the thickness plane: each "
+                                 "row of columns along the slope, each column alone, or the "
+                                 "rows and then the lines of columns across the slope"),
     },
     "frame": builder.SECTIONS["frame"],
     "bed": builder.SECTIONS["bed"],
