@@ -184,24 +184,32 @@ class ContractionRate:
     after one full step :math:`d_1`, the error left is about
     :math:`\theta/(1 - \theta)\,|d_1|` (Hairer & Wanner, *Solving ODEs II*, IV.8), so an
     :class:`UpdateTest` that holds one accepts the first iterate when that is below its
-    tolerance, without a second solve to show it.  Each measured ratio of successive
-    updates raises the estimate to it; between measurements it relaxes by 0.3 per ratio
-    (as CVODE's ``crate``); a new factorization makes it unknown (1: no early
-    acceptance) until measured."""
+    tolerance, without a second solve (nor the residual of the first iterate) to show
+    it.  Each measured ratio of successive updates raises the estimate to it; between
+    measurements it relaxes by 0.3 per ratio (as CVODE's ``crate``); a new
+    factorization makes it unknown (1: no early acceptance) until measured.  A
+    measurement serves ``max_age`` early acceptances; the next solve then takes a second
+    iteration, which measures the contraction again (a factorization that grows stale
+    shows there, and is refreshed by its own test)."""
 
-    def __init__(self):
-        self.value = 1.0
+    def __init__(self, max_age: int = 4):
+        self.max_age = int(max_age)
+        self.reset()
 
     def reset(self):
-        self.value = 1.0
+        self.value, self.age = 1.0, 0
 
     def observe(self, ratio: float):
         if math.isfinite(ratio):
             self.value = min(1.0, max(0.3 * self.value, ratio))
+            self.age = 0
 
     def accepts(self, size: float, tol: float) -> bool:
         th = self.value
-        return th < 1.0 and th / (1.0 - th) * size <= tol
+        if th >= 1.0 or self.age >= self.max_age or th / (1.0 - th) * size > tol:
+            return False
+        self.age += 1
+        return True
 
 
 @dataclass(frozen=True)
@@ -210,7 +218,7 @@ class UpdateTest:
     update's size in the test's norm (e.g. max-norm of rho and relative max-norm
     of h).  Checked on the plain update before the line search from the second
     iteration on, and on a full accepted step; a residual tolerance is not used.
-    ``rate`` (:class:`ContractionRate`): also on the first full step, by the error the
+    ``rate`` (:class:`ContractionRate`): also on the first update, by the error the
     measured contraction leaves after it."""
 
     tol: float
@@ -363,6 +371,9 @@ class _Iteration:
                 self.last_size = size
             if not self.residual_test and it > 1 and crit.small(d, self.x):
                 return self.result(self.x + d)
+            if (rate is not None and it == 1 and not fresh and not self.anderson.active
+                    and rate.accepts(self.last_size, crit.tol)):
+                return self.result(self.x + d)
             xt, rt, auxt, rnt, alpha, ok = self.line_search(d)
             if ok or fresh:
                 break
@@ -388,9 +399,6 @@ class _Iteration:
                                     self.damp):
                 return self.result(self.x)
         elif alpha == 1.0 and it > 1 and crit.small(alpha * d, self.x):
-            return self.result(self.x)
-        elif (alpha == 1.0 and it == 1 and not fresh and crit.rate is not None
-              and crit.rate.accepts(self.last_size, crit.tol)):
             return self.result(self.x)
         self.linear.observe(contraction, fresh)
         if it == 1:

@@ -1,0 +1,66 @@
+"""The measured contraction of a kept factorization (ContractionRate): its bookkeeping,
+and the time stepper accepting a step's first update by it, which saves solves and
+residuals without moving the solution farther from the converged one than the update
+test does."""
+
+import numpy as np
+import pytest
+
+from pft_fem import Material
+from pft_fem.avalanche.initial import initial_state
+from pft_fem.avalanche.mesh import structured_mesh
+from pft_fem.avalanche.problem import AvalancheProblem
+from pft_fem.avalanche.stepper import TimeStepper
+from pft_fem.nonlinear import ContractionRate
+from pft_fem.steady import h_stop
+
+SLOPE = 0.633
+HS = h_stop(SLOPE, Material())
+T_END = 100.0
+
+
+def test_contraction_rate_bookkeeping():
+    r = ContractionRate(max_age=2)
+    assert not r.accepts(0.0, 1e-4)  # unknown: never early
+    r.observe(0.1)  # from unknown (1) it relaxes by 0.3 at most: max(0.3, 0.1)
+    assert r.value == pytest.approx(0.3)
+    r.observe(0.1)  # max(0.09, 0.1): theta / (1 - theta) = 1/9
+    assert r.accepts(8.9e-4, 1e-4) and not r.accepts(9.1e-4, 1e-4)
+    assert r.accepts(1e-6, 1e-4)
+    assert not r.accepts(1e-6, 1e-4)  # the measurement has served max_age = 2
+    r.observe(0.01)  # relaxes by 0.3 at most per ratio: max(0.03, 0.01)
+    assert r.value == pytest.approx(0.03) and r.age == 0
+    r.observe(float("nan"))
+    assert r.value == pytest.approx(0.03)
+    r.observe(2.0)
+    assert r.value == 1.0 and not r.accepts(0.0, 1e-4)
+    r.reset()
+    assert r.value == 1.0
+
+
+def _run(tol, max_age, t_end=T_END):
+    """A small bump on a uniform flowing layer (1.3 h_stop) on a periodic domain,
+    adaptive BDF2: the predictor is close, the first updates are small."""
+    ref = structured_mesh(40.0, 40, 8, "tri", 1)
+    prob = AvalancheProblem(ref, SLOPE, surface_condition="dz")
+    st = initial_state(prob, 1.3 * HS, 0.2, 8.0, 20.0)
+    ts = TimeStepper(prob, st, "bdf2", rtol=3e-3, atol=3e-3, newton_tol=tol)
+    ts.rate.max_age = max_age
+    for _ in ts.advance(t_end):
+        pass
+    return ts
+
+
+def test_the_first_update_accepted_by_the_rate_is_as_close_as_the_update_test():
+    """With early acceptance (the default) and without (max_age = 0), against the same
+    run converged to 1e-11: the early one is as close to it as the plain update test
+    (within a factor 3) and takes fewer Newton iterations."""
+    early, plain = _run(1e-4, 4), _run(1e-4, 0)
+    assert early.stats["newton_iterations"] < 0.9 * plain.stats["newton_iterations"], (
+        early.stats, plain.stats)
+    exact = _run(1e-11, 0)
+    err = {k: float(np.max(np.abs(ts.state.h - exact.state.h)))
+           for k, ts in (("early", early), ("plain", plain))}
+    assert err["early"] <= 3.0 * err["plain"] + 1e-7, err
+    assert err["early"] < 1e-4, err  # (measured 2.6e-6 against 1.7e-6, 214 against 287
+    # iterations)
