@@ -373,6 +373,8 @@ class _Iteration:
                 return self.result(self.x + d)
             if (rate is not None and it == 1 and not fresh and not self.anderson.active
                     and rate.accepts(self.last_size, crit.tol)):
+                if self.check is not None:
+                    self.check(self.x + d, d, 1.0, self)
                 return self.result(self.x + d)
             xt, rt, auxt, rnt, alpha, ok = self.line_search(d)
             if ok or fresh:
