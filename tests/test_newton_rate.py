@@ -64,3 +64,18 @@ def test_the_first_update_accepted_by_the_rate_is_as_close_as_the_update_test():
     assert err["early"] <= 3.0 * err["plain"] + 1e-7, err
     assert err["early"] < 1e-4, err  # (measured 2.6e-6 against 1.7e-6, 214 against 287
     # iterations)
+
+
+def test_the_update_test_with_the_measured_contraction_is_never_looser():
+    """With the contraction measured on this iteration, an update below the tolerance
+    converges only if the error it leaves, theta / (1 - theta) |d|, is too: a slow
+    contraction (theta > 1/2) asks for more; a fast one changes nothing."""
+    from pft_fem.nonlinear import UpdateTest
+
+    t = UpdateTest(1e-4, lambda d, x: float(np.max(np.abs(d))))
+    d, x = np.array([5e-5]), np.zeros(1)
+    assert t.converged(d, x) and t.converged(d, x, ratio=0.2)
+    assert not t.converged(d, x, ratio=0.8)  # leaves 4 x 5e-5 = 2e-4
+    assert not t.converged(d, x, ratio=1.2)  # not contracting
+    assert t.converged(np.array([5e-7]), x, ratio=1.2)  # the round-off floor
+    assert not t.converged(np.array([2e-4]), x, ratio=0.01)  # the update itself too big

@@ -228,6 +228,19 @@ class UpdateTest:
     def small(self, d, x) -> bool:
         return self.size(d, x) <= self.tol
 
+    def converged(self, d, x, ratio=None) -> bool:
+        """The update ``d`` small and, with ``ratio`` (its size over the last full
+        update's, the contraction measured now: with a :class:`ContractionRate`), the
+        error it leaves, :math:`\theta/(1-\theta)|d|`, too (which a slow contraction,
+        theta > 1/2, makes larger than ``|d|``), or ``d`` a hundredth of ``tol`` (the
+        round-off floor)."""
+        size = self.size(d, x)
+        if size > self.tol:
+            return False
+        if ratio is None or not math.isfinite(ratio) or size <= 0.01 * self.tol:
+            return True
+        return ratio < 1.0 and ratio / (1.0 - ratio) * size <= self.tol
+
 
 class Anderson:
     r"""Anderson acceleration (type II, depth ``m``) of the fixed-point iteration
@@ -364,12 +377,14 @@ class _Iteration:
         while True:
             d = self.direction()
             rate = None if self.residual_test else crit.rate
+            ratio = None
             if rate is not None:
                 size = crit.size(d, self.x)
                 if self.last_size:
-                    rate.observe(size / self.last_size)
+                    ratio = size / self.last_size
+                    rate.observe(ratio)
                 self.last_size = size
-            if not self.residual_test and it > 1 and crit.small(d, self.x):
+            if not self.residual_test and it > 1 and crit.converged(d, self.x, ratio):
                 return self.result(self.x + d)
             if (rate is not None and it == 1 and not fresh and not self.anderson.active
                     and rate.accepts(self.last_size, crit.tol)):
