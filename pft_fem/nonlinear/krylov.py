@@ -1,5 +1,5 @@
 r"""An iterative linear solve behind the interface of the sparse LU: GMRES preconditioned
-by an exact solve of each column's block.
+by exact solves of blocks of columns, and of the thickness plane, one after the other.
 
 In a depth-resolved granular layer the unknowns of one column (the levels of
 :math:`\rho` and the column's thickness) are coupled strongly through the vertical
@@ -14,6 +14,15 @@ whose fill stays inside the blocks) captures the strong coupling, and GMRES take
 of the weak one; its iteration count depends on the columns' coupling (a Courant number
 of the advection and the horizontal diffusion over a column spacing, per time step), not
 on the number of columns.
+
+Block solves drop the coupling between blocks; where one field couples every block
+strongly (a layer's thickness ``h``, whose equation diffuses it across the slope with a
+coefficient that grows as :math:`h^{5/2}`), the exact solve of that field alone
+(:class:`Subspace`, a 2-D sparse LU of one unknown per column) after the blocks
+(:class:`Multiplicative`) restores it: on a 3-D avalanche Jacobian of 161 040 unknowns
+(``benchmarks/run.py newton3d``) the iterations fell from 28 to 16 with the rows of
+columns as blocks and from 36 to 20 with the columns.  A second set of blocks, the lines
+of columns across the slope, after the rows brings them to 10.
 
 :func:`krylov` returns a ``factorize(matrix)`` callable that
 :class:`~pft_fem.nonlinear.linear.KeptFactorization` and
