@@ -141,6 +141,13 @@ class Subspace:
         x[self.index] = self.lu.solve(rhs[self.index])
         return x
 
+    def correct(self, z, rhs, rows):
+        """``z`` plus this stage's correction of the residual ``rhs - A z``, of which
+        only its own rows are formed (``rows``: ``A[index]``, a fraction of ``A``)."""
+        z = z.copy()
+        z[self.index] += self.lu.solve(rhs[self.index] - rows @ z)
+        return z
+
 
 class Multiplicative:
     """Stages applied one after the other, each to the residual the previous ones left
@@ -156,6 +163,9 @@ class Multiplicative:
             raise ValueError("a multiplicative preconditioner needs at least one stage")
         self.shape = self.matrix.shape
         self.count = self.stages[0].count
+        # a subspace stage needs the residual on its own rows only
+        self._rows = [self.matrix[b.index] if isinstance(b, Subspace) else None
+                      for b in self.stages]
 
     @property
     def nnz(self) -> int:
@@ -164,8 +174,8 @@ class Multiplicative:
     def solve(self, rhs):
         rhs = np.asarray(rhs)
         z = self.stages[0].solve(rhs)
-        for b in self.stages[1:]:
-            z = z + b.solve(rhs - self.matrix @ z)
+        for b, rows in zip(self.stages[1:], self._rows[1:], strict=True):
+            z = b.correct(z, rhs, rows) if rows is not None else z + b.solve(rhs - self.matrix @ z)
         return z
 
     def operator(self) -> spla.LinearOperator:
