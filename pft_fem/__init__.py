@@ -33,7 +33,7 @@ from .steady import (
     steady_profile,
 )
 
-__version__ = "0.6.0"
+__version__ = "0.7.0"
 
 __all__ = [
     "Material",
