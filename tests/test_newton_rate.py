@@ -79,3 +79,26 @@ def test_the_update_test_with_the_measured_contraction_is_never_looser():
     assert not t.converged(d, x, ratio=1.2)  # not contracting
     assert t.converged(np.array([5e-7]), x, ratio=1.2)  # the round-off floor
     assert not t.converged(np.array([2e-4]), x, ratio=0.01)  # the update itself too big
+
+
+def test_a_restored_stepper_accepts_early_where_the_uninterrupted_one_did():
+    """The measured contraction and its age are in the checkpoint: the steps after a
+    restore are the uninterrupted run's to the last bit (with early acceptances in
+    them: fewer Newton iterations than two per step)."""
+    ts = _run(1e-4, 4, t_end=45.0)
+    assert 0 < ts.rate.value < 1 and ts.rate.age > 0  # (measured 0.3 and 2)
+    data = {k: np.asarray(v) for k, v in ts.checkpoint_data().items()}
+    n0, its0 = ts.nstep, ts.stats["newton_iterations"]
+    for _ in ts.advance(100.0):
+        pass
+    assert ts.stats["newton_iterations"] - its0 < 2 * (ts.nstep - n0)
+    ref = structured_mesh(40.0, 40, 8, "tri", 1)
+    prob = AvalancheProblem(ref, SLOPE, surface_condition="dz")
+    again = TimeStepper(prob, initial_state(prob, 1.3 * HS, 0.2, 8.0, 20.0), "bdf2",
+                        rtol=3e-3, atol=3e-3, newton_tol=1e-4)
+    again.restore(data)
+    for _ in again.advance(100.0):
+        pass
+    assert again.nstep == ts.nstep and again.stats == ts.stats
+    assert np.array_equal(again.state.h, ts.state.h)
+    assert np.array_equal(again.state.rho, ts.state.rho)

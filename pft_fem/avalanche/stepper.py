@@ -260,7 +260,7 @@ class TimeStepper:
         wrote it, to the last bit."""
         d = {"nstep": self.nstep, "dt": self.dt, "nhist": len(self.history),
              "dt_cap": self.dt_cap, "rates": np.array(self.rates),
-             "contraction_rate": self.rate.value}
+             "contraction_rate": self.rate.value, "contraction_age": self.rate.age}
         for i, (t, r, h) in enumerate(self.history):
             d[f"t{i}"] = t
             d[f"rho{i}"] = r
@@ -293,7 +293,6 @@ class TimeStepper:
         self.nstep = int(d["nstep"])
         self.dt = float(d["dt"])
         self.dt_cap = float(d.get("dt_cap", math.inf))
-        self.rate.value = float(d.get("contraction_rate", 1.0))
         self.history = [(float(d[f"t{i}"]), np.array(d[f"rho{i}"]), np.array(d[f"h{i}"]))
                         for i in range(int(d["nhist"]))]
         self.budget = [float(d[f"budget{i}"]) for i in range(int(d["nhist"]))]
@@ -310,6 +309,9 @@ class TimeStepper:
             self._rn_start = float(d["start_residual"])
         if "lu_x" in d:
             self._rebuild_lu(d)
+            # the kept factorization's measured contraction (invalidate_jacobian reset it)
+            self.rate.value = float(d.get("contraction_rate", 1.0))
+            self.rate.age = int(d.get("contraction_age", 0))
 
     def _rebuild_lu(self, d: dict):
         """Factorize the Jacobian at the checkpoint's ``lu_x`` and step context again
