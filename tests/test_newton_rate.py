@@ -102,3 +102,53 @@ def test_a_restored_stepper_accepts_early_where_the_uninterrupted_one_did():
     assert again.nstep == ts.nstep and again.stats == ts.stats
     assert np.array_equal(again.state.h, ts.state.h)
     assert np.array_equal(again.state.rho, ts.state.rho)
+
+
+def _slow_linear(theta, n=4):
+    """A linear problem A x = b with a kept 'factorization' that contracts the Newton
+    iteration by ``theta`` exactly (M = A / (1 - theta)), never refreshed by its test."""
+    import scipy.sparse as sp
+
+    from pft_fem.nonlinear import KeptFactorization, splu
+
+    A = sp.diags(np.ones(n)).tocsc()
+    M = sp.diags(np.full(n, 1.0 / (1.0 - theta))).tocsc()
+    b = np.ones(n)
+    return (lambda y: A @ y - b), (lambda: KeptFactorization(lambda x, aux: M, 1.1, splu)), b
+
+
+def test_a_slow_contraction_iterates_until_the_error_left_is_below_tolerance():
+    """theta = 0.8: an update below the tolerance leaves four times its size as error; with
+    the measured contraction Newton goes on until that is below the tolerance (the plain
+    update test stops at 3.25 tol)."""
+    from pft_fem.nonlinear import Anderson, LineSearch, UpdateTest, newton
+
+    residual, linear, b = _slow_linear(0.8)
+    size = lambda d, x: float(np.max(np.abs(d)))  # noqa: E731
+    err = {}
+    for name, rate in (("plain", None), ("rate", ContractionRate())):
+        res = newton(residual, linear(), np.zeros(4), criterion=UpdateTest(1e-4, size, rate),
+                     search=LineSearch(tries=6, give_up="accept", accept_below=1e-13),
+                     maxiter=200, anderson=Anderson(0), norm=np.linalg.norm)
+        err[name] = float(np.max(np.abs(res.x - b)))
+    assert err["plain"] > 2e-4 and err["rate"] <= 1e-4, err
+
+
+def test_an_accelerated_step_does_not_teach_the_rate_a_faster_contraction():
+    """Anderson steps converge faster than the plain iteration that an early acceptance
+    uses: over 60 solves of a problem contracting by 0.6 the learnt rate stays the plain
+    one's and no accepted solve leaves more than the tolerance."""
+    from pft_fem.nonlinear import Anderson, LineSearch, UpdateTest, newton
+
+    residual0, linear, b = _slow_linear(0.6)
+    size = lambda d, x: float(np.max(np.abs(d)))  # noqa: E731
+    rate, lin, worst, x = ContractionRate(), linear(), 0.0, np.zeros(4)
+    for k in range(60):
+        shift = 1e-3 * np.sin(0.3 * k)  # a slowly moving solution, as a time stepper's
+        res = newton(lambda y, s=shift: residual0(y) - s, lin, x,
+                     criterion=UpdateTest(1e-4, size, rate),
+                     search=LineSearch(tries=6, give_up="accept", accept_below=1e-13),
+                     maxiter=200, anderson=Anderson(5), norm=np.linalg.norm)
+        x = res.x
+        worst = max(worst, float(np.max(np.abs(x - (b + shift)))))
+    assert rate.value >= 0.55 and worst <= 1.05e-4, (rate.value, worst)

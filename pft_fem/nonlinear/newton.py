@@ -398,9 +398,11 @@ class _Iteration:
             fresh = True
         if not ok:
             self._accept_failed_search(rnt)
+        accelerated = self.anderson.active and not np.array_equal(xt, self.x + alpha * d)
         self.anderson.record(self.x, d)
-        if alpha != 1.0:
-            self.last_size = None  # a damped step: the next ratio is not the contraction
+        if alpha != 1.0 or accelerated:
+            self.last_size = None  # a damped or accelerated step: the next ratio is not
+            # the plain iteration's contraction, which an early acceptance trusts
         if not math.isfinite(rnt):
             self.hist.append(rnt)
             raise self.fail(f"non-finite residual at iteration {it} (NaN)", _where(rt))
@@ -415,7 +417,7 @@ class _Iteration:
             if crit.converged_after(self.x, self.rn, self.target, self.hist, self.steps,
                                     self.damp):
                 return self.result(self.x)
-        elif alpha == 1.0 and it > 1 and crit.small(alpha * d, self.x):
+        elif alpha == 1.0 and it > 1 and crit.converged(d, self.x, ratio):
             return self.result(self.x)
         self.linear.observe(contraction, fresh)
         if it == 1:
