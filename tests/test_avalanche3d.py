@@ -91,7 +91,10 @@ def test_a_resumed_3d_run_is_the_uninterrupted_one(tmp_path):
     assert main(["run", str(case), "--out", str(straight), "-q", *common]) == 0
     assert main(["run", str(case), "--out", str(split), "-q", *common,
                  "--set", "time.t_end=10", "--set", "output.plots=false"]) == 0
-    assert main(["run", str(case), "--out", str(split), "-q", *common, "--resume"]) == 0
+    assert main(["run", str(case), "--out", str(split), "-q", *common, "--resume",
+                 "--set", "output.twin=false"]) == 0
+    # the first part's twin (to t = 10) is not left beside the resumed run's t = 20
+    assert not (split / "twin.npz").exists() and not (split / "centreline.png").exists()
     with np.load(straight / "final_state.npz") as a, np.load(split / "final_state.npz") as b:
         assert float(a["t"]) == float(b["t"]) == 20.0
         assert np.max(np.abs(a["h"] - b["h"])) < 1e-10

@@ -229,12 +229,15 @@ OUTPUT_FILES = frozenset({"layer.pvd", "layer_surface.pvd", "open_in_paraview.py
                           "timeseries.csv", "maps.npz", "final_state.npz", "checkpoint.npz",
                           "run.log", "summary.csv"})
 PLOT_FILES = frozenset({"h_maps.png", "front_lines.png", "timeseries.png"})
+#: the 2-D twin's (written with output.twin, removed without it or when the twin stops)
+TWIN_FILES = frozenset({"twin.npz", "centreline.png"})
 VTU_FILE = re.compile(r"layer_\d{5,}(_surface)?\.vtu")
 
 
 def writes(case: Case):
     """Whether a run of ``case`` writes or removes a file of the given name."""
-    names = OUTPUT_FILES | (PLOT_FILES if case.section("output")["plots"] else frozenset())
+    names = (OUTPUT_FILES | TWIN_FILES
+             | (PLOT_FILES if case.section("output")["plots"] else frozenset()))
     return lambda name: name in names or VTU_FILE.fullmatch(name) is not None
 
 
@@ -319,6 +322,9 @@ class _Run:
                  h=np.array(self.maps), front_line=np.array(self.lines),
                  frame_position=np.array(self.positions), x_col=ref.x_col, y_col=ref.y_col,
                  h_bed=self.info["h_bed"])
+        self.write_log()
+
+    def write_log(self):
         with atomic_write(self.out / "run.log", "w") as fh:
             fh.write("\n".join(self.lines_log) + "\n")
 
@@ -432,13 +438,14 @@ def _twin(run):
                        case.section("frame")["threshold"])
     except SolverStop as e:
         run.log(f"2-D twin: stopped ({e}); no comparison")
-        return None, {}
+        return None, {"twin_status": f"stopped: {e}"}
     finally:
         stepper.close()
     save_npz(run.out / "twin.npz", x_col=prob2.ref.x_col, **rec)
     rows = [{"t": t, "x_front": x} for t, x in zip(rec["t"], rec["x_front"], strict=True)]
     speed = _front_speed(rows)
-    figures = {"twin_front_speed": speed, "twin_h_max": float(rec["h"][-1].max())}
+    figures = {"twin_status": f"t = {rec['t'][-1]:.6g} reached", "twin_front_speed": speed,
+               "twin_h_max": float(rec["h"][-1].max())}
     run.log(f"2-D twin to t = {rec['t'][-1]:.6g} ({time.perf_counter() - wall:.1f} s): front "
             f"speed {speed:.4g}, h_max {figures['twin_h_max']:.4g}")
     return rec, figures
@@ -469,6 +476,10 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
         r.resume()
     error, wall = r.run()
     twin, twin_figures = _twin(r) if case.section("output")["twin"] else (None, {})
+    r.write_log()  # with the twin's lines
+    if twin is None:  # no twin this time: none of an earlier run's left beside this one
+        for name in TWIN_FILES:
+            (out / name).unlink(missing_ok=True)
     st, last = r.stepper, r.rows[-1]
     mass0 = r.rows[0]["mass"]
     summary = {"status": "stopped by the solver" if error else "end time reached",
@@ -478,7 +489,8 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
                "x_front": last["x_front"], "h_max": last["h_max"],
                "h_max_centreline": last["h_max_centreline"], "half_width": last["half_width"],
                "mass": last["mass"], "excess_mass": last["excess_mass"],
-               "max_relative_mass_error": max(abs(st.budget[0] - last["mass"]) / mass0,
+               "max_relative_mass_error": max(abs(st.budget[0] - r.prob.mass(st.state.h))
+                                              / mass0,
                                               *(abs(x.get("mass_drift", 0.0)) for x in r.rows)),
                "steps": st.nstep, "newton_iterations": st.stats["newton_iterations"],
                "jacobians": st.stats["jacobians"], "rejected_steps": st.stats["rejected"],
@@ -502,9 +514,11 @@ def run(case: Case, out: Path, context: RunContext) -> RunResult:
              f" sqrt(gd); h_max {last['h_max']:.4g}; half-width {last['half_width']:.4g} d",
              f"  mass {last['mass']:.10g} (relative budget error "
              f"{summary['max_relative_mass_error']:.2g})"]
-    if twin_figures:
+    if twin is not None:
         lines.append(f"  2-D twin: front speed {twin_figures['twin_front_speed']:.4g} "
                      f"sqrt(gd), h_max {twin_figures['twin_h_max']:.4g} (centreline.png)")
+    elif twin_figures:
+        lines.append(f"  2-D twin {twin_figures['twin_status']}: no comparison")
     res = RunResult(KIND, out, files, lines, summary, (r.prob, st.state))
     if error is not None:
         lines.append(f"  ERROR: {error}")
