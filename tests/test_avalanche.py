@@ -319,6 +319,7 @@ def _run_cli(args, **kw):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
+@pytest.mark.slow  # 8 s; tests/test_stepper_checkpoint.py restores a stepper bitwise
 def test_resume_after_kill_gives_the_uninterrupted_result(tmp_path):
     case = str(ROOT / "cases" / "solitary_small.toml")
     over = ["--set", "checkpoint.every=1", "--set", "output.plots=false", "-q"]
