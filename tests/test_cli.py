@@ -44,7 +44,11 @@ SAME_AS = {"fig11_open_point.toml": "sweeps/fate_point.toml"}
 # others, which repeat a check on another case of the same kind, with --runslow
 _FIRST: dict = {}
 # the joint fits (7 and 12 s): their machinery is tests/test_joint_fit.py's, in the default run
-LONG_FITS = {"joint_fit.toml", "joint_fit_steady.toml"}
+# the cases whose short settings still take more than 5 s (the slow tier and the docs
+# gallery run them): the joint fits, the neutral curve of Fig. 6 (8 s), the transverse
+# spectra along the Fig. 11 family (5 s)
+LONG_CASES = {"joint_fit.toml", "joint_fit_steady.toml", "fig6_neutral.toml",
+              "transverse_fig11.toml"}
 
 
 class _Table(dict):
@@ -379,8 +383,9 @@ def _case_params():
     for case in CASES:
         kind = _kind(case)
         check = FIGURES.get(case.name) or (FIGURES.get(kind) if kind else None)
-        repeat = check is not None and _FIRST.setdefault(check, case) != case
-        slow = repeat or case.name in LONG_FITS
+        long = case.name in LONG_CASES  # (not the first of its check: another one is)
+        repeat = not long and check is not None and _FIRST.setdefault(check, case) != case
+        slow = repeat or long
         out.append(pytest.param(case, marks=pytest.mark.slow) if slow else case)
     return out
 
