@@ -314,6 +314,7 @@ class _Iteration:
         self.hist = [self.rn]
         self.it = 0
         self.last_size = None  # the size of the last plain update (a ContractionRate's)
+        self.accelerated = False  # whether the last accepted step was Anderson's
 
     def evaluate(self, x):
         out = self.residual(x)
@@ -398,9 +399,8 @@ class _Iteration:
             fresh = True
         if not ok:
             self._accept_failed_search(rnt)
-        accelerated = self.anderson.active and not np.array_equal(xt, self.x + alpha * d)
         self.anderson.record(self.x, d)
-        if alpha != 1.0 or accelerated:
+        if alpha != 1.0 or self.accelerated:
             self.last_size = None  # a damped or accelerated step: the next ratio is not
             # the plain iteration's contraction, which an early acceptance trusts
         if not math.isfinite(rnt):
@@ -448,7 +448,7 @@ class _Iteration:
         """Trial step along ``d`` (or the accelerated step); returns
         ``(x_t, r_t, aux_t, rn_t, alpha, accepted)``."""
         S = self.search
-        step = d
+        step, self.accelerated = d, False
         if self.anderson.active:
             step = self.limit(self.anderson.step(self.x, d), self.x)
         alpha, tries = 1.0, 0
@@ -461,6 +461,7 @@ class _Iteration:
             ok = (not S.enabled or rnt <= (1.0 - 1e-4 * alpha) * self.rn
                   or rnt < S.accept_below)
             if ok:
+                self.accelerated = step is not d  # (the Anderson step was accepted)
                 return xt, rt, auxt, rnt, alpha, True
             if step is not d:
                 self.anderson.clear()
