@@ -288,6 +288,23 @@ def test_a_symmetry_plane_is_half_of_the_mirrored_periodic_domain():
     assert np.max(np.abs(H_full - h_full)) > 0.1  # the bump flowed
 
 
+def _step_both(pair2, pair3, t_end, tol=1e-10, fo=None, h_bed=None):
+    """The 2-D run ``(problem, state)`` and its 3-D extrusion stepped alike (fixed
+    steps of 0.5, the predictor's start, the LU not moved with the wave); ``fo``: a
+    frame (the 3-D one following the centreline's front); their two steppers."""
+    opts = dict(dt=0.5, adaptive=False, newton_tol=tol, newton_max=40,
+                newton_start="extrapolation", translate_lu=False)
+    runs = []
+    for (p, s), profile in ((pair2, None), (pair3, pair3[0].ref.centreline)):
+        frame = (None if fo is None else
+                 FrameController(fo, pair2[0].ref.x_col, p.ref.L, h_bed, profile=profile))
+        ts = TimeStepper(p, s, "bdf2", frame=frame, **opts)
+        for _ in ts.advance(t_end):
+            pass
+        runs.append(ts)
+    return runs
+
+
 @pytest.mark.slow  # 5 s (tests/test_avalanche3d.py runs the open bed through the CLI)
 def test_a_y_uniform_3d_run_on_the_open_bed_is_the_2d_run():
     """30 steps of a bump on the open bed in a frame that follows the centreline front:
@@ -302,16 +319,7 @@ def test_a_y_uniform_3d_run_on_the_open_bed_is_the_2d_run():
     p3 = AvalancheProblem3D(ref3, SLOPE, surface_condition="dz", inflow_thickness=hb)
     s3 = AvalancheState(0.0, *ref3.y_uniform(s2.rho.reshape(ref2.ncol, ref2.nlev), s2.h))
     fo = FrameOptions(mode="front", speed=0.8, target=0.75)
-    opts = dict(dt=0.5, adaptive=False, newton_tol=1e-10, newton_max=40,
-                newton_start="extrapolation", translate_lu=False)
-    runs = []
-    for p, s, profile in ((p2, s2, None), (p3, s3, ref3.centreline)):
-        frame = FrameController(fo, ref2.x_col, p.ref.L, hb, profile=profile)
-        ts = TimeStepper(p, s, "bdf2", frame=frame, **opts)
-        for _ in ts.advance(15.0):
-            pass
-        runs.append(ts)
-    ts2, ts3 = runs
+    ts2, ts3 = _step_both((p2, s2), (p3, s3), 15.0, fo=fo, h_bed=hb)
     H = ts3.state.h.reshape(ref3.ncx, ref3.ncy)
     assert np.max(np.abs(H - ts2.state.h[:, None])) < 1e-9
     assert np.max(np.abs(ts2.state.h - s2.h)) > 1.0 and ts2.frame_position > 10.0
@@ -334,16 +342,7 @@ def test_q2_on_the_open_bed_in_a_moving_frame_steps_as_the_2d_run():
     p3 = AvalancheProblem3D(ref3, SLOPE, surface_condition="dz", inflow_thickness=hb)
     s3 = AvalancheState(0.0, *ref3.y_uniform(s2.rho.reshape(ref2.ncol, ref2.nlev), s2.h))
     fo = FrameOptions(mode="fixed", speed=0.8)
-    opts = dict(dt=0.5, adaptive=False, newton_tol=1e-10, newton_max=40,
-                newton_start="extrapolation", translate_lu=False)
-    runs = []
-    for p, s in ((p2, s2), (p3, s3)):
-        ts = TimeStepper(p, s, "bdf2", frame=FrameController(fo, ref2.x_col, p.ref.L, hb),
-                         **opts)
-        for _ in ts.advance(5.0):
-            pass
-        runs.append(ts)
-    ts2, ts3 = runs
+    ts2, ts3 = _step_both((p2, s2), (p3, s3), 5.0, fo=fo, h_bed=hb)
     H = ts3.state.h.reshape(ref3.ncx, ref3.ncy)
     assert np.max(np.abs(H - ts2.state.h[:, None])) < 1e-9
     assert np.max(np.abs(ts2.state.h - s2.h)) > 0.1
@@ -363,14 +362,7 @@ def test_a_prescribed_velocity_with_a_free_thickness_steps_as_the_2d_run():
     ref3 = extruded_mesh(ref2, np.linspace(0.0, 4.0, 3))
     p3 = AvalancheProblem3D(ref3, SLOPE, prescribed=vel3)
     s3 = AvalancheState(0.0, *ref3.y_uniform(s2.rho.reshape(ref2.ncol, ref2.nlev), s2.h))
-    opts = dict(dt=0.5, adaptive=False, newton_tol=1e-11, newton_max=40,
-                newton_start="extrapolation", translate_lu=False)
-    out = []
-    for p, s in ((p2, s2), (p3, s3)):
-        ts = TimeStepper(p, s, "bdf2", **opts)
-        for _ in ts.advance(5.0):
-            pass
-        out.append(ts.state)
+    out = [ts.state for ts in _step_both((p2, s2), (p3, s3), 5.0, tol=1e-11)]
     R = out[1].rho.reshape(ref2.ncol, ref3.ncy, ref2.nlev)
     np.testing.assert_allclose(R, out[0].rho.reshape(ref2.ncol, 1, ref2.nlev)
                                * np.ones((1, ref3.ncy, 1)), atol=1e-9)
