@@ -154,8 +154,9 @@ def test_3d_preconditioners_solve_and_the_plane_cuts_the_count():
     """On a 3-D Jacobian (a bump finite across the slope, columns 2 grains apart): each
     choice solves to its tolerance (the true residual, by a product with the matrix);
     the thickness plane's exact solve after the blocks takes fewer iterations than the
-    blocks alone (measured: columns 23 -> 15, rows 13 -> 10), and the lines across the
-    slope after the rows fewer still (9)."""
+    blocks alone (measured: columns 23 -> 15, rows 14 -> 12, the rows' blocks without
+    the periodic ring's closing couplings), and the lines across the slope after the
+    rows fewer still (9)."""
     from benchmarks.suite.newton3d import jacobian_of
 
     p, J, R = jacobian_of(30, 15, 2.0)
@@ -167,7 +168,60 @@ def test_3d_preconditioners_solve_and_the_plane_cuts_the_count():
         assert np.linalg.norm(R - J @ x) <= 2 * p.krylov_rtol * np.linalg.norm(R)
         counts[pc] = solver.iterations[-1]
     for pc, blocks in (("columns", ref.column_blocks()), ("rows", ref.row_blocks())):
-        alone = krylov(blocks, rtol=p.krylov_rtol, order=ref.band_order())(J)
+        alone = krylov(blocks, rtol=p.krylov_rtol, order=ref.band_order(),
+                       band=5 * (ref.nlev + 1) - 1)(J)
         alone.solve(R)
-        assert counts[pc] < 0.85 * alone.iterations[-1], (pc, counts, alone.iterations)
+        assert counts[pc] < 0.9 * alone.iterations[-1], (pc, counts, alone.iterations)
     assert counts["lines"] < counts["rows"] < counts["columns"], counts
+
+
+def _bump_jacobian(periodic_x: bool, degree: int):
+    """The 3-D Jacobian of a bump on 12 x 3 columns 2 grains apart, 4 levels, in a frame
+    moving at 0.5 (both equations' advection in the blocks)."""
+    from pft_fem.avalanche.mesh3d import ReferenceMesh3D
+    from pft_fem.avalanche.problem import StepContext
+    from pft_fem.avalanche.problem3d import AvalancheProblem3D
+
+    nx = 12 // degree
+    ref = ReferenceMesh3D(np.linspace(0.0, 24.0, nx + 1), np.linspace(0.0, 6.0, 3),
+                          np.linspace(0.0, 1.0, 5 // degree), degree, periodic_x=periodic_x,
+                          y_boundary="symmetry")
+    p = AvalancheProblem3D(ref, 0.633, inflow_thickness=None if periodic_x else 5.78)
+    X, Y = ref.x_col[ref.ix], ref.y_col[ref.iy]
+    h = 5.78 + 3.0 * np.exp(-((X - 12.0) / 4.0) ** 2 - (Y / 5.0) ** 2)
+    rho = 1.0 - 0.5 * (h[ref.col] - 5.78) / 3.0 * np.sin(np.pi * ref.s_dof / 2)
+    ctx = StepContext(1.0, 1.0, 1.5, -2.0 * rho, -2.0 * h, frame=0.5)
+    Q, Psi, Ihat = p.column_integrals(rho)
+    F = p.fields(rho, h, ctx, Q, Psi)
+    return p, p.coupled_jacobian(rho, h, F, ctx, Ihat)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_the_blocks_band_drops_only_the_closing_couplings_of_a_periodic_row(degree):
+    """The band of the rows' blocks (the unknowns of columns at most four apart,
+    :meth:`AvalancheProblem3D.factorizer`) keeps every coupling of an open row (Q1 and
+    Q2, the slope operators' products included: the LU is the one without a band) and
+    on a periodic row drops the ring's closing couplings only: the blocks' solve equals
+    dense solves of each row's block without its entries between columns more than four
+    apart along the row."""
+    rng = np.random.default_rng(3)
+    for periodic in (False, True):
+        p, J = _bump_jacobian(periodic, degree)
+        ref = p.ref
+        blocks, order = ref.row_blocks(), ref.band_order()
+        banded = p.factorizer()(J).preconditioner.stages[0]
+        full = ColumnBlocks(J, blocks, order)
+        rhs = rng.standard_normal(J.shape[0])
+        x = banded.solve(rhs)
+        if not periodic:
+            assert banded.nnz == full.nnz
+            assert np.allclose(x, full.solve(rhs), rtol=1e-12, atol=1e-12)
+            continue
+        assert banded.nnz < full.nnz
+        A = J.toarray()
+        ix = ref.ix[ref.column_blocks()]  # the column along the row of each unknown
+        for b in np.unique(blocks):
+            i = np.flatnonzero(blocks == b)
+            near = np.abs(ix[i][:, None] - ix[i][None, :]) <= 4
+            assert np.allclose(x[i], np.linalg.solve(A[np.ix_(i, i)] * near, rhs[i]),
+                               rtol=1e-10, atol=1e-10)

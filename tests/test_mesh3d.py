@@ -134,3 +134,30 @@ def test_bad_meshes_are_refused_in_one_line():
     big = np.linspace(0, 1, 3001)
     with pytest.raises(MeshError, match=r"18,012,002 unknowns.*at most 2,000,000"):
         ReferenceMesh3D(big, big, [0.0, 1.0], y_boundary="wall")
+
+
+@pytest.mark.parametrize("which", ["Q1 hex", "Q2 hex", "P2 tri"])
+def test_grouped_trial_is_the_product_with_the_column_sum(which):
+    """:class:`~pft_fem.fem.assembly.GroupedTrial` (element matrices with their trial
+    functions scaled per dof, summed over each column in the scatter) equals the
+    assembled matrices times ``diag(w)`` times the dof-to-column sum, on the factorized
+    paths (hexahedra) and the general one (P2 triangles)."""
+    from pft_fem.fem import GroupedTrial
+
+    if which == "P2 tri":
+        ref = structured_mesh(12.0, 6, 3, degree=2)
+    else:
+        ref = ReferenceMesh3D(np.linspace(0, 8, 5), np.linspace(0, 4, 3),
+                              np.linspace(0, 1, 3), 1 if which == "Q1 hex" else 2)
+    asm = ref.asm
+    rng = np.random.default_rng(5)
+    c, b = rng.standard_normal(asm.dx.shape), rng.standard_normal((asm.dim,) + asm.dx.shape)
+    w1, w2 = rng.standard_normal(asm.N), rng.standard_normal(asm.N)
+    g = GroupedTrial(asm, ref.col, ref.ncol)
+    got = g.matrix(g.locals(mass=c) * g.weights(w1) + g.locals(advection=b) * g.weights(w2))
+    S = sp.csr_matrix((np.ones(asm.N), (np.arange(asm.N), ref.col)), shape=(asm.N, ref.ncol))
+    want = asm.matrix(mass=c) @ sp.diags(w1) @ S + asm.matrix(advection=b) @ sp.diags(w2) @ S
+    assert got.shape == (asm.N, ref.ncol)
+    assert abs(got - want).max() <= 1e-12 * abs(want).max()
+    with pytest.raises(ValueError, match="group"):
+        GroupedTrial(asm, ref.col[:-1], ref.ncol)

@@ -13,7 +13,8 @@ with 20 levels, periodic along the slope and a symmetry plane across it.
   only, on a plane 120 x 60 grains (161 040 unknowns) with the default and with each
   column alone, and the process's peak memory.
 
-Every part after the first call of each (the operators are built once per mesh).
+Each part's time from the fastest of three steps after a first one (the operators are
+built once per mesh; on a shared machine one step's time varies by up to 30 %).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from pft_fem.avalanche.problem import StepContext
 from pft_fem.avalanche.problem3d import AvalancheProblem3D
 
 NAME = "newton3d"
+PASSES = 3  # timed steps after the first (on a shared machine one step varies by 30 %)
 DESCRIPTION = "one Newton step of the 3-D problem: residual, Jacobian, preconditioner, GMRES"
 PRECONDITIONERS = ("rows", "columns", "lines")
 FIGURES = {
@@ -84,25 +86,29 @@ def jacobian_of(nx: int, ny: int, spacing: float, preconditioner: str = "rows"):
 
 def step(nx: int, ny: int, spacing: float, preconditioner: str = "rows") -> dict:
     """One Newton step on ``nx x ny`` columns ``spacing`` grains apart: the parts' wall
-    times (second call of each), the unknowns, iterations and residual."""
+    times (of the fastest of ``PASSES`` steps after a first one), the unknowns,
+    iterations and residual."""
     p, rho, h, ctx = _setup(nx, ny, spacing, preconditioner)
     times = {}
-    for _ in range(2):  # the second pass: operators built
+    for k in range(1 + PASSES):  # the first pass builds the operators; then the fastest
+        parts = {}
         t = time.perf_counter()
         Q, Psi, Ihat = p.column_integrals(rho)
         F = p.fields(rho, h, ctx, Q, Psi)
         R = np.concatenate([p.rho_residual(rho, F, ctx), p.h_residual(h, ctx, Ihat)])
-        times["residual_s"] = time.perf_counter() - t
+        parts["residual_s"] = time.perf_counter() - t
         t = time.perf_counter()
         J = p.coupled_jacobian(rho, h, F, ctx, Ihat)
-        times["jacobian_s"] = time.perf_counter() - t
+        parts["jacobian_s"] = time.perf_counter() - t
         t = time.perf_counter()
         solver = p.factorizer()(J)
-        times["preconditioner_s"] = time.perf_counter() - t
+        parts["preconditioner_s"] = time.perf_counter() - t
         t = time.perf_counter()
         x = solver.solve(R)
-        times["gmres_s"] = time.perf_counter() - t
-    times["newton_step_s"] = sum(times.values())
+        parts["gmres_s"] = time.perf_counter() - t
+        parts["newton_step_s"] = sum(parts.values())
+        if k and (not times or parts["newton_step_s"] < times["newton_step_s"]):
+            times = parts
     res = float(np.linalg.norm(R - J @ x) / np.linalg.norm(R))
     return {**times, "unknowns": R.size, "iterations": solver.iterations[-1], "residual": res}
 

@@ -53,7 +53,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ..fem import set_dirichlet_rows
+from ..fem import GroupedTrial, set_dirichlet_rows
 from ..fem.forms import avalanche as forms2d
 from ..fem.forms import avalanche3d as forms
 from ..fem.forms.avalanche3d import Fields3D
@@ -120,7 +120,7 @@ class AvalancheProblem3D(AvalancheBase):
         self.h_in = None if ref.periodic_x else np.nonzero(ref.ix == ref.ncx - 1)[0]
         self._bed_rows = self.asm.row_positions(self.rho_dirichlet)
         N, nc = ref.N, ref.ncol
-        self.S = sp.csr_matrix((np.ones(N), (np.arange(N), ref.col)), shape=(N, nc))
+        self._column_trial = GroupedTrial(self.asm, ref.col, nc)
         mask = np.ones(N)
         mask[self.rho_dirichlet] = 0.0
         self._interior_rows = sp.diags(mask)
@@ -177,8 +177,12 @@ class AvalancheProblem3D(AvalancheBase):
         blocks = ref.column_blocks(th) if pc == "columns" else ref.row_blocks(th)
         lines = ref.ix[ref.column_blocks(th)] if pc == "lines" else None
         plane = ref.N + np.arange(ref.ncol) if th else None
+        # a block's couplings join columns at most four apart in its order (a Q2 cell's
+        # two and the slope operators' two), except where a periodic row or line closes
+        # into a ring: those the blocks drop (:class:`~pft_fem.nonlinear.krylov.ColumnBlocks`)
+        band = 5 * (ref.nlev + th) - 1
         return krylov(blocks, rtol=self.krylov_rtol, order=ref.band_order(th), lines=lines,
-                      subspace=plane)
+                      subspace=plane, band=band)
 
     # -- thickness-related fields --------------------------------------------------
     def to_dofs(self, col_values):
@@ -290,40 +294,39 @@ class AvalancheProblem3D(AvalancheBase):
 
     def _rho_h_block(self, rho, h, F: Fields3D):
         r"""``dR_rho/dh``: through the geometry, the local slope in ``f`` and the
-        velocity's ``h``-factors and slopes.  The matrices of the rho space share one pattern
-        (:meth:`~pft_fem.fem.assembly.Assembler.matrix_data`), so they combine entry by
-        entry into three, of
-        the trial ``h`` (at the dofs), :math:`\Pi\partial_x h` and :math:`\Pi\partial_y
-        h`, before the products with the column maps."""
-        asm, m, T, S = self.asm, self.material, self.T, self.S
+        velocity's ``h``-factors and slopes.  Assembled from the element matrices into
+        three matrices of the trial ``h`` at the columns (:class:`~pft_fem.fem.assembly.
+        GroupedTrial`: a nodal factor of the velocity scales the trial functions, the sum
+        over each column's dofs happens in the scatter), of ``h``, :math:`\Pi\partial_x h`
+        and :math:`\Pi\partial_y h`, before the products with the slope operators."""
+        asm, m, T = self.asm, self.material, self.T
+        g = self._column_trial
         r = asm.values(rho)
         rx, ry, rs = asm.gradients(rho)
         e = F.extra
-        col = asm.pattern[1]  # the column of each entry of the shared pattern
-        data = asm.matrix_data
-        K_h = data(**forms.rho_jacobian_h3d(r, rx, ry, rs, F, m, T, self.lam2))
+        K_h = g.locals(**forms.rho_jacobian_h3d(r, rx, ry, rs, F, m, T, self.lam2))
         f_delta = forms2d.rho_jacobian_delta(r, F, m)  # h (rho - 1) df/d(delta)
-        kvx, kvy, kpx, kpy = forms.rho_jacobian_velocity3d(rx, ry, rs, F, T)
-        inv_h = 1.0 / self.to_dofs(h)
         sxq, syq, dq = e["sxq"], e["syq"], F.delta
         # d(sx)/dh = -Px, d(sy)/dh = -Py at the columns, interpolated; at the quadrature
         # points d(delta) = (sx d(sx) + sy d(sy)) / delta;
-        # v = s G, psi = s Phi with G ~ h^1.5, Phi ~ h^2.5 at fixed slope; a diagonal
-        # scaling of the trial functions is a scaling of the entries by their column
+        # v = s G, psi = s Phi with G ~ h^1.5, Phi ~ h^2.5 at fixed slope
         safe = np.where(dq != 0.0, dq, 1.0)  # (at delta = 0: d(delta) = d(sx))
-        B = [K_h, -data(mass=f_delta * np.where(dq != 0.0, sxq / safe, 1.0)),
-             -data(mass=f_delta * np.where(dq != 0.0, syq / safe, 0.0))]
-        terms = (((e["vx_dofs"], e["psix_dofs"], kvx, kpx),
-                  (e["vy_dofs"], e["psiy_dofs"], kvy, kpy)) if "vx_dofs" in e
-                 else ())  # a prescribed velocity does not depend on h
-        for d, (v, p, kv, kp) in enumerate(terms):
-            M_v, A_p = data(mass=kv), data(advection=kp)
-            B[0] += M_v * (1.5 * v * inv_h)[col] + A_p * (2.5 * p * inv_h)[col]
-            B[1 + d] -= M_v * e["G"][col] + A_p * e["Phi"][col]
-        mats = [self._interior_rows @ sp.csr_matrix((b, col, asm.pattern[0]),
-                                                    shape=(asm.N, asm.N)) for b in B]
+        B = [K_h, -g.locals(mass=f_delta * np.where(dq != 0.0, sxq / safe, 1.0)),
+             -g.locals(mass=f_delta * np.where(dq != 0.0, syq / safe, 0.0))]
+        if "vx_dofs" in e:  # a prescribed velocity does not depend on h
+            kvx, kvy, kpx, kpy = forms.rho_jacobian_velocity3d(rx, ry, rs, F, T)
+            inv_h = 1.0 / self.to_dofs(h)
+            G, Phi = g.weights(e["G"]), g.weights(e["Phi"])
+            work = np.empty_like(K_h)  # (the products in place: 9 million entries each)
+            for d, (v, p, kv, kp) in enumerate(((e["vx_dofs"], e["psix_dofs"], kvx, kpx),
+                                               (e["vy_dofs"], e["psiy_dofs"], kvy, kpy))):
+                for loc, w0, w1 in ((g.locals(mass=kv), g.weights(1.5 * v * inv_h), G),
+                                    (g.locals(advection=kp), g.weights(2.5 * p * inv_h), Phi)):
+                    B[0] += np.multiply(loc, w0, out=work)
+                    B[1 + d] -= np.multiply(loc, w1, out=work)
+        mats = [self._interior_rows @ g.matrix(b) for b in B]
         Px, Py = self.slope_ops
-        return mats[0] @ S + (mats[1] @ S) @ Px + (mats[2] @ S) @ Py
+        return mats[0] + mats[1] @ Px + mats[2] @ Py
 
     # -- the thickness equation ----------------------------------------------------------
     def flux_at_quadrature(self, h, Ihat_col):
@@ -428,7 +431,7 @@ class AvalancheProblem3D(AvalancheBase):
                            shape=(self.ref.ncol, self.ref.N))
         return -(sp.csr_matrix(G) @ Sw)
 
-    def coupled_jacobian(self, rho, h, F: Fields3D, ctx: StepContext, Ihat) -> sp.csc_matrix:
+    def coupled_jacobian(self, rho, h, F: Fields3D, ctx: StepContext, Ihat) -> sp.csr_matrix:
         """Jacobian of ``[R_rho; R_h]`` with respect to ``[rho; h]`` (the velocity's
         dependence on rho lagged)."""
         Jrr = self.rho_jacobian(rho, F, ctx)
@@ -437,7 +440,10 @@ class AvalancheProblem3D(AvalancheBase):
             Jrh = Jrh + self._surface_blocks(rho, F, ctx)[1]
         Jhr = self._h_rho_block(rho, h, Ihat, ctx)
         Jhh = self.h_jacobian(h, ctx, Ihat)
-        return sp.bmat([[Jrr, Jrh], [Jhr, Jhh]], format="csc")
+        # stacked row blocks (CSR throughout): 0.05 s against 0.19 s for bmat's COO at
+        # 161 040 unknowns
+        return sp.vstack([sp.hstack([Jrr, Jrh], format="csr"),
+                          sp.hstack([Jhr, Jhh.tocsr()], format="csr")], format="csr")
 
     # -- the budget -------------------------------------------------------------------------
     def mass(self, h) -> float:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["Assembler", "set_dirichlet_rows"]
+__all__ = ["Assembler", "GroupedTrial", "set_dirichlet_rows"]
 
 
 def set_dirichlet_rows(matrix, positions):
@@ -423,3 +423,61 @@ class Assembler:
         data = self._scatter(False) @ np.asarray(loc).ravel()
         return sp.csr_matrix((data, self._indices.copy(), self._indptr.copy()),
                              shape=(self.N, self.N))
+
+
+class GroupedTrial:
+    r"""Matrices :math:`\sum_k A_k\,\mathrm{diag}(w_k)\,S` of an :class:`Assembler`'s
+    forms, assembled from the element matrices: the trial functions scaled per dof
+    (:math:`w_k`) and summed over groups of dofs (:math:`S_{jg} = 1` where ``group[j] =
+    g``), e.g. the dofs of one column of a layer: the derivative of a residual with
+    respect to a field given per column (the thickness) through nodal factors (the
+    velocity's :math:`h^{3/2}`).
+
+    The sum over each group happens in the scatter (the pattern is ``N x count``), so
+    neither the ``N x N`` matrices nor their products with :math:`S` are formed:
+    :meth:`locals` gives a form's element matrices, ``(nloc, nloc, ne)`` (test, trial,
+    element), :meth:`weights` a nodal field as factors of the trial index, and
+    :meth:`matrix` scatters their combination.  Tested against the products of the
+    assembled matrices."""
+
+    def __init__(self, asm: Assembler, group, count: int):
+        group = np.asarray(group)
+        if group.shape != (asm.N,) or group.min() < 0 or group.max() >= count:
+            raise ValueError(f"group must send each of the {asm.N} dofs to one of {count}")
+        self.asm, self.count = asm, int(count)
+        self._trial = np.ascontiguousarray(asm.dofs.T)  # (nloc, ne): the trial dof
+        rows = np.broadcast_to(asm.dofs.T[:, None, :], (asm.nloc, asm.nloc, asm.ne)).ravel()
+        cols = np.broadcast_to(group[asm.dofs.T][None, :, :],
+                               (asm.nloc, asm.nloc, asm.ne)).ravel()
+        keys = rows.astype(np.int64) * self.count + cols
+        ukeys, pos = np.unique(keys, return_inverse=True)
+        pos = pos.ravel()
+        self.nnz = ukeys.size
+        self._indices = (ukeys % self.count).astype(np.int32)
+        self._indptr = np.concatenate(
+            [[0], np.cumsum(np.bincount(ukeys // self.count, minlength=asm.N))]).astype(np.int32)
+        itype = np.int32 if pos.size < 2**31 else np.int64
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(pos, minlength=self.nnz))])
+        self._scatter = sp.csr_matrix((np.ones(pos.size), np.argsort(pos, kind="stable")
+                                       .astype(itype), indptr.astype(itype)),
+                                      shape=(self.nnz, pos.size))
+
+    def locals(self, mass=None, advection=None, diffusion=None,
+               test_gradient=None) -> np.ndarray:
+        """The element matrices of a form (the arguments of :meth:`Assembler.matrix`),
+        ``(nloc, nloc, ne)``."""
+        asm = self.asm
+        loc, transposed = asm._locals(asm._terms(mass, advection, diffusion, test_gradient))
+        return loc if transposed else np.ascontiguousarray(loc.transpose(1, 2, 0))
+
+    def weights(self, w) -> np.ndarray:
+        """A nodal field ``w`` (one value per dof) as factors of the element matrices'
+        trial index, ``(1, nloc, ne)``."""
+        return np.asarray(w)[self._trial][None]
+
+    def matrix(self, loc) -> sp.csr_matrix:
+        """The ``N x count`` matrix of element matrices ``loc`` (``(nloc, nloc, ne)``,
+        their trial functions already scaled), summed over each group."""
+        data = self._scatter @ np.asarray(loc).ravel()
+        return sp.csr_matrix((data, self._indices.copy(), self._indptr.copy()),
+                             shape=(self.asm.N, self.count))

@@ -78,9 +78,18 @@ class ColumnBlocks:
     ``order``: the order of the unknowns within each block (default their numbering):
     a block of several columns listed column by column
     (:meth:`~pft_fem.avalanche.mesh3d.ReferenceMesh3D.band_order`) is a band, whose
-    fill stays within a few columns."""
+    fill stays within a few columns.
 
-    def __init__(self, matrix, blocks, order=None):
+    ``band``: drop the entries of a block between unknowns more than ``band`` apart in
+    its order.  A row of columns on a domain periodic along it closes into a ring, whose
+    closing couplings (the last columns to the first) make SuperLU fill a frame along
+    the last rows and columns of the band: dropping them (a band of three columns keeps
+    every other coupling) halves the fill, and GMRES restores them.  Measured on the 3-D
+    avalanche Jacobian of 161 040 unknowns (``benchmarks/run.py newton3d``, rows of 120
+    columns periodic in x): fill 19.1 -> 9.2 million, LU 0.58 -> 0.28 s, GMRES 1.18 ->
+    0.80 s with 16 -> 18 iterations."""
+
+    def __init__(self, matrix, blocks, order=None, band: int | None = None):
         A = sp.csr_matrix(matrix)
         n = A.shape[0]
         blocks = np.asarray(blocks)
@@ -93,10 +102,15 @@ class ColumnBlocks:
             if order.shape != (n,) or not np.array_equal(np.sort(order), np.arange(n)):
                 raise ValueError(f"order must be a permutation of the {n} unknowns")
             self.order = order[np.argsort(blocks[order], kind="stable")]
-        P = A[self.order][:, self.order].tocoo()
-        b = blocks[self.order]
-        keep = b[P.row] == b[P.col]
-        D = sp.csc_matrix((P.data[keep], (P.row[keep], P.col[keep])), shape=(n, n))
+        # the entries inside the blocks, renumbered (no permuted copy of the whole matrix)
+        rows = np.repeat(np.arange(n), np.diff(A.indptr))
+        keep = blocks[rows] == blocks[A.indices]
+        where = np.empty(n, dtype=np.int64)
+        where[self.order] = np.arange(n)
+        if band is not None:
+            keep &= np.abs(where[rows] - where[A.indices]) <= band
+        D = sp.csc_matrix((A.data[keep],
+                           (where[rows[keep]], where[A.indices[keep]])), shape=(n, n))
         self.count = int(np.unique(blocks).size)
         self.lu = spla.splu(D, permc_spec="NATURAL", diag_pivot_thresh=0.1,
                             options={"SymmetricMode": True})
@@ -231,23 +245,24 @@ class KrylovSolver:
 
 
 def krylov(blocks, rtol: float = 1e-10, restart: int = 60, max_iterations: int = 600,
-           order=None, lines=None, subspace=None):
+           order=None, lines=None, subspace=None, band: int | None = None):
     """A ``factorize(matrix)`` callable (the interface of
     :func:`~pft_fem.nonlinear.linear.splu`) that returns a :class:`KrylovSolver`
     preconditioned by :class:`ColumnBlocks` over ``blocks`` (in ``order`` within each),
     followed (:class:`Multiplicative`), if given, by :class:`ColumnBlocks` over
     ``lines`` (a second set of blocks, e.g. the lines of columns across the slope, in
     the same ``order``) and
-    by the exact solve on the unknowns ``subspace`` (:class:`Subspace`)."""
+    by the exact solve on the unknowns ``subspace`` (:class:`Subspace`); ``band``: the
+    blocks' band (:class:`ColumnBlocks`)."""
     blocks = np.asarray(blocks)
     if not 0.0 < rtol < 1.0:
         raise ValueError(f"rtol = {rtol} must lie in (0, 1)")
 
     def factorize(matrix):
         A = sp.csr_matrix(matrix)
-        stages = [ColumnBlocks(A, blocks, order)]
+        stages = [ColumnBlocks(A, blocks, order, band)]
         if lines is not None:
-            stages.append(ColumnBlocks(A, lines, order))
+            stages.append(ColumnBlocks(A, lines, order, band))
         if subspace is not None:
             stages.append(Subspace(A, subspace))
         M = stages[0] if len(stages) == 1 else Multiplicative(A, stages)
