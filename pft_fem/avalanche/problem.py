@@ -84,7 +84,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..fem import set_dirichlet_rows
+from ..fem import GroupedTrial, set_dirichlet_rows
 from ..fem.forms import avalanche as forms
 from ..fem.forms.avalanche import Fields
 from ..laws import stress_partition, stress_partition_derivative
@@ -243,6 +243,7 @@ class AvalancheProblem(AvalancheBase):
         self.slope_op = (sp.diags(1.0 / lumped) @ B).tocsr()  # h -> nodal dh/dx (lumped L2)
         N, nc = ref.N, ref.ncol
         self.S = sp.csr_matrix((np.ones(N), (np.arange(N), ref.col)), shape=(N, nc))
+        self._column_trial = GroupedTrial(asm, ref.col, nc)
         mask = np.ones(N)
         mask[self.rho_dirichlet] = 0.0
         self._interior_mask = mask
@@ -520,29 +521,30 @@ class AvalancheProblem(AvalancheBase):
         return Bv, Bp
 
     def _rho_h_block(self, rho, h, F: Fields, Jrr):
-        """``dR_rho/dh`` (and ``Jrr`` with the velocity's rho-dependence if exact)."""
-        asm, m, T = self.asm, self.material, self.T
+        """``dR_rho/dh`` (and ``Jrr`` with the velocity's rho-dependence if exact): the
+        element matrices, their trial functions scaled by the velocity's nodal factors,
+        summed over each column in the scatter (:class:`~pft_fem.fem.assembly.
+        GroupedTrial`) into two matrices, of the trial ``h`` and of its nodal slope."""
+        asm, m, T, g = self.asm, self.material, self.T, self._column_trial
         r = asm.values(rho)
         rx, rs = asm.gradients(rho)
-        K_h = asm.matrix(**forms.rho_jacobian_h(r, rx, rs, F, m, T, self.lam2))
-        S = self.S
-        SD = S @ self.slope_op
-        Jrh = K_h @ S - asm.matrix(mass=forms.rho_jacobian_delta(r, F, m)) @ SD
+        B = [g.locals(**forms.rho_jacobian_h(r, rx, rs, F, m, T, self.lam2)),
+             -g.locals(mass=forms.rho_jacobian_delta(r, F, m))]
         if "vx_dofs" in F.extra:
             vx_d, psi_d = F.extra["vx_dofs"], F.extra["psi_dofs"]
             dcol = F.extra["delta_col"]
-            hd, dd = self.to_dofs(h), self.to_dofs(dcol)
+            inv_h, inv_d = 1.0 / self.to_dofs(h), 1.0 / self.to_dofs(dcol)
             kv, kp = forms.rho_jacobian_velocity(rx, rs, F, T)
-            K_v, K_p = asm.matrix(mass=kv), asm.matrix(advection=kp)
-            dv = sp.diags(1.5 * vx_d / hd) @ S - sp.diags(vx_d / dd) @ SD
-            dp = sp.diags(2.5 * psi_d / hd) @ S - sp.diags(psi_d / dd) @ SD
-            Jrh = Jrh + K_v @ dv + K_p @ dp
+            L_v, L_p = g.locals(mass=kv), g.locals(advection=kp)
+            B[0] += L_v * g.weights(1.5 * vx_d * inv_h) + L_p * g.weights(2.5 * psi_d * inv_h)
+            B[1] -= L_v * g.weights(vx_d * inv_d) + L_p * g.weights(psi_d * inv_d)
             if self.velocity_jacobian:  # K_v @ Bv + K_p @ Bp in the interior rows, as
                 # one product (measured 0.03 s against 0.05 s for two and their sum)
                 Bv, Bp = self._velocity_rho_blocks(rho, h, dcol)
-                K = sp.hstack([K_v, K_p], format="csr")
+                K = sp.hstack([asm.matrix(mass=kv), asm.matrix(advection=kp)], format="csr")
                 K.data *= np.repeat(self._interior_mask, np.diff(K.indptr))
                 Jrr = Jrr + K @ sp.vstack([Bv, Bp], format="csr")
+        Jrh = g.matrix(B[0]) + g.matrix(B[1]) @ self.slope_op
         return self._interior_rows @ Jrh, Jrr  # the bed rows (rho = 1) do not depend on h
 
     def _h_rho_block(self, rho, h, ctx: StepContext, Ihat):
