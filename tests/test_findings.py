@@ -179,6 +179,7 @@ def test_the_registry_loads_and_covers_the_papers_statements():
         assert f.verdict in reg.VERDICTS and f.why and "{value}" in f.answer, f.id
 
 
+@pytest.mark.slow  # 23 s of runs: the default run stays under three minutes without it
 def test_every_finding_with_a_quick_variant_holds_on_the_short_settings(tmp_path, capsys):
     """pft reproduce --check --quick: the figures of the quick variants on the manifest's
     short settings, every value against the registry (the full check: --runslow)."""
