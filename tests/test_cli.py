@@ -48,7 +48,7 @@ _FIRST: dict = {}
 # gallery run them): the joint fits, the neutral curve of Fig. 6 (8 s), the transverse
 # spectra along the Fig. 11 family (5 s)
 LONG_CASES = {"joint_fit.toml", "joint_fit_steady.toml", "fig6_neutral.toml",
-              "transverse_fig11.toml"}
+              "transverse_fig11.toml", "transverse_fig11_mu05.toml"}
 
 
 class _Table(dict):
