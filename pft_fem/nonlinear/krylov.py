@@ -83,8 +83,10 @@ class ColumnBlocks:
     ``band``: drop the entries of a block between unknowns more than ``band`` apart in
     its order.  A row of columns on a domain periodic along it closes into a ring, whose
     closing couplings (the last columns to the first) make SuperLU fill a frame along
-    the last rows and columns of the band: dropping them (a band of three columns keeps
-    every other coupling) halves the fill, and GMRES restores them.  Measured on the 3-D
+    the last rows and columns of the band: dropping them (a band of the unknowns of
+    columns at most four apart keeps every other coupling of a Q1 or Q2 layer; on a ring
+    of few columns some closing couplings stay inside it) halves the fill, and GMRES
+    restores them.  Measured on the 3-D
     avalanche Jacobian of 161 040 unknowns (``benchmarks/run.py newton3d``, rows of 120
     columns periodic in x): fill 19.1 -> 9.2 million, LU 0.58 -> 0.28 s, GMRES 1.18 ->
     0.80 s with 16 -> 18 iterations."""
