@@ -159,5 +159,7 @@ def test_grouped_trial_is_the_product_with_the_column_sum(which):
     want = asm.matrix(mass=c) @ sp.diags(w1) @ S + asm.matrix(advection=b) @ sp.diags(w2) @ S
     assert got.shape == (asm.N, ref.ncol)
     assert abs(got - want).max() <= 1e-12 * abs(want).max()
+    M = asm.matrix(advection=b)  # the element matrices assembled without the column sum
+    assert abs(g.assembled(g.locals(advection=b)) - M).max() <= 1e-12 * abs(M).max()
     with pytest.raises(ValueError, match="group"):
         GroupedTrial(asm, ref.col[:-1], ref.ncol)

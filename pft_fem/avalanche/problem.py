@@ -541,7 +541,7 @@ class AvalancheProblem(AvalancheBase):
             if self.velocity_jacobian:  # K_v @ Bv + K_p @ Bp in the interior rows, as
                 # one product (measured 0.03 s against 0.05 s for two and their sum)
                 Bv, Bp = self._velocity_rho_blocks(rho, h, dcol)
-                K = sp.hstack([asm.matrix(mass=kv), asm.matrix(advection=kp)], format="csr")
+                K = sp.hstack([g.assembled(L_v), g.assembled(L_p)], format="csr")
                 K.data *= np.repeat(self._interior_mask, np.diff(K.indptr))
                 Jrr = Jrr + K @ sp.vstack([Bv, Bp], format="csr")
         Jrh = g.matrix(B[0]) + g.matrix(B[1]) @ self.slope_op

@@ -475,6 +475,13 @@ class GroupedTrial:
         trial index, ``(1, nloc, ne)``."""
         return np.asarray(w)[self._trial][None]
 
+    def assembled(self, loc) -> sp.csr_matrix:
+        """The assembler's ``N x N`` matrix of element matrices ``loc`` (from
+        :meth:`locals`, unscaled): the form without the sum over the groups."""
+        asm = self.asm
+        return sp.csr_matrix((asm._scatter(True) @ np.asarray(loc).ravel(),
+                              asm._indices.copy(), asm._indptr.copy()), shape=(asm.N, asm.N))
+
     def matrix(self, loc) -> sp.csr_matrix:
         """The ``N x count`` matrix of element matrices ``loc`` (``(nloc, nloc, ne)``,
         their trial functions already scaled), summed over each group."""
