@@ -11,7 +11,9 @@ with 20 levels, periodic along the slope and a symmetry plane across it.
   slope (the default), each column alone, the rows and then the lines across the slope;
 * the step's parts on the finer mesh (about 40 000 unknowns) with the default and, full
   only, on a plane 120 x 60 grains (161 040 unknowns) with the default and with each
-  column alone, and the process's peak memory.
+  column alone, the same plane open in x in a frame moving at 0.9 (162 382 unknowns, the
+  shipped case's configuration: the frame's terms, the outflow, the inflow plane) with
+  the default, and the process's peak memory.
 
 Each part's time from the fastest of three steps after a first one (the operators are
 built once per mesh; on a shared machine one step's time varies by up to 30 %).
@@ -56,23 +58,32 @@ FIGURES = {
                                         "each column alone", optional=True),
     "newton_step_161k_columns_s": seconds("full only: one Newton step, 120 x 60, each "
                                           "column alone", optional=True),
+    "newton_step_161k_open_s": seconds("full only: one Newton step, 120 x 60, open in x in a "
+                                       "frame moving at 0.9 (as the shipped case)",
+                                       optional=True),
+    "jacobian_161k_open_s": seconds("full only: the Jacobian's part of it", optional=True),
+    "iterations_161k_open": accuracy(0.25, "", "full only: GMRES iterations, 120 x 60, open "
+                                     "in x", optional=True),
     "peak_memory_gb": info("GB", "full only: the process's peak resident memory",
                            optional=True),
 }
 
 
-def _setup(nx: int, ny: int, spacing: float, preconditioner: str):
+def _setup(nx: int, ny: int, spacing: float, preconditioner: str, open_bed: bool = False):
     """The problem on ``nx x ny`` columns ``spacing`` grains apart, the bump's state and
-    the step's context."""
+    the step's context; ``open_bed``: open in x, in a frame moving at 0.9 (the shipped
+    case's configuration: the frame's terms, the outflow and the inflow plane)."""
     Lx, Ly = nx * spacing, ny * spacing
     ref = ReferenceMesh3D(np.linspace(0.0, Lx, nx + 1), np.linspace(0.0, Ly, ny + 1),
-                          np.linspace(0.0, 1.0, 21), 1, periodic_x=True,
+                          np.linspace(0.0, 1.0, 21), 1, periodic_x=not open_bed,
                           y_boundary="symmetry")
-    p = AvalancheProblem3D(ref, 0.633, preconditioner=preconditioner)
+    p = AvalancheProblem3D(ref, 0.633, preconditioner=preconditioner,
+                           inflow_thickness=5.78 if open_bed else None)
     X, Y = ref.x_col[ref.ix], ref.y_col[ref.iy]
     h = 5.78 + 4.0 * np.exp(-((X - 0.5 * Lx) / 10.0) ** 2 - (Y / 20.0) ** 2)
     rho = 1.0 - 0.8 * np.maximum(h[ref.col] - 5.78, 0.0) / 4.0 * np.sin(np.pi * ref.s_dof / 2)
-    return p, rho, h, StepContext(1.0, 1.0, 1.5, -2.0 * rho, -2.0 * h)
+    return p, rho, h, StepContext(1.0, 1.0, 1.5, -2.0 * rho, -2.0 * h,
+                                  frame=0.9 if open_bed else 0.0)
 
 
 def jacobian_of(nx: int, ny: int, spacing: float, preconditioner: str = "rows"):
@@ -84,11 +95,12 @@ def jacobian_of(nx: int, ny: int, spacing: float, preconditioner: str = "rows"):
     return p, p.coupled_jacobian(rho, h, F, ctx, Ihat), R
 
 
-def step(nx: int, ny: int, spacing: float, preconditioner: str = "rows") -> dict:
+def step(nx: int, ny: int, spacing: float, preconditioner: str = "rows",
+         open_bed: bool = False) -> dict:
     """One Newton step on ``nx x ny`` columns ``spacing`` grains apart: the parts' wall
     times (of the fastest of ``PASSES`` steps after a first one), the unknowns,
     iterations and residual."""
-    p, rho, h, ctx = _setup(nx, ny, spacing, preconditioner)
+    p, rho, h, ctx = _setup(nx, ny, spacing, preconditioner, open_bed)
     times = {}
     for k in range(1 + PASSES):  # the first pass builds the operators; then the fastest
         parts = {}
@@ -128,6 +140,10 @@ def run(quick: bool) -> dict:
                                                "gmres_s", "newton_step_s")})
     if not quick:
         big, cols = step(120, 60, 1.0), step(120, 60, 1.0, "columns")
+        opened = step(120, 60, 1.0, open_bed=True)
+        out.update(newton_step_161k_open_s=opened["newton_step_s"],
+                   jacobian_161k_open_s=opened["jacobian_s"],
+                   iterations_161k_open=opened["iterations"])
         out.update(unknowns_161k=big["unknowns"], iterations_161k=big["iterations"],
                    newton_step_161k_s=big["newton_step_s"], jacobian_161k_s=big["jacobian_s"],
                    iterations_161k_columns=cols["iterations"],
