@@ -118,7 +118,7 @@ def test_a_resumed_3d_run_is_the_uninterrupted_one(tmp_path):
 @pytest.mark.parametrize("sets,words", [
     (["width.Ny=3000", "avalanche.Nx=600", "avalanche.Nz=40"], ["unknowns of rho"]),
     (["width.Ny=60", "avalanche.Nx=200", "avalanche.Nz=30", "width.W=120"],
-     ["378,200 unknowns", "needs about 8.3 GB", "has 8.0 GB", "coarsen the mesh"]),
+     ["378,200 unknowns", "needs about 8.7 GB", "has 8.0 GB", "coarsen the mesh"]),
     (['width.y_boundary="periodic"', "width.Ny=1"], ["needs Ny >= 2"]),
     (["width.half_width=2"], ["half_width = 2", "narrower than two cells"]),
     (["width.Nyy=3"], ["unknown key 'Nyy'", "did you mean 'Ny'"]),

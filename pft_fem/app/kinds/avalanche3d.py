@@ -71,10 +71,10 @@ KIND = "avalanche3d"
 COLUMNS = (*SNAPSHOT_COLUMNS, "mass_drift")
 RESUMABLE = True
 RESUME_MAY_CHANGE = ("time.t_end", "output.plots", "output.twin")
-#: peak memory per unknown of a run, measured with ``benchmarks/run.py newton3d`` (3.6 GB
+#: peak memory per unknown of a run, measured with ``benchmarks/run.py newton3d`` (3.7 GB
 #: at 161 040 unknowns: the Jacobian, the preconditioner's LU of the rows of columns,
-#: GMRES's 60 vectors and the operators)
-BYTES_PER_UNKNOWN = 22_000
+#: GMRES's 60 vectors and the operators, the assembly's scatter matrices)
+BYTES_PER_UNKNOWN = 23_000
 #: the share of the machine's memory a run may plan to use
 MEMORY_SHARE = 0.75
 MAX_OUTPUTS = 100_000
