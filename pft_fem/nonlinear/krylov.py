@@ -21,7 +21,8 @@ coefficient that grows as :math:`h^{5/2}`), the exact solve of that field alone
 (:class:`Subspace`, a 2-D sparse LU of one unknown per column) after the blocks
 (:class:`Multiplicative`) restores it: on a 3-D avalanche Jacobian of 161 040 unknowns
 (``benchmarks/run.py newton3d``) the iterations fell from 28 to 16 with the rows of
-columns as blocks and from 36 to 20 with the columns.  A second set of blocks, the lines
+columns as blocks (18 once the rows leave out their periodic ring's closing couplings,
+:class:`ColumnBlocks`) and from 36 to 20 with the columns.  A second set of blocks, the lines
 of columns across the slope, after the rows brings them to 10.
 
 :func:`krylov` returns a ``factorize(matrix)`` callable that
@@ -86,10 +87,9 @@ class ColumnBlocks:
     the last rows and columns of the band: dropping them (a band of the unknowns of
     columns at most four apart keeps every other coupling of a Q1 or Q2 layer; on a ring
     of few columns some closing couplings stay inside it) halves the fill, and GMRES
-    restores them.  Measured on the 3-D
-    avalanche Jacobian of 161 040 unknowns (``benchmarks/run.py newton3d``, rows of 120
-    columns periodic in x): fill 19.1 -> 9.2 million, LU 0.58 -> 0.28 s, GMRES 1.18 ->
-    0.80 s with 16 -> 18 iterations."""
+    restores them.  Measured on the 3-D avalanche Jacobian of 161 040 unknowns
+    (``benchmarks/run.py newton3d``, rows of 120 columns periodic in x): fill 19.1 ->
+    9.2 million, LU 0.58 -> 0.28 s, GMRES 1.18 -> 0.80 s with 16 -> 18 iterations."""
 
     def __init__(self, matrix, blocks, order=None, band: int | None = None):
         A = sp.csr_matrix(matrix)
