@@ -23,7 +23,10 @@ def _open(L=30.0, nx=60, nz=6, surface="dn", xv=None):
     return AvalancheProblem(ref, SLOPE, M, surface_condition=surface, inflow_thickness=HS)
 
 
-def _taylor(prob, st, ctx, exact=True):
+def _taylor(prob, st, ctx, exact=True, off_bed=False):
+    """Relative remainders of the coupled Jacobian's Taylor test at two steps (``off_bed``:
+    the order parameter perturbed only where it is below 1, where q is smooth for every
+    mixing function)."""
     N = prob.ref.N
 
     def R(x):
@@ -35,6 +38,8 @@ def _taylor(prob, st, ctx, exact=True):
     x = np.concatenate([st.rho, st.h])
     rng = np.random.default_rng(5)
     v = np.concatenate([rng.normal(size=N), rng.normal(size=prob.ref.ncol)])
+    if off_bed:
+        v[:N][st.rho >= 1.0 - 1e-9] = 0.0
     prob.velocity_jacobian = exact
     Q, Psi, Ih = prob.column_integrals(st.rho)
     J = prob.coupled_jacobian(st.rho, st.h, prob.fields(st.rho, st.h, ctx, Q, Psi), ctx, Ih)
@@ -59,6 +64,23 @@ def test_moving_frame_jacobian_is_exact(surface):
     prob = _open(surface=surface)
     st = initial_state(prob, None, 3.0, 3.0, 15.0)
     errs = _taylor(prob, st, StepContext(0.3, 0.3, 1.0, -st.rho, -st.h, frame=0.9))
+    assert errs[-1] < 1e-5 and errs[0] / errs[1] == pytest.approx(4.0, rel=0.2), errs
+
+
+@pytest.mark.parametrize("kw", [dict(mixing="logistic", mixing_width=0.08, mixing_center=0.45),
+                                dict(mixing="two_exponent", u=2.2, mixing_a=2.5)],
+                         ids=["logistic", "two_exponent"])
+def test_the_jacobian_is_exact_with_every_mixing_function(kw):
+    """q and q' of the other mixing families enter the residual and the Jacobian
+    consistently (moving frame, the paper's surface condition).  The jammed bed's order
+    parameter is not perturbed: q has a kink at rho = 1 for the logistic (as the power
+    law has for u <= 1), and q'' blows up there for u < 2."""
+    ref = structured_mesh(30.0, 60, 6, "tri", 1, periodic=False)
+    prob = AvalancheProblem(ref, SLOPE, Material(**kw), surface_condition="dz",
+                            inflow_thickness=HS)
+    st = initial_state(prob, None, 3.0, 3.0, 15.0)
+    errs = _taylor(prob, st, StepContext(0.3, 0.3, 1.0, -st.rho, -st.h, frame=0.9),
+                   off_bed=True)
     assert errs[-1] < 1e-5 and errs[0] / errs[1] == pytest.approx(4.0, rel=0.2), errs
 
 
@@ -167,6 +189,72 @@ def test_front_is_held_at_its_target():
         offsets.append(front_position(prob.ref.x_col, ts.state.h, HS, 0.1) - 0.7 * 60.0)
     assert abs(offsets[1]) < 1.0 and abs(offsets[1]) < abs(offsets[0]) + 0.2, offsets
     assert ts.frame_position > 20.0  # the frame did travel with the wave
+
+
+def _closed_loop(front_speed, dt, t_end=300.0, L=700.0, target=0.85):
+    """The controller against a front that moves exactly at ``front_speed(t)`` (a
+    tanh step of height 2 on the bed, sampled on 0.5-grain columns): the front's
+    position in the frame after each step."""
+    x = np.linspace(0.0, L, int(2 * L) + 1)
+    fc = FrameController(FrameOptions(mode="front", speed=0.5, target=target), x, L, HS)
+    lab, t, out = target * L, 0.0, []
+
+    def h(front):
+        return HS + 1.0 - np.tanh((x - front + fc.position + 4.42) / 3.0)
+
+    fc.observe(t, h(lab))
+    while t < t_end - 1e-9:
+        c = fc.speed_for_step(t, h(lab))
+        s = np.linspace(t, t + dt, 41)  # the front's path over the step (trapezoids)
+        v = np.array([front_speed(si) for si in s])
+        lab += float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(s)))
+        fc.advance(c, dt)
+        t += dt
+        fc.observe(t, h(lab))
+        out.append((t, fc.front(h(lab)) - target * L, c))
+    return np.array(out)
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("dt", [0.5, 2.0])
+@pytest.mark.parametrize("ramp", [0.0, 20.0, 100.0])
+def test_the_frame_follows_a_front_accelerating_from_half_to_two(ramp, dt):
+    """A front that goes from 0.5 to 2 at once (ramp 0, at t = 10) or over 20 or 100
+    time units, the frame starting at 0.5: the front stays within 12 grains of its
+    target (the room ahead of it is 105), returns to it, and the frame ends at the
+    front's speed."""
+    def speed(t):
+        return 0.5 + 1.5 * (float(t > 10.0) if ramp == 0.0 else min(t / ramp, 1.0))
+
+    run = _closed_loop(speed, dt)
+    off = run[:, 1]
+    assert off.max() < 12.0 and off.min() > -2.0, (off.max(), off.min())
+    assert abs(off[-1]) < 0.2
+    assert run[-1, 2] == pytest.approx(2.0, abs=0.01)
+    assert off.max() > 1.0  # the front did run ahead while the frame caught up
+
+
+def test_a_front_that_leaves_the_frame_stops_the_run(tmp_path, capsys):
+    """A front closer to the inflow boundary than a tenth of the room ahead of its
+    target stops the run at the step that takes it there, with the time and place: the
+    bump set with its front 3 grains from the inflow of a 60-grain frame whose target
+    is 0.5 (the limit: 57)."""
+    prob = _open(L=60.0, nx=120)
+    fo = FrameOptions(mode="front", speed=0.5, target=0.5)
+    ts, st = _comoving_run(prob, 5.0, fo, center=50.0)
+    assert ts.frame.escaping(st.h) is not None  # the front starts past 57
+    from pft_fem.avalanche.stepper import SolverStop
+
+    with pytest.raises(SolverStop, match=r"the front left the frame: it is at x = 5[789].*"
+                                         r"from the inflow boundary at x = 60 .*behind x = 57"):
+        for _ in ts.advance(5.0):
+            pass
+    # the same bump with its front behind x = 45 runs
+    ts, st = _comoving_run(prob, 2.0, fo, center=30.0)
+    assert ts.frame.escaping(st.h) is None
+    for _ in ts.advance(2.0):
+        pass
+    assert ts.t == pytest.approx(2.0)
 
 
 def test_front_graded_vertices():

@@ -18,6 +18,14 @@ time units, at least the last five) and the gain ``g`` (1/time): a front that ru
 target by a distance :math:`e` is pulled back as :math:`e\,e^{-g t}`, and a change
 of the front speed is followed within a few ``window``.  The front is where
 ``h`` falls to ``h_bed + threshold`` ahead of the highest column.
+
+The speed estimate follows the front's own motion, whatever its speed: a front that
+jumps from 0.5 to 2 at once runs at most 10 grains ahead of its target before
+the frame catches up, one that ramps from 0.5 to 2 over 20 time units about 8
+(``tests/test_open_domain.py::test_the_frame_follows_a_front_accelerating_from_half_to_two``).
+A front that still gets within a tenth of the room ahead of its target from the
+inflow boundary at :math:`\xi = L` (:meth:`FrameController.escaping`) stops the run:
+there, the bed entering at the boundary piles up in front of it.
 """
 
 from __future__ import annotations
@@ -92,7 +100,7 @@ class FrameController:
         """Record the front of an accepted state (mode ``front``)."""
         if self.options.mode != "front":
             return
-        xi = front_position(self.x, self.profile(h), self.h_bed, self.options.threshold)
+        xi = self.front(h)
         if math.isfinite(xi):
             self.samples.append((float(t), xi + self.position))
         w = self.options.window
@@ -106,7 +114,7 @@ class FrameController:
             return 0.0
         if o.mode == "fixed":
             return o.speed
-        xi = front_position(self.x, self.profile(h), self.h_bed, o.threshold)
+        xi = self.front(h)
         if not math.isfinite(xi):
             return self.speed
         if len(self.samples) >= 3 and self.samples[-1][0] - self.samples[0][0] > 0:
@@ -116,6 +124,20 @@ class FrameController:
             v = self.speed
         self.speed = v + o.gain * (xi - o.target * self.L)
         return self.speed
+
+    def front(self, h) -> float:
+        """The front's position in the frame (``nan`` where there is none)."""
+        return front_position(self.x, self.profile(h), self.h_bed, self.options.threshold)
+
+    def escaping(self, h):
+        """``(front, limit)`` when the front has come closer to the inflow boundary at
+        ``L`` than a tenth of the room the target leaves ahead of it (``front > limit``),
+        else ``None``; mode ``front`` only."""
+        if self.options.mode != "front":
+            return None
+        limit = self.L - 0.1 * (1.0 - self.options.target) * self.L
+        xi = self.front(h)
+        return (xi, limit) if math.isfinite(xi) and xi > limit else None
 
     def advance(self, c, dt):
         self.position += c * dt

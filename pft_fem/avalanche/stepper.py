@@ -675,14 +675,33 @@ class TimeStepper:
             yield StepInfo(self.nstep, att.ctx.t, dt, att.order, att.iterations, att.jacobians,
                            err, rejected, self.dt, messages)
 
+    def _check_frame(self, h):
+        """Stop where the front left the frame: it came within a tenth of the room ahead
+        of its target from the inflow boundary
+        (:meth:`~pft_fem.avalanche.frame.FrameController.escaping`)."""
+        escaped = self.frame.escaping(h) if self.frame is not None else None
+        if escaped is None:
+            return
+        xi, limit = escaped
+        raise SolverStop(
+            f"run stopped at t = {self.t:.6g}: the front left the frame: it is at "
+            f"x = {xi:.4g}, {self.frame.L - xi:.3g} from the inflow boundary at "
+            f"x = {self.frame.L:g} (the frame keeps it behind x = {limit:.4g}; the frame's "
+            f"speed is {self.frame.speed:.3g}): start the frame faster ([frame] speed) or "
+            "pull harder ([frame] gain)", self.t, (xi, 0.0))
+
     def _check_front(self, h):
-        """On an open domain, stop where ``h`` ahead of the highest column falls more
+        """On an open domain, stop where the front left the frame (:meth:`_check_frame`),
+        or where ``h`` ahead of the highest column falls more
         than ``max_undershoot`` below the bed entering at the inflow: the jammed bed
         ahead of a front cannot thin, so that is the discrete front oscillating (on the
         fate map's mu0 = 0.5 points the runs that went on from such a state piled up a
         jammed heap; resolved fronts fall 0.3 at most)."""
         hb, lim = self.problem.inflow_thickness, self.options.max_undershoot
-        if hb is None or lim <= 0.0 or self.problem.prescribed.thickness is not None:
+        if hb is None or self.problem.prescribed.thickness is not None:
+            return
+        self._check_frame(h)
+        if lim <= 0.0:
             return
         ref = self.problem.ref
         ny = getattr(ref, "ncy", 1)  # a 3-D bed: each row of columns along x
