@@ -84,7 +84,7 @@ class LinearizedFlow:
     def _base_fields(self, rho0):
         asm, S, h0 = self.asm, self.slope, self.h0
         s_q = asm.values(self.asm.basis.doflocs[0])
-        q0 = stress_partition(self._level_values(rho0), self.material.u)
+        q0 = stress_partition(self._level_values(rho0), self.material)
         W = self.weights
         Q0, Psi0, I0 = q0 @ W.Q.T, q0 @ W.Psi.T, float(q0 @ W.I)
         self.vx0 = asm.values(self._dofs_from_levels(self.C * h0**1.5 * Q0))
@@ -96,7 +96,7 @@ class LinearizedFlow:
                         s_q, 0.0, zero, 0.0)
         self.r0 = asm.values(rho0)
         self.rs0 = asm.gradients(rho0)[0]  # d rho0 / ds (the mesh is s in [0, 1])
-        self.qp_levels = stress_partition_derivative(self._level_values(rho0), self.material.u)
+        self.qp_levels = stress_partition_derivative(self._level_values(rho0), self.material)
 
     def _matrices(self, terms):
         """Real matrices of the terms, split by the power of ``ik`` they carry."""

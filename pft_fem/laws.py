@@ -23,6 +23,8 @@ the reaction term of Eqs. (10), (21), (29) is :math:`F'(\rho) = (\rho-1)f`.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .params import Material, SoftGrainLaw
@@ -37,6 +39,8 @@ __all__ = [
     "free_energy",
     "reaction",
     "reaction_derivative",
+    "MixingFunction",
+    "MIXING_FUNCTIONS",
     "stress_partition",
     "stress_partition_derivative",
     "mu_local",
@@ -133,21 +137,166 @@ def reaction_derivative(rho, delta, m: Material):
     return r * r - p * r + c + (r - 1.0) * (2.0 * r - p)
 
 
-def stress_partition(rho, u: float):
-    r"""Stress-partition function :math:`q(\rho) = (1-\rho)^u` (Eq. 9).
+def _log_cosh(z):
+    """log cosh z without overflow."""
+    z = np.abs(z)
+    return z + np.log1p(np.exp(-2.0 * z)) - math.log(2.0)
+
+
+def _log_sinh(z):
+    """log sinh z for z > 0 without overflow (``-inf`` at 0)."""
+    with np.errstate(divide="ignore"):
+        return z + np.log(-np.expm1(-2.0 * z)) - math.log(2.0)
+
+
+class MixingFunction:
+    r"""The stress-partition function :math:`q(\rho)` of Eq. (9) of one material: the
+    share of the shear stress carried by the fluid part, 1 in the fluid
+    (:math:`\rho = 0`), 0 in the solid (:math:`\rho = 1`), decreasing between.  The
+    paper calls its choice the crucial open issue (end of Sec. IV); three families:
+
+    ``power`` (the paper's)
+        :math:`q = (1-\rho)^u`.
+    ``logistic`` (a sharp mixing of width :math:`w` at :math:`\rho_m`)
+        :math:`q = \dfrac{g(\rho) - g(1)}{g(0) - g(1)}`,
+        :math:`g(\rho) = 1/(1 + e^{(\rho - \rho_m)/w})`: a step from 1 to 0 at
+        :math:`\rho_m` as :math:`w \to 0`, the line :math:`1 - \rho` as
+        :math:`w \to \infty`.
+    ``two_exponent``
+        :math:`q = (1-\rho^a)^u`: the paper's at :math:`a = 1`; :math:`a > 1` keeps
+        the fluid's share near 1 over more of the partially fluidized range, :math:`a < 1`
+        drops it sooner.
+
+    Each vanishes at :math:`\rho = 1` as :math:`(1-\rho)^p` (:attr:`bottom_power`,
+    ``u`` or 1) times the smooth :meth:`smooth_factor`; the column quadratures of
+    :mod:`pft_fem.steady.velocity` take that power into a Gauss-Jacobi weight.  Outside
+    ``[0, 1]`` (round-off): ``q = 0`` above 1; below 0 the power and the logistic laws
+    continue, the two-exponent one stays at 1.
+    """
+
+    def __init__(self, kind: str = "power", u: float = 2.7, width: float = 0.1,
+                 center: float = 0.5, a: float = 1.0):
+        if kind not in MIXING_FUNCTIONS:
+            raise ValueError(f"unknown mixing function {kind!r}; valid: "
+                             f"{', '.join(MIXING_FUNCTIONS)}")
+        self.kind, self.u, self.width, self.center, self.a = kind, float(u), float(width), \
+            float(center), float(a)
+        if kind == "logistic":
+            w, c = self.width, self.center
+            # log of g(0) - g(1) = sinh(1/2w) / (2 cosh(c/2w) cosh((c-1)/2w))
+            self._log_norm = (_log_sinh(0.5 / w) - math.log(2.0) - _log_cosh(0.5 * c / w)
+                              - _log_cosh(0.5 * (c - 1.0) / w))
+
+    @classmethod
+    def of(cls, law) -> MixingFunction:
+        """The mixing function of a :class:`~pft_fem.params.Material` (or the paper's
+        power law with exponent ``law`` when it is a number; or ``law`` itself)."""
+        if isinstance(law, MixingFunction):
+            return law
+        if isinstance(law, (int, float, np.floating)):
+            return cls("power", float(law))
+        return cls(law.mixing, law.u, law.mixing_width, law.mixing_center, law.mixing_a)
+
+    def __repr__(self):
+        extra = {"power": "", "logistic": f", width={self.width:g}, center={self.center:g}",
+                 "two_exponent": f", a={self.a:g}"}[self.kind]
+        return f"MixingFunction({self.kind!r}, u={self.u:g}{extra})"
+
+    @property
+    def key(self) -> tuple:
+        """What the function depends on (a cache key)."""
+        if self.kind == "power":
+            return ("power", self.u)
+        if self.kind == "logistic":
+            return ("logistic", self.width, self.center)
+        return ("two_exponent", self.u, self.a)
+
+    @property
+    def bottom_power(self) -> float:
+        """``p`` with ``q = (1 - rho)^p`` times a smooth positive factor near ``rho = 1``."""
+        return 1.0 if self.kind == "logistic" else self.u
+
+    # -- logistic pieces: q = sinh(t) / (2 cosh(x/2) cosh(y/2)) / norm, t = (1 - rho)/2w
+    def _logistic_log_rest(self, r):
+        w, c = self.width, self.center
+        return (-math.log(2.0) - _log_cosh(0.5 * (c - r) / w) - _log_cosh(0.5 * (c - 1.0) / w)
+                - self._log_norm)
+
+    def smooth_factor(self, rho):
+        r""":math:`q(\rho) / (1-\rho)^p` (:attr:`bottom_power`), smooth up to and
+        including :math:`\rho = 1` (its limit there for ``rho >= 1``)."""
+        r = np.minimum(np.asarray(rho, dtype=float), 1.0)
+        if self.kind == "power":
+            return np.ones_like(r)
+        if self.kind == "logistic":
+            t = 0.5 * (1.0 - r) / self.width
+            with np.errstate(divide="ignore", invalid="ignore"):
+                shc = np.where(t > 0, np.exp(_log_sinh(np.maximum(t, 1e-300)) - np.log(
+                    np.maximum(t, 1e-300))), 1.0)  # sinh(t) / t
+            return shc * np.exp(self._logistic_log_rest(r)) * 0.5 / self.width
+        # two_exponent: ((1 - r^a) / (1 - r))^u, the ratio a at r = 1
+        rc = np.clip(r, 0.0, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lg = np.log(rc)
+            ratio = np.where(rc < 1.0, np.expm1(self.a * lg) / np.expm1(lg), self.a)
+            ratio = np.where(r < 0.0, 1.0 / (1.0 - r), ratio)  # q = 1 below rho = 0
+        return ratio ** self.u
+
+    def q(self, rho):
+        """``q(rho)``."""
+        r = np.asarray(rho, dtype=float)
+        if self.kind == "power":
+            return np.maximum(1.0 - r, 0.0) ** self.u
+        if self.kind == "logistic":
+            t = 0.5 * (1.0 - np.minimum(r, 1.0)) / self.width
+            with np.errstate(divide="ignore"):
+                return np.exp(_log_sinh(t) + self._logistic_log_rest(r))
+        rc = np.clip(r, 0.0, 1.0)
+        return (-np.expm1(self.a * np.log(np.maximum(rc, 1e-300)))) ** self.u * (rc > 0) \
+            + (rc <= 0)
+
+    def dq(self, rho):
+        """``dq/drho`` (zero where ``rho >= 1``)."""
+        r = np.asarray(rho, dtype=float)
+        if self.kind == "power":
+            s = np.maximum(1.0 - r, 0.0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return -self.u * np.where(s > 0, s ** (self.u - 1.0), 0.0)
+        if self.kind == "logistic":
+            # g' = -g (1 - g) / w; over the norm g(0) - g(1)
+            w, c = self.width, self.center
+            z = 0.5 * (r - c) / w
+            log_g1g = -2.0 * _log_cosh(z) - 2.0 * math.log(2.0)  # g (1 - g) = 1/(4 cosh^2 z)
+            out = -np.exp(log_g1g - self._log_norm) / w
+            return np.where(r < 1.0, out, 0.0)
+        inside = (r > 0.0) & (r < 1.0)
+        rc = np.clip(r, 1e-300, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            one = -np.expm1(self.a * np.log(rc))
+            out = -self.u * self.a * rc ** (self.a - 1.0) * np.where(
+                one > 0, one ** (self.u - 1.0), 0.0)
+        return np.where(inside, out, 0.0)
+
+
+#: the families of :class:`MixingFunction`
+MIXING_FUNCTIONS = ("power", "logistic", "two_exponent")
+
+
+def stress_partition(rho, law):
+    r"""Stress-partition function :math:`q(\rho)` (Eq. 9) of ``law``: a
+    :class:`~pft_fem.params.Material` (its :class:`MixingFunction`), or the exponent
+    ``u`` of the paper's :math:`(1-\rho)^u`.
 
     ``1 - rho`` is clipped at zero: round-off can put ``rho`` slightly above
     one in the jammed layer, and :math:`q` must vanish there.
     """
-    return np.maximum(1.0 - np.asarray(rho, dtype=float), 0.0) ** u
+    return MixingFunction.of(law).q(rho)
 
 
-def stress_partition_derivative(rho, u: float):
-    r""":math:`q'(\rho) = -u (1-\rho)^{u-1}` (zero where ``rho >= 1``)."""
-    s = np.maximum(1.0 - np.asarray(rho, dtype=float), 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = -u * np.where(s > 0, s ** (u - 1.0), 0.0)
-    return out
+def stress_partition_derivative(rho, law):
+    r""":math:`q'(\rho)` of ``law`` (as :func:`stress_partition`; zero where
+    ``rho >= 1``); for the paper's power :math:`-u (1-\rho)^{u-1}`."""
+    return MixingFunction.of(law).dq(rho)
 
 
 def mu_local(inertial_number, mu1: float, mu2: float, I0: float = 0.279):

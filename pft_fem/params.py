@@ -248,9 +248,16 @@ class Material(Parameters):
         *material* :math:`\delta_0` of Sec. III.D, not the chute slope of Sec. V.
     u
         Exponent of the stress-partition function :math:`q(\rho) = (1-\rho)^u`
-        (Eq. 9), > 0.
+        (Eq. 9), > 0 (also of the ``two_exponent`` mixing).
     mu0
         Fluid friction coefficient of Eqs. (16) and (26), > 0.
+    mixing
+        The family of :math:`q(\rho)` (:class:`~pft_fem.laws.MixingFunction`):
+        ``"power"`` (the paper's, default), ``"logistic"`` or ``"two_exponent"``.
+    mixing_width, mixing_center
+        The logistic :math:`q`'s width :math:`w` and centre :math:`\rho_m`.
+    mixing_a
+        The two-exponent :math:`q = (1-\rho^a)^u`'s :math:`a`.
     """
 
     rho_star: float = param(0.6, 0.0, 1.0, low_open=True, high_open=True,
@@ -260,9 +267,33 @@ class Material(Parameters):
     delta0: float = param(0.6, 0.0, INF, high_open=True, doc="slope where zeta = 0",
                           fit=(0.0, 2.0))
     u: float = param(2.7, 0.0, INF, low_open=True, high_open=True,
-                     doc="exponent of q(rho) = (1 - rho)^u", fit=(0.02, 10.0))
+                     doc="exponent u of q(rho): (1 - rho)^u (power), (1 - rho^a)^u "
+                         "(two_exponent)", fit=(0.02, 10.0))
     mu0: float = param(2.0, 0.0, INF, low_open=True, high_open=True,
                        doc="fluid friction coefficient", fit=(0.01, 50.0))
+    mixing: str = param("power", choices=("power", "logistic", "two_exponent"),
+                        doc="q(rho): power (1 - rho)^u (the paper's), logistic (a step of "
+                            "width mixing_width at mixing_center) or two_exponent "
+                            "(1 - rho^mixing_a)^u")
+    mixing_width: float = param(0.1, 0.0, INF, low_open=True, high_open=True,
+                                doc="logistic q: width of the step in rho",
+                                fit=(0.005, 5.0))
+    mixing_center: float = param(0.5, 0.0, 1.0, low_open=True, high_open=True,
+                                 doc="logistic q: rho where q falls through its middle",
+                                 fit=(0.02, 0.98))
+    mixing_a: float = param(1.0, 0.0, INF, low_open=True, high_open=True,
+                            doc="two_exponent q: the exponent a of rho", fit=(0.05, 20.0))
+
+
+    def numbers(self) -> dict:
+        """The numeric constants the material's laws use: :meth:`as_dict` without the
+        ``mixing`` choice and without the parameters of the mixing families it does not
+        use (the power law: none; the logistic: no ``u``)."""
+        unused = {"power": ("mixing_width", "mixing_center", "mixing_a"),
+                  "logistic": ("u", "mixing_a"),
+                  "two_exponent": ("mixing_width", "mixing_center")}[self.mixing]
+        return {k: v for k, v in self.as_dict().items()
+                if k != "mixing" and k not in unused}
 
 
 @dataclass(frozen=True)

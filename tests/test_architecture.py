@@ -144,12 +144,17 @@ def test_material_ranges_and_calibration_bounds_come_from_one_declaration():
     from pft_fem.params import SoftGrainLaw
 
     spec = Material.specs()
-    assert PARAMETERS == tuple(spec) + tuple(Scales.specs()) + tuple(SoftGrainLaw.specs())
+    numeric = {k: v for k, v in spec.items() if v[0].kind == "float"}
+    assert PARAMETERS == tuple(numeric) + tuple(Scales.specs()) + tuple(SoftGrainLaw.specs())
+    choices = [k for k in spec if k not in numeric]
+    assert choices == ["mixing"] and spec["mixing"][0].fit is None  # a choice, not fitted
+    key = SCHEMAS["steady"]["material"]["mixing"]
+    assert key.default == spec["mixing"][1] and tuple(key.choices) == spec["mixing"][0].choices
     for name, (s, default) in {**Scales.specs(), **SoftGrainLaw.specs()}.items():
         lo, hi = DEFAULT_BOUNDS[name]
         assert s.low <= lo < hi <= s.high
         assert lo <= default <= hi
-    for name, (s, default) in spec.items():
+    for name, (s, default) in numeric.items():
         key = SCHEMAS["steady"]["material"][name]
         assert (key.default, key.low, key.high, key.low_open, key.high_open) == (
             default, s.low, s.high, s.low_open, s.high_open)

@@ -6,6 +6,7 @@ import pytest
 from pft_fem import Material, h_start, slope_from_angle
 from pft_fem.calibration import DataError, Dataset, calibrate, load_dataset
 from pft_fem.cli import main
+from pft_fem.params import ParameterError
 from pft_fem.steady.chute import flow_rule, h_stop
 
 
@@ -90,6 +91,36 @@ def test_flow_rule_fixes_mu0_and_the_ratio_fixes_u():
     res = calibrate([fr_data, r_data], free=("mu0", "u"), material=true.replace(mu0=1.0, u=1.5))
     assert res.values["mu0"] == pytest.approx(2.0, rel=1e-6)
     assert res.values["u"] == pytest.approx(2.7, rel=1e-6)
+
+
+@pytest.mark.parametrize("true,free,start", [
+    (Material(mixing="logistic", mixing_width=0.12, mixing_center=0.35),
+     ("mu0", "mixing_width", "mixing_center"),
+     dict(mu0=1.0, mixing_width=0.25, mixing_center=0.5)),
+    (Material(mixing="two_exponent", u=2.0, mixing_a=1.8), ("mu0", "u", "mixing_a"),
+     dict(mu0=1.3, u=2.6, mixing_a=1.2))], ids=["logistic", "two_exponent"])
+def test_the_mixing_function_s_parameters_are_recovered(true, free, start):
+    """The flow rule and the velocity ratio of a material with another mixing function
+    (noise-free, five depths at two angles) give its parameters back from a wrong start."""
+    ratios = np.array([1.2, 1.6, 2.2, 3.0, 4.0])
+    rows = [(a, flow_rule([slope_from_angle(a)], ratios, true, keep_profiles=False))
+            for a in (33.0, 36.0)]
+    s = np.concatenate([np.full(len(ratios), slope_from_angle(a)) for a, _ in rows])
+    hh = np.tile(ratios, 2)
+    fr = Dataset("flow_rule", s, {"h_over_h_stop": hh, "froude": np.concatenate(
+        [f["froude"] for _, f in rows])})
+    vr = Dataset("velocity_ratio", s, {"h_over_h_stop": hh, "velocity_ratio": np.concatenate(
+        [f["velocity_ratio"] for _, f in rows])})
+    res = calibrate([fr, vr], free=free, material=true.replace(**start))
+    for p in free:
+        assert res.values[p] == pytest.approx(getattr(true, p), rel=1e-5), p
+    assert res.material.mixing == true.mixing
+
+
+def test_a_choice_is_not_a_free_parameter():
+    with pytest.raises(ParameterError,
+                       match=r"distinct names among .*mixing_a.*got \['A', 'mixing'\]"):
+        calibrate(_stability_data(SETS[0], np.linspace(32, 40, 5)), free=("A", "mixing"))
 
 
 def test_unconstrained_parameter_is_reported():

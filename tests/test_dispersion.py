@@ -14,16 +14,22 @@ from pft_fem.avalanche.stepper import TimeStepper
 M = Material()
 
 
+MIXED = [M, Material(mixing="logistic", mixing_width=0.1, mixing_center=0.4),
+         Material(mixing="two_exponent", mixing_a=2.0)]
+
+
+@pytest.mark.parametrize("m", MIXED, ids=["power", "logistic", "two_exponent"])
 @pytest.mark.parametrize("tau", [1.0, 0.01])
-def test_long_waves_follow_the_flow_rule(tau):
+def test_long_waves_follow_the_flow_rule(tau, m):
     """k -> 0: the phase speed is the kinematic speed dJ/dh, and Re sigma / k^2 tends to
     -dJ/d(delta) (the flux's dependence on the local slope) as the relaxation time
-    tau of rho vanishes; with tau = 1 the relaxation adds a small term of its own."""
+    tau of rho vanishes; with tau = 1 the relaxation adds a small term of its own.  For
+    every mixing function (the flow rule's derivatives from the steady solver)."""
     S = 0.7
     sc = Scales(tau=tau)
-    h = 2.0 * h_stop(S, M, sc)
-    d = dispersion(h, S, M, k=[1e-3, 2e-3], scales=sc)
-    Jh, Jd = flow_rule_checks(h, S, M, sc)
+    h = 2.0 * h_stop(S, m, sc)
+    d = dispersion(h, S, m, k=[1e-3, 2e-3], scales=sc)
+    Jh, Jd = flow_rule_checks(h, S, m, sc)
     assert d.long_wave_speed[0] == pytest.approx(Jh, rel=2e-4)
     k = d.k
     A = np.array([[-k[0] ** 2, k[0] ** 4], [-k[1] ** 2, k[1] ** 4]])

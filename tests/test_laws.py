@@ -7,6 +7,7 @@ import pytest
 from scipy.integrate import quad
 
 from pft_fem import Material, SoftGrainLaw, laws, slope_from_angle
+from pft_fem.params import ParameterError
 
 M = Material()
 
@@ -75,6 +76,60 @@ def test_stress_partition():
     h = 1e-7
     num = (laws.stress_partition(rho + h, 2.7) - laws.stress_partition(rho - h, 2.7)) / (2 * h)
     assert np.allclose(num, laws.stress_partition_derivative(rho, 2.7), rtol=1e-6)
+
+
+MIXINGS = [dict(mixing="power", u=2.7), dict(mixing="power", u=0.4),
+           dict(mixing="logistic", mixing_width=0.1, mixing_center=0.5),
+           dict(mixing="logistic", mixing_width=0.01, mixing_center=0.3),
+           dict(mixing="logistic", mixing_width=4.0, mixing_center=0.7),
+           dict(mixing="two_exponent", u=2.7, mixing_a=3.0),
+           dict(mixing="two_exponent", u=1.5, mixing_a=0.5)]
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("kw", MIXINGS, ids=lambda kw: "-".join(map(str, kw.values())))
+def test_every_mixing_function_and_its_derivative(kw):
+    """q(0) = 1, q(1) = 0, q decreasing, q' against central differences, q / (1 - rho)^p
+    against the smooth factor and its limit at rho = 1, and each family's own formula
+    written out here."""
+    m = Material(**kw)
+    mix = laws.MixingFunction.of(m)
+    rho = np.linspace(0.003, 0.997, 331)
+    assert laws.stress_partition(0.0, m) == pytest.approx(1.0, abs=1e-12)
+    assert laws.stress_partition(1.0, m) == 0.0 and laws.stress_partition(1.0 + 1e-12, m) == 0
+    assert np.all(np.diff(laws.stress_partition(rho, m)) < 0)
+    e = 1e-7
+    num = (laws.stress_partition(rho + e, m) - laws.stress_partition(rho - e, m)) / (2 * e)
+    ana = laws.stress_partition_derivative(rho, m)
+    assert np.allclose(num, ana, rtol=1e-5, atol=1e-7 * np.max(np.abs(ana)))
+    p = mix.bottom_power
+    q = laws.stress_partition(rho, m)
+    assert np.allclose(mix.smooth_factor(rho) * (1 - rho) ** p, q, rtol=1e-12, atol=1e-300)
+    near = 1.0 - 1e-6
+    assert mix.smooth_factor(1.0) == pytest.approx(mix.smooth_factor(near), rel=1e-4)
+    w, c, a, u = m.mixing_width, m.mixing_center, m.mixing_a, m.u
+    if m.mixing == "power":
+        direct = (1 - rho) ** u
+    elif m.mixing == "logistic":
+        g = lambda r: 1.0 / (1.0 + np.exp((r - c) / w))  # noqa: E731
+        direct = (g(rho) - g(1.0)) / (g(0.0) - g(1.0))
+    else:
+        direct = (1 - rho**a) ** u
+    assert np.allclose(q, direct, rtol=1e-10, atol=1e-14)
+
+
+def test_the_paper_s_mixing_is_the_default_and_a_number_means_it():
+    m = Material()
+    assert m.mixing == "power"
+    rho = np.linspace(0, 1, 11)
+    assert np.array_equal(laws.stress_partition(rho, m), laws.stress_partition(rho, m.u))
+    # a=1 two-exponent and the power law are one function
+    two = Material(mixing="two_exponent", mixing_a=1.0)
+    assert np.allclose(laws.stress_partition(rho, two), laws.stress_partition(rho, m),
+                       rtol=1e-13, atol=1e-15)
+    with pytest.raises(ParameterError, match="mixing.*valid values: 'power', 'logistic', "
+                                             "'two_exponent'"):
+        Material(mixing="sigmoid")
 
 
 def test_mu_local_limits():

@@ -183,6 +183,39 @@ def test_profile_matches_solve_bvp(slope, ratio):
     assert p.froude == pytest.approx(J / h / math.sqrt(h * math.cos(math.atan(slope))))
 
 
+@pytest.mark.parametrize("kw", [dict(mixing="logistic", mixing_width=0.05, mixing_center=0.4),
+                                dict(mixing="logistic", mixing_width=2.0, mixing_center=0.6),
+                                dict(mixing="two_exponent", u=2.7, mixing_a=3.0),
+                                dict(mixing="two_exponent", u=0.7, mixing_a=0.5)],
+                         ids=["logistic-sharp", "logistic-wide", "two-exp-3", "two-exp-0.5"])
+@pytest.mark.parametrize("slope,ratio", [(0.633, 1.5), (0.9, 1.2)])
+def test_every_mixing_function_s_velocity_is_the_quadrature_of_its_rate(kw, slope, ratio):
+    """The flux, surface velocity, a partial velocity and the static layer of a steady
+    flow with each mixing family against adaptive quadrature of Eqs. (27), (28) over the
+    same order-parameter profile (which q does not enter), q written out here."""
+    m = Material(**kw)
+    h = ratio * h_stop(slope, m)
+    p = steady_profile(h, slope, m, n_elements=400)
+    p0 = steady_profile(h, slope, M, n_elements=400)
+    assert np.allclose(p.rho_at(np.linspace(0, h, 9)), p0.rho_at(np.linspace(0, h, 9)))
+    if m.mixing == "logistic":
+        w, c = m.mixing_width, m.mixing_center
+        g = lambda r: 1.0 / (1.0 + np.exp((r - c) / w))  # noqa: E731
+        q = lambda zz: (g(p.rho_at(np.atleast_1d(zz))[0]) - g(1.0)) / (g(0.0) - g(1.0))  # noqa: E731
+    else:
+        q = lambda zz: (1.0 - max(p.rho_at(np.atleast_1d(zz))[0], 0.0) ** m.mixing_a) ** m.u  # noqa: E731
+    C = math.sin(math.atan(slope)) / (m.mu0 * math.sqrt(math.cos(math.atan(slope))))
+    J = C * quad(lambda zz: q(zz) * (h - zz) ** 1.5, 0, h, limit=400, epsabs=1e-13)[0]
+    Vs = C * quad(lambda zz: q(zz) * math.sqrt(h - zz), 0, h, limit=400, epsabs=1e-13)[0]
+    assert p.flux == pytest.approx(J, rel=1e-7)
+    assert p.surface_velocity == pytest.approx(Vs, rel=1e-7)
+    zm = 0.37 * h
+    vm = C * quad(lambda zz: q(zz) * math.sqrt(h - zz), 0, zm, limit=400, epsabs=1e-13)[0]
+    assert p.velocity_at(zm)[0] == pytest.approx(vm, rel=1e-7)
+    assert p.velocity_at(p.static_layer)[0] == pytest.approx(0.1 * p.surface_velocity, rel=1e-9)
+    assert p.flux != pytest.approx(p0.flux, rel=1e-3)  # the mixing does change the flow
+
+
 def test_fluidized_branch_is_stable_weak_branch_is_not():
     for slope in (0.62, 0.633, 0.7, 0.8):
         hs = h_stop(slope, M)

@@ -474,7 +474,7 @@ def build_problem(case: Case, ref=None):
 def vtu_parameters(case: Case, prob, info) -> dict:
     """The run's parameters for the VTU field data (names carry the units)."""
     return {"slope tan(phi)": info["slope"], "angle [deg]": angle_from_slope(info["slope"]),
-            **prob.material.as_dict(), "l/d": case.scales().l_over_d,
+            **prob.material.numbers(), "l/d": case.scales().l_over_d,
             "tau [sqrt(d/g)]": case.scales().tau, "L [d]": prob.ref.L,
             "h_stop [d]": info["h_stop"], "h_bed [d]": info["h_bed"],
             "element degree": prob.ref.degree}

@@ -104,11 +104,20 @@ def check_parameters(case: Case):
 
 def inert_keys(case: Case) -> dict:
     """``{"section.key": why}`` of the keys that cannot act on this case: the soft-grain
-    law's coefficients under the rigid law, and what the kind's ``inert_keys`` names."""
+    law's coefficients under the rigid law, the coefficients of the mixing families the
+    material does not use, and what the kind's ``inert_keys`` names."""
     out = {}
     if case.section("fluid_law").get("kind", "rigid") == "rigid":
         out.update({f"fluid_law.{k}": "the fluid law is rigid (Eq. 26); its coefficients "
                     "act only with [fluid_law] kind = 'soft'" for k in ("alpha", "beta", "xi")})
+    mixing = case.section("material").get("mixing", "power") if "material" in \
+        SCHEMAS[case.kind] else None
+    uses = {"power": ("u",), "logistic": ("mixing_width", "mixing_center"),
+            "two_exponent": ("u", "mixing_a")}
+    if mixing in uses:
+        out.update({f"material.{k}": f"[material] mixing = {mixing!r} does not use it"
+                    for k in ("u", "mixing_width", "mixing_center", "mixing_a")
+                    if k not in uses[mixing]})
     out.update(getattr(KINDS[case.kind], "inert_keys", lambda c: {})(case))
     return out
 

@@ -137,7 +137,7 @@ def write_layer_vtu(folder, stem: str, problem, state, frame_position: float,
     rho_v = _vertex_values(ref.basis, ref.dof_map, state.rho)
     zero = np.zeros(len(pts))
     vol.point_data = {
-        "rho": rho_v, "q": stress_partition(rho_v, problem.material.u), "h": h[col_v],
+        "rho": rho_v, "q": stress_partition(rho_v, problem.material), "h": h[col_v],
         "horizontal_velocity": np.column_stack([_vertex_values(ref.basis, ref.dof_map, vx),
                                                 _vertex_values(ref.basis, ref.dof_map, vy),
                                                 zero])}

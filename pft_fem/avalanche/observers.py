@@ -139,7 +139,7 @@ def grid_fields(problem, state, cols=None):
     data = {
         "rho": rho,
         "velocity": np.column_stack([vx, vz, np.zeros_like(vx)]),
-        "q": stress_partition(rho, problem.material.u),
+        "q": stress_partition(rho, problem.material),
         "delta": np.repeat(cols["delta"][idx], nl),
         "h": np.repeat(hh, nl),
         "J": np.repeat(cols["flux"][idx], nl),

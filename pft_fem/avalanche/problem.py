@@ -311,7 +311,7 @@ class AvalancheProblem(AvalancheBase):
 
     def column_integrals(self, rho):
         """``(Q, Psi, I)`` of every column: arrays ``(ncol, nlev)`` twice and ``(ncol,)``."""
-        q = stress_partition(rho[self.ref.grid], self.material.u)
+        q = stress_partition(rho[self.ref.grid], self.material)
         return self.weights.apply(q)
 
     def velocity_dofs(self, Q, Psi, h, delta_col):
@@ -511,7 +511,7 @@ class AvalancheProblem(AvalancheBase):
     def _velocity_rho_blocks(self, rho, h, dcol):
         """``d(v_x)/d(rho)`` and ``d(psi)/d(rho)``: per-column blocks of the column
         integrals (sparse ``N x N``)."""
-        qd = stress_partition_derivative(rho, self.material.u)
+        qd = stress_partition_derivative(rho, self.material)
         fac = self.C * dcol / self.slope
         fv = (fac * h**1.5)[self._vb_c] * self._vb_Q * qd[self._vb_cols]
         fp = (fac * h**2.5)[self._vb_c] * self._vb_P * qd[self._vb_cols]
@@ -560,7 +560,7 @@ class AvalancheProblem(AvalancheBase):
         if not self.ref.periodic:
             G[0, 0] = G[0, 0] + self.outflow_flux(h, Ihat, ctx.frame)[2]
             G[self.h_in_col, :] = 0.0
-        qp = stress_partition_derivative(rho, self.material.u) * self.weights.I[self.ref.lev]
+        qp = stress_partition_derivative(rho, self.material) * self.weights.I[self.ref.lev]
         Sw = sp.csr_matrix((qp, (self.ref.col, np.arange(self.ref.N))),
                            shape=(self.ref.ncol, self.ref.N))
         return -(G.tocsr() @ Sw)

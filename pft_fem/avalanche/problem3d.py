@@ -196,7 +196,7 @@ class AvalancheProblem3D(AvalancheBase):
 
     def column_integrals(self, rho):
         """``(Q, Psi, I)`` of every column: arrays ``(ncol, nlev)`` twice and ``(ncol,)``."""
-        q = stress_partition(rho[self.ref.grid], self.material.u)
+        q = stress_partition(rho[self.ref.grid], self.material)
         return self.weights.apply(q)
 
     def velocity_dofs(self, Q, Psi, h, sx, sy):
@@ -438,7 +438,7 @@ class AvalancheProblem3D(AvalancheBase):
             V, _, W = self.outflow
             G = self._inflow_rows(G + W @ sp.diags(self.outflow_flux(h, Ihat, ctx.frame)[3])
                                   @ V)
-        qp = stress_partition_derivative(rho, self.material.u) * self.weights.I[self.ref.lev]
+        qp = stress_partition_derivative(rho, self.material) * self.weights.I[self.ref.lev]
         Sw = sp.csr_matrix((qp, (self.ref.col, np.arange(self.ref.N))),
                            shape=(self.ref.ncol, self.ref.N))
         return -(sp.csr_matrix(G) @ Sw)

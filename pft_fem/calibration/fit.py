@@ -34,12 +34,13 @@ __all__ = ["calibrate", "CalibrationResult", "check_fluid_law", "PARAMETERS",
 
 #: the material's parameters, the scales of Eq. 10 (``l_over_d``, ``tau``), then the
 #: soft-grain fluid law's (Eq. 19: ``alpha``, ``beta``, ``xi``; free only with that law)
-PARAMETERS = tuple(Material.specs()) + tuple(Scales.specs()) + tuple(SoftGrainLaw.specs())
+PARAMETERS = tuple(name for cls in (Material, Scales, SoftGrainLaw)
+                   for name, (spec, _) in cls.specs().items() if spec.fit is not None)
 _SCALES = tuple(Scales.specs())
 _LAW = tuple(SoftGrainLaw.specs())
 #: the search interval of each parameter, declared with the parameter (:mod:`pft_fem.params`)
 DEFAULT_BOUNDS = {name: spec.fit for cls in (Material, Scales, SoftGrainLaw)
-                  for name, (spec, _) in cls.specs().items()}
+                  for name, (spec, _) in cls.specs().items() if spec.fit is not None}
 
 
 @dataclass

@@ -75,6 +75,9 @@ class WaveMesh(Parameters):
                              doc="front: h = h_bed + this")
     surface_condition: str = param(SURFACE_CONDITION, choices=SURFACE_CONDITIONS,
                                    doc="the free-surface condition (the paper's: dz)")
+    mass_window: float = param(1200.0, 0.0, INF, low_open=True, high_open=True,
+                               doc="the target window_mass: the whole mass (bed included) "
+                                   "over this many grains behind the front")
 
     def _check_consistency(self):
         if not self.dx_front <= self.dx_far:
@@ -90,6 +93,11 @@ class WaveMesh(Parameters):
     def front(self) -> float:
         return self.L - self.ahead
 
+    def measures(self, wave) -> dict:
+        """The measures of ``wave`` that the wave targets read (its front at this
+        mesh's threshold, the window mass over :attr:`mass_window`)."""
+        return wave.measures(self.threshold, self.mass_window)
+
     def build(self):
         xv = front_graded_vertices(self.L, self.front, self.dx_front, self.dx_far,
                                    self.front_behind, self.front_ahead, self.growth)
@@ -100,6 +108,23 @@ class WaveMesh(Parameters):
 def _material(P):
     """The material and scales of a parameter dict."""
     return Material(**{k: P[k] for k in _MATERIAL}), Scales(**{k: P[k] for k in _SCALES})
+
+
+def _blend(P0, P1, s):
+    """The parameters a fraction ``s`` of the way from ``P0`` to ``P1``: numbers
+    linearly; a choice (the material's ``mixing``) is not interpolated, and a path
+    between two choices is refused."""
+    out = {}
+    for k, v1 in P1.items():
+        v0 = P0[k]
+        if isinstance(v1, str) or isinstance(v0, str):
+            if v0 != v1:
+                raise ParameterError(f"{k}: no path from {v0!r} to {v1!r}: the wave model "
+                                     "follows a wave through numbers only")
+            out[k] = v1
+        else:
+            out[k] = v0 + s * (v1 - v0)
+    return out
 
 
 def h_stop_of(P) -> float:
@@ -254,7 +279,7 @@ class WaveModel:
         xs = x
         while s < 1.0:
             sn = min(1.0, s + ds)
-            P = {k: P0[k] + sn * (P1[k] - P0[k]) for k in P1}
+            P = _blend(P0, P1, sn)
             if mass:
                 P[cond] = P0[cond] ** (1 - sn) * P1[cond] ** sn
             if prev is not None:
@@ -376,7 +401,7 @@ class WaveModel:
                     return (f"turns back: a fold near slope {last['slope']:.6g}, no wave of "
                             f"this mass {'below' if direction < 0 else 'above'} it")
                 reason = self._does_not_fit(w)
-                m = w.measures(self.mesh.threshold)
+                m = self.mesh.measures(w)
                 room = m["x_front"] - float(self.ref.x_col[0])
                 if reason is None and m["width"] > 0.75 * room:
                     reason = (f"fills the domain (width {m['width']:.4g} of the {room:.4g} "
@@ -400,7 +425,7 @@ class WaveModel:
         return sorted(found.items()), stopped
 
     def _does_not_fit(self, wave):
-        m = wave.measures(self.mesh.threshold)
+        m = self.mesh.measures(wave)
         if m["x_front"] - m["width"] <= float(self.ref.x_col[0]) + 2.0:
             return (f"its tail reaches the outflow (width {m['width']:.4g} on a domain of "
                     f"{self.mesh.L:g}): make the wave mesh longer")
@@ -428,9 +453,9 @@ class WaveModel:
             dn, r_dn = twp.problem, twp.residual(x)
             dx = DX[:, j] = -lu.solve((r_up - r_dn) / (2 * e))
             twp.problem = up  # the perturbed problems again, not built twice
-            m_up = twp.wave(x + e * dx).measures(self.mesh.threshold)
+            m_up = self.mesh.measures(twp.wave(x + e * dx))
             twp.problem = dn
-            m_dn = twp.wave(x - e * dx).measures(self.mesh.threshold)
+            m_dn = self.mesh.measures(twp.wave(x - e * dx))
             for t in targets:
                 out[t][j] = (m_up[t] - m_dn[t]) / (2 * e)
         self._apply(twp, P, condition)
@@ -446,8 +471,12 @@ class WaveModel:
 
         folder = Path(folder)
         for i, (key, (P, x, _)) in enumerate(sorted(self.states.items())):
-            save_npz(folder / f"wave_model_{i}.npz", x=x, names=np.array(list(P)),
-                     values=np.array(list(P.values())), slope=key[0],
+            num = {k: v for k, v in P.items() if not isinstance(v, str)}
+            text = {k: v for k, v in P.items() if isinstance(v, str)}
+            save_npz(folder / f"wave_model_{i}.npz", x=x, names=np.array(list(num)),
+                     values=np.array(list(num.values()), dtype=float),
+                     text_names=np.array(list(text), dtype=str),
+                     text_values=np.array(list(text.values()), dtype=str), slope=key[0],
                      condition=np.array(key[1]), value=key[2])
 
     def load(self, folder) -> int:
@@ -457,6 +486,9 @@ class WaveModel:
             try:
                 with np.load(path, allow_pickle=False) as z:
                     x, names, values = z["x"], [str(k) for k in z["names"]], z["values"]
+                    text = dict(zip([str(k) for k in z["text_names"]],
+                                    [str(v) for v in z["text_values"]], strict=True)) \
+                        if "text_names" in z.files else {}
                     key = (float(z["slope"]), str(z["condition"]), float(z["value"]))
             except (OSError, KeyError, ValueError, EOFError):
                 continue
@@ -464,7 +496,9 @@ class WaveModel:
             if cond not in WAVE_CONDITIONS:
                 continue
             fixed = "excess_mass" if cond == "given_excess_mass" else "h_bed"
-            P = {k: float(v) for k, v in zip(names, values, strict=True)}
+            P = {**{k: float(v) for k, v in zip(names, values, strict=True)}, **text}
+            if any(k not in P for k in _MATERIAL + _SCALES):  # an older version's waves
+                continue
             n_expect = self.ref.N + self.ref.ncol + (2 if fixed == "excess_mass" else 1)
             if x.shape != (n_expect,):
                 continue
@@ -487,7 +521,7 @@ class _Path:
         self.s = float(s0)
 
     def at(self, s):
-        P = {k: self.P0[k] + s * (self.P1[k] - self.P0[k]) for k in self.P1}
+        P = _blend(self.P0, self.P1, s)
         if self.cond == "given_excess_mass":
             P[self.cond] = self.P0[self.cond] ** (1 - s) * self.P1[self.cond] ** s
         return P

@@ -37,7 +37,7 @@ from scipy.optimize import brentq
 from scipy.special import roots_jacobi
 
 from ..fem.line import LineSpace
-from ..laws import soft_grain_branch_margin, soft_grain_inertial_number, stress_partition
+from ..laws import MixingFunction, soft_grain_branch_margin, soft_grain_inertial_number
 from ..params import Material, SoftGrainLaw
 
 __all__ = ["RigidGrainLaw", "SoftGrainRate", "make_fluid_law", "ColumnIntegrals"]
@@ -115,7 +115,8 @@ class ColumnIntegrals:
     line
         The :class:`~pft_fem.fem.line.LineSpace` of the mesh on ``[0, 1]``.
     material
-        Supplies ``u`` (and ``mu0`` through ``law``).
+        Supplies ``q(rho)`` (:class:`~pft_fem.laws.MixingFunction`; ``mu0`` through
+        ``law``).
     law
         :class:`RigidGrainLaw` or :class:`SoftGrainRate`.
     n
@@ -124,14 +125,18 @@ class ColumnIntegrals:
 
     def __init__(self, line: LineSpace, material: Material, law, n: int = 8):
         self.line = line
-        self.u = material.u
+        self.mixing = MixingFunction.of(material)
+        # q = (1 - rho)^p times a smooth factor at the bed, where rho -> 1 as (1 - rho) ~ s:
+        # the bottom element's Gauss-Jacobi weight is s^p
+        self.p = self.mixing.bottom_power
         self.law = law
         self.n = n
         v = line.vertices
         if v[0] != 0.0 or v[-1] != 1.0 or line.n_elements < 2:
             raise ValueError("ColumnIntegrals needs a mesh of [0, 1] with at least 2 elements")
-        # the rules depend on the space, u and the law's kind only: kept with the space
-        key = ("column_rules", self.u, bool(law.sqrt_pressure), n)
+        # the rules depend on the space, q's bottom power and the law's kind only: kept
+        # with the space (the partial rules too: both depend on q through p only)
+        key = ("column_rules", self.p, bool(law.sqrt_pressure), n)
         if key not in line.cache:
             rules = {kind: self._element_rules(self._top_power(kind))
                      for kind in ("velocity", "flux")}
@@ -150,8 +155,8 @@ class ColumnIntegrals:
 
     def _element_rules(self, top_power):
         """Points and weights (ne, n) for each element.  The weights include
-        ``s**u`` on the bottom element and ``(1 - s)**top_power`` on the top one."""
-        n, u = self.n, self.u
+        ``s**p`` on the bottom element and ``(1 - s)**top_power`` on the top one."""
+        n, u = self.n, self.p
         v = self.line.vertices
         x, w = _legendre(n)
         a, b = v[:-1], v[1:]
@@ -174,21 +179,22 @@ class ColumnIntegrals:
     def _rate_over_weight(self, r, pts, h, cos_phi, delta, k, bottom, top_power):
         """Shear rate times (1 - s)**k divided by the element's weight function.
 
-        ``bottom``: divide by s**u (q = ((1-rho)/s)**u s**u with the first factor
-        smooth); ``top_power``: power of (1 - s) already in the weights (None for
-        an interior element)."""
+        ``bottom``: divide by s**p (q = ((1-rho)/s)**p s**p times the smooth factor,
+        the first factor smooth too); ``top_power``: power of (1 - s) already in the
+        weights (None for an interior element)."""
         one_minus = 1.0 - pts
-        if bottom:
-            mu_f = (np.maximum(1.0 - r, 0.0) / pts) ** self.u * delta  # mu_f / s^u
+        if bottom:  # mu_f / s^p
+            mu_f = ((np.maximum(1.0 - r, 0.0) / pts) ** self.p
+                    * self.mixing.smooth_factor(r) * delta)
         else:
-            mu_f = stress_partition(r, self.u) * delta
+            mu_f = self.mixing.q(r) * delta
         if self.law.sqrt_pressure:
             rate = mu_f * math.sqrt(cos_phi * h) / self.law.mu0 * np.sqrt(one_minus)
             power = k + 0.5
         else:
             if bottom:  # the law is nonlinear in mu_f: evaluate it, then divide
-                rate = self.law.shear_rate(mu_f * pts**self.u, cos_phi * h * one_minus)
-                rate = rate / pts**self.u
+                rate = self.law.shear_rate(mu_f * pts**self.p, cos_phi * h * one_minus)
+                rate = rate / pts**self.p
             else:
                 rate = self.law.shear_rate(mu_f, cos_phi * h * one_minus)
             power = k
@@ -201,7 +207,7 @@ class ColumnIntegrals:
 
     def _rate(self, rho_vals, s, h, cos_phi, delta):
         """Shear rate at the scaled points s (array) with depth h."""
-        mu_f = stress_partition(rho_vals, self.u) * delta
+        mu_f = self.mixing.q(rho_vals) * delta
         return self.law.shear_rate(mu_f, cos_phi * h * (1.0 - s))
 
     def _element_integrals(self, rho, kind, h, cos_phi, delta):
@@ -268,18 +274,18 @@ class ColumnIntegrals:
         branch's root I(mu_f) ~ I_b + sqrt(mu_f - mu_min) where it meets the local
         minimum; ``fold_lo``/``fold_hi``), or at the surface (``surface``): such an end
         is integrated in t = sqrt(|s - end|).  A piece starting at the bed takes the
-        Gauss-Jacobi rule with the weight s**u."""
+        Gauss-Jacobi rule with the weight s**p."""
         if (fold_lo or c == 0.0) and (fold_hi or surface):
             mid = 0.5 * (c + d)
             return (self._piece(rho, c, mid, k, h, cos_phi, delta, fold_lo, False, False)
                     + self._piece(rho, mid, d, k, h, cos_phi, delta, False, fold_hi,
                                   surface))
         if c == 0.0:
-            xj, wj = _jacobi(self.n, 0.0, self.u)
+            xj, wj = _jacobi(self.n, 0.0, self.p)
             q = d * (1.0 + xj) / 2.0
             f = self._rate_over_weight(self.line(rho, q), q, h, cos_phi, delta, k, True,
                                        None)
-            return float(np.sum(f * (d / 2.0) ** (self.u + 1.0) * wj))
+            return float(np.sum(f * (d / 2.0) ** (self.p + 1.0) * wj))
         if fold_lo:
             q, w = _sqrt_end_rule(self.n, c, d)
         elif fold_hi or surface:
@@ -293,7 +299,7 @@ class ColumnIntegrals:
     def _branch_margin(self, rho, s, h, cos_phi, delta):
         """The law's branch margin at the scaled points ``s`` (any shape)."""
         r = self.line(rho, s.ravel())
-        mu_f = stress_partition(r, self.u) * delta
+        mu_f = self.mixing.q(r) * delta
         return self.law.branch_margin(mu_f, cos_phi * h * (1.0 - s.ravel())).reshape(s.shape)
 
     # -- public --------------------------------------------------------------
@@ -313,9 +319,9 @@ class ColumnIntegrals:
 
     def _partial_rules(self, s):
         """Quadrature groups for the partial integrals from each point's element
-        start (bottom element: weight s^u from 0; top element: 1 minus a tail
+        start (bottom element: weight s^p from 0; top element: 1 minus a tail
         with weight (1-s)^(1/2); interior: Gauss-Legendre)."""
-        n, u = self.n, self.u
+        n, u = self.n, self.p
         v = self.line.vertices
         e = np.clip(np.searchsorted(v, s, side="right") - 1, 0, self.line.n_elements - 1)
         a = v[e]

@@ -55,15 +55,19 @@ from ..nonlinear import (
     newton_direct,
     splu,
 )
-from ..params import ParameterError
+from ..params import Material, ParameterError
 from ..steady.thresholds import first_integral
 
 __all__ = ["TravellingWaveProblem", "TravellingWave", "PARAMETERS", "transfer", "place_on",
            "vanishes", "chord_solve", "CHORD"]
 
 #: what a travelling-wave problem can be continued in
-PARAMETERS = ("h_bed", "excess_mass", "slope", "rho_star", "A", "delta0", "u", "mu0",
+PARAMETERS = ("h_bed", "excess_mass", "slope",
+              *(k for k, (spec, _) in Material.specs().items() if spec.kind == "float"),
               "l_over_d", "tau")
+#: the material's choices, which :meth:`TravellingWaveProblem.set_parameters` sets too
+#: (a wave is not continued in them)
+CHOICES = tuple(k for k, (spec, _) in Material.specs().items() if spec.kind == "choice")
 
 
 #: the chord iteration of :meth:`TravellingWaveProblem.solve` (``chord=True``): the kept
@@ -145,9 +149,11 @@ class TravellingWave:
         p = self.problem
         return first_integral(p.slope, p.material, p.scales).fold()[0]
 
-    def measures(self, threshold: float = 0.1) -> dict:
+    def measures(self, threshold: float = 0.1, window: float | None = None) -> dict:
         """Speed, excess mass, height, widths, deposit, static layer under the peak,
-        fluidized fraction (as the time-dependent diagnostics define them)."""
+        fluidized fraction (as the time-dependent diagnostics define them); with
+        ``window``, ``window_mass``: the whole mass (bed included) over the ``window``
+        grains behind the front (``nan`` if the domain behind the front is shorter)."""
         p = self.problem
         hs = self.h_stop
         tr = WaveTracker(p, self.h_bed, hs, threshold=threshold)
@@ -169,7 +175,22 @@ class TravellingWave:
             "fluidized_fraction": snap.fluidized_fraction,
             "surface_velocity_max": snap.surface_velocity_max,
             "inflow": inflow, "outflow": outflow, "x_front": snap.x_front,
+            **({} if window is None else
+               {"window_mass": window_mass(p.ref.x_col, self.h, snap.x_front - window,
+                                           snap.x_front)}),
         }
+
+
+def window_mass(x, h, a, b) -> float:
+    """The integral of the piecewise-linear ``h(x)`` over ``[a, b]`` (exact; ``nan`` if
+    ``[a, b]`` is not inside ``[x[0], x[-1]]``)."""
+    x, h = np.asarray(x, float), np.asarray(h, float)
+    if not (x[0] <= a <= b <= x[-1]):
+        return math.nan
+    inside = (x > a) & (x < b)
+    xs = np.concatenate([[a], x[inside], [b]])
+    hs = np.interp(xs, x, h)
+    return float(np.sum(0.5 * (hs[1:] + hs[:-1]) * np.diff(xs)))
 
 
 def transfer(rho, h, x_col, s_lev, ref):
@@ -286,10 +307,10 @@ class TravellingWaveProblem:
     def set_parameters(self, **values):
         """Change several parameters at once (among :data:`PARAMETERS`): one new problem
         on the same mesh for all of them."""
-        unknown = [k for k in values if k not in PARAMETERS]
+        unknown = [k for k in values if k not in PARAMETERS + CHOICES]
         if unknown:
             raise ParameterError(f"unknown parameter {unknown[0]!r}; valid: "
-                                 f"{', '.join(PARAMETERS)}")
+                                 f"{', '.join(PARAMETERS + CHOICES)}")
         p = self.problem
         if "h_bed" in values:
             p.inflow_thickness = float(values.pop("h_bed"))
@@ -300,8 +321,8 @@ class TravellingWaveProblem:
         slope = float(values.pop("slope", p.slope))
         sc = replace(p.scales, **{k: float(values.pop(k)) for k in ("l_over_d", "tau")
                                   if k in values})
-        m = p.material.replace(**{k: float(v) for k, v in values.items()}) if values \
-            else p.material
+        m = p.material.replace(**{k: v if k in CHOICES else float(v)
+                                  for k, v in values.items()}) if values else p.material
         new = p.with_parameters(slope, m, sc)  # the same mesh operators and bed
         new.velocity_jacobian = True
         self.problem = new
