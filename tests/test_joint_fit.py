@@ -135,7 +135,7 @@ class _WaveThenNone:
             return None
 
         class W:
-            def measures(self, threshold):
+            def measures(self, threshold, window=None):
                 return {"speed": 2.0}
         return W()
 

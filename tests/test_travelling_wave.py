@@ -61,6 +61,28 @@ def wave(start):
     return twp, twp.solve(twp.start_from(rho, h, c))
 
 
+def test_the_window_mass_is_the_integral_of_h_behind_the_front(wave):
+    """``window_mass``: the whole mass over the window behind the front, against
+    adaptive quadrature of the interpolated thickness; with the window the excess mass
+    and the bed's share add up; a window longer than the domain behind the front is nan."""
+    from scipy.integrate import quad
+
+    twp, w = wave
+    x = twp.problem.ref.x_col
+    m = w.measures(0.1, 80.0)
+    xf = m["x_front"]
+    ref = quad(lambda s: np.interp(s, x, w.h), xf - 80.0, xf, limit=400, points=x[
+        (x > xf - 80.0) & (x < xf)][:390], epsabs=1e-11)[0]
+    assert m["window_mass"] == pytest.approx(ref, rel=1e-10)
+    full = w.measures(0.1, xf)  # the whole domain behind the front: bed plus excess
+    ahead = float(np.trapezoid(np.interp(np.linspace(xf, x[-1], 2001), x, w.h),
+                               np.linspace(xf, x[-1], 2001)))
+    assert full["window_mass"] + ahead == pytest.approx(
+        m["excess_mass"] + w.h_bed * float(x[-1] - x[0]), rel=1e-6)
+    assert math.isnan(w.measures(0.1, xf + 1.0)["window_mass"])
+    assert "window_mass" not in w.measures(0.1)
+
+
 def test_newton_lands_on_a_wave_quadratically(wave):
     twp, w = wave
     r = np.array(w.newton.residuals)

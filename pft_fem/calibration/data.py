@@ -38,7 +38,7 @@ __all__ = ["DataError", "Dataset", "TableFormat", "DATA_KINDS", "WAVE_TARGETS",
 
 #: what a wave target may prescribe (the columns of a ``wave`` data set)
 WAVE_TARGETS = ("speed", "excess_mass", "h_bed_over_h_stop", "h_max", "width",
-                "width_no_tail", "static_layer_peak")
+                "width_no_tail", "static_layer_peak", "window_mass")
 #: what selects the wave of the one-parameter family: its excess mass (the bed
 #: thickness free) or its bed thickness over h_stop (the excess mass free)
 WAVE_CONDITIONS = ("given_excess_mass", "given_h_bed_over_h_stop")

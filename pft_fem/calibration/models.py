@@ -144,7 +144,7 @@ class WaveTableModel(TableModel):
         for i, (s, v) in enumerate(zip(ds.slope, ds.columns[cond], strict=True)):
             w = ds.model.solve(float(s), cond, float(v), m, scales)
             if w is not None:
-                meas = w.measures(ds.model.mesh.threshold)
+                meas = ds.model.mesh.measures(w)
                 for t in ds.targets:
                     out[t][i] = meas[t]
         return out

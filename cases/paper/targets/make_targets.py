@@ -125,6 +125,20 @@ def wave():
         [[0.633, 1.0, 1.9, 0.1, 8900.0, 200.0, 700.0, 100.0]])
 
 
+def wave_total_mass():
+    write("wave_total_mass.csv", [
+        "MEASUREMENTS restated from the text, as wave.csv, with the other reading of the",
+        "trapped mass: m_c = 8900 (+/- 200) d^2 read as the whole mass (the layer at h_stop",
+        "included) over the 1200 grains of Fig. 10a behind the front (0 < x/d < 1200, the",
+        "front at 1100-1200): a mean total depth of 7.4 grains against h_stop = 5.8.",
+        "window_mass: that mass, the integral of h over the 1200 grains behind the front",
+        "([wave_model] mass_window = 1200, its default).",
+        "speed and width_no_tail as in wave.csv."],
+        ["slope", "given_h_bed_over_h_stop", "speed", "sigma_speed", "window_mass",
+         "sigma_window_mass", "width_no_tail", "sigma_width_no_tail"],
+        [[0.633, 1.0, 1.9, 0.1, 8900.0, 200.0, 700.0, 100.0]])
+
+
 def wave_quick():
     write("wave_quick.csv", [
         "NOT A MEASUREMENT: the smoke-test table of `pft reproduce --quick` (joint_fit):",
@@ -136,7 +150,20 @@ def wave_quick():
         [[0.633, 200.0, 1.9, 0.1, 1.0, 0.03]])
 
 
+def wave_total_mass_quick():
+    write("wave_total_mass_quick.csv", [
+        "NOT A MEASUREMENT: the smoke-test table of the short settings of",
+        "joint_fit_total_mass.toml: the wave of excess mass 200 d^2 (the start wave's) asked",
+        "for the experiment's speed and for a whole mass of 1940 d^2 over the 300 grains",
+        "behind its front ([wave_model] mass_window = 300 there), about its own; the real",
+        "targets are in wave_total_mass.csv."],
+        ["slope", "given_excess_mass", "speed", "sigma_speed", "window_mass",
+         "sigma_window_mass"],
+        [[0.633, 200.0, 1.9, 0.1, 1940.0, 200.0]])
+
+
 if __name__ == "__main__":
-    for f in (stability, flow_rule, velocity_ratio, static_layer, wave, wave_quick):
+    for f in (stability, flow_rule, velocity_ratio, static_layer, wave, wave_total_mass,
+              wave_quick, wave_total_mass_quick):
         f()
     print(f"target tables written to {HERE}")

@@ -431,7 +431,7 @@ def _wave_files(out: Path, res, datasets, slope_family, context, log, start=None
         cond = d.condition
         for i, (s, v) in enumerate(zip(d.slope, d.columns[cond], strict=True)):
             w = d.model.solve(float(s), cond, float(v), res.material, res.scales)
-            meas = w.measures(d.model.mesh.threshold) if w is not None else {}
+            meas = d.model.mesh.measures(w) if w is not None else {}
             for t in d.targets:
                 obs = d.columns[t][i]
                 if np.isfinite(obs):
@@ -484,7 +484,7 @@ def _slope_family(out: Path, model, wave, bounds, k, marks, context, log):
         return []
     rows = []
     for slope, w in points:
-        m = w.measures(model.mesh.threshold)
+        m = model.mesh.measures(w)
         rows.append({"slope": slope, "angle_deg": math.degrees(math.atan(slope)), **m,
                      "stable": "not computed"})
     log(f"fitted wave {k} in the slope at excess mass {rows[0]['excess_mass']:.5g}: "
