@@ -523,6 +523,37 @@ def test_family_case_resumes_from_its_last_point(wave, tmp_path):
     assert float(summ["dh_bed_dM"]) == pytest.approx(mass_mode(twp, w).dh_bed_dM, rel=1e-6)
 
 
+def test_the_family_s_flux_balance_is_that_of_each_point_s_wave(wave, tmp_path):
+    """``[continuation] flux_balance``: family.csv's flux_fraction of each point is the
+    mass balance of the wave saved for it against the steady flux, column by column
+    here from the steady solver's flow rule (the weights its excess mass)."""
+    import csv
+
+    from pft_fem.cli import main
+    from pft_fem.io import save_npz
+    from pft_fem.steady.chute import flow_rule
+
+    twp, w = wave
+    save_npz(tmp_path / "start.npz", **w.arrays())
+    (tmp_path / "tw.toml").write_text(_family_case("values = [40.0]\nflux_balance = true"))
+    assert main(["run", str(tmp_path / "tw.toml"), "--out", str(tmp_path / "a"), "-q"]) == 0
+    with open(tmp_path / "a" / "family.csv", newline="") as fh:
+        row = next(csv.DictReader(fh))
+    p = np.load(tmp_path / "a" / "points" / "0001.npz")
+    x, h, c, hb = p["x_col"], p["h"], float(p["speed"]), float(p["h_bed"])
+    xf = float(row["x_front"])
+    body = (h > max(HS * (1 + 1e-3), hb)) & (x <= xf)
+    cos = 1.0 / math.hypot(1.0, SLOPE)
+    fr = flow_rule([SLOPE], np.sort(h[body]), M, relative=False, keep_profiles=False)
+    js = dict(zip(np.sort(h[body]), np.asarray(fr["froude"]) * np.sqrt(np.sort(h[body]) * cos)
+                  * np.sort(h[body]), strict=True))
+    ratio = np.array([c * (hh - hb) / js[hh] for hh in h[body]])
+    wts = (h[body] - hb) * np.gradient(x)[body]
+    assert float(row["flux_fraction"]) == pytest.approx(np.average(ratio, weights=wts),
+                                                        rel=1e-5)
+    assert 0.0 < float(row["flux_fraction"]) < 2.0
+
+
 @pytest.mark.parametrize("values,match", [
     ("[0.0]", r"slope = 0.0 is out of range \(0, inf\)"),
     ("[0.7, -1]", "slope = -1 is out of range"),

@@ -118,6 +118,11 @@ SECTIONS = {
         "corrector": Key("choice", "chord", choices=CORRECTORS,
                          doc="chord = iterate with a kept LU (Anderson-accelerated, Newton "
                          "if it fails), newton = a fresh Jacobian every iteration"),
+        "flux_balance": Key("bool", False,
+                            doc="family.csv also holds each point's flux_fraction (the "
+                                "share of the steady flux of their depth its columns above "
+                                "h_stop carry, weighted by their excess mass) and "
+                                "flux_fraction_peak (at its highest column)"),
     },
     "transverse": {
         "k_min": Key("float", 0.0, 0.0, K_MAX, doc="smallest transverse wavenumber (1/grain)"),
@@ -496,6 +501,7 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
         took, clock[0] = time.perf_counter() - clock[0], time.perf_counter()  # with its spectra
         row = {name: pt.parameter, **m, **st, **_mass_row(twp, pt.wave, log=log),
                **_wave_tangency(pt.wave), **(tr if t_every else {}),
+               **(_flux_balance_row(twp, pt.wave) if cont["flux_balance"] else {}),
                "fold_before": pt.fold_before}
         computed.add(len(rows))
         rows.append(row)
@@ -529,6 +535,17 @@ def _family(case, twp, wave, out: Path, log, k, shift, resume=False, scan_to=0.0
         log("family.csv: the tangency columns of the resumed rows filled")
     log(f"continuation: {fam.stopped}; folds after points {fam.folds}")
     return rows, fam
+
+
+def _flux_balance_row(twp, wave) -> dict:
+    """The wave's mass balance against the steady flux
+    (:func:`~pft_fem.travelling.balance.flux_balance`)."""
+    from ...travelling.balance import flux_balance
+
+    p = twp.problem
+    b = flux_balance(wave.h, p.ref.x_col, wave.speed, wave.h_bed, p.slope, p.material,
+                     p.scales, twp.threshold)
+    return {"flux_fraction": b["flux_fraction"], "flux_fraction_peak": b["flux_fraction_peak"]}
 
 
 def _resumed_family(twp, name, out: Path, wave, direction, ds, pscale, log):
