@@ -24,6 +24,7 @@ the reaction term of Eqs. (10), (21), (29) is :math:`F'(\rho) = (\rho-1)f`.
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
@@ -171,7 +172,8 @@ class MixingFunction:
     ``u`` or 1) times the smooth :meth:`smooth_factor`; the column quadratures of
     :mod:`pft_fem.steady.velocity` take that power into a Gauss-Jacobi weight.  Outside
     ``[0, 1]`` (round-off): ``q = 0`` above 1; below 0 the power and the logistic laws
-    continue, the two-exponent one stays at 1.
+    continue, the two-exponent one stays at 1 (at ``a = 1`` it is the power law, there
+    too).
     """
 
     def __init__(self, kind: str = "power", u: float = 2.7, width: float = 0.1,
@@ -179,6 +181,8 @@ class MixingFunction:
         if kind not in MIXING_FUNCTIONS:
             raise ValueError(f"unknown mixing function {kind!r}; valid: "
                              f"{', '.join(MIXING_FUNCTIONS)}")
+        if kind == "two_exponent" and float(a) == 1.0:
+            kind = "power"  # (1 - rho^1)^u: the paper's, below rho = 0 too
         self.kind, self.u, self.width, self.center, self.a = kind, float(u), float(width), \
             float(center), float(a)
         if kind == "logistic":
@@ -193,7 +197,7 @@ class MixingFunction:
         power law with exponent ``law`` when it is a number; or ``law`` itself)."""
         if isinstance(law, MixingFunction):
             return law
-        if isinstance(law, (int, float, np.floating)):
+        if isinstance(law, numbers.Real):
             return cls("power", float(law))
         return cls(law.mixing, law.u, law.mixing_width, law.mixing_center, law.mixing_a)
 

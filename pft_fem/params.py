@@ -229,6 +229,13 @@ class Parameters:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+#: the parameters each family of the stress partition q(rho) uses
+#: (:class:`~pft_fem.laws.MixingFunction`)
+MIXING_PARAMETERS = {"power": ("u",), "logistic": ("mixing_width", "mixing_center"),
+                     "two_exponent": ("u", "mixing_a")}
+MIXING_ALL = ("u", "mixing_width", "mixing_center", "mixing_a")
+
+
 @dataclass(frozen=True)
 class Material(Parameters):
     r"""Material constants of the partial fluidization theory.
@@ -271,7 +278,7 @@ class Material(Parameters):
                          "(two_exponent)", fit=(0.02, 10.0))
     mu0: float = param(2.0, 0.0, INF, low_open=True, high_open=True,
                        doc="fluid friction coefficient", fit=(0.01, 50.0))
-    mixing: str = param("power", choices=("power", "logistic", "two_exponent"),
+    mixing: str = param("power", choices=tuple(MIXING_PARAMETERS),
                         doc="q(rho): power (1 - rho)^u (the paper's), logistic (a step of "
                             "width mixing_width at mixing_center) or two_exponent "
                             "(1 - rho^mixing_a)^u")
@@ -285,13 +292,15 @@ class Material(Parameters):
                             doc="two_exponent q: the exponent a of rho", fit=(0.05, 20.0))
 
 
+    def unused(self) -> tuple:
+        """The parameters of the mixing families (:data:`MIXING_PARAMETERS`) that this
+        material's ``mixing`` does not use."""
+        return tuple(k for k in MIXING_ALL if k not in MIXING_PARAMETERS[self.mixing])
+
     def numbers(self) -> dict:
         """The numeric constants the material's laws use: :meth:`as_dict` without the
-        ``mixing`` choice and without the parameters of the mixing families it does not
-        use (the power law: none; the logistic: no ``u``)."""
-        unused = {"power": ("mixing_width", "mixing_center", "mixing_a"),
-                  "logistic": ("u", "mixing_a"),
-                  "two_exponent": ("mixing_width", "mixing_center")}[self.mixing]
+        ``mixing`` choice and without the parameters its mixing family does not use."""
+        unused = self.unused()
         return {k: v for k, v in self.as_dict().items()
                 if k != "mixing" and k not in unused}
 

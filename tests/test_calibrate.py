@@ -117,6 +117,15 @@ def test_the_mixing_function_s_parameters_are_recovered(true, free, start):
     assert res.material.mixing == true.mixing
 
 
+@pytest.mark.parametrize("material,free", [(Material(), ("A", "mixing_width")),
+                                           (Material(mixing="logistic"), ("A", "u"))])
+def test_a_parameter_the_mixing_family_does_not_use_is_not_free(material, free):
+    with pytest.raises(ParameterError, match=rf"{free[1]}: not a parameter of the material's "
+                                             rf"mixing function \(mixing = '{material.mixing}'"):
+        calibrate(_stability_data(SETS[0], np.linspace(32, 40, 5)), free=free,
+                  material=material)
+
+
 def test_a_choice_is_not_a_free_parameter():
     with pytest.raises(ParameterError,
                        match=r"distinct names among .*mixing_a.*got \['A', 'mixing'\]"):

@@ -554,6 +554,16 @@ def test_the_family_s_flux_balance_is_that_of_each_point_s_wave(wave, tmp_path):
     assert 0.0 < float(row["flux_fraction"]) < 2.0
 
 
+def test_a_continuation_in_a_parameter_the_mixing_does_not_use_is_refused(tmp_path, capsys):
+    from pft_fem.cli import main
+
+    case = str(Path(__file__).resolve().parents[1] / "cases" / "travelling_wave_fig11.toml")
+    assert main(["run", case, "--out", str(tmp_path / "x"), "-q", "--set",
+                 'continuation.parameter="mixing_a"']) == 2
+    assert "[continuation] parameter = 'mixing_a': [material] mixing = 'power' does not use " \
+        "it" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("values,match", [
     ("[0.0]", r"slope = 0.0 is out of range \(0, inf\)"),
     ("[0.7, -1]", "slope = -1 is out of range"),

@@ -15,7 +15,7 @@ import traceback
 from pathlib import Path
 
 from ..io import atomic_write
-from ..params import ParameterError
+from ..params import MIXING_ALL, MIXING_PARAMETERS, ParameterError
 from .folder import INPUT_FILES, RunFolder, journal, prepare_folder
 from .inputs import input_digests
 from .provenance import record
@@ -112,12 +112,9 @@ def inert_keys(case: Case) -> dict:
                     "act only with [fluid_law] kind = 'soft'" for k in ("alpha", "beta", "xi")})
     mixing = case.section("material").get("mixing", "power") if "material" in \
         SCHEMAS[case.kind] else None
-    uses = {"power": ("u",), "logistic": ("mixing_width", "mixing_center"),
-            "two_exponent": ("u", "mixing_a")}
-    if mixing in uses:
+    if mixing in MIXING_PARAMETERS:
         out.update({f"material.{k}": f"[material] mixing = {mixing!r} does not use it"
-                    for k in ("u", "mixing_width", "mixing_center", "mixing_a")
-                    if k not in uses[mixing]})
+                    for k in MIXING_ALL if k not in MIXING_PARAMETERS[mixing]})
     out.update(getattr(KINDS[case.kind], "inert_keys", lambda c: {})(case))
     return out
 

@@ -27,12 +27,19 @@ from .data import (
     load_dataset,
     read_csv_rows,
 )
-from .fit import DEFAULT_BOUNDS, PARAMETERS, CalibrationResult, calibrate, check_fluid_law
+from .fit import (
+    DEFAULT_BOUNDS,
+    PARAMETERS,
+    CalibrationResult,
+    calibrate,
+    check_fluid_law,
+    check_mixing,
+)
 from .log import EvaluationLog
 from .models import MODELS, WAVE_PENALTY, TableModel, dataset_residuals, model_of, wave_jacobian
 
 __all__ = ["DataError", "Dataset", "TableFormat", "load_dataset", "read_csv_rows",
            "MAX_CSV_BYTES", "DATA_KINDS", "WAVE_TARGETS", "WAVE_CONDITIONS", "calibrate",
-           "CalibrationResult", "check_fluid_law", "PARAMETERS", "DEFAULT_BOUNDS",
+           "CalibrationResult", "check_fluid_law", "check_mixing", "PARAMETERS", "DEFAULT_BOUNDS",
            "EvaluationLog", "MODELS", "TableModel", "model_of", "dataset_residuals",
            "wave_jacobian", "WAVE_PENALTY"]

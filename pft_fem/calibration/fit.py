@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..params import Material, ParameterError, Scales, SoftGrainLaw
+from ..params import MIXING_PARAMETERS, Material, ParameterError, Scales, SoftGrainLaw
 from .data import DataError, Dataset
 from .models import dataset_residuals, model_of
 
-__all__ = ["calibrate", "CalibrationResult", "check_fluid_law", "PARAMETERS",
+__all__ = ["calibrate", "CalibrationResult", "check_fluid_law", "check_mixing", "PARAMETERS",
            "DEFAULT_BOUNDS"]
 
 #: the material's parameters, the scales of Eq. 10 (``l_over_d``, ``tau``), then the
@@ -158,6 +158,7 @@ def calibrate(data, free=("A", "delta0"), material: Material | None = None, boun
     m0, sc0 = material or Material(), scales or Scales()
     free = tuple(free)
     check_fluid_law(free, fluid_law, [d.kind for d in datasets])
+    check_mixing(free, m0)
     lo, hi, x0 = _search_box(free, m0, bounds, sc0, fluid_law)
     # (a parameter's own size; 1e-3 for one that starts at zero)
     scale = np.where(x0 != 0.0, np.abs(x0), 1e-3)
@@ -318,6 +319,17 @@ def _jacobian(datasets, wts, params, free, y, scale):
                 break
         blocks.append(w * Jd)
     return np.vstack(blocks)
+
+
+def check_mixing(free, material: Material):
+    """A :class:`ParameterError` for a free parameter of a mixing family the material
+    does not use (its residuals could not depend on it)."""
+    unused = [p for p in free if p in material.unused()]
+    if unused:
+        raise ParameterError(f"{', '.join(unused)}: not a parameter of the material's mixing "
+                             f"function (mixing = {material.mixing!r} uses "
+                             f"{', '.join(MIXING_PARAMETERS[material.mixing])}); free it with "
+                             "the family that uses it")
 
 
 def check_fluid_law(free, fluid_law, kinds):

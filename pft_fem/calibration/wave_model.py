@@ -499,6 +499,8 @@ class WaveModel:
             P = {**{k: float(v) for k, v in zip(names, values, strict=True)}, **text}
             if any(k not in P for k in _MATERIAL + _SCALES):  # an older version's waves
                 continue
+            if any(P[k] != v for k, v in self.start_params.items() if isinstance(v, str)):
+                continue  # another mixing family's waves: no path leads from them
             n_expect = self.ref.N + self.ref.ncol + (2 if fixed == "excess_mass" else 1)
             if x.shape != (n_expect,):
                 continue

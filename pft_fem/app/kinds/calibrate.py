@@ -30,6 +30,7 @@ from ...calibration import (
     EvaluationLog,
     calibrate,
     check_fluid_law,
+    check_mixing,
     dataset_residuals,
     load_dataset,
 )
@@ -175,6 +176,7 @@ def check(case: Case):
                             "from a travelling_wave run)")
     try:  # (before anything runs)
         check_fluid_law(free, case.fluid_law(), [d["kind"] for d in data])
+        check_mixing(free, case.material())
     except ParameterError as e:
         raise CaseError(f"{case.path}: {e}") from None
     if pw and not any(d["kind"] == "wave" for d in data):

@@ -60,6 +60,9 @@ def inert_keys(case: Case) -> dict:
         out.update({f"stability.{k}": "neutral_curve = false: no neutral curve is computed"
                     for k in ("neutral_points", "neutral_mu0", "neutral_u",
                               "neutral_criterion")})
+    elif "u" in case.material().unused():
+        out["stability.neutral_u"] = (f"[material] mixing = {case.material().mixing!r} does "
+                                      "not use u")
     return out
 
 

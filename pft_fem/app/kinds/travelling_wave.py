@@ -264,6 +264,11 @@ def transverse_of(case: Case, twp, wave, progress=None):
 def _check_continuation(case: Case):
     tw, cont = case.section("travelling_wave"), case.section("continuation")
     fixed = tw["fixed"]
+    m = case.material()
+    if cont["parameter"] in m.unused():
+        raise CaseError(f"{case.path}: [continuation] parameter = {cont['parameter']!r}: "
+                        f"[material] mixing = {m.mixing!r} does not use it (nothing would "
+                        "change along the family)")
     if (fixed, cont["parameter"]) in (("excess_mass", "h_bed"), ("h_bed", "excess_mass")):
         raise CaseError(f"{case.path}: [continuation] parameter = {cont['parameter']!r} is an "
                         f"unknown when [travelling_wave] fixed = {fixed!r}; continue in "
