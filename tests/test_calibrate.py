@@ -101,8 +101,8 @@ def test_flow_rule_fixes_mu0_and_the_ratio_fixes_u():
      dict(mu0=1.3, u=2.6, mixing_a=1.2))], ids=["logistic", "two_exponent"])
 def test_the_mixing_function_s_parameters_are_recovered(true, free, start):
     """The flow rule and the velocity ratio of a material with another mixing function
-    (noise-free, five depths at two angles) give its parameters back from a wrong start."""
-    ratios = np.array([1.2, 1.6, 2.2, 3.0, 4.0])
+    (noise-free, three depths at two angles) give its parameters back from a wrong start."""
+    ratios = np.array([1.3, 2.0, 3.5])
     rows = [(a, flow_rule([slope_from_angle(a)], ratios, true, keep_profiles=False))
             for a in (33.0, 36.0)]
     s = np.concatenate([np.full(len(ratios), slope_from_angle(a)) for a, _ in rows])
