@@ -154,6 +154,12 @@ def main(argv=None):
     stamp = {"commit": commit(), "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")}
     entries = {}
     tmp = Path(tempfile.mkdtemp(prefix="pft-timings-"))
+    # each key as soon as it is measured, into a file beside the timings: the tests timed
+    # after it read the timings as they were (their README check would fail on a
+    # half-updated file); a killed run leaves what it measured there
+    partial = Path(str(args.out) + ".partial")
+    if partial.exists():
+        partial.unlink()
     try:
         for key in keys:
             print(f"{key}: {COMMANDS[key][0]} ...", flush=True)
@@ -161,13 +167,15 @@ def main(argv=None):
             e = entries[key]
             print(f"  {e['seconds']:.1f} s (load {e['load_before']} -> {e['load_after']})",
                   flush=True)
-            write(Path(args.out), {key: e})  # each key as soon as it is measured
+            write(partial, {key: e})
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if args.reproduction:
         entries["reproduce_full"] = {**from_reproduction(ROOT / args.reproduction), **stamp}
         print(f"reproduce_full: {entries['reproduce_full']['seconds']:.1f} s")
     write(Path(args.out), entries)
+    if partial.exists():
+        partial.unlink()
     m = machine()
     print(f"written: {args.out} ({m['cores']} cores, {m['cpu']})")
     return 0

@@ -35,9 +35,12 @@ GUIDE_SHELL = [code for lang, code in GUIDE if lang == "bash"]
 # shell commands run by this test: fast kinds, the small avalanche, the listings
 RUN_KINDS = {"steady", "stability", "flow_rule", "calibrate"}
 RUN_CASES = {"cases/solitary_small.toml"}
-# cases of those kinds that take minutes (the neutral curves of four materials: 2 min)
+# cases of those kinds that take minutes (the neutral curves of four materials: 2 min;
+# the joint fits, whose wave tables take 3-11 min; test_cli runs them on short settings)
 SLOW_CASES = {"cases/fig6_neutral.toml",
-              "cases/fig7_flow_rule.toml"}  # (8 s; test_cli runs it on short settings)
+              "cases/fig7_flow_rule.toml",  # (8 s; test_cli runs it on short settings)
+              *(f"cases/paper/{c}.toml" for c in ("joint_fit", "joint_fit_total_mass",
+                                                  "joint_fit_scales", "joint_fit_two_exponent"))}
 
 
 def _commands(blocks=None):
