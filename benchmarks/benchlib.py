@@ -100,7 +100,8 @@ def commit() -> str:
                        capture_output=True, text=True)
     if r.returncode != 0:
         return ""
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+    dirty = subprocess.run(["git", "--no-optional-locks", "status", "--porcelain",
+                            "--untracked-files=no"],
                            cwd=ROOT, capture_output=True, text=True).stdout.strip()
     return r.stdout.strip() + ("+dirty" if dirty else "")
 

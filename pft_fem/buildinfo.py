@@ -30,8 +30,11 @@ def commit_of(folder) -> tuple:
                               capture_output=True, text=True, timeout=10)
         if head.returncode != 0:
             return None, None
-        st = subprocess.run(["git", "-C", str(folder), "status", "--porcelain",
-                             "--untracked-files=no"], capture_output=True, text=True, timeout=10)
+        # (no optional locks: a read-only status must not take index.lock, which a
+        # status killed by the timeout would leave behind)
+        st = subprocess.run(["git", "--no-optional-locks", "-C", str(folder), "status",
+                             "--porcelain", "--untracked-files=no"], capture_output=True,
+                            text=True, timeout=10)
         return head.stdout.strip(), bool(st.stdout.strip())
     except (OSError, subprocess.SubprocessError):
         return None, None
