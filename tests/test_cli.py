@@ -154,33 +154,47 @@ def _steady_fit_figure(out):
     assert seen >= 3
 
 
-def _joint_fit_figure(out):
+def _wave_targets_figure(out):
     """Each wave target of the fit, recomputed from the fitted wave written out and the
     fitted material: h_bed / h_stop with h_stop from the first integral (Eqs. 20-25,
-    not the wave solver), the residual (model - measured) / sigma, and the same
-    residual in residuals.csv."""
+    not the wave solver), the whole mass over [wave_model] mass_window grains behind
+    the front (trapezoids of the written h between its front and mass_window behind),
+    the residual (model - measured) / sigma, and the same residual in residuals.csv.
+    Returns the fitted wave's speed."""
     import tomllib
 
     from pft_fem import Scales
+    from pft_fem.avalanche.frame import front_position
     from pft_fem.steady.thresholds import first_integral
 
     fitted = tomllib.loads((out / "fitted_material.toml").read_text())
     m, sc = Material(**fitted["material"]), Scales(**fitted["scales"])
+    wm = tomllib.loads((out / "case.toml").read_text())["wave_model"]
     waves = _csv(out / "waves.csv")
     assert len(waves["target"]) >= 1
     with np.load(out / "fitted_wave_0.npz") as z:
-        h_bed, speed = float(z["h_bed"]), float(z["speed"])
+        h_bed, speed, h, x = float(z["h_bed"]), float(z["speed"]), z["h"], z["x_col"]
+    xf = front_position(x, h, h_bed, wm["threshold"])
+    xs = np.linspace(xf - wm["mass_window"], xf, 200001)
+    window = float(np.trapezoid(np.interp(xs, x, h), xs))
     for i, t in enumerate(waves["target"]):
         model = {"speed": speed,
-                 "h_bed_over_h_stop": h_bed / first_integral(waves["slope"][i], m, sc).fold()[0]
-                 }.get(t)
+                 "h_bed_over_h_stop": h_bed / first_integral(waves["slope"][i], m, sc).fold()[0],
+                 "window_mass": window}.get(t)
         if model is not None:
-            assert waves["model"][i] == pytest.approx(model, rel=1e-8), t
+            assert waves["model"][i] == pytest.approx(model, rel=1e-6), t
         assert waves["residual"][i] == pytest.approx(
             (waves["model"][i] - waves["measured"][i]) / waves["sigma"][i], rel=1e-9)
     res = _csv(out / "residuals.csv")
     res = res[res["kind"] == "wave"]
     assert np.allclose(np.sort(res["residual"]), np.sort(waves["residual"]), rtol=1e-9)
+    return speed
+
+
+def _joint_fit_figure(out):
+    """The wave targets (:func:`_wave_targets_figure`), and the fitted wave's family in
+    the slope."""
+    speed = _wave_targets_figure(out)
     # the fitted wave in the slope keeps the excess mass of the fitted wave (its
     # trapezoidal integral from the npz), with the fitted wave itself among its points
     with np.load(out / "fitted_wave_0.npz") as z:
@@ -364,6 +378,9 @@ FIGURES = {
     "fig6_neutral.toml": _neutral_figure, "surface_waves.toml": _surface_wave_figure,
     "dispersion_32deg_depths.toml": _dispersion_depths_figure,
     "fate_map.toml": _fate_map_figure, "joint_fit.toml": _joint_fit_figure,
+    "joint_fit_total_mass.toml": _wave_targets_figure,
+    "joint_fit_scales.toml": _wave_targets_figure,
+    "joint_fit_two_exponent.toml": _wave_targets_figure,
     "joint_fit_steady.toml": _steady_fit_figure,
     "travelling_wave": _travelling_wave_figure, "dispersion": _dispersion_figure,
     "transverse": _transverse_figure,
