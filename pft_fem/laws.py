@@ -23,6 +23,7 @@ the reaction term of Eqs. (10), (21), (29) is :math:`F'(\rho) = (\rho-1)f`.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 
@@ -199,7 +200,7 @@ class MixingFunction:
             return law
         if isinstance(law, numbers.Real):
             return cls("power", float(law))
-        return cls(law.mixing, law.u, law.mixing_width, law.mixing_center, law.mixing_a)
+        return _of_material(law)
 
     def __repr__(self):
         extra = {"power": "", "logistic": f", width={self.width:g}, center={self.center:g}",
@@ -280,6 +281,13 @@ class MixingFunction:
             out = -self.u * self.a * rc ** (self.a - 1.0) * np.where(
                 one > 0, one ** (self.u - 1.0), 0.0)
         return np.where(inside, out, 0.0)
+
+
+@functools.lru_cache(maxsize=64)
+def _of_material(m) -> MixingFunction:
+    """The mixing function of a (frozen, hashable) material, built once per material:
+    the residuals ask for it at every evaluation."""
+    return MixingFunction(m.mixing, m.u, m.mixing_width, m.mixing_center, m.mixing_a)
 
 
 #: the families of :class:`MixingFunction`
