@@ -168,6 +168,46 @@ def test_coupled_jacobian_taylor():
             assert 1e-5 < errs[-1] < 0.1  # the lagged velocity term, small
 
 
+def test_the_tracker_counts_the_separate_moving_bodies():
+    """pieces: one wave is one body; two humps whose moving stretches are apart by more
+    than PIECE_GAP grains of ground that rests or is bare are two; a moving stretch
+    across the periodic boundary is one; a dip within the gap does not split a body;
+    a hump at rest is not a body."""
+    from pft_fem.avalanche.diagnostics import PIECE_GAP, moving_pieces
+
+    prob, _ = _bump_problem(L=200.0, nx=400, nz=4)
+    x = prob.ref.x_col
+
+    def hump(c, w):
+        d = (x - c + 100.0) % 200.0 - 100.0
+        return np.where(np.abs(d) < w, 1.0, 0.0)
+
+    class FakeState:
+        t = 0.0
+
+    def pieces(h_add, moving):
+        h = 5.0 + 3.0 * h_add
+        fs = FakeState()
+        fs.h = h
+        tr = WaveTracker(prob, h_bed=5.0, h_stop=5.0)
+        cols = {"h": h, "surface_velocity": moving.astype(float), "static_layer": 0.5 * h}
+        return tr.observe(fs, cols).pieces
+
+    one = hump(60.0, 20.0)
+    assert pieces(one, one) == 1
+    two = hump(60.0, 20.0) + hump(130.0, 20.0)  # 30 grains of bed between them
+    assert pieces(two, two) == 2
+    assert pieces(two, hump(60.0, 20.0)) == 1  # the second hump rests
+    near = hump(60.0, 20.0) + hump(60.0 + 40.0 + 0.5 * PIECE_GAP, 20.0)
+    assert pieces(near, near) == 1  # a gap narrower than PIECE_GAP
+    wrap = hump(0.0, 20.0)  # across x = 0 = L
+    assert pieces(wrap, wrap) == 1
+    # the function alone, on an open row (no wrap): the two ends are two bodies
+    assert moving_pieces(x, 5.0 + 3 * wrap, wrap, 5.0, 0.1, 0.5) == 2
+    assert moving_pieces(x, 5.0 + 3 * wrap, wrap, 5.0, 0.1, 0.5, L=200.0) == 1
+    assert moving_pieces(x, np.full_like(x, 5.0), np.ones_like(x), 5.0, 0.1, 0.5) == 0
+
+
 def test_wave_tracker_on_a_synthetic_travelling_wave():
     prob, st = _bump_problem(L=100.0, nx=200, nz=4)
     x = prob.ref.x_col

@@ -1038,3 +1038,61 @@ def test_the_kind_writes_the_tangency_speed_beside_the_speed(wave, tmp_path):
     assert len(again) == 1 and again[0]["speed"] == fam[0]["speed"]
     assert float(again[0]["tangency_speed"]) == pytest.approx(float(fam[0]["tangency_speed"]),
                                                               rel=1e-9)
+
+
+def _coarse_front_case(tmp_path):
+    root = Path(__file__).resolve().parents[1] / "cases"
+    case = tmp_path / "case.toml"
+    case.write_text(f"""kind = "travelling_wave"
+include = ["{root / 'travelling_wave_32deg.toml'}"]
+[avalanche]
+L = 1000.0
+Nz = 6
+dx_front = 1.0
+dx_far = 4.0
+[travelling_wave]
+start = "file"
+start_file = "{root / 'waves' / 'travelling_wave_32deg_M130.npz'}"
+eigenvalues = 0
+""")
+    return case
+
+
+def _refusal(case, out, capsys):
+    from pft_fem.cli import main
+
+    assert main(["run", str(case), "--out", out, "-q"]) == 2
+    err = capsys.readouterr().err
+    m = re.search(r"its front lands at x = ([\d.]+) .* on columns ([\d.]+) grains wide.*"
+                  r"target \* L = ([\d.]+): set \[frame\] target = ([\d.]+)", err)
+    assert m, err
+    return tuple(map(float, m.groups()))
+
+
+def test_a_start_whose_front_lands_on_coarse_columns_is_refused(tmp_path, capsys):
+    """A wave started from a file on a longer domain keeps its distance from the inflow
+    end; with front-graded columns whose fine stretch is elsewhere ([frame] target) its
+    front would lie on the far columns.  The run is refused before any solve, naming
+    where the front lands and the target that resolves it."""
+    case, out = _coarse_front_case(tmp_path), str(tmp_path / "o")
+    xf, dx, at, target = _refusal(case, out, capsys)
+    assert xf == pytest.approx(1000.0 - (700.0 - 595.0), abs=2.0)  # 105 grains ahead, kept
+    assert dx > 2.0 and at == pytest.approx(850.0)
+    assert target == pytest.approx(xf / 1000.0, rel=1e-5)
+    assert not (tmp_path / "o" / "wave.npz").exists()
+
+
+@pytest.mark.slow  # 20 s
+def test_the_target_the_refusal_names_puts_the_front_on_the_fine_columns(tmp_path, capsys):
+    """With the target the refusal names, the same start gives a wave whose front is on
+    the fine columns."""
+    from pft_fem.cli import main
+
+    case, out = _coarse_front_case(tmp_path), str(tmp_path / "o")
+    xf, _, _, target = _refusal(case, out, capsys)
+    assert main(["run", str(case), "--out", out, "-q", "--set", f"frame.target={target}",
+                 "--set", f"travelling_wave.phase={target}"]) == 0
+    w = np.load(tmp_path / "o" / "wave.npz")
+    x = w["x_col"]
+    i = int(np.searchsorted(x, xf))
+    assert x[i] - x[i - 1] <= 1.0 + 1e-9  # the front on the fine columns

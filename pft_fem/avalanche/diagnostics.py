@@ -18,7 +18,13 @@ Per output (:class:`WaveSnapshot`):
 * ``deposit``: mean thickness over ``deposit_window`` grains behind the tail;
 * ``excess_mass`` :math:`\int_{tail}^{front}(h - h_{bed})\,dx`;
 * ``fluidized_fraction``
-  :math:`\int_{wave}(h - z_{stat})\,dx / \int_{wave}h\,dx`.
+  :math:`\int_{wave}(h - z_{stat})\,dx / \int_{wave}h\,dx`;
+* ``pieces``: the separate moving bodies (:func:`moving_pieces`): stretches of
+  columns that stand above the bed by ``threshold`` and move faster than
+  ``velocity_fraction`` of the largest surface velocity, apart by more than
+  :data:`PIECE_GAP` grains of ground that does neither, each moving at least
+  :data:`BODY_FRACTION` of the fastest; 1 for one wave, 2 or more once an avalanche
+  has split.
 
 Positions are unwrapped across the periodic boundary between outputs.
 :class:`WaveTracker` keeps the time series, computes speeds, and decides when
@@ -38,7 +44,8 @@ from ..params import Parameters, param
 
 __all__ = ["WaveSnapshot", "WaveTracker", "WaveOptions", "column_profiles_of",
            "static_layer_where_moving", "RESTING_FRACTION", "SNAPSHOT_FIELDS",
-           "stationary_status", "fate", "FATES", "excess_mass_jumps"]
+           "stationary_status", "fate", "FATES", "excess_mass_jumps", "moving_pieces",
+           "PIECE_GAP", "BODY_FRACTION"]
 
 INF = math.inf
 
@@ -90,6 +97,7 @@ class WaveSnapshot:
     lapped: bool = False
     h_min: float = math.nan
     peak_speed: float = math.nan
+    pieces: int = 0
 
 
 SNAPSHOT_FIELDS = [f for f in WaveSnapshot.__dataclass_fields__]
@@ -127,6 +135,33 @@ def static_layer_where_moving(z_stat, v_surface, fraction: float = RESTING_FRACT
     top = float(np.nanmax(v)) if v.size and np.any(np.isfinite(v)) else 0.0
     z[~(v > fraction * max(top, 1e-300))] = np.nan
     return z
+
+
+#: grains of resting or bare ground that separate two moving bodies (:func:`moving_pieces`)
+PIECE_GAP = 10.0
+#: a moving stretch is a body of its own when its fastest surface moves at least this
+#: fraction of the fastest of all (a draining tail left behind is not an avalanche)
+BODY_FRACTION = 0.2
+
+
+def moving_pieces(x, h, vs, h_bed, threshold, v_min, L=None, gap=PIECE_GAP,
+                  body=BODY_FRACTION) -> int:
+    """The separate moving bodies over the columns at ``x``: runs of columns with
+    ``h > h_bed + threshold`` and ``vs > v_min``, runs less than ``gap`` grains apart
+    counted as one (``L``: periodic of that length, the last run joining the first
+    across the boundary), and only runs whose fastest surface velocity is at least
+    ``body`` times the largest of all."""
+    h, vs, x = np.asarray(h), np.asarray(vs, float), np.asarray(x, float)
+    idx = np.nonzero((h > h_bed + threshold) & (vs > v_min))[0]
+    if idx.size == 0:
+        return 0
+    # a new run where the ground between two moving columns is wider than the gap
+    cuts = np.nonzero(np.diff(x[idx]) > gap)[0] + 1
+    runs = np.split(idx, cuts)
+    if L is not None and len(runs) > 1 and (x[idx[0]] + L - x[idx[-1]]) <= gap:
+        runs = [np.concatenate([runs[-1], runs[0]]), *runs[1:-1]]
+    top = max(float(np.max(vs[r])) for r in runs)
+    return int(sum(float(np.max(vs[r])) >= body * top for r in runs))
 
 
 def _crossing_open(x, y, level, start, step):
@@ -276,6 +311,9 @@ class WaveTracker:
                             xt_u + (xt2 - xt), xf - xt, xf - xt2, deposit, excess, frac, vmax,
                             **extra)
         snap.lapped = self._lapped(snap)
+        snap.pieces = moving_pieces(x, h, vs, self.h_bed, self.threshold,
+                                    self.velocity_fraction * vmax,
+                                    L=self.L if p.ref.periodic else None)
         self._speeds(snap)
         self.snapshots.append(snap)
         return snap

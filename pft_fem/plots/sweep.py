@@ -61,14 +61,27 @@ def merged_curves(groups, others, label=_plain):
     return out
 
 
+def _x_of(vals, r, px):
+    """The horizontal value of a point: its axis ``px``, or its output ``px`` (NaN if
+    the point has none)."""
+    if px in vals:
+        return vals[px]
+    v = r.get(px)
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+
+
 def _panel(a, px, o, rows, others, label, lines, why):
-    """One output ``o`` against ``px``: a curve per value of the ``others`` axes, the
-    reference lines of ``o``, and a note where no point has a value."""
+    """One output ``o`` against ``px`` (an axis or an output): a curve per value of the
+    ``others`` axes, the reference lines of ``o``, and a note where no point has a
+    value."""
     groups, members = {}, {}
     for row in rows:
         vals, _, r = row
+        x = _x_of(vals, r, px)
+        if isinstance(x, float) and not math.isfinite(x):
+            continue  # (a point without the output on the horizontal: not placed)
         key = tuple(vals[k] for k in others)
-        groups.setdefault(key, []).append((vals[px], r.get(o, math.nan)))
+        groups.setdefault(key, []).append((x, r.get(o, math.nan)))
         members.setdefault(key, []).append(row)
     for labs, xs, ys, key in merged_curves(groups, others, label):
         lab = "; ".join(labs) + (" (identical)" if len(labs) > 1 else "")
@@ -79,8 +92,8 @@ def _panel(a, px, o, rows, others, label, lines, why):
         a.axhline(value, color="k", ls="--", lw=1, label=text)
     y = np.array([r.get(o, math.nan) for _, _, r in rows], float)
     if not np.any(np.isfinite(y)):
-        xs = [vals[px] for vals, _, _ in rows]
-        if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs):
+        xs = [_x_of(vals, r, px) for vals, _, r in rows]
+        if xs and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs):
             pad = 0.05 * (max(xs) - min(xs)) or 0.05 * abs(xs[0]) or 1.0
             a.set_xlim(min(xs) - pad, max(xs) + pad)  # (names on the axis: categories)
         a.text(0.5, 0.5, "\n".join(textwrap.wrap(why(rows, o), 40)),
@@ -95,7 +108,8 @@ def _panel(a, px, o, rows, others, label, lines, why):
 
 def plot_sweep(path, px, outputs, rows, others, title="", *, label=_plain, lines=None,
                why_undefined=_no_reason):
-    """``sweep.png``: each numeric output of ``outputs`` against the axis ``px``, a curve
+    """``sweep.png``: each numeric output of ``outputs`` against ``px`` (an axis, or an
+    output of the points such as the mass they start with), a curve
     per value of the ``others`` axes (curves that coincide drawn once, with every
     label).  ``label(key)`` is the axis label of an axis or output; ``lines`` maps an
     output's name (the part after the last dot) to ``[(value, legend text)]`` drawn as

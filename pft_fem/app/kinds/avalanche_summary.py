@@ -50,6 +50,9 @@ def summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_f
         "deposit": last.deposit,
         "deposit_minus_bed": last.deposit - info["h_bed"],
         "excess_mass": last.excess_mass,
+        "excess_mass_initial": tracker.snapshots[0].excess_mass,
+        "pieces": last.pieces,
+        "pieces_max": max(x.pieces for x in tracker.snapshots),
         "fluidized_fraction": last.fluidized_fraction,
         "surface_velocity_max": last.surface_velocity_max,
         "vmax_behind_front": vmax_behind_front(prob, stepper.state, last),
@@ -142,6 +145,7 @@ _LABELS = {"front_speed": "front speed", "tail_speed": "tail speed", "h_max": "h
            "width": "width", "width_no_tail": "width without the thin tail",
            "deposit": "deposit behind", "deposit_minus_bed": "deposit - bed",
            "excess_mass": "excess mass", "fluidized_fraction": "fluidized fraction",
+           "excess_mass_initial": "excess mass at the start", "pieces": "moving bodies",
            "front_acceleration": "d(speed)/dt", "dh_max_dt": "dh_max/dt",
            "dwidth_dt": "dwidth/dt", "dexcess_mass_dt": "d(excess mass)/dt"}
 
@@ -161,6 +165,7 @@ def summary_lines(s):
         + (f" (decay time {s['decay_time']:.3g})" if s["fate"] == "decays" else ""),
         _values(s, notes, ("front_speed", "tail_speed", "h_max", "width", "width_no_tail")),
         _values(s, notes, ("deposit", "deposit_minus_bed", "excess_mass", "fluidized_fraction")),
+        _values(s, notes, ("excess_mass_initial", "pieces")),
         _values(s, notes, ("front_acceleration", "dh_max_dt", "dwidth_dt", "dexcess_mass_dt"),
                 "  drift: "),
     ]

@@ -27,7 +27,8 @@ SECTIONS = {
                     doc="grid: every combination of the axes; list: one point per index"),
         "axes": Key("any", {}, doc="{ 'section.key' = [values] }"),
         "outputs": Key("any", [], doc="summary keys to collect (default: all numbers)"),
-        "plot_x": Key("str", "", doc="axis of the plot (default: the first axis)"),
+        "plot_x": Key("str", "", doc="horizontal of the plot: an axis, or one of outputs "
+                                     "(default: the first axis)"),
         "plot_y": Key("any", [], doc="outputs to plot (default: outputs)"),
         "plot_group": Key("any", [], doc="axes whose values separate the plot's curves "
                                          "(default: every other axis whose value varies; "
@@ -74,9 +75,13 @@ def check(case: Case, context: RunContext | None = None):
     for key in ("outputs", "plot_y", "plot_group"):
         if not isinstance(sec[key], list) or not all(isinstance(x, str) for x in sec[key]):
             raise CaseError(f"{case.path}: [sweep] {key} must be a list of names")
-    if sec["plot_x"] and sec["plot_x"] not in axes:
-        raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is not an axis"
-                        f"{suggest(sec['plot_x'], axes)}; axes: {', '.join(axes)}")
+    if sec["plot_x"] and sec["plot_x"] not in axes and sec["plot_x"] not in sec["outputs"]:
+        names = [*axes, *sec["outputs"]]
+        raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is neither an axis "
+                        f"nor one of outputs{suggest(sec['plot_x'], names)}; axes: "
+                        f"{', '.join(axes)}"
+                        + (f"; outputs: {', '.join(sec['outputs'])}" if sec["outputs"]
+                           else " (an output as plot_x must be listed in outputs)"))
     for a in sec["plot_group"]:
         if a not in axes:
             raise CaseError(f"{case.path}: [sweep] plot_group {a!r} is not an axis"
@@ -86,6 +91,9 @@ def check(case: Case, context: RunContext | None = None):
                             "horizontal axis (plot_x, by default the first axis)")
     if sec["map_y"]:
         px = sec["plot_x"] or next(iter(axes))
+        if px not in axes:
+            raise CaseError(f"{case.path}: [sweep] map_y needs plot_x to be an axis (the "
+                            f"map's horizontal); {px!r} is an output")
         if sec["map_y"] not in axes:
             raise CaseError(f"{case.path}: [sweep] map_y {sec['map_y']!r} is not an axis"
                             f"{suggest(sec['map_y'], axes)}; axes: {', '.join(axes)}")

@@ -330,7 +330,41 @@ def _start_file(case: Case, prob, tw, path, log):
     if speed is None:
         raise CaseError(f"{case.path}: {path} holds no speed; give [travelling_wave] "
                         "start_speed")
+    _check_front_resolved(case, prob, h, prob.inflow_thickness if hb is None else hb, path)
     return rho, h, float(speed), hb
+
+
+#: a start's front must sit on columns at most this many times the front grading's
+#: dx_front wide (the grading's own growth puts wider ones a few cells away)
+FRONT_SPACING_LIMIT = 2.0
+
+
+def _check_front_resolved(case: Case, prob, h, h_bed, path):
+    """A wave started from a file keeps its front where the file puts it (on a longer
+    domain: as far from the inflow end as in the file).  With front-graded columns the
+    fine ones are at ``[frame] target``: refuse a start whose front falls on columns
+    wider than :data:`FRONT_SPACING_LIMIT` x dx_front, naming the target that puts them
+    under it."""
+    a = case.section("avalanche")
+    if a["x_grading"] != "front" or h_bed is None:
+        return
+    from ...avalanche.frame import front_position
+
+    x = np.asarray(prob.ref.x_col, float)
+    xf = front_position(x, h, float(h_bed), case.section("travelling_wave")["threshold"])
+    if not math.isfinite(xf):
+        return
+    i = int(np.clip(np.searchsorted(x, xf), 1, len(x) - 1))
+    dx = float(x[i] - x[i - 1])
+    if dx <= FRONT_SPACING_LIMIT * a["dx_front"] * (1 + 1e-9):
+        return
+    L, target = prob.ref.L, case.section("frame")["target"]
+    raise CaseError(
+        f"{case.path}: [travelling_wave] start_file {path}: its front lands at x = {xf:.6g} "
+        f"(the file's distance from the inflow end kept), on columns {dx:.3g} grains wide, "
+        f"but [avalanche] dx_front = {a['dx_front']:g} columns are at [frame] target * L "
+        f"= {target * L:.6g}: set [frame] target = {xf / L:.6g} (and [travelling_wave] "
+        "phase) so that the front is resolved")
 
 
 def _on_family(case: Case, prob, info, start, log):
