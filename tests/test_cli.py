@@ -259,6 +259,26 @@ def _sweep_avalanche_figure(out):
         assert np.all(np.isfinite(t["front_speed"]))
 
 
+def _speed_vs_mass_figure(out):
+    """As every avalanche sweep; each point's mass at the start and its most moving
+    bodies are those of its own time series (first row, largest count), and the mass at
+    the start is what moves of the Gaussian bump: at most its integral, height x half
+    width x sqrt(pi), and most of it."""
+    import csv
+    import math
+
+    _sweep_avalanche_figure(out)
+    t = _csv(out / "sweep.csv")
+    with open(out / "sweep.csv", newline="") as fh:
+        hashes = [r["hash"] for r in csv.DictReader(fh)]
+    for i, h in enumerate(hashes):
+        ts = _csv(out / "points" / h / "timeseries.csv")
+        assert t["excess_mass_initial"][i] == pytest.approx(ts["excess_mass"][0], rel=1e-9)
+        assert t["pieces_max"][i] == np.max(ts["pieces"]) >= 1
+        whole = t["bump.height"][i] * t["bump.width"][i] * math.sqrt(math.pi)
+        assert 0.8 * whole < t["excess_mass_initial"][i] <= whole
+
+
 def _fate_map_figure(out):
     """Each point's fate is what the trend of its own excess mass says (recomputed here
     from the point's time series over the last window), and the map is drawn."""
@@ -392,6 +412,7 @@ FIGURES = {
     "solitary_neighbours.toml": _sweep_avalanche_figure,
     "fig11_width_vs_angle.toml": _sweep_avalanche_figure,
     "fig11_open.toml": _sweep_avalanche_figure,
+    "speed_vs_mass.toml": _speed_vs_mass_figure,
 }
 
 
