@@ -226,26 +226,22 @@ def test_plot_group_separates_the_curves_by_the_chosen_axes_only(tmp_path, capsy
     assert seen and all(a == ["steady.slope"] for a in seen)  # the plot's curves: by slope
 
 
-def test_plot_x_may_be_an_output_of_the_points(tmp_path, capsys):
+def test_plot_x_may_be_an_output_of_the_points(tmp_path, capsys, monkeypatch):
     """sweep.png against an output (the mass a bump starts with, say) instead of an
     axis: each point is placed at its own value of that output, sorted along it, and
     a point without it is left out; a plot_x that is neither an axis nor among the
     outputs is a clear error."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pft_fem.plots.sweep import _panel
+    import pft_fem.plots.sweep as sweep_plots
 
     rows = [({"a.w": w, "a.g": g}, "h", {"status": "ok", "m": m, "y": 2.0 * m})
             for w, g, m in [(3.0, 1.0, 30.0), (1.0, 1.0, 10.0), (2.0, 1.0, 20.0),
                             (1.0, 2.0, 11.0)]]
     rows.append(({"a.w": 4.0, "a.g": 1.0}, "h", {"status": "failed", "error": "boom"}))
-    fig, a = plt.subplots()
-    _panel(a, "m", "y", rows, ["a.g"], str, {}, lambda r, o: "")
-    lines = {tuple(ln.get_xdata()): tuple(ln.get_ydata()) for ln in a.lines}
-    plt.close(fig)
+    drawn = []
+    monkeypatch.setattr(sweep_plots, "save", lambda fig, path: drawn.append(fig) or path)
+    sweep_plots.plot_sweep(tmp_path / "s.png", "m", ["y"], rows, ["a.g"])
+    lines = {tuple(ln.get_xdata()): tuple(ln.get_ydata()) for ln in drawn[0].axes[0].lines}
+    monkeypatch.undo()
     assert lines == {(10.0, 20.0, 30.0): (20.0, 40.0, 60.0), (11.0,): (22.0,)}
     (tmp_path / "base.toml").write_text('kind = "steady"\n[steady]\nslope = 0.7\nh = 5.0\n')
     sweep = ('kind = "sweep"\n[sweep]\nbase = "base.toml"\n'
