@@ -170,7 +170,8 @@ def test_coupled_jacobian_taylor():
 
 def test_the_tracker_counts_the_separate_moving_bodies():
     """pieces: one wave is one body; two humps whose moving stretches are apart by more
-    than PIECE_GAP grains of ground that rests or is bare are two; a moving stretch
+    than PIECE_GAP grains of ground that rests or is bare are two, unless one moves
+    slower than BODY_FRACTION of the other (a draining tail); a moving stretch
     across the periodic boundary is one; a dip within the gap does not split a body;
     a hump at rest is not a body."""
     from pft_fem.avalanche.diagnostics import PIECE_GAP, moving_pieces
@@ -190,7 +191,7 @@ def test_the_tracker_counts_the_separate_moving_bodies():
         fs = FakeState()
         fs.h = h
         tr = WaveTracker(prob, h_bed=5.0, h_stop=5.0)
-        cols = {"h": h, "surface_velocity": moving.astype(float), "static_layer": 0.5 * h}
+        cols = {"h": h, "surface_velocity": np.asarray(moving, float), "static_layer": 0.5 * h}
         return tr.observe(fs, cols).pieces
 
     one = hump(60.0, 20.0)
@@ -198,6 +199,8 @@ def test_the_tracker_counts_the_separate_moving_bodies():
     two = hump(60.0, 20.0) + hump(130.0, 20.0)  # 30 grains of bed between them
     assert pieces(two, two) == 2
     assert pieces(two, hump(60.0, 20.0)) == 1  # the second hump rests
+    assert pieces(two, hump(60.0, 20.0) + 0.1 * hump(130.0, 20.0)) == 1  # it drains slowly
+    assert pieces(two, hump(60.0, 20.0) + 0.3 * hump(130.0, 20.0)) == 2  # it moves
     near = hump(60.0, 20.0) + hump(60.0 + 40.0 + 0.5 * PIECE_GAP, 20.0)
     assert pieces(near, near) == 1  # a gap narrower than PIECE_GAP
     wrap = hump(0.0, 20.0)  # across x = 0 = L

@@ -263,7 +263,8 @@ def _speed_vs_mass_figure(out):
     """As every avalanche sweep; each point's mass at the start and its most moving
     bodies are those of its own time series (first row, largest count), and the mass at
     the start is what moves of the Gaussian bump: at most its integral, height x half
-    width x sqrt(pi), and most of it."""
+    width x sqrt(pi) (the slow flanks behind the tail are not counted), and more than
+    half of it."""
     import csv
     import math
 
@@ -276,7 +277,7 @@ def _speed_vs_mass_figure(out):
         assert t["excess_mass_initial"][i] == pytest.approx(ts["excess_mass"][0], rel=1e-9)
         assert t["pieces_max"][i] == np.max(ts["pieces"]) >= 1
         whole = t["bump.height"][i] * t["bump.width"][i] * math.sqrt(math.pi)
-        assert 0.8 * whole < t["excess_mass_initial"][i] <= whole
+        assert 0.5 * whole < t["excess_mass_initial"][i] <= whole
 
 
 def _fate_map_figure(out):

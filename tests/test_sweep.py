@@ -229,8 +229,9 @@ def test_plot_group_separates_the_curves_by_the_chosen_axes_only(tmp_path, capsy
 def test_plot_x_may_be_an_output_of_the_points(tmp_path, capsys, monkeypatch):
     """sweep.png against an output (the mass a bump starts with, say) instead of an
     axis: each point is placed at its own value of that output, sorted along it, and
-    a point without it is left out; a plot_x that is neither an axis nor among the
-    outputs is a clear error."""
+    a point without it is left out (also when it comes first and an output has no value
+    anywhere); a plot_x that is neither an axis nor among the outputs, or an output
+    with several axes and no plot_group, is a clear error."""
     import pft_fem.plots.sweep as sweep_plots
 
     rows = [({"a.w": w, "a.g": g}, "h", {"status": "ok", "m": m, "y": 2.0 * m})
@@ -241,14 +242,20 @@ def test_plot_x_may_be_an_output_of_the_points(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(sweep_plots, "save", lambda fig, path: drawn.append(fig) or path)
     sweep_plots.plot_sweep(tmp_path / "s.png", "m", ["y"], rows, ["a.g"])
     lines = {tuple(ln.get_xdata()): tuple(ln.get_ydata()) for ln in drawn[0].axes[0].lines}
-    monkeypatch.undo()
     assert lines == {(10.0, 20.0, 30.0): (20.0, 40.0, 60.0), (11.0,): (22.0,)}
+    # a point without the output first, and an output with no value anywhere: drawn
+    sweep_plots.plot_sweep(tmp_path / "s.png", "m", ["y", "z"], rows[::-1], ["a.g"])
+    monkeypatch.undo()
     (tmp_path / "base.toml").write_text('kind = "steady"\n[steady]\nslope = 0.7\nh = 5.0\n')
     sweep = ('kind = "sweep"\n[sweep]\nbase = "base.toml"\n'
              'axes = { "steady.h" = [5.0, 6.0] }\noutputs = ["froude"]\n')
-    for extra, msg in [('plot_x = "frude"', "neither an axis nor one of outputs"),
-                       ('plot_x = "froude"\nmap_y = "steady.h"', "map_y needs plot_x")]:
-        (tmp_path / "s.toml").write_text(sweep + extra + "\n")
+    two = sweep.replace('"steady.h" = [5.0, 6.0] }',
+                        '"steady.h" = [5.0, 6.0], "steady.slope" = [0.7, 0.8] }')
+    for text, extra, msg in [(sweep, 'plot_x = "frude"', "neither an axis nor one of outputs"),
+                             (two, 'plot_x = "froude"\nmap_y = "steady.h"\n'
+                              'plot_group = ["steady.slope"]', "map_y needs plot_x"),
+                             (two, 'plot_x = "froude"', "give plot_group")]:
+        (tmp_path / "s.toml").write_text(text + extra + "\n")
         assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"]) == 2
         err = capsys.readouterr().err
         assert msg in err, err

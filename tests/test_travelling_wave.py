@@ -1063,7 +1063,7 @@ def _refusal(case, out, capsys):
 
     assert main(["run", str(case), "--out", out, "-q"]) == 2
     err = capsys.readouterr().err
-    m = re.search(r"its front lands at x = ([\d.]+) .* on columns ([\d.]+) grains wide.*"
+    m = re.search(r"its front lands at x = ([\d.]+) .* in cells ([\d.]+) grains wide.*"
                   r"target \* L = ([\d.]+): set \[frame\] target = ([\d.]+)", err)
     assert m, err
     return tuple(map(float, m.groups()))
@@ -1090,8 +1090,8 @@ def test_the_target_the_refusal_names_puts_the_front_on_the_fine_columns(tmp_pat
 
     case, out = _coarse_front_case(tmp_path), str(tmp_path / "o")
     xf, _, _, target = _refusal(case, out, capsys)
-    assert main(["run", str(case), "--out", out, "-q", "--set", f"frame.target={target}",
-                 "--set", f"travelling_wave.phase={target}"]) == 0
+    assert main(["run", str(case), "--out", out, "-q", "--set",
+                 f"frame.target={target}"]) == 0
     w = np.load(tmp_path / "o" / "wave.npz")
     x = w["x_col"]
     i = int(np.searchsorted(x, xf))

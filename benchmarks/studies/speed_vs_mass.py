@@ -129,8 +129,8 @@ def main(argv=None):
                   f"{v1:10.4f}  {v0:11.4f}  {_num(row['front_speed']):8.4f}  "
                   f"{row['pieces_max']}")
             ok = np.isfinite(xf)
-            v = np.gradient(xf[ok], t[ok]) if np.count_nonzero(ok) > 2 else []
-            top.plot(t[ok], v, lw=1, label=f"{m0:.0f}")
+            if np.count_nonzero(ok) > 2:
+                top.plot(t[ok], np.gradient(xf[ok], t[ok]), lw=1, label=f"{m0:.0f}")
             if row["fate"] not in ("arrested", "failed"):
                 ends.append((m0, v1, row["fate"] == "decays"))
         top.axhline(cstar, color="k", ls="--", lw=1)

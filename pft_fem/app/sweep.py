@@ -430,6 +430,8 @@ LABELS = {  # axis labels, with units, of the outputs and parameters a sweep plo
     "h_max": "height $h_{max}$ (grains)", "h_stop": "$h_{stop}$ (grains)",
     "deposit": "deposit behind the tail (grains)",
     "deposit_minus_bed": "deposit - bed (grains)", "excess_mass": r"excess mass (grains$^2$)",
+    "excess_mass_initial": r"excess mass of the moving layer at the start (grains$^2$)",
+    "pieces": "separate moving bodies", "pieces_max": "most separate moving bodies",
     "dexcess_mass_dt": r"d(excess mass)/dt (grains$^2/\sqrt{d/g}$)",
     "front_acceleration": r"d(front speed)/dt ($g$)", "t": r"time ($\sqrt{d/g}$)",
     "froude": r"Froude number Fr", "velocity_ratio": r"velocity ratio $r = U_f/V_s$",

@@ -97,7 +97,7 @@ class WaveSnapshot:
     lapped: bool = False
     h_min: float = math.nan
     peak_speed: float = math.nan
-    pieces: int = 0
+    pieces: int = -1  # (-1: not counted, a row of a checkpoint written before it was)
 
 
 SNAPSHOT_FIELDS = [f for f in WaveSnapshot.__dataclass_fields__]
@@ -295,7 +295,8 @@ class WaveTracker:
             xp = (self._unwrapped("peak", float(x[ip])) if p.ref.periodic
                   else float(x[ip]) + X)
             snap = WaveSnapshot(state.t, mass, drift, float(h[ip]), xp, nan, nan,
-                                nan, nan, nan, nan, 0.0, 0.0, vmax, exists=False, **extra)
+                                nan, nan, nan, nan, 0.0, 0.0, vmax, exists=False, pieces=0,
+                                **extra)
             self._speeds(snap)
             self.snapshots.append(snap)
             return snap

@@ -92,7 +92,8 @@ def _panel(a, px, o, rows, others, label, lines, why):
         a.axhline(value, color="k", ls="--", lw=1, label=text)
     y = np.array([r.get(o, math.nan) for _, _, r in rows], float)
     if not np.any(np.isfinite(y)):
-        xs = [_x_of(vals, r, px) for vals, _, r in rows]
+        xs = [x for x in (_x_of(vals, r, px) for vals, _, r in rows)
+              if not (isinstance(x, float) and not math.isfinite(x))]
         if xs and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs):
             pad = 0.05 * (max(xs) - min(xs)) or 0.05 * abs(xs[0]) or 1.0
             a.set_xlim(min(xs) - pad, max(xs) + pad)  # (names on the axis: categories)

@@ -52,7 +52,7 @@ def summary(case, prob, tracker, stepper, info, status, wall, last_dt, resumed_f
         "excess_mass": last.excess_mass,
         "excess_mass_initial": tracker.snapshots[0].excess_mass,
         "pieces": last.pieces,
-        "pieces_max": max(x.pieces for x in tracker.snapshots),
+        "pieces_max": max(x.pieces for x in tracker.snapshots),  # (-1 rows: not counted)
         "fluidized_fraction": last.fluidized_fraction,
         "surface_velocity_max": last.surface_velocity_max,
         "vmax_behind_front": vmax_behind_front(prob, stepper.state, last),
@@ -114,6 +114,11 @@ def _undefined(s, tracker) -> dict:
     moving layer."""
     notes = {}
     t = tracker.series("t")
+    if tracker.snapshots and not tracker.snapshots[0].exists:
+        notes["excess_mass_initial"] = ("no moving layer at the start (the excess mass is that "
+                                        "of the moving layer, between its tail and front)")
+    if s["pieces_max"] < 0:
+        notes["pieces_max"] = "not counted (resumed from a checkpoint written before it was)"
     if not s["wave_exists"]:
         why = ("no wave (no bump above the bed: the layer flows uniformly)"
                if s["fate"] == "whole layer flows" else "no wave (no moving layer)")

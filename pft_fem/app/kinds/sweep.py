@@ -82,6 +82,11 @@ def check(case: Case, context: RunContext | None = None):
                         f"{', '.join(axes)}"
                         + (f"; outputs: {', '.join(sec['outputs'])}" if sec["outputs"]
                            else " (an output as plot_x must be listed in outputs)"))
+    if (sec["plot_x"] and sec["plot_x"] not in axes and len(axes) > 1
+            and not sec["plot_group"]):
+        raise CaseError(f"{case.path}: [sweep] plot_x {sec['plot_x']!r} is an output: give "
+                        "plot_group, the axes whose values separate the curves (leave out "
+                        "the axes that set the output, or each point is a curve of its own)")
     for a in sec["plot_group"]:
         if a not in axes:
             raise CaseError(f"{case.path}: [sweep] plot_group {a!r} is not an axis"

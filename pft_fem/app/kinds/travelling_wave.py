@@ -297,7 +297,8 @@ def start_state(case: Case, prob, state0, info, resumed: Path | None, log):
     ``resumed``: the ``wave.npz`` of the run being resumed."""
     tw = case.section("travelling_wave")
     if tw["start"] == "file" or resumed:
-        return _start_file(case, prob, tw, resumed or tw["start_file"], log)
+        return _start_file(case, prob, tw, resumed or tw["start_file"], log,
+                           "the resumed wave" if resumed else "[travelling_wave] start_file")
     opts = builder.stepper_options(case)
     fo = builder.frame_options(case)
     if fo.mode == "lab":
@@ -320,7 +321,7 @@ def start_state(case: Case, prob, state0, info, resumed: Path | None, log):
     return stepper.state.rho, stepper.state.h, float(c), None
 
 
-def _start_file(case: Case, prob, tw, path, log):
+def _start_file(case: Case, prob, tw, path, log, role="[travelling_wave] start_file"):
     """``(rho, h, speed, h_bed)`` of a ``wave.npz`` (``h_bed`` None for a
     ``final_state.npz``, whose speed is ``start_speed``), checked; a state on another
     mesh is interpolated if the file names its columns and levels."""
@@ -330,7 +331,8 @@ def _start_file(case: Case, prob, tw, path, log):
     if speed is None:
         raise CaseError(f"{case.path}: {path} holds no speed; give [travelling_wave] "
                         "start_speed")
-    _check_front_resolved(case, prob, h, prob.inflow_thickness if hb is None else hb, path)
+    _check_front_resolved(case, prob, h, prob.inflow_thickness if hb is None else hb, path,
+                          role)
     return rho, h, float(speed), hb
 
 
@@ -339,32 +341,33 @@ def _start_file(case: Case, prob, tw, path, log):
 FRONT_SPACING_LIMIT = 2.0
 
 
-def _check_front_resolved(case: Case, prob, h, h_bed, path):
+def _check_front_resolved(case: Case, prob, h, h_bed, path, role):
     """A wave started from a file keeps its front where the file puts it (on a longer
     domain: as far from the inflow end as in the file).  With front-graded columns the
-    fine ones are at ``[frame] target``: refuse a start whose front falls on columns
+    fine ones are at ``[frame] target``: refuse a start whose front falls on cells
     wider than :data:`FRONT_SPACING_LIMIT` x dx_front, naming the target that puts them
-    under it."""
+    under it.  (Columns of a mesh file are not graded by the case: not checked.)"""
     a = case.section("avalanche")
-    if a["x_grading"] != "front" or h_bed is None:
+    if a["x_grading"] != "front" or a.get("mesh") or h_bed is None:
         return
     from ...avalanche.frame import front_position
 
     x = np.asarray(prob.ref.x_col, float)
     xf = front_position(x, h, float(h_bed), case.section("travelling_wave")["threshold"])
-    if not math.isfinite(xf):
-        return
-    i = int(np.clip(np.searchsorted(x, xf), 1, len(x) - 1))
-    dx = float(x[i] - x[i - 1])
+    if not (math.isfinite(xf) and x[0] < xf < x[-1]):
+        return  # no front inside the domain: nothing to place
+    xv = np.asarray(prob.ref.x_vertices, float)  # cells, not nodes (P2 has mid-cell ones)
+    i = int(np.clip(np.searchsorted(xv, xf), 1, len(xv) - 1))
+    dx = float(xv[i] - xv[i - 1])
     if dx <= FRONT_SPACING_LIMIT * a["dx_front"] * (1 + 1e-9):
         return
     L, target = prob.ref.L, case.section("frame")["target"]
     raise CaseError(
-        f"{case.path}: [travelling_wave] start_file {path}: its front lands at x = {xf:.6g} "
-        f"(the file's distance from the inflow end kept), on columns {dx:.3g} grains wide, "
-        f"but [avalanche] dx_front = {a['dx_front']:g} columns are at [frame] target * L "
-        f"= {target * L:.6g}: set [frame] target = {xf / L:.6g} (and [travelling_wave] "
-        "phase) so that the front is resolved")
+        f"{case.path}: {role} {path}: its front lands at x = {xf:.6g} (the file's "
+        f"distance from the inflow end kept), in cells {dx:.3g} grains wide, but the "
+        f"[avalanche] dx_front = {a['dx_front']:g} cells are at [frame] target * L = "
+        f"{target * L:.6g}: set [frame] target = {xf / L:.6g} so that the front is "
+        "resolved")
 
 
 def _on_family(case: Case, prob, info, start, log):
