@@ -48,7 +48,8 @@ _FIRST: dict = {}
 # gallery run them): the joint fits, the neutral curve of Fig. 6 (8 s), the transverse
 # spectra along the Fig. 11 family (5 s)
 LONG_CASES = {"joint_fit.toml", "joint_fit_steady.toml", "fig6_neutral.toml",
-              "transverse_fig11.toml", "transverse_fig11_mu05.toml"}
+              "transverse_fig11.toml", "transverse_fig11_mu05.toml",
+              "fig11_heavy.toml", "fig11_heavy_mu05.toml"}  # (a 16 000-grain wave: 45 s)
 
 
 class _Table(dict):
