@@ -199,6 +199,7 @@ def _use_files(case):
         build_problem(case)
 
 
+@pytest.mark.slow  # 26 s: the default run keeps the fuzz of case files (test_fuzz_case_files)
 @pytest.mark.skipif(not hasattr(signal, "SIGALRM"), reason="needs SIGALRM")
 def test_fuzz_the_files_a_case_reads(tmp_path):
     """Every path a shipped case names, replaced by a device, a FIFO, a folder, an empty
