@@ -62,12 +62,13 @@ def merged_curves(groups, others, label=_plain):
 
 
 def _x_of(vals, r, px):
-    """The horizontal value of a point: its axis ``px``, or its output ``px`` (NaN if
-    the point has none)."""
+    """The horizontal value of a point: its axis ``px``, or its output ``px`` (None if
+    the point has no finite value of it: it is not placed)."""
     if px in vals:
         return vals[px]
     v = r.get(px)
-    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    return float(v) if ok else None
 
 
 def _panel(a, px, o, rows, others, label, lines, why):
@@ -78,8 +79,8 @@ def _panel(a, px, o, rows, others, label, lines, why):
     for row in rows:
         vals, _, r = row
         x = _x_of(vals, r, px)
-        if isinstance(x, float) and not math.isfinite(x):
-            continue  # (a point without the output on the horizontal: not placed)
+        if x is None:
+            continue
         key = tuple(vals[k] for k in others)
         groups.setdefault(key, []).append((x, r.get(o, math.nan)))
         members.setdefault(key, []).append(row)
@@ -92,8 +93,7 @@ def _panel(a, px, o, rows, others, label, lines, why):
         a.axhline(value, color="k", ls="--", lw=1, label=text)
     y = np.array([r.get(o, math.nan) for _, _, r in rows], float)
     if not np.any(np.isfinite(y)):
-        xs = [x for x in (_x_of(vals, r, px) for vals, _, r in rows)
-              if not (isinstance(x, float) and not math.isfinite(x))]
+        xs = [x for x in (_x_of(vals, r, px) for vals, _, r in rows) if x is not None]
         if xs and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs):
             pad = 0.05 * (max(xs) - min(xs)) or 0.05 * abs(xs[0]) or 1.0
             a.set_xlim(min(xs) - pad, max(xs) + pad)  # (names on the axis: categories)
